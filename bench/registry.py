@@ -1,0 +1,181 @@
+"""Plugin base class and name -> class registries with lazy discovery.
+
+A plugin is a `Plugin` subclass registered in a `Registry` with the `Registry.register`
+decorator. A registry finds its plugins lazily, once, on first use: it imports every public
+module of its `package` (modules register their classes on import) and then loads the entry points
+of its `entry_point_group`, so third-party packages can add plugins. A plugin that fails to import
+is recorded in `Registry.broken` and reported by one warning; it never breaks the registry.
+"""
+
+from __future__ import annotations
+
+import importlib
+import pkgutil
+import warnings
+from collections.abc import Iterator
+from importlib.metadata import entry_points
+from types import ModuleType
+from typing import ClassVar, Generic, TypeVar
+
+from bench.errors import ConfigError, UnknownPluginError
+from bench.params import canonical_name, parse_name, resolve_params
+
+_SUPPORTED_DEFAULTS = (bool, int, float, str, tuple, type(None))
+
+
+class Plugin:
+    """Base of every plugin. Class attributes declare what it is (a plugin file reads like a form):
+
+    name: ClassVar[str] -- the registry name, e.g. "slsqp";
+    parameters: ClassVar[dict[str, object]] = {} -- defaults, in declaration order (which is the
+        order of the canonical name); their types (bool, int, float, str, tuple, None) decide how
+        raw strings are coerced;
+    description: ClassVar[str] = "" -- one line, for listings.
+
+    An instance holds its full, resolved parameters in `self.params`.
+    """
+
+    name: ClassVar[str]
+    parameters: ClassVar[dict[str, object]] = {}
+    description: ClassVar[str] = ""
+
+    def __init__(self, **params: object) -> None:
+        """Store `parameters` updated with `params`; an undeclared key raises `ConfigError`."""
+        for key in params:
+            if key not in self.parameters:
+                raise ConfigError(
+                    f"{self.name}[{key}]",
+                    f"unknown parameter '{key}' of '{self.name}'",
+                    list(self.parameters),
+                )
+        self.params: dict[str, object] = {**self.parameters, **params}
+
+    @property
+    def identity(self) -> str:
+        """The canonical parametrized name, e.g. ``slsqp[ftol=1e-10]`` (see `canonical_name`)."""
+        return canonical_name(self.name, self.params, self.parameters)
+
+    def __repr__(self) -> str:
+        return f"<{type(self).__name__} {self.identity}>"
+
+
+P = TypeVar("P", bound=Plugin)
+
+
+class Registry(Generic[P]):
+    """Plugins of one kind (e.g. "method"), by name.
+
+    `package` (dotted name) is a package whose public modules are imported on discovery;
+    `entry_point_group` is an `importlib.metadata` entry-point group whose entry points name
+    plugin classes (registered if not already) or modules (importing them registers).
+    Iterating yields the plugin classes sorted by name; ``x in registry`` accepts a name or a class.
+    """
+
+    def __init__(
+        self, kind: str, package: str | None = None, entry_point_group: str | None = None
+    ) -> None:
+        self.kind = kind
+        self.package = package
+        self.entry_point_group = entry_point_group
+        self.broken: dict[str, str] = {}
+        self._classes: dict[str, type[P]] = {}
+        self._discovered = False
+
+    def register(self, cls: type[P]) -> type[P]:
+        """Register `cls` under ``cls.name``; usable as a class decorator (returns `cls`).
+
+        A name already taken by a different class raises `ValueError`; re-registering the same
+        class, or its new version after a module reload (same module and qualified name), is
+        fine and keeps the newest class.
+        """
+        if not (isinstance(cls, type) and issubclass(cls, Plugin)):
+            raise TypeError(f"{self.kind} plugins must be Plugin subclasses, got {cls!r}")
+        name = getattr(cls, "name", None)
+        if not isinstance(name, str) or parse_name(name) != (name, {}):
+            raise ValueError(f"{cls.__qualname__}: invalid {self.kind} name {name!r}")
+        for key, default in cls.parameters.items():
+            if not key.isidentifier() or not isinstance(default, _SUPPORTED_DEFAULTS):
+                raise ValueError(f"{name}: unsupported parameter {key}={default!r}")
+        old = self._classes.get(name)
+        if old is not None and _qualified(old) != _qualified(cls):
+            raise ValueError(
+                f"{self.kind} name '{name}' of {_qualified(cls)} is already taken by "
+                f"{_qualified(old)}"
+            )
+        self._classes[name] = cls
+        return cls
+
+    def names(self) -> list[str]:
+        """Sorted names of all registered plugins (runs discovery on first use)."""
+        self._discover()
+        return sorted(self._classes)
+
+    def get(self, name: str) -> type[P]:
+        """The class registered as `name`; `UnknownPluginError` lists the registered names."""
+        self._discover()
+        try:
+            return self._classes[name]
+        except KeyError:
+            raise UnknownPluginError(self.kind, name, self.names()) from None
+
+    def create(self, spec: str) -> P:
+        """Instantiate a parametrized name such as ``slsqp[ftol=1e-10]`` (raw values coerced to the
+        types of the declared defaults)."""
+        name, raw = parse_name(spec)
+        cls = self.get(name)
+        return cls(**resolve_params(self.kind, name, raw, cls.parameters))
+
+    def __iter__(self) -> Iterator[type[P]]:
+        return (self._classes[name] for name in self.names())
+
+    def __contains__(self, item: object) -> bool:
+        self._discover()
+        if isinstance(item, str):
+            return item in self._classes
+        return any(cls is item for cls in self._classes.values())
+
+    def __len__(self) -> int:
+        self._discover()
+        return len(self._classes)
+
+    def _discover(self) -> None:
+        """Import the package modules and load the entry points, once."""
+        if self._discovered:
+            return
+        self._discovered = True  # set first: plugin modules may use the registry on import
+        if self.package is not None:
+            self._discover_package(self.package)
+        if self.entry_point_group is not None:
+            for ep in entry_points(group=self.entry_point_group):
+                try:
+                    obj = ep.load()
+                    if isinstance(obj, type):
+                        self.register(obj)  # a no-op if its module registered it already
+                    elif not isinstance(obj, ModuleType):
+                        raise TypeError(f"{ep.value} is neither a plugin class nor a module")
+                except Exception as exc:  # a broken plugin must not break the registry
+                    self._mark_broken(ep.name, exc)
+
+    def _discover_package(self, package: str) -> None:
+        try:
+            pkg = importlib.import_module(package)
+        except Exception as exc:
+            self._mark_broken(package, exc)
+            return
+        for info in pkgutil.iter_modules(getattr(pkg, "__path__", []), prefix=f"{package}."):
+            if info.name.rpartition(".")[2].startswith("_"):
+                continue
+            try:
+                importlib.import_module(info.name)
+            except Exception as exc:
+                self._mark_broken(info.name, exc)
+
+    def _mark_broken(self, name: str, exc: Exception) -> None:
+        self.broken[name] = f"{type(exc).__name__}: {exc}"
+        warnings.warn(
+            f"skipping {self.kind} plugin '{name}': {self.broken[name]}", RuntimeWarning, 3
+        )
+
+
+def _qualified(cls: type) -> str:
+    return f"{cls.__module__}.{cls.__qualname__}"

@@ -1,0 +1,247 @@
+"""Task-space trajectories: the desired end-effector motion a redundancy-resolution method tracks.
+
+A trajectory is sampled at N uniform instants and carries position, velocity and acceleration so
+that position-, velocity- and acceleration-level resolvers all get consistent references. Built-in
+generators move along a geometric path p(s), s in [0, 1], timed by a rest-to-rest quintic s(t).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from bench.errors import ConfigError
+from bench.registry import Plugin, Registry
+
+PathFunction = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]]
+
+
+@dataclass(frozen=True)
+class TaskTrajectory:
+    """Desired task-space motion sampled at N instants: t (N,) [s], x (N, m), xd (N, m)
+    [units/s], xdd (N, m) [units/s^2].
+
+    The arrays are copied to read-only float arrays. Raises `ValueError` unless N >= 2, m >= 1,
+    the shapes agree, every value is finite and t is strictly increasing with a uniform step
+    (each step within rtol 1e-9 of the mean step).
+    """
+
+    name: str
+    t: np.ndarray
+    x: np.ndarray
+    xd: np.ndarray
+    xdd: np.ndarray
+
+    def __post_init__(self) -> None:
+        for field in ("t", "x", "xd", "xdd"):
+            array = np.array(getattr(self, field), dtype=float)
+            array.setflags(write=False)
+            object.__setattr__(self, field, array)
+            if not np.all(np.isfinite(array)):
+                raise ValueError(f"trajectory {self.name!r}: {field} has non-finite values")
+        t = self.t
+        if t.ndim != 1 or t.size < 2:
+            raise ValueError(f"trajectory {self.name!r}: t must have shape (N,), N >= 2")
+        for field in ("x", "xd", "xdd"):
+            shape = getattr(self, field).shape
+            if len(shape) != 2 or shape[0] != t.size or shape[1] < 1:
+                raise ValueError(
+                    f"trajectory {self.name!r}: {field} has shape {shape}, "
+                    f"expected ({t.size}, m) with m = x.shape[1]"
+                )
+            if shape != self.x.shape:
+                raise ValueError(
+                    f"trajectory {self.name!r}: {field} has shape {shape}, x has {self.x.shape}"
+                )
+        steps = np.diff(t)
+        if np.any(steps <= 0):
+            raise ValueError(f"trajectory {self.name!r}: t is not strictly increasing")
+        if not np.allclose(steps, self.dt, rtol=1e-9, atol=0.0):
+            raise ValueError(f"trajectory {self.name!r}: t is not uniformly sampled")
+
+    @property
+    def n_steps(self) -> int:
+        """Number of samples N."""
+        return int(self.t.size)
+
+    @property
+    def dt(self) -> float:
+        """Uniform sampling step [s]: (t[N-1] - t[0]) / (N - 1), which equals t[1] - t[0] to
+        within rounding."""
+        return float((self.t[-1] - self.t[0]) / (self.t.size - 1))
+
+    @property
+    def task_dim(self) -> int:
+        """Task-space dimension m."""
+        return int(self.x.shape[1])
+
+
+def quintic_time_scaling(tau: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Rest-to-rest quintic s(tau) = 10 tau^3 - 15 tau^4 + 6 tau^5 on tau in [0, 1], with ds/dtau,
+    d2s/dtau2.
+
+    ds/dtau = 30 tau^2 - 60 tau^3 + 30 tau^4 and d2s/dtau2 = 60 tau - 180 tau^2 + 120 tau^3, so
+    s(0) = 0, s(1) = 1 and both derivatives vanish at tau = 0 and tau = 1. Returned as float
+    arrays of the shape of `tau` (the polynomial is evaluated as is outside [0, 1]).
+    """
+    tau = np.asarray(tau, dtype=float)
+    s = tau**3 * (10.0 + tau * (-15.0 + 6.0 * tau))
+    ds = 30.0 * tau**2 * (1.0 - tau) ** 2
+    dds = 60.0 * tau * (1.0 + tau * (-3.0 + 2.0 * tau))
+    return s, ds, dds
+
+
+def path_trajectory(name: str, path: PathFunction, duration: float, steps: int) -> TaskTrajectory:
+    """Time the geometric path `path` with the rest-to-rest quintic over `duration` [s].
+
+    path(s) returns p(s) (N,m), p'(s), p''(s) for s in [0,1]; samples t_k = k*duration/(steps-1),
+    k=0..steps-1; s = quintic(t/duration); x = p(s); xd = p'(s) s_dot; xdd = p''(s) s_dot^2 +
+    p'(s) s_ddot (chain rule, with s_dot = ds/dtau / duration, s_ddot = d2s/dtau2 / duration^2).
+    Raises `ValueError` unless duration > 0 and steps >= 2.
+    """
+    if not (duration > 0 and math.isfinite(duration)) or steps < 2:
+        raise ValueError(f"need duration > 0 and steps >= 2, got {duration=}, {steps=}")
+    tau = np.linspace(0.0, 1.0, steps)
+    s, ds, dds = quintic_time_scaling(tau)
+    s_dot = (ds / duration)[:, None]
+    s_ddot = (dds / duration**2)[:, None]
+    p, dp, ddp = (np.asarray(a, dtype=float) for a in path(s))
+    return TaskTrajectory(
+        name=name,
+        t=duration * tau,
+        x=p,
+        xd=dp * s_dot,
+        xdd=ddp * s_dot**2 + dp * s_ddot,
+    )
+
+
+class TrajectoryGenerator(Plugin):
+    """A task-trajectory plugin. generate(start) builds the motion from the manipulator's initial
+    task point `start` (shape (m,))."""
+
+    def generate(self, start: np.ndarray) -> TaskTrajectory:
+        """The trajectory starting at `start`; subclasses implement it."""
+        raise NotImplementedError
+
+    def _check(self, key: str, ok: bool, requirement: str) -> None:
+        """Raise ``ConfigError("name[key]", ...)`` unless `ok`."""
+        if not ok:
+            raise ConfigError(
+                f"{self.name}[{key}]", f"must be {requirement}, got {self.params[key]!r}"
+            )
+
+    def _check_timing(self) -> None:
+        """Validate the common `duration` [s] (finite, > 0) and `steps` (int >= 2) parameters."""
+        duration, steps = self.params["duration"], self.params["steps"]
+        self._check("duration", _finite(duration) and duration > 0, "a finite number > 0 [s]")
+        is_int = isinstance(steps, int) and not isinstance(steps, bool)
+        self._check("steps", is_int and steps >= 2, "an integer >= 2")
+
+    def _start(self, start: np.ndarray) -> np.ndarray:
+        """`start` as a finite float vector of dimension >= 2 (the plane of the first two)."""
+        start = np.asarray(start, dtype=float)
+        if start.ndim != 1 or not np.all(np.isfinite(start)):
+            raise ValueError(f"{self.identity}: start must be a finite vector, got {start!r}")
+        if start.size < 2:
+            raise ConfigError(
+                self.identity, f"needs a task space of dimension >= 2, got {start.size}"
+            )
+        return start
+
+
+def _finite(value: object) -> bool:
+    return isinstance(value, (int, float)) and math.isfinite(value)
+
+
+TRAJECTORIES: Registry[TrajectoryGenerator] = Registry(
+    "trajectory", entry_point_group="rrbench.trajectories"
+)
+
+
+@TRAJECTORIES.register
+class Line(TrajectoryGenerator):
+    """Straight line from `start` to start + (dx, dy) in the first two task coordinates, the
+    others held at their start values; quintic rest-to-rest over `duration` [s], `steps` samples.
+
+    p(s) = start + s d with d = (dx, dy, 0, ..., 0); p'(s) = d; p''(s) = 0.
+    """
+
+    name = "line"
+    description = "straight line to start + (dx, dy), quintic rest-to-rest"
+    parameters = {"dx": -1.0, "dy": -0.5, "duration": 5.0, "steps": 200}
+
+    def __init__(self, **params: object) -> None:
+        super().__init__(**params)
+        self._check_timing()
+        for key in ("dx", "dy"):
+            self._check(key, _finite(self.params[key]), "a finite number")
+
+    def generate(self, start: np.ndarray) -> TaskTrajectory:
+        """The line from `start` (shape (m,), m >= 2)."""
+        start = self._start(start)
+        d = np.zeros_like(start)
+        d[:2] = self.params["dx"], self.params["dy"]
+
+        def path(s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+            dp = np.tile(d, (s.size, 1))
+            return start + s[:, None] * d, dp, np.zeros_like(dp)
+
+        return path_trajectory(
+            self.identity, path, float(self.params["duration"]), int(self.params["steps"])
+        )
+
+
+@TRAJECTORIES.register
+class Circle(TrajectoryGenerator):
+    """Circle of `radius` in the plane of the first two task coordinates through `start`, swept by
+    `sweep` [rad] (positive: counter-clockwise), the other coordinates held; quintic rest-to-rest
+    over `duration` [s], `steps` samples.
+
+    With a0 = start_angle [rad] (the angle of `start` seen from the centre), centre
+    c = start - r (cos a0, sin a0) and a(s) = a0 + sweep s:
+    p(s) = c + r (cos a, sin a); p'(s) = r sweep (-sin a, cos a);
+    p''(s) = -r sweep^2 (cos a, sin a).
+    """
+
+    name = "circle"
+    description = "circle through start in the first two task coordinates, quintic rest-to-rest"
+    parameters = {
+        "radius": 0.5,
+        "sweep": 6.283185307179586,
+        "start_angle": 0.0,
+        "duration": 8.0,
+        "steps": 400,
+    }
+
+    def __init__(self, **params: object) -> None:
+        super().__init__(**params)
+        self._check_timing()
+        radius = self.params["radius"]
+        self._check("radius", _finite(radius) and radius > 0, "a finite number > 0")
+        for key in ("sweep", "start_angle"):
+            self._check(key, _finite(self.params[key]), "a finite number [rad]")
+
+    def generate(self, start: np.ndarray) -> TaskTrajectory:
+        """The circle through `start` (shape (m,), m >= 2)."""
+        start = self._start(start)
+        r, sweep, a0 = (float(self.params[k]) for k in ("radius", "sweep", "start_angle"))
+        centre = start.copy()
+        centre[:2] -= r * np.array([math.cos(a0), math.sin(a0)])
+
+        def path(s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+            a = a0 + sweep * s
+            cos, sin = np.cos(a), np.sin(a)
+            p = np.tile(centre, (s.size, 1))
+            dp, ddp = np.zeros_like(p), np.zeros_like(p)
+            p[:, 0] += r * cos
+            p[:, 1] += r * sin
+            dp[:, 0], dp[:, 1] = -r * sweep * sin, r * sweep * cos
+            ddp[:, 0], ddp[:, 1] = -r * sweep**2 * cos, -r * sweep**2 * sin
+            return p, dp, ddp
+
+        return path_trajectory(
+            self.identity, path, float(self.params["duration"]), int(self.params["steps"])
+        )

@@ -1,0 +1,210 @@
+import math
+
+import pytest
+
+from bench.errors import ConfigError, UnknownPluginError
+from bench.params import canonical_name, coerce, format_value, parse_name, resolve_params
+
+DEFAULTS = {"ftol": 1e-6, "maxiter": 100, "warm": True, "mode": "fast", "joints": ("s1",)}
+
+
+def test_config_error_message_and_attributes():
+    err = ConfigError("levels[1]", "unknown level 'pos'", ["position", "velocity", "acceleration"])
+    assert str(err) == (
+        "config key 'levels[1]': unknown level 'pos'; accepted: position, velocity, acceleration"
+    )
+    assert err.key == "levels[1]"
+    assert err.accepted == ["position", "velocity", "acceleration"]
+    assert str(ConfigError("a", "bad")) == "config key 'a': bad"
+    assert ConfigError("a", "bad").accepted is None
+
+
+def test_unknown_plugin_error_message():
+    err = UnknownPluginError("method", "foo", ["a", "b", "c"])
+    assert str(err) == "unknown method 'foo'; registered methods: a, b, c"
+    assert (err.kind, err.name, err.registered) == ("method", "foo", ["a", "b", "c"])
+
+
+@pytest.mark.parametrize(
+    ("text", "expected"),
+    [
+        ("slsqp", ("slsqp", {})),
+        ("  slsqp  ", ("slsqp", {})),
+        ("slsqp[]", ("slsqp", {})),
+        ("slsqp[ftol=1e-10,maxiter=50]", ("slsqp", {"ftol": "1e-10", "maxiter": "50"})),
+        (" slsqp [ ftol = 1e-10 , maxiter=50 ] ", ("slsqp", {"ftol": "1e-10", "maxiter": "50"})),
+        ("hold[joints=(s1,theta)]", ("hold", {"joints": "(s1,theta)"})),
+        ("hold[joints=(s1, theta), k=2]", ("hold", {"joints": "(s1, theta)", "k": "2"})),
+        ("pinv-damped[lam=0.1]", ("pinv-damped", {"lam": "0.1"})),
+    ],
+)
+def test_parse_name(text, expected):
+    assert parse_name(text) == expected
+
+
+@pytest.mark.parametrize(
+    ("text", "complaint"),
+    [
+        ("slsqp[ftol=1", "missing ']'"),
+        ("slsqp]", "unbalanced ']'"),
+        ("slsqp[ftol=1]]", "after ']'"),
+        ("slsqp[ftol=1]x", "unexpected text 'x'"),
+        ("slsqp[[ftol=1]]", "nested '['"),
+        ("slsqp[ftol]", "missing '='"),
+        ("slsqp[=1]", "empty parameter key"),
+        ("slsqp[ftol=1,ftol=2]", "duplicate parameter 'ftol'"),
+        ("slsqp[ftol=]", "missing value"),
+        ("slsqp[ftol=1,]", "stray ','"),
+        ("hold[joints=(s1,theta]", "unbalanced '('"),
+        ("hold[joints=s1)]", "unbalanced ')'"),
+        ("[ftol=1]", "missing plugin name"),
+        ("sl sqp", "invalid plugin name"),
+        ("slsqp[1x=2]", "invalid parameter key"),
+    ],
+)
+def test_parse_name_rejects_malformed_text(text, complaint):
+    with pytest.raises(ConfigError) as info:
+        parse_name(text)
+    assert info.value.key == text
+    assert complaint in str(info.value)
+
+
+@pytest.mark.parametrize(
+    ("raw", "default", "expected"),
+    [
+        ("true", False, True),
+        ("YES", False, True),
+        ("1", False, True),
+        ("False", True, False),
+        ("no", True, False),
+        ("0", True, False),
+        ("50", 100, 50),
+        (" -3 ", 100, -3),
+        ("1e-10", 1e-6, 1e-10),
+        ("2", 1e-6, 2.0),
+        ("inf", 1.0, math.inf),
+        ("-inf", 1.0, -math.inf),
+        ("slow", "fast", "slow"),
+        ("(s1,theta)", ("a",), ("s1", "theta")),
+        ("( 1, 2 ,3 )", (0,), (1, 2, 3)),
+        ("(0.5,2)", (1.0,), (0.5, 2.0)),
+        ("(a,)", (), ("a",)),
+        ("(a)", (), ("a",)),
+        ("a", (), ("a",)),
+        ("()", ("x",), ()),
+        ("none", None, None),
+        ("None", None, None),
+        ("0.25", None, 0.25),
+        ("auto", None, "auto"),
+    ],
+)
+def test_coerce(raw, default, expected):
+    value = coerce("k", raw, default)
+    assert value == expected
+    assert type(value) is type(expected)
+    if isinstance(expected, tuple):
+        assert [type(e) for e in value] == [type(e) for e in expected]
+
+
+@pytest.mark.parametrize(
+    ("raw", "default", "message"),
+    [
+        ("abc", 1.0, "expected a float, got 'abc'"),
+        ("nan", 1.0, "NaN"),
+        ("1.5", 3, "expected an int, got '1.5'"),
+        ("maybe", True, "expected a bool"),
+        ("(1,x)", (0,), "expected an int, got 'x'"),
+        ("(1,,2)", (0,), "empty element"),
+        ("((1,2),3)", (0,), "flat tuple"),
+    ],
+)
+def test_coerce_rejects_bad_values(raw, default, message):
+    with pytest.raises(ConfigError) as info:
+        coerce("slsqp[k]", raw, default)
+    assert info.value.key == "slsqp[k]"
+    assert message in str(info.value)
+
+
+def test_coerce_rejects_unsupported_default_type():
+    with pytest.raises(TypeError):
+        coerce("k", "1", [1])
+
+
+@pytest.mark.parametrize(
+    ("value", "text"),
+    [
+        (True, "true"),
+        (False, "false"),
+        (50, "50"),
+        (100.0, "100.0"),
+        (1e-10, "1e-10"),
+        (0.1, "0.1"),
+        (math.inf, "inf"),
+        (("s1", "theta"), "(s1,theta)"),
+        ((1.0, 2), "(1.0,2)"),
+        ((), "()"),
+        ("fast", "fast"),
+        (None, "none"),
+    ],
+)
+def test_format_value(value, text):
+    assert format_value(value) == text
+
+
+@pytest.mark.parametrize(
+    ("value", "default"),
+    [(True, False), (7, 1), (1e-10, 1.0), (100.0, 1.0), (("a", "b"), ("x",)), ((), ("x",))],
+)
+def test_format_value_round_trips_through_coerce(value, default):
+    assert coerce("k", format_value(value), default) == value
+
+
+def test_canonical_name_keeps_only_changed_params_in_declaration_order():
+    assert canonical_name("slsqp", DEFAULTS, DEFAULTS) == "slsqp"
+    assert canonical_name("slsqp", {}, DEFAULTS) == "slsqp"
+    params = {**DEFAULTS, "maxiter": 50, "ftol": 1e-10}
+    assert canonical_name("slsqp", params, DEFAULTS) == "slsqp[ftol=1e-10,maxiter=50]"
+    params = {**DEFAULTS, "joints": ("s1", "theta"), "warm": False}
+    assert canonical_name("slsqp", params, DEFAULTS) == "slsqp[warm=false,joints=(s1,theta)]"
+
+
+def test_canonical_name_rejects_undeclared_params():
+    with pytest.raises(ValueError):
+        canonical_name("slsqp", {"bogus": 1}, DEFAULTS)
+
+
+def test_resolve_params_coerces_and_fills_defaults():
+    params = resolve_params("method", "slsqp", {"ftol": "1e-10", "joints": "(a,b)"}, DEFAULTS)
+    assert params == {**DEFAULTS, "ftol": 1e-10, "joints": ("a", "b")}
+    assert list(params) == list(DEFAULTS)
+
+
+def test_default_valued_spec_is_canonically_the_bare_name():
+    name, raw = parse_name("slsqp[ftol=1e-6, maxiter=100]")
+    assert canonical_name(name, resolve_params("method", name, raw, DEFAULTS), DEFAULTS) == "slsqp"
+
+
+def test_canonical_name_is_a_fixed_point():
+    spec = "slsqp[ joints=( q1 ,q2 ), ftol=1E-10, warm=no ]"
+    name, raw = parse_name(spec)
+    canonical = canonical_name(name, resolve_params("method", name, raw, DEFAULTS), DEFAULTS)
+    assert canonical == "slsqp[ftol=1e-10,warm=false,joints=(q1,q2)]"
+    name, raw = parse_name(canonical)
+    assert canonical_name(name, resolve_params("method", name, raw, DEFAULTS), DEFAULTS) == (
+        canonical
+    )
+
+
+def test_resolve_params_rejects_unknown_key_listing_accepted():
+    with pytest.raises(ConfigError) as info:
+        resolve_params("method", "slsqp", {"tol": "1"}, DEFAULTS)
+    assert info.value.key == "slsqp[tol]"
+    assert info.value.accepted == list(DEFAULTS)
+    assert "unknown parameter 'tol'" in str(info.value)
+    assert "accepted: ftol, maxiter, warm, mode, joints" in str(info.value)
+
+
+def test_resolve_params_reports_bad_value_with_parametrized_key():
+    with pytest.raises(ConfigError) as info:
+        resolve_params("method", "slsqp", {"ftol": "abc"}, DEFAULTS)
+    assert str(info.value) == "config key 'slsqp[ftol]': expected a float, got 'abc'"

@@ -1,0 +1,200 @@
+import importlib
+import sys
+import textwrap
+import uuid
+import warnings
+from importlib.metadata import EntryPoint
+
+import pytest
+
+from bench import registry as registry_module
+from bench.errors import ConfigError, UnknownPluginError
+from bench.registry import Plugin, Registry
+
+GROUP = "rrbench.test-widgets"
+
+
+def write(path, text):
+    path.write_text(textwrap.dedent(text))
+
+
+@pytest.fixture
+def plugins(tmp_path, monkeypatch):
+    """A fresh plugin package on sys.path: two plugin modules, a broken one, a private one, and
+    an out-of-package module for entry points. Yields the package name."""
+    pkg = f"widgets_{uuid.uuid4().hex[:8]}"
+    root = tmp_path / pkg
+    root.mkdir()
+    write(
+        root / "__init__.py",
+        f"""
+        from bench.registry import Registry
+        WIDGETS = Registry("widget", package=__name__, entry_point_group="{GROUP}")
+        """,
+    )
+    write(
+        root / "xmod.py",
+        f"""
+        from bench.registry import Plugin
+        from {pkg} import WIDGETS
+
+        @WIDGETS.register
+        class X(Plugin):
+            name = "x"
+            description = "the x widget"
+            parameters = {{"a": 1, "b": 0.5, "tag": "plain"}}
+        """,
+    )
+    write(
+        root / "ymod.py",
+        f"""
+        from bench.registry import Plugin
+        from {pkg} import WIDGETS
+
+        @WIDGETS.register
+        class Y(Plugin):
+            name = "y"
+        """,
+    )
+    write(root / "broken.py", "raise RuntimeError('boom')\n")
+    write(root / "_private.py", "raise AssertionError('private modules must not be imported')\n")
+    write(
+        tmp_path / f"{pkg}_ext.py",
+        f"""
+        from bench.registry import Plugin
+        from {pkg} import WIDGETS
+
+        class Z(Plugin):  # not decorated: the entry point registers it
+            name = "z"
+            parameters = {{"on": False}}
+
+        @WIDGETS.register
+        class W(Plugin):  # decorated: pointing the entry point at the module registers it
+            name = "w"
+        """,
+    )
+    monkeypatch.syspath_prepend(str(tmp_path))
+    yield pkg
+    for module in [m for m in sys.modules if m.startswith(pkg)]:
+        del sys.modules[module]
+
+
+def widgets(pkg):
+    return importlib.import_module(pkg).WIDGETS
+
+
+def discover_quietly(reg):
+    with pytest.warns(RuntimeWarning, match="boom"):
+        return reg.names()
+
+
+def test_package_discovery_is_lazy_and_records_broken_modules(plugins):
+    reg = widgets(plugins)
+    assert f"{plugins}.xmod" not in sys.modules
+    with pytest.warns(RuntimeWarning, match=r"broken.*RuntimeError: boom"):
+        assert reg.names() == ["x", "y"]
+    assert reg.broken == {f"{plugins}.broken": "RuntimeError: boom"}
+    assert f"{plugins}._private" not in sys.modules
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # discovery runs once: no second warning
+        assert reg.names() == ["x", "y"]
+        assert len(reg) == 2
+    assert reg.get("x").__module__ == f"{plugins}.xmod"
+    assert [cls.name for cls in reg] == ["x", "y"]
+    assert "x" in reg and reg.get("y") in reg and "nope" not in reg
+
+
+def test_create_resolves_parameters_and_canonical_identity(plugins):
+    reg = widgets(plugins)
+    discover_quietly(reg)
+    widget = reg.create("x[a=2]")
+    assert type(widget) is reg.get("x")
+    assert widget.params == {"a": 2, "b": 0.5, "tag": "plain"}
+    assert widget.identity == "x[a=2]"
+    assert reg.create("x[ b = 5e-1 , a=1 ]").identity == "x"
+    assert reg.create("x[tag=fancy, b=2, a=3]").identity == "x[a=3,b=2.0,tag=fancy]"
+    assert repr(reg.create("y")) == "<Y y>"
+
+
+def test_unknown_name_lists_registered_names(plugins):
+    reg = widgets(plugins)
+    discover_quietly(reg)
+    with pytest.raises(UnknownPluginError) as info:
+        reg.create("nope[a=1]")
+    assert str(info.value) == "unknown widget 'nope'; registered widgets: x, y"
+    assert info.value.registered == ["x", "y"]
+
+
+def test_unknown_parameter_lists_accepted_keys(plugins):
+    reg = widgets(plugins)
+    discover_quietly(reg)
+    with pytest.raises(ConfigError) as info:
+        reg.create("x[c=3]")
+    assert info.value.key == "x[c]"
+    assert info.value.accepted == ["a", "b", "tag"]
+    assert "accepted: a, b, tag" in str(info.value)
+    with pytest.raises(ConfigError) as info:
+        reg.get("x")(c=3)  # direct construction checks keys too
+    assert info.value.accepted == ["a", "b", "tag"]
+    with pytest.raises(ConfigError, match="expected an int, got 'two'"):
+        reg.create("x[a=two]")
+
+
+def test_entry_points_register_classes_and_import_modules(plugins, monkeypatch):
+    ext = f"{plugins}_ext"
+    points = [
+        EntryPoint("z", f"{ext}:Z", GROUP),
+        EntryPoint("w", ext, GROUP),
+        EntryPoint("gone", "no_such_module_rrbench:Thing", GROUP),
+        EntryPoint("odd", f"{ext}:WIDGETS", GROUP),
+    ]
+
+    def fake_entry_points(*, group):
+        return [ep for ep in points if ep.group == group]
+
+    monkeypatch.setattr(registry_module, "entry_points", fake_entry_points)
+    reg = widgets(plugins)
+    with pytest.warns(RuntimeWarning) as record:
+        assert reg.names() == ["w", "x", "y", "z"]
+    assert set(reg.broken) == {f"{plugins}.broken", "gone", "odd"}
+    assert reg.broken["gone"].startswith("ModuleNotFoundError: ")
+    assert reg.broken["odd"].startswith("TypeError: ")
+    assert len(record) == 3
+    assert reg.create("z[on=yes]").identity == "z[on=true]"
+
+
+def test_duplicate_names_and_reloads(plugins):
+    reg = widgets(plugins)
+    discover_quietly(reg)
+    old_x = reg.get("x")
+
+    class Impostor(Plugin):
+        name = "x"
+
+    with pytest.raises(ValueError, match="already taken"):
+        reg.register(Impostor)
+    assert reg.register(old_x) is old_x
+    module = importlib.reload(sys.modules[f"{plugins}.xmod"])
+    assert module.X is not old_x
+    assert reg.get("x") is module.X
+
+
+def test_register_rejects_invalid_plugins():
+    reg: Registry[Plugin] = Registry("widget")
+
+    class NoName(Plugin):
+        pass
+
+    class BadName(Plugin):
+        name = "a[b=1]"
+
+    class BadDefault(Plugin):
+        name = "bad"
+        parameters = {"values": [1, 2]}
+
+    for cls in (NoName, BadName, BadDefault):
+        with pytest.raises(ValueError):
+            reg.register(cls)
+    with pytest.raises(TypeError):
+        reg.register(dict)
+    assert reg.names() == []
