@@ -1,0 +1,270 @@
+"""The manipulator plugin: a model described once, evaluated in numpy batches.
+
+A subclass writes :meth:`Manipulator.describe` (geometry and inertia as a
+:class:`~bench.model.ManipulatorSpec`) and :meth:`Manipulator.initial_configuration`.
+Everything else is derived: on first use the sympy derivation of
+:func:`bench.model.derive` is generated into numpy code and cached on disk, keyed
+by the plugin's source, its parameters and the framework's own derivation code,
+so later processes import it without sympy.
+
+Closed chains (thesis 5.21-5.27): with q split into active q_a and passive q_p,
+the loop closure g(q) = 0 gives qd_p = -g_p^-1 g_a qd_a, hence
+
+- ``velocity_map`` W = dq/dq_a = [I; -g_p^-1 g_a] (rows in joint order),
+- ``active_task_jacobian`` J = f_a - f_p g_p^-1 g_a = f_q W (5.26),
+- ``actuator_forces`` tau_a = W^T (M qdd + C qd + G): with as many actuators as
+  degrees of freedom the forces are unique, and the constraint forces do no work
+  along W.
+"""
+
+from __future__ import annotations
+
+import inspect
+from dataclasses import dataclass
+from functools import cached_property
+from types import ModuleType
+from typing import ClassVar
+
+import numpy as np
+
+from bench.codegen import load_or_build, source_key
+from bench.model import Joint, ManipulatorSpec
+from bench.registry import Plugin, Registry
+
+
+@dataclass(frozen=True)
+class Assembly:
+    """Result of projecting a configuration onto the constraint manifold."""
+
+    q: np.ndarray
+    residual: float
+    iterations: int
+    converged: bool
+
+
+class Manipulator(Plugin):
+    """Base class of manipulator plugins; see the module docstring."""
+
+    #: Gravity as written in the spec; subclasses set it through describe().
+    dim: ClassVar[int] = 2
+
+    def describe(self) -> ManipulatorSpec:
+        """The symbolic description of the model with its parameters substituted."""
+        raise NotImplementedError
+
+    def initial_configuration(self) -> np.ndarray:
+        """A configuration q (all joints) near the start of the benchmark tasks."""
+        raise NotImplementedError
+
+    # -- structure -----------------------------------------------------------------
+    @cached_property
+    def spec(self) -> ManipulatorSpec:
+        return self.describe()
+
+    @cached_property
+    def joints(self) -> tuple[Joint, ...]:
+        return tuple(self.spec.joints)
+
+    @cached_property
+    def joint_names(self) -> tuple[str, ...]:
+        return tuple(j.name for j in self.joints)
+
+    @cached_property
+    def task_names(self) -> tuple[str, ...]:
+        return tuple(self.spec.task_names)
+
+    @property
+    def n_joints(self) -> int:
+        return len(self.joints)
+
+    @property
+    def task_dim(self) -> int:
+        return len(self.task_names)
+
+    @property
+    def n_loops(self) -> int:
+        return len(self.spec.loop_closure)
+
+    @property
+    def redundancy(self) -> int:
+        """Degree of redundancy: mobility (n - k) minus task dimension m."""
+        return self.n_joints - self.n_loops - self.task_dim
+
+    @cached_property
+    def active(self) -> np.ndarray:
+        return np.array([i for i, j in enumerate(self.joints) if j.active], dtype=int)
+
+    @cached_property
+    def passive(self) -> np.ndarray:
+        return np.array([i for i, j in enumerate(self.joints) if not j.active], dtype=int)
+
+    @cached_property
+    def lower(self) -> np.ndarray:
+        return np.array([j.lower for j in self.joints], dtype=float)
+
+    @cached_property
+    def upper(self) -> np.ndarray:
+        return np.array([j.upper for j in self.joints], dtype=float)
+
+    # -- generated functions -------------------------------------------------------
+    @cached_property
+    def _generated(self) -> ModuleType:
+        import bench.codegen
+        import bench.model
+
+        parts = [
+            type(self).__module__,
+            type(self).__qualname__,
+            repr(sorted(self.params.items())),
+            _module_source(type(self)),
+            inspect.getsource(bench.model),
+            inspect.getsource(bench.codegen),
+        ]
+        from bench.model import derive
+
+        return load_or_build(source_key(*parts), self.name, lambda: derive(self.spec))
+
+    def task(self, q: np.ndarray) -> np.ndarray:
+        """Task coordinates x = f(q), shape (..., m)."""
+        return self._generated.task(q)
+
+    def task_jacobian(self, q: np.ndarray) -> np.ndarray:
+        """f_q = df/dq over all joints, shape (..., m, n)."""
+        return self._generated.task_jacobian(q)
+
+    def task_bias(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+        """(d f_q / dt) qd, so that xdd = f_q qdd + task_bias, shape (..., m)."""
+        return self._generated.task_bias(q, qd)
+
+    def loop_closure(self, q: np.ndarray) -> np.ndarray:
+        """Loop-closure residual g(q), shape (..., k); zero on a closed configuration."""
+        return self._generated.loop_closure(q)
+
+    def loop_closure_jacobian(self, q: np.ndarray) -> np.ndarray:
+        """g_q = dg/dq, shape (..., k, n)."""
+        return self._generated.loop_closure_jacobian(q)
+
+    def loop_closure_bias(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+        """(d g_q / dt) qd, so that 0 = g_q qdd + loop_closure_bias, shape (..., k)."""
+        return self._generated.loop_closure_bias(q, qd)
+
+    def potential_energy(self, q: np.ndarray) -> np.ndarray:
+        """U(q) = sum m_i g h_i [J] (7.1), shape (...)."""
+        return self._generated.potential_energy(q)
+
+    def gravity(self, q: np.ndarray) -> np.ndarray:
+        """G(q) = dU/dq [N, N m], shape (..., n)."""
+        return self._generated.gravity(q)
+
+    def mass_matrix(self, q: np.ndarray) -> np.ndarray:
+        """M(q) of KE = 1/2 qd^T M qd [kg, kg m, kg m^2], shape (..., n, n)."""
+        return self._generated.mass_matrix(q)
+
+    def coriolis(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+        """C(q, qd) qd of Lagrange's equations, shape (..., n)."""
+        return self._generated.coriolis(q, qd)
+
+    def body_com(self, q: np.ndarray) -> np.ndarray:
+        """Mass centre of every body [m], shape (..., n_bodies, dim)."""
+        return self._generated.body_com(q)
+
+    def kinetic_energy(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+        """KE = 1/2 qd^T M(q) qd [J] (7.66), shape (...)."""
+        qd = np.asarray(qd, dtype=float)
+        return 0.5 * np.einsum("...i,...ij,...j->...", qd, self.mass_matrix(q), qd)
+
+    # -- closed-chain maps ---------------------------------------------------------
+    def constraint_jacobian(self, q: np.ndarray) -> np.ndarray:
+        """[f_q; g_q]: the rows that xd and 0 impose on qd, shape (..., m + k, n)."""
+        return np.concatenate([self.task_jacobian(q), self.loop_closure_jacobian(q)], axis=-2)
+
+    def velocity_map(self, q: np.ndarray) -> np.ndarray:
+        """W = dq/dq_a [dimensionless or m/rad], shape (..., n, n_active).
+
+        Passive rows solve g_p W_p = -g_a; a singular g_p (a direct-kinematic
+        singularity) gives non-finite rows rather than an exception.
+        """
+        q = np.asarray(q, dtype=float)
+        n, na = self.n_joints, len(self.active)
+        w = np.zeros(q.shape[:-1] + (n, na))
+        w[..., self.active, np.arange(na)] = 1.0
+        if self.n_loops:
+            gq = self.loop_closure_jacobian(q)
+            gp = gq[..., :, self.passive]
+            ga = gq[..., :, self.active]
+            with np.errstate(all="ignore"):
+                try:
+                    w[..., self.passive, :] = -np.linalg.solve(gp, ga)
+                except np.linalg.LinAlgError:
+                    w[..., self.passive, :] = -np.linalg.pinv(gp) @ ga * np.nan
+        return w
+
+    def active_task_jacobian(self, q: np.ndarray) -> np.ndarray:
+        """J = f_a - f_p g_p^-1 g_a = f_q W (5.26): xd = J qd_a, shape (..., m, n_active)."""
+        return self.task_jacobian(q) @ self.velocity_map(q)
+
+    def actuator_forces(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
+        """tau_a = W^T (M qdd + C qd + G) [N, N m], shape (..., n_active)."""
+        q, qd, qdd = (np.asarray(a, dtype=float) for a in (q, qd, qdd))
+        generalized = (
+            np.einsum("...ij,...j->...i", self.mass_matrix(q), qdd)
+            + self.coriolis(q, qd)
+            + self.gravity(q)
+        )
+        return np.einsum("...ji,...j->...i", self.velocity_map(q), generalized)
+
+    def power(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
+        """Total actuator power P = sum tau_a,i qd_a,i [W] (7.108), shape (...)."""
+        qd = np.asarray(qd, dtype=float)
+        tau = self.actuator_forces(q, qd, qdd)
+        return np.einsum("...i,...i->...", tau, qd[..., self.active])
+
+    def assemble(
+        self,
+        q: np.ndarray,
+        target: np.ndarray | None = None,
+        tol: float = 1e-12,
+        max_iter: int = 50,
+        free: np.ndarray | None = None,
+    ) -> Assembly:
+        """Close the loops (and, with ``target``, reach the task point) from ``q``.
+
+        Gauss-Newton with minimum-norm steps dq = -A^+ r on r = [g(q); f(q) - x],
+        so the configuration moves as little as it can: the published initial
+        configuration, rounded to four digits, closes only to about 2e-4. With
+        ``free`` (joint indices) only those joints move, e.g. ``free=model.passive``
+        solves the passive joints for given actuator positions.
+        """
+        q = np.array(q, dtype=float)
+        cols = np.arange(self.n_joints) if free is None else np.asarray(free, dtype=int)
+
+        def residual(qq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            r = self.loop_closure(qq)
+            a = self.loop_closure_jacobian(qq)
+            if target is not None:
+                r = np.concatenate([self.task(qq) - target, r])
+                a = np.concatenate([self.task_jacobian(qq), a], axis=0)
+            return r, a
+
+        r, a = residual(q)
+        for it in range(max_iter):
+            norm = float(np.max(np.abs(r))) if r.size else 0.0
+            if norm <= tol:
+                return Assembly(q, norm, it, True)
+            q[cols] -= np.linalg.lstsq(a[:, cols], r, rcond=None)[0]
+            r, a = residual(q)
+        norm = float(np.max(np.abs(r))) if r.size else 0.0
+        return Assembly(q, norm, max_iter, bool(norm <= tol))
+
+
+def _module_source(cls: type) -> str:
+    module = inspect.getmodule(cls)
+    try:
+        return inspect.getsource(module) if module is not None else ""
+    except (OSError, TypeError):
+        return ""
+
+
+MANIPULATORS: Registry[Manipulator] = Registry(
+    "manipulator", package="manipulators", entry_point_group="rrbench.manipulators"
+)

@@ -1,0 +1,218 @@
+"""The method plugin contract, and the stepping loop that every method shares.
+
+A method declares ``name``, the ``levels`` it supports and its ``parameters``
+with defaults, and writes :meth:`Method.step`: given the
+:class:`~bench.problem.StepProblem` of one step it returns a :class:`StepResult`.
+Everything else lives here, once: building each step's problem, timing the step
+(only ``step`` is timed; ``setup`` is not), integrating velocity- and
+acceleration-level solutions forward with the thesis's explicit scheme
+(7.103), (7.113)-(7.115), optionally projecting the state back onto the
+loop-closure manifold, and turning exceptions, non-finite or mis-shaped answers
+into a status instead of a crash.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import ClassVar
+
+import numpy as np
+
+from bench.manipulator import Manipulator
+from bench.objectives import Objective
+from bench.problem import StepProblem, build_step
+from bench.registry import Plugin, Registry
+from bench.trajectory import TaskTrajectory
+
+#: Scenario statuses: ``ok`` every step converged; ``failed`` some step did not
+#: converge (the run went on); the others stopped the scenario at the step named
+#: in the reason.
+STATUSES = ("ok", "failed", "error", "diverged", "invalid", "timeout")
+
+
+@dataclass(frozen=True)
+class StepResult:
+    """What a method returns for one step: the level's unknown and how it got there.
+
+    ``solution`` is the new configuration (position level), joint rates
+    (velocity) or joint accelerations (acceleration), shape (n,), all joints in
+    the model's order. A failure to converge is ``converged=False`` with a
+    ``message``, never an exception.
+    """
+
+    solution: np.ndarray
+    converged: bool
+    iterations: int = 0
+    evaluations: int = 0
+    message: str = ""
+
+
+@dataclass
+class Resolution:
+    """The states a method produced along a trajectory, step by step."""
+
+    q: np.ndarray
+    qd: np.ndarray | None
+    qdd: np.ndarray | None
+    converged: np.ndarray
+    iterations: np.ndarray
+    evaluations: np.ndarray
+    wall_time: np.ndarray
+    messages: list[str]
+    status: str = "ok"
+    reason: str = ""
+    setup_time: float = 0.0
+    steps_done: int = 0
+    diagnostics: dict[str, object] = field(default_factory=dict)
+
+
+class Method(Plugin):
+    """Base class of resolver plugins; a subclass writes :meth:`step` (and maybe :meth:`setup`)."""
+
+    levels: ClassVar[tuple[str, ...]] = ()
+    #: Parameters of the shared integrator, added to every method that supports a
+    #: velocity or acceleration level: task-space feedback gain K [1/s] (closed-loop
+    #: inverse kinematics at the velocity level) and projection of each integrated
+    #: state onto the loop-closure manifold.
+    integrator_parameters: ClassVar[dict[str, object]] = {"feedback_gain": 0.0, "project": False}
+
+    def __init_subclass__(cls, **kwargs: object) -> None:
+        super().__init_subclass__(**kwargs)
+        own = dict(cls.__dict__.get("parameters", {}))
+        if any(level != "position" for level in cls.__dict__.get("levels", ())):
+            for key, value in Method.integrator_parameters.items():
+                own.setdefault(key, value)
+        cls.parameters = own
+
+    def setup(
+        self,
+        model: Manipulator,
+        level: str,
+        objective: Objective,
+        trajectory: TaskTrajectory,
+        rng: np.random.Generator,
+    ) -> None:
+        """Untimed preparation, once per scenario (build solvers, draw random starts)."""
+        self.rng = rng
+
+    def step(self, problem: StepProblem) -> StepResult:
+        """Solve one step; see :class:`~bench.problem.StepProblem`."""
+        raise NotImplementedError
+
+    def resolve(
+        self,
+        model: Manipulator,
+        trajectory: TaskTrajectory,
+        level: str,
+        objective: Objective,
+        q0: np.ndarray,
+        qd0: np.ndarray | None = None,
+        seed: int = 0,
+        timeout: float | None = None,
+        on_step: Callable[[int], None] | None = None,
+    ) -> Resolution:
+        """Run the method along ``trajectory`` from the state (q0, qd0)."""
+        n, steps, dt = model.n_joints, trajectory.n_steps, trajectory.dt
+        q_rows = np.full((steps, n), np.nan)
+        qd_rows = np.full((steps, n), np.nan) if level != "position" else None
+        qdd_rows = np.full((steps, n), np.nan) if level == "acceleration" else None
+        res = Resolution(
+            q=q_rows,
+            qd=qd_rows,
+            qdd=qdd_rows,
+            converged=np.zeros(steps, dtype=bool),
+            iterations=np.zeros(steps, dtype=int),
+            evaluations=np.zeros(steps, dtype=int),
+            wall_time=np.full(steps, np.nan),
+            messages=[""] * steps,
+        )
+        start = time.perf_counter()
+        t_setup = time.perf_counter()
+        try:
+            self.setup(model, level, objective, trajectory, np.random.default_rng(seed))
+        except Exception as exc:  # a plugin bug is recorded, not raised
+            res.status, res.reason = "error", f"setup: {type(exc).__name__}: {exc}"
+            return res
+        res.setup_time = time.perf_counter() - t_setup
+
+        gain = float(self.params.get("feedback_gain", 0.0))
+        project = bool(self.params.get("project", False))
+        q = np.array(q0, dtype=float)
+        qd = np.zeros(n) if qd0 is None else np.array(qd0, dtype=float)
+        u_prev = q.copy() if level == "position" else (qd.copy() if level == "velocity" else None)
+        if u_prev is None:
+            u_prev = np.zeros(n)
+        for k in range(steps):
+            if timeout is not None and time.perf_counter() - start > timeout:
+                res.status, res.reason = "timeout", f"step {k}: exceeded {timeout:g} s"
+                break
+            problem = build_step(
+                model,
+                level,
+                objective,
+                k,
+                float(trajectory.t[k]),
+                dt,
+                q,
+                qd,
+                trajectory.x[k],
+                trajectory.xd[k],
+                trajectory.xdd[k],
+                u_prev.copy(),
+                feedback_gain=gain,
+            )
+            tic = time.perf_counter()
+            try:
+                out = self.step(problem)
+            except Exception as exc:
+                res.status, res.reason = "error", f"step {k}: {type(exc).__name__}: {exc}"
+                break
+            res.wall_time[k] = time.perf_counter() - tic
+            if not isinstance(out, StepResult):
+                res.status, res.reason = "invalid", f"step {k}: returned {type(out).__name__}"
+                break
+            u = np.asarray(out.solution, dtype=float)
+            if u.shape != (n,):
+                res.status = "invalid"
+                res.reason = f"step {k}: solution has shape {u.shape}, expected ({n},)"
+                break
+            if not np.all(np.isfinite(u)):
+                res.status, res.reason = "diverged", f"step {k}: non-finite solution"
+                break
+            res.converged[k] = bool(out.converged)
+            res.iterations[k] = int(out.iterations)
+            res.evaluations[k] = problem.evaluations
+            res.messages[k] = str(out.message)
+            if level == "position":
+                q_rows[k] = u
+                q = u
+            elif level == "velocity":
+                q_rows[k], qd_rows[k] = q, u
+                q = q + u * dt  # (7.103)
+                if project:
+                    q = model.assemble(q).q
+            else:
+                q_rows[k], qd_rows[k], qdd_rows[k] = q, qd, u
+                q, qd = q + qd * dt, qd + u * dt  # (7.113), (7.115)
+                if project:
+                    q = model.assemble(q).q
+                    gq = model.loop_closure_jacobian(q)
+                    qd = qd - np.linalg.lstsq(gq, gq @ qd, rcond=None)[0]
+            u_prev = u
+            res.steps_done = k + 1
+            if on_step is not None:
+                on_step(k)
+        if res.status == "ok" and not res.converged[: res.steps_done].all():
+            bad = int((~res.converged[: res.steps_done]).sum())
+            first = int(np.argmin(res.converged[: res.steps_done]))
+            res.status = "failed"
+            res.reason = f"{bad} of {res.steps_done} steps did not converge (first: step {first}: "
+            res.reason += f"{res.messages[first]})"
+        return res
+
+
+METHODS: Registry[Method] = Registry(
+    "method", package="methods", entry_point_group="rrbench.methods"
+)

@@ -1,0 +1,213 @@
+"""Objectives of redundancy resolution, each defined at the levels where it makes sense.
+
+Every objective is a function of the level's unknown ``u`` at the current state
+``(q, qd)``: at the position level u is the configuration q, at the velocity level
+the joint rates qd (at the current q), at the acceleration level the joint
+accelerations qdd (at the current q, qd). Values and gradients are evaluated in
+numpy batches over the leading axes of ``u``.
+"""
+
+from __future__ import annotations
+
+from typing import ClassVar
+
+import numpy as np
+
+from bench.errors import ConfigError
+from bench.manipulator import Manipulator
+from bench.registry import Plugin, Registry
+
+LEVELS: tuple[str, ...] = ("position", "velocity", "acceleration")
+
+
+def check_level(level: str, key: str = "level") -> str:
+    """Return ``level`` if it is a resolution level, else raise ConfigError naming ``key``."""
+    if level not in LEVELS:
+        raise ConfigError(key, f"unknown level {level!r}", accepted=LEVELS)
+    return level
+
+
+class Objective(Plugin):
+    """A scalar cost phi(u; q, qd) to minimise, with its gradient d phi / du."""
+
+    levels: ClassVar[tuple[str, ...]] = ()
+    units: ClassVar[str] = ""
+
+    def value(
+        self, model: Manipulator, level: str, q: np.ndarray, qd: np.ndarray, u: np.ndarray
+    ) -> np.ndarray:
+        """phi at the unknown ``u`` (shape (..., n)); returns shape (...)."""
+        raise NotImplementedError
+
+    def gradient(
+        self, model: Manipulator, level: str, q: np.ndarray, qd: np.ndarray, u: np.ndarray
+    ) -> np.ndarray:
+        """d phi / du, shape (..., n)."""
+        raise NotImplementedError
+
+    def check(self, level: str) -> None:
+        if level not in self.levels:
+            raise ConfigError(
+                "objective",
+                f"objective {self.name!r} is not defined at the {level} level",
+                accepted=[f"{lv}" for lv in self.levels],
+            )
+
+
+OBJECTIVES: Registry[Objective] = Registry("objective", entry_point_group="rrbench.objectives")
+
+
+def _central_gradient(func: object, u: np.ndarray, step: float = 1e-6) -> np.ndarray:
+    """Central differences of a batched scalar function, all 2n points in one batch."""
+    u = np.asarray(u, dtype=float)
+    n = u.shape[-1]
+    offsets = np.eye(n) * step
+    points = np.concatenate([u[..., None, :] + offsets, u[..., None, :] - offsets], axis=-2)
+    values = func(points)  # type: ignore[operator]
+    return (values[..., :n] - values[..., n:]) / (2 * step)
+
+
+@OBJECTIVES.register
+class PotentialEnergy(Objective):
+    """U(q) = sum_i m_i g y_ci [J] (7.1), minimised at the position level."""
+
+    name = "potential"
+    description = "potential energy U(q) = sum m_i g y_ci [J] (7.1)"
+    levels = ("position",)
+    units = "J"
+
+    def value(
+        self, model: Manipulator, level: str, q: np.ndarray, qd: np.ndarray, u: np.ndarray
+    ) -> np.ndarray:
+        return model.potential_energy(u)
+
+    def gradient(
+        self, model: Manipulator, level: str, q: np.ndarray, qd: np.ndarray, u: np.ndarray
+    ) -> np.ndarray:
+        return model.gravity(u)
+
+
+@OBJECTIVES.register
+class KineticEnergy(Objective):
+    """KE(qd) = 1/2 qd^T M(q) qd [J] (7.66), minimised at the velocity level."""
+
+    name = "kinetic"
+    description = "kinetic energy 1/2 qd^T M(q) qd [J] (7.66)"
+    levels = ("velocity",)
+    units = "J"
+
+    def value(
+        self, model: Manipulator, level: str, q: np.ndarray, qd: np.ndarray, u: np.ndarray
+    ) -> np.ndarray:
+        return model.kinetic_energy(q, u)
+
+    def gradient(
+        self, model: Manipulator, level: str, q: np.ndarray, qd: np.ndarray, u: np.ndarray
+    ) -> np.ndarray:
+        return np.einsum("...ij,...j->...i", model.mass_matrix(q), u)
+
+
+@OBJECTIVES.register
+class TotalPower(Objective):
+    """P(qdd) = tau_a . qd_a = qd_a^T W^T (M qdd + C qd + G) [W] (7.108).
+
+    Affine in qdd, with gradient M W qd_a: at the acceleration level the problem is
+    a linear program, whose optimum lies on the acceleration bounds (7.119)-(7.120).
+    """
+
+    name = "power"
+    description = "total actuator power sum tau_i qd_i [W] (7.108)"
+    levels = ("acceleration",)
+    units = "W"
+
+    def value(
+        self, model: Manipulator, level: str, q: np.ndarray, qd: np.ndarray, u: np.ndarray
+    ) -> np.ndarray:
+        u = np.asarray(u, dtype=float)
+        return model.power(np.broadcast_to(q, u.shape), np.broadcast_to(qd, u.shape), u)
+
+    def gradient(
+        self, model: Manipulator, level: str, q: np.ndarray, qd: np.ndarray, u: np.ndarray
+    ) -> np.ndarray:
+        qd = np.asarray(qd, dtype=float)
+        w_qd = np.einsum("...ij,...j->...i", model.velocity_map(q), qd[..., model.active])
+        grad = np.einsum("...ij,...j->...i", model.mass_matrix(q), w_qd)
+        return np.broadcast_to(grad, np.shape(u)).copy()
+
+
+@OBJECTIVES.register
+class JointLimitDistance(Objective):
+    """phi(q) = || (q - q_c) / dq ||_p over the joints with finite limits (thesis 5.3).
+
+    q_c is the middle and dq the width of each joint's range; the p-norm (p = 6 by
+    default, "sufficient for most practical cases") approximates the largest
+    normalised distance from mid-range. Dimensionless.
+    """
+
+    name = "joint-limit"
+    description = "p-norm of normalised distance from mid-range, p = 6 (section 5.3)"
+    levels = ("position",)
+    units = "1"
+    parameters = {"p": 6.0}
+
+    def _scaled(self, model: Manipulator, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        finite = np.isfinite(model.lower) & np.isfinite(model.upper)
+        centre = np.where(finite, 0.5 * (model.lower + model.upper), 0.0)
+        width = np.where(finite, model.upper - model.lower, 1.0)
+        z = np.where(finite, (np.asarray(u, dtype=float) - centre) / width, 0.0)
+        return z, width
+
+    def value(
+        self, model: Manipulator, level: str, q: np.ndarray, qd: np.ndarray, u: np.ndarray
+    ) -> np.ndarray:
+        z, _ = self._scaled(model, u)
+        p = float(self.params["p"])
+        return np.sum(np.abs(z) ** p, axis=-1) ** (1.0 / p)
+
+    def gradient(
+        self, model: Manipulator, level: str, q: np.ndarray, qd: np.ndarray, u: np.ndarray
+    ) -> np.ndarray:
+        z, width = self._scaled(model, u)
+        p = float(self.params["p"])
+        norm = np.sum(np.abs(z) ** p, axis=-1, keepdims=True) ** (1.0 / p)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            dz = np.where(norm > 0, np.sign(z) * (np.abs(z) / norm) ** (p - 1), 0.0)
+        return dz / width
+
+
+@OBJECTIVES.register
+class ActuatorForceNorm(Objective):
+    """phi = ||tau_a||^2 [N^2]: actuator forces tau_a = W^T (M qdd + C qd + G).
+
+    At the position level the forces are the static ones holding the configuration
+    against gravity, tau_a = W(q)^T G(q) (gradient by batched central differences);
+    at the acceleration level they follow from qdd at the current state (gradient
+    2 M W tau_a, exact).
+    """
+
+    name = "force-norm"
+    description = "squared actuator-force norm ||tau_a||^2 [N^2] (static or dynamic)"
+    levels = ("position", "acceleration")
+    units = "N^2"
+
+    def value(
+        self, model: Manipulator, level: str, q: np.ndarray, qd: np.ndarray, u: np.ndarray
+    ) -> np.ndarray:
+        u = np.asarray(u, dtype=float)
+        if level == "position":
+            zero = np.zeros_like(u)
+            tau = model.actuator_forces(u, zero, zero)
+        else:
+            tau = model.actuator_forces(
+                np.broadcast_to(q, u.shape), np.broadcast_to(qd, u.shape), u
+            )
+        return np.sum(tau**2, axis=-1)
+
+    def gradient(
+        self, model: Manipulator, level: str, q: np.ndarray, qd: np.ndarray, u: np.ndarray
+    ) -> np.ndarray:
+        if level == "position":
+            return _central_gradient(lambda x: self.value(model, level, q, qd, x), u)
+        tau = model.actuator_forces(q, qd, u)
+        w_tau = np.einsum("...ij,...j->...i", model.velocity_map(q), tau)
+        return 2.0 * np.einsum("...ij,...j->...i", model.mass_matrix(q), w_tau)

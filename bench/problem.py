@@ -1,0 +1,152 @@
+"""One step of a redundancy-resolution problem, as a method sees it.
+
+At step k the unknown u of the level must satisfy equality constraints c(u) = 0
+and bounds lower <= u <= upper, and should minimise the objective:
+
+- position:      u = q_k;   c(u) = [f(u) - x_d(t_k); g(u)] (7.49)-(7.54);
+                 bounds: the joint limits (7.55)-(7.60).
+- velocity:      u = qd_k at q_k;  c(u) = A u - b with A = [f_q; g_q] (5.23)-(5.24),
+                 b = [xd_d(t_k) + K (x_d(t_k) - f(q_k)); 0]  (K = 0: the thesis);
+                 bounds (7.106)-(7.107): (q_min - q_k)/dt <= qd <= (q_max - q_k)/dt.
+- acceleration:  u = qdd_k at (q_k, qd_k);  c(u) = A u - b with the same A and
+                 b = [xdd_d(t_k) - fdot_q qd_k; -gdot_q qd_k] (Appendix D, derived);
+                 bounds (7.119)-(7.120):
+                 (q_min - q_k - 2 qd_k dt)/dt^2 <= qdd <= (q_max - q_k - 2 qd_k dt)/dt^2.
+
+The framework, not the method, evaluates the objective; the counters here are
+what the results report as evaluations.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from bench.manipulator import Manipulator
+from bench.objectives import Objective
+
+
+def rate_bounds(model: Manipulator, q: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Joint-rate bounds that keep q + qd dt inside the limits (7.103)-(7.107) [units/s]."""
+    with np.errstate(invalid="ignore"):
+        return (model.lower - q) / dt, (model.upper - q) / dt
+
+
+def acceleration_bounds(
+    model: Manipulator, q: np.ndarray, qd: np.ndarray, dt: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Bounds that keep q_{k+2} = q + 2 qd dt + qdd dt^2 inside the limits (7.113)-(7.120)."""
+    with np.errstate(invalid="ignore"):
+        lo = (model.lower - q - 2.0 * qd * dt) / dt**2
+        hi = (model.upper - q - 2.0 * qd * dt) / dt**2
+    return np.where(np.isfinite(model.lower), lo, -np.inf), np.where(
+        np.isfinite(model.upper), hi, np.inf
+    )
+
+
+@dataclass
+class StepProblem:
+    """The problem of one step: minimise objective(u) s.t. c(u) = 0, lower <= u <= upper."""
+
+    model: Manipulator
+    level: str
+    objective: Objective
+    step: int
+    t: float
+    dt: float
+    q: np.ndarray
+    qd: np.ndarray
+    target: np.ndarray
+    target_rate: np.ndarray
+    target_accel: np.ndarray
+    lower: np.ndarray
+    upper: np.ndarray
+    u0: np.ndarray
+    A: np.ndarray | None = None
+    b: np.ndarray | None = None
+    evaluations: int = field(default=0, init=False)
+    gradient_evaluations: int = field(default=0, init=False)
+
+    @property
+    def n(self) -> int:
+        return self.model.n_joints
+
+    @property
+    def linear(self) -> bool:
+        """True at the velocity and acceleration levels, where c(u) = A u - b."""
+        return self.A is not None
+
+    def cost(self, u: np.ndarray) -> np.ndarray:
+        """Objective at ``u`` (batched over leading axes); each point counts as one evaluation."""
+        u = np.asarray(u, dtype=float)
+        self.evaluations += int(np.prod(u.shape[:-1], dtype=int))
+        return self.objective.value(self.model, self.level, self.q, self.qd, u)
+
+    def cost_gradient(self, u: np.ndarray) -> np.ndarray:
+        """Gradient of the objective with respect to ``u``."""
+        u = np.asarray(u, dtype=float)
+        self.gradient_evaluations += int(np.prod(u.shape[:-1], dtype=int))
+        return self.objective.gradient(self.model, self.level, self.q, self.qd, u)
+
+    def equality(self, u: np.ndarray) -> np.ndarray:
+        """Equality-constraint residual c(u), shape (..., m + k)."""
+        u = np.asarray(u, dtype=float)
+        if self.A is not None:
+            return np.einsum("ij,...j->...i", self.A, u) - self.b
+        task = self.model.task(u) - self.target
+        return np.concatenate([task, self.model.loop_closure(u)], axis=-1)
+
+    def equality_jacobian(self, u: np.ndarray) -> np.ndarray:
+        """dc/du, shape (..., m + k, n)."""
+        if self.A is not None:
+            return np.broadcast_to(self.A, np.shape(u)[:-1] + self.A.shape)
+        return self.model.constraint_jacobian(u)
+
+
+def build_step(
+    model: Manipulator,
+    level: str,
+    objective: Objective,
+    step: int,
+    t: float,
+    dt: float,
+    q: np.ndarray,
+    qd: np.ndarray,
+    target: np.ndarray,
+    target_rate: np.ndarray,
+    target_accel: np.ndarray,
+    u0: np.ndarray,
+    feedback_gain: float = 0.0,
+) -> StepProblem:
+    """Assemble the step problem of ``level`` at the state (q, qd); see the module docstring."""
+    args = dict(
+        model=model,
+        level=level,
+        objective=objective,
+        step=step,
+        t=t,
+        dt=dt,
+        q=q,
+        qd=qd,
+        target=target,
+        target_rate=target_rate,
+        target_accel=target_accel,
+        u0=u0,
+    )
+    if level == "position":
+        return StepProblem(lower=model.lower.copy(), upper=model.upper.copy(), **args)
+    a = model.constraint_jacobian(q)
+    zeros = np.zeros(model.n_loops)
+    if level == "velocity":
+        rate = target_rate + feedback_gain * (target - model.task(q))
+        lower, upper = rate_bounds(model, q, dt)
+        b = np.concatenate([rate, zeros])
+    elif level == "acceleration":
+        lower, upper = acceleration_bounds(model, q, qd, dt)
+        b = np.concatenate(
+            [target_accel - model.task_bias(q, qd), zeros - model.loop_closure_bias(q, qd)]
+        )
+    else:
+        raise ValueError(f"unknown level {level!r}")
+    return StepProblem(lower=lower, upper=upper, A=a, b=b, **args)

@@ -1,0 +1,200 @@
+"""The case-study manipulator of the thesis: a 4-DOF planar parallel manipulator.
+
+Geometry (thesis ch. 6, Fig. 6.1): a revolute joint at the origin O drives the
+"redundant link" 1 of length L1 (angle ``theta``). At its end A1 the first
+cylinder 2 and piston 3 (stroke ``s1``, axis angle theta + theta12) carry the
+triangular platform 4 (side Lp, angle phi = theta + theta12 + theta3p) at its
+vertex B1. Pistons 5 and 7 slide in cylinders 6 and 8, pivoted on the ground at
+A2 = (a, b) and A3 = (c, d) (angles ``theta06``, ``theta08``, strokes ``s2``,
+``s3``), and hold the other two platform vertices. The tip P is the centroid of
+the platform. Active joints: theta, s1, s2, s3; passive: theta12, theta3p,
+theta06, theta08. Kutzbach-Gruebler: F = 4; for the point task (x_c, y_c) the
+degree of redundancy is 2.
+
+- Task map (6.2)-(6.3): P = A1 + s1 e(theta + theta12) + Lp/sqrt(3) e(phi + pi/6).
+- Loop closure (6.4)-(6.7): B1 + Lp e(phi) = A2 + s2 e(theta06) and
+  B1 + Lp e(phi + pi/3) = A3 + s3 e(theta08).
+- Mass centres (7.3)-(7.33), with the piston of cylinder 3 on theta08 (ERRATA:
+  (7.33) prints theta06).
+- Masses (7.36)-(7.48): rods of mass per length mu; the platform a plate of
+  density mu / (pi r^2) (7.37) and thickness t_pl (7.46).
+- Inertias (7.89)-(7.96): thin rods m l^2 / 12; the platform a uniform
+  equilateral plate, m4 Lp^2 / 12 (ERRATA: (7.97)-(7.100) give about five times
+  the polar moment).
+- Limits (7.55)-(7.60) on the strokes; the revolute joints are unlimited.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from bench.manipulator import MANIPULATORS, Manipulator
+from bench.model import Body, Joint, ManipulatorSpec
+
+
+@MANIPULATORS.register
+class ThesisPlanar4DOF(Manipulator):
+    """The thesis's redundant planar parallel manipulator (ch. 6, 7, 9)."""
+
+    name = "thesis-planar-4dof"
+    description = "4-DOF planar parallel manipulator of the thesis (point task, redundancy 2)"
+    parameters = {
+        # Chapter 9 dimensions [m]
+        "L1": 2.0,
+        "Lp": 2.0,
+        "LP1": 2.0,
+        "LC1": 1.5,
+        "LP2": 2.5,
+        "LC2": 2.0,
+        "LP3": 2.0,
+        "LC3": 1.5,
+        "a": 7.0,
+        "b": 1.0,
+        "c": 1.0,
+        "d": 7.0,
+        # (7.36), (7.37), (7.46): mass per length [kg/m], rod radius [m], plate thickness [m]
+        "mu": 1.0,
+        "rod_radius": 0.1,
+        "plate_thickness": 0.02,
+        "g": 9.8,
+        # (7.55)-(7.60) stroke limits [m]
+        "s1_min": 3.2,
+        "s1_max": 6.8,
+        "s2_min": 4.2,
+        "s2_max": 8.8,
+        "s3_min": 3.2,
+        "s3_max": 6.8,
+    }
+
+    #: Chapter 9 initial conditions, in joint order (theta, s1, s2, s3, theta12,
+    #: theta3p, theta06, theta08); printed to four digits, they close the loops
+    #: to about 2e-4. The platform angle is phi = theta + theta12 + theta3p = pi/12.
+    PUBLISHED_INITIAL = (math.pi / 3, 4.8204, 5.3629, 3.3358, -0.0863, -0.6991, 1.8170, 0.1855)
+
+    def masses(self) -> dict[str, float]:
+        """Link masses [kg], (7.38)-(7.48)."""
+        p = self.params
+        mu = p["mu"]
+        density = mu / (math.pi * p["rod_radius"] ** 2)  # (7.37) [kg/m^3]
+        plate_area = math.sqrt(3.0) / 4.0 * p["Lp"] ** 2  # (7.45) [m^2]
+        return {
+            "link1": p["L1"] * mu,  # (7.38)
+            "cylinder1": 2 * p["LC1"] * mu,  # (7.39)
+            "piston1": 2 * p["LP1"] * mu,  # (7.40)
+            "platform": density * plate_area * p["plate_thickness"],  # (7.47)-(7.48)
+            "piston2": 2 * p["LP2"] * mu,  # (7.41)
+            "cylinder2": 2 * p["LC2"] * mu,  # (7.42)
+            "piston3": 2 * p["LP3"] * mu,  # (7.43)
+            "cylinder3": 2 * p["LC3"] * mu,  # (7.44)
+        }
+
+    def describe(self) -> ManipulatorSpec:
+        import sympy as sp
+
+        p = self.params
+        theta, s1, s2, s3, th12, th3p, th06, th08 = sp.symbols(
+            "theta s1 s2 s3 theta12 theta3p theta06 theta08"
+        )
+        L1, Lp = (sp.Float(p[k]) for k in ("L1", "Lp"))
+
+        def e(angle: sp.Expr) -> sp.Matrix:
+            return sp.Matrix([sp.cos(angle), sp.sin(angle)])
+
+        alpha1 = theta + th12  # axis of cylinder 1 and piston 1
+        phi = alpha1 + th3p  # platform angle (6.1)
+        a1 = L1 * e(theta)  # (7.8)
+        b1 = a1 + s1 * e(alpha1)  # platform vertex on piston 1
+        tip = b1 + Lp / sp.sqrt(3) * e(phi + sp.pi / 6)  # (6.2)-(6.3)
+        a2 = sp.Matrix([p["a"], p["b"]])  # (7.19)
+        a3 = sp.Matrix([p["c"], p["d"]])  # (7.28)
+        loop2 = b1 + Lp * e(phi) - a2 - s2 * e(th06)  # (6.4)-(6.5)
+        loop3 = b1 + Lp * e(phi + sp.pi / 3) - a3 - s3 * e(th08)  # (6.6)-(6.7)
+
+        m = self.masses()
+
+        def rod(name: str, com: sp.Matrix, angle: sp.Expr, length: float) -> Body:
+            return Body(name, m[name], tuple(com), m[name] * length**2 / 12.0, angle=angle)
+
+        bodies = (
+            rod("link1", L1 / 2 * e(theta), theta, p["L1"]),  # (7.3), (7.90)
+            rod("cylinder1", a1 + p["LC1"] * e(alpha1), alpha1, 2 * p["LC1"]),  # (7.9)
+            rod("piston1", a1 + (s1 - p["LP1"]) * e(alpha1), alpha1, 2 * p["LP1"]),  # (7.14)
+            Body("platform", m["platform"], tuple(tip), m["platform"] * p["Lp"] ** 2 / 12.0, phi),
+            rod("piston2", a2 + (s2 - p["LP2"]) * e(th06), th06, 2 * p["LP2"]),  # (7.24)
+            rod("cylinder2", a2 + p["LC2"] * e(th06), th06, 2 * p["LC2"]),  # (7.20)
+            rod("piston3", a3 + (s3 - p["LP3"]) * e(th08), th08, 2 * p["LP3"]),  # (7.33) fixed
+            rod("cylinder3", a3 + p["LC3"] * e(th08), th08, 2 * p["LC3"]),  # (7.29)
+        )
+        inf = math.inf
+        joints = (
+            Joint("theta", "revolute", True),
+            Joint("s1", "prismatic", True, p["s1_min"], p["s1_max"]),
+            Joint("s2", "prismatic", True, p["s2_min"], p["s2_max"]),
+            Joint("s3", "prismatic", True, p["s3_min"], p["s3_max"]),
+            Joint("theta12", "revolute", False, -inf, inf),
+            Joint("theta3p", "revolute", False, -inf, inf),
+            Joint("theta06", "revolute", False, -inf, inf),
+            Joint("theta08", "revolute", False, -inf, inf),
+        )
+        return ManipulatorSpec(
+            joints=joints,
+            symbols=(theta, s1, s2, s3, th12, th3p, th06, th08),
+            task_names=("x_c", "y_c"),
+            task=tuple(tip),
+            loop_closure=tuple(loop2) + tuple(loop3),
+            bodies=bodies,
+            gravity=(0.0, -p["g"]),
+        )
+
+    def initial_configuration(self) -> np.ndarray:
+        """The chapter 9 initial configuration (four printed digits, not re-closed)."""
+        return np.array(self.PUBLISHED_INITIAL, dtype=float)
+
+    def platform_angle(self, q: np.ndarray) -> np.ndarray:
+        """phi = theta + theta12 + theta3p [rad] (6.1), shape (...)."""
+        q = np.asarray(q, dtype=float)
+        return q[..., 0] + q[..., 4] + q[..., 5]
+
+    def from_chart(self, tip: np.ndarray, theta: np.ndarray, phi: np.ndarray) -> np.ndarray:
+        """Closed configuration with tip P, link angle theta and platform angle phi.
+
+        The self-motion manifold over a tip point is a 2-torus charted by
+        (theta, phi): B1 = P - Lp/sqrt(3) e(phi + pi/6), and every other joint
+        follows in closed form from the three legs, s1 = |B1 - L1 e(theta)|,
+        s2 = |B1 + Lp e(phi) - A2|, s3 = |B1 + Lp e(phi + pi/3) - A3|, with
+        the leg angles from atan2 (branch: strokes positive). Batched over the
+        broadcast shape of the arguments; returns shape (..., 8). Limits are not
+        enforced here.
+        """
+        p = self.params
+        tip = np.asarray(tip, dtype=float)
+        theta, phi = np.broadcast_arrays(np.asarray(theta, float), np.asarray(phi, float))
+        shape = np.broadcast_shapes(tip.shape[:-1], theta.shape)
+        px, py = np.broadcast_to(tip[..., 0], shape), np.broadcast_to(tip[..., 1], shape)
+        theta, phi = np.broadcast_to(theta, shape), np.broadcast_to(phi, shape)
+        arm = p["Lp"] / math.sqrt(3.0)
+        b1x = px - arm * np.cos(phi + math.pi / 6)
+        b1y = py - arm * np.sin(phi + math.pi / 6)
+        leg1x, leg1y = b1x - p["L1"] * np.cos(theta), b1y - p["L1"] * np.sin(theta)
+        leg2x = b1x + p["Lp"] * np.cos(phi) - p["a"]
+        leg2y = b1y + p["Lp"] * np.sin(phi) - p["b"]
+        leg3x = b1x + p["Lp"] * np.cos(phi + math.pi / 3) - p["c"]
+        leg3y = b1y + p["Lp"] * np.sin(phi + math.pi / 3) - p["d"]
+        alpha1 = np.arctan2(leg1y, leg1x)
+        theta12 = np.angle(np.exp(1j * (alpha1 - theta)))
+        theta3p = np.angle(np.exp(1j * (phi - alpha1)))
+        return np.stack(
+            [
+                theta,
+                np.hypot(leg1x, leg1y),
+                np.hypot(leg2x, leg2y),
+                np.hypot(leg3x, leg3y),
+                theta12,
+                theta3p,
+                np.arctan2(leg2y, leg2x),
+                np.arctan2(leg3y, leg3x),
+            ],
+            axis=-1,
+        )

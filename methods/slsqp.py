@@ -1,0 +1,58 @@
+"""SciPy SLSQP on the full constrained problem of the level, warm-started.
+
+At every step: minimise phi(u) subject to c(u) = 0 and lower <= u <= upper
+(see :mod:`bench.problem`), starting from the previous step's answer. This is
+the local method a user would write by hand, and the spine's first plugin.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from bench.method import METHODS, Method, StepResult
+from bench.problem import StepProblem
+
+
+@METHODS.register
+class SLSQP(Method):
+    """Sequential least-squares QP (Kraft 1988) via ``scipy.optimize.minimize``."""
+
+    name = "slsqp"
+    description = "SciPy SLSQP on the level's constrained problem, warm-started"
+    levels = ("position", "velocity", "acceleration")
+    parameters = {"ftol": 1e-9, "maxiter": 200, "constraint_tol": 1e-7}
+
+    def step(self, problem: StepProblem) -> StepResult:
+        from scipy.optimize import Bounds, minimize
+
+        lower = np.where(np.isfinite(problem.lower), problem.lower, -np.inf)
+        upper = np.where(np.isfinite(problem.upper), problem.upper, np.inf)
+        # Start inside the box: SLSQP clips anyway, and a clipped start is reproducible.
+        u0 = np.clip(problem.u0, lower, upper)
+        bounds = (
+            Bounds(lower, upper) if np.isfinite(lower).any() or np.isfinite(upper).any() else None
+        )
+        result = minimize(
+            lambda u: float(problem.cost(u)),
+            u0,
+            jac=problem.cost_gradient,
+            method="SLSQP",
+            bounds=bounds,
+            constraints=[{"type": "eq", "fun": problem.equality, "jac": problem.equality_jacobian}],
+            options={"ftol": float(self.params["ftol"]), "maxiter": int(self.params["maxiter"])},
+        )
+        u = np.asarray(result.x, dtype=float)
+        violation = float(np.max(np.abs(problem.equality(u)))) if u.size else 0.0
+        converged = bool(result.success) and violation <= float(self.params["constraint_tol"])
+        message = str(result.message)
+        if result.success and not converged:
+            message = f"{message}; constraint residual {violation:.3g}"
+        elif not result.success:
+            message = f"{message} (constraint residual {violation:.3g})"
+        return StepResult(
+            solution=u,
+            converged=converged,
+            iterations=int(result.get("nit", 0)),
+            evaluations=int(result.get("nfev", 0)),
+            message=message,
+        )

@@ -1,0 +1,52 @@
+"""Shared fixtures: one generated-code cache per test session, and the thesis model."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _generated_code_cache(tmp_path_factory: pytest.TempPathFactory) -> None:
+    """Point the code cache at a fresh directory so tests exercise the derivation too."""
+    import os
+
+    if "RRBENCH_CACHE_DIR" not in os.environ:
+        os.environ["RRBENCH_CACHE_DIR"] = str(tmp_path_factory.mktemp("rrbench-cache"))
+
+
+@pytest.fixture(scope="session")
+def thesis():
+    from manipulators.thesis_planar_4dof import ThesisPlanar4DOF
+
+    return ThesisPlanar4DOF()
+
+
+@pytest.fixture(scope="session")
+def thesis_closed(thesis):
+    """The published initial configuration with its loops closed to machine precision."""
+    q0 = thesis.initial_configuration()
+    assembly = thesis.assemble(q0, target=thesis.task(q0))
+    assert assembly.converged
+    return assembly.q
+
+
+@pytest.fixture(scope="session")
+def thesis_regular(thesis):
+    """A closed configuration at the published tip, far from direct-kinematic singularity.
+
+    The published configuration itself lies close to one (the smallest singular
+    value of dg/dq_p there is about 0.02), where the passive joints react
+    violently to actuator motion; derivative tests want a well-conditioned point.
+    """
+    tip = thesis.task(thesis.initial_configuration())
+    theta, phi = np.meshgrid(np.linspace(0, 2 * np.pi, 90), np.linspace(0, 2 * np.pi, 90))
+    q = thesis.from_chart(tip, theta, phi).reshape(-1, 8)
+    inside = np.all((q > thesis.lower + 0.2) & (q < thesis.upper - 0.2), axis=-1)
+    sigma = np.linalg.svd(thesis.loop_closure_jacobian(q)[:, :, thesis.passive])[1][:, -1]
+    return q[np.argmax(np.where(inside, sigma, 0.0))]
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(20261213)
