@@ -26,10 +26,12 @@ from bench.problem import StepProblem, build_step
 from bench.registry import Plugin, Registry
 from bench.trajectory import TaskTrajectory
 
-#: Scenario statuses: ``ok`` every step converged; ``failed`` some step did not
-#: converge (the run went on); the others stopped the scenario at the step named
-#: in the reason.
-STATUSES = ("ok", "failed", "error", "diverged", "invalid", "timeout")
+#: Scenario statuses: ``ok`` every step converged; ``unconverged`` some step did
+#: not converge (the run went on, and the step is in the data); the others stopped
+#: the scenario at the step named in the reason.
+STATUSES = ("ok", "unconverged", "error", "diverged", "invalid", "timeout")
+#: Statuses of scenarios that stopped before the end of their trajectory.
+ABORTED = ("error", "diverged", "invalid", "timeout")
 
 
 @dataclass(frozen=True)
@@ -112,8 +114,14 @@ class Method(Plugin):
         seed: int = 0,
         timeout: float | None = None,
         on_step: Callable[[int], None] | None = None,
+        divergence: float = 1.0,
     ) -> Resolution:
-        """Run the method along ``trajectory`` from the state (q0, qd0)."""
+        """Run the method along ``trajectory`` from the state (q0, qd0).
+
+        At the integrated levels a state whose loop-closure residual or task error
+        exceeds ``divergence`` [m, task units] stops the scenario as ``diverged``:
+        past that point the integration no longer describes the mechanism.
+        """
         n, steps, dt = model.n_joints, trajectory.n_steps, trajectory.dt
         q_rows = np.full((steps, n), np.nan)
         qd_rows = np.full((steps, n), np.nan) if level != "position" else None
@@ -204,13 +212,29 @@ class Method(Plugin):
             res.steps_done = k + 1
             if on_step is not None:
                 on_step(k)
+            if level != "position":
+                drift = _drift(model, q_rows[k], trajectory.x[k])
+                if not drift <= divergence:
+                    res.status = "diverged"
+                    res.reason = (
+                        f"step {k}: state left the task or loop-closure manifold by {drift:.3g} "
+                        f"(> {divergence:g})"
+                    )
+                    break
         if res.status == "ok" and not res.converged[: res.steps_done].all():
             bad = int((~res.converged[: res.steps_done]).sum())
             first = int(np.argmin(res.converged[: res.steps_done]))
-            res.status = "failed"
+            res.status = "unconverged"
             res.reason = f"{bad} of {res.steps_done} steps did not converge (first: step {first}: "
             res.reason += f"{res.messages[first]})"
         return res
+
+
+def _drift(model: Manipulator, q: np.ndarray, target: np.ndarray) -> float:
+    """Largest of the task error ||f(q) - x_d|| and the loop-closure residual max |g(q)|."""
+    task = float(np.linalg.norm(model.task(q) - target))
+    loop = float(np.max(np.abs(model.loop_closure(q)))) if model.n_loops else 0.0
+    return max(task, loop)
 
 
 METHODS: Registry[Method] = Registry(

@@ -152,8 +152,9 @@ class JointLimitDistance(Objective):
 
     def _scaled(self, model: Manipulator, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         finite = np.isfinite(model.lower) & np.isfinite(model.upper)
-        centre = np.where(finite, 0.5 * (model.lower + model.upper), 0.0)
-        width = np.where(finite, model.upper - model.lower, 1.0)
+        lower, upper = np.where(finite, model.lower, 0.0), np.where(finite, model.upper, 1.0)
+        centre = np.where(finite, 0.5 * (lower + upper), 0.0)
+        width = upper - lower
         z = np.where(finite, (np.asarray(u, dtype=float) - centre) / width, 0.0)
         return z, width
 

@@ -6,12 +6,18 @@ and bounds lower <= u <= upper, and should minimise the objective:
 - position:      u = q_k;   c(u) = [f(u) - x_d(t_k); g(u)] (7.49)-(7.54);
                  bounds: the joint limits (7.55)-(7.60).
 - velocity:      u = qd_k at q_k;  c(u) = A u - b with A = [f_q; g_q] (5.23)-(5.24),
-                 b = [xd_d(t_k) + K (x_d(t_k) - f(q_k)); 0]  (K = 0: the thesis);
+                 b = [xd_d + K (x_d - f(q_k)); -K g(q_k)];
                  bounds (7.106)-(7.107): (q_min - q_k)/dt <= qd <= (q_max - q_k)/dt.
 - acceleration:  u = qdd_k at (q_k, qd_k);  c(u) = A u - b with the same A and
-                 b = [xdd_d(t_k) - fdot_q qd_k; -gdot_q qd_k] (Appendix D, derived);
+                 b = [xdd_d - fdot_q qd + 2K (xd_d - f_q qd) + K^2 (x_d - f(q));
+                      -gdot_q qd - 2K g_q qd - K^2 g(q)]  (Appendix D, derived);
                  bounds (7.119)-(7.120):
                  (q_min - q_k - 2 qd_k dt)/dt^2 <= qdd <= (q_max - q_k - 2 qd_k dt)/dt^2.
+
+K [1/s] is the feedback gain: K = 0 is the thesis's open-loop formulation, whose
+errors, once made by the integration, are never corrected; K > 0 closes the loop
+on the task error (closed-loop inverse kinematics) and on the loop-closure
+residual (Baumgarte stabilisation, critically damped at the acceleration level).
 
 The framework, not the method, evaluates the objective; the counters here are
 what the results report as evaluations.
@@ -138,14 +144,27 @@ def build_step(
         return StepProblem(lower=model.lower.copy(), upper=model.upper.copy(), **args)
     a = model.constraint_jacobian(q)
     zeros = np.zeros(model.n_loops)
+    k = feedback_gain
     if level == "velocity":
-        rate = target_rate + feedback_gain * (target - model.task(q))
         lower, upper = rate_bounds(model, q, dt)
-        b = np.concatenate([rate, zeros])
+        b = np.concatenate(
+            [target_rate + k * (target - model.task(q)), zeros - k * model.loop_closure(q)]
+        )
     elif level == "acceleration":
         lower, upper = acceleration_bounds(model, q, qd, dt)
+        task_rate = model.task_jacobian(q) @ qd
+        loop_rate = model.loop_closure_jacobian(q) @ qd
         b = np.concatenate(
-            [target_accel - model.task_bias(q, qd), zeros - model.loop_closure_bias(q, qd)]
+            [
+                target_accel
+                - model.task_bias(q, qd)
+                + 2 * k * (target_rate - task_rate)
+                + k**2 * (target - model.task(q)),
+                zeros
+                - model.loop_closure_bias(q, qd)
+                - 2 * k * loop_rate
+                - k**2 * model.loop_closure(q),
+            ]
         )
     else:
         raise ValueError(f"unknown level {level!r}")

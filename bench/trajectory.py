@@ -245,3 +245,33 @@ class Circle(TrajectoryGenerator):
         return path_trajectory(
             self.identity, path, float(self.params["duration"]), int(self.params["steps"])
         )
+
+
+@TRAJECTORIES.register
+class ThesisTrajectory1(Circle):
+    """Documented stand-in for the thesis's trajectory 1 (Figs. 9.1-9.2 are not in the text).
+
+    It starts at rest at the tip point of the published initial configuration,
+    P0 = (4.5775, 6.4999) m, and follows a circular arc of radius 1 m whose centre
+    lies 1 m below P0, swept clockwise by 3 pi / 4 to (5.2846, 4.7928) m, where it
+    ends at rest; quintic time scaling over 10 s, 400 samples (the thesis solves
+    "400 different global optimizations" along it). Every point of the arc is
+    reachable by the thesis manipulator with all strokes at least 0.6 m inside
+    their limits (checked by a test through the model's (theta, phi) chart).
+    The start point is fixed, whatever the manipulator's initial configuration.
+    """
+
+    name = "thesis-trajectory-1"
+    description = "stand-in for thesis trajectory 1: 3/4-pi arc of radius 1 m from (4.5775, 6.4999)"
+    START = (4.5775, 6.4999)
+    parameters = {
+        "radius": 1.0,
+        "sweep": -3.0 * math.pi / 4.0,
+        "start_angle": math.pi / 2.0,
+        "duration": 10.0,
+        "steps": 400,
+    }
+
+    def generate(self, start: np.ndarray | None = None) -> TaskTrajectory:
+        """The arc from the published tip point; ``start`` is ignored."""
+        return super().generate(np.array(self.START))

@@ -3,6 +3,9 @@
 At every step: minimise phi(u) subject to c(u) = 0 and lower <= u <= upper
 (see :mod:`bench.problem`), starting from the previous step's answer. This is
 the local method a user would write by hand, and the spine's first plugin.
+``ftol`` is SLSQP's relative objective tolerance (on the scaled objective),
+``constraint_tol`` the largest |c(u)| a converged step may leave, and
+``scale_objective`` divides phi by max(1, |phi(u0)|) before solving.
 """
 
 from __future__ import annotations
@@ -20,7 +23,7 @@ class SLSQP(Method):
     name = "slsqp"
     description = "SciPy SLSQP on the level's constrained problem, warm-started"
     levels = ("position", "velocity", "acceleration")
-    parameters = {"ftol": 1e-9, "maxiter": 200, "constraint_tol": 1e-7}
+    parameters = {"ftol": 1e-9, "maxiter": 200, "constraint_tol": 1e-7, "scale_objective": True}
 
     def step(self, problem: StepProblem) -> StepResult:
         from scipy.optimize import Bounds, minimize
@@ -32,10 +35,15 @@ class SLSQP(Method):
         bounds = (
             Bounds(lower, upper) if np.isfinite(lower).any() or np.isfinite(upper).any() else None
         )
+        # SLSQP's merit function mixes the objective with the constraint residuals, so
+        # an objective of 1e6 swamps constraints of 1e-6: divide by its start magnitude.
+        scale = 1.0
+        if self.params["scale_objective"]:
+            scale = 1.0 / max(1.0, abs(float(problem.cost(u0))))
         result = minimize(
-            lambda u: float(problem.cost(u)),
+            lambda u: scale * float(problem.cost(u)),
             u0,
-            jac=problem.cost_gradient,
+            jac=lambda u: scale * problem.cost_gradient(u),
             method="SLSQP",
             bounds=bounds,
             constraints=[{"type": "eq", "fun": problem.equality, "jac": problem.equality_jacobian}],

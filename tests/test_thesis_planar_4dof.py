@@ -127,7 +127,10 @@ def test_kinetic_energy_from_link_velocities(thesis, thesis_closed, rng):
     lengths += [2 * p["LP3"], 2 * p["LC3"]]
     mass = np.array([m[k] for k in order])
     inertia = np.array(
-        [m[k] * (L**2 if L is not None else p["Lp"] ** 2) / 12 for k, L in zip(order, lengths, strict=False)]
+        [
+            m[k] * (L**2 if L is not None else p["Lp"] ** 2) / 12
+            for k, L in zip(order, lengths, strict=False)
+        ]
     )
     expected = 0.5 * np.sum(mass * np.sum(v**2, axis=-1) + inertia * omega**2, axis=-1)
     np.testing.assert_allclose(thesis.kinetic_energy(q, qd), expected, rtol=1e-8)

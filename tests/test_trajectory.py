@@ -194,3 +194,21 @@ def test_task_trajectory_validation(t, override, complaint):
 def test_task_trajectory_accepts_rounding_in_uniform_steps():
     t = np.arange(1000) * 0.01  # not exactly uniform in floating point
     assert make(t).dt == pytest.approx(0.01)
+
+
+def test_thesis_trajectory_1_is_the_documented_stand_in(thesis):
+    from bench.trajectory import TRAJECTORIES
+
+    traj = TRAJECTORIES.create("thesis-trajectory-1").generate(np.zeros(2))
+    assert traj.n_steps == 400
+    np.testing.assert_allclose(traj.x[0], [4.5775, 6.4999])
+    np.testing.assert_allclose(traj.xd[[0, -1]], 0.0, atol=1e-12)
+    np.testing.assert_allclose(traj.xdd[[0, -1]], 0.0, atol=1e-12)
+    tip0 = thesis.task(thesis.initial_configuration())
+    np.testing.assert_allclose(traj.x[0], tip0, atol=1e-4)
+    # Reachable with margin: over every point, some (theta, phi) on the chart puts
+    # all strokes 0.6 m inside their limits.
+    theta, phi = np.meshgrid(np.linspace(0, 2 * np.pi, 72), np.linspace(0, 2 * np.pi, 72))
+    q = thesis.from_chart(traj.x[::10, None, None, :], theta, phi)
+    slack = np.minimum(q - thesis.lower, thesis.upper - q)[..., 1:4].min(axis=-1)
+    assert slack.reshape(len(traj.x[::10]), -1).max(axis=-1).min() > 0.6

@@ -1,0 +1,293 @@
+"""The ``rrbench`` command line: list, run, show, solve.
+
+Exit status: 0 success; 1 a run in which some scenario errored, returned an
+invalid answer or timed out (the run still finished and wrote its tables); 2 a
+user error (unknown plugin, bad config value, bad argument), reported in one
+line without a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from bench.errors import ConfigError, RRBenchError
+
+#: Scenario statuses after which ``rrbench run`` exits with status 1: the plugin
+#: broke or hung. A method that diverges or fails to converge is a result.
+FAILING = ("error", "invalid", "timeout")
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="rrbench",
+        description=(
+            "Benchmark redundancy-resolution methods for kinematically redundant serial and "
+            "parallel manipulators, at the position, velocity and acceleration levels."
+        ),
+        epilog="Run 'rrbench COMMAND --help' for the options of a command.",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+
+    p = sub.add_parser("list", help="list registered plugins with their levels and parameters")
+    p.add_argument(
+        "kind",
+        nargs="?",
+        choices=("methods", "manipulators", "objectives", "trajectories"),
+        help="only this kind of plugin",
+    )
+
+    p = sub.add_parser(
+        "run",
+        help="run a benchmark config (default: the built-in benchmark)",
+        description=(
+            "Expand a TOML config into scenarios, run each with a progress bar, and write a run "
+            "directory with Parquet and CSV tables. Finished scenarios are kept: running the "
+            "same config into the same directory resumes where it stopped."
+        ),
+    )
+    p.add_argument("config", nargs="?", help="TOML config file (default: the built-in benchmark)")
+    p.add_argument("--out", type=Path, help="run directory (default: reports/NAME-DATE-TIME)")
+    p.add_argument("--force", action="store_true", help="re-run scenarios that are already done")
+    p.add_argument("--quiet", action="store_true", help="no progress output")
+    p.add_argument(
+        "--filter",
+        action="append",
+        metavar="TEXT",
+        help="run only scenarios whose label contains TEXT (repeatable; all must match)",
+    )
+
+    p = sub.add_parser("show", help="print the summary table of a run directory")
+    p.add_argument("run_dir", type=Path)
+    p.add_argument("--all-columns", action="store_true", help="every summary column")
+
+    p = sub.add_parser(
+        "solve",
+        help="one resolution at one task point",
+        description=(
+            "Solve one step from the manipulator's initial configuration (at rest): at the "
+            "position level TARGET is the task point, at the velocity level the task velocity, "
+            "at the acceleration level the task acceleration."
+        ),
+    )
+    p.add_argument("--manipulator", default="thesis-planar-4dof")
+    p.add_argument("--method", default="slsqp")
+    p.add_argument("--level", default="position", choices=("position", "velocity", "acceleration"))
+    p.add_argument("--objective", default=None, help="default: the level's thesis objective")
+    p.add_argument("--target", required=True, help="comma-separated task values, e.g. 4.5,6.0")
+    p.add_argument("--dt", type=float, default=0.025, help="time step for rate bounds [s]")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--json", action="store_true", help="print the result as JSON")
+    return parser
+
+
+def _list(kind: str | None) -> int:
+    from bench.manipulator import MANIPULATORS
+    from bench.method import METHODS
+    from bench.objectives import OBJECTIVES
+    from bench.params import format_value
+    from bench.trajectory import TRAJECTORIES
+
+    sections = {
+        "methods": METHODS,
+        "manipulators": MANIPULATORS,
+        "objectives": OBJECTIVES,
+        "trajectories": TRAJECTORIES,
+    }
+    for title, registry in sections.items():
+        if kind and kind != title:
+            continue
+        print(f"{title}:")
+        for cls in registry:
+            levels = getattr(cls, "levels", None)
+            head = f"  {cls.name}"
+            if levels:
+                head += f"  [{', '.join(levels)}]"
+            print(head)
+            if cls.description:
+                print(f"      {cls.description}")
+            if cls.parameters:
+                params = ", ".join(f"{k}={format_value(v)}" for k, v in cls.parameters.items())
+                print(f"      parameters: {params}")
+        for name, reason in registry.broken.items():
+            print(f"  {name}  (failed to load: {reason})")
+        print()
+    return 0
+
+
+def _run(args: argparse.Namespace) -> int:
+    from bench.config import DEFAULT_CONFIG, load_config
+    from bench.runner import default_run_dir, format_summary, run
+
+    path = Path(args.config) if args.config else DEFAULT_CONFIG
+    config = load_config(path)
+    if args.filter:
+        config.scenarios = [s for s in config.scenarios if all(f in s.label for f in args.filter)]
+        if not config.scenarios:
+            raise ConfigError("--filter", "no scenario label contains " + " and ".join(args.filter))
+    out = args.out or default_run_dir(config)
+    summary = run(
+        config, out, force=args.force, progress=not args.quiet, config_text=path.read_text()
+    )
+    print(format_summary(summary))
+    print(f"\nrun directory: {out}")
+    return 1 if summary["status"].isin(FAILING).any() else 0
+
+
+def _show(args: argparse.Namespace) -> int:
+    import pandas as pd
+
+    from bench.runner import format_summary
+
+    path = args.run_dir / "summary.parquet"
+    if not path.exists():
+        raise RRBenchError(f"{args.run_dir}: not a run directory (no summary.parquet)")
+    summary = pd.read_parquet(path)
+    if args.all_columns:
+        with pd.option_context("display.max_columns", None, "display.width", 200):
+            print(summary.to_string(index=False))
+    else:
+        print(format_summary(summary))
+    reasons = summary[summary["status"] != "ok"]
+    for _, row in reasons.iterrows():
+        print(
+            f"{row['status']}: {row['method']} {row['level']}/{row['objective']}: {row['reason']}"
+        )
+    return 0
+
+
+DEFAULT_OBJECTIVE = {"position": "potential", "velocity": "kinetic", "acceleration": "power"}
+
+
+def _solve(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from bench.manipulator import MANIPULATORS
+    from bench.method import METHODS
+    from bench.objectives import OBJECTIVES
+    from bench.problem import build_step
+    from bench.trajectory import TaskTrajectory
+
+    model = MANIPULATORS.create(args.manipulator)
+    method = METHODS.create(args.method)
+    objective = OBJECTIVES.create(args.objective or DEFAULT_OBJECTIVE[args.level])
+    if args.level not in method.levels:
+        raise ConfigError("--level", f"{method.name} does not support {args.level}", method.levels)
+    objective.check(args.level)
+    try:
+        target = np.array([float(v) for v in args.target.split(",")])
+    except ValueError:
+        raise ConfigError(
+            "--target", f"expected comma-separated numbers, got {args.target!r}"
+        ) from None
+    if target.shape != (model.task_dim,):
+        raise ConfigError(
+            "--target",
+            f"{model.name} has a {model.task_dim}-dimensional task "
+            f"({', '.join(model.task_names)}), got {target.size} values",
+        )
+    if not math.isfinite(args.dt) or args.dt <= 0:
+        raise ConfigError("--dt", f"expected a positive time step, got {args.dt}")
+    q = model.initial_configuration()
+    zeros = np.zeros(model.task_dim)
+    x0 = model.task(q)
+    if args.level != "position":
+        q = model.assemble(q, target=x0).q
+    point = {"position": (target, zeros, zeros), "velocity": (x0, target, zeros)}
+    point["acceleration"] = (x0, zeros, target)
+    x_d, xd_d, xdd_d = point[args.level]
+    trajectory = TaskTrajectory(
+        "solve",
+        np.array([0.0, args.dt]),
+        np.stack([x_d] * 2),
+        np.stack([xd_d] * 2),
+        np.stack([xdd_d] * 2),
+    )
+    qd = np.zeros(model.n_joints)
+    u0 = q.copy() if args.level == "position" else np.zeros(model.n_joints)
+    method.setup(model, args.level, objective, trajectory, np.random.default_rng(args.seed))
+    problem = build_step(
+        model,
+        args.level,
+        objective,
+        0,
+        0.0,
+        args.dt,
+        q,
+        qd,
+        x_d,
+        xd_d,
+        xdd_d,
+        u0,
+        feedback_gain=float(method.params.get("feedback_gain", 0.0)),
+    )
+    result = method.step(problem)
+    u = np.asarray(result.solution, dtype=float)
+    q_new = u if args.level == "position" else q
+    residual = problem.equality(u)
+    m = model.task_dim
+    over = np.maximum(model.lower - q_new, q_new - model.upper)
+    if args.level != "position":
+        over = np.maximum(problem.lower - u, u - problem.upper)
+    record: dict[str, Any] = {
+        "manipulator": model.identity,
+        "method": method.identity,
+        "level": args.level,
+        "objective": objective.identity,
+        "target": target.tolist(),
+        "joints": dict(zip(model.joint_names, u.tolist(), strict=True)),
+        "objective_value": float(problem.objective.value(model, args.level, q, qd, u)),
+        "task_residual": float(np.linalg.norm(residual[:m])),
+        "loop_closure_residual": float(np.max(np.abs(residual[m:]))) if model.n_loops else 0.0,
+        "bound_violation": float(max(0.0, np.max(over))),
+        "status": "converged" if result.converged else "not converged",
+        "iterations": result.iterations,
+        "evaluations": problem.evaluations,
+        "message": result.message,
+    }
+    if args.json:
+        print(json.dumps(record, indent=2))
+    else:
+        unit = {"position": "", "velocity": " (rates)", "acceleration": " (accelerations)"}
+        print(f"{record['status']}: {record['message']}")
+        print(f"joints{unit[args.level]}:")
+        for name, value in record["joints"].items():
+            print(f"  {name:>12} = {value: .6f}")
+        for key in ("objective_value", "task_residual", "loop_closure_residual", "bound_violation"):
+            print(f"{key.replace('_', ' ')}: {record[key]:.6g}")
+    return 0 if result.converged else 1
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``rrbench`` console script."""
+    parser = _parser()
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help()
+        return 2
+    try:
+        if args.command == "list":
+            return _list(args.kind)
+        if args.command == "run":
+            return _run(args)
+        if args.command == "show":
+            return _show(args)
+        return _solve(args)
+    except RRBenchError as exc:
+        print(f"rrbench: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(
+            "rrbench: interrupted; finished scenarios are kept in the run directory",
+            file=sys.stderr,
+        )
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,232 @@
+"""Benchmark configuration: a TOML file describing grids of scenarios.
+
+A scenario is one manipulator, task trajectory, resolution level, objective,
+method configuration and seed. A config lists grids; each grid is expanded as
+the product of its lists, keeping the combinations where the objective is
+defined at the level and the method supports it::
+
+    [run]
+    name = "default"       # run-directory prefix
+    seeds = [0]            # every scenario runs once per seed
+    timeout = 600          # per-scenario wall-time limit [s]
+
+    [[grid]]
+    manipulators = ["thesis-planar-4dof"]
+    trajectories = ["thesis-trajectory-1"]
+    levels = ["position", "velocity", "acceleration"]
+    objectives = ["potential", "kinetic", "power"]
+    methods = ["slsqp", "slsqp[ftol=1e-12]"]
+    timeout = 120          # optional: overrides [run] timeout for this grid
+
+Every name may carry parameters (``circle[radius=0.3]``); a bad key, value or
+name is reported with the key it came from and the accepted values.
+"""
+
+from __future__ import annotations
+
+import itertools
+import sys
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from bench.errors import ConfigError, RRBenchError, UnknownPluginError
+from bench.objectives import LEVELS
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - Python 3.10
+    import tomli as tomllib
+
+RUN_KEYS = ("name", "seeds", "timeout", "description")
+GRID_KEYS = ("manipulators", "trajectories", "levels", "objectives", "methods", "seeds", "timeout")
+TOP_KEYS = ("run", "grid")
+DEFAULT_CONFIG = Path(__file__).parent / "configs" / "default.toml"
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One cell of the grid; names are canonical parametrized identities."""
+
+    manipulator: str
+    trajectory: str
+    level: str
+    objective: str
+    method: str
+    seed: int
+    timeout: float | None = None
+
+    @property
+    def label(self) -> str:
+        """Human-readable identity, unique within a run."""
+        return (
+            f"{self.method} | {self.manipulator} | {self.trajectory} | "
+            f"{self.level}/{self.objective} | seed {self.seed}"
+        )
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "method": self.method,
+            "manipulator": self.manipulator,
+            "trajectory": self.trajectory,
+            "level": self.level,
+            "objective": self.objective,
+            "seed": self.seed,
+            "timeout": self.timeout,
+        }
+
+
+@dataclass
+class RunConfig:
+    """A parsed config: its run options and the expanded scenarios."""
+
+    name: str
+    scenarios: list[Scenario]
+    source: str
+    raw: dict[str, Any] = field(default_factory=dict)
+    skipped: int = 0
+
+
+def _string_list(value: object, key: str) -> list[str]:
+    if isinstance(value, str):
+        value = [value]
+    if not isinstance(value, list) or not value or not all(isinstance(v, str) for v in value):
+        raise ConfigError(key, f"expected a non-empty list of names, got {value!r}")
+    return list(value)
+
+
+def _seeds(value: object, key: str) -> list[int]:
+    if isinstance(value, int) and not isinstance(value, bool):
+        value = [value]
+    if (
+        not isinstance(value, list)
+        or not value
+        or not all(isinstance(v, int) and not isinstance(v, bool) and v >= 0 for v in value)
+    ):
+        raise ConfigError(key, f"expected a list of non-negative integers, got {value!r}")
+    return list(value)
+
+
+def _timeout(value: object, key: str) -> float | None:
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or value <= 0:
+        raise ConfigError(key, f"expected a positive number of seconds, got {value!r}")
+    return float(value)
+
+
+def _unknown_keys(table: Mapping[str, Any], accepted: tuple[str, ...], where: str) -> None:
+    for key in table:
+        if key not in accepted:
+            name = f"{where}.{key}" if where else key
+            raise ConfigError(name, "unknown key", accepted=accepted)
+
+
+def _canonical(registry: Any, spec: str, key: str) -> str:
+    try:
+        return registry.create(spec).identity
+    except UnknownPluginError:
+        raise
+    except ConfigError as exc:
+        raise ConfigError(f"{key} ({exc.key})", exc.message, exc.accepted) from None
+    except RRBenchError:
+        raise
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(key, str(exc)) from None
+
+
+def parse_config(data: Mapping[str, Any], source: str = "<config>") -> RunConfig:
+    """Validate a config mapping and expand its grids into scenarios."""
+    from bench.manipulator import MANIPULATORS
+    from bench.method import METHODS
+    from bench.objectives import OBJECTIVES
+    from bench.trajectory import TRAJECTORIES
+
+    _unknown_keys(data, TOP_KEYS, "")
+    run = data.get("run", {})
+    if not isinstance(run, Mapping):
+        raise ConfigError("run", "expected a table")
+    _unknown_keys(run, RUN_KEYS, "run")
+    name = run.get("name", Path(source).stem if source != "<config>" else "run")
+    if not isinstance(name, str) or not name or any(c in name for c in "/\\"):
+        raise ConfigError("run.name", f"expected a file-name-safe string, got {name!r}")
+    run_seeds = _seeds(run.get("seeds", [0]), "run.seeds")
+    run_timeout = _timeout(run.get("timeout", 600), "run.timeout")
+    grids = data.get("grid")
+    if not isinstance(grids, list) or not grids:
+        raise ConfigError("grid", "expected at least one [[grid]] table")
+
+    scenarios: list[Scenario] = []
+    seen: set[Scenario] = set()
+    skipped = 0
+    for g, grid in enumerate(grids):
+        where = f"grid[{g}]"
+        if not isinstance(grid, Mapping):
+            raise ConfigError(where, "expected a table")
+        _unknown_keys(grid, GRID_KEYS, where)
+        lists = {}
+        for key in ("manipulators", "trajectories", "levels", "objectives", "methods"):
+            if key not in grid:
+                raise ConfigError(f"{where}.{key}", "missing")
+            lists[key] = _string_list(grid[key], f"{where}.{key}")
+        for i, level in enumerate(lists["levels"]):
+            if level not in LEVELS:
+                raise ConfigError(
+                    f"{where}.levels[{i}]", f"unknown level {level!r}", accepted=LEVELS
+                )
+        seeds = _seeds(grid["seeds"], f"{where}.seeds") if "seeds" in grid else run_seeds
+        timeout = (
+            _timeout(grid["timeout"], f"{where}.timeout") if "timeout" in grid else run_timeout
+        )
+        manipulators = [
+            _canonical(MANIPULATORS, s, f"{where}.manipulators[{i}]")
+            for i, s in enumerate(lists["manipulators"])
+        ]
+        trajectories = [
+            _canonical(TRAJECTORIES, s, f"{where}.trajectories[{i}]")
+            for i, s in enumerate(lists["trajectories"])
+        ]
+        objectives = [
+            (_canonical(OBJECTIVES, s, f"{where}.objectives[{i}]"), OBJECTIVES.get(s.split("[")[0]))
+            for i, s in enumerate(lists["objectives"])
+        ]
+        methods = [
+            (_canonical(METHODS, s, f"{where}.methods[{i}]"), METHODS.get(s.split("[")[0]))
+            for i, s in enumerate(lists["methods"])
+        ]
+        count = 0
+        for man, traj, level, (obj, obj_cls), (meth, meth_cls), seed in itertools.product(
+            manipulators, trajectories, lists["levels"], objectives, methods, seeds
+        ):
+            if level not in obj_cls.levels or level not in meth_cls.levels:
+                skipped += 1
+                continue
+            scenario = Scenario(man, traj, level, obj, meth, seed, timeout)
+            count += 1
+            if scenario not in seen:
+                seen.add(scenario)
+                scenarios.append(scenario)
+        if count == 0:
+            raise ConfigError(
+                where,
+                "no scenario: no objective of the grid is defined at a level that one of its "
+                "methods supports",
+            )
+    return RunConfig(name=name, scenarios=scenarios, source=source, raw=dict(data), skipped=skipped)
+
+
+def load_config(path: str | Path | None = None) -> RunConfig:
+    """Read and expand a TOML config; ``None`` gives the built-in default benchmark."""
+    path = Path(path) if path is not None else DEFAULT_CONFIG
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise RRBenchError(f"config file not found: {path}") from None
+    except OSError as exc:
+        raise RRBenchError(f"cannot read config {path}: {exc.strerror}") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise RRBenchError(f"{path}: invalid TOML: {exc}") from None
+    return parse_config(data, source=str(path))

@@ -1,0 +1,361 @@
+"""Run the scenarios of a config and write a run directory.
+
+Layout of a run directory::
+
+    config.toml          the config as given
+    resolved.json        the expanded scenarios, each with its cache key
+    environment.json     versions, git commit, platform, date, wall time
+    scenarios/KEY.parquet, scenarios/KEY.json
+                         one finished scenario's steps and summary, written
+                         atomically as soon as it ends
+    steps.parquet / steps.csv       every step of every scenario (tidy: one row a step)
+    summary.parquet / summary.csv   one row per scenario
+
+The cache key of a scenario is a hash of the scenario (method configuration,
+manipulator, trajectory, level, objective, seed) and of the source of the
+plugin modules involved; re-running a config in the same directory skips
+scenarios already finished and re-runs those that aborted (error, diverged,
+invalid, timeout), which are never cached.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import hashlib
+import inspect
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from bench.config import RunConfig, Scenario
+from bench.method import ABORTED
+
+SCENARIO_COLUMNS = ("scenario", "method", "manipulator", "trajectory", "level", "objective", "seed")
+
+
+def _source_hash(obj: object) -> str:
+    try:
+        source = inspect.getsource(inspect.getmodule(obj))  # type: ignore[arg-type]
+    except (OSError, TypeError):
+        source = getattr(obj, "__qualname__", repr(obj))
+    return hashlib.sha256(source.encode()).hexdigest()[:16]
+
+
+def scenario_key(scenario: Scenario) -> str:
+    """Cache key: the scenario's identity plus the source hashes of its plugins."""
+    from bench.manipulator import MANIPULATORS
+    from bench.method import METHODS
+
+    method_cls = METHODS.get(scenario.method.split("[")[0])
+    model_cls = MANIPULATORS.get(scenario.manipulator.split("[")[0])
+    ident = {k: v for k, v in scenario.as_dict().items() if k != "timeout"}
+    ident["method_source"] = _source_hash(method_cls)
+    ident["manipulator_source"] = _source_hash(model_cls)
+    text = json.dumps(ident, sort_keys=True)
+    return hashlib.sha256(text.encode()).hexdigest()[:20]
+
+
+def run_scenario(
+    scenario: Scenario, on_step: Callable[[int, int], None] | None = None
+) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    """Run one scenario in this process; never raises for a failing method or model."""
+    from bench import metrics
+    from bench.manipulator import MANIPULATORS
+    from bench.method import METHODS, Resolution
+    from bench.objectives import OBJECTIVES
+    from bench.trajectory import TRAJECTORIES
+
+    tic = time.perf_counter()
+    try:
+        model = MANIPULATORS.create(scenario.manipulator)
+        q_init = model.initial_configuration()
+        trajectory = TRAJECTORIES.create(scenario.trajectory).generate(model.task(q_init))
+        objective = OBJECTIVES.create(scenario.objective)
+        method = METHODS.create(scenario.method)
+        q0, qd0 = q_init, None
+        if scenario.level != "position":
+            # Integrated levels start on the constraint manifold at the trajectory's start
+            # (minimum-norm correction of the given configuration), with the rates that the
+            # trajectory's start velocity implies (zero from rest).
+            assembly = model.assemble(q_init, target=trajectory.x[0], tol=1e-12)
+            if not assembly.converged:
+                raise RuntimeError(
+                    "the initial configuration cannot be closed onto the trajectory start "
+                    f"(residual {assembly.residual:.3g})"
+                )
+            q0 = assembly.q
+            a = model.constraint_jacobian(q0)
+            rhs = np.concatenate([trajectory.xd[0], np.zeros(model.n_loops)])
+            qd0 = np.linalg.lstsq(a, rhs, rcond=None)[0]
+    except Exception as exc:  # the scenario could not even start: record it
+        return {}, {
+            "status": "error",
+            "reason": f"setup: {type(exc).__name__}: {exc}",
+            "total_time": time.perf_counter() - tic,
+        }
+
+    steps_total = trajectory.n_steps
+    resolution: Resolution = method.resolve(
+        model,
+        trajectory,
+        scenario.level,
+        objective,
+        q0,
+        qd0,
+        seed=scenario.seed,
+        timeout=scenario.timeout,
+        on_step=(lambda k: on_step(k + 1, steps_total)) if on_step else None,
+    )
+    try:
+        steps = metrics.step_table(model, trajectory, scenario.level, objective, resolution)
+        summary = metrics.summarize(model, steps, resolution, steps_total)
+    except Exception as exc:
+        return {}, {
+            "status": "error",
+            "reason": f"metrics: {type(exc).__name__}: {exc}",
+            "total_time": time.perf_counter() - tic,
+        }
+    return steps, summary
+
+
+def environment() -> dict[str, Any]:
+    """Versions, git commit, platform and date: what a reader needs to reproduce a run."""
+    from importlib import metadata
+
+    versions = {}
+    for dist in ("rrbench", "numpy", "scipy", "sympy", "pandas", "pyarrow"):
+        try:
+            versions[dist] = metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            versions[dist] = None
+    commit = None
+    try:
+        out = subprocess.run(
+            ["git", "rev-parse", "HEAD"],
+            cwd=Path(__file__).resolve().parent,
+            capture_output=True,
+            text=True,
+            timeout=5,
+        )
+        if out.returncode == 0:
+            commit = out.stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        pass
+    return {
+        "python": sys.version.split()[0],
+        "versions": versions,
+        "git_commit": commit,
+        "platform": platform.platform(),
+        "machine": platform.machine(),
+        "processor": platform.processor() or None,
+        "cpu_count": os.cpu_count(),
+        "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+    }
+
+
+def _atomic_write(path: Path, write: Callable[[Path], None]) -> None:
+    """Write through a temporary file in the same directory, then rename over ``path``."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        write(Path(tmp))
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def _json_default(value: object) -> object:
+    if isinstance(value, (np.integer,)):
+        return int(value)
+    if isinstance(value, (np.floating,)):
+        return float(value)
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    raise TypeError(f"not JSON serialisable: {type(value).__name__}")
+
+
+class Progress:
+    """A progress line on stderr: redrawn in place on a terminal, a line per scenario otherwise."""
+
+    def __init__(self, total: int, enabled: bool = True) -> None:
+        self.total = total
+        self.done = 0
+        self.enabled = enabled
+        self.tty = enabled and sys.stderr.isatty()
+        self._last = 0.0
+        self._label = ""
+        self._start = time.perf_counter()
+
+    def start(self, label: str) -> None:
+        self._label = label
+        self._draw(0, 0, force=True)
+
+    def step(self, k: int, n: int) -> None:
+        self._draw(k, n)
+
+    def _draw(self, k: int, n: int, force: bool = False) -> None:
+        if not self.tty:
+            return
+        now = time.perf_counter()
+        if not force and now - self._last < 0.1 and k != n:
+            return
+        self._last = now
+        width = 20
+        frac = (self.done + (k / n if n else 0.0)) / max(self.total, 1)
+        bar = "#" * int(width * frac) + "-" * (width - int(width * frac))
+        label = self._label if len(self._label) <= 60 else self._label[:57] + "..."
+        text = f"\r[{bar}] {self.done + 1}/{self.total} {label}  step {k}/{n}"
+        sys.stderr.write(text[:150].ljust(150)[:150])
+        sys.stderr.flush()
+
+    def finish(self, label: str, status: str, seconds: float, cached: bool = False) -> None:
+        self.done += 1
+        if not self.enabled:
+            return
+        note = "cached" if cached else f"{seconds:.1f} s"
+        line = f"[{self.done}/{self.total}] {status:<11} {label} ({note})"
+        if self.tty:
+            sys.stderr.write("\r" + " " * 150 + "\r")
+        sys.stderr.write(line + "\n")
+        sys.stderr.flush()
+
+    def close(self) -> None:
+        if self.enabled:
+            sys.stderr.write(
+                f"{self.done} scenarios in {time.perf_counter() - self._start:.1f} s\n"
+            )
+
+
+def default_run_dir(config: RunConfig, root: Path = Path("reports")) -> Path:
+    stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+    return root / f"{config.name}-{stamp}"
+
+
+def run(
+    config: RunConfig,
+    out: Path,
+    force: bool = False,
+    progress: bool = True,
+    config_text: str | None = None,
+) -> Any:
+    """Run every scenario of ``config`` into the run directory ``out``; returns the summary."""
+    import pandas as pd
+
+    out = Path(out)
+    scen_dir = out / "scenarios"
+    scen_dir.mkdir(parents=True, exist_ok=True)
+    started = time.perf_counter()
+    if config_text is not None:
+        (out / "config.toml").write_text(config_text)
+    keys = [scenario_key(s) for s in config.scenarios]
+    resolved = [
+        dict(s.as_dict(), key=k, label=s.label) for s, k in zip(config.scenarios, keys, strict=True)
+    ]
+    _atomic_write(
+        out / "resolved.json",
+        lambda p: p.write_text(
+            json.dumps(
+                {"name": config.name, "source": config.source, "scenarios": resolved}, indent=2
+            )
+        ),
+    )
+
+    bar = Progress(len(config.scenarios), enabled=progress)
+    for scenario, key in zip(config.scenarios, keys, strict=True):
+        summary_path = scen_dir / f"{key}.json"
+        if not force and summary_path.exists():
+            try:
+                cached = json.loads(summary_path.read_text())
+            except (OSError, json.JSONDecodeError):
+                cached = None
+            if cached and cached.get("status") not in ABORTED:
+                bar.finish(scenario.label, cached["status"], 0.0, cached=True)
+                continue
+        bar.start(scenario.label)
+        tic = time.perf_counter()
+        steps, summary = run_scenario(scenario, on_step=bar.step)
+        ident = dict(scenario=scenario.label, **{k: v for k, v in scenario.as_dict().items()})
+        ident.pop("timeout")
+        frame = pd.DataFrame(steps)
+        for col, value in reversed(list(ident.items())):
+            frame.insert(0, col, value)
+        _atomic_write(
+            scen_dir / f"{key}.parquet", lambda p, frame=frame: frame.to_parquet(p, index=False)
+        )
+        record = dict(ident, key=key, **summary)
+        _atomic_write(
+            summary_path,
+            lambda p, record=record: p.write_text(json.dumps(record, default=_json_default)),
+        )
+        bar.finish(scenario.label, str(summary.get("status")), time.perf_counter() - tic)
+    bar.close()
+
+    summaries, frames = [], []
+    for key in keys:
+        summaries.append(json.loads((scen_dir / f"{key}.json").read_text()))
+        frames.append(pd.read_parquet(scen_dir / f"{key}.parquet"))
+    summary = pd.DataFrame(summaries)
+    nonempty = [f for f in frames if len(f)]
+    steps_all = (
+        pd.concat(nonempty, ignore_index=True)
+        if nonempty
+        else pd.DataFrame(columns=list(SCENARIO_COLUMNS))
+    )
+    env = environment()
+    env["wall_time"] = time.perf_counter() - started
+    env["scenarios"] = len(keys)
+    _atomic_write(out / "environment.json", lambda p: p.write_text(json.dumps(env, indent=2)))
+    summary.attrs["environment"] = json.dumps(env)
+    _atomic_write(out / "summary.parquet", lambda p: summary.to_parquet(p, index=False))
+    _atomic_write(out / "summary.csv", lambda p: summary.to_csv(p, index=False))
+    steps_all.attrs["environment"] = json.dumps(env)
+    _atomic_write(out / "steps.parquet", lambda p: steps_all.to_parquet(p, index=False))
+    _atomic_write(out / "steps.csv", lambda p: steps_all.to_csv(p, index=False))
+    return summary
+
+
+#: Columns of the summary printed on screen, with their headings.
+DISPLAY_COLUMNS = {
+    "method": "method",
+    "level": "level",
+    "objective": "objective",
+    "status": "status",
+    "max_task_error": "max task err",
+    "max_loop_residual": "max loop res",
+    "limit_violations": "limit viol",
+    "objective_integral": "obj integral",
+    "converged_fraction": "converged",
+    "median_step_time": "median step [s]",
+    "total_time": "total [s]",
+}
+
+
+def format_summary(summary: Any) -> str:
+    """The summary as a fixed-width table for the terminal."""
+    cols = [c for c in DISPLAY_COLUMNS if c in summary.columns]
+    table = summary[cols].rename(columns=DISPLAY_COLUMNS)
+    if "manipulator" in summary and summary["manipulator"].nunique() > 1:
+        table.insert(1, "manipulator", summary["manipulator"])
+    if "trajectory" in summary and summary["trajectory"].nunique() > 1:
+        table.insert(1, "trajectory", summary["trajectory"])
+    if "seed" in summary and summary["seed"].nunique() > 1:
+        table.insert(1, "seed", summary["seed"])
+
+    def fmt(value: object) -> str:
+        if isinstance(value, float):
+            if not np.isfinite(value):
+                return "-"
+            return f"{value:.3g}"
+        return str(value)
+
+    return table.to_string(index=False, formatters={c: fmt for c in table.columns})

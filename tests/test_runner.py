@@ -1,0 +1,185 @@
+"""The runner: run directories, tables computed by the framework, resume."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from bench import runner
+from bench.config import load_config, parse_config
+from bench.method import METHODS, Method, StepResult
+
+DATA = Path(__file__).parent / "data"
+
+
+@pytest.fixture(scope="module")
+def small_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("run")
+    config = load_config(DATA / "small.toml")
+    summary = runner.run(config, out, progress=False, config_text="# test\n")
+    return out, config, summary
+
+
+def test_run_directory_layout(small_run):
+    out, config, summary = small_run
+    for name in (
+        "config.toml",
+        "resolved.json",
+        "environment.json",
+        "steps.parquet",
+        "steps.csv",
+        "summary.parquet",
+        "summary.csv",
+    ):
+        assert (out / name).is_file(), name
+    assert len(summary) == len(config.scenarios) == 4
+    env = json.loads((out / "environment.json").read_text())
+    assert env["versions"]["numpy"] == np.__version__
+    assert env["scenarios"] == 4
+    resolved = json.loads((out / "resolved.json").read_text())
+    assert len({s["key"] for s in resolved["scenarios"]}) == 4
+
+
+def test_tables_are_tidy_and_consistent(small_run):
+    out, _, summary = small_run
+    steps = pd.read_parquet(out / "steps.parquet")
+    assert len(steps) == 4 * 12
+    assert steps.groupby("scenario").size().eq(12).all()
+    csv = pd.read_csv(out / "summary.csv")
+    assert list(csv["scenario"]) == list(summary["scenario"])
+    for column in ("task_error", "loop_residual", "limit_violation", "objective_value", "power"):
+        assert steps[column].notna().all(), column
+    assert {"q_theta", "qd_s1", "qdd_theta08", "tau_s3", "x_c", "x_c_desired"} <= set(steps)
+    pos = summary[summary["level"] == "position"]
+    assert (pos["max_task_error"] < 1e-6).all()
+    again = steps.groupby("scenario")["task_error"].max()
+    for _, row in summary.iterrows():
+        assert row["max_task_error"] == pytest.approx(again[row["scenario"]])
+
+
+def test_objective_is_recomputed_by_the_framework(small_run):
+    out, _, _ = small_run
+    from bench.manipulator import MANIPULATORS
+
+    model = MANIPULATORS.create("thesis-planar-4dof")
+    steps = pd.read_parquet(out / "steps.parquet")
+    pos = steps[steps["level"] == "position"]
+    q = pos[[f"q_{n}" for n in model.joint_names]].to_numpy()
+    np.testing.assert_allclose(pos["objective_value"], model.potential_energy(q), rtol=1e-12)
+
+
+class Liar(Method):
+    """Claims convergence while never moving: the framework's metrics must show it."""
+
+    name = "test-liar"
+    levels = ("position",)
+
+    def step(self, problem):
+        return StepResult(problem.u0, converged=True, message="trust me")
+
+
+def test_a_method_cannot_grade_itself(tmp_path, monkeypatch):
+    METHODS.names()  # discover the built-ins first
+    monkeypatch.setitem(METHODS._classes, "test-liar", Liar)  # removed again after the test
+    config = parse_config(
+        {
+            "grid": [
+                {
+                    "manipulators": ["thesis-planar-4dof"],
+                    "trajectories": ["thesis-trajectory-1[steps=10,duration=2.0]"],
+                    "levels": ["position"],
+                    "objectives": ["potential"],
+                    "methods": ["test-liar"],
+                }
+            ]
+        }
+    )
+    summary = runner.run(config, tmp_path, progress=False)
+    row = summary.iloc[0]
+    assert row["converged_fraction"] == 1.0
+    assert row["max_task_error"] > 0.05  # the tip never followed the arc
+
+
+def test_resume_skips_finished_and_reruns_aborted(tmp_path, monkeypatch):
+    config = load_config(DATA / "small.toml")
+    calls = []
+    real = runner.run_scenario
+
+    def counting(scenario, on_step=None):
+        calls.append(scenario.label)
+        return real(scenario, on_step)
+
+    monkeypatch.setattr(runner, "run_scenario", counting)
+    first = runner.run(config, tmp_path, progress=False)
+    assert len(calls) == 4
+    # mark one scenario as aborted: it must be re-run, the others kept
+    key = json.loads((tmp_path / "resolved.json").read_text())["scenarios"][1]["key"]
+    record = json.loads((tmp_path / "scenarios" / f"{key}.json").read_text())
+    record["status"] = "timeout"
+    (tmp_path / "scenarios" / f"{key}.json").write_text(json.dumps(record))
+    calls.clear()
+    second = runner.run(config, tmp_path, progress=False)
+    assert calls == [config.scenarios[1].label]
+    pd.testing.assert_frame_equal(
+        first.drop(columns=["total_time", "median_step_time", "p95_step_time", "setup_time"]),
+        second.drop(columns=["total_time", "median_step_time", "p95_step_time", "setup_time"]),
+    )
+    calls.clear()
+    runner.run(config, tmp_path, progress=False, force=True)
+    assert len(calls) == 4
+
+
+def test_scenario_that_cannot_start_is_recorded(tmp_path, monkeypatch):
+    from manipulators.thesis_planar_4dof import ThesisPlanar4DOF
+
+    broken = np.full(8, np.nan)
+    monkeypatch.setattr(ThesisPlanar4DOF, "initial_configuration", lambda self: broken)
+    config = parse_config(
+        {
+            "grid": [
+                {
+                    "manipulators": ["thesis-planar-4dof"],
+                    "trajectories": ["thesis-trajectory-1[steps=5]"],
+                    "levels": ["velocity"],
+                    "objectives": ["kinetic"],
+                    "methods": ["slsqp"],
+                }
+            ]
+        }
+    )
+    summary = runner.run(config, tmp_path, progress=False)
+    assert summary.iloc[0]["status"] == "error"
+    assert summary.iloc[0]["reason"].startswith("setup: ")
+
+
+def test_unreachable_target_is_a_failed_step_and_the_run_goes_on(tmp_path):
+    config = parse_config(
+        {
+            "grid": [
+                {
+                    "manipulators": ["thesis-planar-4dof"],
+                    "trajectories": ["line[dx=8.0,dy=0.0,steps=6,duration=1.0]"],
+                    "levels": ["position"],
+                    "objectives": ["potential"],
+                    "methods": ["slsqp[maxiter=50]"],
+                }
+            ]
+        }
+    )
+    summary = runner.run(config, tmp_path, progress=False)
+    row = summary.iloc[0]
+    assert row["status"] == "unconverged"
+    assert row["steps_done"] == 6
+    assert "did not converge" in row["reason"]
+    assert row["max_task_error"] > 1.0
+
+
+def test_format_summary_renders_every_scenario(small_run):
+    _, config, summary = small_run
+    text = runner.format_summary(summary)
+    assert text.count("slsqp") == len(config.scenarios)
+    assert "max task err" in text
