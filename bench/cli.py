@@ -281,6 +281,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except RRBenchError as exc:
         print(f"rrbench: error: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:  # e.g. an unwritable --out directory
+        where = f": {exc.filename}" if exc.filename else ""
+        print(f"rrbench: error: {exc.strerror or exc}{where}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print(
             "rrbench: interrupted; finished scenarios are kept in the run directory",

@@ -143,13 +143,17 @@ def _import_file(path: Path, module_name: str) -> ModuleType:
 
 
 def load_or_build(
-    key: str, prefix: str, build: Callable[[], Mapping[str, FunctionDef]]
+    key: str,
+    prefix: str,
+    build: Callable[[], Mapping[str, FunctionDef]],
+    required: Sequence[str] = (),
 ) -> ModuleType:
     """Import the generated module for ``key`` from the cache, building it on a miss.
 
     ``build`` is called only on a miss; its functions are generated, written
     atomically (temporary file then rename, so concurrent workers never read a
-    half-written module) and imported. An unreadable cache entry is rebuilt.
+    half-written module) and imported. A cache entry that does not import, or
+    lacks one of the ``required`` functions, is rebuilt.
     """
     directory = cache_dir()
     path = directory / f"{prefix}_{key}.py"
@@ -159,8 +163,9 @@ def load_or_build(
     if path.exists():
         try:
             module = _import_file(path, module_name)
-            sys.modules[module_name] = module
-            return module
+            if all(callable(getattr(module, name, None)) for name in required):
+                sys.modules[module_name] = module
+                return module
         except Exception:  # corrupted entry: fall through and rebuild it
             pass
     source = generate_source(build(), header=f"key {key}")

@@ -42,6 +42,22 @@ class Assembly:
     converged: bool
 
 
+#: The functions every generated model module defines (see bench.model.derive).
+GENERATED = (
+    "task",
+    "task_jacobian",
+    "task_bias",
+    "loop_closure",
+    "loop_closure_jacobian",
+    "loop_closure_bias",
+    "potential_energy",
+    "gravity",
+    "mass_matrix",
+    "coriolis",
+    "body_com",
+)
+
+
 class Manipulator(Plugin):
     """Base class of manipulator plugins; see the module docstring."""
 
@@ -122,7 +138,9 @@ class Manipulator(Plugin):
         ]
         from bench.model import derive
 
-        return load_or_build(source_key(*parts), self.name, lambda: derive(self.spec))
+        return load_or_build(
+            source_key(*parts), self.name, lambda: derive(self.spec), required=GENERATED
+        )
 
     def task(self, q: np.ndarray) -> np.ndarray:
         """Task coordinates x = f(q), shape (..., m)."""

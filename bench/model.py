@@ -167,10 +167,12 @@ def derive(spec: ManipulatorSpec) -> dict[str, FunctionDef]:
 
     return {
         "task": FunctionDef(args_q, task, doc="Task coordinates x = f(q)."),
-        "task_jacobian": FunctionDef(args_q, task_jac, doc="df/dq, shape (m, n)."),
+        "task_jacobian": FunctionDef(args_q, task_jac, vector=False, doc="df/dq, (m, n)."),
         "task_bias": FunctionDef(args_qqd, bias(task_jac), doc="(d/dt df/dq) qd."),
         "loop_closure": FunctionDef(args_q, loop, doc="Loop-closure residual g(q)."),
-        "loop_closure_jacobian": FunctionDef(args_q, loop_jac, doc="dg/dq, shape (k, n)."),
+        "loop_closure_jacobian": FunctionDef(
+            args_q, loop_jac, vector=False, doc="dg/dq, shape (k, n)."
+        ),
         "loop_closure_bias": FunctionDef(args_qqd, bias(loop_jac), doc="(d/dt dg/dq) qd."),
         "potential_energy": FunctionDef(args_q, potential, doc="Potential energy U(q) [J]."),
         "gravity": FunctionDef(args_q, gravity, doc="G(q) = dU/dq."),
