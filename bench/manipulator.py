@@ -55,6 +55,8 @@ GENERATED = (
     "mass_matrix",
     "coriolis",
     "body_com",
+    "segment_points",
+    "segment_jacobians",
 )
 
 
@@ -185,6 +187,21 @@ class Manipulator(Plugin):
     def body_com(self, q: np.ndarray) -> np.ndarray:
         """Mass centre of every body [m], shape (..., n_bodies, dim)."""
         return self._generated.body_com(q)
+
+    @cached_property
+    def segment_names(self) -> tuple[str, ...]:
+        return tuple(seg.name for seg in self.spec.segments)
+
+    def segment_points(self, q: np.ndarray) -> np.ndarray:
+        """End points of the link segments [m], shape (..., n_segments, 2, dim)."""
+        pts = self._generated.segment_points(q)
+        return pts.reshape(pts.shape[:-2] + (len(self.segment_names), 2, pts.shape[-1]))
+
+    def segment_jacobians(self, q: np.ndarray) -> np.ndarray:
+        """d p / dq of the segment end points, shape (..., n_segments, 2, dim, n)."""
+        jac = self._generated.segment_jacobians(q)
+        dim = len(self.spec.gravity)
+        return jac.reshape(jac.shape[:-2] + (len(self.segment_names), 2, dim, self.n_joints))
 
     def kinetic_energy(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
         """KE = 1/2 qd^T M(q) qd [J] (7.66), shape (...)."""

@@ -74,6 +74,11 @@ class Method(Plugin):
     """Base class of resolver plugins; a subclass writes :meth:`step` (and maybe :meth:`setup`)."""
 
     levels: ClassVar[tuple[str, ...]] = ()
+    #: Problems this method solves exactly, by level: {"velocity": ("kinetic",)}. The
+    #: framework grades other methods against it (bench.reference); declare only
+    #: what is certified (a convex problem solved to tolerance, or a global search
+    #: with a stated resolution).
+    references: ClassVar[dict[str, tuple[str, ...]]] = {}
     #: Parameters of the shared integrator, added to every method that supports a
     #: velocity or acceleration level: task-space feedback gain K [1/s] (closed-loop
     #: inverse kinematics at the velocity level) and projection of each integrated

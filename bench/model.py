@@ -63,6 +63,19 @@ class Body:
 
 
 @dataclass(frozen=True)
+class Segment:
+    """A straight piece of a link, from ``start`` to ``end`` (2 or 3 expressions each) [m].
+
+    Segments are the link geometry that drawings and obstacle avoidance use; a
+    telescoping cylinder and its piston are two segments.
+    """
+
+    name: str
+    start: Sequence[Any]
+    end: Sequence[Any]
+
+
+@dataclass(frozen=True)
 class ManipulatorSpec:
     """The one description of a manipulator, from which everything is derived."""
 
@@ -73,6 +86,7 @@ class ManipulatorSpec:
     loop_closure: Sequence[Any] = ()
     bodies: Sequence[Body] = ()
     gravity: Sequence[float] = (0.0, -9.81)
+    segments: Sequence[Segment] = ()
     notes: dict[str, str] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -91,6 +105,9 @@ class ManipulatorSpec:
         for body in self.bodies:
             if len(body.com) != len(self.gravity):
                 raise ValueError(f"body {body.name!r}: com dimension differs from gravity's")
+        for seg in self.segments:
+            if not len(seg.start) == len(seg.end) == len(self.gravity):
+                raise ValueError(f"segment {seg.name!r}: point dimension differs from gravity's")
 
 
 def _angular_jacobian(body: Body, q: Any) -> Any:
@@ -121,7 +138,10 @@ def derive(spec: ManipulatorSpec) -> dict[str, FunctionDef]:
       kinetic energy is 1/2 qd^T M qd (7.66);
     - ``coriolis`` = C(q, qd) qd = Mdot qd - 1/2 d(qd^T M qd)/dq, the velocity
       product terms of Lagrange's equations (7.109)-(7.112);
-    - ``body_com`` the centre of mass of every body, shape (n_bodies, dim) [m].
+    - ``body_com`` the centre of mass of every body, shape (n_bodies, dim) [m];
+    - ``segment_points`` the end points of every segment, flattened to
+      (2 n_segments, dim) [m], and ``segment_jacobians`` their Jacobians
+      d p / dq, flattened to (2 n_segments dim, n).
     """
     import sympy
 
@@ -165,6 +185,11 @@ def derive(spec: ManipulatorSpec) -> dict[str, FunctionDef]:
     dim = len(spec.gravity)
     coms = sympy.Matrix([list(b.com) for b in spec.bodies]) if spec.bodies else sympy.zeros(0, dim)
 
+    points = [list(p) for seg in spec.segments for p in (seg.start, seg.end)]
+    seg_points = sympy.Matrix(points) if points else sympy.zeros(0, dim)
+    seg_flat = sympy.Matrix([c for p in points for c in p]) if points else sympy.zeros(0, 1)
+    seg_jac = seg_flat.jacobian(q) if points else sympy.zeros(0, n)
+
     return {
         "task": FunctionDef(args_q, task, doc="Task coordinates x = f(q)."),
         "task_jacobian": FunctionDef(args_q, task_jac, vector=False, doc="df/dq, (m, n)."),
@@ -179,4 +204,8 @@ def derive(spec: ManipulatorSpec) -> dict[str, FunctionDef]:
         "mass_matrix": FunctionDef(args_q, mass_matrix, vector=False, doc="M(q), (n, n)."),
         "coriolis": FunctionDef(args_qqd, coriolis, doc="C(q, qd) qd."),
         "body_com": FunctionDef(args_q, coms, vector=False, doc="Body mass centres [m]."),
+        "segment_points": FunctionDef(args_q, seg_points, vector=False, doc="Segment ends [m]."),
+        "segment_jacobians": FunctionDef(
+            args_q, seg_jac, vector=False, doc="d(segment ends)/dq, flattened."
+        ),
     }

@@ -65,10 +65,17 @@ def scenario_key(scenario: Scenario) -> str:
 
 
 def run_scenario(
-    scenario: Scenario, on_step: Callable[[int, int], None] | None = None
+    scenario: Scenario,
+    on_step: Callable[[int, int], None] | None = None,
+    reference_cache: Path | None = None,
 ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
-    """Run one scenario in this process; never raises for a failing method or model."""
-    from bench import metrics
+    """Run one scenario in this process; never raises for a failing method or model.
+
+    Where the scenario's level and objective have a registered reference
+    (bench.reference), each step is also graded against it: columns
+    ``reference_value`` and ``optimality_gap``, and the gap summary.
+    """
+    from bench import metrics, reference
     from bench.manipulator import MANIPULATORS
     from bench.method import METHODS, Resolution
     from bench.objectives import OBJECTIVES
@@ -118,6 +125,22 @@ def run_scenario(
     try:
         steps = metrics.step_table(model, trajectory, scenario.level, objective, resolution)
         summary = metrics.summarize(model, steps, resolution, steps_total)
+        done = resolution.steps_done
+        ref_values, ref_name = reference.reference_values(
+            model,
+            trajectory,
+            scenario.level,
+            objective,
+            resolution.q[:done],
+            None if resolution.qd is None else resolution.qd[:done],
+            feedback_gain=float(method.params.get("feedback_gain", 0.0)),
+            cache_dir=reference_cache,
+        )
+        gap = reference.optimality_gap(steps["objective_value"], ref_values)
+        steps["reference_value"] = ref_values
+        steps["optimality_gap"] = gap
+        summary["reference"] = ref_name
+        summary.update(reference.gap_summary(gap) if ref_name else {})
     except Exception as exc:
         return {}, {
             "status": "error",
@@ -283,7 +306,9 @@ def run(
                 continue
         bar.start(scenario.label)
         tic = time.perf_counter()
-        steps, summary = run_scenario(scenario, on_step=bar.step)
+        steps, summary = run_scenario(
+            scenario, on_step=bar.step, reference_cache=out / "references"
+        )
         ident = dict(scenario=scenario.label, **{k: v for k, v in scenario.as_dict().items()})
         ident.pop("timeout")
         frame = pd.DataFrame(steps)

@@ -31,7 +31,7 @@ import math
 import numpy as np
 
 from bench.manipulator import MANIPULATORS, Manipulator
-from bench.model import Body, Joint, ManipulatorSpec
+from bench.model import Body, Joint, ManipulatorSpec, Segment
 
 
 @MANIPULATORS.register
@@ -138,7 +138,22 @@ class ThesisPlanar4DOF(Manipulator):
             Joint("theta06", "revolute", False, -inf, inf),
             Joint("theta08", "revolute", False, -inf, inf),
         )
+        v2 = b1 + Lp * e(phi)
+        v3 = b1 + Lp * e(phi + sp.pi / 3)
+        segments = (
+            Segment("link1", (0, 0), tuple(a1)),
+            Segment("cylinder1", tuple(a1), tuple(a1 + 2 * p["LC1"] * e(alpha1))),
+            Segment("piston1", tuple(b1 - 2 * p["LP1"] * e(alpha1)), tuple(b1)),
+            Segment("platform12", tuple(b1), tuple(v2)),
+            Segment("platform23", tuple(v2), tuple(v3)),
+            Segment("platform31", tuple(v3), tuple(b1)),
+            Segment("cylinder2", tuple(a2), tuple(a2 + 2 * p["LC2"] * e(th06))),
+            Segment("piston2", tuple(v2 - 2 * p["LP2"] * e(th06)), tuple(v2)),
+            Segment("cylinder3", tuple(a3), tuple(a3 + 2 * p["LC3"] * e(th08))),
+            Segment("piston3", tuple(v3 - 2 * p["LP3"] * e(th08)), tuple(v3)),
+        )
         return ManipulatorSpec(
+            segments=segments,
             joints=joints,
             symbols=(theta, s1, s2, s3, th12, th3p, th06, th08),
             task_names=("x_c", "y_c"),

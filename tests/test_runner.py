@@ -109,9 +109,9 @@ def test_resume_skips_finished_and_reruns_aborted(tmp_path, monkeypatch):
     calls = []
     real = runner.run_scenario
 
-    def counting(scenario, on_step=None):
+    def counting(scenario, on_step=None, **kwargs):
         calls.append(scenario.label)
-        return real(scenario, on_step)
+        return real(scenario, on_step, **kwargs)
 
     monkeypatch.setattr(runner, "run_scenario", counting)
     first = runner.run(config, tmp_path, progress=False)

@@ -233,3 +233,29 @@ def test_batch_evaluation_matches_pointwise(thesis, thesis_closed, rng):
     np.testing.assert_allclose(batch[2, 1], thesis.coriolis(q[2, 1], qd[2, 1]), rtol=1e-13)
     assert thesis.mass_matrix(q).shape == (4, 3, 8, 8)
     assert thesis.potential_energy(q).shape == (4, 3)
+
+
+def test_segments_draw_the_closed_mechanism(thesis, thesis_closed, rng):
+    pts = thesis.segment_points(thesis_closed)
+    names = thesis.segment_names
+    assert pts.shape == (len(names), 2, 2)
+    seg = dict(zip(names, pts, strict=True))
+    np.testing.assert_allclose(seg["link1"][0], [0.0, 0.0])
+    # the pistons end on the platform's vertices, and the platform closes
+    np.testing.assert_allclose(seg["piston2"][1], seg["platform12"][1], atol=1e-12)
+    np.testing.assert_allclose(seg["piston3"][1], seg["platform23"][1], atol=1e-12)
+    np.testing.assert_allclose(seg["platform31"][1], seg["platform12"][0], atol=1e-12)
+    # the platform's centroid is the tip
+    centroid = np.mean([seg["platform12"][0], seg["platform12"][1], seg["platform23"][1]], axis=0)
+    np.testing.assert_allclose(centroid, thesis.task(thesis_closed), atol=1e-12)
+    # cylinder lengths are 2 LC_i, pistons 2 LP_i
+    assert np.linalg.norm(np.diff(seg["cylinder2"], axis=0)) == pytest.approx(4.0)
+    assert np.linalg.norm(np.diff(seg["piston2"], axis=0)) == pytest.approx(5.0)
+    q = thesis_closed + rng.normal(scale=0.2, size=(3, 8))
+    jac = thesis.segment_jacobians(q)
+    h = 1e-6
+    for i in range(8):
+        dq = np.zeros(8)
+        dq[i] = h
+        fd = (thesis.segment_points(q + dq) - thesis.segment_points(q - dq)) / (2 * h)
+        np.testing.assert_allclose(jac[..., i], fd, rtol=1e-7, atol=1e-8)

@@ -1,0 +1,137 @@
+"""Optimality gaps against certified references, computed by the framework.
+
+A method plugin that solves some (level, objective) problems exactly declares
+it in its ``references`` class attribute, e.g. ``{"velocity": ("kinetic",)}``.
+For every scenario whose level and objective have such a reference, the
+framework re-solves each step with the reference, at the state the method under
+test was in (position level: at the same task point), and reports
+
+    gap_k = (phi(u_k) - phi_ref,k) / max(1, |phi_ref,k|)
+
+so a method is never graded by its own claim. Position-level references do not
+depend on the method's states, so their values are cached per run directory.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from bench.manipulator import Manipulator
+from bench.method import METHODS, Method
+from bench.objectives import Objective
+from bench.problem import build_step
+from bench.trajectory import TaskTrajectory
+
+#: Gap thresholds reported as fractions of steps within them (COCO-style targets).
+GAP_TARGETS = (1e-6, 1e-4, 1e-2)
+
+
+def reference_for(level: str, objective: str) -> type[Method] | None:
+    """The registered reference method for (level, objective name), or None.
+
+    Where several plugins declare the same problem, the one first by name is used,
+    so that the choice is reproducible.
+    """
+    for cls in METHODS:
+        if objective in getattr(cls, "references", {}).get(level, ()):
+            return cls
+    return None
+
+
+def reference_values(
+    model: Manipulator,
+    trajectory: TaskTrajectory,
+    level: str,
+    objective: Objective,
+    q: np.ndarray,
+    qd: np.ndarray | None,
+    feedback_gain: float = 0.0,
+    cache_dir: Path | None = None,
+) -> tuple[np.ndarray, str]:
+    """Reference objective value at every recorded step (NaN where the reference failed).
+
+    ``q`` and ``qd`` are the states the method under test was in; the step problem
+    is rebuilt there with the same feedback gain, so the reference solves the very
+    problem the method was given.
+    """
+    cls = reference_for(level, objective.name)
+    if cls is None:
+        return np.full(len(q), np.nan), ""
+    ref = cls()
+    steps = len(q)
+    cache_path = None
+    if level == "position" and cache_dir is not None:
+        ident = json.dumps(
+            [model.identity, trajectory.name, objective.identity, ref.identity, steps]
+        )
+        key = hashlib.sha256(ident.encode()).hexdigest()[:20]
+        cache_path = Path(cache_dir) / f"{key}.npy"
+        if cache_path.exists():
+            try:
+                return np.load(cache_path), ref.identity
+            except (OSError, ValueError):
+                pass
+    ref.setup(model, level, objective, trajectory, np.random.default_rng(0))
+    n = model.n_joints
+    values = np.full(steps, np.nan)
+    u_prev = q[0].copy() if level == "position" else np.zeros(n)
+    qd = np.zeros_like(q) if qd is None else qd
+    for k in range(steps):
+        problem = build_step(
+            model,
+            level,
+            objective,
+            k,
+            float(trajectory.t[k]),
+            trajectory.dt,
+            q[k],
+            qd[k],
+            trajectory.x[k],
+            trajectory.xd[k],
+            trajectory.xdd[k],
+            u_prev.copy(),
+            feedback_gain=feedback_gain,
+        )
+        try:
+            out = ref.step(problem)
+        except Exception:  # a reference that fails at a step leaves that step ungraded
+            continue
+        u = np.asarray(out.solution, dtype=float)
+        if out.converged and u.shape == (n,) and np.all(np.isfinite(u)):
+            state_q = u if level == "position" else q[k]
+            values[k] = float(objective.value(model, level, state_q, qd[k], u))
+            u_prev = u
+    if cache_path is not None:
+        cache_path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=cache_path.parent, suffix=".npy.tmp")
+        os.close(fd)
+        with open(tmp, "wb") as handle:
+            np.save(handle, values)
+        os.replace(tmp, cache_path)
+    return values, ref.identity
+
+
+def optimality_gap(values: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """(phi - phi_ref) / max(1, |phi_ref|) per step; NaN where there is no reference."""
+    return (values - reference) / np.maximum(1.0, np.abs(reference))
+
+
+def gap_summary(gap: np.ndarray) -> dict[str, float]:
+    """Fractions of steps within each target of GAP_TARGETS, and the gap's median and max.
+
+    Steps without a reference value count as not within any target (censored).
+    """
+    out: dict[str, float] = {}
+    n = len(gap)
+    graded = gap[np.isfinite(gap)]
+    for target in GAP_TARGETS:
+        out[f"gap_within_{target:g}"] = float(np.sum(graded <= target) / n) if n else np.nan
+    out["median_gap"] = float(np.median(graded)) if graded.size else np.nan
+    out["max_gap"] = float(np.max(graded)) if graded.size else np.nan
+    return out

@@ -1,0 +1,83 @@
+"""Optimality gaps: the framework grades a method against a registered reference."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from bench import reference, runner
+from bench.config import parse_config
+from bench.method import METHODS, Method, StepResult
+
+
+class KKTKinetic(Method):
+    """Exact minimum of 1/2 qd^T M qd s.t. A qd = b, by the KKT system (bounds ignored)."""
+
+    name = "test-kkt-kinetic"
+    levels = ("velocity",)
+    references = {"velocity": ("kinetic",)}
+
+    def step(self, problem):
+        m = problem.model.mass_matrix(problem.q)
+        a, b = problem.A, problem.b
+        k = len(b)
+        kkt = np.block([[m, a.T], [a, np.zeros((k, k))]])
+        sol = np.linalg.solve(kkt, np.concatenate([np.zeros(len(m)), b]))
+        return StepResult(sol[: len(m)], converged=True)
+
+
+class LeastSquares(Method):
+    name = "test-least-squares"
+    levels = ("velocity",)
+
+    def step(self, problem):
+        return StepResult(np.linalg.lstsq(problem.A, problem.b, rcond=None)[0], converged=True)
+
+
+@pytest.fixture
+def registered(monkeypatch):
+    METHODS.names()
+    monkeypatch.setitem(METHODS._classes, KKTKinetic.name, KKTKinetic)
+    monkeypatch.setitem(METHODS._classes, LeastSquares.name, LeastSquares)
+
+
+def test_gap_formula_and_summary():
+    values = np.array([1.0, 2.0, 10.0, 0.5, np.nan])
+    ref = np.array([1.0, 1.0, 5.0, 0.5 - 1e-5, np.nan])
+    gap = reference.optimality_gap(values, ref)
+    np.testing.assert_allclose(gap[:4], [0.0, 1.0, 1.0, 1e-5])
+    assert np.isnan(gap[4])
+    summary = reference.gap_summary(gap)
+    assert summary["gap_within_1e-06"] == pytest.approx(1 / 5)
+    assert summary["gap_within_0.0001"] == pytest.approx(2 / 5)
+    assert summary["max_gap"] == pytest.approx(1.0)
+
+
+def test_runner_grades_methods_against_the_reference(tmp_path, registered):
+    assert reference.reference_for("velocity", "kinetic") is KKTKinetic
+    assert reference.reference_for("velocity", "no-such-objective") is None
+    config = parse_config(
+        {
+            "grid": [
+                {
+                    "manipulators": ["thesis-planar-4dof"],
+                    "trajectories": ["thesis-trajectory-1[steps=15,duration=3.0]"],
+                    "levels": ["velocity"],
+                    "objectives": ["kinetic"],
+                    "methods": ["slsqp[ftol=1e-12]", "test-least-squares"],
+                }
+            ]
+        }
+    )
+    summary = runner.run(config, tmp_path, progress=False).set_index("method")
+    assert (summary["reference"] == "test-kkt-kinetic").all()
+    # SLSQP solves the same convex QP: at the optimum to solver tolerance
+    assert summary.loc["slsqp[ftol=1e-12]", "gap_within_1e-06"] == 1.0
+    # least-squares rates are not the kinetic-energy optimum once the arm moves
+    assert summary.loc["test-least-squares", "max_gap"] > 1e-3
+    assert summary.loc["test-least-squares", "gap_within_1e-06"] < 1.0
+    import pandas as pd
+
+    steps = pd.read_parquet(tmp_path / "steps.parquet")
+    assert {"reference_value", "optimality_gap"} <= set(steps)
+    assert steps["reference_value"].notna().all()
