@@ -63,8 +63,13 @@ GENERATED = (
 class Manipulator(Plugin):
     """Base class of manipulator plugins; see the module docstring."""
 
-    #: Gravity as written in the spec; subclasses set it through describe().
-    dim: ClassVar[int] = 2
+    #: Coordinates of a closed-form chart of the self-motion manifold over a task
+    #: point (see chart()); empty when the model has none. Chart coordinates are
+    #: angles in [0, 2 pi) unless the model says otherwise in chart_bounds.
+    chart_names: ClassVar[tuple[str, ...]] = ()
+    #: Scalar criteria the model provides for criterion-driven methods (e.g. the
+    #: determinant of a direct-kinematics matrix, for singularity avoidance).
+    criteria: ClassVar[tuple[str, ...]] = ()
 
     def describe(self) -> ManipulatorSpec:
         """The symbolic description of the model with its parameters substituted."""
@@ -73,6 +78,25 @@ class Manipulator(Plugin):
     def initial_configuration(self) -> np.ndarray:
         """A configuration q (all joints) near the start of the benchmark tasks."""
         raise NotImplementedError
+
+    def chart(self, target: np.ndarray, coords: np.ndarray) -> np.ndarray:
+        """Configuration(s) q on the self-motion manifold over ``target``, shape (..., n).
+
+        ``coords`` has shape (..., len(chart_names)); batched over the broadcast of
+        the leading shapes. Only models with a non-empty ``chart_names`` implement it.
+        """
+        raise NotImplementedError(f"{self.name} has no chart of its self-motion manifold")
+
+    @property
+    def chart_bounds(self) -> np.ndarray:
+        """Box of the chart coordinates, shape (r, 2); angles span [0, 2 pi)."""
+        return np.tile([0.0, 2 * np.pi], (len(self.chart_names), 1))
+
+    def criterion(self, name: str, q: np.ndarray) -> np.ndarray:
+        """Value of the scalar criterion ``name`` (one of ``criteria``), shape (...)."""
+        from bench.errors import ConfigError
+
+        raise ConfigError("criterion", f"{self.name} has no criterion {name!r}", self.criteria)
 
     # -- structure -----------------------------------------------------------------
     @cached_property

@@ -51,6 +51,26 @@ def acceleration_bounds(
     )
 
 
+@dataclass(frozen=True)
+class ActiveForm:
+    """A velocity- or acceleration-level step in actuator coordinates.
+
+    Every u with A u = b is u = W u_a + offset, where W = dq/dq_a (velocity_map)
+    and offset has zero active part and passive part g_p^-1 b_loop; the task rows
+    become J u_a = rhs with J = f_q W the closed-chain task Jacobian (5.26) and
+    rhs = b_task - f_q offset. For a serial chain W = I, offset = 0, J = f_q.
+    """
+
+    J: np.ndarray
+    rhs: np.ndarray
+    W: np.ndarray
+    offset: np.ndarray
+
+    def full(self, u_active: np.ndarray) -> np.ndarray:
+        """All joints' rates (or accelerations) from the actuators' ones."""
+        return self.W @ np.asarray(u_active, dtype=float) + self.offset
+
+
 @dataclass
 class StepProblem:
     """The problem of one step: minimise objective(u) s.t. c(u) = 0, lower <= u <= upper."""
@@ -102,6 +122,20 @@ class StepProblem:
             return np.einsum("ij,...j->...i", self.A, u) - self.b
         task = self.model.task(u) - self.target
         return np.concatenate([task, self.model.loop_closure(u)], axis=-1)
+
+    def active_form(self) -> ActiveForm:
+        """This (linear) step in actuator coordinates; see :class:`ActiveForm`."""
+        if self.A is None or self.b is None:
+            raise ValueError("active_form() exists at the velocity and acceleration levels only")
+        model = self.model
+        m = model.task_dim
+        w = model.velocity_map(self.q)
+        offset = np.zeros(model.n_joints)
+        if model.n_loops:
+            g_q = self.A[m:]
+            offset[model.passive] = np.linalg.solve(g_q[:, model.passive], self.b[m:])
+        f_q = self.A[:m]
+        return ActiveForm(J=f_q @ w, rhs=self.b[:m] - f_q @ offset, W=w, offset=offset)
 
     def equality_jacobian(self, u: np.ndarray) -> np.ndarray:
         """dc/du, shape (..., m + k, n)."""

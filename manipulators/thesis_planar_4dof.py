@@ -68,6 +68,8 @@ class ThesisPlanar4DOF(Manipulator):
         "s3_max": 6.8,
     }
 
+    chart_names = ("theta", "phi")
+
     #: Chapter 9 initial conditions, in joint order (theta, s1, s2, s3, theta12,
     #: theta3p, theta06, theta08); printed to four digits, they close the loops
     #: to about 2e-4. The platform angle is phi = theta + theta12 + theta3p = pi/12.
@@ -213,3 +215,8 @@ class ThesisPlanar4DOF(Manipulator):
             ],
             axis=-1,
         )
+
+    def chart(self, target: np.ndarray, coords: np.ndarray) -> np.ndarray:
+        """The (theta, phi) chart of the 2-torus over ``target``; see :meth:`from_chart`."""
+        coords = np.asarray(coords, dtype=float)
+        return self.from_chart(target, coords[..., 0], coords[..., 1])

@@ -317,3 +317,44 @@ def test_step_problem_counts_evaluations(thesis, state, rng):
     assert grad.shape == (4, 8)
     assert problem.gradient_evaluations == 4
     assert problem.evaluations == 11
+
+
+def test_active_form_reproduces_every_solution(thesis, thesis_regular, rng):
+    from bench.problem import build_step
+
+    q = thesis_regular
+    qd = thesis.velocity_map(q) @ rng.normal(size=4)
+    objective = OBJECTIVES.create("kinetic")
+    for level, gain in (("velocity", 0.0), ("velocity", 5.0), ("acceleration", 3.0)):
+        q_off = q + 1e-3 * rng.normal(size=8)  # off the manifold: the offset matters
+        problem = build_step(
+            thesis,
+            level,
+            objective,
+            0,
+            0.0,
+            0.01,
+            q_off,
+            qd,
+            thesis.task(q) + 0.01,
+            rng.normal(size=2),
+            rng.normal(size=2),
+            np.zeros(8),
+            feedback_gain=gain,
+        )
+        form = problem.active_form()
+        assert form.J.shape == (2, 4)
+        u_a = np.linalg.lstsq(form.J, form.rhs, rcond=None)[0]
+        u = form.full(u_a)
+        np.testing.assert_allclose(problem.A @ u, problem.b, atol=1e-9)
+        np.testing.assert_allclose(form.J, thesis.active_task_jacobian(q_off), atol=1e-10)
+
+
+def test_chart_closes_loops_over_the_target(thesis):
+    tip = np.array([4.5, 6.0])
+    coords = np.stack(np.meshgrid(np.linspace(0, 6, 7), np.linspace(0, 6, 5)), axis=-1)
+    q = thesis.chart(tip, coords)
+    assert q.shape == (5, 7, 8)
+    np.testing.assert_allclose(thesis.loop_closure(q), 0.0, atol=1e-12)
+    np.testing.assert_allclose(thesis.task(q), np.broadcast_to(tip, (5, 7, 2)), atol=1e-12)
+    assert thesis.chart_bounds.shape == (2, 2)
