@@ -142,21 +142,19 @@ class Method(Plugin):
             messages=[""] * steps,
         )
         start = time.perf_counter()
-        t_setup = time.perf_counter()
         try:
             self.setup(model, level, objective, trajectory, np.random.default_rng(seed))
         except Exception as exc:  # a plugin bug is recorded, not raised
             res.status, res.reason = "error", f"setup: {type(exc).__name__}: {exc}"
             return res
-        res.setup_time = time.perf_counter() - t_setup
+        res.setup_time = time.perf_counter() - start
 
         gain = float(self.params.get("feedback_gain", 0.0))
         project = bool(self.params.get("project", False))
         q = np.array(q0, dtype=float)
         qd = np.zeros(n) if qd0 is None else np.array(qd0, dtype=float)
-        u_prev = q.copy() if level == "position" else (qd.copy() if level == "velocity" else None)
-        if u_prev is None:
-            u_prev = np.zeros(n)
+        # warm start of step 0: the given configuration, rates, or zero accelerations
+        u_prev = {"position": q, "velocity": qd}.get(level, np.zeros(n)).copy()
         for k in range(steps):
             if timeout is not None and time.perf_counter() - start > timeout:
                 res.status, res.reason = "timeout", f"step {k}: exceeded {timeout:g} s"
