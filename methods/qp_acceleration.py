@@ -1,0 +1,96 @@
+"""The well-posed variant of the total-power problem: power plus a small quadratic penalty.
+
+At step k, at the state (q_k, qd_k):
+
+    minimise    P(qdd) + epsilon ||qdd||^2 = c^T qdd + epsilon qdd^T qdd + const  [W]
+    subject to  A qdd = b,  bounds (7.119)-(7.120),
+
+with c = M W qd_a the gradient of the total power (7.108) (see ``lp-acceleration``)
+and ``epsilon`` [W s^4 / m^2, or per rad^2 for revolute joints] the weight of the
+Euclidean norm of the joint accelerations. The penalty makes the problem a
+strictly convex QP with a unique optimum that moves continuously with the
+state, instead of the LP's bang-bang vertex; as epsilon -> 0 it tends to the
+LP optimum of least Euclidean norm (``lp-acceleration`` breaks ties by the
+M-norm instead). The default epsilon = 1 keeps ``thesis-trajectory-1``
+bounded (peak |qdd| about 0.2); at epsilon = 0.01 the accelerations grow
+towards the bounds of (7.119)-(7.120) and the open-loop integration diverges
+within a dozen steps, as the LP's does. cvxpy with Clarabel, built once per
+scenario with Parameters (DPP), re-solved each step and polished to its exact
+KKT point (see ``qp-velocity``); a status other than optimal is
+``converged=False``.
+
+It declares no reference: its objective is not a registered objective (the
+power it reaches is graded against ``lp-acceleration``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from bench.errors import ConfigError
+from bench.manipulator import Manipulator
+from bench.method import METHODS, Method, StepResult
+from bench.objectives import Objective
+from bench.problem import StepProblem
+from bench.trajectory import TaskTrajectory
+from methods.qp_velocity import BoxQP, active_set_polish, describe_active, solved
+
+
+@METHODS.register
+class QPAcceleration(Method):
+    """min c^T qdd + epsilon ||qdd||^2 s.t. A qdd = b and the acceleration bounds."""
+
+    name = "qp-acceleration"
+    description = "total power + epsilon ||qdd||^2 (7.108), (7.119)-(7.120): cvxpy/Clarabel QP"
+    levels = ("acceleration",)
+    parameters = {"epsilon": 1.0}
+
+    def setup(
+        self,
+        model: Manipulator,
+        level: str,
+        objective: Objective,
+        trajectory: TaskTrajectory,
+        rng: np.random.Generator,
+    ) -> None:
+        """Check epsilon and build the parametrised QP once."""
+        super().setup(model, level, objective, trajectory, rng)
+        epsilon = float(self.params["epsilon"])
+        if not (epsilon > 0 and math.isfinite(epsilon)):
+            raise ConfigError(
+                f"{self.name}[epsilon]", f"must be a finite number > 0, got {epsilon!r}"
+            )
+        rows = model.task_dim + model.n_loops
+        self.qp = BoxQP(model.n_joints, rows, quadratic=True, linear=True)
+
+    def step(self, problem: StepProblem) -> StepResult:
+        epsilon = float(self.params["epsilon"])
+        c = problem.cost_gradient(problem.u0)
+        hessian = 2.0 * epsilon * np.eye(problem.n)
+        answer = self.qp.solve(
+            problem.A,
+            problem.b,
+            problem.lower,
+            problem.upper,
+            R=math.sqrt(2.0 * epsilon) * np.eye(problem.n),
+            c=c,
+        )
+        if not solved(answer.status) or answer.u is None:
+            return StepResult(
+                np.asarray(problem.u0, float),
+                converged=False,
+                iterations=answer.iterations,
+                message=f"Clarabel: {answer.status}",
+            )
+        polished = active_set_polish(
+            hessian, c, problem.A, problem.b, problem.lower, problem.upper, answer.u
+        )
+        u = polished.u
+        note = f"Clarabel {answer.status} in {answer.iterations} iterations"
+        if polished.certified:
+            note += f"; KKT-certified ({describe_active(problem.model, polished.active)})"
+        else:
+            note += "; active-set polishing failed, solver's point kept"
+        return StepResult(u, converged=True, iterations=answer.iterations, message=note)
