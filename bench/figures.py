@@ -1,0 +1,843 @@
+"""Figures of a run, drawn with matplotlib (Agg canvas, no pyplot state).
+
+Every function takes the tidy tables of a run directory (see bench.runner) and
+returns a :class:`matplotlib.figure.Figure`, except :func:`animation_svg`, which
+returns an animated SVG document. Conventions, so that figures read alike:
+
+- one colour per method identity, fixed for a whole report (:func:`method_colours`);
+- units on every axis: joint coordinates in rad or m by joint kind, task
+  coordinates and segment points in m (a model may declare ``task_units``),
+  objectives in their plugin's ``units``, times in s;
+- legends above the axes or outside them, never over the data;
+- log axes for quantities that span decades (errors, residuals, step times, gaps),
+  with values at or below :data:`LOG_FLOOR` drawn at the floor.
+
+The optimality gap of a step is gap_k = (phi_k - phi_ref,k) / max(1, |phi_ref,k|)
+(bench.reference); its ECDF is drawn as COCO draws run-length distributions: the
+fraction of all planned steps whose gap is at most a target epsilon, over
+log-spaced targets, with steps that were never run or never graded counted as
+not reaching any target.
+"""
+
+from __future__ import annotations
+
+import io
+import math
+import re
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+if TYPE_CHECKING:
+    import pandas as pd
+    from matplotlib.axes import Axes
+    from matplotlib.figure import Figure
+
+    from bench.manipulator import Manipulator
+
+#: Smallest value drawn on a log axis; exact zeros (e.g. a closed loop) sit here.
+LOG_FLOOR = 1e-16
+#: Targets of the optimality-gap ECDF: 5 per decade from 1e-9 to 1e1 (COCO's spacing).
+GAP_ECDF_TARGETS = np.logspace(-9, 1, 51)
+#: Method colours, in order of first appearance (matplotlib's tab10, then tab20's light tones).
+PALETTE = (
+    "#1f77b4",
+    "#ff7f0e",
+    "#2ca02c",
+    "#d62728",
+    "#9467bd",
+    "#8c564b",
+    "#e377c2",
+    "#7f7f7f",
+    "#bcbd22",
+    "#17becf",
+    "#aec7e8",
+    "#ffbb78",
+    "#98df8a",
+    "#ff9896",
+    "#c5b0d5",
+    "#c49c94",
+    "#f7b6d2",
+    "#dbdb8d",
+    "#9edae5",
+)
+#: Colours of the desired path, forbidden joint ranges and obstacles.
+DESIRED_COLOUR = "#222222"
+FORBIDDEN_COLOUR = "#f4c7c3"
+OBSTACLE_COLOUR = "#9e9e9e"
+#: Line styles that tell seeds of one method apart.
+SEED_STYLES = ("-", "--", ":", "-.")
+DPI = 100
+
+
+@dataclass
+class ReportFigure:
+    """A figure of the report: a unique file stem, a title and a caption (plain text)."""
+
+    name: str
+    title: str
+    caption: str
+    figure: Figure | None = None
+    #: An animated SVG document instead of a matplotlib figure.
+    svg: str | None = None
+
+
+# -- conventions ---------------------------------------------------------------------
+
+
+def method_colours(methods: Sequence[str]) -> dict[str, str]:
+    """One colour per method identity, in order of first appearance (hex strings)."""
+    colours: dict[str, str] = {}
+    for name in methods:
+        if name in colours:
+            continue
+        i = len(colours)
+        if i < len(PALETTE):
+            colours[name] = PALETTE[i]
+        else:  # beyond the palette: evenly spaced hues, darker than the light tones
+            import colorsys
+
+            hue = (i * 0.618033988749895) % 1.0
+            r, g, b = colorsys.hsv_to_rgb(hue, 0.75, 0.7)
+            colours[name] = f"#{int(r * 255):02x}{int(g * 255):02x}{int(b * 255):02x}"
+    return colours
+
+
+def joint_unit(model: Manipulator, index: int) -> str:
+    """Unit of joint ``index``: rad for revolute joints, m for prismatic ones."""
+    return "rad" if model.joints[index].kind == "revolute" else "m"
+
+
+def task_units(model: Manipulator | None, names: Sequence[str]) -> tuple[str, ...]:
+    """Units of the task coordinates: the model's ``task_units`` if it declares them, else m.
+
+    The benchmark's tasks are tip positions [m]; a model whose task includes an
+    orientation declares ``task_units = ("m", "m", "rad")`` on its class.
+    """
+    declared = getattr(model, "task_units", None) if model is not None else None
+    if declared and len(declared) == len(names):
+        return tuple(str(u) for u in declared)
+    return ("m",) * len(names)
+
+
+def integral_units(units: str) -> str:
+    """Unit of the time integral of an objective with ``units``: "J" gives "J s"."""
+    return "s" if units in ("", "1") else f"{units} s"
+
+
+def wrap_label(text: str, width: int = 34) -> str:
+    """A legend or tick label broken into lines of at most ``width`` characters where it
+    can be: after the ``[`` and the commas of a parametrized name, never inside a word."""
+    lines = [""]
+    for token in re.split(r"(?<=[\[,])", text):
+        if lines[-1] and len(lines[-1]) + len(token) > width:
+            lines.append("")
+        lines[-1] += token
+    return "\n".join(lines)
+
+
+def _new_figure(width: float, height: float, layout: str | None = "constrained") -> Figure:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(width, height), dpi=DPI, layout=layout)
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def _grid_margins(
+    fig: Figure,
+    nrows: int,
+    ncols: int,
+    left: float,
+    right: float,
+    bottom: float,
+    top: float,
+    wgap: float,
+    hgap: float,
+) -> None:
+    """Place a grid of subplots with margins and gaps given in inches (cheaper than a
+    layout engine for figures with many axes)."""
+    width, height = fig.get_size_inches()
+    axes_w = (width - left - right - (ncols - 1) * wgap) / ncols
+    axes_h = (height - top - bottom - (nrows - 1) * hgap) / nrows
+    fig.subplots_adjust(
+        left=left / width,
+        right=1 - right / width,
+        bottom=bottom / height,
+        top=1 - top / height,
+        wspace=wgap / axes_w,
+        hspace=hgap / axes_h,
+    )
+
+
+def _log_values(values: np.ndarray) -> np.ndarray:
+    values = np.asarray(values, dtype=float)
+    return np.where(np.isfinite(values), np.maximum(values, LOG_FLOOR), np.nan)
+
+
+def _no_minor_ticks(ax: Axes) -> None:
+    """Drop minor ticks: on log axes over many decades they cost more to draw than all
+    else in the figure, and the grid follows the major ticks anyway."""
+    from matplotlib.ticker import NullLocator
+
+    ax.xaxis.set_minor_locator(NullLocator())
+    ax.yaxis.set_minor_locator(NullLocator())
+
+
+def _legend_above(ax: Axes, ncols: int = 2) -> None:
+    handles, labels = ax.get_legend_handles_labels()
+    if handles:
+        ax.legend(
+            loc="lower left",
+            bbox_to_anchor=(0.0, 1.01),
+            ncols=ncols,
+            frameon=False,
+            fontsize="small",
+            borderaxespad=0.0,
+        )
+
+
+def _note(ax: Axes, text: str) -> None:
+    ax.text(
+        0.5, 0.5, text, transform=ax.transAxes, ha="center", va="center", color="#666666", wrap=True
+    )
+
+
+# -- per scenario ----------------------------------------------------------------------
+
+
+def tip_path_figure(
+    steps: pd.DataFrame, task_names: Sequence[str], units: Sequence[str], colour: str
+) -> Figure:
+    """Desired and achieved task path in the plane of the first two task coordinates.
+
+    A one-dimensional task is drawn against time instead; further coordinates
+    (a third position, an orientation) get a panel against time beside the path.
+    """
+    names = list(task_names)
+    extra = names[2:]
+    fig = _new_figure(4.6 + 3.4 * bool(extra), 4.4, layout=None)
+    axes = fig.subplots(1, 1 + bool(extra), squeeze=False)[0]
+    _grid_margins(fig, 1, 1 + bool(extra), 0.8, 0.15, 0.5, 0.42, 0.9, 0.0)
+    ax = axes[0]
+    t = steps["t"].to_numpy()
+    if len(names) >= 2:
+        (a, b), (ua, ub) = names[:2], units[:2]
+        ax.plot(
+            steps[f"{a}_desired"],
+            steps[f"{b}_desired"],
+            color=DESIRED_COLOUR,
+            ls="--",
+            lw=1.2,
+            label="desired",
+        )
+        ax.plot(steps[a], steps[b], color=colour, lw=2.0, alpha=0.85, label="achieved")
+        ax.plot(steps[a].iloc[:1], steps[b].iloc[:1], "o", color=colour, ms=6, label="start")
+        ax.plot(steps[a].iloc[-1:], steps[b].iloc[-1:], "s", color=colour, ms=6, label="end")
+        ax.set_xlabel(f"{a} [{ua}]")
+        ax.set_ylabel(f"{b} [{ub}]")
+        ax.set_aspect("equal", adjustable="datalim")
+    else:
+        (a,), (ua,) = names, units
+        ax.plot(t, steps[f"{a}_desired"], color=DESIRED_COLOUR, ls="--", label="desired")
+        ax.plot(t, steps[a], color=colour, lw=2.0, label="achieved")
+        ax.set_xlabel("t [s]")
+        ax.set_ylabel(f"{a} [{ua}]")
+    ax.grid(True, alpha=0.3)
+    _legend_above(ax, ncols=4)
+    if extra:
+        ax2 = axes[1]
+        for j, name in enumerate(extra):
+            c = PALETTE[(j + 2) % len(PALETTE)]
+            ax2.plot(t, steps[f"{name}_desired"], color=DESIRED_COLOUR, ls="--", lw=1.0)
+            ax2.plot(t, steps[name], color=c, lw=1.6, label=f"{name} [{units[2 + j]}]")
+        ax2.set_xlabel("t [s]")
+        ax2.set_ylabel("task coordinate [" + ", ".join(sorted(set(units[2:]))) + "]")
+        ax2.grid(True, alpha=0.3)
+        _legend_above(ax2, ncols=2)
+    return fig
+
+
+def joint_trajectories_figure(
+    steps: pd.DataFrame, model: Manipulator, colour: str, ncols: int = 4
+) -> Figure:
+    """Every joint coordinate q_i(t), with the ranges outside its limits shaded."""
+    n = model.n_joints
+    ncols = min(ncols, n)
+    nrows = math.ceil(n / ncols)
+    fig = _new_figure(3.25 * ncols, 2.0 * nrows + 0.55, layout=None)
+    axes = fig.subplots(nrows, ncols, squeeze=False, sharex=True)
+    _grid_margins(fig, nrows, ncols, 0.75, 0.15, 0.5, 0.3, 0.78, 0.42)
+    t = steps["t"].to_numpy()
+    for i, name in enumerate(model.joint_names):
+        ax = axes[i // ncols][i % ncols]
+        q = steps[f"q_{name}"].to_numpy(dtype=float)
+        lo, hi = float(model.lower[i]), float(model.upper[i])
+        finite_q = q[np.isfinite(q)]
+        span = [finite_q.min(), finite_q.max()] if finite_q.size else [0.0, 1.0]
+        for limit in (lo, hi):
+            if math.isfinite(limit):
+                span += [limit]
+        pad = 0.08 * max(span[1] - span[0], max(span) - min(span), 1e-3)
+        y0, y1 = min(span) - pad, max(span) + pad
+        if math.isfinite(lo):
+            ax.axhspan(y0, lo, color=FORBIDDEN_COLOUR, lw=0)
+            ax.axhline(lo, color="#c0392b", lw=0.8, ls="--")
+        if math.isfinite(hi):
+            ax.axhspan(hi, y1, color=FORBIDDEN_COLOUR, lw=0)
+            ax.axhline(hi, color="#c0392b", lw=0.8, ls="--")
+        ax.plot(t, q, color=colour, lw=1.6)
+        ax.set_ylim(y0, y1)
+        role = "active" if model.joints[i].active else "passive"
+        limits = "" if math.isfinite(lo) or math.isfinite(hi) else ", no limits"
+        ax.set_title(f"{name} ({role}{limits})", fontsize="medium")
+        ax.set_ylabel(f"{name} [{joint_unit(model, i)}]")
+        ax.grid(True, alpha=0.3)
+        if i // ncols == nrows - 1 or i + ncols >= n:
+            ax.set_xlabel("t [s]")
+            ax.xaxis.set_tick_params(labelbottom=True)
+    for j in range(n, nrows * ncols):
+        axes[j // ncols][j % ncols].set_visible(False)
+    return fig
+
+
+def time_series_figure(
+    steps: pd.DataFrame,
+    objective: str,
+    units: str,
+    colour: str,
+    task_unit: str = "m",
+    has_loops: bool = True,
+    reference: str = "",
+) -> Figure:
+    """Three panels: objective against time (with the reference where graded); task
+    error and loop-closure residual against time (log); wall time of each step (log)."""
+    fig = _new_figure(13.0, 3.5, layout=None)
+    ax_obj, ax_err, ax_time = fig.subplots(1, 3)
+    _grid_margins(fig, 1, 3, 0.8, 0.15, 0.5, 0.42, 0.95, 0.0)
+    t = steps["t"].to_numpy()
+    ax_obj.plot(t, steps["objective_value"], color=colour, lw=1.8, label=objective)
+    ref = steps["reference_value"] if "reference_value" in steps else None
+    if ref is not None and np.isfinite(ref.to_numpy(dtype=float)).any():
+        ax_obj.plot(t, ref, color=DESIRED_COLOUR, ls="--", lw=1.0, label=f"reference: {reference}")
+    ax_obj.set_xlabel("t [s]")
+    ax_obj.set_ylabel(f"{objective} [{units or '1'}]")
+    ax_obj.grid(True, alpha=0.3)
+    _legend_above(ax_obj, ncols=2)
+
+    ax_err.semilogy(t, _log_values(steps["task_error"]), color=colour, lw=1.6, label="task error")
+    if has_loops:
+        ax_err.semilogy(
+            t,
+            _log_values(steps["loop_residual"]),
+            color=colour,
+            lw=1.2,
+            ls=":",
+            label="loop-closure residual",
+        )
+    _no_minor_ticks(ax_err)
+    ax_err.set_xlabel("t [s]")
+    ax_err.set_ylabel(f"error [{task_unit}]")
+    ax_err.grid(True, which="major", alpha=0.3)
+    _legend_above(ax_err, ncols=2)
+
+    step = steps["step"].to_numpy()
+    wall = _log_values(steps["wall_time"])
+    ax_time.semilogy(step, wall, ".", color=colour, ms=3.5, label="converged")
+    bad = ~steps["converged"].to_numpy(dtype=bool)
+    if bad.any():
+        ax_time.semilogy(step[bad], wall[bad], "x", color="#c0392b", ms=6, label="not converged")
+    _no_minor_ticks(ax_time)
+    ax_time.set_xlabel("step (index)")
+    ax_time.set_ylabel("step wall time [s]")
+    ax_time.grid(True, which="major", alpha=0.3)
+    _legend_above(ax_time, ncols=2)
+    return fig
+
+
+def _projection_axes(points: np.ndarray) -> tuple[int, int]:
+    """The two coordinates a drawing shows: x, y in the plane; in space the pair of
+    axes along which the links move over the largest extent."""
+    dim = points.shape[-1]
+    if dim == 2:
+        return 0, 1
+    flat = points.reshape(-1, dim)
+    spread = np.nanmax(flat, axis=0) - np.nanmin(flat, axis=0)
+    a, b = sorted(np.argsort(spread)[-2:])
+    return int(a), int(b)
+
+
+def _fixed_points(points: np.ndarray, tol: float = 1e-9) -> np.ndarray:
+    """Segment end points that never move (ground pivots), shape (p, dim)."""
+    ends = points.reshape(points.shape[0], -1, points.shape[-1])  # (frames, 2 s, dim)
+    still = np.all(np.ptp(ends, axis=0) < tol, axis=-1)
+    fixed = ends[0, still]
+    return np.unique(np.round(fixed, 9), axis=0) if len(fixed) else fixed
+
+
+def _joint_groups(first: np.ndarray, tol: float = 1e-6) -> list[int]:
+    """Indices of the distinct segment end points of one frame (each joint drawn once)."""
+    ends = first.reshape(-1, first.shape[-1])
+    keep: list[int] = []
+    for i, p in enumerate(ends):
+        if all(np.linalg.norm(p - ends[j]) > tol for j in keep):
+            keep.append(i)
+    return keep
+
+
+def obstacle_array(obstacles: Sequence[float] | np.ndarray, dim: int) -> np.ndarray:
+    """Obstacles as rows (centre, radius) [m], shape (k, dim + 1): a flat tuple
+    (x, y, r, ...) for a planar model, (x, y, z, r, ...) for a spatial one."""
+    flat = np.asarray(obstacles, dtype=float).ravel()
+    flat = flat[: len(flat) // (dim + 1) * (dim + 1)]
+    return flat.reshape(-1, dim + 1)
+
+
+def _draw_obstacles(ax: Axes, obstacles: np.ndarray, axes: tuple[int, int]) -> None:
+    """Surfaces of influence as discs; a sphere projects onto the drawing plane as the
+    disc of its radius."""
+    from matplotlib.patches import Circle
+
+    a, b = axes
+    for k, row in enumerate(obstacles):
+        ax.add_patch(
+            Circle(
+                (row[a], row[b]),
+                row[-1],
+                facecolor=OBSTACLE_COLOUR,
+                alpha=0.35,
+                edgecolor="#555555",
+                ls="--",
+                lw=1.0,
+                label="obstacle surface of influence" if k == 0 else None,
+            )
+        )
+
+
+def _workspace_limits(
+    points: np.ndarray, axes: tuple[int, int], obstacles: np.ndarray
+) -> tuple[tuple[float, float], tuple[float, float]]:
+    a, b = axes
+    xs = [np.nanmin(points[..., a]), np.nanmax(points[..., a])]
+    ys = [np.nanmin(points[..., b]), np.nanmax(points[..., b])]
+    for row in obstacles:
+        xs += [row[a] - row[-1], row[a] + row[-1]]
+        ys += [row[b] - row[-1], row[b] + row[-1]]
+    pad = 0.06 * max(max(xs) - min(xs), max(ys) - min(ys), 1e-3)
+    return (min(xs) - pad, max(xs) + pad), (min(ys) - pad, max(ys) + pad)
+
+
+def _axis_name(dim: int, index: int) -> str:
+    return "xyz"[index] if dim <= 3 else f"p{index}"
+
+
+def snapshots_figure(
+    points: np.ndarray,
+    t: np.ndarray,
+    tip: np.ndarray | None,
+    desired: np.ndarray | None,
+    colour: str,
+    obstacles: Sequence[float] | np.ndarray = (),
+    count: int = 5,
+) -> Figure:
+    """The manipulator drawn at ``count`` evenly spaced steps, one panel each.
+
+    ``points``: segment end points of every step [m], shape (steps, segments, 2, dim);
+    ``tip``/``desired``: achieved and desired tip path in the same plane [m] (or None).
+    Links are the model's segments, joints the distinct segment ends, ground pivots the
+    ends that never move; ``obstacles`` (flat (x, y, r, ...) or (x, y, z, r, ...) [m], see
+    :func:`obstacle_array`) are drawn as their surfaces of influence.
+    """
+    frames = points.shape[0]
+    count = max(1, min(count, frames))
+    picks = np.unique(np.linspace(0, frames - 1, count).round().astype(int))
+    dim = points.shape[-1]
+    a, b = _projection_axes(points)
+    obstacles = obstacle_array(obstacles, dim)
+    xlim, ylim = _workspace_limits(points, (a, b), obstacles)
+    fixed = _fixed_points(points)
+    joints = _joint_groups(points[0])
+    fig = _new_figure(2.75 * len(picks) + 0.6, 3.4, layout=None)
+    axes = fig.subplots(1, len(picks), squeeze=False, sharex=True, sharey=True)[0]
+    _grid_margins(fig, 1, len(picks), 0.62, 0.1, 0.5, 0.3, 0.16, 0.0)
+    for ax, k in zip(axes, picks, strict=True):
+        _draw_obstacles(ax, obstacles, (a, b))
+        if desired is not None:
+            ax.plot(desired[:, 0], desired[:, 1], color=DESIRED_COLOUR, ls="--", lw=0.8)
+        if tip is not None:
+            ax.plot(tip[: k + 1, 0], tip[: k + 1, 1], color=colour, lw=1.0, alpha=0.7)
+        seg = points[k]
+        for s in range(seg.shape[0]):
+            ax.plot(
+                seg[s, :, a], seg[s, :, b], color=colour, lw=2.6, solid_capstyle="round", zorder=3
+            )
+        ends = seg.reshape(-1, dim)[joints]
+        ax.plot(ends[:, a], ends[:, b], "o", ms=4.2, mfc="white", mec="#333333", mew=0.9, zorder=4)
+        if len(fixed):
+            ax.plot(fixed[:, a], fixed[:, b], "s", ms=6.5, color="#333333", zorder=5)
+        ax.set_title(f"t = {t[k]:.2f} s (step {k})", fontsize="medium")
+        ax.set_xlim(*xlim)
+        ax.set_ylim(*ylim)
+        ax.set_aspect("equal", adjustable="box")
+        ax.set_xlabel(f"{_axis_name(dim, a)} [m]")
+        ax.grid(True, alpha=0.25)
+    axes[0].set_ylabel(f"{_axis_name(dim, b)} [m]")
+    return fig
+
+
+def animation_svg(
+    points: np.ndarray,
+    t: np.ndarray,
+    tip: np.ndarray | None,
+    desired: np.ndarray | None,
+    colour: str,
+    obstacles: Sequence[float] | np.ndarray = (),
+    frames: int = 90,
+    inline: bool = True,
+    salt: str = "rr",
+) -> str:
+    """An SVG that animates the whole motion in real time (SMIL ``<animate>``, no script).
+
+    The axes, the desired and achieved tip paths, obstacles and ground pivots are drawn
+    by matplotlib; the links, joints and tip are paths whose ``d`` attribute is
+    interpolated linearly between ``frames`` key frames at their trajectory times.
+    With ``inline`` the document is prepared for embedding in HTML (no XML prologue,
+    namespaces, metadata or comments); otherwise it is a standalone SVG file.
+    """
+    n = points.shape[0]
+    dim = points.shape[-1]
+    a, b = _projection_axes(points)
+    obstacles = obstacle_array(obstacles, dim)
+    xlim, ylim = _workspace_limits(points, (a, b), obstacles)
+    fig = _new_figure(5.6, 5.0)
+    fig.set_dpi(72)  # the SVG backend works in points: display pixels at 72 dpi are SVG units
+    ax = fig.add_subplot()
+    _draw_obstacles(ax, obstacles, (a, b))
+    if desired is not None:
+        ax.plot(desired[:, 0], desired[:, 1], color=DESIRED_COLOUR, ls="--", lw=0.9)
+    if tip is not None:
+        ax.plot(tip[:, 0], tip[:, 1], color=colour, lw=0.9, alpha=0.55)
+    fixed = _fixed_points(points)
+    if len(fixed):
+        ax.plot(fixed[:, a], fixed[:, b], "s", ms=7, color="#333333", zorder=5)
+    ax.set_xlim(*xlim)
+    ax.set_ylim(*ylim)
+    ax.set_aspect("equal", adjustable="box")
+    ax.set_xlabel(f"{_axis_name(dim, a)} [m]")
+    ax.set_ylabel(f"{_axis_name(dim, b)} [m]")
+    ax.grid(True, alpha=0.25)
+    fig.draw_without_rendering()  # fix the layout, then freeze it: savefig keeps these axes
+    fig.set_layout_engine("none")
+    height = fig.bbox.height
+
+    def to_svg(xy: np.ndarray) -> np.ndarray:
+        disp = ax.transData.transform(xy.reshape(-1, 2)).reshape(xy.shape)
+        disp[..., 1] = height - disp[..., 1]
+        return disp
+
+    keys = np.unique(np.linspace(0, n - 1, max(2, min(frames, n))).round().astype(int))
+    seg = to_svg(points[keys][..., [a, b]])  # (k, segments, 2, 2)
+    moving = np.ptp(points.reshape(n, -1, dim), axis=0).max(axis=-1) >= 1e-9
+    joints = [j for j in _joint_groups(points[0]) if moving[j]]
+    ends = seg.reshape(len(keys), -1, 2)[:, joints]
+    duration = float(t[keys[-1]] - t[keys[0]])
+    key_times = (t[keys] - t[keys[0]]) / duration if duration > 0 else np.linspace(0, 1, len(keys))
+
+    def fmt(v: float) -> str:
+        return f"{v:.1f}".rstrip("0").rstrip(".")
+
+    def links_d(frame: np.ndarray) -> str:
+        return " ".join(
+            f"M{fmt(s[0, 0])} {fmt(s[0, 1])}L{fmt(s[1, 0])} {fmt(s[1, 1])}" for s in frame
+        )
+
+    def dots_d(frame: np.ndarray) -> str:
+        return " ".join(f"M{fmt(p[0])} {fmt(p[1])}h0" for p in frame)
+
+    timing = (
+        f'dur="{max(duration, 1e-3):.4g}s" repeatCount="indefinite" calcMode="linear" '
+        f'keyTimes="{";".join(f"{v:.5f}" for v in key_times)}"'
+    )
+
+    def animated(d_values: list[str], style: str) -> str:
+        return (
+            f'<path d="{d_values[0]}" style="{style}">'
+            f'<animate attributeName="d" {timing} values="{";".join(d_values)}"/></path>'
+        )
+
+    layers = [
+        animated(
+            [links_d(f) for f in seg],
+            f"fill:none;stroke:{colour};stroke-width:3.2;stroke-linecap:round",
+        ),
+        animated(
+            [dots_d(f) for f in ends],
+            "fill:none;stroke:#333333;stroke-width:7;stroke-linecap:round",
+        ),
+        animated(
+            [dots_d(f) for f in ends],
+            "fill:none;stroke:#ffffff;stroke-width:4;stroke-linecap:round",
+        ),
+    ]
+    if tip is not None:
+        tip_svg = to_svg(tip[keys])
+        layers.append(
+            animated(
+                [dots_d(p[None]) for p in tip_svg],
+                "fill:none;stroke:#000000;stroke-width:6;stroke-linecap:round",
+            )
+        )
+    group = '<g class="rr-motion">' + "".join(layers) + "</g>"
+    document = render_svg(fig, inline=inline, salt=salt)
+    end = document.rfind("</svg>")
+    return document[:end] + group + document[end:]
+
+
+# -- across methods on one problem -----------------------------------------------------
+
+
+def objective_overlay_figure(
+    curves: Sequence[tuple[str, str, str, pd.DataFrame]], objective: str, units: str
+) -> Figure:
+    """Objective against time of every scenario of one problem, overlaid.
+
+    ``curves``: (label, colour, line style, steps) per scenario.
+    """
+    fig = _new_figure(9.0, 3.9, layout="constrained")
+    ax = fig.add_subplot()
+    for i, (label, colour, style, steps) in enumerate(curves):
+        # widest first, so that curves that coincide stay visible under one another
+        width = 1.2 + 2.2 * (len(curves) - 1 - i) / max(len(curves) - 1, 1)
+        ax.plot(steps["t"], steps["objective_value"], color=colour, ls=style, lw=width, label=label)
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel(f"{objective} [{units or '1'}]")
+    ax.grid(True, alpha=0.3)
+    _outside_legend(fig, ax, [wrap_label(c[0]) for c in curves])
+    return fig
+
+
+def _outside_legend(fig: Figure, ax: Axes, labels: Sequence[str]) -> None:
+    handles = ax.get_legend_handles_labels()[0]
+    if handles:
+        fig.legend(handles, labels, loc="outside right upper", frameon=False, fontsize="small")
+
+
+def totals_bar_figure(
+    rows: pd.DataFrame, labels: Sequence[str], colours: Sequence[str], units: str
+) -> Figure:
+    """Horizontal bars of the objective integral [units s] and the total time [s] of each
+    scenario; scenarios that stopped early are hatched and marked with their status."""
+    from matplotlib.ticker import LogLocator
+
+    count = len(rows)
+    fig = _new_figure(12.0, 1.0 + 0.42 * count + 0.6)
+    ax_int, ax_time = fig.subplots(1, 2, sharey=True)
+    y = np.arange(count)
+    status = rows["status"].astype(str).to_numpy()
+    stopped = np.isin(status, ("error", "diverged", "invalid", "timeout"))
+    for ax, column, xlabel in (
+        (ax_int, "objective_integral", f"objective integral [{integral_units(units)}]"),
+        (ax_time, "total_time", "total time [s]"),
+    ):
+        values = rows[column].to_numpy(dtype=float) if column in rows else np.full(count, np.nan)
+        shown = np.where(np.isfinite(values), values, 0.0)
+        bars = ax.barh(y, shown, color=list(colours), edgecolor="#333333", lw=0.6)
+        for bar, stop in zip(bars, stopped, strict=True):
+            if stop:
+                bar.set_hatch("///")
+                bar.set_alpha(0.6)
+        if column == "total_time" and np.all(shown > 0) and shown.max() / shown.min() > 50:
+            ax.set_xscale("log")
+            ax.xaxis.set_major_locator(LogLocator())
+        for i, v in enumerate(values):
+            text = f"{v:.4g}" if np.isfinite(v) else "n/a"
+            if stopped[i]:
+                text += f" ({status[i]})"
+            ax.annotate(
+                text,
+                (0, i),
+                xycoords=("axes fraction", "data"),
+                xytext=(4, 0),
+                textcoords="offset points",
+                va="center",
+                fontsize="small",
+                color="#111111",
+            )
+        ax.set_xlabel(xlabel)
+        ax.grid(True, axis="x", alpha=0.3)
+    ax_int.set_yticks(y, [wrap_label(lab, 40) for lab in labels], fontsize="small")
+    ax_int.invert_yaxis()
+    return fig
+
+
+def gap_ecdf(gaps: np.ndarray, planned: int, targets: np.ndarray = GAP_ECDF_TARGETS) -> np.ndarray:
+    """Fraction of the ``planned`` steps whose optimality gap is at most each target.
+
+    Steps beyond ``len(gaps)`` (never run) and NaN gaps (not graded) count as not
+    reaching any target; negative gaps (below the reference within its tolerance)
+    reach every target.
+    """
+    gaps = np.asarray(gaps, dtype=float)
+    graded = gaps[np.isfinite(gaps)]
+    if planned <= 0:
+        return np.zeros(len(targets))
+    return np.sum(graded[None, :] <= np.asarray(targets)[:, None], axis=1) / planned
+
+
+def gap_ecdf_figure(
+    entries: Sequence[tuple[str, str, str, np.ndarray, int]],
+    targets: np.ndarray = GAP_ECDF_TARGETS,
+) -> Figure:
+    """ECDF of the per-step optimality gap over log-spaced targets (COCO style).
+
+    ``entries``: (label, colour, line style, per-step gaps, planned steps) per scenario.
+    """
+    fig = _new_figure(9.0, 3.9)
+    ax = fig.add_subplot()
+    for label, colour, style, gaps, planned in entries:
+        frac = gap_ecdf(gaps, planned, targets)
+        ax.step(targets, frac, where="post", color=colour, ls=style, lw=1.8, label=label)
+        ax.plot(targets[::5], frac[::5], "o", color=colour, ms=3.5)
+    ax.set_xscale("log")
+    _no_minor_ticks(ax)
+    ax.set_xlim(targets[0], targets[-1])
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_xlabel("target optimality gap ε [relative, 1]")
+    ax.set_ylabel("fraction of steps with gap ≤ ε [1]")
+    ax.grid(True, which="major", alpha=0.3)
+    _outside_legend(fig, ax, [wrap_label(e[0]) for e in entries])
+    return fig
+
+
+def pareto_front(cost: np.ndarray, quality: np.ndarray) -> np.ndarray:
+    """Indices of the non-dominated points when both cost and quality are minimised,
+    ordered by increasing cost (ties: the better quality first)."""
+    cost, quality = np.asarray(cost, dtype=float), np.asarray(quality, dtype=float)
+    ok = np.flatnonzero(np.isfinite(cost) & np.isfinite(quality))
+    order = ok[np.lexsort((quality[ok], cost[ok]))]
+    front: list[int] = []
+    best = math.inf
+    for i in order:
+        if quality[i] < best:
+            front.append(int(i))
+            best = quality[i]
+    return np.array(front, dtype=int)
+
+
+def _log_if_wide(ax: Axes, axis: str, values: np.ndarray, ratio: float = 20.0) -> None:
+    """A log axis when the positive values span more than ``ratio``, else linear."""
+    v = np.asarray(values, dtype=float)
+    v = v[np.isfinite(v) & (v > 0)]
+    if v.size and v.max() / v.min() > ratio:
+        (ax.set_xscale if axis == "x" else ax.set_yscale)("log")
+
+
+def pareto_figure(
+    rows: pd.DataFrame,
+    labels: Sequence[str],
+    colours: Sequence[str],
+    units: str,
+    task_unit: str = "m",
+) -> Figure:
+    """Total time against quality (objective integral; max task error), with the Pareto
+    front of each panel: the scenarios no other scenario beats in both time and quality."""
+    fig = _new_figure(11.5, 4.0)
+    axes = fig.subplots(1, 2)
+    time = rows["total_time"].to_numpy(dtype=float)
+    panels = (
+        ("objective_integral", f"objective integral [{integral_units(units)}]", False),
+        ("max_task_error", f"max task error [{task_unit}]", True),
+    )
+    for ax, (column, ylabel, log) in zip(axes, panels, strict=True):
+        quality = rows[column].to_numpy(dtype=float)
+        if log:
+            quality = _log_values(quality)
+        for i, (label, colour) in enumerate(zip(labels, colours, strict=True)):
+            ax.plot(time[i], quality[i], "o", color=colour, ms=8, mec="#222222", label=label)
+        front = pareto_front(time, quality)
+        if len(front):
+            ax.step(
+                time[front],
+                quality[front],
+                where="post",
+                color="#222222",
+                ls="--",
+                lw=1.0,
+                label="Pareto front",
+            )
+            ax.plot(time[front], quality[front], "o", ms=14, mfc="none", mec="#222222", mew=1.0)
+        _log_if_wide(ax, "x", time)
+        if log:
+            _log_if_wide(ax, "y", quality)
+        _no_minor_ticks(ax)
+        for name in ("x", "y"):
+            if (ax.get_xscale() if name == "x" else ax.get_yscale()) == "linear":
+                ax.ticklabel_format(axis=name, useOffset=False)
+        ax.set_xlabel("total time [s]")
+        ax.set_ylabel(ylabel)
+        ax.grid(True, which="major", alpha=0.3)
+    handles, names = axes[0].get_legend_handles_labels()
+    if handles:
+        fig.legend(
+            handles,
+            [wrap_label(n) for n in names],
+            loc="outside right upper",
+            frameon=False,
+            fontsize="small",
+        )
+    return fig
+
+
+# -- rendering -------------------------------------------------------------------------
+
+
+def render_png(fig: Figure, colours: int = 256) -> bytes:
+    """The figure as a PNG with an adaptive palette of ``colours`` (about a third of the
+    size of full colour; antialiased line art loses nothing visible)."""
+    from PIL import Image
+
+    fig.canvas.draw()
+    rgba = np.asarray(fig.canvas.buffer_rgba())
+    image = Image.fromarray(rgba[..., :3].copy(), "RGB")
+    # fast octree: a tenth of median cut's time, and smaller files on line art
+    image = image.quantize(colors=colours, method=Image.Quantize.FASTOCTREE, dither=0)
+    out = io.BytesIO()
+    image.save(out, format="PNG")
+    return out.getvalue()
+
+
+_SVG_STRIP = (
+    re.compile(r"<\?xml.*?\?>", re.S),
+    re.compile(r"<!DOCTYPE.*?>", re.S),
+    re.compile(r"<!--.*?-->", re.S),
+    re.compile(r"<metadata>.*?</metadata>", re.S),
+    re.compile(r"<style[^>]*>.*?</style>", re.S),
+    re.compile(r'\s+xmlns(:\w+)?="[^"]*"'),
+)
+
+
+def render_svg(fig: Figure, inline: bool = False, salt: str = "rr") -> str:
+    """The figure as SVG text (text kept as text). ``inline`` strips what HTML does not
+    need and must not carry: the XML prologue, DOCTYPE, namespace URIs, metadata,
+    comments and the global style sheet; ``xlink:href`` becomes ``href``. ``salt`` makes
+    the element ids unique when several SVGs share one page (and keeps them reproducible)."""
+    import matplotlib
+
+    out = io.StringIO()
+    with matplotlib.rc_context({"svg.fonttype": "none", "svg.hashsalt": salt}):
+        fig.savefig(out, format="svg", metadata={"Date": None})
+    text = out.getvalue()
+    if inline:
+        for pattern in _SVG_STRIP:
+            text = pattern.sub("", text)
+        text = text.replace("xlink:href=", "href=").strip()
+    return text
+
+
+def close(fig: Any) -> None:
+    """Release a figure's memory (figures made here are not tracked by pyplot)."""
+    if fig is not None:
+        fig.clear()

@@ -1,0 +1,1190 @@
+"""A self-contained HTML report of a run directory, and its figures and tables as files.
+
+``rrbench report RUN_DIR [--out FILE] [--figures DIR --format svg] [--tables DIR]``
+reads a run directory written by :func:`bench.runner.run` (config.toml,
+resolved.json, environment.json, summary.parquet, steps.parquet; or, for a run
+that was interrupted, the per-scenario files under ``scenarios/``) and writes one
+HTML file that opens from disk in any browser without network access:
+
+- the run's metadata: config as given and as resolved, versions, git commit,
+  machine, date, seeds, wall time;
+- the summary table, one row per scenario, sortable by any column (inline script),
+  with the best value of each column marked (objective columns: best among the
+  scenarios of the same problem; scenarios that stopped early are not candidates);
+- every scenario that did not end ``ok``, with its status and reason;
+- across the methods of each problem (same manipulator, trajectory, level and
+  objective): objective against time overlaid, bars of objective integral and total
+  time, the ECDF of the per-step optimality gap (where a reference graded it) and
+  total time against quality with the Pareto front;
+- per scenario: the tip path, the manipulator at evenly spaced steps and an
+  animation of the whole motion, the joint trajectories with their limits shaded,
+  objective, task error and loop-closure residual, and step time.
+
+Figures are embedded as base64 PNG (the animation as inline SVG); every text that
+comes from a config or a plugin is escaped with :func:`html.escape`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import base64
+import html
+import json
+import math
+import re
+import time
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from bench import figures as figs
+from bench.errors import ConfigError, RRBenchError
+
+if TYPE_CHECKING:
+    import pandas as pd
+
+    from bench.manipulator import Manipulator
+
+#: Formats of ``--figures`` files.
+FIGURE_FORMATS = ("png", "svg", "pdf")
+#: Statuses of scenarios that stopped before the end of their trajectory (bench.method).
+STOPPED = ("error", "diverged", "invalid", "timeout")
+#: Resolution of figure files written by save_figures [dots per inch].
+FILE_DPI = 200
+
+#: Summary columns shown in the report and the Markdown table: (column, heading, best).
+#: best: "min" or "max" over the scenarios that ran to the end, "min-problem" among the
+#: scenarios of the same problem only, None for identity columns.
+SUMMARY_COLUMNS: tuple[tuple[str, str, str | None], ...] = (
+    ("method", "method", None),
+    ("manipulator", "manipulator", None),
+    ("trajectory", "trajectory", None),
+    ("level", "level", None),
+    ("objective", "objective", None),
+    ("seed", "seed", None),
+    ("status", "status", None),
+    ("max_task_error", "max task error [{task}]", "min"),
+    ("rms_task_error", "RMS task error [{task}]", "min"),
+    ("max_loop_residual", "max loop-closure residual [m]", "min"),
+    ("limit_violations", "limit violations [steps]", "min"),
+    ("worst_limit_violation", "worst limit violation [m or rad]", "min"),
+    ("objective_integral", "objective integral [objective units s]", "min-problem"),
+    ("median_gap", "median optimality gap [1]", "min"),
+    ("max_gap", "max optimality gap [1]", "min"),
+    ("gap_within_1e-06", "steps with gap ≤ 1e-6 [1]", "max"),
+    ("gap_within_0.0001", "steps with gap ≤ 1e-4 [1]", "max"),
+    ("gap_within_0.01", "steps with gap ≤ 1e-2 [1]", "max"),
+    ("converged_fraction", "converged steps [1]", "max"),
+    ("median_step_time", "median step time [s]", "min"),
+    ("p95_step_time", "p95 step time [s]", "min"),
+    ("total_time", "total time [s]", "min"),
+    ("evaluations", "evaluations", "min"),
+)
+PROBLEM_KEYS = ("manipulator", "trajectory", "level", "objective")
+
+
+# -- loading ---------------------------------------------------------------------------
+
+
+@dataclass
+class Run:
+    """The tables and metadata of a run directory, with what the figures need."""
+
+    directory: Path
+    summary: pd.DataFrame
+    steps: dict[str, pd.DataFrame]
+    environment: dict[str, Any]
+    resolved: dict[str, Any]
+    config_text: str
+    #: Scenarios of resolved.json without a result (an interrupted run): labels.
+    missing: list[str] = field(default_factory=list)
+    colours: dict[str, str] = field(default_factory=dict)
+    models: dict[str, Manipulator | None] = field(default_factory=dict)
+    model_errors: dict[str, str] = field(default_factory=dict)
+
+    def model(self, identity: str) -> Manipulator | None:
+        """The manipulator of a scenario (None, with the reason kept, if it cannot load)."""
+        if identity not in self.models:
+            from bench.manipulator import MANIPULATORS
+
+            try:
+                self.models[identity] = MANIPULATORS.create(identity)
+            except Exception as exc:  # a model removed since the run: draw without it
+                self.models[identity] = None
+                self.model_errors[identity] = f"{type(exc).__name__}: {exc}"
+        return self.models[identity]
+
+
+def _read_json(path: Path) -> dict[str, Any]:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError):
+        return {}
+
+
+def load_run(run_dir: Path) -> Run:
+    """Read a run directory; ``ConfigError('RUN_DIR', ...)`` if it holds no results."""
+    import pandas as pd
+
+    run_dir = Path(run_dir)
+    resolved = _read_json(run_dir / "resolved.json")
+    expected = resolved.get("scenarios", [])
+    missing: list[str] = []
+    if (run_dir / "summary.parquet").exists():
+        summary = pd.read_parquet(run_dir / "summary.parquet")
+        steps_path = run_dir / "steps.parquet"
+        steps_all = pd.read_parquet(steps_path) if steps_path.exists() else pd.DataFrame()
+    elif (run_dir / "scenarios").is_dir() and expected:
+        # An interrupted run: assemble what finished, list what did not.
+        rows, frames = [], []
+        for entry in expected:
+            key = entry.get("key", "")
+            record = _read_json(run_dir / "scenarios" / f"{key}.json")
+            table = run_dir / "scenarios" / f"{key}.parquet"
+            if not record:
+                missing.append(str(entry.get("label", key)))
+                continue
+            rows.append(record)
+            if table.exists():
+                frames.append(pd.read_parquet(table))
+        if not rows:
+            raise ConfigError("RUN_DIR", f"{run_dir}: no finished scenario in scenarios/")
+        summary = pd.DataFrame(rows)
+        nonempty = [f for f in frames if len(f)]
+        steps_all = pd.concat(nonempty, ignore_index=True) if nonempty else pd.DataFrame()
+    else:
+        raise ConfigError(
+            "RUN_DIR", f"{run_dir}: not a run directory (no summary.parquet, no scenarios/)"
+        )
+    summary = summary.reset_index(drop=True)
+    steps: dict[str, pd.DataFrame] = {}
+    if len(steps_all) and "scenario" in steps_all:
+        for label, frame in steps_all.groupby("scenario", sort=False):
+            steps[str(label)] = frame.sort_values("step").reset_index(drop=True)
+    config_path = run_dir / "config.toml"
+    run = Run(
+        directory=run_dir,
+        summary=summary,
+        steps=steps,
+        environment=_read_json(run_dir / "environment.json"),
+        resolved=resolved,
+        config_text=config_path.read_text() if config_path.exists() else "",
+        missing=missing,
+    )
+    run.colours = figs.method_colours([str(m) for m in summary.get("method", [])])
+    return run
+
+
+# -- what each figure shows --------------------------------------------------------------
+
+
+def _slug(text: str) -> str:
+    return re.sub(r"[^A-Za-z0-9.]+", "-", text).strip("-")[:60] or "x"
+
+
+def _objective_units(objective: str) -> str:
+    from bench.objectives import OBJECTIVES
+
+    try:
+        return str(OBJECTIVES.get(objective.split("[")[0]).units)
+    except Exception:
+        return ""
+
+
+def method_obstacles(identity: str) -> tuple[float, ...]:
+    """The ``obstacles`` parameter of a method configuration, a flat tuple [m]
+    ((x, y, r, ...) planar, (x, y, z, r, ...) spatial; e.g. configuration-control's),
+    resolved against the plugin's defaults; empty when the method has none. A plugin
+    not installed here is read from its name itself."""
+    from bench.params import parse_name
+
+    try:
+        name, raw = parse_name(identity)
+    except RRBenchError:
+        return ()
+    value: object = ()
+    try:
+        from bench.method import METHODS
+        from bench.params import resolve_params
+
+        cls = METHODS.get(name)
+        value = resolve_params("method", name, raw, cls.parameters).get("obstacles", ())
+    except Exception:
+        text = raw.get("obstacles", "").strip().strip("()")
+        try:
+            value = tuple(float(v) for v in text.split(",") if v.strip())
+        except ValueError:
+            value = ()
+    if not isinstance(value, (tuple, list)):
+        return ()
+    try:
+        return tuple(float(v) for v in value)
+    except (TypeError, ValueError):
+        return ()
+
+
+def _scenario_id(index: int) -> str:
+    return f"scenario-{index + 1}"
+
+
+def _problem_id(index: int) -> str:
+    return f"problem-{index + 1}"
+
+
+def _row_label(row: Any, several_seeds: bool) -> str:
+    return f"{row['method']} (seed {row['seed']})" if several_seeds else str(row["method"])
+
+
+def _joint_matrix(steps: pd.DataFrame, model: Manipulator) -> np.ndarray | None:
+    cols = [f"q_{name}" for name in model.joint_names]
+    if not all(c in steps for c in cols):
+        return None
+    return steps[cols].to_numpy(dtype=float)
+
+
+def scenario_figures(run: Run, index: int) -> Iterator[figs.ReportFigure]:
+    """The figures of one scenario (summary row ``index``), made one at a time."""
+    row = run.summary.iloc[index]
+    steps = run.steps.get(str(row["scenario"]))
+    if steps is None or len(steps) == 0:
+        return
+    colour = run.colours[str(row["method"])]
+    model = run.model(str(row["manipulator"]))
+    task_names = [c[: -len("_desired")] for c in steps.columns if c.endswith("_desired")]
+    units = figs.task_units(model, task_names)
+    method, objective = _slug(str(row["method"])), _slug(str(row["objective"]))
+    stem = f"s{index + 1:02d}-{method}-{row['level']}-{objective}"
+    if len(run.summary["seed"].unique()) > 1:
+        stem += f"-seed{row['seed']}"
+    label = str(row["scenario"])
+    if task_names:
+        yield figs.ReportFigure(
+            f"{stem}-path",
+            "Tip path",
+            f"Desired (dashed) and achieved task path of {label}.",
+            figs.tip_path_figure(steps, task_names, units, colour),
+        )
+    q = _joint_matrix(steps, model) if model is not None else None
+    if model is not None and q is not None:
+        points = model.segment_points(q)
+        dim = points.shape[-1]
+        finite = np.all(np.isfinite(points.reshape(len(points), -1)), axis=1)
+        points_ok, t_ok = points[finite], steps["t"].to_numpy(dtype=float)[finite]
+        tip = desired = None
+        a, b = figs._projection_axes(points_ok) if len(points_ok) else (0, 1)
+        pos = [i for i, u in enumerate(units) if u == "m"]
+        if len(pos) >= dim:
+            cols = [task_names[pos[a]], task_names[pos[b]]]
+            tip = steps.loc[finite, cols].to_numpy(dtype=float)
+            desired = steps.loc[finite, [f"{c}_desired" for c in cols]].to_numpy(dtype=float)
+        obstacles = method_obstacles(str(row["method"]))
+        if len(points_ok) >= 2 and t_ok[-1] > t_ok[0]:
+            yield figs.ReportFigure(
+                f"{stem}-animation",
+                "Animation of the whole motion",
+                f"Real time, {t_ok[-1] - t_ok[0]:.3g} s; steps {len(points_ok)}.",
+                svg=figs.animation_svg(points_ok, t_ok, tip, desired, colour, obstacles, salt=stem),
+            )
+        if len(points_ok):
+            yield figs.ReportFigure(
+                f"{stem}-snapshots",
+                "The manipulator along its path",
+                "Links (segments of the model), joints (circles) and ground pivots (squares) "
+                "at evenly spaced steps; dashed: desired tip path"
+                + ("; grey discs: the obstacles' surfaces of influence" if obstacles else "")
+                + ".",
+                figs.snapshots_figure(points_ok, t_ok, tip, desired, colour, obstacles),
+            )
+        yield figs.ReportFigure(
+            f"{stem}-joints",
+            "Joint trajectories",
+            "Joint coordinates against time; shaded: outside the joint limits.",
+            figs.joint_trajectories_figure(steps, model, colour),
+        )
+    objective = str(row["objective"])
+    reference = row.get("reference", "")
+    reference = "" if not isinstance(reference, str) else reference
+    yield figs.ReportFigure(
+        f"{stem}-series",
+        "Objective, errors and step time",
+        f"{objective} against time"
+        + (f" (dashed: the reference {reference})" if reference else "")
+        + "; task error and loop-closure residual (log scale; exact zeros drawn at "
+        f"{figs.LOG_FLOOR:g}); wall time of each step (red crosses: not converged).",
+        figs.time_series_figure(
+            steps,
+            objective,
+            _objective_units(objective),
+            colour,
+            task_unit=units[0] if units else "m",
+            has_loops=model is None or model.n_loops > 0,
+            reference=reference,
+        ),
+    )
+
+
+def problem_groups(run: Run) -> list[tuple[dict[str, Any], list[int]]]:
+    """Summary rows grouped by problem (manipulator, trajectory, level, objective),
+    in order of first appearance; only problems with two scenarios or more."""
+    groups: dict[tuple[str, ...], list[int]] = {}
+    for i, row in run.summary.iterrows():
+        groups.setdefault(tuple(str(row[k]) for k in PROBLEM_KEYS), []).append(int(i))
+    return [
+        (dict(zip(PROBLEM_KEYS, key, strict=True)), rows)
+        for key, rows in groups.items()
+        if len(rows) >= 2
+    ]
+
+
+def problem_figures(
+    run: Run, index: int, problem: dict[str, Any], rows: Sequence[int]
+) -> Iterator[figs.ReportFigure]:
+    """The figures that compare the methods of one problem."""
+    table = run.summary.iloc[list(rows)]
+    several_seeds = table["seed"].nunique() > 1
+    seeds = sorted(table["seed"].unique())
+    labels = [_row_label(r, several_seeds) for _, r in table.iterrows()]
+    colours = [run.colours[str(m)] for m in table["method"]]
+    styles = [figs.SEED_STYLES[seeds.index(s) % len(figs.SEED_STYLES)] for s in table["seed"]]
+    objective = problem["objective"]
+    units = _objective_units(objective)
+    model = run.model(problem["manipulator"])
+    stem = f"p{index + 1:02d}-{problem['level']}-{_slug(objective)}"
+    what = (
+        f"{problem['level']}/{objective} on {problem['manipulator']} along {problem['trajectory']}"
+    )
+    curves = [
+        (lab, col, sty, run.steps[str(r["scenario"])])
+        for lab, col, sty, (_, r) in zip(labels, colours, styles, table.iterrows(), strict=True)
+        if str(r["scenario"]) in run.steps
+    ]
+    if curves:
+        yield figs.ReportFigure(
+            f"{stem}-objective",
+            "Objective against time",
+            f"{objective} of every method, {what}.",
+            figs.objective_overlay_figure(curves, objective, units),
+        )
+    yield figs.ReportFigure(
+        f"{stem}-totals",
+        "Objective integral and total time",
+        "Time integral of the objective (trapezoidal) and total wall time (setup and "
+        "steps); hatched: stopped early (status in brackets), so its integral covers "
+        "part of the trajectory only.",
+        figs.totals_bar_figure(table, labels, colours, units),
+    )
+    gaps = []
+    for lab, col, sty, (_, r) in zip(labels, colours, styles, table.iterrows(), strict=True):
+        frame = run.steps.get(str(r["scenario"]))
+        gap = (
+            frame["optimality_gap"].to_numpy(dtype=float)
+            if frame is not None and "optimality_gap" in frame
+            else np.zeros(0)
+        )
+        planned = int(r["steps"]) if "steps" in r and np.isfinite(r["steps"]) else len(gap)
+        gaps.append((lab, col, sty, gap, planned))
+    if any(np.isfinite(g[3]).any() for g in gaps):
+        reference = ", ".join(
+            sorted({str(v) for v in table.get("reference", []) if isinstance(v, str) and v})
+        )
+        yield figs.ReportFigure(
+            f"{stem}-gap-ecdf",
+            "ECDF of the optimality gap",
+            "Fraction of all planned steps whose gap (phi - phi_ref) / max(1, |phi_ref|) "
+            f"against {reference or 'the reference'} is at most each target (COCO style); "
+            "steps not run or not graded never count as reached.",
+            figs.gap_ecdf_figure(gaps),
+        )
+    finished = ~table["status"].isin(STOPPED).to_numpy()
+    if finished.any():
+        left_out = [lab for lab, ok in zip(labels, finished, strict=True) if not ok]
+        yield figs.ReportFigure(
+            f"{stem}-pareto",
+            "Time against quality",
+            "Total time against objective integral and against max task error; dashed: "
+            "the Pareto front (no other scenario is both faster and better)."
+            + (f" Not shown (stopped early): {', '.join(left_out)}." if left_out else ""),
+            figs.pareto_figure(
+                table[finished],
+                [lab for lab, ok in zip(labels, finished, strict=True) if ok],
+                [c for c, ok in zip(colours, finished, strict=True) if ok],
+                units,
+                task_unit=figs.task_units(model, ["x"])[0],
+            ),
+        )
+
+
+def section_ids(run: Run) -> list[str]:
+    """Ids of the report sections that hold figures: problems first, then scenarios."""
+    return [_problem_id(g) for g in range(len(problem_groups(run)))] + [
+        _scenario_id(i) for i in range(len(run.summary))
+    ]
+
+
+def section_figures(run: Run, section: str) -> Iterator[figs.ReportFigure]:
+    """The figures of one section (``problem-K`` or ``scenario-K``), made one at a time."""
+    kind, _, number = section.rpartition("-")
+    index = int(number) - 1
+    if kind == "problem":
+        problem, rows = problem_groups(run)[index]
+        return problem_figures(run, index, problem, rows)
+    return scenario_figures(run, index)
+
+
+def iter_figures(run: Run) -> Iterator[tuple[str, figs.ReportFigure]]:
+    """Every figure of the report with the id of its section, made one at a time."""
+    for section in section_ids(run):
+        for figure in section_figures(run, section):
+            yield section, figure
+
+
+# -- HTML ------------------------------------------------------------------------------
+
+
+def esc(value: object) -> str:
+    """HTML-escaped text of any value (quotes included, for attributes)."""
+    return html.escape(str(value), quote=True)
+
+
+def _is_number(value: object) -> bool:
+    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(
+        value, (bool, np.bool_)
+    )
+
+
+def format_value(value: object) -> str:
+    """Display text of a table cell: numbers to four significant digits, NaN as "-"."""
+    if value is None:
+        return "-"
+    if _is_number(value):
+        v = float(value)  # type: ignore[arg-type]
+        if not math.isfinite(v):
+            return "-"
+        if isinstance(value, (int, np.integer)):
+            return str(int(value))  # type: ignore[arg-type]
+        return f"{v:.4g}"
+    return str(value)
+
+
+def best_cells(run: Run) -> dict[str, set[int]]:
+    """Rows holding the best value of each ranked summary column (ties all marked).
+
+    Only scenarios that ran to the end compete; ``min-problem`` columns are ranked
+    within each problem, since objectives of different problems do not compare.
+    """
+    summary = run.summary
+    eligible = ~summary["status"].isin(STOPPED).to_numpy()
+    problem = [tuple(str(r[k]) for k in PROBLEM_KEYS) for _, r in summary.iterrows()]
+    best: dict[str, set[int]] = {}
+    for column, _, rule in SUMMARY_COLUMNS:
+        if rule is None or column not in summary:
+            continue
+        values = np.array([_as_float(v) for v in summary[column]])
+        ok = eligible & np.isfinite(values)
+        marked: set[int] = set()
+        pools = (
+            [[i for i in range(len(values)) if problem[i] == p] for p in dict.fromkeys(problem)]
+            if rule == "min-problem"
+            else [list(range(len(values)))]
+        )
+        for pool in pools:
+            candidates = [i for i in pool if ok[i]]
+            if not candidates:
+                continue
+            pick = min if rule in ("min", "min-problem") else max
+            target = pick(values[i] for i in candidates)
+            marked.update(i for i in candidates if values[i] == target)
+        best[column] = marked
+    return best
+
+
+def _as_float(value: object) -> float:
+    return float(value) if _is_number(value) else math.nan  # type: ignore[arg-type]
+
+
+def _task_unit_heading(run: Run) -> str:
+    units = set()
+    for identity in run.summary["manipulator"].unique():
+        model = run.model(str(identity))
+        units.add(figs.task_units(model, ["x"])[0])
+    return units.pop() if len(units) == 1 else "task units"
+
+
+def _status_badge(status: str) -> str:
+    kind = "ok" if status == "ok" else ("warn" if status == "unconverged" else "bad")
+    return f'<span class="badge {kind}">{esc(status)}</span>'
+
+
+def shown_columns(run: Run) -> list[tuple[str, str, str | None]]:
+    """The SUMMARY_COLUMNS of this run: present, and (if ranked) with some value."""
+    summary = run.summary
+    return [
+        c
+        for c in SUMMARY_COLUMNS
+        if c[0] in summary
+        and (c[2] is None or np.isfinite([_as_float(v) for v in summary[c[0]]]).any())
+    ]
+
+
+def summary_table_html(run: Run) -> str:
+    """The sortable summary table, one row per scenario, best values marked."""
+    summary = run.summary
+    task_unit = _task_unit_heading(run)
+    columns = shown_columns(run)
+    best = best_cells(run)
+    head = "".join(
+        f'<th scope="col" title="click to sort">{esc(h.format(task=task_unit))}</th>'
+        for _, h, _ in columns
+    )
+    body = []
+    for i, row in summary.iterrows():
+        cells = []
+        for column, _, _ in columns:
+            value = row[column]
+            if column == "method":
+                colour = run.colours[str(value)]
+                link = f'<a href="#{_scenario_id(int(i))}">{esc(value)}</a>'
+                cells.append(
+                    f'<td data-v="{esc(value)}"><span class="swatch" '
+                    f'style="background:{colour}"></span>{link}</td>'
+                )
+                continue
+            if column == "status":
+                cells.append(f'<td data-v="{esc(value)}">{_status_badge(str(value))}</td>')
+                continue
+            text = _cell_text(row, column)
+            sort_value = format_value(value) if not _is_number(value) else repr(_as_float(value))
+            if _is_number(value) and not math.isfinite(_as_float(value)):
+                sort_value = ""
+            mark = int(i) in best.get(column, set())
+            cls = ' class="best" title="best in column"' if mark else ""
+            star = "★ " if mark else ""
+            cells.append(f'<td data-v="{esc(sort_value)}"{cls}>{star}{esc(text)}</td>')
+        body.append("<tr>" + "".join(cells) + "</tr>")
+    return (
+        '<div class="scroll"><table class="sortable summary" id="summary-table">'
+        f"<thead><tr>{head}</tr></thead><tbody>{''.join(body)}</tbody></table></div>"
+    )
+
+
+def _failures_html(run: Run) -> str:
+    rows = []
+    for i, row in run.summary.iterrows():
+        status = str(row.get("status", ""))
+        if status == "ok":
+            continue
+        done = row.get("steps_done", "")
+        planned = row.get("steps", "")
+        progress = f"{format_value(done)} of {format_value(planned)}" if planned != "" else "-"
+        rows.append(
+            f'<tr><td>{_status_badge(status)}</td><td><a href="#{_scenario_id(int(i))}">'
+            f"{esc(row['scenario'])}</a></td><td>{esc(progress)}</td>"
+            f"<td>{esc(row.get('reason', ''))}</td></tr>"
+        )
+    for label in run.missing:
+        rows.append(
+            f"<tr><td>{_status_badge('not run')}</td><td>{esc(label)}</td><td>-</td>"
+            "<td>no result in scenarios/ (the run was interrupted)</td></tr>"
+        )
+    if not rows:
+        return '<p class="note">Every scenario ran to the end and converged at every step.</p>'
+    return (
+        '<table class="failures"><thead><tr><th>status</th><th>scenario</th>'
+        "<th>steps done</th><th>reason</th></tr></thead><tbody>"
+        + "".join(rows)
+        + "</tbody></table>"
+    )
+
+
+def _metadata_html(run: Run) -> str:
+    env = run.environment
+    versions = env.get("versions") or {}
+    seeds = sorted({int(s) for s in run.summary["seed"]}) if "seed" in run.summary else []
+    wall = env.get("wall_time")
+    items = [
+        ("run", run.resolved.get("name", run.directory.name)),
+        ("config", run.resolved.get("source", "")),
+        ("date", env.get("date", "")),
+        ("wall time", f"{wall:.1f} s" if isinstance(wall, (int, float)) else "-"),
+        (
+            "scenarios",
+            f"{len(run.summary)}" + (f" (+{len(run.missing)} not run)" if run.missing else ""),
+        ),
+        ("seeds", ", ".join(str(s) for s in seeds)),
+        ("git commit", env.get("git_commit") or "-"),
+        ("python", env.get("python", "")),
+        ("versions", ", ".join(f"{k} {v}" for k, v in versions.items() if v)),
+        ("platform", env.get("platform", "")),
+        (
+            "machine",
+            ", ".join(
+                str(v)
+                for v in (
+                    env.get("machine"),
+                    env.get("processor"),
+                    f"{env['cpu_count']} CPUs" if env.get("cpu_count") else None,
+                )
+                if v
+            ),
+        ),
+        ("run directory", str(run.directory)),
+    ]
+    grid = "".join(f"<dt>{esc(k)}</dt><dd>{esc(v)}</dd>" for k, v in items)
+    scen = run.resolved.get("scenarios", [])
+    keys = ("method", "manipulator", "trajectory", "level", "objective", "seed", "timeout", "key")
+    resolved_rows = "".join(
+        "<tr>" + "".join(f"<td>{esc(format_value(s.get(k, '')))}</td>" for k in keys) + "</tr>"
+        for s in scen
+    )
+    resolved = (
+        f"<details><summary>Config as resolved: {len(scen)} scenarios</summary>"
+        '<div class="scroll"><table class="sortable plain"><thead><tr>'
+        + "".join(f"<th>{esc(k)}{' [s]' if k == 'timeout' else ''}</th>" for k in keys)
+        + f"</tr></thead><tbody>{resolved_rows}</tbody></table></div></details>"
+    )
+    config = (
+        f"<details><summary>Config as given (config.toml)</summary><pre>{esc(run.config_text)}"
+        "</pre></details>"
+        if run.config_text
+        else ""
+    )
+    environment = (
+        "<details><summary>environment.json</summary><pre>"
+        f"{esc(json.dumps(env, indent=2, default=str))}</pre></details>"
+    )
+    broken = ""
+    if run.model_errors:
+        broken = (
+            '<p class="note">Models that could not be loaded (drawn without them): '
+            + "; ".join(f"{esc(k)}: {esc(v)}" for k, v in run.model_errors.items())
+            + "</p>"
+        )
+    return f'<dl class="meta">{grid}</dl>{config}{resolved}{environment}{broken}'
+
+
+def _figure_html(figure: figs.ReportFigure, anchor: str) -> str:
+    if figure.svg is not None:
+        duration = re.search(r'dur="([0-9.eE+-]+)s"', figure.svg)
+        seconds = float(duration.group(1)) if duration else 1.0
+        body = (
+            f'<div class="rr-player" data-duration="{seconds:.6g}">{figure.svg}'
+            '<div class="controls"><button type="button">Pause</button>'
+            f'<input type="range" min="0" max="{seconds:.6g}" step="any" value="0" '
+            'aria-label="time"><output>t = 0.00 s</output></div></div>'
+        )
+        kind = "animation"
+    else:
+        png = figs.render_png(figure.figure)
+        data = base64.b64encode(png).decode("ascii")
+        body = f'<img src="data:image/png;base64,{data}" alt="{esc(figure.title)}">'
+        kind = "image"
+    return (
+        f'<figure class="rr-figure {kind} {esc(figure.name.rsplit("-", 1)[-1])}" '
+        f'id="{esc(anchor)}">{body}<figcaption><b>{esc(figure.title)}.</b> '
+        f"{esc(figure.caption)}</figcaption></figure>"
+    )
+
+
+STYLE = """
+:root { --fg: #1b1b1b; --muted: #5f6368; --line: #d9dce1; --bg: #ffffff; --panel: #f6f7f9; }
+* { box-sizing: border-box; }
+body { font: 15px/1.45 system-ui, -apple-system, "Segoe UI", Roboto, sans-serif; color: var(--fg);
+  background: var(--bg); margin: 0; }
+main { max-width: 1360px; margin: 0 auto; padding: 18px 28px 60px; }
+h1 { font-size: 1.6em; margin: 0.3em 0 0.1em; }
+h2 { font-size: 1.3em; margin: 1.6em 0 0.5em; padding-bottom: 0.2em;
+  border-bottom: 2px solid var(--line); }
+h3 { font-size: 1.08em; margin: 1.4em 0 0.4em; word-break: break-word; }
+p.sub, p.note { color: var(--muted); margin: 0.2em 0 0.8em; }
+nav { background: var(--panel); border: 1px solid var(--line); border-radius: 6px;
+  padding: 8px 14px; }
+nav ol { margin: 0.2em 0; padding-left: 1.4em; columns: 2; }
+nav a { color: #1a5fb4; text-decoration: none; } nav a:hover { text-decoration: underline; }
+dl.meta { display: grid; grid-template-columns: max-content 1fr; gap: 2px 18px;
+  margin: 0.4em 0 0.8em; }
+dl.meta dt { color: var(--muted); } dl.meta dd { margin: 0; word-break: break-all; }
+details { margin: 0.3em 0; } summary { cursor: pointer; color: #1a5fb4; }
+pre { background: var(--panel); border: 1px solid var(--line); padding: 8px 10px; overflow: auto;
+  max-height: 420px; font-size: 12.5px; }
+.scroll { overflow-x: auto; }
+table { border-collapse: collapse; font-size: 13px; }
+th, td { border: 1px solid var(--line); padding: 3px 7px; text-align: left; vertical-align: top; }
+table.summary td { white-space: nowrap; }
+table.summary td:first-child, table.summary th:first-child { position: sticky; left: 0;
+  z-index: 1; }
+table.summary td:first-child { background: var(--bg); }
+table.summary td.best:first-child { background: #e3f4e1; }
+th { background: var(--panel); position: sticky; top: 0; }
+table.sortable th { cursor: pointer; user-select: none; }
+table.sortable th[aria-sort="ascending"]::after { content: " ▲"; }
+table.sortable th[aria-sort="descending"]::after { content: " ▼"; }
+td.best { background: #e3f4e1; font-weight: 600; }
+.swatch { display: inline-block; width: 11px; height: 11px; border-radius: 2px; margin-right: 6px;
+  vertical-align: -1px; }
+.badge { display: inline-block; padding: 0 7px; border-radius: 9px; font-size: 12px;
+  font-weight: 600; }
+.badge.ok { background: #d7f0d4; color: #175a12; }
+.badge.warn { background: #fff0c2; color: #6b4e00; }
+.badge.bad { background: #f8d3cf; color: #8a1c10; }
+table.failures td:last-child { white-space: pre-wrap; word-break: break-word; }
+.figs { display: flex; flex-wrap: wrap; gap: 14px 18px; align-items: flex-start; }
+figure { margin: 0; max-width: 100%; }
+figure img { display: block; max-width: 100%; height: auto; }
+figure.path { width: 460px; }
+figure.animation { width: 560px; }
+figure.animation svg { display: block; width: 100%; height: auto; }
+figcaption { color: var(--muted); font-size: 13px; max-width: 1300px; margin-top: 3px; }
+.rr-player .controls { display: flex; gap: 10px; align-items: center; margin-top: 2px; }
+.rr-player input[type=range] { flex: 1; }
+.rr-player output { font-variant-numeric: tabular-nums; min-width: 6.5em; }
+section.scenario { border-top: 1px solid var(--line); }
+.info { font-size: 13.5px; color: var(--muted); }
+#rr-errors { color: #8a1c10; }
+footer { margin-top: 40px; color: var(--muted); font-size: 13px; }
+"""
+
+#: Caught before anything else runs: errors of the page's scripts, failed resources
+#: and console.error calls are written into the DOM (data-rr-errors and #rr-errors).
+ERROR_CATCHER = """
+window.rrErrors = [];
+function rrRecord(text) {
+  window.rrErrors.push(String(text));
+  document.documentElement.setAttribute('data-rr-errors', String(window.rrErrors.length));
+  var box = document.getElementById('rr-errors');
+  if (box) { box.textContent = window.rrErrors.join('\\n'); }
+}
+window.addEventListener('error', function (e) {
+  var t = e.target;
+  if (t && t !== window && t.tagName) { rrRecord('failed to load ' + t.tagName); }
+  else { rrRecord((e.message || 'error') + ' at ' + (e.lineno || '?')); }
+}, true);
+window.addEventListener('unhandledrejection', function (e) { rrRecord('rejection: ' + e.reason); });
+(function () {
+  var original = console.error;
+  console.error = function () {
+    rrRecord(Array.prototype.join.call(arguments, ' '));
+    return original.apply(console, arguments);
+  };
+})();
+"""
+
+#: Table sorting, the animation players, and the readiness marker for tests.
+SCRIPT = """
+(function () {
+  function sortKey(cell) {
+    var v = cell.getAttribute('data-v');
+    if (v === null) { v = cell.textContent; }
+    var n = (v === '') ? NaN : Number(v);
+    return { empty: v === '', num: isNaN(n) ? null : n, text: v };
+  }
+  function sortBy(table, col, th) {
+    var dir = th.getAttribute('aria-sort') === 'ascending' ? -1 : 1;
+    Array.prototype.forEach.call(table.tHead.rows[0].cells, function (h) {
+      h.removeAttribute('aria-sort');
+    });
+    th.setAttribute('aria-sort', dir === 1 ? 'ascending' : 'descending');
+    var body = table.tBodies[0];
+    var rows = Array.prototype.slice.call(body.rows);
+    rows.sort(function (a, b) {
+      var x = sortKey(a.cells[col]), y = sortKey(b.cells[col]);
+      if (x.empty !== y.empty) { return x.empty ? 1 : -1; }
+      if (x.num !== null && y.num !== null) { return dir * (x.num - y.num); }
+      return dir * x.text.localeCompare(y.text);
+    });
+    rows.forEach(function (r) { body.appendChild(r); });
+  }
+  Array.prototype.forEach.call(document.querySelectorAll('table.sortable'), function (table) {
+    Array.prototype.forEach.call(table.tHead.rows[0].cells, function (th, col) {
+      th.addEventListener('click', function () { sortBy(table, col, th); });
+    });
+  });
+  Array.prototype.forEach.call(document.querySelectorAll('.rr-player'), function (player) {
+    var svg = player.querySelector('svg');
+    var button = player.querySelector('button');
+    var range = player.querySelector('input');
+    var out = player.querySelector('output');
+    var period = parseFloat(player.getAttribute('data-duration')) || 1;
+    if (!svg || !svg.pauseAnimations) { return; }
+    button.addEventListener('click', function () {
+      if (svg.animationsPaused()) { svg.unpauseAnimations(); button.textContent = 'Pause'; }
+      else { svg.pauseAnimations(); button.textContent = 'Play'; }
+    });
+    range.addEventListener('input', function () {
+      svg.pauseAnimations();
+      svg.setCurrentTime(parseFloat(range.value));
+      button.textContent = 'Play';
+    });
+    function tick() {
+      var now = svg.getCurrentTime() % period;
+      if (document.activeElement !== range) { range.value = now; }
+      out.textContent = 't = ' + now.toFixed(2) + ' s';
+      window.requestAnimationFrame(tick);
+    }
+    window.requestAnimationFrame(tick);
+  });
+  window.addEventListener('load', function () {
+    var root = document.documentElement;
+    var images = document.querySelectorAll('figure img');
+    var broken = 0;
+    Array.prototype.forEach.call(images, function (img) {
+      if (!img.complete || img.naturalWidth === 0) { broken += 1; }
+    });
+    root.setAttribute('data-rr-images', String(images.length));
+    root.setAttribute('data-rr-broken-images', String(broken));
+    root.setAttribute('data-rr-players', String(document.querySelectorAll('.rr-player').length));
+    var first = document.querySelector('figure img');
+    if (first) {
+      var r = first.getBoundingClientRect();
+      var box = [r.left + window.scrollX, r.top + window.scrollY, r.width, r.height];
+      root.setAttribute('data-rr-first-figure', box.map(Math.round).join(','));
+    }
+    if (!root.hasAttribute('data-rr-errors')) { root.setAttribute('data-rr-errors', '0'); }
+    root.setAttribute('data-rr-ready', 'yes');
+  });
+})();
+"""
+
+
+def section_html(run: Run, section: str) -> list[str]:
+    """The rendered figures of one section as HTML fragments (each figure freed once drawn)."""
+    out = []
+    for k, figure in enumerate(section_figures(run, section)):
+        try:
+            out.append(_figure_html(figure, f"{section}-fig-{k + 1}"))
+        finally:
+            figs.close(figure.figure)
+    return out
+
+
+def _default_workers(sections: int) -> int:
+    import os
+
+    env = os.environ.get("RRBENCH_REPORT_WORKERS", "")
+    if env.strip().isdigit():
+        return max(1, int(env))
+    return max(1, min(os.cpu_count() or 1, 8, sections // 2))
+
+
+def _plugin_modules(run: Run) -> list[str]:
+    """Modules that define the run's method and manipulator classes here, so that a
+    worker registers the same plugins (also those not found by discovery)."""
+    from bench.manipulator import MANIPULATORS
+    from bench.method import METHODS
+
+    modules = []
+    for registry, column in ((METHODS, "method"), (MANIPULATORS, "manipulator")):
+        for identity in run.summary[column].unique():
+            try:
+                modules.append(registry.get(str(identity).split("[")[0]).__module__)
+            except Exception:  # not installed here: the figures do without it
+                continue
+    return [m for m in dict.fromkeys(modules) if m != "__main__"]
+
+
+def _draw_in_subprocesses(
+    run_dir: Path, chunks: Sequence[Sequence[str]], modules: Sequence[str] = ()
+) -> dict[str, list[str]]:
+    """Draw each chunk of sections in a fresh ``python -m bench.report --worker`` process.
+
+    Fresh interpreters rather than multiprocessing: nothing of the caller's main module
+    is re-imported (an unguarded script would run again under spawn), and no process
+    is forked from one that holds library threads (pyarrow's). A worker sees this
+    process's ``sys.path`` and imports ``modules`` (those of the run's plugins) first.
+    """
+    import os
+    import subprocess
+    import sys
+
+    env = dict(os.environ)
+    paths = [str(Path(__file__).resolve().parents[1])] + [p for p in sys.path if p]
+    env["PYTHONPATH"] = os.pathsep.join(dict.fromkeys(paths))
+    procs = [
+        subprocess.Popen(
+            [sys.executable, "-m", "bench.report", "--worker", str(run_dir), ",".join(modules)]
+            + list(chunk),
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            env=env,
+        )
+        for chunk in chunks
+    ]
+    out: dict[str, list[str]] = {}
+    failures = []
+    for proc in procs:
+        stdout, stderr = proc.communicate()
+        if proc.returncode:
+            failures.append(stderr.decode(errors="replace").strip()[-600:])
+            continue
+        out.update(json.loads(stdout.decode("utf-8")))
+    if failures:
+        raise RuntimeError("; ".join(failures))
+    return out
+
+
+def render_sections(run: Run, workers: int | None = None) -> dict[str, list[str]]:
+    """Every section's figures as HTML, drawn in ``workers`` processes (default: one per
+    CPU, at most 8, at least two sections per process; ``RRBENCH_REPORT_WORKERS``
+    overrides). Matplotlib draws in one thread, so processes are what scale; a worker
+    that fails leaves its sections to this process, with a warning."""
+    ids = section_ids(run)
+    workers = _default_workers(len(ids)) if workers is None else max(1, int(workers))
+    done: dict[str, list[str]] = {}
+    if workers > 1 and len(ids) > 1:
+        chunks = [ids[i::workers] for i in range(min(workers, len(ids)))]
+        try:
+            modules = _plugin_modules(run)
+            done = _draw_in_subprocesses(run.directory.resolve(), chunks, modules)
+        except (OSError, RuntimeError, ValueError) as exc:
+            import warnings
+
+            warnings.warn(f"report: drawing in one process ({exc})", RuntimeWarning, 2)
+    return {s: done[s] if s in done else section_html(run, s) for s in ids}
+
+
+def _worker_main(argv: Sequence[str]) -> int:
+    """``python -m bench.report --worker RUN_DIR MODULES SECTION...``: the sections' HTML
+    as JSON on stdout; MODULES (comma-separated, may be empty) are imported first."""
+    import importlib
+    import sys
+
+    if len(argv) < 3 or argv[0] != "--worker":
+        print("usage: python -m bench.report --worker RUN_DIR MODULES SECTION...", file=sys.stderr)
+        return 2
+    for name in filter(None, argv[2].split(",")):
+        try:
+            importlib.import_module(name)
+        except Exception as exc:  # drawn without that plugin, as the main process would
+            print(f"report worker: cannot import {name}: {exc}", file=sys.stderr)
+    run = load_run(Path(argv[1]))
+    result = {section: section_html(run, section) for section in argv[3:]}
+    sys.stdout.buffer.write(json.dumps(result).encode("utf-8"))
+    return 0
+
+
+def render_html(run: Run, workers: int | None = None) -> str:
+    """The whole report as one HTML document."""
+    for identity in run.summary["manipulator"].unique():
+        run.model(str(identity))  # here, so that the metadata lists models that fail to load
+    sections = render_sections(run, workers)
+
+    name = run.resolved.get("name", run.directory.name)
+    toc = [
+        '<li><a href="#run">Run</a></li>',
+        '<li><a href="#summary">Summary</a></li>',
+        '<li><a href="#failures">Not ok</a></li>',
+    ]
+    groups = problem_groups(run)
+    comparison = []
+    for g, (problem, rows) in enumerate(groups):
+        pid = _problem_id(g)
+        title = f"{problem['level']}/{problem['objective']}: {len(rows)} scenarios"
+        toc.append(f'<li><a href="#{pid}">Compare {esc(title)}</a></li>')
+        comparison.append(
+            f'<section class="problem" id="{pid}"><h3>{esc(problem["level"])} / '
+            f"{esc(problem['objective'])} on {esc(problem['manipulator'])} along "
+            f"{esc(problem['trajectory'])}</h3>"
+            f'<div class="figs">{"".join(sections.get(pid, []))}</div></section>'
+        )
+    if not comparison:
+        comparison.append(
+            '<p class="note">No problem was solved by more than one method configuration.</p>'
+        )
+    scenarios = []
+    for i, row in run.summary.iterrows():
+        sid = _scenario_id(int(i))
+        toc.append(
+            f'<li><a href="#{sid}">{esc(row["method"])} · {esc(row["level"])}/'
+            f"{esc(row['objective'])}</a></li>"
+        )
+        reason = row.get("reason", "")
+        reason_html = f" · {esc(reason)}" if isinstance(reason, str) and reason else ""
+        done, planned = format_value(row.get("steps_done")), format_value(row.get("steps"))
+        info = (
+            f"{_status_badge(str(row['status']))} steps {esc(done)} of {esc(planned)}"
+            f" · key {esc(row.get('key', ''))}{reason_html}"
+        )
+        body = sections.get(sid)
+        figures_html = (
+            f'<div class="figs">{"".join(body)}</div>'
+            if body
+            else '<p class="note">No step was recorded, so there is nothing to draw.</p>'
+        )
+        scenarios.append(
+            f'<section class="scenario" id="{sid}"><h3>{esc(row["scenario"])}</h3>'
+            f'<p class="info">{info}</p>{figures_html}</section>'
+        )
+    stamp = run.environment.get("date", "")
+    return f"""<!DOCTYPE html>
+<html lang="en">
+<head>
+<meta charset="utf-8">
+<meta name="viewport" content="width=device-width, initial-scale=1">
+<title>rrbench report: {esc(name)}</title>
+<script>{ERROR_CATCHER}</script>
+<style>{STYLE}</style>
+</head>
+<body>
+<main>
+<h1>rrbench report: {esc(name)}</h1>
+<p class="sub">{esc(len(run.summary))} scenarios · {esc(stamp)} · regenerate with
+<code>rrbench report {esc(run.directory)}</code></p>
+<pre id="rr-errors" hidden></pre>
+<nav><b>Contents</b><ol>{"".join(toc)}</ol></nav>
+<h2 id="run">Run</h2>
+{_metadata_html(run)}
+<h2 id="summary">Summary</h2>
+<p class="note">One row per scenario; click a heading to sort. ★ marks the best value of a
+column among the scenarios that ran to the end (objective integral: among the scenarios of the
+same problem). Colours identify method configurations in every figure.</p>
+{summary_table_html(run)}
+<h2 id="failures">Scenarios that did not end ok</h2>
+{_failures_html(run)}
+<h2 id="comparisons">Methods compared, problem by problem</h2>
+{"".join(comparison)}
+<h2 id="scenarios">Scenarios</h2>
+{"".join(scenarios)}
+<footer>Written by rrbench from {esc(run.directory)}; every number is recomputed by the
+framework from the joint trajectories the methods returned.</footer>
+</main>
+<script>{SCRIPT}</script>
+</body>
+</html>
+"""
+
+
+# -- public API ------------------------------------------------------------------------
+
+
+def write_report(run_dir: Path, out: Path | None = None, workers: int | None = None) -> Path:
+    """Write the HTML report of ``run_dir`` (default ``run_dir/report.html``); its path.
+
+    ``workers``: processes that draw the figures (see :func:`render_sections`).
+    """
+    run = load_run(run_dir)
+    path = Path(out) if out is not None else Path(run_dir) / "report.html"
+    text = render_html(run, workers)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text, encoding="utf-8")
+    tmp.replace(path)
+    return path
+
+
+def save_figures(run_dir: Path, directory: Path, fmt: str = "png") -> list[Path]:
+    """Save the report's figures as files ``directory/NAME.FMT`` (png, svg or pdf).
+
+    The animations are written only as SVG (animated, standalone), the one format
+    that can carry them. A bad ``fmt`` raises ConfigError naming ``--format``.
+    """
+    fmt = str(fmt).lower().lstrip(".")
+    if fmt not in FIGURE_FORMATS:
+        raise ConfigError("--format", f"unknown figure format {fmt!r}", FIGURE_FORMATS)
+    run = load_run(run_dir)
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    written: list[Path] = []
+    for _, figure in iter_figures(run):
+        if figure.svg is not None:
+            if fmt == "svg":
+                path = directory / f"{figure.name}.svg"
+                # Rebuilt standalone: the inline form has no namespaces.
+                path.write_text(_standalone_svg(figure.svg), encoding="utf-8")
+                written.append(path)
+            continue
+        path = directory / f"{figure.name}.{fmt}"
+        try:
+            figure.figure.savefig(path, format=fmt, dpi=FILE_DPI)
+        finally:
+            figs.close(figure.figure)
+        written.append(path)
+    return written
+
+
+def _standalone_svg(inline: str) -> str:
+    text = inline.replace("<svg ", '<svg xmlns="http://www.w3.org/2000/svg" ', 1)
+    return '<?xml version="1.0" encoding="utf-8" standalone="no"?>\n' + text + "\n"
+
+
+def markdown_table(run: Run) -> str:
+    """The summary as a GitHub-flavoured Markdown table (the report's columns)."""
+    task_unit = _task_unit_heading(run)
+    columns = shown_columns(run)
+
+    def cell(text: str) -> str:
+        return text.replace("|", "\\|").replace("\n", " ")
+
+    lines = [
+        "| " + " | ".join(cell(h.format(task=task_unit)) for _, h, _ in columns) + " |",
+        "|" + "|".join("---" if rule is None else "---:" for _, _, rule in columns) + "|",
+    ]
+    for _, row in run.summary.iterrows():
+        lines.append("| " + " | ".join(cell(_cell_text(row, c)) for c, _, _ in columns) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _cell_text(row: Any, column: str) -> str:
+    """A summary cell as text; the objective integral with its unit (it varies by row)."""
+    text = format_value(row[column])
+    if column == "objective_integral" and text != "-":
+        text += " " + figs.integral_units(_objective_units(str(row["objective"])))
+    return text
+
+
+def save_tables(run_dir: Path, directory: Path) -> list[Path]:
+    """Write the summary as ``directory/summary.csv`` (every column) and ``summary.md``."""
+    run = load_run(run_dir)
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    csv_path, md_path = directory / "summary.csv", directory / "summary.md"
+    run.summary.to_csv(csv_path, index=False)
+    md_path.write_text(markdown_table(run), encoding="utf-8")
+    return [csv_path, md_path]
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Arguments of ``rrbench report``."""
+    parser.add_argument("run_dir", type=Path, metavar="RUN_DIR", help="a run directory")
+    parser.add_argument("--out", type=Path, metavar="FILE", help="default: RUN_DIR/report.html")
+    parser.add_argument(
+        "--figures", type=Path, metavar="DIR", help="also save every figure as a file in DIR"
+    )
+    parser.add_argument(
+        "--format",
+        default="png",
+        metavar="FMT",
+        help=f"format of --figures files: {', '.join(FIGURE_FORMATS)} (default: png)",
+    )
+    parser.add_argument(
+        "--tables", type=Path, metavar="DIR", help="also save the summary as CSV and Markdown"
+    )
+
+
+def main(args: argparse.Namespace) -> int:
+    """``rrbench report``: write the report (and figures, tables); print what was written.
+
+    User errors (not a run directory, a bad --format) raise ConfigError, which the
+    CLI reports in one line with exit status 2.
+    """
+    fmt = str(getattr(args, "format", "png")).lower()
+    if getattr(args, "figures", None) is not None and fmt not in FIGURE_FORMATS:
+        raise ConfigError("--format", f"unknown figure format {fmt!r}", FIGURE_FORMATS)
+    tic = time.perf_counter()
+    path = write_report(args.run_dir, getattr(args, "out", None))
+    size = path.stat().st_size
+    print(f"report: {path} ({size / 1e6:.2f} MB, {time.perf_counter() - tic:.1f} s)")
+    if getattr(args, "figures", None) is not None:
+        files = save_figures(args.run_dir, args.figures, fmt)
+        print(f"figures: {len(files)} files in {args.figures}")
+    if getattr(args, "tables", None) is not None:
+        files = save_tables(args.run_dir, args.tables)
+        print("tables: " + ", ".join(str(f) for f in files))
+    return 0
+
+
+if __name__ == "__main__":  # the drawing worker of render_sections
+    import sys
+
+    sys.exit(_worker_main(sys.argv[1:]))
