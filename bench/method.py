@@ -49,6 +49,9 @@ class StepResult:
     iterations: int = 0
     evaluations: int = 0
     message: str = ""
+    #: Optional structured detail of the step (e.g. the distinct local optima a
+    #: global method met); kept in Resolution.diagnostics["steps"][k].
+    diagnostics: dict[str, object] | None = None
 
 
 @dataclass
@@ -196,6 +199,8 @@ class Method(Plugin):
             res.iterations[k] = int(out.iterations)
             res.evaluations[k] = problem.evaluations
             res.messages[k] = str(out.message)
+            if out.diagnostics:
+                res.diagnostics.setdefault("steps", {})[k] = out.diagnostics
             if level == "position":
                 q_rows[k] = u
                 q = u
