@@ -11,16 +11,34 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 from bench.errors import ConfigError, RRBenchError
+from bench.executors import DEFAULT_EXECUTOR, EXECUTORS
 
 #: Scenario statuses after which ``rrbench run`` exits with status 1: the plugin
 #: broke or hung. A method that diverges or fails to converge is a result.
 FAILING = ("error", "invalid", "timeout")
+
+RUN_EPILOG = """\
+exit status:
+  0    every scenario ran; a method that diverged or did not converge at some
+       step is a result (status diverged or unconverged, with its reason)
+  1    some scenario failed: error (the plugin raised, or its worker died),
+       invalid (an answer of the wrong type or shape) or timeout (killed at its
+       time limit); the run still went on and wrote its tables
+  2    a user error (unknown plugin, bad config key or value, bad option), or
+       an executor that cannot start (unreachable Dask scheduler, workers that
+       exit at start), reported in one line
+  130  interrupted; the finished scenarios are kept in the run directory
+
+Plugin modules named in RRBENCH_PLUGIN_MODULES (comma-separated) are imported
+first, in this process and in every worker.
+"""
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -48,23 +66,69 @@ def _parser() -> argparse.ArgumentParser:
         description=(
             "Expand a TOML config into scenarios, run each with a progress bar, and write a run "
             "directory with Parquet and CSV tables. Finished scenarios are kept: running the "
-            "same config into the same directory resumes where it stopped."
+            "same config into the same directory resumes where it stopped, and re-runs the "
+            "scenarios that aborted. Each scenario runs in a worker process that is killed at "
+            "its timeout."
         ),
+        epilog=RUN_EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("config", nargs="?", help="TOML config file (default: the built-in benchmark)")
     p.add_argument("--out", type=Path, help="run directory (default: reports/NAME-DATE-TIME)")
     p.add_argument("--force", action="store_true", help="re-run scenarios that are already done")
     p.add_argument("--quiet", action="store_true", help="no progress output")
     p.add_argument(
+        "--no-report", action="store_true", help="do not write report.html at the end of the run"
+    )
+    p.add_argument(
         "--filter",
         action="append",
         metavar="TEXT",
         help="run only scenarios whose label contains TEXT (repeatable; all must match)",
     )
+    p.add_argument(
+        "--executor",
+        choices=EXECUTORS,
+        default=DEFAULT_EXECUTOR,
+        help=(
+            "where scenarios run: a pool of worker processes (processes, the default), one "
+            "worker process (serial), a Dask cluster (dask), or this process with no hard "
+            "timeout, for debugging (inline)"
+        ),
+    )
+    p.add_argument(
+        "--workers",
+        type=int,
+        metavar="N",
+        help="worker processes of 'processes' (default: one per core) or of a local Dask cluster",
+    )
+    p.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="Dask scheduler, e.g. tcp://10.0.0.5:8786 (default: a local cluster on loopback)",
+    )
+    p.add_argument(
+        "--timeout",
+        type=float,
+        metavar="SECONDS",
+        help="time limit of every scenario, replacing the config's [run] and grid timeouts",
+    )
 
     p = sub.add_parser("show", help="print the summary table of a run directory")
     p.add_argument("run_dir", type=Path)
     p.add_argument("--all-columns", action="store_true", help="every summary column")
+
+    p = sub.add_parser(
+        "report",
+        help="write the self-contained HTML report of a run directory",
+        description=(
+            "One HTML file with every figure embedded (no network access needed to view it); "
+            "optionally the same figures and the tables as files, for papers."
+        ),
+    )
+    from bench.report import add_arguments as report_arguments
+
+    report_arguments(p)
 
     p = sub.add_parser(
         "solve",
@@ -120,10 +184,21 @@ def _list(kind: str | None) -> int:
     return 0
 
 
+def run_exit_status(summary: Any) -> int:
+    """Exit status of ``rrbench run`` for its summary table: 1 if a scenario failed, else 0."""
+    return 1 if summary["status"].isin(FAILING).any() else 0
+
+
 def _run(args: argparse.Namespace) -> int:
     from bench.config import DEFAULT_CONFIG, load_config
+    from bench.executors import import_plugin_modules, make_executor
     from bench.runner import default_run_dir, format_summary, run
 
+    if args.timeout is not None and not (math.isfinite(args.timeout) and args.timeout > 0):
+        raise ConfigError("--timeout", f"expected a positive number of seconds, got {args.timeout}")
+    executor = make_executor(args.executor, args.workers, args.scheduler)
+    executor.prepare()
+    import_plugin_modules()
     path = Path(args.config) if args.config else DEFAULT_CONFIG
     config = load_config(path)
     if args.filter:
@@ -132,11 +207,24 @@ def _run(args: argparse.Namespace) -> int:
             raise ConfigError("--filter", "no scenario label contains " + " and ".join(args.filter))
     out = args.out or default_run_dir(config)
     summary = run(
-        config, out, force=args.force, progress=not args.quiet, config_text=path.read_text()
+        config,
+        out,
+        force=args.force,
+        progress=not args.quiet,
+        config_text=path.read_text(),
+        executor=executor,
+        timeout=args.timeout,
     )
     print(format_summary(summary))
     print(f"\nrun directory: {out}")
-    return 1 if summary["status"].isin(FAILING).any() else 0
+    if not args.no_report:
+        from bench.report import write_report
+
+        try:
+            print(f"report: {write_report(out)}")
+        except Exception as exc:  # a broken figure must not lose the run's tables
+            print(f"rrbench: warning: no report ({type(exc).__name__}: {exc})", file=sys.stderr)
+    return run_exit_status(summary)
 
 
 def _show(args: argparse.Namespace) -> int:
@@ -265,6 +353,14 @@ def _solve(args: argparse.Namespace) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``rrbench`` console script."""
+    from bench.executors import THREAD_VARIABLES
+
+    # One BLAS thread, as in every worker (unless the user chose): the thread count
+    # changes the last bits of a result, and an inline run must match the others.
+    # Set before anything imports numpy (building the parser imports bench.report).
+    if "numpy" not in sys.modules:
+        for name in THREAD_VARIABLES:
+            os.environ.setdefault(name, "1")
     parser = _parser()
     args = parser.parse_args(argv)
     if args.command is None:
@@ -277,6 +373,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _run(args)
         if args.command == "show":
             return _show(args)
+        if args.command == "report":
+            from bench.report import main as report_main
+
+            return report_main(args)
         return _solve(args)
     except RRBenchError as exc:
         print(f"rrbench: error: {exc}", file=sys.stderr)

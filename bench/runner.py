@@ -16,6 +16,12 @@ manipulator, trajectory, level, objective, seed) and of the source of the
 plugin modules involved; re-running a config in the same directory skips
 scenarios already finished and re-runs those that aborted (error, diverged,
 invalid, timeout), which are never cached.
+
+Scenarios run through an executor (:mod:`bench.executors`: in this process, in
+a pool of worker processes killed at their timeout, or on a Dask cluster); this
+process alone writes the run directory, one scenario at a time as each ends,
+so a run killed at any moment and started again loses no finished scenario and
+duplicates none.
 """
 
 from __future__ import annotations
@@ -32,14 +38,20 @@ import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from bench.config import RunConfig, Scenario
 from bench.method import ABORTED
 
+if TYPE_CHECKING:
+    from bench.executors import Executor, ScenarioOutcome, ScenarioTask
+
 SCENARIO_COLUMNS = ("scenario", "method", "manipulator", "trajectory", "level", "objective", "seed")
+#: Columns measured in seconds of this machine: the only ones that differ between two
+#: runs of the same scenarios (whichever executor ran them).
+TIMING_COLUMNS = ("wall_time", "median_step_time", "p95_step_time", "total_time", "setup_time")
 
 
 def _source_hash(obj: object) -> str:
@@ -68,12 +80,17 @@ def run_scenario(
     scenario: Scenario,
     on_step: Callable[[int, int], None] | None = None,
     reference_cache: Path | None = None,
+    on_phase: Callable[[str], None] | None = None,
 ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
     """Run one scenario in this process; never raises for a failing method or model.
 
     Where the scenario's level and objective have a registered reference
     (bench.reference), each step is also graded against it: columns
     ``reference_value`` and ``optimality_gap``, and the gap summary.
+    ``on_phase`` is called with "method" when the method's loop begins (after the
+    model, trajectory and start state are set up) and with "grading" when it is
+    done and the framework's grading begins: a worker's time limit starts again at
+    each.
     """
     from bench import metrics, reference
     from bench.manipulator import MANIPULATORS
@@ -111,6 +128,8 @@ def run_scenario(
         }
 
     steps_total = trajectory.n_steps
+    if on_phase is not None:
+        on_phase("method")
     resolution: Resolution = method.resolve(
         model,
         trajectory,
@@ -122,6 +141,8 @@ def run_scenario(
         timeout=scenario.timeout,
         on_step=(lambda k: on_step(k + 1, steps_total)) if on_step else None,
     )
+    if on_phase is not None:
+        on_phase("grading")
     try:
         steps = metrics.step_table(model, trajectory, scenario.level, objective, resolution)
         summary = metrics.summarize(model, steps, resolution, steps_total)
@@ -208,7 +229,11 @@ def _json_default(value: object) -> object:
 
 
 class Progress:
-    """A progress line on stderr: redrawn in place on a terminal, a line per scenario otherwise."""
+    """Progress on stderr: a line redrawn in place on a terminal, a line per scenario otherwise.
+
+    Several scenarios may run at once (parallel executors); the terminal line shows
+    the finished count, how many are running and the step of the first of them.
+    """
 
     def __init__(self, total: int, enabled: bool = True) -> None:
         self.total = total
@@ -216,33 +241,41 @@ class Progress:
         self.enabled = enabled
         self.tty = enabled and sys.stderr.isatty()
         self._last = 0.0
-        self._label = ""
+        self._running: dict[str, tuple[int, int]] = {}
         self._start = time.perf_counter()
 
     def start(self, label: str) -> None:
-        self._label = label
-        self._draw(0, 0, force=True)
+        self._running[label] = (0, 0)
+        self._draw(force=True)
 
-    def step(self, k: int, n: int) -> None:
-        self._draw(k, n)
+    def step(self, label: str, k: int, n: int) -> None:
+        self._running[label] = (k, n)
+        self._draw(force=k == n)
 
-    def _draw(self, k: int, n: int, force: bool = False) -> None:
+    def _draw(self, force: bool = False) -> None:
         if not self.tty:
             return
         now = time.perf_counter()
-        if not force and now - self._last < 0.1 and k != n:
+        if not force and now - self._last < 0.1:
             return
         self._last = now
         width = 20
-        frac = (self.done + (k / n if n else 0.0)) / max(self.total, 1)
+        partial = sum(k / n for k, n in self._running.values() if n)
+        frac = min((self.done + partial) / max(self.total, 1), 1.0)
         bar = "#" * int(width * frac) + "-" * (width - int(width * frac))
-        label = self._label if len(self._label) <= 60 else self._label[:57] + "..."
-        text = f"\r[{bar}] {self.done + 1}/{self.total} {label}  step {k}/{n}"
+        text = f"\r[{bar}] {self.done}/{self.total} done"
+        if self._running:
+            label, (k, n) = next(iter(self._running.items()))
+            label = label if len(label) <= 60 else label[:57] + "..."
+            if len(self._running) > 1:
+                text += f", {len(self._running)} running"
+            text += f"  {label}  step {k}/{n}"
         sys.stderr.write(text[:150].ljust(150)[:150])
         sys.stderr.flush()
 
     def finish(self, label: str, status: str, seconds: float, cached: bool = False) -> None:
         self.done += 1
+        self._running.pop(label, None)
         if not self.enabled:
             return
         note = "cached" if cached else f"{seconds:.1f} s"
@@ -251,9 +284,12 @@ class Progress:
             sys.stderr.write("\r" + " " * 150 + "\r")
         sys.stderr.write(line + "\n")
         sys.stderr.flush()
+        self._draw(force=True)
 
     def close(self) -> None:
         if self.enabled:
+            if self.tty:
+                sys.stderr.write("\r" + " " * 150 + "\r")
             sys.stderr.write(
                 f"{self.done} scenarios in {time.perf_counter() - self._start:.1f} s\n"
             )
@@ -264,25 +300,98 @@ def default_run_dir(config: RunConfig, root: Path = Path("reports")) -> Path:
     return root / f"{config.name}-{stamp}"
 
 
+def _finished_record(scen_dir: Path, key: str) -> dict[str, Any] | None:
+    """The summary of a scenario finished in an earlier run, or None if it must run.
+
+    Aborted scenarios (error, diverged, invalid, timeout) are never reused, nor a
+    record whose step table is missing or unreadable.
+    """
+    try:
+        record = json.loads((scen_dir / f"{key}.json").read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+    if not isinstance(record, dict) or record.get("status") in ABORTED or "status" not in record:
+        return None
+    if not (scen_dir / f"{key}.parquet").is_file():
+        return None
+    return record
+
+
+class _Recorder:
+    """Writes each finished scenario atomically, as it ends; feeds the progress display."""
+
+    def __init__(self, scen_dir: Path, bar: Progress) -> None:
+        self.scen_dir = scen_dir
+        self.bar = bar
+
+    def started(self, task: ScenarioTask) -> None:
+        self.bar.start(task.scenario.label)
+
+    def stepped(self, task: ScenarioTask, step: int, steps: int) -> None:
+        self.bar.step(task.scenario.label, step, steps)
+
+    def finished(self, task: ScenarioTask, outcome: ScenarioOutcome) -> None:
+        import pandas as pd
+
+        scenario, key = task.scenario, task.key
+        ident = dict(scenario=scenario.label, **scenario.as_dict())
+        ident.pop("timeout")
+        frame = pd.DataFrame(outcome.steps)
+        for col, value in reversed(list(ident.items())):
+            frame.insert(0, col, value)
+        # The step table first, the summary last: a summary on disk means a finished scenario.
+        _atomic_write(self.scen_dir / f"{key}.parquet", lambda p: frame.to_parquet(p, index=False))
+        record = dict(ident, key=key, **outcome.summary)
+        _atomic_write(
+            self.scen_dir / f"{key}.json",
+            lambda p: p.write_text(json.dumps(record, default=_json_default)),
+        )
+        self.bar.finish(scenario.label, str(outcome.summary.get("status")), outcome.seconds)
+
+
 def run(
     config: RunConfig,
     out: Path,
     force: bool = False,
     progress: bool = True,
     config_text: str | None = None,
+    executor: str | Executor = "inline",
+    workers: int | None = None,
+    scheduler: str | None = None,
+    timeout: float | None = None,
 ) -> Any:
-    """Run every scenario of ``config`` into the run directory ``out``; returns the summary."""
+    """Run every scenario of ``config`` into the run directory ``out``; returns the summary.
+
+    ``executor`` is a name of :data:`bench.executors.EXECUTORS` (with ``workers`` and
+    ``scheduler``) or an :class:`~bench.executors.Executor`; the Python API runs in
+    this process by default (``inline``), ``rrbench run`` in a pool of worker
+    processes. ``timeout`` [s], when given, replaces every scenario's time limit
+    (it is not part of the cache key). Scenarios finished in an earlier run into
+    ``out`` are kept unless ``force``.
+    """
+    import dataclasses
+
     import pandas as pd
 
+    from bench.executors import Executor, ScenarioTask, make_executor, plugin_modules
+
+    runner_executor = (
+        executor if isinstance(executor, Executor) else make_executor(executor, workers, scheduler)
+    )
+    scenarios = list(config.scenarios)
+    if timeout is not None:
+        scenarios = [dataclasses.replace(s, timeout=float(timeout)) for s in scenarios]
     out = Path(out)
     scen_dir = out / "scenarios"
     scen_dir.mkdir(parents=True, exist_ok=True)
+    for stale in scen_dir.glob(".*.tmp"):  # left by a run killed in the middle of a write
+        stale.unlink(missing_ok=True)
     started = time.perf_counter()
     if config_text is not None:
         (out / "config.toml").write_text(config_text)
-    keys = [scenario_key(s) for s in config.scenarios]
+    keys = [scenario_key(s) for s in scenarios]
     resolved = [
-        dict(s.as_dict(), key=k, label=s.label) for s, k in zip(config.scenarios, keys, strict=True)
+        dict(s.as_dict(), key=k, label=s.label) for s, k in zip(scenarios, keys, strict=True)
     ]
     _atomic_write(
         out / "resolved.json",
@@ -293,36 +402,23 @@ def run(
         ),
     )
 
-    bar = Progress(len(config.scenarios), enabled=progress)
-    for scenario, key in zip(config.scenarios, keys, strict=True):
-        summary_path = scen_dir / f"{key}.json"
-        if not force and summary_path.exists():
-            try:
-                cached = json.loads(summary_path.read_text())
-            except (OSError, json.JSONDecodeError):
-                cached = None
-            if cached and cached.get("status") not in ABORTED:
-                bar.finish(scenario.label, cached["status"], 0.0, cached=True)
-                continue
-        bar.start(scenario.label)
-        tic = time.perf_counter()
-        steps, summary = run_scenario(
-            scenario, on_step=bar.step, reference_cache=out / "references"
+    bar = Progress(len(scenarios), enabled=progress)
+    tasks = []
+    for index, (scenario, key) in enumerate(zip(scenarios, keys, strict=True)):
+        cached = None if force else _finished_record(scen_dir, key)
+        if cached is not None:
+            bar.finish(scenario.label, str(cached["status"]), 0.0, cached=True)
+            continue
+        tasks.append(
+            ScenarioTask(
+                index,
+                key,
+                scenario,
+                reference_cache=str(out / "references"),
+                plugin_modules=plugin_modules(scenario),
+            )
         )
-        ident = dict(scenario=scenario.label, **{k: v for k, v in scenario.as_dict().items()})
-        ident.pop("timeout")
-        frame = pd.DataFrame(steps)
-        for col, value in reversed(list(ident.items())):
-            frame.insert(0, col, value)
-        _atomic_write(
-            scen_dir / f"{key}.parquet", lambda p, frame=frame: frame.to_parquet(p, index=False)
-        )
-        record = dict(ident, key=key, **summary)
-        _atomic_write(
-            summary_path,
-            lambda p, record=record: p.write_text(json.dumps(record, default=_json_default)),
-        )
-        bar.finish(scenario.label, str(summary.get("status")), time.perf_counter() - tic)
+    runner_executor.execute(tasks, _Recorder(scen_dir, bar))
     bar.close()
 
     summaries, frames = [], []
@@ -339,6 +435,8 @@ def run(
     env = environment()
     env["wall_time"] = time.perf_counter() - started
     env["scenarios"] = len(keys)
+    env["executed"] = len(tasks)
+    env["executor"] = runner_executor.describe()
     _atomic_write(out / "environment.json", lambda p: p.write_text(json.dumps(env, indent=2)))
     summary.attrs["environment"] = json.dumps(env)
     _atomic_write(out / "summary.parquet", lambda p: summary.to_parquet(p, index=False))

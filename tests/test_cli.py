@@ -35,6 +35,8 @@ def test_run_writes_a_run_directory_and_prints_the_summary(tmp_path, capsys):
     text = capsys.readouterr().out
     assert "max task err" in text
     assert f"run directory: {out}" in text
+    assert f"report: {out / 'report.html'}" in text
+    assert (out / "report.html").stat().st_size > 10_000
     assert (out / "summary.parquet").exists()
     assert main(["show", str(out)]) == 0
     assert capsys.readouterr().out.count("slsqp") >= 4
@@ -43,7 +45,16 @@ def test_run_writes_a_run_directory_and_prints_the_summary(tmp_path, capsys):
 def test_run_filter_selects_scenarios(tmp_path, capsys):
     out = tmp_path / "run"
     code = main(
-        ["run", str(DATA / "small.toml"), "--out", str(out), "--quiet", "--filter", "velocity"]
+        [
+            "run",
+            str(DATA / "small.toml"),
+            "--out",
+            str(out),
+            "--quiet",
+            "--no-report",
+            "--filter",
+            "velocity",
+        ]
     )
     assert code == 0
     import pandas as pd

@@ -37,6 +37,8 @@ class LeastSquares(Method):
 @pytest.fixture
 def registered(monkeypatch):
     METHODS.names()
+    # the built-in kinetic-energy reference steps aside for the test's own
+    monkeypatch.delitem(METHODS._classes, "qp-velocity", raising=False)
     monkeypatch.setitem(METHODS._classes, KKTKinetic.name, KKTKinetic)
     monkeypatch.setitem(METHODS._classes, LeastSquares.name, LeastSquares)
 

@@ -1,0 +1,85 @@
+"""Misbehaving method plugins for the executor, resume and plugin-kit tests.
+
+Importing this module registers them (as a worker process does when a scenario
+names one); in the test process, :func:`registered` adds them for one test and
+removes them again, so that the built-in registry seen by other tests is intact.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import time
+from collections.abc import Iterator
+
+import numpy as np
+
+from bench.method import METHODS, Method, StepResult
+from bench.problem import StepProblem
+
+
+class Hang(Method):
+    """Never returns from step ``at``: a solver stuck in compiled code, for the kill timeout."""
+
+    name = "test-hang"
+    levels = ("position", "velocity")
+    parameters = {"at": 0}
+
+    def step(self, problem: StepProblem) -> StepResult:
+        while problem.step >= self.params["at"]:
+            time.sleep(1.0)
+        return StepResult(problem.u0.copy(), converged=True)
+
+
+class Fault(Method):
+    """Fails at step ``at`` in the way ``mode`` says: raise, nan, inf, shape or exit."""
+
+    name = "test-fault"
+    levels = ("position",)
+    parameters = {"mode": "raise", "at": 1}
+
+    def step(self, problem: StepProblem) -> StepResult:
+        if problem.step < self.params["at"]:
+            return StepResult(problem.u0.copy(), converged=True)
+        mode = self.params["mode"]
+        if mode == "raise":
+            raise RuntimeError("solver exploded")
+        if mode == "nan":
+            return StepResult(np.full(problem.n, np.nan), converged=True)
+        if mode == "inf":
+            return StepResult(np.full(problem.n, np.inf), converged=True)
+        if mode == "shape":
+            return StepResult(np.zeros(problem.n + 1), converged=True)
+        if mode == "exit":
+            os._exit(7)  # the worker process dies without a word
+        raise ValueError(f"unknown mode {mode!r}")
+
+
+class Sleepy(Method):
+    """Holds the previous answer, sleeping ``seconds`` per step: a slow but sane method."""
+
+    name = "test-sleepy"
+    levels = ("position",)
+    parameters = {"seconds": 0.05}
+
+    def step(self, problem: StepProblem) -> StepResult:
+        time.sleep(self.params["seconds"])
+        return StepResult(problem.u0.copy(), converged=True, iterations=1)
+
+
+PLUGINS = (Hang, Fault, Sleepy)
+for _cls in PLUGINS:
+    METHODS.register(_cls)
+
+
+@contextlib.contextmanager
+def registered() -> Iterator[None]:
+    """Register the test plugins for the duration of a ``with`` block."""
+    METHODS.names()  # discover the built-ins first, so that only ours are removed after
+    for cls in PLUGINS:
+        METHODS.register(cls)
+    try:
+        yield
+    finally:
+        for cls in PLUGINS:
+            METHODS._classes.pop(cls.name, None)
