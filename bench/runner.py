@@ -458,6 +458,7 @@ DISPLAY_COLUMNS = {
     "limit_violations": "limit viol",
     "objective_integral": "obj integral",
     "converged_fraction": "converged",
+    "gap_within_1e-06": "gap<=1e-6",
     "median_step_time": "median step [s]",
     "total_time": "total [s]",
 }
