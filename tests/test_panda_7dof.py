@@ -1,0 +1,247 @@
+"""Tests that would catch a wrong Panda model: the published DH chain, derivatives, dynamics."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from bench.errors import ConfigError
+from bench.manipulator import MANIPULATORS
+from bench.trajectory import TRAJECTORIES
+from manipulators.panda_7dof import LINK_COMS
+
+#: Franka Emika's modified DH table (a_{i-1} [m], d_i [m], alpha_{i-1} [rad]), flange last,
+#: typed here independently of the model module.
+DH = (
+    (0.0, 0.333, 0.0),
+    (0.0, 0.0, -math.pi / 2),
+    (0.0, 0.316, math.pi / 2),
+    (0.0825, 0.0, math.pi / 2),
+    (-0.0825, 0.384, -math.pi / 2),
+    (0.0, 0.0, math.pi / 2),
+    (0.088, 0.0, math.pi / 2),
+    (0.0, 0.107, 0.0),
+)
+
+
+@pytest.fixture(scope="module")
+def panda():
+    return MANIPULATORS.create("panda-7dof")
+
+
+@pytest.fixture(scope="module")
+def panda_pose():
+    return MANIPULATORS.create("panda-7dof[task=pose]")
+
+
+def _craig(a, d, alpha, theta):
+    """T = Rot_x(alpha) Trans_x(a) Rot_z(theta) Trans_z(d) as a 4 x 4 numpy matrix."""
+    ca, sa, ct, st = math.cos(alpha), math.sin(alpha), math.cos(theta), math.sin(theta)
+    return np.array(
+        [
+            [ct, -st, 0.0, a],
+            [st * ca, ct * ca, -sa, -d * sa],
+            [st * sa, ct * sa, ca, d * ca],
+            [0.0, 0.0, 0.0, 1.0],
+        ]
+    )
+
+
+def _frames(q):
+    """Homogeneous transforms of the frames 1..7 and the flange."""
+    out, t = [], np.eye(4)
+    for (a, d, alpha), theta in zip(DH, (*q, 0.0), strict=True):
+        t = t @ _craig(a, d, alpha, theta)
+        out.append(t)
+    return out
+
+
+def _zyx(rot):
+    """ZYX Euler angles (yaw, pitch, roll) of R = Rot_z(yaw) Rot_y(pitch) Rot_x(roll)."""
+    return np.array(
+        [
+            math.atan2(rot[1, 0], rot[0, 0]),
+            math.asin(-rot[2, 0]),
+            math.atan2(rot[2, 1], rot[2, 2]),
+        ]
+    )
+
+
+def _central(fun, q, h=1e-6):
+    cols = []
+    for i in range(q.shape[-1]):
+        dq = np.zeros(q.shape[-1])
+        dq[i] = h
+        cols.append((fun(q + dq) - fun(q - dq)) / (2 * h))
+    return np.stack(cols, axis=-1)
+
+
+def _inside(panda, rng, count):
+    """Random configurations at least 0.1 rad inside the joint limits."""
+    return rng.uniform(panda.lower + 0.1, panda.upper - 0.1, size=(count, 7))
+
+
+def test_structure_and_limits(panda, panda_pose):
+    assert panda.joint_names == tuple(f"q{i}" for i in range(1, 8))
+    assert panda.task_names == ("x", "y", "z") and panda.redundancy == 4
+    assert panda_pose.task_names == ("x", "y", "z", "yaw", "pitch", "roll")
+    assert panda_pose.redundancy == 1
+    np.testing.assert_allclose(
+        panda.lower, [-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973]
+    )
+    np.testing.assert_allclose(
+        panda.upper, [2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.8973]
+    )
+
+
+def test_unknown_task_is_a_config_error():
+    with pytest.raises(ConfigError) as info:
+        MANIPULATORS.create("panda-7dof[task=orientation]")
+    assert info.value.key == "panda-7dof[task]"
+    assert info.value.accepted == ["position", "pose"]
+
+
+def test_flange_at_the_zero_configuration(panda):
+    """Published: at q = 0 the flange is at (a7, 0, d1 + d3 + d5 - d_F) = (0.088, 0, 0.926) m."""
+    np.testing.assert_allclose(panda.task(np.zeros(7)), [0.088, 0.0, 0.926], atol=1e-12)
+
+
+def test_forward_kinematics_match_the_dh_chain(panda, panda_pose, rng):
+    q = np.vstack([np.zeros(7), panda.initial_configuration(), _inside(panda, rng, 6)])
+    for qi, x, pose in zip(q, panda.task(q), panda_pose.task(q), strict=True):
+        flange = _frames(qi)[-1]
+        np.testing.assert_allclose(x, flange[:3, 3], atol=1e-12)
+        np.testing.assert_allclose(pose[:3], flange[:3, 3], atol=1e-12)
+        reference = np.diag([1.0, -1.0, -1.0])  # R_ref = Rot_x(pi)
+        np.testing.assert_allclose(pose[3:], _zyx(reference.T @ flange[:3, :3]), atol=1e-12)
+    # every mass centre sits at its identified offset in its own link's DH frame
+    for qi in q[1:4]:
+        frames = _frames(qi)
+        links = zip(frames, LINK_COMS, strict=False)  # the flange frame has no body
+        expected = [t[:3, :3] @ np.array(c) + t[:3, 3] for t, c in links]
+        np.testing.assert_allclose(panda.body_com(qi), expected, atol=1e-12)
+
+
+def test_initial_configuration(panda, panda_pose):
+    q0 = panda.initial_configuration()
+    assert np.all((q0 > panda.lower + 1.0) & (q0 < panda.upper - 1.0))
+    np.testing.assert_allclose(panda_pose.task(q0), [0.5906, 0.0, 0.3600, 0, 0, 0], atol=5e-5)
+    for model in (panda, panda_pose):
+        sigma = np.linalg.svd(model.task_jacobian(q0), compute_uv=False)
+        assert sigma[-1] > 0.15
+
+
+@pytest.mark.parametrize("variant", ["panda", "panda_pose"])
+def test_jacobians_match_finite_differences(variant, request, rng):
+    model = request.getfixturevalue(variant)
+    q = _inside(model, rng, 8)
+    np.testing.assert_allclose(
+        model.task_jacobian(q), _central(model.task, q), rtol=1e-7, atol=1e-8
+    )
+    qd = rng.normal(size=(8, 7))
+    h = 1e-6
+    jdot = (model.task_jacobian(q + h * qd) - model.task_jacobian(q - h * qd)) / (2 * h)
+    np.testing.assert_allclose(
+        model.task_bias(q, qd), np.einsum("...ij,...j->...i", jdot, qd), rtol=1e-6, atol=1e-6
+    )
+    seg_jac = model.segment_jacobians(q)
+    for i in range(7):
+        dq = np.zeros(7)
+        dq[i] = h
+        fd = (model.segment_points(q + dq) - model.segment_points(q - dq)) / (2 * h)
+        np.testing.assert_allclose(seg_jac[..., i], fd, rtol=1e-7, atol=1e-8)
+
+
+def test_gravity_is_the_gradient_of_the_potential(panda, rng):
+    q = _inside(panda, rng, 6)
+    grad = _central(lambda x: panda.potential_energy(x)[..., None], q)[..., 0, :]
+    np.testing.assert_allclose(panda.gravity(q), grad, rtol=1e-7, atol=1e-7)
+    # U = sum m_i g z_ci with the Gaz et al. masses (16.06 kg without hand)
+    masses = np.array([b.mass for b in panda.spec.bodies])
+    assert masses.sum() == pytest.approx(16.062132, abs=1e-6)
+    np.testing.assert_allclose(
+        panda.potential_energy(q), 9.81 * panda.body_com(q)[..., 2] @ masses, rtol=1e-12
+    )
+
+
+def test_kinetic_energy_from_body_velocities(panda, rng):
+    """KE = sum 1/2 m |v_c|^2 + 1/2 w_b^T I w_b with v_c and skew(w_b) = R^T Rdot by finite
+    differences of the independent DH chain and the Gaz et al. inertias."""
+    inertias = [np.array(b.inertia, dtype=float) for b in panda.spec.bodies]
+    masses = [b.mass for b in panda.spec.bodies]
+    h = 1e-6
+    for _ in range(4):
+        q = _inside(panda, rng, 1)[0]
+        qd = rng.normal(size=7)
+        expected = 0.0
+        v = (panda.body_com(q + h * qd) - panda.body_com(q - h * qd)) / (2 * h)
+        plus, minus, here = _frames(q + h * qd), _frames(q - h * qd), _frames(q)
+        for i in range(7):
+            spin = here[i][:3, :3].T @ (plus[i][:3, :3] - minus[i][:3, :3]) / (2 * h)
+            omega = np.array([spin[2, 1], spin[0, 2], spin[1, 0]])
+            expected += 0.5 * masses[i] * v[i] @ v[i] + 0.5 * omega @ inertias[i] @ omega
+        assert float(panda.kinetic_energy(q, qd)) == pytest.approx(expected, rel=1e-8)
+
+
+def test_mass_matrix_is_symmetric_positive_definite(panda, rng):
+    q = _inside(panda, rng, 20)
+    mm = panda.mass_matrix(q)
+    assert mm.shape == (20, 7, 7)
+    np.testing.assert_allclose(mm, np.swapaxes(mm, -1, -2), atol=1e-14)
+    assert np.all(np.linalg.eigvalsh(mm) > 1e-4)
+
+
+def test_coriolis_from_the_mass_matrix(panda, rng):
+    """C qd = Mdot qd - 1/2 d(qd^T M qd)/dq (Lagrange), by finite differences of M."""
+    q = _inside(panda, rng, 5)
+    qd = rng.normal(size=(5, 7))
+    h = 1e-6
+    mdot = (panda.mass_matrix(q + h * qd) - panda.mass_matrix(q - h * qd)) / (2 * h)
+    dm = _central(panda.mass_matrix, q)
+    expected = np.einsum("...ij,...j->...i", mdot, qd) - 0.5 * np.einsum(
+        "...i,...ijk,...j->...k", qd, dm, qd
+    )
+    np.testing.assert_allclose(panda.coriolis(q, qd), expected, rtol=1e-6, atol=1e-7)
+    # batched and broadcast like the generated functions
+    assert panda.coriolis(q[0], qd).shape == (5, 7)
+    np.testing.assert_allclose(panda.coriolis(q[0], qd)[3], panda.coriolis(q[0], qd[3]))
+
+
+def test_power_equals_rate_of_total_energy(panda, rng):
+    amp = rng.uniform(0.2, 0.5, size=7)
+    freq = rng.uniform(0.5, 1.5, size=7)
+    phase = rng.uniform(0, 2 * np.pi, size=7)
+    q0 = panda.initial_configuration()
+
+    def state(t):
+        q = q0 + amp * np.sin(freq * t + phase)
+        return q, amp * freq * np.cos(freq * t + phase), -amp * freq**2 * np.sin(freq * t + phase)
+
+    def energy(t):
+        q, qd, _ = state(t)
+        return float(panda.kinetic_energy(q, qd) + panda.potential_energy(q))
+
+    h = 1e-3
+    for t in rng.uniform(0, 5, size=4):
+        power = float(panda.power(*state(t)))
+        rate = (-energy(t + 2 * h) + 8 * energy(t + h) - 8 * energy(t - h) + energy(t - 2 * h)) / (
+            12 * h
+        )
+        assert power == pytest.approx(rate, rel=1e-6, abs=1e-7)
+
+
+@pytest.mark.parametrize("variant", ["panda", "panda_pose"])
+@pytest.mark.parametrize("trajectory", ["line[dx=-0.3,dy=-0.15]", "circle[radius=0.15]"])
+def test_suggested_trajectories_are_reachable(variant, trajectory, request):
+    model = request.getfixturevalue(variant)
+    q = model.initial_configuration()
+    path = TRAJECTORIES.create(trajectory).generate(model.task(q))
+    for x in path.x:
+        assembly = model.assemble(q, target=x)
+        assert assembly.converged
+        assert np.max(np.abs(assembly.q - q)) < 0.1
+        q = assembly.q
+        assert np.all((q > model.lower + 0.1) & (q < model.upper - 0.1))
+        assert np.linalg.svd(model.task_jacobian(q), compute_uv=False)[-1] > 0.1

@@ -1,0 +1,191 @@
+"""Tests that would catch a wrong planar nR arm: kinematics, derivatives, dynamics, reach."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from bench.errors import ConfigError
+from bench.manipulator import MANIPULATORS
+from bench.trajectory import TRAJECTORIES
+
+
+@pytest.fixture(scope="module")
+def arm3():
+    return MANIPULATORS.create("planar-nr")
+
+
+@pytest.fixture(scope="module")
+def arm7():
+    return MANIPULATORS.create("planar-nr[n=7]")
+
+
+def _tip(q, length=1.0):
+    """Independent forward kinematics: sum of l e(q_1 + ... + q_i)."""
+    phi = np.cumsum(q, axis=-1)
+    return length * np.stack([np.cos(phi).sum(-1), np.sin(phi).sum(-1)], axis=-1)
+
+
+def _central(fun, q, h=1e-6):
+    cols = []
+    for i in range(q.shape[-1]):
+        dq = np.zeros(q.shape[-1])
+        dq[i] = h
+        cols.append((fun(q + dq) - fun(q - dq)) / (2 * h))
+    return np.stack(cols, axis=-1)
+
+
+def test_structure_and_parameters(arm3, arm7):
+    assert arm3.identity == "planar-nr"
+    assert arm3.joint_names == ("q1", "q2", "q3")
+    assert arm3.task_names == ("x", "y")
+    assert arm3.redundancy == 1 and arm7.redundancy == 5
+    assert arm7.identity == "planar-nr[n=7]" and arm7.n_joints == 7
+    np.testing.assert_array_equal(arm3.lower, [-2.6] * 3)
+    np.testing.assert_array_equal(arm3.upper, [2.6] * 3)
+    unlimited = MANIPULATORS.create("planar-nr[joint_limit=inf]")
+    assert np.all(np.isinf(unlimited.lower)) and np.all(np.isinf(unlimited.upper))
+
+
+@pytest.mark.parametrize("spec", ["planar-nr[n=1]", "planar-nr[n=11]", "planar-nr[link_mass=0.0]"])
+def test_bad_parameters_are_config_errors(spec):
+    with pytest.raises(ConfigError):
+        MANIPULATORS.create(spec)
+
+
+def test_joint_limit_must_admit_the_initial_configuration():
+    with pytest.raises(ConfigError, match="joint_limit"):
+        MANIPULATORS.create("planar-nr[n=2,joint_limit=1.5]")
+
+
+@pytest.mark.parametrize("n", range(2, 11))
+def test_every_n_describes_and_starts_well_inside(n):
+    arm = MANIPULATORS.create(f"planar-nr[n={n}]")
+    spec = arm.spec
+    assert len(spec.joints) == n and len(spec.bodies) == n and len(spec.segments) == n
+    q0 = arm.initial_configuration()
+    assert np.all(np.abs(q0) < arm.upper - 0.2)
+    tip = _tip(q0)
+    # the designed arc: chord 0.55 n l at 70 deg, relative angles equal
+    assert np.hypot(*tip) == pytest.approx(0.55 * n, rel=1e-12)
+    assert math.atan2(tip[1], tip[0]) == pytest.approx(math.radians(70.0), abs=1e-12)
+    np.testing.assert_allclose(q0[1:], q0[1], rtol=1e-15)
+
+
+def test_forward_kinematics_and_segments(arm3, arm7, rng):
+    for arm in (arm3, arm7):
+        q = rng.uniform(-2.5, 2.5, size=(8, arm.n_joints))
+        np.testing.assert_allclose(arm.task(q), _tip(q), atol=1e-12)
+        pts = arm.segment_points(q)
+        np.testing.assert_allclose(pts[:, 0, 0], 0.0, atol=1e-15)  # base at the origin
+        np.testing.assert_allclose(pts[:, 1:, 0], pts[:, :-1, 1], atol=1e-12)  # a chain
+        np.testing.assert_allclose(pts[:, -1, 1], _tip(q), atol=1e-12)
+        np.testing.assert_allclose(np.linalg.norm(pts[..., 1, :] - pts[..., 0, :], axis=-1), 1.0)
+    custom = MANIPULATORS.create("planar-nr[n=4,link_length=0.4]")
+    q = rng.uniform(-2, 2, size=(3, 4))
+    np.testing.assert_allclose(custom.task(q), _tip(q, 0.4), atol=1e-12)
+
+
+def test_jacobians_and_bias_match_finite_differences(arm3, arm7, rng):
+    for arm in (arm3, arm7):
+        n = arm.n_joints
+        q = rng.uniform(-2.5, 2.5, size=(6, n))
+        qd = rng.normal(size=(6, n))
+        np.testing.assert_allclose(
+            arm.task_jacobian(q), _central(arm.task, q), rtol=1e-7, atol=1e-8
+        )
+        grad = _central(lambda x, arm=arm: arm.potential_energy(x)[..., None], q)[..., 0, :]
+        np.testing.assert_allclose(arm.gravity(q), grad, rtol=1e-7, atol=1e-7)
+        h = 1e-6
+        jdot = (arm.task_jacobian(q + h * qd) - arm.task_jacobian(q - h * qd)) / (2 * h)
+        np.testing.assert_allclose(
+            arm.task_bias(q, qd), np.einsum("...ij,...j->...i", jdot, qd), rtol=1e-6, atol=1e-7
+        )
+        jac = arm.segment_jacobians(q)
+        for i in range(n):
+            dq = np.zeros(n)
+            dq[i] = h
+            fd = (arm.segment_points(q + dq) - arm.segment_points(q - dq)) / (2 * h)
+            np.testing.assert_allclose(jac[..., i], fd, rtol=1e-7, atol=1e-8)
+
+
+def test_potential_energy_of_uniform_rods(arm3, rng):
+    """U = m g sum_i y_ci with the rod centres (p_{i-1} + p_i)/2."""
+    q = rng.uniform(-2.5, 2.5, size=(5, 3))
+    phi = np.cumsum(q, axis=-1)
+    joints_y = np.concatenate([np.zeros((5, 1)), np.cumsum(np.sin(phi), axis=-1)], axis=-1)
+    centres_y = (joints_y[:, :-1] + joints_y[:, 1:]) / 2
+    np.testing.assert_allclose(arm3.potential_energy(q), 9.81 * centres_y.sum(-1), atol=1e-12)
+
+
+def test_kinetic_energy_from_link_velocities(arm3, arm7, rng):
+    """KE = sum 1/2 m |v_c|^2 + 1/2 (m l^2/12) phidot^2, with v_c by finite differences."""
+    for arm in (arm3, arm7):
+        n = arm.n_joints
+        q = rng.uniform(-2.5, 2.5, size=(5, n))
+        qd = rng.normal(size=(5, n))
+        h = 1e-6
+        v = (arm.body_com(q + h * qd) - arm.body_com(q - h * qd)) / (2 * h)
+        omega = np.cumsum(qd, axis=-1)
+        expected = 0.5 * np.sum(np.sum(v**2, axis=-1) + omega**2 / 12.0, axis=-1)
+        np.testing.assert_allclose(arm.kinetic_energy(q, qd), expected, rtol=1e-8)
+        mm = arm.mass_matrix(q)
+        np.testing.assert_allclose(mm, np.swapaxes(mm, -1, -2), atol=1e-12)
+        assert np.all(np.linalg.eigvalsh(mm) > 0)
+
+
+def test_coriolis_from_the_mass_matrix(arm7, rng):
+    """C qd = Mdot qd - 1/2 d(qd^T M qd)/dq, both by finite differences of M."""
+    q = rng.uniform(-2.5, 2.5, size=(4, 7))
+    qd = rng.normal(size=(4, 7))
+    h = 1e-6
+    mdot = (arm7.mass_matrix(q + h * qd) - arm7.mass_matrix(q - h * qd)) / (2 * h)
+    dm = _central(arm7.mass_matrix, q)  # (..., n, n, n): dM_ij/dq_k
+    expected = np.einsum("...ij,...j->...i", mdot, qd) - 0.5 * np.einsum(
+        "...i,...ijk,...j->...k", qd, dm, qd
+    )
+    np.testing.assert_allclose(arm7.coriolis(q, qd), expected, rtol=1e-6, atol=1e-6)
+
+
+def test_power_equals_rate_of_total_energy(arm7, rng):
+    """tau . qd = d(KE + PE)/dt along a smooth joint motion; serial: tau = M qdd + C qd + G."""
+    amp = rng.uniform(0.2, 0.6, size=7)
+    freq = rng.uniform(0.5, 1.5, size=7)
+    phase = rng.uniform(0, 2 * np.pi, size=7)
+    q0 = arm7.initial_configuration()
+
+    def state(t):
+        q = q0 + amp * np.sin(freq * t + phase)
+        return q, amp * freq * np.cos(freq * t + phase), -amp * freq**2 * np.sin(freq * t + phase)
+
+    def energy(t):
+        q, qd, _ = state(t)
+        return float(arm7.kinetic_energy(q, qd) + arm7.potential_energy(q))
+
+    h = 1e-3
+    for t in rng.uniform(0, 5, size=4):
+        power = float(arm7.power(*state(t)))
+        rate = (-energy(t + 2 * h) + 8 * energy(t + h) - 8 * energy(t - h) + energy(t - 2 * h)) / (
+            12 * h
+        )
+        assert power == pytest.approx(rate, rel=1e-6, abs=1e-8)
+
+
+@pytest.mark.parametrize("spec", ["planar-nr", "planar-nr[n=7]"])
+@pytest.mark.parametrize("trajectory", ["line", "circle"])
+def test_default_trajectories_are_reachable(spec, trajectory):
+    """Following the path by minimum-norm Newton steps stays inside the limits, away from
+    singularity, and moves the joints continuously."""
+    arm = MANIPULATORS.create(spec)
+    q = arm.initial_configuration()
+    path = TRAJECTORIES.create(trajectory).generate(arm.task(q))
+    np.testing.assert_allclose(path.x[0], arm.task(q), atol=1e-15)
+    for x in path.x:
+        assembly = arm.assemble(q, target=x)
+        assert assembly.converged
+        assert np.max(np.abs(assembly.q - q)) < 0.1
+        q = assembly.q
+        assert np.all((q > arm.lower + 0.5) & (q < arm.upper - 0.5))
+        assert np.linalg.svd(arm.task_jacobian(q), compute_uv=False)[-1] > 0.5
