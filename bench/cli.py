@@ -224,6 +224,17 @@ def _run(args: argparse.Namespace) -> int:
             print(f"report: {write_report(out)}")
         except Exception as exc:  # a broken figure must not lose the run's tables
             print(f"rrbench: warning: no report ({type(exc).__name__}: {exc})", file=sys.stderr)
+    if "thesis" in config.figures:
+        from bench.thesis_figures import write_thesis_figures
+
+        try:
+            paths = write_thesis_figures(out, out / "thesis-figures")
+            print(f"thesis figures: {len(paths)} files in {out / 'thesis-figures'}")
+        except Exception as exc:
+            print(
+                f"rrbench: warning: no thesis figures ({type(exc).__name__}: {exc})",
+                file=sys.stderr,
+            )
     return run_exit_status(summary)
 
 

@@ -39,7 +39,9 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
-RUN_KEYS = ("name", "seeds", "timeout", "description")
+RUN_KEYS = ("name", "seeds", "timeout", "description", "figures")
+#: Extra figure sets a config may ask for at the end of its run ([run] figures = [...]).
+FIGURE_SETS = ("thesis",)
 GRID_KEYS = ("manipulators", "trajectories", "levels", "objectives", "methods", "seeds", "timeout")
 TOP_KEYS = ("run", "grid")
 DEFAULT_CONFIG = Path(__file__).parent / "configs" / "default.toml"
@@ -86,6 +88,7 @@ class RunConfig:
     source: str
     raw: dict[str, Any] = field(default_factory=dict)
     skipped: int = 0
+    figures: list[str] = field(default_factory=list)
 
 
 def _string_list(value: object, key: str) -> list[str]:
@@ -151,6 +154,13 @@ def parse_config(data: Mapping[str, Any], source: str = "<config>") -> RunConfig
     name = run.get("name", Path(source).stem if source != "<config>" else "run")
     if not isinstance(name, str) or not name or any(c in name for c in "/\\"):
         raise ConfigError("run.name", f"expected a file-name-safe string, got {name!r}")
+    figures = run.get("figures", [])
+    figures = [figures] if isinstance(figures, str) else figures
+    if not isinstance(figures, list):
+        raise ConfigError("run.figures", f"expected a list of names, got {figures!r}")
+    for i, name in enumerate(figures):
+        if name not in FIGURE_SETS:
+            raise ConfigError(f"run.figures[{i}]", f"unknown figure set {name!r}", FIGURE_SETS)
     run_seeds = _seeds(run.get("seeds", [0]), "run.seeds")
     run_timeout = _timeout(run.get("timeout", 600), "run.timeout")
     grids = data.get("grid")
@@ -213,7 +223,14 @@ def parse_config(data: Mapping[str, Any], source: str = "<config>") -> RunConfig
                 "no scenario: no objective of the grid is defined at a level that one of its "
                 "methods supports",
             )
-    return RunConfig(name=name, scenarios=scenarios, source=source, raw=dict(data), skipped=skipped)
+    return RunConfig(
+        name=name,
+        scenarios=scenarios,
+        source=source,
+        raw=dict(data),
+        skipped=skipped,
+        figures=list(figures),
+    )
 
 
 def load_config(path: str | Path | None = None) -> RunConfig:

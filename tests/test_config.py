@@ -56,7 +56,11 @@ def test_names_are_canonicalised_and_duplicates_dropped():
     "data, key, accepted",
     [
         ({"grid": [], "extra": 1}, "extra", ("run", "grid")),
-        ({"run": {"nme": "x"}, **_grid()}, "run.nme", ("name", "seeds", "timeout", "description")),
+        (
+            {"run": {"nme": "x"}, **_grid()},
+            "run.nme",
+            ("name", "seeds", "timeout", "description", "figures"),
+        ),
         (_grid(levels=["pos"]), "grid[0].levels[0]", ("position", "velocity", "acceleration")),
         (_grid(methods=["slsqp[ftoll=1]"]), "grid[0].methods[0] (slsqp[ftoll])", None),
         (_grid(methods=["slsqp[ftol=abc]"]), "grid[0].methods[0] (slsqp[ftol])", None),
@@ -94,3 +98,15 @@ def test_unreadable_files_are_user_errors(tmp_path):
     bad.write_text("[[grid]\n")
     with pytest.raises(RRBenchError, match="invalid TOML"):
         load_config(bad)
+
+
+def test_figure_sets_are_validated():
+    config = parse_config({"run": {"figures": ["thesis"]}, **_grid()})
+    assert config.figures == ["thesis"]
+    with pytest.raises(ConfigError) as info:
+        parse_config({"run": {"figures": ["thesys"]}, **_grid()})
+    assert info.value.key == "run.figures[0]"
+    assert tuple(info.value.accepted) == ("thesis",)
+    assert load_config(Path(__file__).parents[1] / "bench/configs/thesis.toml").figures == [
+        "thesis"
+    ]
