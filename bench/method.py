@@ -82,6 +82,12 @@ class Method(Plugin):
     #: what is certified (a convex problem solved to tolerance, or a global search
     #: with a stated resolution).
     references: ClassVar[dict[str, tuple[str, ...]]] = {}
+
+    @classmethod
+    def certifies(cls, model: Manipulator) -> bool:
+        """Whether this method's ``references`` hold on ``model`` (e.g. it needs a chart)."""
+        return True
+
     #: Parameters of the shared integrator, added to every method that supports a
     #: velocity or acceleration level: task-space feedback gain K [1/s] (closed-loop
     #: inverse kinematics at the velocity level) and projection of each integrated

@@ -32,15 +32,19 @@ from bench.trajectory import TaskTrajectory
 GAP_TARGETS = (1e-6, 1e-4, 1e-2)
 
 
-def reference_for(level: str, objective: str) -> type[Method] | None:
-    """The registered reference method for (level, objective name), or None.
+def reference_for(
+    level: str, objective: str, model: Manipulator | None = None
+) -> type[Method] | None:
+    """The registered reference method for (level, objective name) on ``model``, or None.
 
-    Where several plugins declare the same problem, the one first by name is used,
-    so that the choice is reproducible.
+    A reference counts only where it certifies its answer on the model (e.g. a
+    global search needs the model's chart); where several plugins declare the same
+    problem, the one first by name is used, so that the choice is reproducible.
     """
     for cls in METHODS:
         if objective in getattr(cls, "references", {}).get(level, ()):
-            return cls
+            if model is None or cls.certifies(model):
+                return cls
     return None
 
 
@@ -60,7 +64,7 @@ def reference_values(
     is rebuilt there with the same feedback gain, so the reference solves the very
     problem the method was given.
     """
-    cls = reference_for(level, objective.name)
+    cls = reference_for(level, objective.name, model)
     if cls is None:
         return np.full(len(q), np.nan), ""
     ref = cls()

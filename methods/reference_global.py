@@ -51,6 +51,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from bench.manipulator import Manipulator
 from bench.method import METHODS, Method, StepResult
 from bench.problem import StepProblem
 from methods.slsqp_multistart import (
@@ -100,6 +101,12 @@ class ReferenceGlobal(Method):
     description = "global position-level reference: chart grid, then SLSQP polishing of the best"
     levels = ("position",)
     references = {"position": ("potential", "joint-limit", "force-norm")}
+
+    @classmethod
+    def certifies(cls, model: Manipulator) -> bool:
+        """Certified only on a model with a chart: without one it is a plain multistart."""
+        return bool(model.chart_names)
+
     parameters = {
         "grid": 256,
         "polish": 8,

@@ -83,3 +83,13 @@ def test_runner_grades_methods_against_the_reference(tmp_path, registered):
     steps = pd.read_parquet(tmp_path / "steps.parquet")
     assert {"reference_value", "optimality_gap"} <= set(steps)
     assert steps["reference_value"].notna().all()
+
+
+def test_a_reference_grades_only_where_it_certifies(thesis):
+    from bench.manipulator import MANIPULATORS
+
+    assert reference.reference_for("position", "potential", thesis).name == "reference-global"
+    rprr = MANIPULATORS.create("3-rprr")
+    assert not rprr.chart_names
+    # without a chart the global search is an uncertified multistart: no grade
+    assert reference.reference_for("position", "potential", rprr) is None
