@@ -26,6 +26,7 @@ from bench.manipulator import Manipulator
 from bench.method import METHODS, Method
 from bench.objectives import Objective
 from bench.problem import build_step
+from bench.registry import source_hash
 from bench.trajectory import TaskTrajectory
 
 #: Gap thresholds reported as fractions of steps within them (COCO-style targets).
@@ -72,7 +73,15 @@ def reference_values(
     cache_path = None
     if level == "position" and cache_dir is not None:
         ident = json.dumps(
-            [model.identity, trajectory.name, objective.identity, ref.identity, steps]
+            [
+                model.identity,
+                source_hash(type(model)),
+                trajectory.name,
+                objective.identity,
+                ref.identity,
+                source_hash(cls),
+                steps,
+            ]
         )
         key = hashlib.sha256(ident.encode()).hexdigest()[:20]
         cache_path = Path(cache_dir) / f"{key}.npy"

@@ -179,3 +179,19 @@ class Registry(Generic[P]):
 
 def _qualified(cls: type) -> str:
     return f"{cls.__module__}.{cls.__qualname__}"
+
+
+def source_hash(cls: type) -> str:
+    """sha256 (16 hex digits) of the source of the module defining ``cls``.
+
+    Part of every cache key that involves a plugin: editing a plugin's file
+    invalidates what was computed with it.
+    """
+    import hashlib
+    import inspect
+
+    try:
+        source = inspect.getsource(inspect.getmodule(cls))  # type: ignore[arg-type]
+    except (OSError, TypeError):
+        source = getattr(cls, "__qualname__", repr(cls))
+    return hashlib.sha256(source.encode()).hexdigest()[:16]

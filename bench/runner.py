@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import datetime as _dt
 import hashlib
-import inspect
 import json
 import os
 import platform
@@ -54,24 +53,24 @@ SCENARIO_COLUMNS = ("scenario", "method", "manipulator", "trajectory", "level", 
 TIMING_COLUMNS = ("wall_time", "median_step_time", "p95_step_time", "total_time", "setup_time")
 
 
-def _source_hash(obj: object) -> str:
-    try:
-        source = inspect.getsource(inspect.getmodule(obj))  # type: ignore[arg-type]
-    except (OSError, TypeError):
-        source = getattr(obj, "__qualname__", repr(obj))
-    return hashlib.sha256(source.encode()).hexdigest()[:16]
-
-
 def scenario_key(scenario: Scenario) -> str:
-    """Cache key: the scenario's identity plus the source hashes of its plugins."""
+    """Cache key: the scenario's identity plus the source hashes of its plugins.
+
+    The plugins are the method, the manipulator and the reference that grades the
+    scenario (if any), so that editing any of them invalidates the cached result.
+    """
     from bench.manipulator import MANIPULATORS
     from bench.method import METHODS
+    from bench.reference import reference_for
+    from bench.registry import source_hash
 
     method_cls = METHODS.get(scenario.method.split("[")[0])
-    model_cls = MANIPULATORS.get(scenario.manipulator.split("[")[0])
+    model = MANIPULATORS.create(scenario.manipulator)
+    ref_cls = reference_for(scenario.level, scenario.objective.split("[")[0], model)
     ident = {k: v for k, v in scenario.as_dict().items() if k != "timeout"}
-    ident["method_source"] = _source_hash(method_cls)
-    ident["manipulator_source"] = _source_hash(model_cls)
+    ident["method_source"] = source_hash(method_cls)
+    ident["manipulator_source"] = source_hash(type(model))
+    ident["reference_source"] = source_hash(ref_cls) if ref_cls is not None else ""
     text = json.dumps(ident, sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()[:20]
 

@@ -93,3 +93,15 @@ def test_a_reference_grades_only_where_it_certifies(thesis):
     assert not rprr.chart_names
     # without a chart the global search is an uncertified multistart: no grade
     assert reference.reference_for("position", "potential", rprr) is None
+
+
+def test_the_grading_reference_is_part_of_the_cache_key(monkeypatch):
+    from bench.config import Scenario
+
+    scenario = Scenario(
+        "thesis-planar-4dof", "thesis-trajectory-1", "velocity", "kinetic", "slsqp", 0
+    )
+    graded = runner.scenario_key(scenario)
+    METHODS.names()
+    monkeypatch.delitem(METHODS._classes, "qp-velocity")
+    assert runner.scenario_key(scenario) != graded
