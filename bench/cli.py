@@ -392,6 +392,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except RRBenchError as exc:
         print(f"rrbench: error: {exc}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # output piped into a pager or `head` that closed early
+        sys.stderr.close()
+        return 0
     except OSError as exc:  # e.g. an unwritable --out directory
         where = f": {exc.filename}" if exc.filename else ""
         print(f"rrbench: error: {exc.strerror or exc}{where}", file=sys.stderr)
