@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+from dynamics_checks import energy_rate, sinusoidal_motion
 
 from bench.errors import ConfigError
 from bench.manipulator import MANIPULATORS
@@ -213,23 +214,10 @@ def test_power_equals_rate_of_total_energy(panda, rng):
     amp = rng.uniform(0.2, 0.5, size=7)
     freq = rng.uniform(0.5, 1.5, size=7)
     phase = rng.uniform(0, 2 * np.pi, size=7)
-    q0 = panda.initial_configuration()
-
-    def state(t):
-        q = q0 + amp * np.sin(freq * t + phase)
-        return q, amp * freq * np.cos(freq * t + phase), -amp * freq**2 * np.sin(freq * t + phase)
-
-    def energy(t):
-        q, qd, _ = state(t)
-        return float(panda.kinetic_energy(q, qd) + panda.potential_energy(q))
-
-    h = 1e-3
+    state = sinusoidal_motion(panda, panda.initial_configuration(), amp, freq, phase)
     for t in rng.uniform(0, 5, size=4):
         power = float(panda.power(*state(t)))
-        rate = (-energy(t + 2 * h) + 8 * energy(t + h) - 8 * energy(t - h) + energy(t - 2 * h)) / (
-            12 * h
-        )
-        assert power == pytest.approx(rate, rel=1e-6, abs=1e-7)
+        assert power == pytest.approx(energy_rate(panda, state, t), rel=1e-6, abs=1e-7)
 
 
 @pytest.mark.parametrize("variant", ["panda", "panda_pose"])

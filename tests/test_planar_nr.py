@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+from dynamics_checks import energy_rate, sinusoidal_motion
 
 from bench.errors import ConfigError
 from bench.manipulator import MANIPULATORS
@@ -154,23 +155,10 @@ def test_power_equals_rate_of_total_energy(arm7, rng):
     amp = rng.uniform(0.2, 0.6, size=7)
     freq = rng.uniform(0.5, 1.5, size=7)
     phase = rng.uniform(0, 2 * np.pi, size=7)
-    q0 = arm7.initial_configuration()
-
-    def state(t):
-        q = q0 + amp * np.sin(freq * t + phase)
-        return q, amp * freq * np.cos(freq * t + phase), -amp * freq**2 * np.sin(freq * t + phase)
-
-    def energy(t):
-        q, qd, _ = state(t)
-        return float(arm7.kinetic_energy(q, qd) + arm7.potential_energy(q))
-
-    h = 1e-3
+    state = sinusoidal_motion(arm7, arm7.initial_configuration(), amp, freq, phase)
     for t in rng.uniform(0, 5, size=4):
         power = float(arm7.power(*state(t)))
-        rate = (-energy(t + 2 * h) + 8 * energy(t + h) - 8 * energy(t - h) + energy(t - 2 * h)) / (
-            12 * h
-        )
-        assert power == pytest.approx(rate, rel=1e-6, abs=1e-8)
+        assert power == pytest.approx(energy_rate(arm7, state, t), rel=1e-6, abs=1e-8)
 
 
 @pytest.mark.parametrize("spec", ["planar-nr", "planar-nr[n=7]"])

@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+from dynamics_checks import energy_rate, manifold_task_jacobian, sinusoidal_motion
 
 
 def _configurations(thesis, base, rng, count=16):
@@ -157,16 +158,7 @@ def test_closed_chain_maps(thesis, thesis_regular, rng):
     # J (5.26) against finite differences along the manifold: move one actuator,
     # re-close the loops with the passive joints, watch the tip.
     jac = thesis.active_task_jacobian(q)
-    h = 1e-6
-    for b in range(len(q)):
-        for col, joint in enumerate(thesis.active):
-            plus, minus = q[b].copy(), q[b].copy()
-            plus[joint] += h
-            minus[joint] -= h
-            plus = thesis.assemble(plus, free=thesis.passive, tol=1e-14).q
-            minus = thesis.assemble(minus, free=thesis.passive, tol=1e-14).q
-            fd = (thesis.task(plus) - thesis.task(minus)) / (2 * h)
-            np.testing.assert_allclose(jac[b, :, col], fd, rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(jac, manifold_task_jacobian(thesis, q), rtol=1e-6, atol=1e-7)
 
 
 def test_static_actuator_forces_are_the_energy_gradient(thesis, thesis_regular, rng):
@@ -191,38 +183,10 @@ def test_power_equals_rate_of_total_energy(thesis, thesis_regular, rng):
     amp = rng.uniform(0.05, 0.2, size=4)
     freq = rng.uniform(0.5, 1.5, size=4)
     phase = rng.uniform(0, 2 * np.pi, size=4)
-    qa0 = thesis_regular[thesis.active]
-
-    def state(t):
-        qa = qa0 + amp * np.sin(freq * t + phase)
-        qda = amp * freq * np.cos(freq * t + phase)
-        qdda = -amp * freq**2 * np.sin(freq * t + phase)
-        q = thesis_regular.copy()
-        q[thesis.active] = qa
-        assembly = thesis.assemble(q, free=thesis.passive, tol=1e-13)
-        assert assembly.converged
-        q = assembly.q
-        qd = thesis.velocity_map(q) @ qda
-        gq = thesis.loop_closure_jacobian(q)
-        qdd = np.zeros(8)
-        qdd[thesis.active] = qdda
-        rhs = -(gq[:, thesis.active] @ qdda + thesis.loop_closure_bias(q, qd))
-        qdd[thesis.passive] = np.linalg.solve(gq[:, thesis.passive], rhs)
-        return q, qd, qdd
-
-    def energy(t):
-        q, qd, _ = state(t)
-        return float(thesis.kinetic_energy(q, qd) + thesis.potential_energy(q))
-
-    h = 1e-3
+    state = sinusoidal_motion(thesis, thesis_regular, amp, freq, phase)
     for t in rng.uniform(0, 5, size=5):
-        q, qd, qdd = state(t)
-        power = float(thesis.power(q, qd, qdd))
-        # fourth-order central difference of the total energy in time
-        rate = (-energy(t + 2 * h) + 8 * energy(t + h) - 8 * energy(t - h) + energy(t - 2 * h)) / (
-            12 * h
-        )
-        assert power == pytest.approx(rate, rel=1e-6, abs=1e-8)
+        power = float(thesis.power(*state(t)))
+        assert power == pytest.approx(energy_rate(thesis, state, t), rel=1e-6, abs=1e-8)
 
 
 def test_batch_evaluation_matches_pointwise(thesis, thesis_closed, rng):

@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+from dynamics_checks import energy_rate, manifold_task_jacobian, sinusoidal_motion
 
 from bench.errors import ConfigError
 from bench.manipulator import MANIPULATORS
@@ -137,16 +138,7 @@ def test_jacobians_match_finite_differences(prrr, regular, rng):
 def test_closed_chain_jacobian_along_the_manifold(prrr, rng):
     q = _closed_configurations(prrr, rng, count=3)
     jac = prrr.active_task_jacobian(q)
-    h = 1e-6
-    for k in range(len(q)):
-        for col, joint in enumerate(prrr.active):
-            plus, minus = q[k].copy(), q[k].copy()
-            plus[joint] += h
-            minus[joint] -= h
-            plus = prrr.assemble(plus, free=prrr.passive, tol=1e-14).q
-            minus = prrr.assemble(minus, free=prrr.passive, tol=1e-14).q
-            fd = (prrr.task(plus) - prrr.task(minus)) / (2 * h)
-            np.testing.assert_allclose(jac[k, :, col], fd, rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(jac, manifold_task_jacobian(prrr, q), rtol=1e-6, atol=1e-7)
 
 
 def test_kinetic_energy_from_link_velocities(prrr, regular, rng):
@@ -184,34 +176,10 @@ def test_power_equals_rate_of_total_energy(prrr, regular, rng):
     amp = rng.uniform(0.05, 0.15, size=6)
     freq = rng.uniform(0.5, 1.5, size=6)
     phase = rng.uniform(0, 2 * np.pi, size=6)
-    qa0 = regular[prrr.active]
-
-    def state(t):
-        q = regular.copy()
-        q[prrr.active] = qa0 + amp * np.sin(freq * t + phase)
-        qdda = -amp * freq**2 * np.sin(freq * t + phase)
-        assembly = prrr.assemble(q, free=prrr.passive, tol=1e-13)
-        assert assembly.converged
-        q = assembly.q
-        qd = prrr.velocity_map(q) @ (amp * freq * np.cos(freq * t + phase))
-        gq = prrr.loop_closure_jacobian(q)
-        qdd = np.zeros(10)
-        qdd[prrr.active] = qdda
-        rhs = -(gq[:, prrr.active] @ qdda + prrr.loop_closure_bias(q, qd))
-        qdd[prrr.passive] = np.linalg.solve(gq[:, prrr.passive], rhs)
-        return q, qd, qdd
-
-    def energy(t):
-        q, qd, _ = state(t)
-        return float(prrr.kinetic_energy(q, qd) + prrr.potential_energy(q))
-
-    h = 1e-3
+    state = sinusoidal_motion(prrr, regular, amp, freq, phase)
     for t in rng.uniform(0, 5, size=4):
         power = float(prrr.power(*state(t)))
-        rate = (-energy(t + 2 * h) + 8 * energy(t + h) - 8 * energy(t - h) + energy(t - 2 * h)) / (
-            12 * h
-        )
-        assert power == pytest.approx(rate, rel=1e-6, abs=1e-8)
+        assert power == pytest.approx(energy_rate(prrr, state, t), rel=1e-6, abs=1e-8)
 
 
 @pytest.mark.parametrize("trajectory", ["line", "circle"])

@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+from dynamics_checks import energy_rate, manifold_task_jacobian, sinusoidal_motion
 
 from bench.errors import ConfigError
 from bench.manipulator import MANIPULATORS
@@ -217,16 +218,7 @@ def test_closed_chain_jacobian_along_the_manifold(rprr, rng):
     """J (5.26) against moving one actuator and re-closing the loops with the passive joints."""
     q = _closed_configurations(rprr, rng, count=3)
     jac = rprr.active_task_jacobian(q)
-    h = 1e-6
-    for k in range(len(q)):
-        for col, joint in enumerate(rprr.active):
-            plus, minus = q[k].copy(), q[k].copy()
-            plus[joint] += h
-            minus[joint] -= h
-            plus = rprr.assemble(plus, free=rprr.passive, tol=1e-14).q
-            minus = rprr.assemble(minus, free=rprr.passive, tol=1e-14).q
-            fd = (rprr.task(plus) - rprr.task(minus)) / (2 * h)
-            np.testing.assert_allclose(jac[k, :, col], fd, rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(jac, manifold_task_jacobian(rprr, q), rtol=1e-6, atol=1e-7)
 
 
 def test_kinetic_energy_from_link_velocities(rprr, regular, rng):
@@ -262,34 +254,10 @@ def test_power_equals_rate_of_total_energy(rprr, regular, rng):
     amp = rng.uniform(0.05, 0.15, size=6)
     freq = rng.uniform(0.5, 1.5, size=6)
     phase = rng.uniform(0, 2 * np.pi, size=6)
-    qa0 = regular[rprr.active]
-
-    def state(t):
-        q = regular.copy()
-        q[rprr.active] = qa0 + amp * np.sin(freq * t + phase)
-        qdda = -amp * freq**2 * np.sin(freq * t + phase)
-        assembly = rprr.assemble(q, free=rprr.passive, tol=1e-13)
-        assert assembly.converged
-        q = assembly.q
-        qd = rprr.velocity_map(q) @ (amp * freq * np.cos(freq * t + phase))
-        gq = rprr.loop_closure_jacobian(q)
-        qdd = np.zeros(10)
-        qdd[rprr.active] = qdda
-        rhs = -(gq[:, rprr.active] @ qdda + rprr.loop_closure_bias(q, qd))
-        qdd[rprr.passive] = np.linalg.solve(gq[:, rprr.passive], rhs)
-        return q, qd, qdd
-
-    def energy(t):
-        q, qd, _ = state(t)
-        return float(rprr.kinetic_energy(q, qd) + rprr.potential_energy(q))
-
-    h = 1e-3
+    state = sinusoidal_motion(rprr, regular, amp, freq, phase)
     for t in rng.uniform(0, 5, size=4):
         power = float(rprr.power(*state(t)))
-        rate = (-energy(t + 2 * h) + 8 * energy(t + h) - 8 * energy(t - h) + energy(t - 2 * h)) / (
-            12 * h
-        )
-        assert power == pytest.approx(rate, rel=1e-6, abs=1e-8)
+        assert power == pytest.approx(energy_rate(rprr, state, t), rel=1e-6, abs=1e-8)
 
 
 def test_segments_draw_the_closed_mechanism(rprr, regular):
