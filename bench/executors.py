@@ -183,18 +183,107 @@ def plugin_modules(scenario: Scenario) -> tuple[str, ...]:
     return tuple(dict.fromkeys((method_cls.__module__, model_cls.__module__)))
 
 
+#: Symbols that set and get the thread count of the OpenBLAS builds numpy and scipy load.
+_BLAS_THREADS = (
+    ("scipy_openblas_set_num_threads64_", "scipy_openblas_get_num_threads64_"),
+    ("scipy_openblas_set_num_threads", "scipy_openblas_get_num_threads"),
+    ("openblas_set_num_threads64_", "openblas_get_num_threads64_"),
+    ("openblas_set_num_threads", "openblas_get_num_threads"),
+)
+
+
+def _blas_libraries() -> list[tuple[Any, Any]]:
+    """(set, get) thread-count functions of every OpenBLAS loaded in this process (Linux)."""
+    import ctypes
+
+    try:
+        with open("/proc/self/maps") as maps:
+            paths = {line.split()[-1] for line in maps if "openblas" in line.lower()}
+    except OSError:
+        return []
+    found = []
+    for path in sorted(paths):
+        try:
+            lib = ctypes.CDLL(path)
+        except OSError:
+            continue
+        for set_name, get_name in _BLAS_THREADS:
+            if hasattr(lib, set_name) and hasattr(lib, get_name):
+                found.append((getattr(lib, set_name), getattr(lib, get_name)))
+                break
+    return found
+
+
+class ProcessState:
+    """The process-wide state a plugin can change and a result can depend on.
+
+    Captured once (:meth:`capture`, before the first scenario of a process) and
+    put back before every scenario (:meth:`restore`): numpy's floating-point error
+    state and handler, the warning filters, the global random generators
+    (``random`` and ``numpy.random``, seeded 0), the BLAS thread count and the
+    working directory. So a scenario's result never depends on what ran before
+    it in the same process (``np.seterr(all="raise")`` in a plugin does not reach
+    the next scenario), on any executor. Restoring costs microseconds; a fresh
+    worker per scenario would cost a fork and the plugin discovery each time.
+    """
+
+    def __init__(self) -> None:
+        import numpy as np
+
+        self.errstate = np.geterr()
+        self.errcall = np.geterrcall()
+        self.filters = list(warnings.filters)
+        self.blas = [(set_, get()) for set_, get in _blas_libraries()]
+        self.cwd = os.getcwd()
+
+    def restore(self) -> None:
+        import random
+
+        import numpy as np
+
+        np.seterr(**self.errstate)
+        np.seterrcall(self.errcall)
+        warnings.filters[:] = self.filters
+        getattr(warnings, "_filters_mutated", lambda: None)()
+        random.seed(0)
+        np.random.seed(0)
+        for set_, threads in self.blas:
+            set_(threads)
+        try:
+            os.chdir(self.cwd)
+        except OSError:
+            pass
+
+
+_STATE: ProcessState | None = None
+
+
+def reset_process_state() -> None:
+    """Put back the process state captured before this process's first scenario."""
+    global _STATE
+    if _STATE is None:
+        _STATE = ProcessState()
+    _STATE.restore()
+
+
 def execute_task(
     task: ScenarioTask,
     on_step: Callable[[int, int], None] | None = None,
     on_phase: Callable[[str], None] | None = None,
 ) -> ScenarioOutcome:
-    """Run ``task`` in this process (never raises for a failing plugin)."""
+    """Run ``task`` in this process, from the process's first state (never raises for a
+    failing plugin)."""
     from bench import runner
 
+    reset_process_state()
     tic = time.perf_counter()
     cache = Path(task.reference_cache) if task.reference_cache else None
     extra = {} if on_phase is None else {"on_phase": on_phase}
-    steps, summary = runner.run_scenario(task.scenario, on_step, reference_cache=cache, **extra)
+    try:
+        steps, summary = runner.run_scenario(task.scenario, on_step, reference_cache=cache, **extra)
+    finally:
+        if _STATE is not None:
+            _STATE.restore()  # the caller of an inline run gets its own state back
     return ScenarioOutcome(task.index, steps, summary, time.perf_counter() - tic)
 
 
@@ -212,13 +301,45 @@ def _timeout_outcome(
     return ScenarioOutcome(task.index, {}, summary, seconds, worker)
 
 
+def _describe_exception(exc: BaseException) -> str:
+    """``Type: message``, safe for an exception whose ``str()`` itself raises."""
+    try:
+        text = str(exc)
+    except Exception:
+        text = "(its message cannot be printed)"
+    if isinstance(exc, SystemExit):
+        return f"the plugin called sys.exit({exc.code!r}) (SystemExit)"
+    if isinstance(exc, KeyboardInterrupt):
+        return "the plugin raised KeyboardInterrupt"
+    return f"{type(exc).__name__}: {text}"
+
+
 def _died_outcome(
-    task: ScenarioTask, seconds: float, code: int | None, worker: str
+    task: ScenarioTask,
+    seconds: float,
+    code: int | None,
+    worker: str,
+    phase: str = "method",
+    step: int | None = None,
 ) -> ScenarioOutcome:
-    how = f"killed by signal {-code}" if code is not None and code < 0 else f"exit code {code}"
+    if code is not None and code < 0:
+        try:
+            name = signal.Signals(-code).name
+        except ValueError:
+            name = f"signal {-code}"
+        how = f"killed by {name}"
+        if -code in (signal.SIGSEGV, signal.SIGBUS, signal.SIGILL, signal.SIGFPE, signal.SIGABRT):
+            how += ": a crash in compiled code"
+        elif -code == signal.SIGKILL:
+            how += " (from outside the run: out of memory, or a user)"
+    else:
+        how = f"exit code {code}: the plugin called os._exit, or compiled code exited"
+    where = {"setup": "setting the scenario up", "grading": "grading the method's answer"}.get(
+        phase, "the method's loop" + (f", after step {step}" if step else "")
+    )
     summary = {
         "status": "error",
-        "reason": f"worker process died during the scenario ({how})",
+        "reason": f"worker process died during {where} ({how})",
         "total_time": seconds,
     }
     return ScenarioOutcome(task.index, {}, summary, seconds, worker)
@@ -274,25 +395,206 @@ def worker_environment() -> dict[str, str]:
     return env
 
 
-def _watch_parent(parent: int) -> None:
-    """Exit when the parent is gone (a worker must not outlive a killed run)."""
+#: Seconds between two looks of a worker's reaper at the run and at its worker.
+REAPER_INTERVAL = 0.2
+_PR_SET_PDEATHSIG = 1
+
+
+def _start_time(pid: int) -> str | None:
+    """The start time of process ``pid`` (Linux: field 22 of /proc/PID/stat), None if gone.
+
+    A zombie (a killed run not yet reaped by its shell) counts as gone. Where /proc
+    does not exist, "" for a live process (``os.kill(pid, 0)``).
+    """
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as stat:
+            fields = stat.read().rsplit(b")", 1)[1].split()
+    except FileNotFoundError:
+        return None
+    except OSError:
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return None
+        except PermissionError:
+            pass
+        return ""
+    if fields[0] in (b"Z", b"X"):
+        return None
+    return fields[19].decode()
+
+
+def _die_with_parent() -> None:
+    """Linux: have the kernel send SIGKILL to this process when its parent dies."""
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+    except (OSError, AttributeError):  # pragma: no cover - no prctl in this libc
+        pass
+
+
+def _isolate(owner: int) -> None:
+    """Make this worker the leader of a process group of its own, watched by a reaper.
+
+    The worker's group holds the worker, every process a plugin starts (unless it
+    leaves the group on purpose) and the reaper: a small forked process that looks
+    every ``REAPER_INTERVAL`` s at ``owner`` (the run that started the worker, not
+    the fork server in between) and at the worker, and kills the whole group with
+    SIGKILL as soon as either is gone. It needs neither the worker's interpreter
+    (a plugin that hangs holding the GIL cannot stop it) nor the fork server, so
+    neither a SIGKILL of the run nor a worker that dies leaves a process behind;
+    the run kills the same group at a timeout. The worker also asks the kernel
+    for SIGKILL at its parent's death (``PR_SET_PDEATHSIG``).
+    Call before the process starts any thread.
+    """
+    if os.name != "posix":  # pragma: no cover - no process groups on Windows
+        return
+    if os.getpgid(0) != os.getpid():
+        os.setsid()
+    _die_with_parent()
+    owner_start = _start_time(owner)
+    worker = os.getpid()
+    if os.fork() == 0:  # the reaper
+        try:
+            os.closerange(3, 4096)
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+            signal.signal(signal.SIGTERM, signal.SIG_DFL)
+            while os.getppid() == worker and _start_time(owner) == owner_start:
+                time.sleep(REAPER_INTERVAL)
+            os.killpg(worker, signal.SIGKILL)
+        finally:
+            os._exit(0)
+
+
+def _children() -> dict[int, list[tuple[int, str]]]:
+    """Live processes by parent pid, as (pid, start time) (Linux /proc)."""
+    children: dict[int, list[tuple[int, str]]] = {}
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            with open(f"/proc/{entry}/stat", "rb") as stat:
+                fields = stat.read().rsplit(b")", 1)[1].split()
+        except OSError:
+            continue
+        if fields[0] not in (b"Z", b"X"):
+            children.setdefault(int(fields[1]), []).append((int(entry), fields[19].decode()))
+    return children
+
+
+#: Environment variable marking the processes started during an inline run.
+INLINE_RUN_ENV = "RRBENCH_INLINE_RUN"
+
+
+def _tagged(token: str) -> list[tuple[int, str]]:
+    """Processes whose environment holds ``INLINE_RUN_ENV=token``, as (pid, start time)."""
+    mark = f"{INLINE_RUN_ENV}={token}".encode() + b"\0"
+    found = []
+    for entry in os.listdir("/proc"):
+        if entry.isdigit() and int(entry) != os.getpid():
+            try:
+                with open(f"/proc/{entry}/environ", "rb") as env:
+                    if mark in env.read() + b"\0":
+                        start = _start_time(int(entry))
+                        if start is not None:
+                            found.append((int(entry), start))
+            except OSError:
+                continue
+    return found
+
+
+def inline_reaper_main(owner: int, token: str = "", interval: float = 0.5) -> None:
+    """Watch an inline run (process ``owner``); if it dies, SIGKILL what it had started.
+
+    An inline run has no worker whose process group could be killed: a plugin's
+    child process is the run's own child, which outlives a SIGKILL of the run.
+    This reaper, a process of its own started by :class:`InlineExecutor`, notes
+    the run's descendants every ``interval`` s and, once the run is gone, kills
+    them (those still alive with the same start time) and every process whose
+    environment carries the run's ``token`` (what the run started since its last
+    look). It ends quietly when its standard input closes while the run is alive
+    (the run ended normally).
+    """
+    import select
+
+    owner_start = _start_time(owner)
+    known: list[tuple[int, str]] = []
     while True:
-        time.sleep(0.5)
-        if os.getppid() != parent:
-            os._exit(3)
+        ready, _, _ = select.select([sys.stdin], [], [], interval)
+        alive = _start_time(owner) == owner_start
+        if ready and not sys.stdin.buffer.read1(4096) and alive:
+            return  # end of input from a live run: the run ended normally
+        if not alive:
+            break
+        tree, todo, found = _children(), [owner], []
+        while todo:
+            for pid, start in tree.get(todo.pop(), []):
+                if pid != os.getpid():
+                    found.append((pid, start))
+                    todo.append(pid)
+        known = found
+    if token:
+        known += _tagged(token)
+    for pid, start in known:
+        if _start_time(pid) == start:
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except OSError:
+                pass
 
 
-def _worker_loop(
-    receive: Callable[[], object | None], send: Callable[[object], None], parent: int
-) -> None:
+def _start_inline_reaper() -> subprocess.Popen | None:
+    """The reaper of an inline run in this process (Linux), or None where it cannot run.
+
+    Marks this process's environment (inherited by what a plugin starts) with a
+    token of the run; :meth:`InlineExecutor.execute` removes it at the end.
+    """
+    if not os.path.isdir("/proc/self"):
+        return None
+    token = f"{os.getpid()}-{time.time_ns()}"
+    os.environ[INLINE_RUN_ENV] = token
+    code = (
+        "from bench.executors import inline_reaper_main; "
+        f"inline_reaper_main({os.getpid()}, {token!r})"
+    )
+    try:
+        return subprocess.Popen(
+            [sys.executable, "-c", code],
+            stdin=subprocess.PIPE,
+            start_new_session=True,  # a Ctrl-C of the run must not stop its reaper
+        )
+    except OSError:
+        return None
+
+
+def kill_group(proc: Any) -> None:
+    """SIGKILL the process group that worker ``proc`` leads (else ``proc`` alone)."""
+    pid = proc.pid
+    try:
+        if pid is not None and os.name == "posix" and os.getpgid(pid) == pid:
+            os.killpg(pid, signal.SIGKILL)
+            return
+    except (ProcessLookupError, PermissionError):
+        pass
+    try:
+        proc.kill()
+    except (OSError, ValueError, AttributeError):
+        pass  # already gone
+
+
+def _worker_loop(receive: Callable[[], object | None], send: Callable[[object], None]) -> None:
     """Receive a task, run it, answer; return at the end of the input.
 
     Standard output must already point at standard error: whatever a plugin prints
     goes to the terminal, and the answers travel on a private channel.
     """
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides what an interrupt stops
-    threading.Thread(target=_watch_parent, args=(parent,), daemon=True).start()
-    warnings.filterwarnings("ignore", message="skipping .* plugin", category=RuntimeWarning)
+    # the run warned once about the plugins it could not load; its workers do not repeat it
+    warnings.filterwarnings("ignore", message="skipping .*plugin", category=RuntimeWarning)
     import_plugin_modules()
     from bench.manipulator import MANIPULATORS
     from bench.method import METHODS
@@ -326,10 +628,10 @@ def _worker_loop(
             import_plugin_modules(task.plugin_modules)
             outcome = execute_task(task, on_step, lambda phase: send(("phase", phase)))
             pickle.dumps(outcome)  # an unpicklable summary is a plugin bug, reported below
-        except Exception as exc:
+        except BaseException as exc:  # SystemExit, KeyboardInterrupt from a plugin: a status
             summary = {
                 "status": "error",
-                "reason": f"worker: {type(exc).__name__}: {exc}",
+                "reason": f"worker: {_describe_exception(exc)}",
                 "total_time": time.perf_counter() - tic,
             }
             outcome = ScenarioOutcome(task.index, {}, summary, time.perf_counter() - tic)
@@ -344,11 +646,27 @@ def subprocess_worker_main(inbox: IO[bytes]) -> None:
     devnull = os.open(os.devnull, os.O_RDONLY)
     os.dup2(devnull, 0)  # a plugin that reads stdin must not eat the tasks
     os.close(devnull)
-    _worker_loop(lambda: _receive(inbox), lambda m: _send(outbox, m), os.getppid())
+    _isolate(os.getppid())
+    _worker_loop(lambda: _receive(inbox), lambda m: _send(outbox, m))
 
 
-def _forked_worker_main(tasks: Any, answers: Any, sys_path: list[str]) -> None:
-    """Entry point of a worker forked by the fork server (see :class:`WorkerProcess`)."""
+def _forked_worker_main(tasks: Any, answers: Any, sys_path: list[str], owner: int) -> None:
+    """Entry point of a worker forked by the fork server (see :class:`WorkerProcess`).
+
+    ``owner`` is the process id of the run, which the worker's reaper watches. The
+    worker drops its copy of the fork server's "alive" pipe, so that the server
+    ends as soon as the run does, instead of waiting for its own children.
+    """
+    from multiprocessing import forkserver
+
+    alive = forkserver._forkserver._forkserver_alive_fd
+    if alive is not None:
+        try:
+            os.close(alive)
+        except OSError:
+            pass
+        forkserver._forkserver._forkserver_alive_fd = None
+    _isolate(owner)
 
     def receive() -> object | None:
         try:
@@ -359,7 +677,7 @@ def _forked_worker_main(tasks: Any, answers: Any, sys_path: list[str]) -> None:
     sys.path[:] = sys_path
     sys.stdout.flush()
     os.dup2(2, 1)
-    _worker_loop(receive, answers.send, os.getppid())
+    _worker_loop(receive, answers.send)
 
 
 _FORKSERVER_LOCK = threading.Lock()
@@ -416,6 +734,7 @@ class WorkerProcess:
         self.sent_at = 0.0
         self.clock = 0.0  # start of the current task's timed phase
         self.phase = "setup"
+        self.last_step = 0
         self.spawned_at = time.monotonic()
         ctx = _fork_context() if forked else None
         path = list(sys_path) if sys_path is not None else list(sys.path)
@@ -423,7 +742,7 @@ class WorkerProcess:
             tasks_r, tasks_w = ctx.Pipe(duplex=False)
             answers_r, answers_w = ctx.Pipe(duplex=False)
             self.proc: Any = ctx.Process(
-                target=_forked_worker_main, args=(tasks_r, answers_w, path)
+                target=_forked_worker_main, args=(tasks_r, answers_w, path, os.getpid())
             )
             self.proc.start()
             tasks_r.close()
@@ -437,6 +756,7 @@ class WorkerProcess:
                 stdin=subprocess.PIPE,
                 stdout=subprocess.PIPE,
                 env=worker_environment(),
+                start_new_session=True,
             )
             assert self.proc.stdin is not None and self.proc.stdout is not None
             self._tasks = self.proc.stdin
@@ -477,6 +797,7 @@ class WorkerProcess:
         self.task = task
         self.sent_at = self.clock = time.monotonic()
         self.phase = "setup"
+        self.last_step = 0
         if isinstance(self.proc, subprocess.Popen):
             _send(self._tasks, task)
         else:
@@ -495,6 +816,8 @@ class WorkerProcess:
         """Take in a message about the current task; the outcome if it is the answer."""
         if message[0] == "phase":
             self.phase, self.clock = message[1], time.monotonic()
+        elif message[0] == "step":
+            self.last_step = message[1]
         elif message[0] == "done":
             self.task = None
             return message[1]
@@ -507,6 +830,11 @@ class WorkerProcess:
         seconds = time.monotonic() - self.sent_at
         return _timeout_outcome(self.task, seconds, self.name, self.phase)
 
+    def died(self, seconds: float, code: int | None) -> ScenarioOutcome:
+        """The ``error`` outcome of the current task, whose process ended with ``code``."""
+        assert self.task is not None
+        return _died_outcome(self.task, seconds, code, self.name, self.phase, self.last_step)
+
     def exit_code(self) -> int | None:
         """Wait for the process to end; its exit code (negative: killed by that signal)."""
         if isinstance(self.proc, subprocess.Popen):
@@ -515,11 +843,8 @@ class WorkerProcess:
         return self.proc.exitcode
 
     def kill(self) -> None:
-        """Kill the process now (SIGKILL) and reap it."""
-        try:
-            self.proc.kill()
-        except (OSError, ValueError):
-            pass  # already gone
+        """Kill the process and its process group now (SIGKILL), and reap it."""
+        kill_group(self.proc)
         self.exit_code()
 
     def close(self, wait: float = 5.0) -> None:
@@ -565,11 +890,19 @@ class InlineExecutor(Executor):
     name = "inline"
 
     def execute(self, tasks: Sequence[ScenarioTask], listener: Listener) -> None:
-        for task in tasks:
-            listener.started(task)
-            outcome = execute_task(task, lambda k, n, task=task: listener.stepped(task, k, n))
-            outcome.worker = "inline"
-            listener.finished(task, outcome)
+        reaper = _start_inline_reaper() if tasks else None
+        try:
+            for task in tasks:
+                listener.started(task)
+                outcome = execute_task(task, lambda k, n, task=task: listener.stepped(task, k, n))
+                outcome.worker = "inline"
+                listener.finished(task, outcome)
+        finally:
+            os.environ.pop(INLINE_RUN_ENV, None)
+            if reaper is not None:
+                assert reaper.stdin is not None
+                reaper.stdin.close()
+                reaper.wait()
 
 
 @dataclass
@@ -617,9 +950,7 @@ class ProcessExecutor(Executor):
                         code = worker.exit_code()
                         if worker.task is not None:
                             seconds = time.monotonic() - worker.sent_at
-                            listener.finished(
-                                worker.task, _died_outcome(worker.task, seconds, code, worker.name)
-                            )
+                            listener.finished(worker.task, worker.died(seconds, code))
                         elif not worker.ready:
                             failed_starts += 1
                             if failed_starts >= 3:
@@ -632,6 +963,7 @@ class ProcessExecutor(Executor):
                     elif message[0] == "ready":
                         worker.ready = True
                     elif message[0] == "step" and worker.task is not None:
+                        worker.note(message)
                         listener.stepped(worker.task, message[1], message[2])
                     elif worker.task is not None:
                         task = worker.task
@@ -701,7 +1033,7 @@ def run_in_worker(task: ScenarioTask, sys_path: Sequence[str] | None = None) -> 
             return worker.overdue()
         if message is None:
             code = worker.exit_code()
-            return _died_outcome(task, time.monotonic() - worker.sent_at, code, worker.name)
+            return worker.died(time.monotonic() - worker.sent_at, code)
         outcome = worker.note(message)
         if outcome is not None:
             with _LOCAL_LOCK:
