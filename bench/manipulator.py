@@ -98,6 +98,41 @@ class Manipulator(Plugin):
 
         raise ConfigError("criterion", f"{self.name} has no criterion {name!r}", self.criteria)
 
+    def task_transform(self, x: np.ndarray) -> np.ndarray:
+        """The frame transform (..., 4, 4) that pose-task coordinates ``x`` name [m].
+
+        A pose task's coordinates are the frame's position, then three orientation
+        coordinates; this maps them to [[R, p], [0, 1]], so that methods and grading can
+        measure orientation errors as rotation angles (of R_target^T R), not as
+        differences of coordinates. A task without an orientation raises ValueError.
+        """
+        raise ValueError(f"{self.identity}: the task has no orientation")
+
+    def frame_transform(self, q: np.ndarray) -> np.ndarray:
+        """Transform of a pose task's frame at q, (..., 4, 4): task_transform(task(q))."""
+        return self.task_transform(self.task(q))
+
+    def frame_jacobian(self, q: np.ndarray) -> np.ndarray:
+        """Geometric Jacobian of a pose task's frame, [v; omega] = J qd in base axes, (..., 6, n).
+
+        Default: J_v = the position rows of f_q, J_omega = E(theta) d theta/dq, where E maps
+        the orientation coordinates' rates to the angular velocity; its columns
+        vee(dR/dtheta_i R^T) come from central differences of task_transform (step 1e-5
+        rad, error ~1e-10), all seven points in one batch. A model with a direct
+        computation (an analytic E, or a rigid-body library) overrides it.
+        """
+        x = self.task(q)
+        jac = self.task_jacobian(q)
+        offsets = np.zeros((7, 6))
+        for i in range(3):
+            offsets[1 + i, 3 + i], offsets[4 + i, 3 + i] = 1e-5, -1e-5
+        rots = self.task_transform(x[..., None, :] + offsets)[..., :3, :3]
+        spin = (rots[..., 1:4, :, :] - rots[..., 4:7, :, :]) / 2e-5
+        spin = spin @ np.swapaxes(rots[..., :1, :, :], -1, -2)  # dR/dtheta_i R^T
+        rate_map = np.stack([spin[..., 2, 1], spin[..., 0, 2], spin[..., 1, 0]], axis=-1)
+        angular = np.einsum("...ik,...ij->...kj", rate_map, jac[..., 3:, :])
+        return np.concatenate([jac[..., :3, :], angular], axis=-2)
+
     # -- structure -----------------------------------------------------------------
     @cached_property
     def spec(self) -> ManipulatorSpec:

@@ -334,6 +334,46 @@ class Panda7DOF(Manipulator):
         """:attr:`INITIAL`: flange at (0.591, 0, 0.360) m with the frame R_ref."""
         return np.array(self.INITIAL, dtype=float)
 
+    def task_transform(self, x: np.ndarray) -> np.ndarray:
+        """Flange transform of pose-task coordinates: R = R_ref Rot_z(yaw) Rot_y(pitch) Rot_x(roll).
+
+        R_ref = Rot_x(pi) = diag(1, -1, -1); shape (..., 4, 4) [m]. The position task has no
+        orientation (ValueError).
+        """
+        if self.params["task"] != "pose":
+            raise ValueError(f"{self.identity}: the position task has no orientation")
+        x = np.asarray(x, dtype=float)
+        c, s = np.cos(x[..., 3:6]), np.sin(x[..., 3:6])
+        cy, cp, cr = c[..., 0], c[..., 1], c[..., 2]
+        sy, sp, sr = s[..., 0], s[..., 1], s[..., 2]
+        zero, one = np.zeros_like(cy), np.ones_like(cy)
+        # Rot_z Rot_y Rot_x with its second and third rows negated by R_ref
+        entries = (
+            (cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr, x[..., 0]),
+            (-sy * cp, -sy * sp * sr - cy * cr, cy * sr - sy * sp * cr, x[..., 1]),
+            (sp, -cp * sr, -cp * cr, x[..., 2]),
+            (zero, zero, zero, one),
+        )
+        return np.stack([e for row in entries for e in row], axis=-1).reshape(x.shape[:-1] + (4, 4))
+
+    def frame_jacobian(self, q: np.ndarray) -> np.ndarray:
+        """Geometric flange Jacobian [v; omega] in base axes, (..., 6, 7), pose task.
+
+        omega = R_ref E theta' with E = [[0, -s_y, c_y c_p], [0, c_y, s_y c_p], [1, 0, -s_p]]
+        (the axes z, Rot_z(yaw) y and Rot_z(yaw) Rot_y(pitch) x of the ZYX angles) and
+        R_ref = diag(1, -1, -1); theta' = the angle rows of f_q.
+        """
+        if self.params["task"] != "pose":
+            raise ValueError(f"{self.identity}: the position task has no orientation")
+        x, jac = self.task(q), self.task_jacobian(q)
+        cy, sy = np.cos(x[..., 3, None]), np.sin(x[..., 3, None])
+        cp, sp = np.cos(x[..., 4, None]), np.sin(x[..., 4, None])
+        yaw, pitch, roll = jac[..., 3, :], jac[..., 4, :], jac[..., 5, :]
+        angular = np.stack(
+            [-sy * pitch + cy * cp * roll, -(cy * pitch + sy * cp * roll), sp * roll - yaw], -2
+        )
+        return np.concatenate([jac[..., :3, :], angular], axis=-2)
+
     # -- dynamics in Jacobian form ------------------------------------------------------
     def _dynamics_functions(self) -> dict[str, Any]:
         """Per-body J_v, J_b and their bias terms, and U, G, the mass centres (sympy)."""

@@ -1,0 +1,396 @@
+"""Levenberg-Marquardt inverse kinematics on the SE(3) error, restarted at random within a time
+budget, then descent of the objective over the self-motion.
+
+The built-in that stands beside TRAC-IK and Robotics Toolbox's ``ik_LM``: the same damped
+Gauss-Newton iteration with random restarts, written on the framework's Manipulator API only
+(``task``, ``task_jacobian``, ``loop_closure``, ``loop_closure_jacobian`` and, for a task with an
+orientation, ``task_transform``, ``frame_transform``, ``frame_jacobian``), so it runs on every
+model: ``panda-7dof[task=pose]``, ``urdf`` models, the closed chains.
+
+Residual at q (all joints), in the model's task units:
+
+- a task with an orientation (``task_transform(x)`` names the frame transform of a task point x:
+  position, then three orientation coordinates)::
+
+      e(q) = [p_d - p(q);  log(R_d R(q)^T);  -g(q)]   [m, rad, m]
+
+  from ``frame_transform(q)``; log is the rotation vector of SO(3) (axis times angle, base axes),
+  so ||e_rot|| is the rotation angle of R_d^T R: no difference of Euler angles, which wrap and
+  weigh the axes unevenly. The Gauss-Newton model is J = [J_v; J_w; g_q] with
+  ``frame_jacobian(q)`` the geometric Jacobian in base axes. (The exact derivative of log differs
+  by the inverse left Jacobian of SO(3), which is I at the solution: the model is exact to first
+  order where convergence is decided, as in TRAC-IK and ``ik_LM``.)
+- any other task: e(q) = [x_d - f(q); -g(q)] with J = [f_q; g_q].
+
+Step (Levenberg 1944, Marquardt 1963; damping update of Nielsen 1999)::
+
+    dq = (J^T J + mu I)^-1 J^T e,   mu = lambda max(diag(J^T J)) + damping,
+
+with lambda = 1e-2 at the start of a search. A joint at a limit that the step would push further
+out is frozen (its column of J zeroed, the step solved again: an active set, which from random
+starts converges half again as often as clipping alone, measured on the Panda). The step is
+scaled down so that its largest joint component is at most ``max_step`` [rad or m] and projected
+onto the limits (clipped): every iterate is inside them. A step is kept if ||e|| decreases
+(lambda <- lambda / 3; the Jacobian is evaluated only at kept steps), else lambda <- lambda nu,
+nu <- 2 nu. A search has converged when ||e||_2 <= ``tolerance``; it gives up after
+``iterations`` evaluations, or once lambda exceeds 1e8 (stalled at a limit or a singularity).
+
+Searches: the first from the warm start u0 (the previous answer, or the task source's seed);
+then configurations drawn uniformly within the limits (a joint without limits: within pi of u0,
+or u0 plus a standard normal [m] if prismatic) from the scenario's seeded generator, one at a
+time or, with ``batch`` > 1, ``batch`` at once iterated in lockstep as numpy batches (one model
+call per iteration for the whole batch), until one converges, ``timeout`` seconds of the step
+have passed (0: no time budget), or ``max_searches`` starts were tried. Like TRAC-IK's, the
+outcome of a time budget depends on the machine's speed; without one (the default) the work is
+bounded by ``max_searches`` and ``iterations`` and the answer is reproducible from the seed.
+
+Self-motion: from the converged configuration, at most ``refine`` iterations of projected
+gradient descent of the scenario's objective phi on the solution manifold::
+
+    d = -N grad phi,   N = I - J^+ J   (the null-space projector of the residual Jacobian),
+    q' = clip(q + alpha d / ||d||_inf) corrected back onto e = 0 by at most three Gauss-Newton
+    steps q' <- clip(q' + J^+ e),
+
+kept if ||e(q')|| <= ``tolerance`` and phi(q') < phi(q) (then alpha doubles, up to max_step),
+else alpha is quartered; it ends when alpha < 1e-9 rad or ||N grad phi||_inf <= 1e-9 phi units
+per joint unit (a stationary point of phi on the manifold, or a limit). ``refine=0`` returns the
+first solution found, like TRAC-IK's Speed mode.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from bench.errors import ConfigError
+from bench.manipulator import Manipulator
+from bench.method import METHODS, Method, StepResult
+from bench.problem import StepProblem
+
+#: Initial lambda of a search (relative to max diag(J^T J)).
+LAMBDA0 = 1e-2
+#: lambda above which a search counts as stalled.
+MAX_LAMBDA = 1e8
+#: Gauss-Newton corrections back onto the solution manifold per self-motion step.
+CORRECTIONS = 3
+
+
+def rotation_log(rot: np.ndarray) -> np.ndarray:
+    """Rotation vector w (axis times angle in [0, pi]) with exp([w]x) = R, shape (..., 3) [rad].
+
+    w = theta / (2 sin theta) vee(R - R^T), theta = arccos((tr R - 1) / 2); near theta = 0 the
+    factor is 1/2 + theta^2 / 12; near pi (theta > 3) the axis a comes from
+    (R + R^T) / 2 = cos theta I + (1 - cos theta) a a^T, its sign from vee(R - R^T).
+    """
+    rot = np.asarray(rot, dtype=float)
+    cos = np.clip((rot[..., 0, 0] + rot[..., 1, 1] + rot[..., 2, 2] - 1.0) / 2.0, -1.0, 1.0)
+    theta = np.arccos(cos)
+    vee = np.stack(
+        [
+            rot[..., 2, 1] - rot[..., 1, 2],
+            rot[..., 0, 2] - rot[..., 2, 0],
+            rot[..., 1, 0] - rot[..., 0, 1],
+        ],
+        axis=-1,
+    )
+    small = theta < 1e-4
+    sine = np.where(small, 1.0, np.sin(theta))
+    factor = np.where(small, 0.5 + theta**2 / 12.0, theta / (2.0 * sine))
+    out = factor[..., None] * vee
+    near_pi = theta > 3.0
+    if np.any(near_pi):
+        # sin theta -> 0 loses the axis in vee: take it from the symmetric part instead
+        outer = 0.5 * (rot + np.swapaxes(rot, -1, -2)) - cos[..., None, None] * np.eye(3)
+        outer = outer / np.where(near_pi, 1.0 - cos, 1.0)[..., None, None]
+        diagonal = np.diagonal(outer, axis1=-2, axis2=-1)
+        i = np.argmax(diagonal, axis=-1)[..., None]
+        row = np.take_along_axis(outer, i[..., None].repeat(3, axis=-1), axis=-2)[..., 0, :]
+        axis = row / np.sqrt(np.maximum(np.take_along_axis(diagonal, i, axis=-1), 1e-300))
+        axis = np.where(np.sum(axis * vee, axis=-1, keepdims=True) < 0, -axis, axis)
+        out = np.where(near_pi[..., None], theta[..., None] * axis, out)
+    return out
+
+
+def has_orientation(model: Manipulator) -> bool:
+    """Whether the model's task names a frame orientation (``task_transform`` accepts it)."""
+    if model.task_dim != 6:
+        return False
+    try:
+        model.task_transform(np.zeros(6))
+    except (NotImplementedError, ValueError):
+        return False
+    return True
+
+
+class Residual:
+    """e(q) and J(q) of the module docstring for one target, batched over leading axes.
+
+    With an orientation: ``frame_transform`` for e and ``frame_jacobian`` (geometric, base
+    axes) for J, the Manipulator API's pose functions; otherwise ``task`` and
+    ``task_jacobian``. ``evaluations`` counts configurations at which e was evaluated.
+    """
+
+    def __init__(self, model: Manipulator, target: np.ndarray) -> None:
+        self.model = model
+        self.target = np.asarray(target, dtype=float)
+        self.pose = has_orientation(model)
+        self.loops = model.n_loops > 0
+        if self.pose:
+            self.target_rotation = model.task_transform(self.target)[:3, :3]
+        self.evaluations = 0
+
+    def error(self, q: np.ndarray) -> np.ndarray:
+        """e(q), shape (..., r)."""
+        model = self.model
+        self.evaluations += int(np.prod(np.shape(q)[:-1], dtype=int))
+        if self.pose:
+            frame = model.frame_transform(q)
+            rel = self.target_rotation @ np.swapaxes(frame[..., :3, :3], -1, -2)
+            e = np.concatenate([self.target[:3] - frame[..., :3, 3], rotation_log(rel)], axis=-1)
+        else:
+            e = self.target - model.task(q)
+        if self.loops:
+            e = np.concatenate([e, -model.loop_closure(q)], axis=-1)
+        return e
+
+    def jacobian(self, q: np.ndarray) -> np.ndarray:
+        """J(q) ~ -de/dq, shape (..., r, n)."""
+        model = self.model
+        jac = model.frame_jacobian(q) if self.pose else model.task_jacobian(q)
+        if self.loops:
+            jac = np.concatenate([jac, model.loop_closure_jacobian(q)], axis=-2)
+        return jac
+
+
+def uniform_starts(
+    model: Manipulator, near: np.ndarray, count: int, rng: np.random.Generator
+) -> np.ndarray:
+    """``count`` configurations uniform within the joint limits, shape (count, n).
+
+    A revolute joint without limits: near_i + U(-pi, pi); a prismatic one: near_i + N(0, 1) [m].
+    """
+    lower, upper = model.lower, model.upper
+    limited = np.isfinite(lower) & np.isfinite(upper)
+    revolute = np.array([j.kind == "revolute" for j in model.joints])
+    n = model.n_joints
+    box = rng.uniform(np.where(limited, lower, 0.0), np.where(limited, upper, 1.0), (count, n))
+    free = np.where(
+        revolute,
+        rng.uniform(-np.pi, np.pi, size=(count, n)),
+        rng.standard_normal(size=(count, n)),
+    )
+    return np.where(limited, box, np.asarray(near, dtype=float) + free)
+
+
+@METHODS.register
+class LevenbergMarquardt(Method):
+    """Damped Gauss-Newton on the SE(3) error with random restarts, then self-motion descent."""
+
+    name = "levenberg-marquardt"
+    description = "Levenberg-Marquardt IK on the SE(3) error, random restarts, self-motion descent"
+    levels = ("position",)
+    parameters = {
+        "tolerance": 1e-9,
+        "timeout": 0.0,
+        "max_searches": 100,
+        "iterations": 30,
+        "batch": 1,
+        "damping": 1e-9,
+        "max_step": 1.0,
+        "refine": 50,
+    }
+
+    def __init__(self, **params: object) -> None:
+        super().__init__(**params)
+        p = self.params
+        for key in ("tolerance", "max_step"):
+            if not (isinstance(p[key], int | float) and math.isfinite(p[key]) and p[key] > 0):
+                raise ConfigError(f"{self.name}[{key}]", f"must be a number > 0, got {p[key]!r}")
+        for key in ("timeout", "damping"):
+            if not (isinstance(p[key], int | float) and 0 <= p[key] < math.inf):
+                raise ConfigError(f"{self.name}[{key}]", f"must be a number >= 0, got {p[key]!r}")
+        for key, least in (("max_searches", 1), ("iterations", 1), ("batch", 1), ("refine", 0)):
+            if not (isinstance(p[key], int) and not isinstance(p[key], bool) and p[key] >= least):
+                raise ConfigError(
+                    f"{self.name}[{key}]", f"must be an integer >= {least}, got {p[key]!r}"
+                )
+
+    # -- the search ---------------------------------------------------------------------------
+    def _search(
+        self, residual: Residual, q: np.ndarray, deadline: float
+    ) -> tuple[np.ndarray, np.ndarray, int]:
+        """Lockstep LM from the rows of q (b, n): (final q, converged (b,), evaluations)."""
+        model = residual.model
+        lower, upper = model.lower, model.upper
+        tol2 = float(self.params["tolerance"]) ** 2
+        damping = float(self.params["damping"])
+        max_step = float(self.params["max_step"])
+        iterations = int(self.params["iterations"])
+        q = np.clip(q, lower, upper)
+        e, jac = residual.error(q), residual.jacobian(q)
+        cost = np.einsum("...i,...i->...", e, e)
+        lam = np.full(cost.shape, LAMBDA0)
+        nu = np.full(cost.shape, 2.0)
+        evaluations = 1
+        eye = np.eye(model.n_joints)
+        while True:
+            done = cost <= tol2
+            active = ~done & (lam < MAX_LAMBDA)
+            if done.any() or not active.any():
+                break
+            if evaluations >= iterations or time.perf_counter() > deadline:
+                break
+            jt = np.swapaxes(jac, -1, -2)
+            normal = jt @ jac
+            scale = lam * np.max(np.diagonal(normal, axis1=-2, axis2=-1), axis=-1) + damping
+            step = np.linalg.solve(normal + scale[..., None, None] * eye, jt @ e[..., None])[..., 0]
+            free = ~(((q <= lower) & (step < 0)) | ((q >= upper) & (step > 0)))
+            if not free.all():  # again without the joints that the step pushes into a limit
+                jt = jt * free[..., :, None]
+                normal = jt @ np.swapaxes(jt, -1, -2)
+                step = np.linalg.solve(normal + scale[..., None, None] * eye, jt @ e[..., None])
+                step = step[..., 0]
+            largest = np.max(np.abs(step), axis=-1, keepdims=True)
+            step *= np.minimum(1.0, max_step / np.maximum(largest, 1e-300))
+            trial = np.clip(q + step, lower, upper)
+            e_new = residual.error(trial)
+            evaluations += 1
+            cost_new = np.einsum("...i,...i->...", e_new, e_new)
+            better = (cost_new < cost) & active
+            if better.any():  # the Jacobian only where a step was kept
+                jac = np.where(better[..., None, None], residual.jacobian(trial), jac)
+            q = np.where(better[..., None], trial, q)
+            e = np.where(better[..., None], e_new, e)
+            cost = np.where(better, cost_new, cost)
+            lam = np.where(better, np.maximum(lam / 3.0, 1e-12), lam * nu)
+            nu = np.where(better, 2.0, nu * 2.0)
+        return q, cost <= tol2, evaluations
+
+    def _search_one(
+        self, residual: Residual, q: np.ndarray, deadline: float
+    ) -> tuple[np.ndarray, bool, int]:
+        """The same iteration as :meth:`_search` from one configuration, with scalar bookkeeping.
+
+        (A first search is the common case, and numpy's per-call overhead on a batch of one
+        is most of its cost.)
+        """
+        model = residual.model
+        lower, upper = model.lower, model.upper
+        tol2 = float(self.params["tolerance"]) ** 2
+        damping = float(self.params["damping"])
+        max_step = float(self.params["max_step"])
+        iterations = int(self.params["iterations"])
+        q = np.clip(q, lower, upper)
+        e, jac = residual.error(q), residual.jacobian(q)
+        cost = float(e @ e)
+        lam, nu = LAMBDA0, 2.0
+        evaluations = 1
+        diagonal = np.diag_indices(model.n_joints)
+        while cost > tol2 and lam < MAX_LAMBDA:
+            if evaluations >= iterations or time.perf_counter() > deadline:
+                break
+            normal = jac.T @ jac
+            scale = lam * float(normal[diagonal].max()) + damping
+            normal[diagonal] += scale
+            step = np.linalg.solve(normal, jac.T @ e)
+            free = ~(((q <= lower) & (step < 0)) | ((q >= upper) & (step > 0)))
+            if not free.all():  # again without the joints that the step pushes into a limit
+                masked = jac * free
+                normal = masked.T @ masked
+                normal[diagonal] += scale
+                step = np.linalg.solve(normal, masked.T @ e)
+            largest = float(np.abs(step).max())
+            if largest > max_step:
+                step *= max_step / largest
+            trial = np.clip(q + step, lower, upper)
+            e_new = residual.error(trial)
+            evaluations += 1
+            cost_new = float(e_new @ e_new)
+            if cost_new < cost:
+                q, e, cost = trial, e_new, cost_new
+                jac = residual.jacobian(q)
+                lam, nu = max(lam / 3.0, 1e-12), 2.0
+            else:
+                lam, nu = lam * nu, nu * 2.0
+        return q, cost <= tol2, evaluations
+
+    def _refine(
+        self, problem: StepProblem, residual: Residual, q: np.ndarray, deadline: float
+    ) -> tuple[np.ndarray, int, str]:
+        """Projected gradient descent of phi on the solution manifold (module docstring)."""
+        model = problem.model
+        lower, upper = model.lower, model.upper
+        tol = float(self.params["tolerance"])
+        alpha = float(self.params["max_step"]) * 0.1
+        value = float(problem.cost(q))
+        jac = residual.jacobian(q)
+        kept = 0
+        reason = "iteration budget"
+        for _ in range(int(self.params["refine"])):
+            if time.perf_counter() > deadline:
+                reason = "time budget"
+                break
+            pinv = np.linalg.pinv(jac)
+            gradient = problem.cost_gradient(q)
+            direction = -(gradient - pinv @ (jac @ gradient))
+            size = float(np.max(np.abs(direction)))
+            if size <= 1e-9:
+                reason = "stationary on the manifold"
+                break
+            trial = np.clip(q + alpha * direction / size, lower, upper)
+            e_t = residual.error(trial)
+            for _ in range(CORRECTIONS):
+                if float(np.linalg.norm(e_t)) <= tol:
+                    break
+                jac_t = residual.jacobian(trial)
+                trial = np.clip(trial + np.linalg.lstsq(jac_t, e_t, rcond=None)[0], lower, upper)
+                e_t = residual.error(trial)
+            trial_value = float(problem.cost(trial))
+            if float(np.linalg.norm(e_t)) <= tol and trial_value < value:
+                q, value = trial, trial_value
+                jac = residual.jacobian(q)
+                alpha = min(2.0 * alpha, float(self.params["max_step"]))
+                kept += 1
+            else:
+                alpha *= 0.25
+                if alpha < 1e-9:
+                    reason = "step below 1e-9"
+                    break
+        return q, kept, reason
+
+    def step(self, problem: StepProblem) -> StepResult:
+        model = problem.model
+        start = time.perf_counter()
+        budget = float(self.params["timeout"])
+        deadline = start + budget if budget > 0 else math.inf
+        residual = Residual(model, problem.target)
+        q, converged, evaluations = self._search_one(residual, problem.u0.copy(), deadline)
+        searches = 1
+        batch = int(self.params["batch"])
+        limit = int(self.params["max_searches"])
+        while not converged and searches < limit and time.perf_counter() < deadline:
+            count = min(batch, limit - searches)
+            starts = uniform_starts(model, problem.u0, count, self.rng)
+            if count == 1:
+                q, converged, used = self._search_one(residual, starts[0], deadline)
+            else:
+                rows, ok, used = self._search(residual, starts, deadline)
+                if ok.any():
+                    q, converged = rows[int(np.argmax(ok))], True
+            evaluations += used
+            searches += count
+        if not converged:
+            e = residual.error(np.clip(q, model.lower, model.upper))
+            return StepResult(
+                np.clip(q, model.lower, model.upper),
+                converged=False,
+                iterations=evaluations,
+                message=f"no solution in {searches} searches (residual {np.linalg.norm(e):.3g})",
+            )
+        message = f"solved in search {searches}"
+        if int(self.params["refine"]) > 0:
+            q, kept, reason = self._refine(problem, residual, q, deadline)
+            message += f"; self-motion: {kept} descent steps kept, stopped by {reason}"
+        return StepResult(q, converged=True, iterations=evaluations, message=message)
