@@ -56,7 +56,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument(
         "kind",
         nargs="?",
-        choices=("methods", "manipulators", "objectives", "trajectories"),
+        choices=("methods", "manipulators", "objectives", "trajectories", "suites"),
         help="only this kind of plugin",
     )
 
@@ -74,6 +74,11 @@ def _parser() -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("config", nargs="?", help="TOML config file (default: the built-in benchmark)")
+    p.add_argument(
+        "--suite",
+        metavar="NAME",
+        help="run the named problem suite instead of a config ('rrbench list suites')",
+    )
     p.add_argument("--out", type=Path, help="run directory (default: reports/NAME-DATE-TIME)")
     p.add_argument("--force", action="store_true", help="re-run scenarios that are already done")
     p.add_argument("--quiet", action="store_true", help="no progress output")
@@ -181,6 +186,15 @@ def _list(kind: str | None) -> int:
         for name, reason in registry.broken.items():
             print(f"  {name}  (failed to load: {reason})")
         print()
+    if kind in (None, "suites"):
+        from bench import suites
+
+        print("suites:")
+        for name in suites.names():
+            suite = suites.get(name)
+            count = ", ".join(f"{len(suite.trajectories(m))} on {m}" for m in suite.manipulators)
+            print(f"  {name}  ({count})\n      {suite.description}")
+        print()
     return 0
 
 
@@ -200,7 +214,18 @@ def _run(args: argparse.Namespace) -> int:
     executor.prepare()
     import_plugin_modules()
     path = Path(args.config) if args.config else DEFAULT_CONFIG
-    config = load_config(path)
+    if args.suite is not None:
+        from bench import suites
+        from bench.config import parse_config
+
+        if args.config:
+            raise ConfigError("--suite", "give either a config file or --suite, not both")
+        suite = suites.get(args.suite)
+        config = parse_config(suite.config(), source=f"{suites.PREFIX}{suite.name}")
+        config_text = suite.config_text()
+    else:
+        config = load_config(path)
+        config_text = path.read_text()
     if args.filter:
         config.scenarios = [s for s in config.scenarios if all(f in s.label for f in args.filter)]
         if not config.scenarios:
@@ -211,7 +236,7 @@ def _run(args: argparse.Namespace) -> int:
         out,
         force=args.force,
         progress=not args.quiet,
-        config_text=path.read_text(),
+        config_text=config_text,
         executor=executor,
         timeout=args.timeout,
     )

@@ -19,7 +19,9 @@ defined at the level and the method supports it::
     timeout = 120          # optional: overrides [run] timeout for this grid
 
 Every name may carry parameters (``circle[radius=0.3]``); a bad key, value or
-name is reported with the key it came from and the accepted values.
+name is reported with the key it came from and the accepted values. A trajectory
+``suite:NAME`` stands for the named suite's trajectories on each manipulator of
+the grid (:mod:`bench.suites`).
 """
 
 from __future__ import annotations
@@ -141,6 +143,7 @@ def _canonical(registry: Any, spec: str, key: str) -> str:
 
 def parse_config(data: Mapping[str, Any], source: str = "<config>") -> RunConfig:
     """Validate a config mapping and expand its grids into scenarios."""
+    from bench import suites
     from bench.manipulator import MANIPULATORS
     from bench.method import METHODS
     from bench.objectives import OBJECTIVES
@@ -193,9 +196,12 @@ def parse_config(data: Mapping[str, Any], source: str = "<config>") -> RunConfig
             _canonical(MANIPULATORS, s, f"{where}.manipulators[{i}]")
             for i, s in enumerate(lists["manipulators"])
         ]
-        trajectories = [
-            _canonical(TRAJECTORIES, s, f"{where}.trajectories[{i}]")
+        # "suite:NAME" stands for the suite's trajectories on each manipulator (bench.suites)
+        pairs = [
+            (man, _canonical(TRAJECTORIES, t, f"{where}.trajectories[{i}]"))
+            for man in manipulators
             for i, s in enumerate(lists["trajectories"])
+            for t in suites.expand(s, man, f"{where}.trajectories[{i}]")
         ]
         objectives = [
             (_canonical(OBJECTIVES, s, f"{where}.objectives[{i}]"), OBJECTIVES.get(s.split("[")[0]))
@@ -206,8 +212,8 @@ def parse_config(data: Mapping[str, Any], source: str = "<config>") -> RunConfig
             for i, s in enumerate(lists["methods"])
         ]
         count = 0
-        for man, traj, level, (obj, obj_cls), (meth, meth_cls), seed in itertools.product(
-            manipulators, trajectories, lists["levels"], objectives, methods, seeds
+        for (man, traj), level, (obj, obj_cls), (meth, meth_cls), seed in itertools.product(
+            pairs, lists["levels"], objectives, methods, seeds
         ):
             if level not in obj_cls.levels or level not in meth_cls.levels:
                 skipped += 1

@@ -75,6 +75,113 @@ def scenario_key(scenario: Scenario) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:20]
 
 
+def start_state(
+    model: Any,
+    level: str,
+    trajectory: Any,
+    objective: Any = None,
+    anywhere: bool = False,
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """The state (q0, qd0) a scenario starts from; qd0 is None at the position level.
+
+    Relative trajectories (``anywhere`` false: they begin at the model's initial tip) start
+    from the model's initial configuration: as given at the position level; at the
+    integrated levels closed onto the trajectory's first point x_0 by minimum-norm
+    Gauss-Newton (:meth:`~bench.manipulator.Manipulator.assemble`).
+
+    Trajectories that begin anywhere (absolute coordinates) start at x_0 in the
+    configuration a documented rule picks, independent of the method:
+
+    - position level: the global optimum of the scenario's objective over the
+      self-motion manifold at x_0, as the certified position-level reference
+      (:func:`bench.reference.reference_for`, e.g. ``reference-global``) finds it;
+    - velocity and acceleration levels: the rest pose of least potential energy at
+      x_0 (the same reference with the ``potential`` objective);
+    - where no certified reference exists (e.g. a serial arm without a chart of its
+      self-motion manifold), or it fails: the initial configuration closed onto x_0
+      as for a relative trajectory.
+
+    The configuration must lie within the joint limits. At the integrated levels the
+    rates are the minimum-norm solution of [f_q; g_q] qd = [xd_0; 0] (zero from rest).
+    Raises RuntimeError when no start configuration can be assembled.
+    """
+    q_init = np.asarray(model.initial_configuration(), dtype=float)
+    x0 = np.asarray(trajectory.x[0], dtype=float)
+    if level == "position" and not anywhere:
+        return q_init, None
+    assembly = model.assemble(q_init, target=x0, tol=1e-12)
+    q0 = assembly.q if assembly.converged else None
+    if anywhere:
+        optimum = _optimal_start(model, level, trajectory, objective, q0)
+        q0 = optimum if optimum is not None else q0
+        if q0 is not None:
+            q0 = np.asarray(q0, dtype=float)
+            over = np.maximum(model.lower - q0, q0 - model.upper)
+            if np.max(over) > 1e-9:
+                raise RuntimeError(
+                    f"the start configuration at {x0.tolist()} violates a joint limit by "
+                    f"{float(np.max(over)):.3g}"
+                )
+    if q0 is None:
+        what = "trajectory start" if not anywhere else f"trajectory start {x0.tolist()}"
+        raise RuntimeError(
+            f"the initial configuration cannot be closed onto the {what} "
+            f"(residual {assembly.residual:.3g})"
+        )
+    if level == "position":
+        return q0, None
+    a = model.constraint_jacobian(q0)
+    rhs = np.concatenate([trajectory.xd[0], np.zeros(model.n_loops)])
+    return q0, np.linalg.lstsq(a, rhs, rcond=None)[0]
+
+
+def _optimal_start(
+    model: Any, level: str, trajectory: Any, objective: Any, guess: np.ndarray | None
+) -> np.ndarray | None:
+    """The certified reference's optimum at the trajectory's first point, or None.
+
+    The objective is the scenario's at the position level and ``potential`` (the rest
+    pose) at the integrated levels; ``guess`` (or the initial configuration) is the warm
+    start, which the certified answer does not depend on but which its revolute angles
+    are unwrapped next to.
+    """
+    from bench.objectives import OBJECTIVES
+    from bench.problem import build_step
+    from bench.reference import reference_for
+
+    if level != "position" or objective is None or "position" not in objective.levels:
+        objective = OBJECTIVES.create("potential")
+    cls = reference_for("position", objective.name, model)
+    if cls is None:
+        return None
+    guess = np.asarray(model.initial_configuration() if guess is None else guess, dtype=float)
+    reference = cls()
+    zeros = np.zeros(model.n_joints)
+    reference.setup(model, "position", objective, trajectory, np.random.default_rng(0))
+    problem = build_step(
+        model,
+        "position",
+        objective,
+        0,
+        float(trajectory.t[0]),
+        trajectory.dt,
+        guess,
+        zeros,
+        trajectory.x[0],
+        trajectory.xd[0],
+        trajectory.xdd[0],
+        guess.copy(),
+    )
+    try:
+        out = reference.step(problem)
+    except Exception:  # a failing reference falls back to the assembled configuration
+        return None
+    u = np.asarray(out.solution, dtype=float)
+    if not out.converged or u.shape != (model.n_joints,) or not np.all(np.isfinite(u)):
+        return None
+    return u
+
+
 def run_scenario(
     scenario: Scenario,
     on_step: Callable[[int, int], None] | None = None,
@@ -100,25 +207,13 @@ def run_scenario(
     tic = time.perf_counter()
     try:
         model = MANIPULATORS.create(scenario.manipulator)
-        q_init = model.initial_configuration()
-        trajectory = TRAJECTORIES.create(scenario.trajectory).generate(model.task(q_init))
+        generator = TRAJECTORIES.create(scenario.trajectory)
+        trajectory = generator.generate(model.task(model.initial_configuration()))
         objective = OBJECTIVES.create(scenario.objective)
         method = METHODS.create(scenario.method)
-        q0, qd0 = q_init, None
-        if scenario.level != "position":
-            # Integrated levels start on the constraint manifold at the trajectory's start
-            # (minimum-norm correction of the given configuration), with the rates that the
-            # trajectory's start velocity implies (zero from rest).
-            assembly = model.assemble(q_init, target=trajectory.x[0], tol=1e-12)
-            if not assembly.converged:
-                raise RuntimeError(
-                    "the initial configuration cannot be closed onto the trajectory start "
-                    f"(residual {assembly.residual:.3g})"
-                )
-            q0 = assembly.q
-            a = model.constraint_jacobian(q0)
-            rhs = np.concatenate([trajectory.xd[0], np.zeros(model.n_loops)])
-            qd0 = np.linalg.lstsq(a, rhs, rcond=None)[0]
+        q0, qd0 = start_state(
+            model, scenario.level, trajectory, objective, anywhere=generator.starts_anywhere()
+        )
     except Exception as exc:  # the scenario could not even start: record it
         return {}, {
             "status": "error",

@@ -199,14 +199,10 @@ def _check_identity(cls: type[Plugin], label: str) -> None:
 def _start_state(
     model: Manipulator, level: str, trajectory: Any
 ) -> tuple[np.ndarray, np.ndarray | None]:
-    """The state a scenario starts from (as bench.runner.run_scenario sets it up)."""
-    q = model.initial_configuration()
-    if level == "position":
-        return q, None
-    assembly = model.assemble(q, target=trajectory.x[0], tol=1e-12)
-    a = model.constraint_jacobian(assembly.q)
-    rhs = np.concatenate([trajectory.xd[0], np.zeros(model.n_loops)])
-    return assembly.q, np.linalg.lstsq(a, rhs, rcond=None)[0]
+    """The state a scenario starts from (bench.runner.start_state, relative trajectory)."""
+    from bench.runner import start_state
+
+    return start_state(model, level, trajectory)
 
 
 _PROBLEM_ARRAYS = (

@@ -3,6 +3,13 @@
 A trajectory is sampled at N uniform instants and carries position, velocity and acceleration so
 that position-, velocity- and acceleration-level resolvers all get consistent references. Built-in
 generators move along a geometric path p(s), s in [0, 1], timed by a rest-to-rest quintic s(t).
+
+Where a trajectory begins: by default relative to the manipulator's initial tip (``line`` and
+``circle`` start there, and the method starts from the model's initial configuration). Given
+absolute coordinates (``start=(x,y)`` of ``line`` and ``circle``, ``end=(x,y)`` of ``line``,
+``waypoints[points=(x0,y0,x1,y1,...)]``) a trajectory begins anywhere in the workspace; then
+`TrajectoryGenerator.starts_anywhere` is true and the framework assembles the start state at
+the trajectory's first point (see `bench.runner.start_state`).
 """
 
 from __future__ import annotations
@@ -126,6 +133,40 @@ class TrajectoryGenerator(Plugin):
         """The trajectory starting at `start`; subclasses implement it."""
         raise NotImplementedError
 
+    def starts_anywhere(self) -> bool:
+        """Whether the first point is given in absolute coordinates rather than being the
+        manipulator's initial tip; the framework then assembles the start state there."""
+        return bool(self.params.get("start", ()))
+
+    def _point(self, key: str, minimum: int = 2) -> tuple[float, ...]:
+        """The absolute point parameter `key` as a float tuple (empty when not given).
+
+        Stored back canonically (floats), so ``start=(4,6)`` and ``start=(4.0,6.0)`` have one
+        identity. At least `minimum` finite coordinates are required when given.
+        """
+        value = self.params.get(key, ())
+        try:
+            point = tuple(float(v) for v in value)
+        except (TypeError, ValueError):
+            point = ()
+            ok = False
+        else:
+            ok = not point or (len(point) >= minimum and all(map(math.isfinite, point)))
+        self._check(key, ok, f"a tuple of at least {minimum} finite coordinates, like (4.0,6.0)")
+        self.params[key] = point
+        return point
+
+    def _absolute(self, start: np.ndarray, point: tuple[float, ...]) -> np.ndarray:
+        """`start` (the model's initial tip) with its leading coordinates replaced by `point`."""
+        if len(point) > start.size:
+            raise ConfigError(
+                self.identity,
+                f"a point of {len(point)} coordinates in a task space of dimension {start.size}",
+            )
+        out = start.copy()
+        out[: len(point)] = point
+        return out
+
     def _check(self, key: str, ok: bool, requirement: str) -> None:
         """Raise ``ConfigError("name[key]", ...)`` unless `ok`."""
         if not ok:
@@ -167,23 +208,32 @@ class Line(TrajectoryGenerator):
     others held at their start values; quintic rest-to-rest over `duration` [s], `steps` samples.
 
     p(s) = start + s d with d = (dx, dy, 0, ..., 0); p'(s) = d; p''(s) = 0.
+
+    Absolute coordinates: ``start=(x,y)`` (or more coordinates, replacing the leading ones of
+    the model's initial tip) puts the first point there; ``end=(x,y)`` sets the last point
+    instead of (dx, dy), d = end - start.
     """
 
     name = "line"
-    description = "straight line to start + (dx, dy), quintic rest-to-rest"
-    parameters = {"dx": -1.0, "dy": -0.5, "duration": 5.0, "steps": 200}
+    description = "straight line to start + (dx, dy) (or to end), quintic rest-to-rest"
+    parameters = {"dx": -1.0, "dy": -0.5, "duration": 5.0, "steps": 200, "start": (), "end": ()}
 
     def __init__(self, **params: object) -> None:
         super().__init__(**params)
         self._check_timing()
         for key in ("dx", "dy"):
             self._check(key, _finite(self.params[key]), "a finite number")
+        self._point("start")
+        self._point("end")
 
     def generate(self, start: np.ndarray) -> TaskTrajectory:
-        """The line from `start` (shape (m,), m >= 2)."""
-        start = self._start(start)
+        """The line from `start` (shape (m,), m >= 2), or from the absolute ``start``."""
+        start = self._absolute(self._start(start), self.params["start"])
         d = np.zeros_like(start)
-        d[:2] = self.params["dx"], self.params["dy"]
+        if self.params["end"]:
+            d = self._absolute(start, self.params["end"]) - start
+        else:
+            d[:2] = self.params["dx"], self.params["dy"]
 
         def path(s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
             dp = np.tile(d, (s.size, 1))
@@ -204,6 +254,8 @@ class Circle(TrajectoryGenerator):
     c = start - r (cos a0, sin a0) and a(s) = a0 + sweep s:
     p(s) = c + r (cos a, sin a); p'(s) = r sweep (-sin a, cos a);
     p''(s) = -r sweep^2 (cos a, sin a).
+
+    ``start=(x,y)`` gives the first point in absolute coordinates (see `Line`).
     """
 
     name = "circle"
@@ -214,6 +266,7 @@ class Circle(TrajectoryGenerator):
         "start_angle": 0.0,
         "duration": 8.0,
         "steps": 400,
+        "start": (),
     }
 
     def __init__(self, **params: object) -> None:
@@ -223,10 +276,12 @@ class Circle(TrajectoryGenerator):
         self._check("radius", _finite(radius) and radius > 0, "a finite number > 0")
         for key in ("sweep", "start_angle"):
             self._check(key, _finite(self.params[key]), "a finite number [rad]")
+        if "start" in self.parameters:
+            self._point("start")
 
     def generate(self, start: np.ndarray) -> TaskTrajectory:
-        """The circle through `start` (shape (m,), m >= 2)."""
-        start = self._start(start)
+        """The circle through `start` (shape (m,), m >= 2), or through the absolute ``start``."""
+        start = self._absolute(self._start(start), self.params.get("start", ()))
         r, sweep, a0 = (float(self.params[k]) for k in ("radius", "sweep", "start_angle"))
         centre = start.copy()
         centre[:2] -= r * np.array([math.cos(a0), math.sin(a0)])
@@ -275,3 +330,61 @@ class ThesisTrajectory1(Circle):
     def generate(self, start: np.ndarray | None = None) -> TaskTrajectory:
         """The arc from the published tip point; ``start`` is ignored."""
         return super().generate(np.array(self.START))
+
+
+@TRAJECTORIES.register
+class Waypoints(TrajectoryGenerator):
+    """Polyline through absolute way points in the first two task coordinates, at rest at each.
+
+    ``points=(x0,y0,x1,y1,...)`` lists K >= 2 points P_0..P_{K-1} (the first is the start);
+    the other task coordinates are held at the model's initial tip. Segment i, from P_i to
+    P_{i+1} with d_i = P_{i+1} - P_i, gets the share T_i = duration |d_i| / sum_j |d_j| of
+    the time and its own rest-to-rest quintic s_i(tau), tau = (t - t_i) / T_i:
+
+        x = P_i + s_i d_i,   xd = d_i s_i' / T_i,   xdd = d_i s_i'' / T_i^2,
+
+    so position, velocity and acceleration are continuous (velocity and acceleration vanish
+    at every way point, and a corner costs no infinite acceleration). Zero-length segments
+    are refused. `steps` uniform samples over `duration` [s].
+    """
+
+    name = "waypoints"
+    description = "polyline through absolute way points, at rest at each, quintic per segment"
+    parameters = {"points": (), "duration": 5.0, "steps": 200}
+
+    def __init__(self, **params: object) -> None:
+        super().__init__(**params)
+        self._check_timing()
+        points = self._point("points", minimum=4)
+        self._check(
+            "points",
+            bool(points) and len(points) % 2 == 0,
+            "an even number >= 4 of coordinates (x0,y0,x1,y1,...)",
+        )
+        lengths = np.linalg.norm(np.diff(np.reshape(points, (-1, 2)), axis=0), axis=1)
+        self._check("points", bool(np.all(lengths > 0)), "distinct consecutive points")
+
+    def starts_anywhere(self) -> bool:
+        """Always: the way points are absolute."""
+        return True
+
+    def generate(self, start: np.ndarray) -> TaskTrajectory:
+        """The polyline; `start` (the model's initial tip) only supplies the held coordinates."""
+        start = self._start(start)
+        corners = np.reshape(self.params["points"], (-1, 2))
+        duration, steps = float(self.params["duration"]), int(self.params["steps"])
+        lengths = np.linalg.norm(np.diff(corners, axis=0), axis=1)
+        ends = duration * np.cumsum(lengths) / lengths.sum()
+        begins = np.concatenate([[0.0], ends[:-1]])
+        t = np.linspace(0.0, duration, steps)
+        segment = np.minimum(np.searchsorted(ends, t, side="left"), len(lengths) - 1)
+        span = ends[segment] - begins[segment]
+        tau = np.clip((t - begins[segment]) / span, 0.0, 1.0)
+        s, ds, dds = quintic_time_scaling(tau)
+        d = corners[segment + 1] - corners[segment]
+        x = np.tile(start, (steps, 1))
+        xd, xdd = np.zeros_like(x), np.zeros_like(x)
+        x[:, :2] = corners[segment] + s[:, None] * d
+        xd[:, :2] = d * (ds / span)[:, None]
+        xdd[:, :2] = d * (dds / span**2)[:, None]
+        return TaskTrajectory(self.identity, t, x, xd, xdd)
