@@ -172,6 +172,15 @@ class Manipulator(Plugin):
         """Task coordinates x = f(q), shape (..., m)."""
         return self._generated.task(q)
 
+    def task_error(self, q: np.ndarray, target: np.ndarray) -> np.ndarray:
+        """Distance of f(q) from the task point ``target`` [task units], shape (...).
+
+        ||f(q) - x||_2 here; a model whose task holds an orientation overrides it
+        with the rotation angle of R_target^T R, so that the framework's verdict
+        never differences angles (which wrap, and weigh axes unevenly).
+        """
+        return np.linalg.norm(self.task(q) - np.asarray(target, dtype=float), axis=-1)
+
     def task_jacobian(self, q: np.ndarray) -> np.ndarray:
         """f_q = df/dq over all joints, shape (..., m, n)."""
         return self._generated.task_jacobian(q)

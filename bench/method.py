@@ -245,8 +245,8 @@ class Method(Plugin):
 
 
 def _drift(model: Manipulator, q: np.ndarray, target: np.ndarray) -> float:
-    """Largest of the task error ||f(q) - x_d|| and the loop-closure residual max |g(q)|."""
-    task = float(np.linalg.norm(model.task(q) - target))
+    """Largest of the task error (model.task_error) and the loop-closure residual max |g(q)|."""
+    task = float(model.task_error(q, target))
     loop = float(np.max(np.abs(model.loop_closure(q)))) if model.n_loops else 0.0
     return max(task, loop)
 

@@ -3,7 +3,8 @@
 A method cannot grade itself: every number here is recomputed from the joint
 trajectory, with the model's own functions. Definitions (per step k):
 
-- ``task_error`` = ||f(q_k) - x_d(t_k)||_2 [task units];
+- ``task_error`` = the model's ``task_error(q_k, x_d(t_k))``: ||f(q_k) - x_d(t_k)||_2
+  [task units], with orientations compared by the rotation angle of R_d^T R;
 - ``loop_residual`` = max_i |g_i(q_k)| [m];
 - ``limit_violation`` = max(0, max_i(lower_i - q_i, q_i - upper_i)) [m or rad];
 - joint rates and accelerations: the method's own where the level produces them,
@@ -55,7 +56,7 @@ def step_table(
     for i, name in enumerate(model.task_names):
         cols[f"{name}_desired"] = trajectory.x[:k, i]
         cols[name] = x[:, i]
-    cols["task_error"] = np.linalg.norm(x - trajectory.x[:k], axis=-1)
+    cols["task_error"] = model.task_error(q, trajectory.x[:k]) if k else np.zeros(0)
     loop = model.loop_closure(q) if k else np.zeros((0, model.n_loops))
     cols["loop_residual"] = np.max(np.abs(loop), axis=-1) if model.n_loops else np.zeros(k)
     over = np.maximum(model.lower - q, q - model.upper)

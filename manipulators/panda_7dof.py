@@ -334,6 +334,19 @@ class Panda7DOF(Manipulator):
         """:attr:`INITIAL`: flange at (0.591, 0, 0.360) m with the frame R_ref."""
         return np.array(self.INITIAL, dtype=float)
 
+    def task_error(self, q: np.ndarray, target: np.ndarray) -> np.ndarray:
+        """||p - p_t|| [m]; for the pose task sqrt(|p - p_t|^2 + angle(R_t^T R)^2) [m, rad].
+
+        The angle of R_t^T R (the norm of its SO(3) log) instead of a difference of
+        Euler angles, which wraps at +-pi and is not a distance between rotations.
+        """
+        if self.params["task"] != "pose":
+            return super().task_error(q, target)
+        from manipulators.urdf import pose_error
+
+        x, target = self.task(q), np.asarray(target, dtype=float)
+        return pose_error(x[..., :3], x[..., 3:], target[..., :3], target[..., 3:])
+
     # -- dynamics in Jacobian form ------------------------------------------------------
     def _dynamics_functions(self) -> dict[str, Any]:
         """Per-body J_v, J_b and their bias terms, and U, G, the mass centres (sympy)."""

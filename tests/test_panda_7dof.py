@@ -233,3 +233,20 @@ def test_suggested_trajectories_are_reachable(variant, trajectory, request):
         q = assembly.q
         assert np.all((q > model.lower + 0.1) & (q < model.upper - 0.1))
         assert np.linalg.svd(model.task_jacobian(q), compute_uv=False)[-1] > 0.1
+
+
+def test_pose_task_error_is_the_rotation_angle(panda_pose, rng):
+    """Orientation errors are angles between rotations, not differences of Euler angles."""
+    q = _inside(panda_pose, rng, 1)[0]
+    x = panda_pose.task(q)
+    assert float(panda_pose.task_error(q, x)) == pytest.approx(0.0, abs=1e-12)
+    # the flange turned by 0.25 rad about its own z axis: roll changes, and the error is 0.25
+    reference = np.diag([1.0, -1.0, -1.0])
+    flange = _frames(q)[-1][:3, :3]
+    c, s = math.cos(0.25), math.sin(0.25)
+    turned = reference.T @ flange @ np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    target = np.concatenate([x[:3], _zyx(turned)])
+    assert float(panda_pose.task_error(q, target)) == pytest.approx(0.25, rel=1e-9)
+    # angles a turn apart are the same rotation: no error, where a difference would say 2 pi
+    wrapped = x + np.array([0, 0, 0, 2 * math.pi, 0, -2 * math.pi])
+    assert float(panda_pose.task_error(q, wrapped)) == pytest.approx(0.0, abs=1e-9)
