@@ -1,4 +1,4 @@
-"""The ``rrbench`` command line: list, run, show, solve.
+"""The ``rrbench`` command line: list, run, show, report, compare, solve.
 
 Exit status: 0 success; 1 a run in which some scenario errored, returned an
 invalid answer or timed out (the run still finished and wrote its tables); 2 a
@@ -129,6 +129,22 @@ def _parser() -> argparse.ArgumentParser:
     from bench.report import add_arguments as report_arguments
 
     report_arguments(p)
+
+    from bench.compare import COMPARE_EPILOG
+    from bench.compare import add_arguments as compare_arguments
+
+    p = sub.add_parser(
+        "compare",
+        help="compare two run directories, scenario by scenario",
+        description=(
+            "Per scenario common to both runs: the change in status, objective integral,\n"
+            "gap fractions, feasibility and step time (a ratio, with the spread of repeated\n"
+            "steps as its noise band); scenarios in only one run are listed."
+        ),
+        epilog=COMPARE_EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    compare_arguments(p)
 
     p = sub.add_parser(
         "solve",
@@ -388,6 +404,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             from bench.report import main as report_main
 
             return report_main(args)
+        if args.command == "compare":
+            from bench.compare import main as compare_main
+
+            return compare_main(args)
         return _solve(args)
     except RRBenchError as exc:
         print(f"rrbench: error: {exc}", file=sys.stderr)
