@@ -688,164 +688,17 @@ def _figure_html(figure: figs.ReportFigure, anchor: str) -> str:
     )
 
 
-STYLE = """
-:root { --fg: #1b1b1b; --muted: #5f6368; --line: #d9dce1; --bg: #ffffff; --panel: #f6f7f9; }
-* { box-sizing: border-box; }
-body { font: 15px/1.45 system-ui, -apple-system, "Segoe UI", Roboto, sans-serif; color: var(--fg);
-  background: var(--bg); margin: 0; }
-main { max-width: 1360px; margin: 0 auto; padding: 18px 28px 60px; }
-h1 { font-size: 1.6em; margin: 0.3em 0 0.1em; }
-h2 { font-size: 1.3em; margin: 1.6em 0 0.5em; padding-bottom: 0.2em;
-  border-bottom: 2px solid var(--line); }
-h3 { font-size: 1.08em; margin: 1.4em 0 0.4em; word-break: break-word; }
-p.sub, p.note { color: var(--muted); margin: 0.2em 0 0.8em; }
-nav { background: var(--panel); border: 1px solid var(--line); border-radius: 6px;
-  padding: 8px 14px; }
-nav ol { margin: 0.2em 0; padding-left: 1.4em; columns: 2; }
-nav a { color: #1a5fb4; text-decoration: none; } nav a:hover { text-decoration: underline; }
-dl.meta { display: grid; grid-template-columns: max-content 1fr; gap: 2px 18px;
-  margin: 0.4em 0 0.8em; }
-dl.meta dt { color: var(--muted); } dl.meta dd { margin: 0; word-break: break-all; }
-details { margin: 0.3em 0; } summary { cursor: pointer; color: #1a5fb4; }
-pre { background: var(--panel); border: 1px solid var(--line); padding: 8px 10px; overflow: auto;
-  max-height: 420px; font-size: 12.5px; }
-.scroll { overflow-x: auto; }
-table { border-collapse: collapse; font-size: 13px; }
-th, td { border: 1px solid var(--line); padding: 3px 7px; text-align: left; vertical-align: top; }
-table.summary td { white-space: nowrap; }
-table.summary td:first-child, table.summary th:first-child { position: sticky; left: 0;
-  z-index: 1; }
-table.summary td:first-child { background: var(--bg); }
-table.summary td.best:first-child { background: #e3f4e1; }
-th { background: var(--panel); position: sticky; top: 0; }
-table.sortable th { cursor: pointer; user-select: none; }
-table.sortable th[aria-sort="ascending"]::after { content: " ▲"; }
-table.sortable th[aria-sort="descending"]::after { content: " ▼"; }
-td.best { background: #e3f4e1; font-weight: 600; }
-.swatch { display: inline-block; width: 11px; height: 11px; border-radius: 2px; margin-right: 6px;
-  vertical-align: -1px; }
-.badge { display: inline-block; padding: 0 7px; border-radius: 9px; font-size: 12px;
-  font-weight: 600; }
-.badge.ok { background: #d7f0d4; color: #175a12; }
-.badge.warn { background: #fff0c2; color: #6b4e00; }
-.badge.bad { background: #f8d3cf; color: #8a1c10; }
-table.failures td:last-child { white-space: pre-wrap; word-break: break-word; }
-.figs { display: flex; flex-wrap: wrap; gap: 14px 18px; align-items: flex-start; }
-figure { margin: 0; max-width: 100%; }
-figure img { display: block; max-width: 100%; height: auto; }
-figure.path { width: 460px; }
-figure.animation { width: 560px; }
-figure.animation svg { display: block; width: 100%; height: auto; }
-figcaption { color: var(--muted); font-size: 13px; max-width: 1300px; margin-top: 3px; }
-.rr-player .controls { display: flex; gap: 10px; align-items: center; margin-top: 2px; }
-.rr-player input[type=range] { flex: 1; }
-.rr-player output { font-variant-numeric: tabular-nums; min-width: 6.5em; }
-section.scenario { border-top: 1px solid var(--line); }
-.info { font-size: 13.5px; color: var(--muted); }
-#rr-errors { color: #8a1c10; }
-footer { margin-top: 40px; color: var(--muted); font-size: 13px; }
-"""
+#: The page's style sheet and scripts, package data beside this module (bench/report_assets):
+#: report.css; error-catcher.js, run before anything else (errors of the page's scripts,
+#: failed resources and console.error calls are written into the DOM, data-rr-errors and
+#: #rr-errors); report.js, table sorting, the animation players and the readiness marker
+#: for tests.
+ASSETS = Path(__file__).with_name("report_assets")
 
-#: Caught before anything else runs: errors of the page's scripts, failed resources
-#: and console.error calls are written into the DOM (data-rr-errors and #rr-errors).
-ERROR_CATCHER = """
-window.rrErrors = [];
-function rrRecord(text) {
-  window.rrErrors.push(String(text));
-  document.documentElement.setAttribute('data-rr-errors', String(window.rrErrors.length));
-  var box = document.getElementById('rr-errors');
-  if (box) { box.textContent = window.rrErrors.join('\\n'); }
-}
-window.addEventListener('error', function (e) {
-  var t = e.target;
-  if (t && t !== window && t.tagName) { rrRecord('failed to load ' + t.tagName); }
-  else { rrRecord((e.message || 'error') + ' at ' + (e.lineno || '?')); }
-}, true);
-window.addEventListener('unhandledrejection', function (e) { rrRecord('rejection: ' + e.reason); });
-(function () {
-  var original = console.error;
-  console.error = function () {
-    rrRecord(Array.prototype.join.call(arguments, ' '));
-    return original.apply(console, arguments);
-  };
-})();
-"""
 
-#: Table sorting, the animation players, and the readiness marker for tests.
-SCRIPT = """
-(function () {
-  function sortKey(cell) {
-    var v = cell.getAttribute('data-v');
-    if (v === null) { v = cell.textContent; }
-    var n = (v === '') ? NaN : Number(v);
-    return { empty: v === '', num: isNaN(n) ? null : n, text: v };
-  }
-  function sortBy(table, col, th) {
-    var dir = th.getAttribute('aria-sort') === 'ascending' ? -1 : 1;
-    Array.prototype.forEach.call(table.tHead.rows[0].cells, function (h) {
-      h.removeAttribute('aria-sort');
-    });
-    th.setAttribute('aria-sort', dir === 1 ? 'ascending' : 'descending');
-    var body = table.tBodies[0];
-    var rows = Array.prototype.slice.call(body.rows);
-    rows.sort(function (a, b) {
-      var x = sortKey(a.cells[col]), y = sortKey(b.cells[col]);
-      if (x.empty !== y.empty) { return x.empty ? 1 : -1; }
-      if (x.num !== null && y.num !== null) { return dir * (x.num - y.num); }
-      return dir * x.text.localeCompare(y.text);
-    });
-    rows.forEach(function (r) { body.appendChild(r); });
-  }
-  Array.prototype.forEach.call(document.querySelectorAll('table.sortable'), function (table) {
-    Array.prototype.forEach.call(table.tHead.rows[0].cells, function (th, col) {
-      th.addEventListener('click', function () { sortBy(table, col, th); });
-    });
-  });
-  Array.prototype.forEach.call(document.querySelectorAll('.rr-player'), function (player) {
-    var svg = player.querySelector('svg');
-    var button = player.querySelector('button');
-    var range = player.querySelector('input');
-    var out = player.querySelector('output');
-    var period = parseFloat(player.getAttribute('data-duration')) || 1;
-    if (!svg || !svg.pauseAnimations) { return; }
-    button.addEventListener('click', function () {
-      if (svg.animationsPaused()) { svg.unpauseAnimations(); button.textContent = 'Pause'; }
-      else { svg.pauseAnimations(); button.textContent = 'Play'; }
-    });
-    range.addEventListener('input', function () {
-      svg.pauseAnimations();
-      svg.setCurrentTime(parseFloat(range.value));
-      button.textContent = 'Play';
-    });
-    function tick() {
-      var now = svg.getCurrentTime() % period;
-      if (document.activeElement !== range) { range.value = now; }
-      out.textContent = 't = ' + now.toFixed(2) + ' s';
-      window.requestAnimationFrame(tick);
-    }
-    window.requestAnimationFrame(tick);
-  });
-  window.addEventListener('load', function () {
-    var root = document.documentElement;
-    var images = document.querySelectorAll('figure img');
-    var broken = 0;
-    Array.prototype.forEach.call(images, function (img) {
-      if (!img.complete || img.naturalWidth === 0) { broken += 1; }
-    });
-    root.setAttribute('data-rr-images', String(images.length));
-    root.setAttribute('data-rr-broken-images', String(broken));
-    root.setAttribute('data-rr-players', String(document.querySelectorAll('.rr-player').length));
-    var first = document.querySelector('figure img');
-    if (first) {
-      var r = first.getBoundingClientRect();
-      var box = [r.left + window.scrollX, r.top + window.scrollY, r.width, r.height];
-      root.setAttribute('data-rr-first-figure', box.map(Math.round).join(','));
-    }
-    if (!root.hasAttribute('data-rr-errors')) { root.setAttribute('data-rr-errors', '0'); }
-    root.setAttribute('data-rr-ready', 'yes');
-  });
-})();
-"""
+def asset(name: str) -> str:
+    """The text of one of the report's assets (``report.css``, ``report.js``, ...)."""
+    return (ASSETS / name).read_text(encoding="utf-8")
 
 
 def section_html(run: Run, section: str) -> list[str]:
@@ -1023,8 +876,8 @@ def render_html(run: Run, workers: int | None = None) -> str:
 <meta charset="utf-8">
 <meta name="viewport" content="width=device-width, initial-scale=1">
 <title>rrbench report: {esc(name)}</title>
-<script>{ERROR_CATCHER}</script>
-<style>{STYLE}</style>
+<script>{asset("error-catcher.js")}</script>
+<style>{asset("report.css")}</style>
 </head>
 <body>
 <main>
@@ -1049,7 +902,7 @@ same problem). Colours identify method configurations in every figure.</p>
 <footer>Written by rrbench from {esc(run.directory)}; every number is recomputed by the
 framework from the joint trajectories the methods returned.</footer>
 </main>
-<script>{SCRIPT}</script>
+<script>{asset("report.js")}</script>
 </body>
 </html>
 """
