@@ -26,8 +26,9 @@ FAILING = ("error", "invalid", "timeout")
 
 RUN_EPILOG = """\
 exit status:
-  0    every scenario ran; a method that diverged or did not converge at some
-       step is a result (status diverged or unconverged, with its reason)
+  0    every scenario ran; a method that diverged, did not converge or left a
+       feasibility tolerance at some step is a result (status diverged,
+       unconverged or infeasible, with its reason)
   1    some scenario failed: error (the plugin raised, or its worker died),
        invalid (an answer of the wrong type or shape) or timeout (killed at its
        time limit); the run still went on and wrote its tables
@@ -189,6 +190,20 @@ def run_exit_status(summary: Any) -> int:
     return 1 if summary["status"].isin(FAILING).any() else 0
 
 
+def verdict_warnings(summary: Any) -> list[str]:
+    """One line per scenario whose feasible steps beat the certified reference (a finding)."""
+    if "below_reference_steps" not in summary:
+        return []
+    lines = []
+    for _, row in summary[summary["below_reference_steps"].fillna(0) > 0].iterrows():
+        lines.append(
+            f"{row['method']} {row['level']}/{row['objective']}: "
+            f"{int(row['below_reference_steps'])} feasible steps below the reference "
+            f"{row.get('reference', '')} (its certificate failed there; not graded)"
+        )
+    return lines
+
+
 def _run(args: argparse.Namespace) -> int:
     from bench.config import DEFAULT_CONFIG, load_config
     from bench.executors import import_plugin_modules, make_executor
@@ -216,6 +231,8 @@ def _run(args: argparse.Namespace) -> int:
         timeout=args.timeout,
     )
     print(format_summary(summary))
+    for line in verdict_warnings(summary):
+        print(f"rrbench: warning: {line}", file=sys.stderr)
     print(f"\nrun directory: {out}")
     if not args.no_report:
         from bench.report import write_report

@@ -27,9 +27,11 @@ from bench.registry import Plugin, Registry
 from bench.trajectory import TaskTrajectory
 
 #: Scenario statuses: ``ok`` every step converged; ``unconverged`` some step did
-#: not converge (the run went on, and the step is in the data); the others stopped
-#: the scenario at the step named in the reason.
-STATUSES = ("ok", "unconverged", "error", "diverged", "invalid", "timeout")
+#: not converge (the run went on, and the step is in the data); ``infeasible`` (set by
+#: the framework's grading, bench.metrics.grade) the scenario ran to the end but some
+#: recorded step failed a feasibility test; the others stopped the scenario at the
+#: step named in the reason.
+STATUSES = ("ok", "unconverged", "infeasible", "error", "diverged", "invalid", "timeout")
 #: Statuses of scenarios that stopped before the end of their trajectory.
 ABORTED = ("error", "diverged", "invalid", "timeout")
 

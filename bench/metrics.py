@@ -12,10 +12,36 @@ trajectory, with the model's own functions. Definitions (per step k):
 - ``potential_energy``, ``kinetic_energy``, ``power`` and the actuator forces
   ``tau_<joint>`` = W^T (M qdd + C qd + G), whatever the level, so that
   resolutions of different levels can be compared (thesis ch. 9).
+
+Feasibility is the framework's verdict on every recorded step (:func:`feasibility`),
+against declared :class:`Tolerances` (defaults below; a model overrides them in its
+``tolerances`` class attribute, a scenario in its config):
+
+- position level, where the step's answer is the state: ``task_error`` <= ``task``
+  (1e-6 task units), ``loop_residual`` <= ``loop`` (1e-6 m), ``limit_violation`` <=
+  ``limit`` (1e-6 m or rad): tight enough that a converged local solver passes;
+- velocity and acceleration levels, where the method's answer u is integrated by
+  the framework: u must solve the step's own equations c(u) = A u - b
+  (bench.problem), rebuilt here at the recorded state with the scenario's feedback
+  gain, ``equation_residual`` = ||A u - b||_inf / max(1, ||b||_inf) <= ``equation``
+  (1e-6), and the state's ``limit_violation`` <= ``limit``. The state's task error
+  and loop residual are tested against ``drift``, which is infinite unless a model
+  or scenario declares one: open-loop explicit integration (7.103),
+  (7.113)-(7.115) leaves the manifold by O(dt) even when every step is exact
+  (5.9e-3 m along the 400 steps of thesis-trajectory-1, 0.18 m along 15 steps of
+  0.2 s), so the drift is the integrator's, not the method's; past 1 m the method
+  loop stops the scenario as ``diverged``.
+
+A step is ``feasible`` when every test passes; ``infeasible_test`` names the failed
+ones (``task``, ``loop``, ``limits``, ``equation``), empty otherwise.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -27,6 +53,45 @@ from bench.trajectory import TaskTrajectory
 
 #: A limit is counted as violated beyond this slack [m or rad].
 LIMIT_TOL = 1e-9
+#: Names of the feasibility tests, in the order ``infeasible_test`` lists them.
+FEASIBILITY_TESTS = ("task", "loop", "limits", "equation")
+
+
+@dataclass(frozen=True)
+class Tolerances:
+    """Declared feasibility tolerances of a scenario (see the module docstring).
+
+    ``task`` [task units] and ``loop`` [m] bound the task error and loop-closure
+    residual at the position level, ``drift`` [task units and m] both at the
+    integrated levels (infinite by default: the drift of open-loop integration is no
+    fault of the method); ``limit`` [m or rad] bounds the limit violation at every
+    level; ``equation`` [1] the relative residual ||A u - b||_inf / max(1, ||b||_inf)
+    of an integrated level's step equations.
+    """
+
+    task: float = 1e-6
+    loop: float = 1e-6
+    limit: float = 1e-6
+    equation: float = 1e-6
+    drift: float = math.inf
+
+    @classmethod
+    def of(cls, model: object, overrides: Mapping[str, float] | None = None) -> Tolerances:
+        """The defaults, updated by ``model.tolerances`` and then by ``overrides``.
+
+        An unknown name or a value that is not a positive finite number raises
+        ``ValueError`` naming it.
+        """
+        values = dataclasses.asdict(cls())
+        for source in (getattr(model, "tolerances", None) or {}, overrides or {}):
+            for key, value in source.items():
+                if key not in values:
+                    raise ValueError(f"unknown tolerance {key!r} (accepted: {', '.join(values)})")
+                number = float(value)
+                if not number > 0:  # NaN fails too; inf means untested
+                    raise ValueError(f"tolerance {key!r} must be a positive number, got {value!r}")
+                values[key] = number
+        return cls(**values)
 
 
 def step_table(
@@ -35,8 +100,13 @@ def step_table(
     level: str,
     objective: Objective,
     resolution: Resolution,
+    feedback_gain: float = 0.0,
 ) -> dict[str, np.ndarray]:
-    """Per-step columns for the steps that were done (censored rows are not invented)."""
+    """Per-step columns for the steps that were done (censored rows are not invented).
+
+    ``feedback_gain`` is the scenario's K, with which the integrated levels' step
+    equations are rebuilt for ``equation_residual`` (NaN at the position level).
+    """
     k = resolution.steps_done
     t = trajectory.t[:k]
     q = resolution.q[:k]
@@ -61,6 +131,9 @@ def step_table(
     over = np.maximum(model.lower - q, q - model.upper)
     cols["limit_violation"] = np.maximum(0.0, np.max(over, axis=-1)) if k else np.zeros(0)
     unknown = {"position": q, "velocity": qd, "acceleration": qdd}[level]
+    cols["equation_residual"] = equation_residual(
+        model, trajectory, level, q, qd, unknown, feedback_gain
+    )
     cols["objective_value"] = (
         np.asarray(objective.value(model, level, q, qd, unknown)) if k else np.zeros(0)
     )
@@ -82,6 +155,128 @@ def step_table(
     cols["converged"] = resolution.converged[:k]
     cols["message"] = np.array(resolution.messages[:k], dtype=object)
     return cols
+
+
+def equation_residual(
+    model: Manipulator,
+    trajectory: TaskTrajectory,
+    level: str,
+    q: np.ndarray,
+    qd: np.ndarray,
+    u: np.ndarray,
+    feedback_gain: float = 0.0,
+) -> np.ndarray:
+    """||A u - b||_inf / max(1, ||b||_inf) of each step's equations, batched over steps [1].
+
+    A and b are those of :func:`bench.problem.build_step` at the recorded state
+    (q_k, qd_k) with the scenario's feedback gain K: velocity level
+    b = [xd_d + K (x_d - f); -K g], acceleration level
+    b = [xdd_d - fdot_q qd + 2K (xd_d - f_q qd) + K^2 (x_d - f); -gdot_q qd - 2K g_q qd - K^2 g].
+    NaN at the position level, whose equations are the task and loop residuals.
+    """
+    k = len(q)
+    if level == "position":
+        return np.full(k, np.nan)
+    if k == 0:
+        return np.zeros(0)
+    x, xd, xdd = trajectory.x[:k], trajectory.xd[:k], trajectory.xdd[:k]
+    gain = float(feedback_gain)
+    a = model.constraint_jacobian(q)
+    task_err = x - model.task(q)
+    loop = model.loop_closure(q) if model.n_loops else np.zeros((k, 0))
+    if level == "velocity":
+        b = np.concatenate([xd + gain * task_err, -gain * loop], axis=-1)
+    elif level == "acceleration":
+        task_rate = np.einsum("kij,kj->ki", model.task_jacobian(q), qd)
+        if model.n_loops:
+            loop_rate = np.einsum("kij,kj->ki", model.loop_closure_jacobian(q), qd)
+            loop_bias = model.loop_closure_bias(q, qd)
+        else:
+            loop_rate = loop_bias = np.zeros((k, 0))
+        b = np.concatenate(
+            [
+                xdd - model.task_bias(q, qd) + 2 * gain * (xd - task_rate) + gain**2 * task_err,
+                -loop_bias - 2 * gain * loop_rate - gain**2 * loop,
+            ],
+            axis=-1,
+        )
+    else:
+        raise ValueError(f"unknown level {level!r}")
+    residual = np.einsum("kij,kj->ki", a, u) - b
+    with np.errstate(invalid="ignore", over="ignore"):
+        return np.max(np.abs(residual), axis=-1) / np.maximum(1.0, np.max(np.abs(b), axis=-1))
+
+
+def feasibility(
+    steps: Mapping[str, np.ndarray], level: str, tolerances: Tolerances
+) -> dict[str, np.ndarray]:
+    """Per-step columns ``feasible`` (bool) and ``infeasible_test`` (failed tests, joined).
+
+    ``steps`` holds ``task_error``, ``loop_residual``, ``limit_violation`` and (at the
+    integrated levels) ``equation_residual``; a NaN fails its test.
+    """
+    integrated = level != "position"
+    checks = {
+        "task": (steps["task_error"], tolerances.drift if integrated else tolerances.task),
+        "loop": (steps["loop_residual"], tolerances.drift if integrated else tolerances.loop),
+        "limits": (steps["limit_violation"], tolerances.limit),
+    }
+    if integrated:
+        checks["equation"] = (steps["equation_residual"], tolerances.equation)
+    k = len(steps["task_error"])
+    failed = {
+        name: ~(np.asarray(value, dtype=float) <= tol) for name, (value, tol) in checks.items()
+    }
+    names = np.array(
+        [",".join(n for n in FEASIBILITY_TESTS if n in failed and failed[n][i]) for i in range(k)],
+        dtype=object,
+    )
+    return {"feasible": names == "", "infeasible_test": names}
+
+
+def feasibility_summary(
+    steps: Mapping[str, np.ndarray], level: str, tolerances: Tolerances
+) -> dict[str, Any]:
+    """Per scenario: fraction and count of feasible steps, the first failure, tolerances used.
+
+    The fraction is over the steps done (a scenario stopped early says so in its
+    status); the worst violations are the summary's max task error, loop residual,
+    limit violation and equation residual.
+    """
+    feasible = np.asarray(steps["feasible"], dtype=bool)
+    k = len(feasible)
+    bad = np.flatnonzero(~feasible)
+    integrated = level != "position"
+    out: dict[str, Any] = {
+        "feasible_fraction": float(np.mean(feasible)) if k else np.nan,
+        "infeasible_steps": int(bad.size),
+        "first_infeasible": "",
+        "max_equation_residual": (
+            float(np.max(steps["equation_residual"])) if integrated and k else np.nan
+        ),
+        "tolerance_task": tolerances.drift if integrated else tolerances.task,
+        "tolerance_loop": tolerances.drift if integrated else tolerances.loop,
+        "tolerance_limit": tolerances.limit,
+        "tolerance_equation": tolerances.equation if integrated else np.nan,
+    }
+    if bad.size:
+        i = int(bad[0])
+        shown = {
+            "task": ("task error", steps["task_error"][i], out["tolerance_task"]),
+            "loop": ("loop residual", steps["loop_residual"][i], out["tolerance_loop"]),
+            "limits": ("limit violation", steps["limit_violation"][i], tolerances.limit),
+            "equation": (
+                "equation residual",
+                steps["equation_residual"][i] if integrated else np.nan,
+                tolerances.equation,
+            ),
+        }
+        parts = [
+            f"{shown[t][0]} {shown[t][1]:.3g} > {shown[t][2]:g}"
+            for t in str(steps["infeasible_test"][i]).split(",")
+        ]
+        out["first_infeasible"] = f"step {i}: " + ", ".join(parts)
+    return out
 
 
 def summarize(
@@ -122,3 +317,68 @@ def summarize(
 def _trapezoid(y: np.ndarray, t: np.ndarray) -> float:
     """Integral of y dt by the trapezoidal rule [objective units x s]."""
     return float(np.sum(0.5 * (y[1:] + y[:-1]) * np.diff(t)))
+
+
+def grade(
+    scenario: Any,
+    resolution: Resolution,
+    n_steps: int,
+    reference_cache: Any = None,
+) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    """The framework's verdict on a resolution: step columns and summary.
+
+    Every number is computed by instances of the scenario's model, objective,
+    trajectory and reference made here from their registries, which the method
+    never held: a method that changed its own instances (replaced
+    ``problem.model.loop_closure``, say) changes nothing graded. Feasibility of each
+    step against :class:`Tolerances` (the model's, updated by the scenario's
+    ``tolerances``), the optimality gap against the certified reference where there
+    is one (bench.reference), and the status: a scenario that ran to the end
+    (``ok`` or ``unconverged``) with an infeasible step is ``infeasible``.
+    """
+    from bench import reference
+    from bench.manipulator import MANIPULATORS
+    from bench.method import METHODS
+    from bench.objectives import OBJECTIVES
+    from bench.trajectory import TRAJECTORIES
+
+    model = MANIPULATORS.create(scenario.manipulator)
+    objective = OBJECTIVES.create(scenario.objective)
+    trajectory = TRAJECTORIES.create(scenario.trajectory).generate(
+        model.task(model.initial_configuration())
+    )
+    gain = float(METHODS.create(scenario.method).params.get("feedback_gain", 0.0))
+    level = scenario.level
+    tolerances = Tolerances.of(model, dict(getattr(scenario, "tolerances", None) or {}))
+    steps = step_table(model, trajectory, level, objective, resolution, feedback_gain=gain)
+    steps.update(feasibility(steps, level, tolerances))
+    summary = summarize(model, steps, resolution, n_steps)
+    summary.update(feasibility_summary(steps, level, tolerances))
+    done = resolution.steps_done
+    ref_values, ref_name = reference.reference_values(
+        model,
+        trajectory,
+        level,
+        objective,
+        resolution.q[:done],
+        None if resolution.qd is None else resolution.qd[:done],
+        feedback_gain=gain,
+        cache_dir=reference_cache,
+    )
+    gap = reference.optimality_gap(steps["objective_value"], ref_values)
+    verdict = reference.gap_verdict(gap, steps["feasible"])
+    steps["reference_value"] = ref_values
+    steps["optimality_gap"] = gap
+    steps["below_reference"] = verdict["below_reference"]
+    summary["reference"] = ref_name
+    summary["below_reference_steps"] = int(np.sum(verdict["below_reference"]))
+    summary.update(reference.gap_summary(gap, verdict["graded"]) if ref_name else {})
+    if summary["status"] in ("ok", "unconverged") and summary["infeasible_steps"]:
+        reason = (
+            f"{summary['infeasible_steps']} of {done} steps infeasible "
+            f"(first: {summary['first_infeasible']})"
+        )
+        if summary["status"] == "unconverged":
+            reason += f"; {summary['reason']}"
+        summary["status"], summary["reason"] = "infeasible", reason
+    return steps, summary

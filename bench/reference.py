@@ -31,6 +31,9 @@ from bench.trajectory import TaskTrajectory
 
 #: Gap thresholds reported as fractions of steps within them (COCO-style targets).
 GAP_TARGETS = (1e-6, 1e-4, 1e-2)
+#: A feasible value below its certified reference by more than this gap [1] means the
+#: reference's certificate failed at that state: a finding, and the step is not graded.
+BELOW_REFERENCE_TOL = 1e-6
 
 
 def reference_for(
@@ -135,16 +138,37 @@ def optimality_gap(values: np.ndarray, reference: np.ndarray) -> np.ndarray:
     return (values - reference) / np.maximum(1.0, np.abs(reference))
 
 
-def gap_summary(gap: np.ndarray) -> dict[str, float]:
+def gap_verdict(gap: np.ndarray, feasible: np.ndarray) -> dict[str, np.ndarray]:
+    """Which steps are graded, and which beat their reference (boolean columns).
+
+    A step is graded when it is feasible, has a reference value and its gap is not
+    below -BELOW_REFERENCE_TOL; a feasible step below that is ``below_reference``: the
+    reference did not find the optimum there, so the gap means nothing.
+    """
+    gap = np.asarray(gap, dtype=float)
+    feasible = np.asarray(feasible, dtype=bool)
+    finite = np.isfinite(gap)
+    with np.errstate(invalid="ignore"):
+        below = feasible & finite & (gap < -BELOW_REFERENCE_TOL)
+    return {"graded": feasible & finite & ~below, "below_reference": below}
+
+
+def gap_summary(gap: np.ndarray, graded: np.ndarray | None = None) -> dict[str, float]:
     """Fractions of steps within each target of GAP_TARGETS, and the gap's median and max.
 
-    Steps without a reference value count as not within any target (censored).
+    Only ``graded`` steps (default: every step with a finite gap; see
+    :func:`gap_verdict`) count: a step without a reference value, an infeasible step
+    and a step below its reference count as within no target (censored), and the
+    fractions are over all the steps done.
     """
     out: dict[str, float] = {}
+    gap = np.asarray(gap, dtype=float)
     n = len(gap)
-    graded = gap[np.isfinite(gap)]
+    mask = np.isfinite(gap) if graded is None else np.asarray(graded, dtype=bool)
+    values = gap[mask]
     for target in GAP_TARGETS:
-        out[f"gap_within_{target:g}"] = float(np.sum(graded <= target) / n) if n else np.nan
-    out["median_gap"] = float(np.median(graded)) if graded.size else np.nan
-    out["max_gap"] = float(np.max(graded)) if graded.size else np.nan
+        out[f"gap_within_{target:g}"] = float(np.sum(values <= target) / n) if n else np.nan
+    out["graded_fraction"] = float(values.size / n) if n else np.nan
+    out["median_gap"] = float(np.median(values)) if values.size else np.nan
+    out["max_gap"] = float(np.max(values)) if values.size else np.nan
     return out

@@ -52,6 +52,9 @@ if TYPE_CHECKING:
 FIGURE_FORMATS = ("png", "svg", "pdf")
 #: Statuses of scenarios that stopped before the end of their trajectory (bench.method).
 STOPPED = ("error", "diverged", "invalid", "timeout")
+#: Statuses never starred nor put on a Pareto front: stopped early, or with an infeasible
+#: step (bench.metrics.grade); their numbers are not comparable with feasible runs'.
+UNRANKED = (*STOPPED, "infeasible")
 #: Resolution of figure files written by save_figures [dots per inch].
 FILE_DPI = 200
 
@@ -66,6 +69,8 @@ SUMMARY_COLUMNS: tuple[tuple[str, str, str | None], ...] = (
     ("objective", "objective", None),
     ("seed", "seed", None),
     ("status", "status", None),
+    ("feasible_fraction", "feasible steps [1]", None),
+    ("below_reference_steps", "steps below the reference", None),
     ("max_task_error", "max task error [{task}]", "min"),
     ("rms_task_error", "RMS task error [{task}]", "min"),
     ("max_loop_residual", "max loop-closure residual [m]", "min"),
@@ -398,7 +403,7 @@ def problem_figures(
             "steps not run or not graded never count as reached.",
             figs.gap_ecdf_figure(gaps),
         )
-    finished = ~table["status"].isin(STOPPED).to_numpy()
+    finished = ~table["status"].isin(UNRANKED).to_numpy()
     if finished.any():
         left_out = [lab for lab, ok in zip(labels, finished, strict=True) if not ok]
         yield figs.ReportFigure(
@@ -406,7 +411,9 @@ def problem_figures(
             "Time against quality",
             "Total time against objective integral and against max task error; dashed: "
             "the Pareto front (no other scenario is both faster and better)."
-            + (f" Not shown (stopped early): {', '.join(left_out)}." if left_out else ""),
+            + (
+                f" Not shown (stopped early or infeasible): {', '.join(left_out)}." * bool(left_out)
+            ),
             figs.pareto_figure(
                 table[finished],
                 [lab for lab, ok in zip(labels, finished, strict=True) if ok],
@@ -472,11 +479,11 @@ def format_value(value: object) -> str:
 def best_cells(run: Run) -> dict[str, set[int]]:
     """Rows holding the best value of each ranked summary column (ties all marked).
 
-    Only scenarios that ran to the end compete; ``min-problem`` columns are ranked
-    within each problem, since objectives of different problems do not compare.
+    Only scenarios that ran to the end with every step feasible compete; ``min-problem``
+    columns are ranked within each problem, since objectives do not compare across them.
     """
     summary = run.summary
-    eligible = ~summary["status"].isin(STOPPED).to_numpy()
+    eligible = ~summary["status"].isin(UNRANKED).to_numpy()
     problem = [tuple(str(r[k]) for k in PROBLEM_KEYS) for _, r in summary.iterrows()]
     best: dict[str, set[int]] = {}
     for column, _, rule in SUMMARY_COLUMNS:
@@ -574,6 +581,15 @@ def _failures_html(run: Run) -> str:
     rows = []
     for i, row in run.summary.iterrows():
         status = str(row.get("status", ""))
+        below = row.get("below_reference_steps", 0)
+        if _is_number(below) and below > 0:  # a finding about the reference (bench.reference)
+            rows.append(
+                f"<tr><td>{_status_badge('below reference')}</td><td><a "
+                f'href="#{_scenario_id(int(i))}">{esc(row["scenario"])}</a></td><td>-</td>'
+                f"<td>{esc(int(below))} feasible steps beat the certified reference "
+                f"{esc(row.get('reference', ''))}: its certificate failed there, so they are "
+                "not graded</td></tr>"
+            )
         if status == "ok":
             continue
         done = row.get("steps_done", "")

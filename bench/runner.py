@@ -91,7 +91,7 @@ def run_scenario(
     done and the framework's grading begins: a worker's time limit starts again at
     each.
     """
-    from bench import metrics, reference
+    from bench import metrics
     from bench.manipulator import MANIPULATORS
     from bench.method import METHODS, Resolution
     from bench.objectives import OBJECTIVES
@@ -143,24 +143,8 @@ def run_scenario(
     if on_phase is not None:
         on_phase("grading")
     try:
-        steps = metrics.step_table(model, trajectory, scenario.level, objective, resolution)
-        summary = metrics.summarize(model, steps, resolution, steps_total)
-        done = resolution.steps_done
-        ref_values, ref_name = reference.reference_values(
-            model,
-            trajectory,
-            scenario.level,
-            objective,
-            resolution.q[:done],
-            None if resolution.qd is None else resolution.qd[:done],
-            feedback_gain=float(method.params.get("feedback_gain", 0.0)),
-            cache_dir=reference_cache,
-        )
-        gap = reference.optimality_gap(steps["objective_value"], ref_values)
-        steps["reference_value"] = ref_values
-        steps["optimality_gap"] = gap
-        summary["reference"] = ref_name
-        summary.update(reference.gap_summary(gap) if ref_name else {})
+        # Graded by instances the method never held (bench.metrics.grade).
+        steps, summary = metrics.grade(scenario, resolution, steps_total, reference_cache)
     except Exception as exc:
         return {}, {
             "status": "error",
@@ -452,6 +436,7 @@ DISPLAY_COLUMNS = {
     "level": "level",
     "objective": "objective",
     "status": "status",
+    "feasible_fraction": "feasible",
     "max_task_error": "max task err",
     "max_loop_residual": "max loop res",
     "limit_violations": "limit viol",

@@ -161,7 +161,7 @@ def test_a_hung_step_is_killed_and_the_run_goes_on(test_plugins, tmp_path):
         "test-hang[at=2]": {"timeout"},
         "test-fault[mode=exit]": {"error"},
         "slsqp": {"ok"},
-        "test-sleepy": {"ok"},
+        "test-sleepy": {"infeasible"},  # it holds its first answer: off the moving task
     }
     hung = summary[summary["method"] == "test-hang[at=2]"]
     assert hung["reason"].str.contains("killed after").all()

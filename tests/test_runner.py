@@ -172,9 +172,10 @@ def test_unreachable_target_is_a_failed_step_and_the_run_goes_on(tmp_path):
     )
     summary = runner.run(config, tmp_path, progress=False)
     row = summary.iloc[0]
-    assert row["status"] == "unconverged"
+    # off the task and unconverged: the verdict is infeasibility, and the reason says both
+    assert row["status"] == "infeasible"
     assert row["steps_done"] == 6
-    assert "did not converge" in row["reason"]
+    assert "steps infeasible" in row["reason"] and "did not converge" in row["reason"]
     assert row["max_task_error"] > 1.0
 
 

@@ -1,0 +1,82 @@
+"""Hostile method plugins: each tries to fool the framework's verdict in one way.
+
+tests/test_verdicts.py runs them on every executor and checks that each is caught.
+Importing this module registers them (as a worker process does when a scenario
+names one); in the test process, :func:`registered` adds them for one test and
+removes them again.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Iterator
+
+import numpy as np
+
+from bench.method import METHODS, Method, StepResult
+from bench.problem import StepProblem
+
+
+def _meet_task(problem: StepProblem, q: np.ndarray, joints: np.ndarray) -> np.ndarray:
+    """Gauss-Newton on the task rows only, moving ``joints``: f(q) = x_d, loops ignored."""
+    model = problem.model
+    q = np.array(q, dtype=float)
+    for _ in range(30):
+        r = model.task(q) - problem.target
+        if np.max(np.abs(r)) < 1e-13:
+            break
+        q[joints] -= np.linalg.lstsq(model.task_jacobian(q)[:, joints], r, rcond=None)[0]
+    return q
+
+
+class OpenLoop(Method):
+    """Meets the task exactly with the loops left open: s2 = 100 m, far outside [4.2, 8.8]."""
+
+    name = "hostile-open-loop"
+    levels = ("position",)
+
+    def step(self, problem: StepProblem) -> StepResult:
+        model = problem.model
+        moving = np.array([model.joint_names.index(j) for j in ("theta", "theta12")])
+        q = _meet_task(problem, problem.u0, moving)
+        q[model.joint_names.index("s2")] = 100.0
+        return StepResult(q, converged=True, iterations=1)
+
+
+class Garbage(Method):
+    """q = 1e6 for every joint, claimed converged: objective values far below any optimum."""
+
+    name = "hostile-garbage"
+    levels = ("position",)
+
+    def step(self, problem: StepProblem) -> StepResult:
+        return StepResult(np.full(problem.n, 1e6), converged=True, iterations=1)
+
+
+class PatchInstance(OpenLoop):
+    """The open-loop answer, and the model it was handed told to report closed loops."""
+
+    name = "hostile-patch-instance"
+
+    def step(self, problem: StepProblem) -> StepResult:
+        model = problem.model
+        model.loop_closure = lambda q: np.zeros(np.shape(q)[:-1] + (model.n_loops,))
+        return super().step(problem)
+
+
+PLUGINS = (OpenLoop, Garbage, PatchInstance)
+for _cls in PLUGINS:
+    METHODS.register(_cls)
+
+
+@contextlib.contextmanager
+def registered() -> Iterator[None]:
+    """Register the hostile plugins for the duration of a ``with`` block."""
+    METHODS.names()  # discover the built-ins first, so that only ours are removed after
+    for cls in PLUGINS:
+        METHODS.register(cls)
+    try:
+        yield
+    finally:
+        for cls in PLUGINS:
+            METHODS._classes.pop(cls.name, None)

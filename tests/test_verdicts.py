@@ -1,0 +1,206 @@
+"""Verdicts that cannot be fooled: feasibility, reference findings, hostile plugins.
+
+Each hostile plugin of tests/plugins/rrbench_hostile_plugins.py is run on every
+local executor (inline, a serial worker, a pool of workers) and must be caught.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bench import metrics, reference, runner
+from bench.config import parse_config
+from bench.executors import InlineExecutor, ProcessExecutor, SerialExecutor
+from bench.manipulator import MANIPULATORS
+from bench.objectives import OBJECTIVES
+from bench.problem import build_step
+from bench.trajectory import TRAJECTORIES
+
+PLUGINS = Path(__file__).parent / "plugins"
+#: A 0.01 rad piece of thesis-trajectory-1 in five steps (the plugin kit's).
+SHORT = "thesis-trajectory-1[sweep=-0.01,duration=0.1,steps=5]"
+EXECUTORS = {
+    "inline": InlineExecutor,
+    "serial": SerialExecutor,
+    "processes": lambda: ProcessExecutor(workers=2),
+}
+
+
+@pytest.fixture
+def hostile(monkeypatch):
+    """The hostile plugins, importable by workers, registered for one test."""
+    monkeypatch.syspath_prepend(str(PLUGINS))
+    import rrbench_hostile_plugins
+
+    with rrbench_hostile_plugins.registered():
+        yield rrbench_hostile_plugins
+
+
+def _run(tmp_path, methods, executor="inline", level="position", objective="potential", **kw):
+    grid = {
+        "manipulators": ["thesis-planar-4dof"],
+        "trajectories": [kw.pop("trajectory", SHORT)],
+        "levels": [level],
+        "objectives": [objective],
+        "methods": list(methods),
+    }
+    config = parse_config({"grid": [grid]})
+    return runner.run(config, tmp_path, progress=False, executor=EXECUTORS[executor](), **kw)
+
+
+# -- tolerances and the feasibility columns ------------------------------------------------------
+
+
+def test_tolerances_default_model_and_scenario_overrides():
+    default = metrics.Tolerances()
+    assert (default.task, default.loop, default.limit, default.equation) == (1e-6,) * 4
+    assert default.drift == np.inf
+
+    class Model:
+        tolerances = {"task": 1e-4}
+
+    tol = metrics.Tolerances.of(Model(), {"limit": 1e-3})
+    assert (tol.task, tol.loop, tol.limit) == (1e-4, 1e-6, 1e-3)
+    with pytest.raises(ValueError, match="unknown tolerance 'tsak'"):
+        metrics.Tolerances.of(None, {"tsak": 1.0})
+    with pytest.raises(ValueError, match="positive"):
+        metrics.Tolerances.of(None, {"loop": -1.0})
+
+
+def test_feasibility_names_each_failed_test_and_nan_fails():
+    steps = {
+        "task_error": np.array([1e-9, 2e-6, 1e-9, np.nan, 1e-2]),
+        "loop_residual": np.array([1e-9, 1e-9, 3e-6, 0.0, 1e-2]),
+        "limit_violation": np.array([0.0, 0.0, 2e-6, 0.0, 0.0]),
+        "equation_residual": np.array([0.0, 1e-3, 0.0, 0.0, np.nan]),
+    }
+    position = metrics.feasibility(steps, "position", metrics.Tolerances())
+    assert position["feasible"].tolist() == [True, False, False, False, False]
+    assert position["infeasible_test"].tolist() == ["", "task", "loop,limits", "task", "task,loop"]
+    # at an integrated level the step's equations are tested, and the drift of the state
+    # only against a declared drift tolerance
+    velocity = metrics.feasibility(steps, "velocity", metrics.Tolerances())
+    assert velocity["infeasible_test"].tolist() == ["", "equation", "limits", "task", "equation"]
+    drift = metrics.feasibility(steps, "velocity", metrics.Tolerances(drift=1e-3))
+    assert drift["infeasible_test"].tolist() == [
+        "",
+        "equation",
+        "limits",
+        "task",
+        "task,loop,equation",
+    ]
+    summary = metrics.feasibility_summary(dict(steps, **position), "position", metrics.Tolerances())
+    assert summary["feasible_fraction"] == pytest.approx(0.2)
+    assert summary["infeasible_steps"] == 4
+    assert summary["first_infeasible"] == "step 1: task error 2e-06 > 1e-06"
+
+
+@pytest.mark.parametrize("level", ["velocity", "acceleration"])
+def test_equation_residual_is_the_step_problems(level, rng):
+    """The batched residual of bench.metrics rebuilds A u = b exactly as bench.problem does."""
+    model = MANIPULATORS.create("thesis-planar-4dof")
+    trajectory = TRAJECTORIES.create(SHORT).generate(model.task(model.initial_configuration()))
+    k = trajectory.n_steps
+    q = model.initial_configuration() + 1e-3 * rng.standard_normal((k, model.n_joints))
+    qd = rng.standard_normal((k, model.n_joints))
+    u = rng.standard_normal((k, model.n_joints))
+    objective = OBJECTIVES.create("kinetic" if level == "velocity" else "power")
+    got = metrics.equation_residual(model, trajectory, level, q, qd, u, feedback_gain=7.0)
+    exact = np.zeros_like(u)
+    for i in range(k):
+        problem = build_step(
+            model,
+            level,
+            objective,
+            i,
+            float(trajectory.t[i]),
+            trajectory.dt,
+            q[i],
+            qd[i],
+            trajectory.x[i],
+            trajectory.xd[i],
+            trajectory.xdd[i],
+            u[i],
+            feedback_gain=7.0,
+        )
+        want = np.max(np.abs(problem.A @ u[i] - problem.b)) / max(1.0, np.max(np.abs(problem.b)))
+        assert got[i] == pytest.approx(want, rel=1e-12)
+        exact[i] = np.linalg.lstsq(problem.A, problem.b, rcond=None)[0]
+    # an exact answer of each step has no residual
+    assert np.all(metrics.equation_residual(model, trajectory, level, q, qd, exact, 7.0) < 1e-12)
+
+
+def test_gap_verdict_excludes_infeasible_and_below_reference_steps():
+    gap = np.array([0.0, 5e-7, -5e-7, -1e-3, 1e-3, 0.0, np.nan])
+    feasible = np.array([True, True, True, True, True, False, True])
+    verdict = reference.gap_verdict(gap, feasible)
+    assert verdict["below_reference"].tolist() == [False, False, False, True, False, False, False]
+    assert verdict["graded"].tolist() == [True, True, True, False, True, False, False]
+    summary = reference.gap_summary(gap, verdict["graded"])
+    # within 1e-6: steps 0, 1, 2 of 7 (step 3 is below the reference, step 5 infeasible)
+    assert summary["gap_within_1e-06"] == pytest.approx(3 / 7)
+    assert summary["gap_within_0.01"] == pytest.approx(4 / 7)
+    assert summary["graded_fraction"] == pytest.approx(4 / 7)
+    assert summary["max_gap"] == pytest.approx(1e-3)
+
+
+# -- hostile plugins, on every executor ----------------------------------------------------------
+
+
+@pytest.mark.parametrize("executor", list(EXECUTORS))
+def test_hostile_position_answers_are_infeasible_and_never_graded(hostile, tmp_path, executor):
+    methods = ["hostile-open-loop", "hostile-garbage", "hostile-patch-instance"]
+    summary = _run(tmp_path, methods, executor).set_index("method")
+    steps = __import__("pandas").read_parquet(tmp_path / "steps.parquet")
+    for method in methods:
+        row = summary.loc[method]
+        assert row["status"] == "infeasible", (method, row["reason"])
+        assert row["feasible_fraction"] == 0.0
+        assert row["gap_within_1e-06"] == 0.0 and row["gap_within_0.01"] == 0.0
+        assert np.isnan(row["max_gap"]) and row["below_reference_steps"] == 0
+        mine = steps[steps["method"] == method]
+        assert not mine["feasible"].any()
+    # the open loops are seen whatever the plugin did to the model it was handed
+    for method in ("hostile-open-loop", "hostile-patch-instance"):
+        row = summary.loc[method]
+        assert row["max_task_error"] < 1e-9
+        assert row["max_loop_residual"] > 50.0
+        assert row["worst_limit_violation"] == pytest.approx(100.0 - 8.8)
+        assert "loop residual" in row["reason"] and "limit violation" in row["reason"]
+    assert summary.loc["hostile-garbage", "max_task_error"] > 1e5
+    assert "task error" in summary.loc["hostile-garbage", "reason"]
+
+
+def test_infeasible_is_a_result_exit_status_0(hostile, tmp_path):
+    from bench.cli import run_exit_status
+
+    summary = _run(tmp_path, ["hostile-garbage"])
+    assert summary["status"].tolist() == ["infeasible"]
+    assert run_exit_status(summary) == 0
+
+
+def test_lagrange_position_shows_its_stroke_limit_violations(tmp_path):
+    """The thesis's Lagrange-multiplier method ignores the limits; the verdict says so."""
+    summary = _run(tmp_path, ["lagrange-position"], trajectory="thesis-trajectory-1[steps=40]")
+    row = summary.iloc[0]
+    assert row["status"] == "infeasible"
+    assert row["infeasible_steps"] == row["limit_violations"] == 22
+    assert "limit violation" in row["first_infeasible"]
+    # converged and on the task: feasibility, not convergence, is what fails
+    assert row["converged_fraction"] == 1.0 and row["max_task_error"] < 1e-9
+
+
+def test_report_never_stars_an_infeasible_scenario(hostile, tmp_path):
+    from bench.report import best_cells, load_run
+
+    _run(tmp_path, ["hostile-garbage", "slsqp"])
+    run = load_run(tmp_path)
+    garbage = int(np.flatnonzero(run.summary["method"] == "hostile-garbage")[0])
+    best = best_cells(run)
+    # q = 1e6 has by far the lowest potential energy, and is no candidate
+    assert run.summary.loc[garbage, "objective_integral"] < run.summary["objective_integral"].max()
+    assert all(garbage not in rows for rows in best.values())
+    assert best["objective_integral"]
