@@ -70,6 +70,10 @@ class Manipulator(Plugin):
     #: Scalar criteria the model provides for criterion-driven methods (e.g. the
     #: determinant of a direct-kinematics matrix, for singularity avoidance).
     criteria: ClassVar[tuple[str, ...]] = ()
+    #: Feasibility tolerances that differ from bench.metrics.Tolerances' defaults, by
+    #: name (task, loop, limit, equation, drift), e.g. {"task": 1e-5} for a model whose
+    #: task is only met to that by its solvers.
+    tolerances: ClassVar[dict[str, float]] = {}
 
     def describe(self) -> ManipulatorSpec:
         """The symbolic description of the model with its parameters substituted."""
