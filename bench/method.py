@@ -90,6 +90,11 @@ class Method(Plugin):
         """Whether this method's ``references`` hold on ``model`` (e.g. it needs a chart)."""
         return True
 
+    #: False for a method whose answer depends on more than its seed (a wall-clock
+    #: budget, racing threads: TRAC-IK); the conformance kit then checks that two runs
+    #: under one seed reach the same statuses rather than the same states.
+    deterministic: ClassVar[bool] = True
+
     #: Parameters of the shared integrator, added to every method that supports a
     #: velocity or acceleration level: task-space feedback gain K [1/s] (closed-loop
     #: inverse kinematics at the velocity level) and projection of each integrated

@@ -29,7 +29,8 @@ Method checks:
   ``message`` a string), and the scenario ends ``ok`` or ``unconverged`` (or
   ``diverged``, when the integrated state leaves the manifold);
 - no mutation: ``step`` changes none of the problem's arrays, nor the model's limits;
-- determinism: two runs under the same seed give identical states and counts.
+- determinism: two runs under the same seed give identical states and counts (a method that
+  declares `deterministic = False`, e.g. one under a wall-clock budget: the same statuses).
 
 Manipulator checks:
 
@@ -402,6 +403,15 @@ def check_method(
             f"{lv} level: {first.steps_done} of {trajectory.n_steps} steps done",
         )
         second = _resolve(cls, model_used, lv, trajectory)
+        if not getattr(cls, "deterministic", True):
+            _require(
+                (second.status, second.steps_done) == (first.status, first.steps_done),
+                label,
+                "determinism",
+                f"{lv} level: a declared non-deterministic method ended {first.status} after "
+                f"{first.steps_done} steps, then {second.status} after {second.steps_done}",
+            )
+            continue
         for field in ("q", "qd", "qdd", "converged", "iterations", "evaluations"):
             a, b = getattr(first, field), getattr(second, field)
             same = (a is None and b is None) or (

@@ -139,11 +139,15 @@ class Residual:
         self.loops = model.n_loops > 0
         if self.pose:
             self.target_rotation = model.task_transform(self.target)[:3, :3]
+            self.target_position = self.target[:3].tolist()
         self.evaluations = 0
 
     def error(self, q: np.ndarray) -> np.ndarray:
         """e(q), shape (..., r)."""
         model = self.model
+        if self.pose and not self.loops and np.ndim(q) == 1:
+            self.evaluations += 1
+            return self._pose_error_one(model.frame_transform(q))
         self.evaluations += int(np.prod(np.shape(q)[:-1], dtype=int))
         if self.pose:
             frame = model.frame_transform(q)
@@ -154,6 +158,34 @@ class Residual:
         if self.loops:
             e = np.concatenate([e, -model.loop_closure(q)], axis=-1)
         return e
+
+    def _pose_error_one(self, frame: np.ndarray) -> np.ndarray:
+        """The pose error of one frame transform, with float arithmetic.
+
+        The formulas of :func:`rotation_log`; numpy's per-call overhead on 3 x 3 arrays would
+        otherwise be most of an iteration's time.
+        """
+        rel = (self.target_rotation @ frame[:3, :3].T).tolist()
+        cos = min(1.0, max(-1.0, 0.5 * (rel[0][0] + rel[1][1] + rel[2][2] - 1.0)))
+        theta = math.acos(cos)
+        vee = (rel[2][1] - rel[1][2], rel[0][2] - rel[2][0], rel[1][0] - rel[0][1])
+        if theta > 3.0:
+            # the axis from (R + R^T) / 2 = cos I + (1 - cos) a a^T, its sign from vee
+            outer = [
+                [(0.5 * (rel[i][j] + rel[j][i]) - cos * (i == j)) / (1.0 - cos) for j in range(3)]
+                for i in range(3)
+            ]
+            i = max(range(3), key=lambda k: outer[k][k])
+            norm = math.sqrt(max(outer[i][i], 1e-300))
+            axis = [outer[i][j] / norm for j in range(3)]
+            sign = -1.0 if axis[0] * vee[0] + axis[1] * vee[1] + axis[2] * vee[2] < 0 else 1.0
+            rot = tuple(sign * theta * a for a in axis)
+        else:
+            factor = 0.5 + theta * theta / 12.0 if theta < 1e-4 else theta / (2 * math.sin(theta))
+            rot = (factor * vee[0], factor * vee[1], factor * vee[2])
+        p = frame[:3, 3].tolist()
+        t = self.target_position
+        return np.array([t[0] - p[0], t[1] - p[1], t[2] - p[2], *rot])
 
     def jacobian(self, q: np.ndarray) -> np.ndarray:
         """J(q) ~ -de/dq, shape (..., r, n)."""

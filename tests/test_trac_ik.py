@@ -1,0 +1,164 @@
+"""trac-ik: TRAC-IK through pytracik on urdf models, graded by the framework.
+
+Small sizes, generous timeouts (the machine is shared; TRAC-IK's answer depends on its clock).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+pytest.importorskip("pytracik")
+pytest.importorskip("pinocchio")
+
+from bench.config import Scenario  # noqa: E402
+from bench.errors import ConfigError  # noqa: E402
+from bench.manipulator import MANIPULATORS  # noqa: E402
+from bench.method import METHODS  # noqa: E402
+from bench.objectives import OBJECTIVES  # noqa: E402
+from bench.problem import build_step  # noqa: E402
+from bench.runner import run_scenario  # noqa: E402
+from bench.testing import check_method  # noqa: E402
+from bench.trajectory import TRAJECTORIES  # noqa: E402
+from methods.trac_ik import TracIK, chain_joints, quaternion_xyzw  # noqa: E402
+
+
+def _quaternion_matrix(x: float, y: float, z: float, w: float) -> np.ndarray:
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def _setup(spec: str, model_spec: str):
+    model = MANIPULATORS.create(model_spec)
+    method = METHODS.create(spec)
+    objective = OBJECTIVES.create("joint-limit")
+    trajectory = TRAJECTORIES.create("line[steps=2]").generate(
+        model.task(model.initial_configuration())
+    )
+    method.setup(model, "position", objective, trajectory, np.random.default_rng(0))
+    return model, method, objective
+
+
+def _problem(model, objective, target, seed):
+    zeros = np.zeros_like(target)
+    return build_step(
+        model,
+        "position",
+        objective,
+        0,
+        0.0,
+        0.01,
+        seed,
+        0 * seed,
+        target,
+        zeros,
+        zeros,
+        seed.copy(),
+    )
+
+
+def test_quaternion_in_xyzw_order_round_trips():
+    rng = np.random.default_rng(0)
+    quats = rng.normal(size=(200, 4))
+    quats /= np.linalg.norm(quats, axis=1, keepdims=True)
+    # rotations by nearly pi about each axis (trace near -1) take the other branches
+    quats = np.concatenate([quats, [[1, 1e-9, 0, 0], [0, 1, 1e-9, 0], [0, 0, 1, 1e-9]]])
+    for q in quats:
+        q = q / np.linalg.norm(q)
+        got = np.array(quaternion_xyzw(_quaternion_matrix(*q)))
+        assert min(np.abs(got - q).max(), np.abs(got + q).max()) < 1e-9
+
+
+def test_chain_of_the_panda_urdf():
+    model = MANIPULATORS.create("urdf[robot=panda,task=pose]")
+    base, joints = chain_joints(model.urdf_text, model.frame_name)
+    assert base == "panda_link0"
+    assert joints == list(model.joint_names) == [f"panda_joint{i}" for i in range(1, 8)]
+    with pytest.raises(ConfigError):
+        chain_joints(model.urdf_text, "no_such_link")
+
+
+@pytest.mark.parametrize("solve_type", ["Speed", "Distance", "Manip1", "Manip2"])
+def test_solves_random_reachable_poses_within_limits(solve_type, capfd):
+    model, method, objective = _setup(
+        f"trac-ik[solve_type={solve_type},timeout=0.05,tolerance=1e-8]",
+        "urdf[robot=panda,task=pose]",
+    )
+    # KDL's warning about the Panda's root inertia went to the captured C stdout, not ours
+    assert "inertia" not in capfd.readouterr().out
+    rng = np.random.default_rng(1)
+    seed = model.initial_configuration()
+    for goal in rng.uniform(model.lower, model.upper, size=(3, 7)):
+        target = model.task(goal)
+        out = method.step(_problem(model, objective, target, seed))
+        assert out.converged, out.message
+        q = out.solution
+        assert np.all(q >= model.lower) and np.all(q <= model.upper)
+        assert float(model.task_error(q, target)) <= 1e-6
+
+
+def test_position_task_is_solved_with_sampled_orientations():
+    model, method, objective = _setup(
+        "trac-ik[timeout=0.05,tolerance=1e-8]", "urdf[robot=panda,task=position]"
+    )
+    rng = np.random.default_rng(2)
+    seed = model.initial_configuration()
+    for goal in rng.uniform(model.lower, model.upper, size=(3, 7)):
+        target = model.task(goal)
+        out = method.step(_problem(model, objective, target, seed))
+        assert out.converged, out.message
+        assert np.linalg.norm(model.task(out.solution) - target) <= 1e-6
+
+
+def test_unreachable_target_is_an_unconverged_step():
+    model, method, objective = _setup(
+        "trac-ik[timeout=0.002,orientation_tries=1]", "urdf[robot=panda,task=position]"
+    )
+    seed = model.initial_configuration()
+    out = method.step(_problem(model, objective, np.array([2.0, 0.0, 0.5]), seed))
+    assert not out.converged and "no solution" in out.message
+    np.testing.assert_array_equal(out.solution, seed)
+
+
+def test_graded_by_the_framework_along_a_trajectory():
+    scenario = Scenario(
+        "urdf[robot=panda,task=pose]",
+        "line[dx=0.1,dy=0.05,steps=6,duration=1.0]",
+        "position",
+        "joint-limit",
+        "trac-ik[timeout=0.05,tolerance=1e-8]",
+        0,
+    )
+    steps, summary = run_scenario(scenario)
+    assert summary["status"] == "ok", summary["reason"]
+    assert summary["feasible_fraction"] == 1.0
+    assert summary["limit_violations"] == 0
+
+
+def test_models_without_a_urdf_are_refused_and_the_kit_passes():
+    scenario = Scenario(
+        "panda-7dof[task=pose]", "line[steps=3]", "position", "joint-limit", "trac-ik", 0
+    )
+    _, summary = run_scenario(scenario)
+    assert summary["status"] == "error" and "ConfigError" in summary["reason"]
+    check_method(TracIK)
+
+
+@pytest.mark.parametrize(
+    "spec",
+    [
+        "trac-ik[solve_type=Fast]",
+        "trac-ik[timeout=0.0]",
+        "trac-ik[tolerance=-1e-5]",
+        "trac-ik[tolerance=nan]",
+        "trac-ik[orientation_tries=-1]",
+    ],
+)
+def test_bad_parameters_are_refused(spec):
+    with pytest.raises(ConfigError):
+        METHODS.create(spec)
