@@ -150,6 +150,10 @@ class Method(Plugin):
             wall_time=np.full(steps, np.nan),
             messages=[""] * steps,
         )
+        if trajectory.independent and level != "position":
+            res.status = "error"
+            res.reason = f"setup: {trajectory.name} holds independent targets: position level only"
+            return res
         start = time.perf_counter()
         try:
             self.setup(model, level, objective, trajectory, np.random.default_rng(seed))
@@ -168,6 +172,9 @@ class Method(Plugin):
             if timeout is not None and time.perf_counter() - start > timeout:
                 res.status, res.reason = "timeout", f"step {k}: exceeded {timeout:g} s"
                 break
+            if trajectory.independent:  # every target from the same seed configuration
+                q = np.array(q0, dtype=float)
+                u_prev = q.copy()
             problem = build_step(
                 model,
                 level,

@@ -8,7 +8,8 @@ trajectory, with the model's own functions. Definitions (per step k):
 - ``loop_residual`` = max_i |g_i(q_k)| [m];
 - ``limit_violation`` = max(0, max_i(lower_i - q_i, q_i - upper_i)) [m or rad];
 - joint rates and accelerations: the method's own where the level produces them,
-  else second-order central differences of the joint trajectory (np.gradient);
+  else second-order central differences of the joint trajectory (np.gradient), or
+  zero for independent targets (each answer is a pose at rest, not a motion);
 - ``objective_value``: the scenario's objective at the level's unknown;
 - ``potential_energy``, ``kinetic_energy``, ``power`` and the actuator forces
   ``tau_<joint>`` = W^T (M qdd + C qd + G), whatever the level, so that
@@ -45,7 +46,8 @@ def step_table(
     if resolution.qd is not None:
         qd = resolution.qd[:k]
     else:
-        qd = np.gradient(q, dt, axis=0) if k >= 2 else np.zeros_like(q)
+        moving = k >= 2 and not trajectory.independent
+        qd = np.gradient(q, dt, axis=0) if moving else np.zeros_like(q)
     if resolution.qdd is not None:
         qdd = resolution.qdd[:k]
     else:
@@ -123,3 +125,32 @@ def summarize(
 def _trapezoid(y: np.ndarray, t: np.ndarray) -> float:
     """Integral of y dt by the trapezoidal rule [objective units x s]."""
     return float(np.sum(0.5 * (y[1:] + y[:-1]) * np.diff(t)))
+
+
+#: Feasibility tolerances of independent targets [task units, m, m or rad] while the
+#: steps carry no ``feasible`` verdict of their own: the position level's defaults.
+TARGET_TOLERANCES = {"task": 1e-6, "loop": 1e-6, "limit": 1e-6}
+
+
+def independent_summary(steps: dict[str, np.ndarray], n_targets: int) -> dict[str, Any]:
+    """The IK-benchmark figures of a scenario of independent targets (``random-targets``).
+
+    ``success_rate`` = feasible solves / targets (a target never reached counts as a
+    failure), with feasibility the step's ``feasible`` verdict (task error, loop
+    residual and limit violation within tolerance); ``mean_objective`` the objective
+    over the feasible solves. The time per solve is the step time: its median and 95th
+    percentile are ``median_step_time`` and ``p95_step_time`` of :func:`summarize`.
+    """
+    if "feasible" in steps:
+        feasible = np.asarray(steps["feasible"], dtype=bool)
+    else:
+        feasible = (
+            (np.asarray(steps["task_error"]) <= TARGET_TOLERANCES["task"])
+            & (np.asarray(steps["loop_residual"]) <= TARGET_TOLERANCES["loop"])
+            & (np.asarray(steps["limit_violation"]) <= TARGET_TOLERANCES["limit"])
+        )
+    values = np.asarray(steps["objective_value"], dtype=float)[feasible]
+    return {
+        "success_rate": float(np.sum(feasible)) / n_targets if n_targets else np.nan,
+        "mean_objective": float(np.mean(values)) if values.size else np.nan,
+    }

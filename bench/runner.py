@@ -101,7 +101,7 @@ def run_scenario(
     try:
         model = MANIPULATORS.create(scenario.manipulator)
         q_init = model.initial_configuration()
-        trajectory = TRAJECTORIES.create(scenario.trajectory).generate(model.task(q_init))
+        trajectory = TRAJECTORIES.create(scenario.trajectory).generate_for(model)
         objective = OBJECTIVES.create(scenario.objective)
         method = METHODS.create(scenario.method)
         q0, qd0 = q_init, None
@@ -145,6 +145,8 @@ def run_scenario(
     try:
         steps = metrics.step_table(model, trajectory, scenario.level, objective, resolution)
         summary = metrics.summarize(model, steps, resolution, steps_total)
+        if trajectory.independent:
+            summary.update(metrics.independent_summary(steps, steps_total))
         done = resolution.steps_done
         ref_values, ref_name = reference.reference_values(
             model,

@@ -3,6 +3,10 @@
 A trajectory is sampled at N uniform instants and carries position, velocity and acceleration so
 that position-, velocity- and acceleration-level resolvers all get consistent references. Built-in
 generators move along a geometric path p(s), s in [0, 1], timed by a rest-to-rest quintic s(t).
+
+A set of independent targets is a trajectory too (``random-targets``, the classical IK
+benchmark protocol): its ``independent`` flag makes the stepping loop solve every step from
+the scenario's start configuration instead of from the previous answer.
 """
 
 from __future__ import annotations
@@ -10,11 +14,15 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from bench.errors import ConfigError
 from bench.registry import Plugin, Registry
+
+if TYPE_CHECKING:
+    from bench.manipulator import Manipulator
 
 PathFunction = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]]
 
@@ -34,6 +42,9 @@ class TaskTrajectory:
     x: np.ndarray
     xd: np.ndarray
     xdd: np.ndarray
+    #: The samples are independent problems, not a motion: every step is solved from
+    #: the scenario's start configuration (position level only), xd = xdd = 0.
+    independent: bool = False
 
     def __post_init__(self) -> None:
         for field in ("t", "x", "xd", "xdd"):
@@ -125,6 +136,11 @@ class TrajectoryGenerator(Plugin):
     def generate(self, start: np.ndarray) -> TaskTrajectory:
         """The trajectory starting at `start`; subclasses implement it."""
         raise NotImplementedError
+
+    def generate_for(self, model: Manipulator) -> TaskTrajectory:
+        """The trajectory for `model`: generate() from the task point of its initial
+        configuration, unless the generator needs more of the model (random-targets)."""
+        return self.generate(model.task(model.initial_configuration()))
 
     def _check(self, key: str, ok: bool, requirement: str) -> None:
         """Raise ``ConfigError("name[key]", ...)`` unless `ok`."""
@@ -275,3 +291,47 @@ class ThesisTrajectory1(Circle):
     def generate(self, start: np.ndarray | None = None) -> TaskTrajectory:
         """The arc from the published tip point; ``start`` is ignored."""
         return super().generate(np.array(self.START))
+
+
+@TRAJECTORIES.register
+class RandomTargets(TrajectoryGenerator):
+    """``n`` independent task points: the forward kinematics x_i = f(q_i) of joint samples
+    q_i drawn uniformly within the limits (seeded by ``seed``), so every target is
+    reachable; the classical IK benchmark protocol (TRAC-IK's table, Robotics Toolbox).
+
+    Every target is solved from the same seed configuration, the model's initial one
+    (``independent``: the steps do not chain), and only at the position level. Samples
+    are 1 s apart with xd = xdd = 0 (the time axis only numbers the targets). A joint
+    without limits (a continuous one) is sampled in [-pi, pi). Serial chains only: a
+    sample of a closed chain would not close its loops.
+    """
+
+    name = "random-targets"
+    description = "n independent reachable targets, f(q) of uniform joint samples (IK protocol)"
+    parameters = {"n": 1000, "seed": 0}
+
+    def __init__(self, **params: object) -> None:
+        super().__init__(**params)
+        for key, low in (("n", 2), ("seed", 0)):
+            value = self.params[key]
+            ok = isinstance(value, int) and not isinstance(value, bool) and value >= low
+            self._check(key, ok, f"an integer >= {low}")
+
+    def generate(self, start: np.ndarray) -> TaskTrajectory:
+        raise ConfigError(self.identity, "needs the model (its limits and kinematics), not a start")
+
+    def samples(self, model: Manipulator) -> np.ndarray:
+        """The joint samples q_i, shape (n, n_joints), uniform within the limits."""
+        if model.n_loops:
+            raise ConfigError(self.identity, f"{model.identity} is a closed chain")
+        lower = np.where(np.isfinite(model.lower), model.lower, -math.pi)
+        upper = np.where(np.isfinite(model.upper), model.upper, math.pi)
+        rng = np.random.default_rng(int(self.params["seed"]))
+        return rng.uniform(lower, upper, size=(int(self.params["n"]), model.n_joints))
+
+    def generate_for(self, model: Manipulator) -> TaskTrajectory:
+        """x_i = f(q_i) of the samples, t_i = i [s], xd = xdd = 0, independent steps."""
+        x = np.asarray(model.task(self.samples(model)), dtype=float)
+        t = np.arange(x.shape[0], dtype=float)
+        zeros = np.zeros_like(x)
+        return TaskTrajectory(self.identity, t, x, zeros, zeros, independent=True)
