@@ -35,27 +35,20 @@ without hand (link 7 ends at the flange). Link 1's centre of mass along its own
 axis is not identifiable (link 1 only turns about it) and is 0 there. Friction
 is not modelled. Gravity (0, 0, -g) along the base z axis.
 
-Dynamics (Jacobian form): the model layer's symbolic Coriolis term, Mdot qd -
-1/2 d(qd^T M qd)/dq differentiated from the symbolic mass matrix, is too slow
-for a spatial 7R chain (measured here: 128 s of derivation and 47 s of code
-generation with point masses only; with the full inertia tensors the mass matrix
-alone has about 10^6 operations and the derivation had not ended after 15 min).
-This model therefore derives,
-with sympy, per body only its centre-of-mass Jacobian J_v (3 x 7), its
-body-frame angular-velocity Jacobian J_b (3 x 7) and their bias terms
-Jdot_v qd, Jdot_b qd, and assembles numerically, in batches,
-
-    M = sum_i m_i J_v,i^T J_v,i + J_b,i^T I_i J_b,i                   (7.66)
-    C qd = sum_i m_i J_v,i^T (Jdot_v,i qd)
-           + J_b,i^T (I_i (Jdot_b,i qd) + omega_i x I_i omega_i),     omega_i = J_b,i qd
-
-(Lagrange's equations of a rigid body in its own axes: the same M and C qd as
-bench.model.derive, which the tests check by finite differences and by the power
-balance). J_b,i follows from the product rule on the elementary rotations of
-the chain, R_0i = F_1 ... F_k: R^T dR/dq_j = sum_f P_f^T (F_f^T dF_f/dq_j) P_f with
-P_f = F_{f+1} ... F_k, and P^T skew(s) P = skew(P^T s), so only the 3 x 3
-elementary products F^T dF/dq are simplified (cos^2 + sin^2 = 1). Everything
-else (task, Jacobians, bias terms, segments) comes from bench.model.derive.
+Dynamics: Pinocchio's algorithms (the robots extra, ``pip install 'rrbench[robots]'``)
+on a model built here from the same DH table and inertials
+(:meth:`Panda7DOF.pinocchio_model`): CRBA for M, RNEA for C qd and the actuator
+forces, the generalized gravity G and the potential energy U, as for ``urdf``
+(:class:`manipulators.urdf.PinocchioDynamics`). The model layer's symbolic route,
+Mdot qd - 1/2 d(qd^T M qd)/dq from a symbolic mass matrix, is too slow for a spatial
+7R chain (128 s of derivation and 47 s of code generation with point masses only;
+with the full inertia tensors the mass matrix alone has about 10^6 operations and
+the derivation had not ended after 15 min). Pinocchio's values equal those of the
+Jacobian-form assembly this model used before (M = sum m J_v^T J_v + J_b^T I J_b,
+C qd from the body-frame Lagrange equations), recorded in
+tests/data/panda_7dof_dynamics.json, to 1e-9. The kinematics (task, Jacobians, bias
+terms, segments) are bench.model.derive's, generated from the DH chain, and need no
+extra.
 
 Task (parameter ``task``):
 
@@ -86,6 +79,7 @@ import numpy as np
 from bench.errors import ConfigError
 from bench.manipulator import GENERATED, MANIPULATORS, Manipulator
 from bench.model import Body, Joint, ManipulatorSpec, Segment
+from manipulators.urdf import PinocchioDynamics
 
 #: Modified DH parameters (a_{i-1} [m], d_i [m], alpha_{i-1} as a multiple of pi/2)
 #: of joints 1-7 and of the fixed flange frame, as Franka Emika publishes them.
@@ -137,6 +131,12 @@ LINK_INERTIAS = (
 TASKS = ("position", "pose")
 
 
+def _quarter_turns_x(k: int) -> np.ndarray:
+    """Rot_x(k pi / 2) as an exact numpy matrix (k in -1, 0, 1)."""
+    c, s = (1.0, 0.0) if k == 0 else (0.0, float(k))
+    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+
+
 def _rot_x_quarter(k: int) -> object:
     """Rot_x(k pi / 2) as an exact sympy matrix (k in -1, 0, 1)."""
     import sympy as sp
@@ -153,71 +153,8 @@ def _rot_z(angle: object) -> object:
     return sp.Matrix([[c, -s, 0], [s, c, 0], [0, 0, 1]])
 
 
-#: Functions generated here (dynamics) and taken from bench.model.derive (kinematics).
-DYNAMICS_FUNCTIONS = (
-    "potential_energy",
-    "gravity",
-    "body_com",
-    "body_com_jacobian",
-    "body_com_bias",
-    "body_angular_jacobian",
-    "body_angular_bias",
-)
-KINEMATIC_FUNCTIONS = tuple(
-    f for f in GENERATED if f not in (*DYNAMICS_FUNCTIONS, "mass_matrix", "coriolis")
-)
-
-
-def _bias(jac: Any, q: list[Any], qd: list[Any], gradient: bool) -> Any:
-    """(dJ/dt) qd = sum_jk dJ_rj/dq_k qd_j qd_k for every row r, a column matrix.
-
-    With ``gradient`` (J = dp/dq) the second derivatives are symmetric in (j, k)
-    and only k >= j are differentiated; entries that do not contain q_k are skipped.
-    """
-    import sympy as sp
-
-    n = len(q)
-    rows = []
-    for r in range(jac.rows):
-        total = sp.Integer(0)
-        for j in range(n):
-            entry = jac[r, j]
-            if entry == 0:
-                continue
-            free = entry.free_symbols
-            for k in range(j if gradient else 0, n):
-                if q[k] not in free:
-                    continue
-                weight = 2 if gradient and k > j else 1
-                total += weight * entry.diff(q[k]) * qd[j] * qd[k]
-        rows.append(total)
-    return sp.Matrix(rows)
-
-
-def body_frame_angular_jacobian(factors: list[Any], q: list[Any]) -> Any:
-    """J_b with omega_b = J_b qd [rad/s] in body axes, for R = F_1 F_2 ... F_k (3 x n).
-
-    Product rule: R^T dR/dq_j = sum_f P_f^T (F_f^T dF_f/dq_j) P_f, P_f = F_{f+1} ... F_k,
-    and P^T skew(s) P = skew(P^T s) for a rotation P; only the elementary products
-    F_f^T dF_f/dq_j are simplified (trigsimp on a 3 x 3 matrix of one angle).
-    """
-    import sympy as sp
-
-    jac = sp.zeros(3, len(q))
-    tail = sp.eye(3)
-    for factor in reversed(factors):
-        for j, qj in enumerate(q):
-            d_factor = factor.diff(qj)
-            if d_factor.is_zero_matrix:
-                continue
-            s = sp.trigsimp(factor.T * d_factor)
-            jac[:, j] += tail.T * sp.Matrix([s[2, 1], s[0, 2], s[1, 0]])
-        tail = factor * tail
-    return jac
-
-
 @MANIPULATORS.register
-class Panda7DOF(Manipulator):
+class Panda7DOF(PinocchioDynamics, Manipulator):
     """Franka Emika Panda: 7 revolute joints, flange position or pose task."""
 
     name = "panda-7dof"
@@ -238,7 +175,7 @@ class Panda7DOF(Manipulator):
             raise ConfigError(f"{self.name}[g]", f"must be >= 0, got {self.params['g']!r}")
 
     # -- geometry ------------------------------------------------------------------
-    def chain(self, q: list[Any]) -> tuple[list[list[Any]], list[Any]]:
+    def dh_frames(self, q: list[Any]) -> tuple[list[list[Any]], list[Any]]:
         """Elementary rotation factors and origins of the DH frames 1..7 and the flange.
 
         Frame i has R_{0,i} = Rot_x(alpha_0) Rot_z(q_1) ... Rot_x(alpha_{i-1}) Rot_z(q_i)
@@ -280,7 +217,7 @@ class Panda7DOF(Manipulator):
         import sympy as sp
 
         q = sp.symbols("q1:8")
-        factors, origins = self.chain(list(q))
+        factors, origins = self.dh_frames(list(q))
         rotations = [self.rotation(f) for f in factors]
         task_names: tuple[str, ...] = ("x", "y", "z")
         task = list(origins[7])
@@ -347,128 +284,61 @@ class Panda7DOF(Manipulator):
         x, target = self.task(q), np.asarray(target, dtype=float)
         return pose_error(x[..., :3], x[..., 3:], target[..., :3], target[..., 3:])
 
-    # -- dynamics in Jacobian form ------------------------------------------------------
-    def _dynamics_functions(self) -> dict[str, Any]:
-        """Per-body J_v, J_b and their bias terms, and U, G, the mass centres (sympy)."""
-        import sympy as sp
+    # -- dynamics on Pinocchio ---------------------------------------------------------------
+    def pinocchio_model(self) -> Any:
+        """The chain as a Pinocchio model: joint i a revolute joint about z_i placed at
+        Rot_x(alpha_{i-1}) Trans_x(a_{i-1}) Trans_z(d_i) in frame i-1 (which, since
+        Rot_z(q_i) and Trans_z(d_i) commute, makes Pinocchio's joint frame i the DH
+        frame i), link i its Gaz et al. inertial in that frame, a ``flange`` frame
+        d = 0.107 m along z_7, gravity (0, 0, -g)."""
+        from manipulators.urdf import _pinocchio
 
-        from bench.codegen import FunctionDef
+        pin = _pinocchio()
+        model = pin.Model()
+        model.name = self.name
+        parent = 0
+        links = zip(DH_MODIFIED, LINK_MASSES, LINK_COMS, LINK_INERTIAS, strict=True)
+        for i, ((a, d, twist), mass, com, tensor) in enumerate(links):
+            rot = _quarter_turns_x(twist)
+            placement = pin.SE3(rot, np.array([a, 0.0, 0.0]) + rot @ np.array([0.0, 0.0, d]))
+            parent = model.addJoint(parent, pin.JointModelRZ(), placement, f"q{i + 1}")
+            ixx, ixy, ixz, iyy, iyz, izz = tensor
+            inertia = np.array([[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]])
+            model.appendBodyToJoint(
+                parent, pin.Inertia(mass, np.array(com), inertia), pin.SE3.Identity()
+            )
+        flange = pin.SE3(np.eye(3), np.array([FLANGE[0], 0.0, FLANGE[1]]))
+        model.addFrame(pin.Frame("flange", parent, flange, pin.FrameType.OP_FRAME))
+        model.gravity.linear = np.array([0.0, 0.0, -float(self.params["g"])])
+        return model
 
-        spec = self.spec
-        q = list(spec.symbols)
-        qd = list(sp.symbols(f"_qd0:{len(q)}"))
-        factors, _ = self.chain(q)
-        gvec = sp.Matrix(list(spec.gravity))
-        jv, jb, coms = [], [], []
-        potential = sp.Integer(0)
-        for body, body_factors in zip(spec.bodies, factors, strict=False):
-            com = sp.Matrix(list(body.com))
-            coms.append(list(com))
-            jv.append(com.jacobian(q))
-            jb.append(body_frame_angular_jacobian(body_factors, q))
-            potential += -body.mass * (gvec.T * com)[0, 0]  # (7.1)
-        jv_all, jb_all = sp.Matrix.vstack(*jv), sp.Matrix.vstack(*jb)
-        args_q, args_qqd = [("q", q)], [("q", q), ("qd", qd)]
-        return {
-            "potential_energy": FunctionDef(args_q, potential, doc="U(q) [J]."),
-            "gravity": FunctionDef(
-                args_q, sp.Matrix([potential.diff(qi) for qi in q]), doc="G = dU/dq."
-            ),
-            "body_com": FunctionDef(args_q, sp.Matrix(coms), vector=False, doc="Mass centres."),
-            "body_com_jacobian": FunctionDef(
-                args_q, jv_all, vector=False, doc="J_v of every body, stacked (3 b, n)."
-            ),
-            "body_com_bias": FunctionDef(
-                args_qqd, _bias(jv_all, q, qd, gradient=True), doc="Jdot_v qd, (3 b,)."
-            ),
-            "body_angular_jacobian": FunctionDef(
-                args_q, jb_all, vector=False, doc="Body-frame J_b of every body, (3 b, n)."
-            ),
-            "body_angular_bias": FunctionDef(
-                args_qqd, _bias(jb_all, q, qd, gradient=False), doc="Jdot_b qd, (3 b,)."
-            ),
-        }
+    @cached_property
+    def chain(self) -> Any:
+        """The batched Pinocchio chain of the dynamics (see :meth:`pinocchio_model`)."""
+        from manipulators.urdf import PinocchioChain
 
-    def _cache_parts(self, *params: str) -> list[str]:
+        model = self.pinocchio_model()
+        return PinocchioChain(model, model.getFrameId("flange"))
+
+    @cached_property
+    def _generated(self) -> ModuleType:
+        """bench.model.derive's kinematics, on the spec without bodies: the dynamics
+        functions it also generates are then zero and are not used (Pinocchio's are)."""
         import bench.codegen
         import bench.model
+        from bench.codegen import load_or_build, source_key
+        from bench.model import derive
 
-        return [
+        parts = [
             type(self).__module__,
-            repr([(k, self.params[k]) for k in params]),
+            repr([("task", self.params["task"])]),
             inspect.getsource(inspect.getmodule(type(self))),
             inspect.getsource(bench.model),
             inspect.getsource(bench.codegen),
         ]
-
-    @cached_property
-    def _generated(self) -> ModuleType:
-        """The model layer's kinematic functions, with the Jacobian-form dynamics terms.
-
-        Two cached modules: the kinematics of the chosen task (bench.model.derive on
-        the spec without bodies), and the dynamics terms, which do not depend on the
-        task and are shared by both task variants.
-        """
-        from bench.codegen import load_or_build, source_key
-        from bench.model import derive
-
-        dynamics = load_or_build(
-            source_key(*self._cache_parts("g")),
-            f"{self.name}-dynamics",
-            self._dynamics_functions,
-            required=DYNAMICS_FUNCTIONS,
-        )
-
-        def kinematics() -> dict[str, Any]:
-            derived = derive(dataclasses.replace(self.spec, bodies=()))
-            return {k: v for k, v in derived.items() if k in KINEMATIC_FUNCTIONS}
-
-        kinematic = load_or_build(
-            source_key(*self._cache_parts("task")),
+        return load_or_build(
+            source_key(*parts),
             self.name,
-            kinematics,
-            required=KINEMATIC_FUNCTIONS,
-        )
-        combined = ModuleType(f"{kinematic.__name__}_with_dynamics")
-        for name in KINEMATIC_FUNCTIONS:
-            setattr(combined, name, getattr(kinematic, name))
-        for name in DYNAMICS_FUNCTIONS:
-            setattr(combined, name, getattr(dynamics, name))
-        return combined
-
-    @cached_property
-    def _inertia(self) -> tuple[np.ndarray, np.ndarray]:
-        """Masses (b,) [kg] and body-frame inertia tensors about the mass centres (b, 3, 3)."""
-        masses = np.array([b.mass for b in self.spec.bodies], dtype=float)
-        tensors = np.array([np.array(b.inertia, dtype=float) for b in self.spec.bodies])
-        return masses, tensors
-
-    def _body_jacobians(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """J_v and J_b of every body, shape (..., b, 3, n) each."""
-        gen, n = self._generated, self.n_joints
-        jv, jb = gen.body_com_jacobian(q), gen.body_angular_jacobian(q)
-        shape = jv.shape[:-2] + (-1, 3, n)
-        return jv.reshape(shape), jb.reshape(shape)
-
-    def mass_matrix(self, q: np.ndarray) -> np.ndarray:
-        """M = sum m_i J_v^T J_v + J_b^T I_i J_b [kg m^2] (7.66), shape (..., 7, 7)."""
-        masses, tensors = self._inertia
-        jv, jb = self._body_jacobians(q)
-        return np.einsum("b,...bki,...bkj->...ij", masses, jv, jv) + np.einsum(
-            "...bki,bkl,...blj->...ij", jb, tensors, jb
-        )
-
-    def coriolis(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
-        """C(q, qd) qd = sum m J_v^T Jdot_v qd + J_b^T (I Jdot_b qd + w x I w) [N m]."""
-        masses, tensors = self._inertia
-        gen = self._generated
-        q, qd = np.broadcast_arrays(np.asarray(q, dtype=float), np.asarray(qd, dtype=float))
-        jv, jb = self._body_jacobians(q)
-        bias_v = gen.body_com_bias(q, qd).reshape(jv.shape[:-1])
-        bias_b = gen.body_angular_bias(q, qd).reshape(jv.shape[:-1])
-        omega = np.einsum("...bkj,...j->...bk", jb, qd)
-        spin = np.einsum("bkl,...bl->...bk", tensors, omega)
-        moment = np.einsum("bkl,...bl->...bk", tensors, bias_b) + np.cross(omega, spin)
-        return np.einsum("b,...bki,...bk->...i", masses, jv, bias_v) + np.einsum(
-            "...bki,...bk->...i", jb, moment
+            lambda: derive(dataclasses.replace(self.spec, bodies=())),
+            required=GENERATED,
         )

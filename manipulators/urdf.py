@@ -358,6 +358,43 @@ class PinocchioChain:
         return self.batched(self._joint_origin_jacobians, (len(self.bodies) + 1, 3, self.n), q)
 
 
+class PinocchioDynamics:
+    """Dynamics of a serial Manipulator from its :class:`PinocchioChain` ``chain``.
+
+    Mixed into ``urdf`` and ``panda-7dof`` (whose chain is built from its DH table and
+    Gaz et al.'s inertials): every joint is an actuator (W = I), so the actuator forces
+    are the inverse dynamics. Requires Pinocchio (the robots extra).
+    """
+
+    chain: PinocchioChain
+    #: Distributions it needs beyond rrbench's own dependencies (the robots extra).
+    requirements: ClassVar[tuple[str, ...]] = ("pin",)
+
+    def potential_energy(self, q: np.ndarray) -> np.ndarray:
+        """U(q) = -sum m_i g . c_i of the moving bodies [J] (7.1), (...)."""
+        return self.chain.potential_energy(q)
+
+    def gravity(self, q: np.ndarray) -> np.ndarray:
+        """G(q) = dU/dq (Pinocchio's generalized gravity) [N m, N], (..., n)."""
+        return self.chain.gravity(q)
+
+    def mass_matrix(self, q: np.ndarray) -> np.ndarray:
+        """M(q) by CRBA [kg m^2, kg m, kg] (7.66), (..., n, n)."""
+        return self.chain.mass_matrix(q)
+
+    def coriolis(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+        """C(q, qd) qd: RNEA of the gravity-free chain at qdd = 0, (..., n)."""
+        return self.chain.coriolis(q, qd)
+
+    def actuator_forces(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
+        """tau = M qdd + C qd + G by RNEA [N m, N], (..., n): every joint is an actuator."""
+        return self.chain.inverse_dynamics(q, qd, qdd)
+
+    def body_com(self, q: np.ndarray) -> np.ndarray:
+        """Mass centre of the body each joint moves (locked bodies merged) [m], (..., n, 3)."""
+        return self.chain.body_com(q)
+
+
 # -- loading a URDF ----------------------------------------------------------------------------
 
 
@@ -442,12 +479,14 @@ def _frame_id(pin: Any, model: Any, name: str) -> int | None:
 
 
 @MANIPULATORS.register
-class Urdf(Manipulator):
+class Urdf(PinocchioDynamics, Manipulator):
     """A serial arm from a URDF (example-robot-data's or a file), on Pinocchio."""
 
     name = "urdf"
     description = "a URDF arm (example-robot-data or a file) on Pinocchio, position or pose task"
     parameters = {"robot": "panda", "path": "", "frame": "", "task": "position", "g": 9.81}
+    #: Distributions it needs beyond rrbench's own dependencies (the robots extra).
+    requirements: ClassVar[tuple[str, ...]] = ("pin", "example-robot-data")
     #: Segments shorter than this [m] (coincident joint origins) are not drawn.
     MIN_SEGMENT: ClassVar[float] = 1e-9
 
@@ -535,6 +574,10 @@ class Urdf(Manipulator):
         """Homogeneous transform of the task frame in the base frame, (..., 4, 4) [m]."""
         return self.chain.placement(q)
 
+    def frame_jacobian(self, q: np.ndarray) -> np.ndarray:
+        """Geometric Jacobian [v; omega] of the task frame in base axes, (..., 6, n)."""
+        return self.chain.frame_jacobian(q)
+
     def task_transform(self, x: np.ndarray) -> np.ndarray:
         """The frame transform that the pose-task coordinates ``x`` stand for, (..., 4, 4)."""
         if not self.pose:
@@ -592,31 +635,6 @@ class Urdf(Manipulator):
 
     def loop_closure_bias(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
         return np.zeros(np.broadcast_shapes(np.shape(q), np.shape(qd))[:-1] + (0,))
-
-    # -- dynamics ------------------------------------------------------------------------------
-    def potential_energy(self, q: np.ndarray) -> np.ndarray:
-        """U(q) = -sum m_i g . c_i of the moving bodies [J] (7.1), (...)."""
-        return self.chain.potential_energy(q)
-
-    def gravity(self, q: np.ndarray) -> np.ndarray:
-        """G(q) = dU/dq (Pinocchio's generalized gravity) [N m, N], (..., n)."""
-        return self.chain.gravity(q)
-
-    def mass_matrix(self, q: np.ndarray) -> np.ndarray:
-        """M(q) by CRBA [kg m^2, kg m, kg], (..., n, n)."""
-        return self.chain.mass_matrix(q)
-
-    def coriolis(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
-        """C(q, qd) qd: RNEA of the gravity-free chain at qdd = 0, (..., n)."""
-        return self.chain.coriolis(q, qd)
-
-    def actuator_forces(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
-        """tau = M qdd + C qd + G by RNEA [N m, N], (..., n): every joint is an actuator."""
-        return self.chain.inverse_dynamics(q, qd, qdd)
-
-    def body_com(self, q: np.ndarray) -> np.ndarray:
-        """Mass centre of the body each joint moves (locked bodies merged) [m], (..., n, 3)."""
-        return self.chain.body_com(q)
 
     # -- link geometry -------------------------------------------------------------------------
     @cached_property

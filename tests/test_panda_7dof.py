@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import importlib.util
+import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,6 +15,11 @@ from bench.errors import ConfigError
 from bench.manipulator import MANIPULATORS
 from bench.trajectory import TRAJECTORIES
 from manipulators.panda_7dof import LINK_COMS
+
+#: The dynamics are Pinocchio's (the robots extra); the kinematics need no extra.
+needs_pinocchio = pytest.mark.skipif(
+    importlib.util.find_spec("pinocchio") is None, reason="the robots extra is not installed"
+)
 
 #: Franka Emika's modified DH table (a_{i-1} [m], d_i [m], alpha_{i-1} [rad]), flange last,
 #: typed here independently of the model module.
@@ -117,8 +125,13 @@ def test_forward_kinematics_match_the_dh_chain(panda, panda_pose, rng):
         np.testing.assert_allclose(pose[:3], flange[:3, 3], atol=1e-12)
         reference = np.diag([1.0, -1.0, -1.0])  # R_ref = Rot_x(pi)
         np.testing.assert_allclose(pose[3:], _zyx(reference.T @ flange[:3, :3]), atol=1e-12)
-    # every mass centre sits at its identified offset in its own link's DH frame
-    for qi in q[1:4]:
+
+
+@needs_pinocchio
+def test_mass_centres_at_their_offsets_in_the_dh_frames(panda, rng):
+    """Every mass centre sits at its identified offset in its own link's DH frame."""
+    q = np.vstack([panda.initial_configuration(), _inside(panda, rng, 3)])
+    for qi in q:
         frames = _frames(qi)
         links = zip(frames, LINK_COMS, strict=False)  # the flange frame has no body
         expected = [t[:3, :3] @ np.array(c) + t[:3, 3] for t, c in links]
@@ -155,6 +168,7 @@ def test_jacobians_match_finite_differences(variant, request, rng):
         np.testing.assert_allclose(seg_jac[..., i], fd, rtol=1e-7, atol=1e-8)
 
 
+@needs_pinocchio
 def test_gravity_is_the_gradient_of_the_potential(panda, rng):
     q = _inside(panda, rng, 6)
     grad = _central(lambda x: panda.potential_energy(x)[..., None], q)[..., 0, :]
@@ -167,6 +181,7 @@ def test_gravity_is_the_gradient_of_the_potential(panda, rng):
     )
 
 
+@needs_pinocchio
 def test_kinetic_energy_from_body_velocities(panda, rng):
     """KE = sum 1/2 m |v_c|^2 + 1/2 w_b^T I w_b with v_c and skew(w_b) = R^T Rdot by finite
     differences of the independent DH chain and the Gaz et al. inertias."""
@@ -186,6 +201,7 @@ def test_kinetic_energy_from_body_velocities(panda, rng):
         assert float(panda.kinetic_energy(q, qd)) == pytest.approx(expected, rel=1e-8)
 
 
+@needs_pinocchio
 def test_mass_matrix_is_symmetric_positive_definite(panda, rng):
     q = _inside(panda, rng, 20)
     mm = panda.mass_matrix(q)
@@ -194,6 +210,7 @@ def test_mass_matrix_is_symmetric_positive_definite(panda, rng):
     assert np.all(np.linalg.eigvalsh(mm) > 1e-4)
 
 
+@needs_pinocchio
 def test_coriolis_from_the_mass_matrix(panda, rng):
     """C qd = Mdot qd - 1/2 d(qd^T M qd)/dq (Lagrange), by finite differences of M."""
     q = _inside(panda, rng, 5)
@@ -210,6 +227,7 @@ def test_coriolis_from_the_mass_matrix(panda, rng):
     np.testing.assert_allclose(panda.coriolis(q[0], qd)[3], panda.coriolis(q[0], qd[3]))
 
 
+@needs_pinocchio
 def test_power_equals_rate_of_total_energy(panda, rng):
     amp = rng.uniform(0.2, 0.5, size=7)
     freq = rng.uniform(0.5, 1.5, size=7)
@@ -250,3 +268,21 @@ def test_pose_task_error_is_the_rotation_angle(panda_pose, rng):
     # angles a turn apart are the same rotation: no error, where a difference would say 2 pi
     wrapped = x + np.array([0, 0, 0, 2 * math.pi, 0, -2 * math.pi])
     assert float(panda_pose.task_error(q, wrapped)) == pytest.approx(0.0, abs=1e-9)
+
+
+@needs_pinocchio
+def test_dynamics_equal_the_hand_assembled_jacobian_form(panda):
+    """Pinocchio's M, C qd, G, U, mass centres and forces on the DH chain with Gaz et al.'s
+    inertials equal what the Jacobian-form assembly (M = sum m J_v^T J_v + J_b^T I J_b,
+    C qd from the body-frame Lagrange equations) gave before it was replaced."""
+    data = json.loads((Path(__file__).parent / "data" / "panda_7dof_dynamics.json").read_text())
+    q, qd, qdd = (np.array(data[k]) for k in ("q", "qd", "qdd"))
+    for name, value in (
+        ("mass_matrix", panda.mass_matrix(q)),
+        ("coriolis", panda.coriolis(q, qd)),
+        ("gravity", panda.gravity(q)),
+        ("potential_energy", panda.potential_energy(q)),
+        ("body_com", panda.body_com(q)),
+        ("actuator_forces", panda.actuator_forces(q, qd, qdd)),
+    ):
+        np.testing.assert_allclose(value, data[name], rtol=0, atol=1e-9, err_msg=name)

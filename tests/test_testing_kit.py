@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from functools import cached_property
+from importlib import metadata
 
 import numpy as np
 import pytest
@@ -13,13 +14,24 @@ from bench.testing import check_manipulator, check_method
 from manipulators.thesis_planar_4dof import ThesisPlanar4DOF
 
 
+def _skip_without_requirements(cls):
+    """Skip a plugin whose ``requirements`` (distributions of an optional extra) are missing."""
+    for dist in getattr(cls, "requirements", ()):
+        try:
+            metadata.distribution(dist)
+        except metadata.PackageNotFoundError:
+            pytest.skip(f"{cls.name} needs {dist} (an optional extra)")
+
+
 @pytest.mark.parametrize("name", METHODS.names())
 def test_builtin_method_passes_the_kit(name):
+    _skip_without_requirements(METHODS.get(name))
     check_method(METHODS.get(name))
 
 
 @pytest.mark.parametrize("name", MANIPULATORS.names())
 def test_builtin_manipulator_passes_the_kit(name):
+    _skip_without_requirements(MANIPULATORS.get(name))
     check_manipulator(MANIPULATORS.get(name))
 
 
