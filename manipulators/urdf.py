@@ -310,6 +310,15 @@ class PinocchioChain:
             return self._jacobian(q).copy()
         return self.batched(self._jacobian, (6, self.n), q)
 
+    def _linear_bias(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+        pin, model, data = self.pin, self.model, self.data
+        pin.forwardKinematics(model, data, q, qd, self.zero)
+        return pin.getFrameClassicalAcceleration(model, data, self.frame, self.world).linear
+
+    def linear_bias(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+        """Classical acceleration of the frame origin at qdd = 0 [m/s^2], (..., 3)."""
+        return self.batched(self._linear_bias, (3,), q, qd)
+
     def frame_bias(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
         """(classical acceleration at qdd = 0 (6), omega (3), R (9)), shape (..., 18)."""
         return self.batched(self._bias, (18,), q, qd)
@@ -608,9 +617,9 @@ class Urdf(PinocchioDynamics, Manipulator):
 
     def task_bias(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
         """(d f_q / dt) qd: the classical acceleration of the frame at qdd = 0, (..., m)."""
-        out = self.chain.frame_bias(q, qd)
         if not self.pose:
-            return out[..., :3]
+            return self.chain.linear_bias(q, qd)
+        out = self.chain.frame_bias(q, qd)
         ref = self.reference_rotation
         rot = ref.T @ out[..., 9:].reshape(out.shape[:-1] + (3, 3))
         angles = zyx_angles(rot)

@@ -156,6 +156,10 @@ def test_pose_equals_panda_7dof(urdf_panda_pose, rng):
     w_urdf = omega_jacobian(ref, x_urdf, urdf_panda_pose.task_jacobian(q))
     w_7 = omega_jacobian(ref7, x_7, panda.task_jacobian(q))
     np.testing.assert_allclose(w_urdf, w_7, rtol=0, atol=1e-9)
+    # and Pinocchio's geometric Jacobian [v; omega] is the same
+    geometric = urdf_panda_pose.frame_jacobian(q)
+    np.testing.assert_allclose(geometric[:, 3:], w_7, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(geometric[:, :3], panda.task_jacobian(q)[:, :3], rtol=0, atol=1e-9)
 
 
 def test_dynamics_differ_from_panda_7dof_by_the_hand_alone(urdf_panda, arm_only, rng):
