@@ -293,7 +293,7 @@ class Panda7DOF(PinocchioDynamics, Manipulator):
         d = 0.107 m along z_7, gravity (0, 0, -g)."""
         from manipulators.urdf import _pinocchio
 
-        pin = _pinocchio()
+        pin = _pinocchio(self.name)
         model = pin.Model()
         model.name = self.name
         parent = 0

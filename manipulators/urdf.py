@@ -96,11 +96,12 @@ def robots_root() -> Path:
     return root
 
 
-def _pinocchio() -> Any:
+def _pinocchio(plugin: str = "urdf") -> Any:
+    """The pinocchio module, or a ConfigError naming ``plugin`` and the extra to install."""
     try:
         import pinocchio
     except ImportError:
-        raise ConfigError("urdf", f"Pinocchio is not installed: {EXTRA_HINT}") from None
+        raise ConfigError(plugin, f"Pinocchio is not installed: {EXTRA_HINT}") from None
     return pinocchio
 
 
