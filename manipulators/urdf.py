@@ -585,7 +585,7 @@ class Urdf(PinocchioDynamics, Manipulator):
         return self.chain.placement(q)
 
     def frame_jacobian(self, q: np.ndarray) -> np.ndarray:
-        """Geometric Jacobian [v; omega] of the task frame in base axes, (..., 6, n)."""
+        """[v; omega] = J qd of the task frame, world-aligned axes at its origin, (..., 6, n)."""
         return self.chain.frame_jacobian(q)
 
     def task_transform(self, x: np.ndarray) -> np.ndarray:

@@ -104,11 +104,7 @@ def test_scenario_reports_success_rate_and_time_per_solve():
     )
     steps, summary = run_scenario(scenario)
     assert summary["status"] in ("ok", "unconverged", "infeasible"), summary["reason"]
-    feasible = (
-        np.asarray(steps["feasible"], dtype=bool)
-        if "feasible" in steps
-        else (steps["task_error"] <= 1e-6) & (steps["limit_violation"] <= 1e-6)
-    )
+    feasible = np.asarray(steps["feasible"], dtype=bool)
     assert summary["success_rate"] == pytest.approx(feasible.sum() / 12)
     assert summary["success_rate"] > 0.5  # targets are reachable; slsqp from mid-range
     np.testing.assert_allclose(summary["median_step_time"], np.median(steps["wall_time"]))
