@@ -418,16 +418,27 @@ def problem_figures(
 
 
 def section_ids(run: Run) -> list[str]:
-    """Ids of the report sections that hold figures: problems first, then scenarios."""
-    return [_problem_id(g) for g in range(len(problem_groups(run)))] + [
-        _scenario_id(i) for i in range(len(run.summary))
-    ]
+    """Ids of the report sections that hold figures: suites, problems, then scenarios
+    (problems and scenarios only up to bench.suite_report.SCENARIO_FIGURE_LIMIT)."""
+    from bench import suite_report
+
+    if not suite_report.report_scenarios(run):
+        return suite_report.section_ids(run)
+    return (
+        suite_report.section_ids(run)
+        + [_problem_id(g) for g in range(len(problem_groups(run)))]
+        + [_scenario_id(i) for i in range(len(run.summary))]
+    )
 
 
 def section_figures(run: Run, section: str) -> Iterator[figs.ReportFigure]:
     """The figures of one section (``problem-K`` or ``scenario-K``), made one at a time."""
     kind, _, number = section.rpartition("-")
     index = int(number) - 1
+    if kind == "suite":
+        from bench import suite_report
+
+        return suite_report.section_figures(run, section)
     if kind == "problem":
         problem, rows = problem_groups(run)[index]
         return problem_figures(run, index, problem, rows)
@@ -829,6 +840,11 @@ def render_html(run: Run, workers: int | None = None) -> str:
         '<li><a href="#summary">Summary</a></li>',
         '<li><a href="#failures">Not ok</a></li>',
     ]
+    from bench import suite_report
+
+    suite_page = suite_report.suite_html(run, sections)
+    if suite_page:
+        toc.insert(2, '<li><a href="#suites">Suites</a></li>')
     groups = problem_groups(run)
     comparison = []
     for g, (problem, rows) in enumerate(groups):
@@ -893,12 +909,11 @@ def render_html(run: Run, workers: int | None = None) -> str:
 column among the scenarios that ran to the end (objective integral: among the scenarios of the
 same problem). Colours identify method configurations in every figure.</p>
 {summary_table_html(run)}
+{suite_page}
 <h2 id="failures">Scenarios that did not end ok</h2>
 {_failures_html(run)}
-<h2 id="comparisons">Methods compared, problem by problem</h2>
-{"".join(comparison)}
-<h2 id="scenarios">Scenarios</h2>
-{"".join(scenarios)}
+{suite_report.collapsed(run, "comparisons", "Methods compared, problem by problem", comparison)}
+{suite_report.collapsed(run, "scenarios", "Scenarios", scenarios)}
 <footer>Written by rrbench from {esc(run.directory)}; every number is recomputed by the
 framework from the joint trajectories the methods returned.</footer>
 </main>

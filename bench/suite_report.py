@@ -1,0 +1,518 @@
+"""Suite-level results: statistics over the instances, steps and seeds of a named suite.
+
+The scenarios of a run that belong to a named suite (:mod:`bench.suites`; a scenario
+belongs to a suite when its manipulator and trajectory are one of the suite's
+instances) are read together, per (suite, level, objective) and method configuration.
+Over all (instance, seed, step) triples of a method:
+
+- fraction of steps within each target of ``GAP_TARGETS`` (1e-6, 1e-4, 1e-2): a step
+  counts when the framework graded it, the gap (phi - phi_ref) / max(1, |phi_ref|)
+  is at most the target and the step is feasible (the framework's ``feasible`` column
+  where the run has it); steps not run, not graded or infeasible never count, and the
+  denominator is every planned step (COCO's censoring);
+- success per instance: a run (instance, seed) succeeds when it ran to its end and
+  at least ``SUCCESS_FRACTION`` (99 %) of its planned steps are within 1e-6;
+- time: total time and median step time of each run, their median and interquartile
+  range across the runs (instances and seeds);
+- across seeds (stochastic methods, several seeds): the fraction within 1e-6 of each
+  seed over the whole suite, with a Student-t 95 % confidence interval of the mean.
+
+Figures (per suite, level and objective): the COCO-style ECDF of the gap over every
+(instance, step) pair; the ECDF of time-to-target, the fraction of all (instance, step)
+pairs solved to within 1e-6 (feasible) in at most a given step time; the Dolan-More
+performance profile of total time over instances (a failed run has infinite time);
+the fraction within 1e-6 per method with its confidence interval across seeds.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+if TYPE_CHECKING:
+    import pandas as pd
+    from matplotlib.figure import Figure
+
+    from bench.figures import ReportFigure
+    from bench.report import Run
+
+#: Gap targets of the suite tables (as bench.reference.GAP_TARGETS).
+GAP_TARGETS = (1e-6, 1e-4, 1e-2)
+#: Fraction of a run's planned steps within 1e-6 for the run to count as a success.
+SUCCESS_FRACTION = 0.99
+#: Statuses of runs that stopped before the end of their trajectory.
+STOPPED = ("error", "diverged", "invalid", "timeout")
+#: Above this many scenarios a report draws no per-scenario figures (see report_scenarios).
+SCENARIO_FIGURE_LIMIT = 40
+
+
+@dataclass(frozen=True)
+class SuiteGroup:
+    """The scenarios of one suite at one level and objective: summary row indices."""
+
+    suite: str
+    level: str
+    objective: str
+    rows: tuple[int, ...]
+
+    @property
+    def title(self) -> str:
+        return f"{self.suite}: {self.level}/{self.objective}"
+
+
+def suite_groups(summary: pd.DataFrame) -> list[SuiteGroup]:
+    """The run's scenarios grouped by (suite, level, objective), in order of first appearance.
+
+    A scenario in several suites is counted in each.
+    """
+    from bench import suites
+
+    member = suites.membership()
+    groups: dict[tuple[str, str, str], list[int]] = {}
+    for i, row in summary.iterrows():
+        for name in member.get((str(row["manipulator"]), str(row["trajectory"])), []):
+            key = (name, str(row["level"]), str(row["objective"]))
+            groups.setdefault(key, []).append(int(i))
+    return [SuiteGroup(*key, tuple(rows)) for key, rows in groups.items()]
+
+
+def _graded(frame: pd.DataFrame | None, planned: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per planned step: the gap where it counts (NaN where not graded or infeasible), and
+    the step time (NaN where not run)."""
+    gap = np.full(planned, np.nan)
+    time = np.full(planned, np.nan)
+    if frame is None or not len(frame):
+        return gap, time
+    n = min(planned, len(frame))
+    if "optimality_gap" in frame:
+        g = frame["optimality_gap"].to_numpy(dtype=float)[:n]
+        if "feasible" in frame:
+            g = np.where(frame["feasible"].to_numpy(dtype=bool)[:n], g, np.nan)
+        gap[:n] = g
+    if "wall_time" in frame:
+        time[:n] = frame["wall_time"].to_numpy(dtype=float)[:n]
+    return gap, time
+
+
+def _planned(row: Any, frame: pd.DataFrame | None) -> int:
+    steps = row.get("steps")
+    if isinstance(steps, (int, float, np.integer, np.floating)) and np.isfinite(steps):
+        return int(steps)
+    return 0 if frame is None else len(frame)
+
+
+def _t_interval(values: Sequence[float]) -> tuple[float, float, float]:
+    """Mean and Student-t 95 % confidence interval of the mean (NaN bounds for one value)."""
+    from scipy import stats
+
+    v = np.asarray(values, dtype=float)
+    mean = float(np.mean(v)) if v.size else math.nan
+    if v.size < 2:
+        return mean, math.nan, math.nan
+    half = float(stats.t.ppf(0.975, v.size - 1) * np.std(v, ddof=1) / math.sqrt(v.size))
+    return mean, mean - half, mean + half
+
+
+@dataclass
+class MethodRuns:
+    """Every run of one method configuration in a suite group."""
+
+    method: str
+    instances: list[str]
+    seeds: list[int]
+    statuses: list[str]
+    gaps: list[np.ndarray]
+    times: list[np.ndarray]
+    total_time: np.ndarray
+    median_step_time: np.ndarray
+    feasibility_known: bool
+
+    @property
+    def planned(self) -> int:
+        return int(sum(len(g) for g in self.gaps))
+
+    def within(self, target: float) -> float:
+        """Fraction of all planned (instance, seed, step) triples within ``target``."""
+        if not self.planned:
+            return math.nan
+        return float(sum(np.sum(g <= target) for g in self.gaps) / self.planned)
+
+    def successes(self) -> np.ndarray:
+        """Per run: ran to the end and >= SUCCESS_FRACTION of its steps within 1e-6."""
+        return np.array(
+            [
+                status not in STOPPED
+                and len(g) > 0
+                and np.sum(g <= GAP_TARGETS[0]) >= SUCCESS_FRACTION * len(g)
+                for status, g in zip(self.statuses, self.gaps, strict=True)
+            ],
+            dtype=bool,
+        )
+
+    def per_seed_within(self) -> dict[int, float]:
+        """Fraction within 1e-6 over the suite, seed by seed."""
+        out = {}
+        for seed in sorted(set(self.seeds)):
+            pick = [g for g, s in zip(self.gaps, self.seeds, strict=True) if s == seed]
+            total = sum(len(g) for g in pick)
+            out[seed] = (
+                float(sum(np.sum(g <= GAP_TARGETS[0]) for g in pick) / total) if total else 0.0
+            )
+        return out
+
+
+def method_runs(run: Run, group: SuiteGroup) -> list[MethodRuns]:
+    """The group's runs per method configuration, in order of first appearance."""
+    table = run.summary.iloc[list(group.rows)]
+    out: dict[str, MethodRuns] = {}
+    for _, row in table.iterrows():
+        method = str(row["method"])
+        frame = run.steps.get(str(row["scenario"]))
+        planned = _planned(row, frame)
+        gap, time = _graded(frame, planned)
+        entry = out.setdefault(
+            method,
+            MethodRuns(method, [], [], [], [], [], np.zeros(0), np.zeros(0), True),
+        )
+        entry.instances.append(f"{row['manipulator']} | {row['trajectory']}")
+        entry.seeds.append(int(row["seed"]))
+        entry.statuses.append(str(row["status"]))
+        entry.gaps.append(gap)
+        entry.times.append(time)
+        entry.total_time = np.append(entry.total_time, float(row.get("total_time", np.nan)))
+        entry.median_step_time = np.append(
+            entry.median_step_time, float(row.get("median_step_time", np.nan))
+        )
+        entry.feasibility_known &= frame is not None and "feasible" in frame
+    return list(out.values())
+
+
+def _median_iqr(values: np.ndarray) -> tuple[float, float, float]:
+    v = values[np.isfinite(values)]
+    if not v.size:
+        return math.nan, math.nan, math.nan
+    q25, q50, q75 = np.percentile(v, [25, 50, 75])
+    return float(q50), float(q25), float(q75)
+
+
+def suite_table(run: Run, group: SuiteGroup) -> pd.DataFrame:
+    """One row per method: instances, runs, fractions within each target, success, times."""
+    import pandas as pd
+
+    rows = []
+    for m in method_runs(run, group):
+        ok = m.successes()
+        total, t25, t75 = _median_iqr(m.total_time)
+        step, s25, s75 = _median_iqr(m.median_step_time)
+        seeds = m.per_seed_within()
+        mean, lo, hi = _t_interval(list(seeds.values())) if len(seeds) > 1 else (math.nan,) * 3
+        row = {
+            "method": m.method,
+            "instances": len(set(m.instances)),
+            "seeds": len(seeds),
+            "runs": len(m.gaps),
+            "steps": m.planned,
+        }
+        for target in GAP_TARGETS:
+            row[f"within_{target:g}"] = m.within(target)
+        row.update(
+            {
+                "success_runs": int(ok.sum()),
+                "success_fraction": float(ok.mean()) if ok.size else math.nan,
+                "total_time_median": total,
+                "total_time_q25": t25,
+                "total_time_q75": t75,
+                "suite_time": float(np.nansum(m.total_time)),
+                "step_time_median": step,
+                "step_time_q25": s25,
+                "step_time_q75": s75,
+                "within_1e-06_seed_mean": mean,
+                "within_1e-06_ci_low": lo,
+                "within_1e-06_ci_high": hi,
+                "feasibility_graded": m.feasibility_known,
+            }
+        )
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def format_table(table: pd.DataFrame) -> str:
+    """The suite table as fixed-width text (what the closing notes quote)."""
+    out = table.copy()
+    text = {
+        "method": out["method"],
+        "inst": out["instances"],
+        "seeds": out["seeds"],
+        "≤1e-6": out["within_1e-06"].map("{:.3f}".format),
+        "≤1e-4": out["within_0.0001"].map("{:.3f}".format),
+        "≤1e-2": out["within_0.01"].map("{:.3f}".format),
+        "success": [f"{s}/{r}" for s, r in zip(out["success_runs"], out["runs"], strict=True)],
+        "total [s] median (IQR)": [
+            f"{m:.3g} ({a:.3g}-{b:.3g})"
+            for m, a, b in zip(
+                out["total_time_median"], out["total_time_q25"], out["total_time_q75"], strict=True
+            )
+        ],
+        "step [ms] median": (1e3 * out["step_time_median"]).map("{:.3g}".format),
+        "suite [s]": out["suite_time"].map("{:.3g}".format),
+        "≤1e-6 seeds 95% CI": [
+            "-" if not np.isfinite(lo) else f"{m:.3f} [{lo:.3f}, {hi:.3f}]"
+            for m, lo, hi in zip(
+                out["within_1e-06_seed_mean"],
+                out["within_1e-06_ci_low"],
+                out["within_1e-06_ci_high"],
+                strict=True,
+            )
+        ],
+    }
+    import pandas as pd
+
+    return pd.DataFrame(text).to_string(index=False)
+
+
+# -- figures ------------------------------------------------------------------------------
+def performance_profile(times: np.ndarray, taus: np.ndarray) -> np.ndarray:
+    """Dolan-More profile: rho_s(tau) = fraction of instances p with t_ps / min_s t_ps <= tau.
+
+    ``times`` has shape (instances, methods), +inf where a method failed; instances
+    that no method solved count against every method. Returns (methods, len(taus)).
+    """
+    best = np.min(times, axis=1, keepdims=True)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ratio = np.where(np.isfinite(best), times / best, np.inf)
+    return np.array([[np.mean(ratio[:, s] <= tau) for tau in taus] for s in range(times.shape[1])])
+
+
+def _profile_times(runs: list[MethodRuns]) -> tuple[np.ndarray, list[str]]:
+    """(instances, methods) total times, median over seeds of the successful runs; +inf
+    where a method succeeded at no seed of the instance."""
+    instances = list(dict.fromkeys(i for m in runs for i in m.instances))
+    times = np.full((len(instances), len(runs)), np.inf)
+    for s, m in enumerate(runs):
+        ok = m.successes()
+        for p, inst in enumerate(instances):
+            t = [m.total_time[k] for k, i in enumerate(m.instances) if i == inst and ok[k]]
+            if t:
+                times[p, s] = float(np.median(t))
+    return times, instances
+
+
+def _new(width: float = 9.0, height: float = 3.9) -> Figure:
+    from bench.figures import _new_figure
+
+    return _new_figure(width, height)
+
+
+def _legend(fig: Figure, ax: Any) -> None:
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, frameon=False)
+
+
+def time_to_target_figure(runs: list[MethodRuns], colours: dict[str, str]) -> Figure:
+    """ECDF over all (instance, seed, step) triples of the step time of the steps solved to
+    1e-6: the fraction solved within each time budget (unsolved steps never count)."""
+    fig = _new()
+    ax = fig.add_subplot()
+    pooled = np.concatenate([t for m in runs for t in m.times]) if runs else np.zeros(0)
+    finite = pooled[np.isfinite(pooled) & (pooled > 0)]
+    lo = max(float(finite.min()) / 2, 1e-6) if finite.size else 1e-5
+    hi = float(finite.max()) * 2 if finite.size else 1.0
+    budgets = np.logspace(math.log10(lo), math.log10(hi), 80)
+    for m in runs:
+        gap, time = np.concatenate(m.gaps), np.concatenate(m.times)
+        solved = time[gap <= GAP_TARGETS[0]]
+        frac = [np.sum(solved <= b) / max(len(gap), 1) for b in budgets]
+        ax.step(budgets, frac, where="post", color=colours.get(m.method), lw=1.8, label=m.method)
+    ax.set_xscale("log")
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_xlabel("time budget per step [s]")
+    ax.set_ylabel("fraction of (instance, step) pairs\nsolved to gap ≤ 1e-6 [1]")
+    ax.grid(True, alpha=0.3)
+    _legend(fig, ax)
+    return fig
+
+
+def profile_figure(runs: list[MethodRuns], colours: dict[str, str]) -> Figure:
+    """Dolan-More performance profile of total time over the instances."""
+    times, _ = _profile_times(runs)
+    finite = times[np.isfinite(times)]
+    best = np.min(times, axis=1)
+    solved = np.isfinite(times) & np.isfinite(best)[:, None]
+    ratios = (times / np.where(np.isfinite(best), best, 1.0)[:, None])[solved]
+    top = max(2.0, float(np.max(ratios)) * 1.5) if ratios.size else 2.0
+    taus = np.logspace(0, math.log10(top), 100)
+    rho = performance_profile(times, taus) if finite.size else np.zeros((len(runs), len(taus)))
+    fig = _new()
+    ax = fig.add_subplot()
+    for m, r in zip(runs, rho, strict=True):
+        ax.step(taus, r, where="post", color=colours.get(m.method), lw=1.8, label=m.method)
+    ax.set_xscale("log", base=2)
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_xlabel("τ: total time within τ × the fastest successful method [1]")
+    ax.set_ylabel("fraction of instances ρ(τ) [1]")
+    ax.grid(True, alpha=0.3)
+    _legend(fig, ax)
+    return fig
+
+
+def seeds_figure(runs: list[MethodRuns], colours: dict[str, str]) -> Figure:
+    """Fraction within 1e-6 per method: each seed (dots) and the 95 % CI of the mean."""
+    fig = _new(9.0, 0.5 + 0.45 * max(len(runs), 2))
+    ax = fig.add_subplot()
+    for y, m in enumerate(runs):
+        seeds = m.per_seed_within()
+        values = list(seeds.values())
+        colour = colours.get(m.method)
+        ax.plot(values, [y] * len(values), "o", color=colour, ms=5, alpha=0.7)
+        mean, lo, hi = _t_interval(values)
+        if np.isfinite(lo):
+            ax.errorbar(mean, y, xerr=[[mean - lo], [hi - mean]], fmt="|", color=colour, capsize=4)
+    ax.set_yticks(range(len(runs)), [m.method for m in runs], fontsize=8)
+    ax.set_xlim(-0.02, 1.02)
+    ax.invert_yaxis()
+    ax.set_xlabel("fraction of the suite's steps with gap ≤ 1e-6 [1]")
+    ax.grid(True, axis="x", alpha=0.3)
+    return fig
+
+
+def group_figures(run: Run, index: int, group: SuiteGroup) -> Iterator[ReportFigure]:
+    """The figures of one suite group, made one at a time."""
+    from bench import figures as figs
+
+    runs = method_runs(run, group)
+    colours = {m.method: run.colours.get(m.method, "#333333") for m in runs}
+    stem = f"suite{index + 1:02d}-{group.suite}-{group.level}"
+    feasible = all(m.feasibility_known for m in runs)
+    rule = "feasible graded steps" if feasible else "graded steps (no feasibility column)"
+    entries = [(m.method, colours[m.method], "-", np.concatenate(m.gaps), m.planned) for m in runs]
+    if any(np.isfinite(e[3]).any() for e in entries):
+        yield figs.ReportFigure(
+            f"{stem}-gap-ecdf",
+            "ECDF of the gap over all (instance, step) pairs",
+            f"Fraction of all planned steps of the suite ({rule}) whose gap is at most each "
+            "target, every instance and seed pooled (COCO style).",
+            figs.gap_ecdf_figure(entries),
+        )
+        yield figs.ReportFigure(
+            f"{stem}-time-to-target",
+            "ECDF of time-to-target",
+            "Fraction of all (instance, step) pairs solved to gap ≤ 1e-6 with a step time of "
+            "at most the budget.",
+            time_to_target_figure(runs, colours),
+        )
+        yield figs.ReportFigure(
+            f"{stem}-profile",
+            "Performance profile of time",
+            "Dolan-Moré profile over the instances: total time relative to the fastest method "
+            f"that succeeded (≥ {SUCCESS_FRACTION:.0%} of steps within 1e-6; median over "
+            "seeds); a failed run never counts.",
+            profile_figure(runs, colours),
+        )
+    if any(len(set(m.seeds)) > 1 for m in runs):
+        yield figs.ReportFigure(
+            f"{stem}-seeds",
+            "Across seeds",
+            "Fraction of the suite's steps within 1e-6, seed by seed (dots), with the "
+            "Student-t 95 % confidence interval of the mean (bar).",
+            seeds_figure(runs, colours),
+        )
+
+
+# -- report hook -------------------------------------------------------------------------
+def section_ids(run: Run) -> list[str]:
+    """Ids of the suite sections of a report (``suite-K``)."""
+    return [f"suite-{k + 1}" for k in range(len(suite_groups(run.summary)))]
+
+
+def section_figures(run: Run, section: str) -> Iterator[ReportFigure]:
+    """The figures of the suite section ``suite-K``."""
+    index = int(section.rpartition("-")[2]) - 1
+    return group_figures(run, index, suite_groups(run.summary)[index])
+
+
+def report_scenarios(run: Run) -> bool:
+    """Whether a report draws per-scenario figures: not above SCENARIO_FIGURE_LIMIT
+    scenarios (a 200-scenario suite run would be hundreds of megabytes); their rows stay
+    in the summary table and their one-line entries in a collapsed list."""
+    return len(run.summary) <= SCENARIO_FIGURE_LIMIT
+
+
+def suite_html(run: Run, sections: dict[str, list[str]]) -> str:
+    """The report's suite page: per suite group its table and figures ('' without suites)."""
+    from bench.report import esc
+
+    groups = suite_groups(run.summary)
+    if not groups:
+        return ""
+    parts = ['<h2 id="suites">Suites</h2>']
+    parts.append(
+        '<p class="note">Statistics over every instance, step and seed of each named suite '
+        "(bench.suites). Within ε: fraction of all planned steps graded, feasible and with gap "
+        f"≤ ε; success: runs that reached the end with ≥ {SUCCESS_FRACTION:.0%} of their steps "
+        "within 1e-6; times: median and interquartile range over the runs.</p>"
+    )
+    for k, group in enumerate(groups):
+        table = suite_table(run, group)
+        head = (
+            "<tr><th>method</th><th>instances</th><th>seeds</th><th>≤ 1e-6</th><th>≤ 1e-4</th>"
+            "<th>≤ 1e-2</th><th>success</th><th>total time [s] median (IQR)</th>"
+            "<th>step time [ms] median (IQR)</th><th>≤ 1e-6 across seeds, 95 % CI</th></tr>"
+        )
+        body = []
+        for _, r in table.iterrows():
+            ci = (
+                f"{r['within_1e-06_seed_mean']:.3f} [{r['within_1e-06_ci_low']:.3f}, "
+                f"{r['within_1e-06_ci_high']:.3f}]"
+                if np.isfinite(r["within_1e-06_ci_low"])
+                else "–"
+            )
+            body.append(
+                f"<tr><td>{esc(r['method'])}</td><td>{r['instances']}</td><td>{r['seeds']}</td>"
+                + "".join(f"<td>{r[f'within_{t:g}']:.3f}</td>" for t in GAP_TARGETS)
+                + f"<td>{r['success_runs']} of {r['runs']}</td>"
+                f"<td>{r['total_time_median']:.3g} ({r['total_time_q25']:.3g}–"
+                f"{r['total_time_q75']:.3g})</td>"
+                f"<td>{1e3 * r['step_time_median']:.3g} ({1e3 * r['step_time_q25']:.3g}–"
+                f"{1e3 * r['step_time_q75']:.3g})</td><td>{ci}</td></tr>"
+            )
+        figures = "".join(sections.get(f"suite-{k + 1}", []))
+        parts.append(
+            f'<section class="suite" id="suite-{k + 1}"><h3>{esc(group.title)}</h3>'
+            f'<div class="table-wrap"><table class="suite-table"><thead>{head}</thead>'
+            f"<tbody>{''.join(body)}</tbody></table></div>"
+            f'<div class="figs">{figures}</div></section>'
+        )
+    return "".join(parts)
+
+
+def collapsed(run: Run, anchor: str, title: str, parts: Sequence[str]) -> str:
+    """A report part under its heading. Above SCENARIO_FIGURE_LIMIT scenarios no
+    per-problem or per-scenario figures are drawn: the part becomes a note and, for the
+    scenarios, one collapsed list of one line each (label, status, steps, reason), so that
+    the page stays small and opens at its summary."""
+    from bench.report import esc
+
+    if report_scenarios(run):
+        return f'<h2 id="{anchor}">{title}</h2>\n{"".join(parts)}'
+    note = (
+        f'<p class="note">{len(run.summary)} scenarios: per-problem and per-scenario figures '
+        f"are drawn up to {SCENARIO_FIGURE_LIMIT} scenarios; for them, report a run of a "
+        "subset (<code>rrbench run --filter</code>).</p>"
+    )
+    if anchor != "scenarios":
+        return f'<h2 id="{anchor}">{title}</h2>\n{note}'
+    lines = []
+    for _, row in run.summary.iterrows():
+        reason = row.get("reason", "")
+        reason = f" · {esc(reason)}" if isinstance(reason, str) and reason else ""
+        lines.append(
+            f"<li>{esc(row['scenario'])} · <b>{esc(row['status'])}</b> · steps "
+            f"{esc(row.get('steps_done', ''))} of {esc(row.get('steps', ''))}{reason}</li>"
+        )
+    return (
+        f'<h2 id="{anchor}">{title}</h2>\n{note}<details><summary>{len(lines)} scenarios'
+        f"</summary><ol>{''.join(lines)}</ol></details>"
+    )

@@ -1,0 +1,164 @@
+"""Suite-level statistics, figures and the report's suite page, on hand-made runs."""
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from bench import figures as figs
+from bench import suite_report as sr
+from bench import suites
+from bench.report import Run, render_html
+
+SUITE = suites.get("basin-switch")
+MAN = SUITE.instances[0].manipulator
+TRAJ = [i.trajectory for i in SUITE.instances[:2]]
+
+
+def make_run(gaps, feasible=None, statuses=None, times=None, seeds=None, methods=None):
+    """A Run of len(gaps) scenarios on the suite's first instances, steps as given."""
+    n = len(gaps)
+    methods = methods or ["m"] * n
+    seeds = seeds or [0] * n
+    statuses = statuses or ["ok"] * n
+    rows, steps = [], {}
+    for k, gap in enumerate(gaps):
+        label = f"scenario {k}"
+        traj = TRAJ[k % 2]
+        step_time = (times or [[1e-3] * len(g) for g in gaps])[k]
+        frame = pd.DataFrame(
+            {
+                "scenario": label,
+                "step": np.arange(len(gap)),
+                "t": np.arange(len(gap), dtype=float),
+                "optimality_gap": np.asarray(gap, dtype=float),
+                "wall_time": np.asarray(step_time, dtype=float),
+                "objective_value": 1.0 + np.asarray(gap, dtype=float),
+                "task_error": 1e-12,
+                "loop_residual": 1e-12,
+                "converged": True,
+            }
+        )
+        if feasible is not None:
+            frame["feasible"] = feasible[k]
+        steps[label] = frame
+        rows.append(
+            {
+                "scenario": label,
+                "method": methods[k],
+                "manipulator": MAN,
+                "trajectory": traj,
+                "level": "position",
+                "objective": "potential",
+                "seed": seeds[k],
+                "status": statuses[k],
+                "steps": len(gap),
+                "steps_done": len(gap),
+                "total_time": float(np.sum(step_time)),
+                "median_step_time": float(np.median(step_time)),
+                "objective_integral": float(np.sum(gap)),
+                "max_task_error": 1e-12,
+                "max_loop_residual": 1e-12,
+                "reason": "",
+            }
+        )
+    summary = pd.DataFrame(rows)
+    run = Run(Path("run"), summary, steps, {}, {"name": "t"}, "")
+    run.colours = figs.method_colours(list(summary["method"]))
+    return run
+
+
+def test_groups_find_the_suite_of_each_scenario():
+    run = make_run([[0.0, 0.0], [0.0, 0.0]])
+    (group,) = sr.suite_groups(run.summary)
+    assert group.suite == "basin-switch" and group.rows == (0, 1)
+    other = run.summary.assign(trajectory="line")
+    assert sr.suite_groups(other) == []
+
+
+def test_fractions_count_only_feasible_graded_steps_over_all_planned():
+    gaps = [[0.0, 1e-5, np.nan, 0.0], [0.5, 0.0, 0.0, 0.0]]
+    feasible = [[True, True, True, False], [True, True, True, True]]
+    run = make_run(gaps, feasible=feasible)
+    (m,) = sr.method_runs(run, sr.suite_groups(run.summary)[0])
+    assert m.planned == 8
+    # within 1e-6: steps 0 of run 0 (step 3 is infeasible), steps 1-3 of run 1
+    assert m.within(1e-6) == pytest.approx(4 / 8)
+    assert m.within(1e-4) == pytest.approx(5 / 8)
+    assert m.within(1.0) == pytest.approx(6 / 8)
+    assert m.feasibility_known
+
+
+def test_success_needs_the_end_and_99_percent_within():
+    ok = [0.0] * 100
+    one_bad = [0.0] * 99 + [1.0]
+    two_bad = [0.0] * 98 + [1.0, 1.0]
+    run = make_run([ok, one_bad, two_bad, ok], statuses=["ok", "ok", "ok", "timeout"])
+    (m,) = sr.method_runs(run, sr.suite_groups(run.summary)[0])
+    np.testing.assert_array_equal(m.successes(), [True, True, False, False])
+
+
+def test_t_interval_matches_the_formula():
+    mean, lo, hi = sr._t_interval([0.9, 1.0])
+    half = 12.706204736 * np.std([0.9, 1.0], ddof=1) / math.sqrt(2)
+    assert mean == pytest.approx(0.95)
+    assert (lo, hi) == pytest.approx((0.95 - half, 0.95 + half), rel=1e-8)
+    assert math.isnan(sr._t_interval([0.5])[1])
+
+
+def test_performance_profile_by_hand():
+    times = np.array([[1.0, 2.0], [3.0, np.inf], [np.inf, np.inf], [4.0, 2.0]])
+    rho = sr.performance_profile(times, np.array([1.0, 1.5, 2.0, 100.0]))
+    # method 0: ratios 1, 1, inf, 2; method 1: 2, inf, inf, 1
+    np.testing.assert_allclose(rho[0], [0.5, 0.5, 0.75, 0.75])
+    np.testing.assert_allclose(rho[1], [0.25, 0.25, 0.5, 0.5])
+
+
+def test_suite_table_times_and_seed_interval():
+    gaps = [[0.0] * 4, [0.0, 0.0, 1.0, 1.0], [0.0] * 4, [0.0] * 4]
+    times = [[1.0] * 4, [2.0] * 4, [3.0] * 4, [4.0] * 4]
+    run = make_run(gaps, times=times, seeds=[0, 0, 1, 1])
+    table = sr.suite_table(run, sr.suite_groups(run.summary)[0])
+    (row,) = table.to_dict("records")
+    assert row["instances"] == 2 and row["seeds"] == 2 and row["runs"] == 4
+    assert row["within_1e-06"] == pytest.approx(14 / 16)
+    assert row["success_runs"] == 3
+    assert row["total_time_median"] == pytest.approx(10.0)  # totals 4, 8, 12, 16
+    assert (row["total_time_q25"], row["total_time_q75"]) == pytest.approx((7.0, 13.0))
+    assert row["suite_time"] == pytest.approx(40.0)
+    # per seed: seed 0 has 6 of 8 within, seed 1 8 of 8
+    assert row["within_1e-06_seed_mean"] == pytest.approx(0.875)
+    assert row["within_1e-06_ci_low"] < 0.875 < row["within_1e-06_ci_high"]
+    assert "0.875" in sr.format_table(table)
+
+
+def test_time_to_target_counts_solved_steps_only():
+    run = make_run([[0.0, 1.0]], times=[[0.01, 0.001]])
+    (m,) = sr.method_runs(run, sr.suite_groups(run.summary)[0])
+    fig = sr.time_to_target_figure([m], {"m": "#000000"})
+    (line,) = fig.axes[0].get_lines()
+    x, y = line.get_xdata(), line.get_ydata()
+    assert y[x < 0.01].max() == 0.0 and y.max() == pytest.approx(0.5)
+    figs.close(fig)
+
+
+def test_report_gets_a_suite_page_before_the_scenarios():
+    run = make_run(
+        [[0.0] * 5, [0.0, 0.0, 0.2, 0.2, 0.2]] * 2,
+        methods=["a", "b", "a", "b"],
+        seeds=[0, 0, 1, 1],
+    )
+    html = render_html(run, workers=1)
+    assert html.index('id="suites"') < html.index('id="scenarios"')
+    assert 'id="suite-1-fig-1"' in html and "Performance profile" in html
+    assert 'id="scenario-1"' in html  # small run: per-scenario sections drawn
+
+
+def test_large_runs_collapse_their_scenarios(monkeypatch):
+    monkeypatch.setattr(sr, "SCENARIO_FIGURE_LIMIT", 2)
+    run = make_run([[0.0] * 3] * 3)
+    html = render_html(run, workers=1)
+    assert 'id="suites"' in html and 'id="suite-1-fig-1"' in html
+    assert 'id="scenario-1"' not in html and "<details><summary>3 scenarios" in html
