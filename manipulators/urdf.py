@@ -535,6 +535,10 @@ class Urdf(Manipulator):
         """Homogeneous transform of the task frame in the base frame, (..., 4, 4) [m]."""
         return self.chain.placement(q)
 
+    def frame_jacobian(self, q: np.ndarray) -> np.ndarray:
+        """[v; omega] = J qd of the task frame, world-aligned axes at its origin, (..., 6, n)."""
+        return self.chain.frame_jacobian(q)
+
     def task_transform(self, x: np.ndarray) -> np.ndarray:
         """The frame transform that the pose-task coordinates ``x`` stand for, (..., 4, 4)."""
         if not self.pose:
