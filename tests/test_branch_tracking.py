@@ -1,0 +1,218 @@
+"""branch-tracking: conformance, its pieces, and a basin switch that warm-started SLSQP misses.
+
+The path below is a straight line on ``thesis-planar-4dof`` found by a search with
+``reference-global`` over the workspace: along it the global optimum of the potential
+energy moves to another basin, and warm-started ``slsqp`` (started, like
+branch-tracking, at the global optimum of the first point) ends more than 1 % above
+it. Both are graded by the framework's own reference (bench.reference).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from bench import reference
+from bench.manipulator import MANIPULATORS
+from bench.method import METHODS
+from bench.objectives import OBJECTIVES
+from bench.problem import build_step
+from bench.testing import check_method
+from bench.trajectory import path_trajectory
+from methods.branch_tracking import BranchTracking, ChartGrid, joint_distance, on_limit
+
+START, END = np.array([3.9456, 4.9464]), np.array([5.8224, 5.1915])  # tip points [m]
+STEPS = 16
+
+
+@pytest.fixture(scope="module")
+def model():
+    return MANIPULATORS.create("thesis-planar-4dof")
+
+
+@pytest.fixture(scope="module")
+def potential():
+    return OBJECTIVES.create("potential")
+
+
+def _problem(model, objective, target, u0, step=0):
+    zeros = np.zeros(model.task_dim)
+    return build_step(
+        model, "position", objective, step, 0.0, 0.1, u0, np.zeros(8), target, zeros, zeros, u0
+    )
+
+
+def test_conformance():
+    check_method(BranchTracking)
+
+
+def test_joint_distance_wraps_revolute_joints_only(model):
+    q = np.linspace(0.1, 0.8, 8) + 4.0
+    turned = q.copy()
+    turned[[0, 4, 7]] += 2 * np.pi  # revolute joints: the same configuration
+    assert joint_distance(model, q, turned) == pytest.approx(0.0, abs=1e-12)
+    moved = q.copy()
+    moved[2] += 0.25  # s2, prismatic
+    assert joint_distance(model, q, moved) == pytest.approx(0.25)
+    batch = joint_distance(model, np.stack([q, moved]), q)
+    np.testing.assert_allclose(batch, [0.0, 0.25], atol=1e-12)
+
+
+def test_chart_grid_minima_are_feasible_local_minima_best_first(model, potential):
+    q0 = model.initial_configuration()
+    problem = _problem(model, potential, model.task(q0), q0)
+    grid = ChartGrid(problem, 48)
+    cells, floors = grid.minima()
+    assert len(cells) >= 2  # the published tip point has several local minima
+    values = grid.values[tuple(cells.T)]
+    assert np.all(np.isfinite(values)) and np.all(np.diff(values) >= 0)
+    assert np.all(floors <= values)
+    for cell in cells:
+        i, j = cell
+        around = grid.values[
+            np.ix_([(i - 1) % 48, i, (i + 1) % 48], [(j - 1) % 48, j, (j + 1) % 48])
+        ]
+        assert grid.values[i, j] <= around.min()
+        q = grid.configuration(cell)
+        assert np.all((q >= model.lower) & (q <= model.upper))
+        np.testing.assert_allclose(model.task(q), model.task(q0), atol=1e-12)
+        np.testing.assert_allclose(model.loop_closure(q), 0.0, atol=1e-12)
+    # the cell found for a grid configuration is that cell
+    assert np.array_equal(grid.cells_of(model, [grid.configuration(cells[1])])[0], cells[1])
+
+
+def test_first_step_finds_the_reference_optimum_and_keeps_the_other_branches(model, potential):
+    q0 = model.initial_configuration()
+    target = model.task(q0)
+    method = METHODS.create("branch-tracking")
+    method.setup(model, "position", potential, None, np.random.default_rng(0))
+    out = method.step(_problem(model, potential, target, q0))
+    ref = METHODS.create("reference-global")
+    ref.setup(model, "position", potential, None, np.random.default_rng(0))
+    best = ref.step(_problem(model, potential, target, q0))
+    value = float(potential.value(model, "position", q0, None, out.solution))
+    ref_value = float(potential.value(model, "position", q0, None, best.solution))
+    assert out.converged
+    assert value <= ref_value + 1e-6 * max(1.0, abs(ref_value))
+    branches = method._branches
+    assert len(branches) >= 2
+    assert branches[0].value == pytest.approx(value)
+    for i, branch in enumerate(branches):
+        np.testing.assert_allclose(model.task(branch.q), target, atol=1e-7)
+        np.testing.assert_allclose(model.loop_closure(branch.q), 0.0, atol=1e-7)
+        assert np.all(branch.q >= model.lower - 1e-9) and np.all(branch.q <= model.upper + 1e-9)
+        for other in branches[i + 1 :]:
+            assert joint_distance(model, branch.q, other.q) > 1e-4  # distinct optima
+
+
+def test_on_limit(model):
+    q = model.initial_configuration().copy()
+    assert not on_limit(model, q)
+    q[1] = model.upper[1]
+    assert on_limit(model, q)
+
+
+def test_prediction_keeps_a_limit_that_is_active(model, potential):
+    """A branch in a corner of the feasible set is moved to the next point in that corner."""
+    q0 = model.initial_configuration()
+    grid = ChartGrid(_problem(model, potential, model.task(q0), q0), 64)
+    coords = np.stack(np.meshgrid(*grid.axes, indexing="ij"), -1).reshape(-1, 2)
+    # a closed configuration with s1 exactly on its upper limit: bisect along theta
+    target = model.task(q0)
+    q = None
+    for theta, phi in coords:
+        lo, hi = theta, theta + grid.axes[0][1]
+        a = model.chart(target, np.array([lo, phi]))
+        b = model.chart(target, np.array([hi, phi]))
+        if (a[1] - model.upper[1]) * (b[1] - model.upper[1]) < 0 and all(
+            np.all((x[2:4] > model.lower[2:4]) & (x[2:4] < model.upper[2:4])) for x in (a, b)
+        ):
+            for _ in range(60):
+                mid = 0.5 * (lo + hi)
+                m = model.chart(target, np.array([mid, phi]))
+                if (a[1] - model.upper[1]) * (m[1] - model.upper[1]) <= 0:
+                    hi = mid
+                else:
+                    lo, a = mid, m
+            q = model.chart(target, np.array([hi, phi]))
+            q[1] = model.upper[1]
+            break
+    assert q is not None
+    method = METHODS.create("branch-tracking")
+    method.setup(model, "position", potential, None, np.random.default_rng(0))
+    nearby = target + np.array([0.01, -0.01])
+    start = method._predict(_problem(model, potential, nearby, q), q)
+    assert start[1] == model.upper[1]
+    np.testing.assert_allclose(model.task(start), nearby, atol=1e-9)
+    np.testing.assert_allclose(model.loop_closure(start), 0.0, atol=1e-9)
+
+
+@pytest.fixture(scope="module")
+def basin_switch(model, potential):
+    """The path, the global optimum at its start, and the framework's reference values."""
+    d = END - START
+    trajectory = path_trajectory(
+        "basin-switch-test",
+        lambda s: (START + s[:, None] * d, np.tile(d, (s.size, 1)), np.zeros((s.size, 2))),
+        4.0,
+        STEPS,
+    )
+    ref = METHODS.create("reference-global")
+    ref.setup(model, "position", potential, trajectory, np.random.default_rng(0))
+    q_init = model.initial_configuration()
+    q0 = ref.step(_problem(model, potential, START, q_init)).solution
+    q_any = np.tile(q0, (STEPS, 1))  # position-level references depend on the task point only
+    ref_values, name = reference.reference_values(
+        model, trajectory, "position", potential, q_any, None
+    )
+    assert name.startswith("reference-global") and np.all(np.isfinite(ref_values))
+    return trajectory, q0, ref_values
+
+
+def _gaps(model, potential, method_name, basin_switch):
+    trajectory, q0, ref_values = basin_switch
+    resolution = METHODS.create(method_name).resolve(model, trajectory, "position", potential, q0)
+    assert resolution.steps_done == STEPS
+    q = resolution.q
+    values = potential.value(model, "position", q, None, q)
+    return reference.optimality_gap(values, ref_values), resolution
+
+
+def test_warm_started_slsqp_misses_the_basin_switch(model, potential, basin_switch):
+    gap, _ = _gaps(model, potential, "slsqp", basin_switch)
+    assert np.nanmax(gap) > 0.01
+
+
+def test_branch_tracking_follows_the_global_optimum(model, potential, basin_switch):
+    gap, resolution = _gaps(model, potential, "branch-tracking", basin_switch)
+    assert resolution.status == "ok"
+    assert np.all(gap <= 1e-6), gap
+    trajectory = basin_switch[0]
+    q = resolution.q
+    np.testing.assert_allclose(model.task(q), trajectory.x, atol=1e-6)
+    np.testing.assert_allclose(model.loop_closure(q), 0.0, atol=1e-6)
+    assert np.all(q >= model.lower - 1e-9) and np.all(q <= model.upper + 1e-9)
+    # unlimited revolute joints do not jump by whole turns between steps
+    assert np.max(np.abs(np.diff(q[:, [0, 4, 5, 6, 7]], axis=0))) < np.pi
+
+
+def test_lazy_tracking_changes_nothing_here(model, potential, basin_switch):
+    eager, _ = _gaps(model, potential, "branch-tracking[lazy=false]", basin_switch)
+    lazy, _ = _gaps(model, potential, "branch-tracking", basin_switch)
+    np.testing.assert_allclose(lazy, eager, atol=1e-6)
+
+
+def test_model_without_a_chart_uses_random_starts():
+    model = MANIPULATORS.create("planar-nr")
+    objective = OBJECTIVES.create("potential") if "potential" in OBJECTIVES else None
+    method = METHODS.create("branch-tracking[seeds=4]")
+    q0 = model.initial_configuration()
+    x0 = model.task(q0)
+    d = np.array([-0.05, 0.05])
+    trajectory = path_trajectory(
+        "short", lambda s: (x0 + s[:, None] * d, np.tile(d, (s.size, 1)), np.zeros((s.size, 2))),
+        1.0, 5,
+    )  # fmt: skip
+    resolution = method.resolve(model, trajectory, "position", objective, q0)
+    assert resolution.status == "ok"
+    np.testing.assert_allclose(model.task(resolution.q), trajectory.x, atol=1e-6)
