@@ -26,8 +26,9 @@ FAILING = ("error", "invalid", "timeout")
 
 RUN_EPILOG = """\
 exit status:
-  0    every scenario ran; a method that diverged or did not converge at some
-       step is a result (status diverged or unconverged, with its reason)
+  0    every scenario ran; a method that diverged, did not converge or left a
+       feasibility tolerance at some step is a result (status diverged,
+       unconverged or infeasible, with its reason)
   1    some scenario failed: error (the plugin raised, or its worker died),
        invalid (an answer of the wrong type or shape) or timeout (killed at its
        time limit); the run still went on and wrote its tables
@@ -56,7 +57,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument(
         "kind",
         nargs="?",
-        choices=("methods", "manipulators", "objectives", "trajectories"),
+        choices=("methods", "manipulators", "objectives", "trajectories", "suites"),
         help="only this kind of plugin",
     )
 
@@ -74,6 +75,11 @@ def _parser() -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("config", nargs="?", help="TOML config file (default: the built-in benchmark)")
+    p.add_argument(
+        "--suite",
+        metavar="NAME",
+        help="run the named problem suite instead of a config ('rrbench list suites')",
+    )
     p.add_argument("--out", type=Path, help="run directory (default: reports/NAME-DATE-TIME)")
     p.add_argument("--force", action="store_true", help="re-run scenarios that are already done")
     p.add_argument("--quiet", action="store_true", help="no progress output")
@@ -197,12 +203,35 @@ def _list(kind: str | None) -> int:
         for name, reason in registry.broken.items():
             print(f"  {name}  (failed to load: {reason})")
         print()
+    if kind in (None, "suites"):
+        from bench import suites
+
+        print("suites:")
+        for name in suites.names():
+            suite = suites.get(name)
+            count = ", ".join(f"{len(suite.trajectories(m))} on {m}" for m in suite.manipulators)
+            print(f"  {name}  ({count})\n      {suite.description}")
+        print()
     return 0
 
 
 def run_exit_status(summary: Any) -> int:
     """Exit status of ``rrbench run`` for its summary table: 1 if a scenario failed, else 0."""
     return 1 if summary["status"].isin(FAILING).any() else 0
+
+
+def verdict_warnings(summary: Any) -> list[str]:
+    """One line per scenario whose feasible steps beat the certified reference (a finding)."""
+    if "below_reference_steps" not in summary:
+        return []
+    lines = []
+    for _, row in summary[summary["below_reference_steps"].fillna(0) > 0].iterrows():
+        lines.append(
+            f"{row['method']} {row['level']}/{row['objective']}: "
+            f"{int(row['below_reference_steps'])} feasible steps below the reference "
+            f"{row.get('reference', '')} (its certificate failed there; not graded)"
+        )
+    return lines
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -216,7 +245,18 @@ def _run(args: argparse.Namespace) -> int:
     executor.prepare()
     import_plugin_modules()
     path = Path(args.config) if args.config else DEFAULT_CONFIG
-    config = load_config(path)
+    if args.suite is not None:
+        from bench import suites
+        from bench.config import parse_config
+
+        if args.config:
+            raise ConfigError("--suite", "give either a config file or --suite, not both")
+        suite = suites.get(args.suite)
+        config = parse_config(suite.config(), source=f"{suites.PREFIX}{suite.name}")
+        config_text = suite.config_text()
+    else:
+        config = load_config(path)
+        config_text = path.read_text()
     if args.filter:
         config.scenarios = [s for s in config.scenarios if all(f in s.label for f in args.filter)]
         if not config.scenarios:
@@ -227,11 +267,13 @@ def _run(args: argparse.Namespace) -> int:
         out,
         force=args.force,
         progress=not args.quiet,
-        config_text=path.read_text(),
+        config_text=config_text,
         executor=executor,
         timeout=args.timeout,
     )
     print(format_summary(summary))
+    for line in verdict_warnings(summary):
+        print(f"rrbench: warning: {line}", file=sys.stderr)
     print(f"\nrun directory: {out}")
     if not args.no_report:
         from bench.report import write_report

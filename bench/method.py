@@ -27,9 +27,11 @@ from bench.registry import Plugin, Registry
 from bench.trajectory import TaskTrajectory
 
 #: Scenario statuses: ``ok`` every step converged; ``unconverged`` some step did
-#: not converge (the run went on, and the step is in the data); the others stopped
-#: the scenario at the step named in the reason.
-STATUSES = ("ok", "unconverged", "error", "diverged", "invalid", "timeout")
+#: not converge (the run went on, and the step is in the data); ``infeasible`` (set by
+#: the framework's grading, bench.metrics.grade) the scenario ran to the end but some
+#: recorded step failed a feasibility test; the others stopped the scenario at the
+#: step named in the reason.
+STATUSES = ("ok", "unconverged", "infeasible", "error", "diverged", "invalid", "timeout")
 #: Statuses of scenarios that stopped before the end of their trajectory.
 ABORTED = ("error", "diverged", "invalid", "timeout")
 
@@ -245,8 +247,8 @@ class Method(Plugin):
 
 
 def _drift(model: Manipulator, q: np.ndarray, target: np.ndarray) -> float:
-    """Largest of the task error ||f(q) - x_d|| and the loop-closure residual max |g(q)|."""
-    task = float(np.linalg.norm(model.task(q) - target))
+    """Largest of the task error (model.task_error) and the loop-closure residual max |g(q)|."""
+    task = float(model.task_error(q, target))
     loop = float(np.max(np.abs(model.loop_closure(q)))) if model.n_loops else 0.0
     return max(task, loop)
 
