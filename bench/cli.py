@@ -1,4 +1,4 @@
-"""The ``rrbench`` command line: list, run, show, solve.
+"""The ``rrbench`` command line: list, run, show, report, compare, solve.
 
 Exit status: 0 success; 1 a run in which some scenario errored, returned an
 invalid answer or timed out (the run still finished and wrote its tables); 2 a
@@ -26,8 +26,9 @@ FAILING = ("error", "invalid", "timeout")
 
 RUN_EPILOG = """\
 exit status:
-  0    every scenario ran; a method that diverged or did not converge at some
-       step is a result (status diverged or unconverged, with its reason)
+  0    every scenario ran; a method that diverged, did not converge or left a
+       feasibility tolerance at some step is a result (status diverged,
+       unconverged or infeasible, with its reason)
   1    some scenario failed: error (the plugin raised, or its worker died),
        invalid (an answer of the wrong type or shape) or timeout (killed at its
        time limit); the run still went on and wrote its tables
@@ -56,7 +57,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument(
         "kind",
         nargs="?",
-        choices=("methods", "manipulators", "objectives", "trajectories"),
+        choices=("methods", "manipulators", "objectives", "trajectories", "suites"),
         help="only this kind of plugin",
     )
 
@@ -74,6 +75,11 @@ def _parser() -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("config", nargs="?", help="TOML config file (default: the built-in benchmark)")
+    p.add_argument(
+        "--suite",
+        metavar="NAME",
+        help="run the named problem suite instead of a config ('rrbench list suites')",
+    )
     p.add_argument("--out", type=Path, help="run directory (default: reports/NAME-DATE-TIME)")
     p.add_argument("--force", action="store_true", help="re-run scenarios that are already done")
     p.add_argument("--quiet", action="store_true", help="no progress output")
@@ -130,6 +136,22 @@ def _parser() -> argparse.ArgumentParser:
 
     report_arguments(p)
 
+    from bench.compare import COMPARE_EPILOG
+    from bench.compare import add_arguments as compare_arguments
+
+    p = sub.add_parser(
+        "compare",
+        help="compare two run directories, scenario by scenario",
+        description=(
+            "Per scenario common to both runs: the change in status, objective integral,\n"
+            "gap fractions, feasibility and step time (a ratio, with the spread of repeated\n"
+            "steps as its noise band); scenarios in only one run are listed."
+        ),
+        epilog=COMPARE_EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    compare_arguments(p)
+
     p = sub.add_parser(
         "solve",
         help="one resolution at one task point",
@@ -181,12 +203,35 @@ def _list(kind: str | None) -> int:
         for name, reason in registry.broken.items():
             print(f"  {name}  (failed to load: {reason})")
         print()
+    if kind in (None, "suites"):
+        from bench import suites
+
+        print("suites:")
+        for name in suites.names():
+            suite = suites.get(name)
+            count = ", ".join(f"{len(suite.trajectories(m))} on {m}" for m in suite.manipulators)
+            print(f"  {name}  ({count})\n      {suite.description}")
+        print()
     return 0
 
 
 def run_exit_status(summary: Any) -> int:
     """Exit status of ``rrbench run`` for its summary table: 1 if a scenario failed, else 0."""
     return 1 if summary["status"].isin(FAILING).any() else 0
+
+
+def verdict_warnings(summary: Any) -> list[str]:
+    """One line per scenario whose feasible steps beat the certified reference (a finding)."""
+    if "below_reference_steps" not in summary:
+        return []
+    lines = []
+    for _, row in summary[summary["below_reference_steps"].fillna(0) > 0].iterrows():
+        lines.append(
+            f"{row['method']} {row['level']}/{row['objective']}: "
+            f"{int(row['below_reference_steps'])} feasible steps below the reference "
+            f"{row.get('reference', '')} (its certificate failed there; not graded)"
+        )
+    return lines
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -200,7 +245,18 @@ def _run(args: argparse.Namespace) -> int:
     executor.prepare()
     import_plugin_modules()
     path = Path(args.config) if args.config else DEFAULT_CONFIG
-    config = load_config(path)
+    if args.suite is not None:
+        from bench import suites
+        from bench.config import parse_config
+
+        if args.config:
+            raise ConfigError("--suite", "give either a config file or --suite, not both")
+        suite = suites.get(args.suite)
+        config = parse_config(suite.config(), source=f"{suites.PREFIX}{suite.name}")
+        config_text = suite.config_text()
+    else:
+        config = load_config(path)
+        config_text = path.read_text()
     if args.filter:
         config.scenarios = [s for s in config.scenarios if all(f in s.label for f in args.filter)]
         if not config.scenarios:
@@ -211,11 +267,13 @@ def _run(args: argparse.Namespace) -> int:
         out,
         force=args.force,
         progress=not args.quiet,
-        config_text=path.read_text(),
+        config_text=config_text,
         executor=executor,
         timeout=args.timeout,
     )
     print(format_summary(summary))
+    for line in verdict_warnings(summary):
+        print(f"rrbench: warning: {line}", file=sys.stderr)
     print(f"\nrun directory: {out}")
     if not args.no_report:
         from bench.report import write_report
@@ -388,6 +446,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             from bench.report import main as report_main
 
             return report_main(args)
+        if args.command == "compare":
+            from bench.compare import main as compare_main
+
+            return compare_main(args)
         return _solve(args)
     except RRBenchError as exc:
         print(f"rrbench: error: {exc}", file=sys.stderr)

@@ -27,9 +27,11 @@ from bench.registry import Plugin, Registry
 from bench.trajectory import TaskTrajectory
 
 #: Scenario statuses: ``ok`` every step converged; ``unconverged`` some step did
-#: not converge (the run went on, and the step is in the data); the others stopped
-#: the scenario at the step named in the reason.
-STATUSES = ("ok", "unconverged", "error", "diverged", "invalid", "timeout")
+#: not converge (the run went on, and the step is in the data); ``infeasible`` (set by
+#: the framework's grading, bench.metrics.grade) the scenario ran to the end but some
+#: recorded step failed a feasibility test; the others stopped the scenario at the
+#: step named in the reason.
+STATUSES = ("ok", "unconverged", "infeasible", "error", "diverged", "invalid", "timeout")
 #: Statuses of scenarios that stopped before the end of their trajectory.
 ABORTED = ("error", "diverged", "invalid", "timeout")
 
@@ -87,6 +89,11 @@ class Method(Plugin):
     def certifies(cls, model: Manipulator) -> bool:
         """Whether this method's ``references`` hold on ``model`` (e.g. it needs a chart)."""
         return True
+
+    #: False for a method whose answer depends on more than its seed (a wall-clock
+    #: budget, racing threads: TRAC-IK); the conformance kit then checks that two runs
+    #: under one seed reach the same statuses rather than the same states.
+    deterministic: ClassVar[bool] = True
 
     #: Parameters of the shared integrator, added to every method that supports a
     #: velocity or acceleration level: task-space feedback gain K [1/s] (closed-loop
@@ -150,6 +157,10 @@ class Method(Plugin):
             wall_time=np.full(steps, np.nan),
             messages=[""] * steps,
         )
+        if trajectory.independent and level != "position":
+            res.status = "error"
+            res.reason = f"setup: {trajectory.name} holds independent targets: position level only"
+            return res
         start = time.perf_counter()
         try:
             self.setup(model, level, objective, trajectory, np.random.default_rng(seed))
@@ -168,6 +179,9 @@ class Method(Plugin):
             if timeout is not None and time.perf_counter() - start > timeout:
                 res.status, res.reason = "timeout", f"step {k}: exceeded {timeout:g} s"
                 break
+            if trajectory.independent:  # every target from the same seed configuration
+                q = np.array(q0, dtype=float)
+                u_prev = q.copy()
             problem = build_step(
                 model,
                 level,
@@ -245,8 +259,8 @@ class Method(Plugin):
 
 
 def _drift(model: Manipulator, q: np.ndarray, target: np.ndarray) -> float:
-    """Largest of the task error ||f(q) - x_d|| and the loop-closure residual max |g(q)|."""
-    task = float(np.linalg.norm(model.task(q) - target))
+    """Largest of the task error (model.task_error) and the loop-closure residual max |g(q)|."""
+    task = float(model.task_error(q, target))
     loop = float(np.max(np.abs(model.loop_closure(q)))) if model.n_loops else 0.0
     return max(task, loop)
 

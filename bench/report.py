@@ -52,6 +52,9 @@ if TYPE_CHECKING:
 FIGURE_FORMATS = ("png", "svg", "pdf")
 #: Statuses of scenarios that stopped before the end of their trajectory (bench.method).
 STOPPED = ("error", "diverged", "invalid", "timeout")
+#: Statuses never starred nor put on a Pareto front: stopped early, or with an infeasible
+#: step (bench.metrics.grade); their numbers are not comparable with feasible runs'.
+UNRANKED = (*STOPPED, "infeasible")
 #: Resolution of figure files written by save_figures [dots per inch].
 FILE_DPI = 200
 
@@ -66,6 +69,8 @@ SUMMARY_COLUMNS: tuple[tuple[str, str, str | None], ...] = (
     ("objective", "objective", None),
     ("seed", "seed", None),
     ("status", "status", None),
+    ("feasible_fraction", "feasible steps [1]", None),
+    ("below_reference_steps", "steps below the reference", None),
     ("max_task_error", "max task error [{task}]", "min"),
     ("rms_task_error", "RMS task error [{task}]", "min"),
     ("max_loop_residual", "max loop-closure residual [m]", "min"),
@@ -398,7 +403,7 @@ def problem_figures(
             "steps not run or not graded never count as reached.",
             figs.gap_ecdf_figure(gaps),
         )
-    finished = ~table["status"].isin(STOPPED).to_numpy()
+    finished = ~table["status"].isin(UNRANKED).to_numpy()
     if finished.any():
         left_out = [lab for lab, ok in zip(labels, finished, strict=True) if not ok]
         yield figs.ReportFigure(
@@ -406,7 +411,9 @@ def problem_figures(
             "Time against quality",
             "Total time against objective integral and against max task error; dashed: "
             "the Pareto front (no other scenario is both faster and better)."
-            + (f" Not shown (stopped early): {', '.join(left_out)}." if left_out else ""),
+            + (
+                f" Not shown (stopped early or infeasible): {', '.join(left_out)}." * bool(left_out)
+            ),
             figs.pareto_figure(
                 table[finished],
                 [lab for lab, ok in zip(labels, finished, strict=True) if ok],
@@ -418,16 +425,27 @@ def problem_figures(
 
 
 def section_ids(run: Run) -> list[str]:
-    """Ids of the report sections that hold figures: problems first, then scenarios."""
-    return [_problem_id(g) for g in range(len(problem_groups(run)))] + [
-        _scenario_id(i) for i in range(len(run.summary))
-    ]
+    """Ids of the report sections that hold figures: suites, problems, then scenarios
+    (problems and scenarios only up to bench.suite_report.SCENARIO_FIGURE_LIMIT)."""
+    from bench import suite_report
+
+    if not suite_report.report_scenarios(run):
+        return suite_report.section_ids(run)
+    return (
+        suite_report.section_ids(run)
+        + [_problem_id(g) for g in range(len(problem_groups(run)))]
+        + [_scenario_id(i) for i in range(len(run.summary))]
+    )
 
 
 def section_figures(run: Run, section: str) -> Iterator[figs.ReportFigure]:
     """The figures of one section (``problem-K`` or ``scenario-K``), made one at a time."""
     kind, _, number = section.rpartition("-")
     index = int(number) - 1
+    if kind == "suite":
+        from bench import suite_report
+
+        return suite_report.section_figures(run, section)
     if kind == "problem":
         problem, rows = problem_groups(run)[index]
         return problem_figures(run, index, problem, rows)
@@ -472,11 +490,11 @@ def format_value(value: object) -> str:
 def best_cells(run: Run) -> dict[str, set[int]]:
     """Rows holding the best value of each ranked summary column (ties all marked).
 
-    Only scenarios that ran to the end compete; ``min-problem`` columns are ranked
-    within each problem, since objectives of different problems do not compare.
+    Only scenarios that ran to the end with every step feasible compete; ``min-problem``
+    columns are ranked within each problem, since objectives do not compare across them.
     """
     summary = run.summary
-    eligible = ~summary["status"].isin(STOPPED).to_numpy()
+    eligible = ~summary["status"].isin(UNRANKED).to_numpy()
     problem = [tuple(str(r[k]) for k in PROBLEM_KEYS) for _, r in summary.iterrows()]
     best: dict[str, set[int]] = {}
     for column, _, rule in SUMMARY_COLUMNS:
@@ -574,6 +592,15 @@ def _failures_html(run: Run) -> str:
     rows = []
     for i, row in run.summary.iterrows():
         status = str(row.get("status", ""))
+        below = row.get("below_reference_steps", 0)
+        if _is_number(below) and below > 0:  # a finding about the reference (bench.reference)
+            rows.append(
+                f"<tr><td>{_status_badge('below reference')}</td><td><a "
+                f'href="#{_scenario_id(int(i))}">{esc(row["scenario"])}</a></td><td>-</td>'
+                f"<td>{esc(int(below))} feasible steps beat the certified reference "
+                f"{esc(row.get('reference', ''))}: its certificate failed there, so they are "
+                "not graded</td></tr>"
+            )
         if status == "ok":
             continue
         done = row.get("steps_done", "")
@@ -688,164 +715,17 @@ def _figure_html(figure: figs.ReportFigure, anchor: str) -> str:
     )
 
 
-STYLE = """
-:root { --fg: #1b1b1b; --muted: #5f6368; --line: #d9dce1; --bg: #ffffff; --panel: #f6f7f9; }
-* { box-sizing: border-box; }
-body { font: 15px/1.45 system-ui, -apple-system, "Segoe UI", Roboto, sans-serif; color: var(--fg);
-  background: var(--bg); margin: 0; }
-main { max-width: 1360px; margin: 0 auto; padding: 18px 28px 60px; }
-h1 { font-size: 1.6em; margin: 0.3em 0 0.1em; }
-h2 { font-size: 1.3em; margin: 1.6em 0 0.5em; padding-bottom: 0.2em;
-  border-bottom: 2px solid var(--line); }
-h3 { font-size: 1.08em; margin: 1.4em 0 0.4em; word-break: break-word; }
-p.sub, p.note { color: var(--muted); margin: 0.2em 0 0.8em; }
-nav { background: var(--panel); border: 1px solid var(--line); border-radius: 6px;
-  padding: 8px 14px; }
-nav ol { margin: 0.2em 0; padding-left: 1.4em; columns: 2; }
-nav a { color: #1a5fb4; text-decoration: none; } nav a:hover { text-decoration: underline; }
-dl.meta { display: grid; grid-template-columns: max-content 1fr; gap: 2px 18px;
-  margin: 0.4em 0 0.8em; }
-dl.meta dt { color: var(--muted); } dl.meta dd { margin: 0; word-break: break-all; }
-details { margin: 0.3em 0; } summary { cursor: pointer; color: #1a5fb4; }
-pre { background: var(--panel); border: 1px solid var(--line); padding: 8px 10px; overflow: auto;
-  max-height: 420px; font-size: 12.5px; }
-.scroll { overflow-x: auto; }
-table { border-collapse: collapse; font-size: 13px; }
-th, td { border: 1px solid var(--line); padding: 3px 7px; text-align: left; vertical-align: top; }
-table.summary td { white-space: nowrap; }
-table.summary td:first-child, table.summary th:first-child { position: sticky; left: 0;
-  z-index: 1; }
-table.summary td:first-child { background: var(--bg); }
-table.summary td.best:first-child { background: #e3f4e1; }
-th { background: var(--panel); position: sticky; top: 0; }
-table.sortable th { cursor: pointer; user-select: none; }
-table.sortable th[aria-sort="ascending"]::after { content: " ▲"; }
-table.sortable th[aria-sort="descending"]::after { content: " ▼"; }
-td.best { background: #e3f4e1; font-weight: 600; }
-.swatch { display: inline-block; width: 11px; height: 11px; border-radius: 2px; margin-right: 6px;
-  vertical-align: -1px; }
-.badge { display: inline-block; padding: 0 7px; border-radius: 9px; font-size: 12px;
-  font-weight: 600; }
-.badge.ok { background: #d7f0d4; color: #175a12; }
-.badge.warn { background: #fff0c2; color: #6b4e00; }
-.badge.bad { background: #f8d3cf; color: #8a1c10; }
-table.failures td:last-child { white-space: pre-wrap; word-break: break-word; }
-.figs { display: flex; flex-wrap: wrap; gap: 14px 18px; align-items: flex-start; }
-figure { margin: 0; max-width: 100%; }
-figure img { display: block; max-width: 100%; height: auto; }
-figure.path { width: 460px; }
-figure.animation { width: 560px; }
-figure.animation svg { display: block; width: 100%; height: auto; }
-figcaption { color: var(--muted); font-size: 13px; max-width: 1300px; margin-top: 3px; }
-.rr-player .controls { display: flex; gap: 10px; align-items: center; margin-top: 2px; }
-.rr-player input[type=range] { flex: 1; }
-.rr-player output { font-variant-numeric: tabular-nums; min-width: 6.5em; }
-section.scenario { border-top: 1px solid var(--line); }
-.info { font-size: 13.5px; color: var(--muted); }
-#rr-errors { color: #8a1c10; }
-footer { margin-top: 40px; color: var(--muted); font-size: 13px; }
-"""
+#: The page's style sheet and scripts, package data beside this module (bench/report_assets):
+#: report.css; error-catcher.js, run before anything else (errors of the page's scripts,
+#: failed resources and console.error calls are written into the DOM, data-rr-errors and
+#: #rr-errors); report.js, table sorting, the animation players and the readiness marker
+#: for tests.
+ASSETS = Path(__file__).with_name("report_assets")
 
-#: Caught before anything else runs: errors of the page's scripts, failed resources
-#: and console.error calls are written into the DOM (data-rr-errors and #rr-errors).
-ERROR_CATCHER = """
-window.rrErrors = [];
-function rrRecord(text) {
-  window.rrErrors.push(String(text));
-  document.documentElement.setAttribute('data-rr-errors', String(window.rrErrors.length));
-  var box = document.getElementById('rr-errors');
-  if (box) { box.textContent = window.rrErrors.join('\\n'); }
-}
-window.addEventListener('error', function (e) {
-  var t = e.target;
-  if (t && t !== window && t.tagName) { rrRecord('failed to load ' + t.tagName); }
-  else { rrRecord((e.message || 'error') + ' at ' + (e.lineno || '?')); }
-}, true);
-window.addEventListener('unhandledrejection', function (e) { rrRecord('rejection: ' + e.reason); });
-(function () {
-  var original = console.error;
-  console.error = function () {
-    rrRecord(Array.prototype.join.call(arguments, ' '));
-    return original.apply(console, arguments);
-  };
-})();
-"""
 
-#: Table sorting, the animation players, and the readiness marker for tests.
-SCRIPT = """
-(function () {
-  function sortKey(cell) {
-    var v = cell.getAttribute('data-v');
-    if (v === null) { v = cell.textContent; }
-    var n = (v === '') ? NaN : Number(v);
-    return { empty: v === '', num: isNaN(n) ? null : n, text: v };
-  }
-  function sortBy(table, col, th) {
-    var dir = th.getAttribute('aria-sort') === 'ascending' ? -1 : 1;
-    Array.prototype.forEach.call(table.tHead.rows[0].cells, function (h) {
-      h.removeAttribute('aria-sort');
-    });
-    th.setAttribute('aria-sort', dir === 1 ? 'ascending' : 'descending');
-    var body = table.tBodies[0];
-    var rows = Array.prototype.slice.call(body.rows);
-    rows.sort(function (a, b) {
-      var x = sortKey(a.cells[col]), y = sortKey(b.cells[col]);
-      if (x.empty !== y.empty) { return x.empty ? 1 : -1; }
-      if (x.num !== null && y.num !== null) { return dir * (x.num - y.num); }
-      return dir * x.text.localeCompare(y.text);
-    });
-    rows.forEach(function (r) { body.appendChild(r); });
-  }
-  Array.prototype.forEach.call(document.querySelectorAll('table.sortable'), function (table) {
-    Array.prototype.forEach.call(table.tHead.rows[0].cells, function (th, col) {
-      th.addEventListener('click', function () { sortBy(table, col, th); });
-    });
-  });
-  Array.prototype.forEach.call(document.querySelectorAll('.rr-player'), function (player) {
-    var svg = player.querySelector('svg');
-    var button = player.querySelector('button');
-    var range = player.querySelector('input');
-    var out = player.querySelector('output');
-    var period = parseFloat(player.getAttribute('data-duration')) || 1;
-    if (!svg || !svg.pauseAnimations) { return; }
-    button.addEventListener('click', function () {
-      if (svg.animationsPaused()) { svg.unpauseAnimations(); button.textContent = 'Pause'; }
-      else { svg.pauseAnimations(); button.textContent = 'Play'; }
-    });
-    range.addEventListener('input', function () {
-      svg.pauseAnimations();
-      svg.setCurrentTime(parseFloat(range.value));
-      button.textContent = 'Play';
-    });
-    function tick() {
-      var now = svg.getCurrentTime() % period;
-      if (document.activeElement !== range) { range.value = now; }
-      out.textContent = 't = ' + now.toFixed(2) + ' s';
-      window.requestAnimationFrame(tick);
-    }
-    window.requestAnimationFrame(tick);
-  });
-  window.addEventListener('load', function () {
-    var root = document.documentElement;
-    var images = document.querySelectorAll('figure img');
-    var broken = 0;
-    Array.prototype.forEach.call(images, function (img) {
-      if (!img.complete || img.naturalWidth === 0) { broken += 1; }
-    });
-    root.setAttribute('data-rr-images', String(images.length));
-    root.setAttribute('data-rr-broken-images', String(broken));
-    root.setAttribute('data-rr-players', String(document.querySelectorAll('.rr-player').length));
-    var first = document.querySelector('figure img');
-    if (first) {
-      var r = first.getBoundingClientRect();
-      var box = [r.left + window.scrollX, r.top + window.scrollY, r.width, r.height];
-      root.setAttribute('data-rr-first-figure', box.map(Math.round).join(','));
-    }
-    if (!root.hasAttribute('data-rr-errors')) { root.setAttribute('data-rr-errors', '0'); }
-    root.setAttribute('data-rr-ready', 'yes');
-  });
-})();
-"""
+def asset(name: str) -> str:
+    """The text of one of the report's assets (``report.css``, ``report.js``, ...)."""
+    return (ASSETS / name).read_text(encoding="utf-8")
 
 
 def section_html(run: Run, section: str) -> list[str]:
@@ -976,6 +856,11 @@ def render_html(run: Run, workers: int | None = None) -> str:
         '<li><a href="#summary">Summary</a></li>',
         '<li><a href="#failures">Not ok</a></li>',
     ]
+    from bench import suite_report
+
+    suite_page = suite_report.suite_html(run, sections)
+    if suite_page:
+        toc.insert(2, '<li><a href="#suites">Suites</a></li>')
     groups = problem_groups(run)
     comparison = []
     for g, (problem, rows) in enumerate(groups):
@@ -1023,8 +908,8 @@ def render_html(run: Run, workers: int | None = None) -> str:
 <meta charset="utf-8">
 <meta name="viewport" content="width=device-width, initial-scale=1">
 <title>rrbench report: {esc(name)}</title>
-<script>{ERROR_CATCHER}</script>
-<style>{STYLE}</style>
+<script>{asset("error-catcher.js")}</script>
+<style>{asset("report.css")}</style>
 </head>
 <body>
 <main>
@@ -1040,16 +925,15 @@ def render_html(run: Run, workers: int | None = None) -> str:
 column among the scenarios that ran to the end (objective integral: among the scenarios of the
 same problem). Colours identify method configurations in every figure.</p>
 {summary_table_html(run)}
+{suite_page}
 <h2 id="failures">Scenarios that did not end ok</h2>
 {_failures_html(run)}
-<h2 id="comparisons">Methods compared, problem by problem</h2>
-{"".join(comparison)}
-<h2 id="scenarios">Scenarios</h2>
-{"".join(scenarios)}
+{suite_report.collapsed(run, "comparisons", "Methods compared, problem by problem", comparison)}
+{suite_report.collapsed(run, "scenarios", "Scenarios", scenarios)}
 <footer>Written by rrbench from {esc(run.directory)}; every number is recomputed by the
 framework from the joint trajectories the methods returned.</footer>
 </main>
-<script>{SCRIPT}</script>
+<script>{asset("report.js")}</script>
 </body>
 </html>
 """

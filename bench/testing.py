@@ -29,7 +29,8 @@ Method checks:
   ``message`` a string), and the scenario ends ``ok`` or ``unconverged`` (or
   ``diverged``, when the integrated state leaves the manifold);
 - no mutation: ``step`` changes none of the problem's arrays, nor the model's limits;
-- determinism: two runs under the same seed give identical states and counts.
+- determinism: two runs under the same seed give identical states and counts (a method that
+  declares `deterministic = False`, e.g. one under a wall-clock budget: the same statuses).
 
 Manipulator checks:
 
@@ -199,14 +200,10 @@ def _check_identity(cls: type[Plugin], label: str) -> None:
 def _start_state(
     model: Manipulator, level: str, trajectory: Any
 ) -> tuple[np.ndarray, np.ndarray | None]:
-    """The state a scenario starts from (as bench.runner.run_scenario sets it up)."""
-    q = model.initial_configuration()
-    if level == "position":
-        return q, None
-    assembly = model.assemble(q, target=trajectory.x[0], tol=1e-12)
-    a = model.constraint_jacobian(assembly.q)
-    rhs = np.concatenate([trajectory.xd[0], np.zeros(model.n_loops)])
-    return assembly.q, np.linalg.lstsq(a, rhs, rcond=None)[0]
+    """The state a scenario starts from (bench.runner.start_state, relative trajectory)."""
+    from bench.runner import start_state
+
+    return start_state(model, level, trajectory)
 
 
 _PROBLEM_ARRAYS = (
@@ -406,6 +403,15 @@ def check_method(
             f"{lv} level: {first.steps_done} of {trajectory.n_steps} steps done",
         )
         second = _resolve(cls, model_used, lv, trajectory)
+        if not getattr(cls, "deterministic", True):
+            _require(
+                (second.status, second.steps_done) == (first.status, first.steps_done),
+                label,
+                "determinism",
+                f"{lv} level: a declared non-deterministic method ended {first.status} after "
+                f"{first.steps_done} steps, then {second.status} after {second.steps_done}",
+            )
+            continue
         for field in ("q", "qd", "qdd", "converged", "iterations", "evaluations"):
             a, b = getattr(first, field), getattr(second, field)
             same = (a is None and b is None) or (
