@@ -37,6 +37,10 @@ exit status:
        exit at start), reported in one line
   130  interrupted; the finished scenarios are kept in the run directory
 
+With --strict, any scenario whose status is not ok (unconverged, infeasible,
+diverged as well as the failures above) makes the exit status 1: for CI, where
+a method that returns NaN must not pass.
+
 Plugin modules named in RRBENCH_PLUGIN_MODULES (comma-separated) are imported
 first, in this process and in every worker.
 """
@@ -118,6 +122,16 @@ def _parser() -> argparse.ArgumentParser:
         type=float,
         metavar="SECONDS",
         help="time limit of every scenario, replacing the config's [run] and grid timeouts",
+    )
+    p.add_argument(
+        "--strict",
+        action="store_true",
+        help="exit with status 1 unless every scenario is ok (for CI)",
+    )
+    p.add_argument(
+        "--wait",
+        action="store_true",
+        help="if another run is writing into --out, wait for it to end instead of refusing",
     )
 
     p = sub.add_parser("show", help="print the summary table of a run directory")
@@ -215,8 +229,13 @@ def _list(kind: str | None) -> int:
     return 0
 
 
-def run_exit_status(summary: Any) -> int:
-    """Exit status of ``rrbench run`` for its summary table: 1 if a scenario failed, else 0."""
+def run_exit_status(summary: Any, strict: bool = False) -> int:
+    """Exit status of ``rrbench run`` for its summary table: 1 if a scenario failed, else 0.
+
+    ``strict``: 1 unless every scenario is ``ok``.
+    """
+    if strict:
+        return 0 if summary["status"].eq("ok").all() else 1
     return 1 if summary["status"].isin(FAILING).any() else 0
 
 
@@ -270,6 +289,7 @@ def _run(args: argparse.Namespace) -> int:
         config_text=config_text,
         executor=executor,
         timeout=args.timeout,
+        wait=args.wait,
     )
     print(format_summary(summary))
     for line in verdict_warnings(summary):
@@ -293,18 +313,16 @@ def _run(args: argparse.Namespace) -> int:
                 f"rrbench: warning: no thesis figures ({type(exc).__name__}: {exc})",
                 file=sys.stderr,
             )
-    return run_exit_status(summary)
+    return run_exit_status(summary, strict=args.strict)
 
 
 def _show(args: argparse.Namespace) -> int:
     import pandas as pd
 
-    from bench.runner import format_summary
+    from bench.runner import format_summary, read_run
 
-    path = args.run_dir / "summary.parquet"
-    if not path.exists():
-        raise RRBenchError(f"{args.run_dir}: not a run directory (no summary.parquet)")
-    summary = pd.read_parquet(path)
+    tables = read_run(args.run_dir)  # one line naming a damaged or missing file
+    summary = tables.summary
     if args.all_columns:
         with pd.option_context("display.max_columns", None, "display.width", 200):
             print(summary.to_string(index=False))
@@ -313,7 +331,13 @@ def _show(args: argparse.Namespace) -> int:
     reasons = summary[summary["status"] != "ok"]
     for _, row in reasons.iterrows():
         print(
-            f"{row['status']}: {row['method']} {row['level']}/{row['objective']}: {row['reason']}"
+            f"{row['status']}: {row['method']} {row['level']}/{row['objective']}: "
+            f"{row.get('reason', '')}"
+        )
+    if tables.partial:
+        print(
+            f"partial run (interrupted): {len(summary)} of {len(summary) + len(tables.missing)} "
+            "scenarios finished; run the config again into this directory to finish it"
         )
     return 0
 
@@ -342,6 +366,10 @@ def _solve(args: argparse.Namespace) -> int:
         raise ConfigError(
             "--target", f"expected comma-separated numbers, got {args.target!r}"
         ) from None
+    if not np.all(np.isfinite(target)):
+        raise ConfigError("--target", f"expected finite numbers, got {args.target!r}")
+    if args.seed < 0:
+        raise ConfigError("--seed", f"expected a non-negative integer, got {args.seed}")
     if target.shape != (model.task_dim,):
         raise ConfigError(
             "--target",

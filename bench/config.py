@@ -27,6 +27,7 @@ the grid (:mod:`bench.suites`).
 from __future__ import annotations
 
 import itertools
+import math
 import sys
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -46,6 +47,8 @@ RUN_KEYS = ("name", "seeds", "timeout", "description", "figures")
 FIGURE_SETS = ("thesis",)
 GRID_KEYS = ("manipulators", "trajectories", "levels", "objectives", "methods", "seeds", "timeout")
 TOP_KEYS = ("run", "grid")
+#: Largest seed: seeds are stored as 64-bit integers in the result tables.
+MAX_SEED = 2**63 - 1
 DEFAULT_CONFIG = Path(__file__).parent / "configs" / "default.toml"
 
 
@@ -107,17 +110,26 @@ def _seeds(value: object, key: str) -> list[int]:
     if (
         not isinstance(value, list)
         or not value
-        or not all(isinstance(v, int) and not isinstance(v, bool) and v >= 0 for v in value)
+        or not all(
+            isinstance(v, int) and not isinstance(v, bool) and 0 <= v <= MAX_SEED for v in value
+        )
     ):
-        raise ConfigError(key, f"expected a list of non-negative integers, got {value!r}")
+        raise ConfigError(
+            key, f"expected a list of integers in [0, 2**63 - 1] (64-bit seeds), got {value!r}"
+        )
     return list(value)
 
 
 def _timeout(value: object, key: str) -> float | None:
     if value is None:
         return None
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or value <= 0:
-        raise ConfigError(key, f"expected a positive number of seconds, got {value!r}")
+    if (
+        isinstance(value, bool)
+        or not isinstance(value, (int, float))
+        or not math.isfinite(value)
+        or value <= 0
+    ):
+        raise ConfigError(key, f"expected a positive, finite number of seconds, got {value!r}")
     return float(value)
 
 
@@ -155,8 +167,17 @@ def parse_config(data: Mapping[str, Any], source: str = "<config>") -> RunConfig
         raise ConfigError("run", "expected a table")
     _unknown_keys(run, RUN_KEYS, "run")
     name = run.get("name", Path(source).stem if source != "<config>" else "run")
-    if not isinstance(name, str) or not name or any(c in name for c in "/\\"):
-        raise ConfigError("run.name", f"expected a file-name-safe string, got {name!r}")
+    if (
+        not isinstance(name, str)
+        or not name
+        or name in (".", "..")
+        or any(c in name for c in "/\\")
+        or not name.isprintable()
+    ):
+        raise ConfigError(
+            "run.name",
+            f"expected a file-name-safe string (no '/', '\\' or control characters), got {name!r}",
+        )
     figures = run.get("figures", [])
     figures = [figures] if isinstance(figures, str) else figures
     if not isinstance(figures, list):
@@ -243,7 +264,11 @@ def load_config(path: str | Path | None = None) -> RunConfig:
     """Read and expand a TOML config; ``None`` gives the built-in default benchmark."""
     path = Path(path) if path is not None else DEFAULT_CONFIG
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise RRBenchError(
+            f"{path}: not a UTF-8 text file (byte {exc.start}); a config is a TOML text file"
+        ) from None
     except FileNotFoundError:
         raise RRBenchError(f"config file not found: {path}") from None
     except OSError as exc:

@@ -96,6 +96,8 @@ WARM_IMPORTS = ("bench.metrics", "bench.reference", "scipy.optimize", "scipy.lin
 PROGRESS_INTERVAL = 0.1
 #: Seconds a worker is given to start (import the framework and discover plugins).
 STARTUP_TIMEOUT = 120.0
+#: Seconds to connect to a Dask scheduler before the run gives up.
+SCHEDULER_TIMEOUT = 3.0
 
 
 class ExecutorError(RRBenchError):
@@ -1090,12 +1092,14 @@ class DaskExecutor(Executor):
                 )
                 client = Client(cluster)
             else:
-                client = Client(self.scheduler, timeout=30)
-        except OSError as exc:
+                client = Client(self.scheduler, timeout=SCHEDULER_TIMEOUT)
+        except Exception as exc:  # OSError, TimeoutError, ValueError for a bad address...
             if cluster is not None:
                 cluster.close()
+            where = self.scheduler or "(a local cluster)"
             raise ExecutorError(
-                f"cannot reach the Dask scheduler {self.scheduler}: {exc}"
+                f"--scheduler: cannot reach the Dask scheduler {where}: "
+                f"{type(exc).__name__}: {exc} (an address like tcp://HOST:8786)"
             ) from None
         by_future = {}
         try:

@@ -131,39 +131,18 @@ def _read_json(path: Path) -> dict[str, Any]:
 
 
 def load_run(run_dir: Path) -> Run:
-    """Read a run directory; ``ConfigError('RUN_DIR', ...)`` if it holds no results."""
-    import pandas as pd
+    """Read a run directory (:func:`bench.runner.read_run`: RRBenchError naming a bad file)."""
+
+    from bench.runner import read_run
 
     run_dir = Path(run_dir)
-    resolved = _read_json(run_dir / "resolved.json")
-    expected = resolved.get("scenarios", [])
-    missing: list[str] = []
-    if (run_dir / "summary.parquet").exists():
-        summary = pd.read_parquet(run_dir / "summary.parquet")
-        steps_path = run_dir / "steps.parquet"
-        steps_all = pd.read_parquet(steps_path) if steps_path.exists() else pd.DataFrame()
-    elif (run_dir / "scenarios").is_dir() and expected:
-        # An interrupted run: assemble what finished, list what did not.
-        rows, frames = [], []
-        for entry in expected:
-            key = entry.get("key", "")
-            record = _read_json(run_dir / "scenarios" / f"{key}.json")
-            table = run_dir / "scenarios" / f"{key}.parquet"
-            if not record:
-                missing.append(str(entry.get("label", key)))
-                continue
-            rows.append(record)
-            if table.exists():
-                frames.append(pd.read_parquet(table))
-        if not rows:
-            raise ConfigError("RUN_DIR", f"{run_dir}: no finished scenario in scenarios/")
-        summary = pd.DataFrame(rows)
-        nonempty = [f for f in frames if len(f)]
-        steps_all = pd.concat(nonempty, ignore_index=True) if nonempty else pd.DataFrame()
-    else:
-        raise ConfigError(
-            "RUN_DIR", f"{run_dir}: not a run directory (no summary.parquet, no scenarios/)"
-        )
+    tables = read_run(run_dir)  # one-line errors naming a damaged or missing file
+    summary, steps_all, resolved, missing = (
+        tables.summary,
+        tables.steps,
+        tables.resolved,
+        tables.missing,
+    )
     summary = summary.reset_index(drop=True)
     steps: dict[str, pd.DataFrame] = {}
     if len(steps_all) and "scenario" in steps_all:
@@ -947,13 +926,18 @@ def write_report(run_dir: Path, out: Path | None = None, workers: int | None = N
 
     ``workers``: processes that draw the figures (see :func:`render_sections`).
     """
-    run = load_run(run_dir)
     path = Path(out) if out is not None else Path(run_dir) / "report.html"
+    if path.is_dir():
+        raise ConfigError("--out", f"{path} is a directory; give the report's file name")
+    run = load_run(run_dir)
     text = render_html(run, workers)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text, encoding="utf-8")
-    tmp.replace(path)
+    try:
+        tmp.write_text(text, encoding="utf-8")
+        tmp.replace(path)
+    finally:
+        tmp.unlink(missing_ok=True)  # no temporary file left behind if the rename failed
     return path
 
 

@@ -10,12 +10,18 @@ Layout of a run directory::
                          atomically as soon as it ends
     steps.parquet / steps.csv       every step of every scenario (tidy: one row a step)
     summary.parquet / summary.csv   one row per scenario
+    .rrbench-run         marks the directory as a run directory: a run refuses a
+                         directory with other files and no marker
+    .rrbench-lock        locked by the run writing the directory (a second run is
+                         refused, naming the holder's pid)
 
 The cache key of a scenario is a hash of the scenario (method configuration,
 manipulator, trajectory, level, objective, seed) and of the source of the
 plugin modules involved; re-running a config in the same directory skips
-scenarios already finished and re-runs those that aborted (error, diverged,
-invalid, timeout), which are never cached.
+scenarios already finished (ok, unconverged, diverged, infeasible: results of
+the method) and re-runs those that failed (error, invalid, timeout), which are
+never cached. A record is reused only if it reads back whole and the key stored
+in it is its file name; otherwise it is run again, with a warning.
 
 Scenarios run through an executor (:mod:`bench.executors`: in this process, in
 a pool of worker processes killed at their timeout, or on a Dask cluster); this
@@ -36,13 +42,14 @@ import sys
 import tempfile
 import time
 from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from bench.config import RunConfig, Scenario
-from bench.method import ABORTED
+from bench.errors import ConfigError, RRBenchError
 
 if TYPE_CHECKING:
     from bench.executors import Executor, ScenarioOutcome, ScenarioTask
@@ -284,10 +291,22 @@ def environment() -> dict[str, Any]:
     }
 
 
+def _file_mode() -> int:
+    """The mode a new file gets here (0666 less the umask), e.g. 0644."""
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return 0o666 & ~mask
+
+
 def _atomic_write(path: Path, write: Callable[[Path], None]) -> None:
-    """Write through a temporary file in the same directory, then rename over ``path``."""
+    """Write through a temporary file in the same directory, then rename over ``path``.
+
+    The file gets the mode of any other new file (not mkstemp's 0600), so that
+    every file of a run directory has one mode.
+    """
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     os.close(fd)
+    os.chmod(tmp, _file_mode())
     try:
         write(Path(tmp))
         os.replace(tmp, path)
@@ -378,21 +397,145 @@ def default_run_dir(config: RunConfig, root: Path = Path("reports")) -> Path:
     return root / f"{config.name}-{stamp}"
 
 
-def _finished_record(scen_dir: Path, key: str) -> dict[str, Any] | None:
-    """The summary of a scenario finished in an earlier run, or None if it must run.
+#: Statuses that are not cached: the plugin broke or hung, or the run was cut short, so
+#: running it again may give another answer. ``diverged`` is a result, and cached.
+UNCACHED = ("error", "invalid", "timeout")
+#: Longest text kept in a table cell (a step's message, a scenario's reason) [characters].
+TEXT_LIMIT = 2000
+#: The file that marks a directory as an rrbench run directory.
+MARKER = ".rrbench-run"
+#: The file a run holds locked while it writes into its run directory.
+LOCK = ".rrbench-lock"
 
-    Aborted scenarios (error, diverged, invalid, timeout) are never reused, nor a
-    record whose step table is missing or unreadable.
+
+class DamagedRecord(Exception):
+    """A scenario record on disk that cannot be used (it is run again)."""
+
+
+def _finished_record(scen_dir: Path, key: str) -> tuple[dict[str, Any], Any] | None:
+    """The summary and step table of a scenario finished in an earlier run, or None.
+
+    None when there is no record, or it is of a status that is not cached
+    (:data:`UNCACHED`); :class:`DamagedRecord`, saying what is wrong, for a record
+    that does not read back whole: its summary is not a JSON object with a status,
+    the key stored in it is not its file name (a record copied over another), its
+    step table is missing or unreadable, or holds another number of steps.
     """
+    import pandas as pd
+
+    path = scen_dir / f"{key}.json"
     try:
-        record = json.loads((scen_dir / f"{key}.json").read_text())
-    except (OSError, json.JSONDecodeError):
+        text = path.read_text()
+    except FileNotFoundError:
+        return None  # never finished (a run killed between its two files, or never run)
+    except (OSError, UnicodeDecodeError) as exc:
+        raise DamagedRecord(f"{path.name}: unreadable ({exc})") from None
+    try:
+        record = json.loads(text)
+    except json.JSONDecodeError:
+        raise DamagedRecord(f"{path.name}: not valid JSON (truncated?)") from None
+    if not isinstance(record, dict) or not isinstance(record.get("status"), str):
+        raise DamagedRecord(f"{path.name}: not a scenario record")
+    if record.get("key") != key:
+        raise DamagedRecord(f"{path.name}: holds the record of key {record.get('key')!r}")
+    if record["status"] in UNCACHED:
         return None
-    if not isinstance(record, dict) or record.get("status") in ABORTED or "status" not in record:
-        return None
-    if not (scen_dir / f"{key}.parquet").is_file():
-        return None
-    return record
+    table = scen_dir / f"{key}.parquet"
+    try:
+        frame = pd.read_parquet(table)
+    except FileNotFoundError:
+        raise DamagedRecord(f"{table.name}: missing") from None
+    except Exception as exc:  # pyarrow raises many kinds for a damaged file
+        raise DamagedRecord(f"{table.name}: unreadable ({type(exc).__name__})") from None
+    done = record.get("steps_done")
+    if isinstance(done, int) and len(frame) != done:
+        raise DamagedRecord(f"{table.name}: {len(frame)} steps, its summary says {done}")
+    return record, frame
+
+
+def _cap_text(value: object) -> object:
+    """``value``, a string cut to :data:`TEXT_LIMIT` characters (with a note of the cut)."""
+    if isinstance(value, str) and len(value) > TEXT_LIMIT:
+        return value[:TEXT_LIMIT] + f"... [{len(value) - TEXT_LIMIT} more characters]"
+    return value
+
+
+class RunDirectoryError(RRBenchError):
+    """A run directory that cannot be used: someone else's files, or a run in progress."""
+
+
+def _is_run_dir(path: Path) -> bool:
+    """Whether ``path`` is an rrbench run directory (its marker, or an older run's layout)."""
+    return (path / MARKER).is_file() or (
+        (path / "resolved.json").is_file() and (path / "scenarios").is_dir()
+    )
+
+
+def prepare_run_dir(out: Path) -> None:
+    """Create the run directory ``out``, or check that an existing one is a run directory.
+
+    A directory that holds files but is not a run directory (no marker file) is
+    refused with :class:`RunDirectoryError`: a run never replaces a user's files.
+    """
+    if out.exists() and not out.is_dir():
+        raise RunDirectoryError(f"--out {out}: exists and is not a directory")
+    if out.is_dir() and any(out.iterdir()) and not _is_run_dir(out):
+        raise RunDirectoryError(
+            f"--out {out}: the directory holds files and is not an rrbench run directory "
+            f"(no {MARKER}); choose a new or empty directory"
+        )
+    out.mkdir(parents=True, exist_ok=True)
+    if not (out / MARKER).is_file():
+        _atomic_write(
+            out / MARKER,
+            lambda p: p.write_text(json.dumps({"rrbench": "run directory", "format": 1}) + "\n"),
+        )
+
+
+class RunLock:
+    """An exclusive lock on a run directory for the life of a run (``with RunLock(out):``).
+
+    A second run into a directory in use is refused at once with a
+    :class:`RunDirectoryError` naming the holder's process id, or, with ``wait``,
+    waits for it. The lock is the kernel's (``flock``): it goes with the process
+    that holds it, even after a SIGKILL, so no stale lock is ever left behind.
+    """
+
+    def __init__(self, out: Path, wait: bool = False) -> None:
+        self.path = Path(out) / LOCK
+        self.wait = wait
+        self._file: Any = None
+
+    def __enter__(self) -> RunLock:
+        try:
+            import fcntl
+        except ImportError:  # pragma: no cover - Windows: no lock
+            return self
+        handle = open(self.path, "a+")  # noqa: SIM115 - held for the life of the run
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            handle.seek(0)
+            holder = handle.read().strip() or "unknown"
+            if not self.wait:
+                handle.close()
+                raise RunDirectoryError(
+                    f"{self.path.parent}: in use by another rrbench run (pid {holder}); "
+                    "wait for it to end, or pass --wait"
+                ) from None
+            print(f"rrbench: waiting for the run of pid {holder} to end", file=sys.stderr)
+            fcntl.flock(handle, fcntl.LOCK_EX)
+        handle.seek(0)
+        handle.truncate()
+        handle.write(f"{os.getpid()}\n")
+        handle.flush()
+        self._file = handle
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self._file is not None:
+            self._file.close()  # releases the lock
+            self._file = None
 
 
 class _Recorder:
@@ -401,6 +544,7 @@ class _Recorder:
     def __init__(self, scen_dir: Path, bar: Progress) -> None:
         self.scen_dir = scen_dir
         self.bar = bar
+        self.frames: dict[str, Any] = {}
 
     def started(self, task: ScenarioTask) -> None:
         self.bar.start(task.scenario.label)
@@ -415,16 +559,20 @@ class _Recorder:
         ident = dict(scenario=scenario.label, **scenario.as_dict())
         ident.pop("timeout")
         frame = pd.DataFrame(outcome.steps)
+        for col in frame.columns:
+            if frame[col].dtype == object:
+                frame[col] = frame[col].map(_cap_text)
         for col, value in reversed(list(ident.items())):
             frame.insert(0, col, value)
         # The step table first, the summary last: a summary on disk means a finished scenario.
         _atomic_write(self.scen_dir / f"{key}.parquet", lambda p: frame.to_parquet(p, index=False))
-        record = dict(ident, key=key, **outcome.summary)
+        record = dict(ident, key=key, **{k: _cap_text(v) for k, v in outcome.summary.items()})
         _atomic_write(
             self.scen_dir / f"{key}.json",
             lambda p: p.write_text(json.dumps(record, default=_json_default)),
         )
         self.bar.finish(scenario.label, str(outcome.summary.get("status")), outcome.seconds)
+        self.frames[key] = frame
 
 
 def run(
@@ -437,6 +585,7 @@ def run(
     workers: int | None = None,
     scheduler: str | None = None,
     timeout: float | None = None,
+    wait: bool = False,
 ) -> Any:
     """Run every scenario of ``config`` into the run directory ``out``; returns the summary.
 
@@ -445,13 +594,15 @@ def run(
     this process by default (``inline``), ``rrbench run`` in a pool of worker
     processes. ``timeout`` [s], when given, replaces every scenario's time limit
     (it is not part of the cache key). Scenarios finished in an earlier run into
-    ``out`` are kept unless ``force``.
+    ``out`` are kept unless ``force``; a kept record that does not read back whole
+    is run again, and the run says so on standard error.
+
+    ``out`` must be new, empty or a run directory (:func:`prepare_run_dir`), and is
+    locked for the run (:class:`RunLock`; ``wait`` waits for a run that holds it).
     """
     import dataclasses
 
-    import pandas as pd
-
-    from bench.executors import Executor, ScenarioTask, make_executor, plugin_modules
+    from bench.executors import Executor, make_executor
 
     runner_executor = (
         executor if isinstance(executor, Executor) else make_executor(executor, workers, scheduler)
@@ -460,9 +611,28 @@ def run(
     if timeout is not None:
         scenarios = [dataclasses.replace(s, timeout=float(timeout)) for s in scenarios]
     out = Path(out)
+    prepare_run_dir(out)
+    with RunLock(out, wait=wait):
+        return _run_locked(config, out, force, progress, config_text, runner_executor, scenarios)
+
+
+def _run_locked(
+    config: RunConfig,
+    out: Path,
+    force: bool,
+    progress: bool,
+    config_text: str | None,
+    runner_executor: Executor,
+    scenarios: list[Scenario],
+) -> Any:
+    """:func:`run` once the run directory is checked and locked."""
+    import pandas as pd
+
+    from bench.executors import ScenarioTask, plugin_modules
+
     scen_dir = out / "scenarios"
     scen_dir.mkdir(parents=True, exist_ok=True)
-    for stale in scen_dir.glob(".*.tmp"):  # left by a run killed in the middle of a write
+    for stale in [*scen_dir.glob(".*.tmp"), *out.glob(".*.tmp")]:  # a run killed mid-write
         stale.unlink(missing_ok=True)
     started = time.perf_counter()
     if config_text is not None:
@@ -482,10 +652,18 @@ def run(
 
     bar = Progress(len(scenarios), enabled=progress)
     tasks = []
+    kept: dict[str, tuple[dict[str, Any], Any]] = {}
+    damaged = []
     for index, (scenario, key) in enumerate(zip(scenarios, keys, strict=True)):
-        cached = None if force else _finished_record(scen_dir, key)
+        try:
+            cached = None if force else _finished_record(scen_dir, key)
+        except DamagedRecord as exc:
+            cached = None
+            damaged.append(str(exc))
+            print(f"rrbench: warning: scenarios/{exc}: running it again", file=sys.stderr)
         if cached is not None:
-            bar.finish(scenario.label, str(cached["status"]), 0.0, cached=True)
+            kept[key] = cached
+            bar.finish(scenario.label, str(cached[0]["status"]), 0.0, cached=True)
             continue
         tasks.append(
             ScenarioTask(
@@ -496,13 +674,18 @@ def run(
                 plugin_modules=plugin_modules(scenario),
             )
         )
-    runner_executor.execute(tasks, _Recorder(scen_dir, bar))
+    recorder = _Recorder(scen_dir, bar)
+    runner_executor.execute(tasks, recorder)
     bar.close()
 
     summaries, frames = [], []
     for key in keys:
-        summaries.append(json.loads((scen_dir / f"{key}.json").read_text()))
-        frames.append(pd.read_parquet(scen_dir / f"{key}.parquet"))
+        if key in kept:
+            summaries.append(kept[key][0])
+            frames.append(kept[key][1])
+        else:
+            summaries.append(json.loads((scen_dir / f"{key}.json").read_text()))
+            frames.append(recorder.frames[key])
     summary = pd.DataFrame(summaries)
     nonempty = [f for f in frames if len(f)]
     steps_all = (
@@ -514,6 +697,7 @@ def run(
     env["wall_time"] = time.perf_counter() - started
     env["scenarios"] = len(keys)
     env["executed"] = len(tasks)
+    env["damaged_records"] = damaged
     env["executor"] = runner_executor.describe()
     _atomic_write(out / "environment.json", lambda p: p.write_text(json.dumps(env, indent=2)))
     summary.attrs["environment"] = json.dumps(env)
@@ -523,6 +707,101 @@ def run(
     _atomic_write(out / "steps.parquet", lambda p: steps_all.to_parquet(p, index=False))
     _atomic_write(out / "steps.csv", lambda p: steps_all.to_csv(p, index=False))
     return summary
+
+
+@dataclass
+class RunTables:
+    """The tables of a run directory as :func:`read_run` finds them."""
+
+    summary: Any
+    steps: Any
+    resolved: dict[str, Any]
+    #: Labels of the scenarios of resolved.json without a usable record (an interrupted run).
+    missing: list[str] = field(default_factory=list)
+    #: True for a run that did not end: assembled from scenarios/, without summary.parquet.
+    partial: bool = False
+
+
+#: Columns every summary table has (a Parquet file without them is not a run's summary).
+SUMMARY_COLUMNS = ("method", "level", "objective", "status")
+
+
+def _read_table(path: Path, columns: tuple[str, ...], what: str) -> Any:
+    """The Parquet table at ``path``, or an ``ConfigError("RUN_DIR", ...)`` naming the file."""
+    import pandas as pd
+
+    try:
+        frame = pd.read_parquet(path)
+    except FileNotFoundError:
+        raise ConfigError(
+            "RUN_DIR", f"{path}: missing (the run's {what}); run it again to rebuild it"
+        ) from None
+    except Exception as exc:  # pyarrow's many errors for a damaged or foreign file
+        raise ConfigError(
+            "RUN_DIR",
+            f"{path}: not a readable Parquet file ({type(exc).__name__}); damaged or "
+            "truncated? Run the config again into the same directory to rebuild it",
+        ) from None
+    absent = [c for c in columns if c not in frame.columns]
+    if absent and len(frame.columns):
+        raise ConfigError("RUN_DIR", f"{path}: not an rrbench {what} (no column {absent[0]!r})")
+    return frame
+
+
+def read_run(run_dir: Path) -> RunTables:
+    """Read the summary and step tables of a run directory, finished or interrupted.
+
+    A finished run has summary.parquet and steps.parquet; an interrupted one (no
+    summary.parquet) is assembled from the records of scenarios/ that read back
+    whole, and the others are listed in ``missing``. A file that is damaged,
+    missing or not rrbench's raises ``ConfigError("RUN_DIR", ...)`` naming it, for a
+    one-line error (exit status 2), never a traceback.
+    """
+    import pandas as pd
+
+    run_dir = Path(run_dir)
+    resolved_path = run_dir / "resolved.json"
+    resolved: Any = {}
+    if resolved_path.exists():
+        try:
+            resolved = json.loads(resolved_path.read_text(encoding="utf-8"))
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise ConfigError("RUN_DIR", f"{resolved_path}: not readable JSON ({exc})") from None
+        if not isinstance(resolved, dict) or not isinstance(resolved.get("scenarios", []), list):
+            raise ConfigError(
+                "RUN_DIR",
+                f"{resolved_path}: not a run's resolved.json (expected a JSON object with a "
+                "list 'scenarios')",
+            )
+    expected = [e for e in resolved.get("scenarios", []) if isinstance(e, dict)]
+    if (run_dir / "summary.parquet").exists():
+        summary = _read_table(run_dir / "summary.parquet", SUMMARY_COLUMNS, "summary table")
+        steps = _read_table(run_dir / "steps.parquet", ("scenario", "step"), "step table")
+        return RunTables(summary, steps, resolved)
+    if not ((run_dir / "scenarios").is_dir() and expected):
+        raise ConfigError(
+            "RUN_DIR", f"{run_dir}: not a run directory (no summary.parquet, no scenarios/)"
+        )
+    rows, frames, missing = [], [], []
+    for entry in expected:
+        key = str(entry.get("key", ""))
+        try:
+            found = _finished_record(run_dir / "scenarios", key)
+            if found is None:  # not finished, or failed: its summary alone, if any
+                record = json.loads((run_dir / "scenarios" / f"{key}.json").read_text())
+                found = (record, pd.DataFrame()) if isinstance(record, dict) else None
+        except (DamagedRecord, OSError, ValueError):
+            found = None
+        if found is None:
+            missing.append(str(entry.get("label", key)))
+            continue
+        rows.append(found[0])
+        frames.append(found[1])
+    if not rows:
+        raise ConfigError("RUN_DIR", f"{run_dir}: an interrupted run with no finished scenario yet")
+    nonempty = [f for f in frames if len(f)]
+    steps = pd.concat(nonempty, ignore_index=True) if nonempty else pd.DataFrame()
+    return RunTables(pd.DataFrame(rows), steps, resolved, missing, partial=True)
 
 
 #: Columns of the summary printed on screen, with their headings.

@@ -152,6 +152,7 @@ def test_rerun_skips_the_finished_reruns_failures_and_force_reruns_all(
     test_plugins, quick_config, tmp_path
 ):
     config = quick_config
+    tmp_path = tmp_path / "run"  # beside the config file: a directory of its own
     pool = ProcessExecutor(workers=2)
     first = runner.run(config, tmp_path, progress=False, executor=pool)
     assert _executed(tmp_path) == 6
@@ -177,6 +178,7 @@ def test_rerun_skips_the_finished_reruns_failures_and_force_reruns_all(
 
 def test_damaged_scenario_files_are_run_again(test_plugins, quick_config, tmp_path):
     config = quick_config
+    tmp_path = tmp_path / "run"
     runner.run(config, tmp_path, progress=False, executor=SerialExecutor())
     expected = _tables(tmp_path)
     resolved = json.loads((tmp_path / "resolved.json").read_text())["scenarios"]
