@@ -167,8 +167,10 @@ def import_plugin_modules(names: Iterable[str] | None = None) -> dict[str, str]:
             continue
         try:
             importlib.import_module(name)
-        except Exception as exc:
-            failed[name] = f"{type(exc).__name__}: {exc}"
+        except KeyboardInterrupt:
+            raise
+        except BaseException as exc:  # SystemExit at import too: skipped, not fatal
+            failed[name] = _describe_exception(exc)
             warnings.warn(
                 f"skipping plugin module '{name}': {failed[name]}", RuntimeWarning, stacklevel=2
             )

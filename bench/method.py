@@ -164,8 +164,8 @@ class Method(Plugin):
         start = time.perf_counter()
         try:
             self.setup(model, level, objective, trajectory, np.random.default_rng(seed))
-        except Exception as exc:  # a plugin bug is recorded, not raised
-            res.status, res.reason = "error", f"setup: {type(exc).__name__}: {exc}"
+        except (Exception, SystemExit) as exc:  # a plugin bug is recorded, not raised
+            res.status, res.reason = "error", f"setup: {_exception_text(exc)}"
             return res
         res.setup_time = time.perf_counter() - start
 
@@ -200,25 +200,22 @@ class Method(Plugin):
             tic = time.perf_counter()
             try:
                 out = self.step(problem)
-            except Exception as exc:
-                res.status, res.reason = "error", f"step {k}: {type(exc).__name__}: {exc}"
+            except (Exception, SystemExit) as exc:
+                res.status, res.reason = "error", f"step {k}: {_exception_text(exc)}"
                 break
             res.wall_time[k] = time.perf_counter() - tic
-            if not isinstance(out, StepResult):
-                res.status, res.reason = "invalid", f"step {k}: returned {type(out).__name__}"
+            checked = _check_result(out, n)
+            if isinstance(checked, str):
+                res.status, res.reason = "invalid", f"step {k}: {checked}"
                 break
-            u = np.asarray(out.solution, dtype=float)
-            if u.shape != (n,):
-                res.status = "invalid"
-                res.reason = f"step {k}: solution has shape {u.shape}, expected ({n},)"
-                break
+            u, message = checked
             if not np.all(np.isfinite(u)):
                 res.status, res.reason = "diverged", f"step {k}: non-finite solution"
                 break
             res.converged[k] = bool(out.converged)
             res.iterations[k] = int(out.iterations)
             res.evaluations[k] = problem.evaluations
-            res.messages[k] = str(out.message)
+            res.messages[k] = message
             if out.diagnostics:
                 res.diagnostics.setdefault("steps", {})[k] = out.diagnostics
             if level == "position":
@@ -256,6 +253,56 @@ class Method(Plugin):
             res.reason = f"{bad} of {res.steps_done} steps did not converge (first: step {first}: "
             res.reason += f"{res.messages[first]})"
         return res
+
+
+#: Longest step message kept [characters]; the rest is cut, with a note of how much.
+MESSAGE_LIMIT = 2000
+
+
+def _exception_text(exc: BaseException) -> str:
+    """``Type: message`` of an exception a plugin raised (even one whose ``str()`` raises)."""
+    if isinstance(exc, SystemExit):
+        return f"the method called sys.exit({exc.code!r}) (SystemExit)"
+    try:
+        text = str(exc)
+    except Exception:
+        text = "(its message cannot be printed)"
+    return f"{type(exc).__name__}: {text[:MESSAGE_LIMIT]}"
+
+
+def _check_result(out: object, n: int) -> tuple[np.ndarray, str] | str:
+    """The solution (real, shape (n,)) and message of a step's answer, or why it is invalid.
+
+    ``solution`` must be real numbers (a complex or string array is refused, not
+    cast), ``converged`` a bool, ``iterations`` and ``evaluations`` integers, and
+    ``message`` a string (cut to :data:`MESSAGE_LIMIT` characters).
+    """
+    import numbers
+
+    if not isinstance(out, StepResult):
+        return f"returned {type(out).__name__}"
+    try:
+        raw = np.asarray(out.solution)
+    except Exception as exc:
+        return f"solution is not an array ({type(exc).__name__})"
+    if raw.dtype == object or not (
+        np.issubdtype(raw.dtype, np.floating) or np.issubdtype(raw.dtype, np.integer)
+    ):
+        return f"solution must be real numbers, got dtype {raw.dtype}"
+    if raw.shape != (n,):
+        return f"solution has shape {raw.shape}, expected ({n},)"
+    if not isinstance(out.converged, (bool, np.bool_)):
+        return f"converged must be a bool, got {type(out.converged).__name__}"
+    for name in ("iterations", "evaluations"):
+        value = getattr(out, name)
+        if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral):
+            return f"{name} must be an integer, got {type(value).__name__}"
+    if not isinstance(out.message, str):
+        return f"message must be a string, got {type(out.message).__name__}"
+    message = out.message
+    if len(message) > MESSAGE_LIMIT:
+        message = message[:MESSAGE_LIMIT] + f"... [{len(message) - MESSAGE_LIMIT} more characters]"
+    return raw.astype(float), message
 
 
 def _drift(model: Manipulator, q: np.ndarray, target: np.ndarray) -> float:

@@ -153,13 +153,17 @@ class Registry(Generic[P]):
                         self.register(obj)  # a no-op if its module registered it already
                     elif not isinstance(obj, ModuleType):
                         raise TypeError(f"{ep.value} is neither a plugin class nor a module")
-                except Exception as exc:  # a broken plugin must not break the registry
+                except KeyboardInterrupt:
+                    raise
+                except BaseException as exc:  # even SystemExit: a broken plugin is skipped
                     self._mark_broken(ep.name, exc)
 
     def _discover_package(self, package: str) -> None:
         try:
             pkg = importlib.import_module(package)
-        except Exception as exc:
+        except KeyboardInterrupt:
+            raise
+        except BaseException as exc:
             self._mark_broken(package, exc)
             return
         for info in pkgutil.iter_modules(getattr(pkg, "__path__", []), prefix=f"{package}."):
@@ -167,10 +171,12 @@ class Registry(Generic[P]):
                 continue
             try:
                 importlib.import_module(info.name)
-            except Exception as exc:
+            except KeyboardInterrupt:
+                raise
+            except BaseException as exc:
                 self._mark_broken(info.name, exc)
 
-    def _mark_broken(self, name: str, exc: Exception) -> None:
+    def _mark_broken(self, name: str, exc: BaseException) -> None:
         self.broken[name] = f"{type(exc).__name__}: {exc}"
         warnings.warn(
             f"skipping {self.kind} plugin '{name}': {self.broken[name]}", RuntimeWarning, 3

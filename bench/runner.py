@@ -244,6 +244,13 @@ def run_scenario(
     )
     if on_phase is not None:
         on_phase("grading")
+    if resolution.steps_done == 0:  # stopped before its first step: nothing to grade
+        return {}, {
+            "status": resolution.status if resolution.status != "ok" else "error",
+            "reason": resolution.reason or "no step was done",
+            "steps_done": 0,
+            "total_time": time.perf_counter() - tic,
+        }
     try:
         # Graded by instances the method never held (bench.metrics.grade).
         steps, summary = metrics.grade(scenario, resolution, steps_total, reference_cache)
