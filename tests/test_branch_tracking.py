@@ -216,3 +216,87 @@ def test_model_without_a_chart_uses_random_starts():
     resolution = method.resolve(model, trajectory, "position", objective, q0)
     assert resolution.status == "ok"
     np.testing.assert_allclose(model.task(resolution.q), trajectory.x, atol=1e-6)
+
+
+class _Toy:
+    """A duck-typed step problem in R^3: phi = sum w_i (q_i - a_i)^2, c(q) = q_0 - q_1 = 0."""
+
+    def __init__(self, centre, weights=(1.0, 1.0, 1.0), upper=(np.inf, np.inf, np.inf)):
+        from types import SimpleNamespace
+
+        self.model = SimpleNamespace(n_joints=3)
+        self.centre, self.w = np.array(centre, float), np.array(weights, float)
+        self.lower, self.upper = np.full(3, -np.inf), np.array(upper, float)
+
+    def cost(self, q):
+        return np.sum(self.w * (np.asarray(q) - self.centre) ** 2, axis=-1)
+
+    def cost_gradient(self, q):
+        return 2 * self.w * (np.asarray(q) - self.centre)
+
+    def equality(self, q):
+        q = np.asarray(q)
+        return (q[..., 0] - q[..., 1])[..., None]
+
+    def equality_jacobian(self, q):
+        return np.broadcast_to(np.array([[1.0, -1.0, 0.0]]), np.shape(q)[:-1] + (1, 3))
+
+
+def test_newton_kkt_interior_minimum():
+    from methods.branch_tracking import newton_kkt
+
+    out = newton_kkt(_Toy([2.0, 0.0, -1.0]), np.array([5.0, -3.0, 4.0]))
+    assert out.converged, out.message
+    np.testing.assert_allclose(out.q, [1.0, 1.0, -1.0], atol=1e-9)
+
+
+def test_newton_kkt_pins_the_bound_it_reaches_with_the_right_multiplier():
+    from methods.branch_tracking import newton_kkt
+
+    # the unconstrained-by-bounds optimum x = y = 2 lies beyond x <= 1: it ends on the bound
+    out = newton_kkt(_Toy([2.0, 2.0, 0.0], upper=(1.0, np.inf, np.inf)), np.zeros(3))
+    assert out.converged, out.message
+    np.testing.assert_allclose(out.q, [1.0, 1.0, 0.0], atol=1e-9)
+
+
+def test_newton_kkt_frees_a_bound_with_the_wrong_multiplier():
+    from methods.branch_tracking import newton_kkt
+
+    # started on the bound x = 1, but the optimum x = y = 0.5 is inside
+    out = newton_kkt(_Toy([0.5, 0.5, 0.0], upper=(1.0, np.inf, np.inf)), np.array([1.0, 1.0, 0.0]))
+    assert out.converged, out.message
+    np.testing.assert_allclose(out.q, [0.5, 0.5, 0.0], atol=1e-9)
+
+
+def test_newton_kkt_refuses_a_saddle():
+    from methods.branch_tracking import newton_kkt
+
+    # phi = (x-1)^2 + (y-1)^2 - z^2 on x = y: a KKT point at (1, 1, 0), a maximum in z
+    toy = _Toy([1.0, 1.0, 0.0], weights=(1.0, 1.0, -1.0))
+    out = newton_kkt(toy, np.array([0.0, 0.0, 0.0]))
+    assert not out.converged and "saddle" in out.message
+
+
+def test_newton_kkt_agrees_with_slsqp_on_the_model(model, potential):
+    from dataclasses import replace
+
+    from methods.branch_tracking import newton_kkt
+    from methods.slsqp import SLSQP
+
+    q0 = model.initial_configuration()
+    start = SLSQP().step(_problem(model, potential, model.task(q0), q0)).solution
+    target = model.task(q0) + np.array([0.02, -0.01])
+    problem = _problem(model, potential, target, start)
+    out = newton_kkt(problem, start)
+    assert out.converged, out.message
+    tight = SLSQP(ftol=1e-14, constraint_tol=1e-12).step(replace(problem, u0=start))
+    assert tight.converged
+    np.testing.assert_allclose(out.q, tight.solution, atol=1e-6)
+    assert float(problem.cost(out.q)) <= float(problem.cost(tight.solution)) + 1e-9
+    np.testing.assert_allclose(problem.equality(out.q), 0.0, atol=1e-10)
+    # first-order optimality: the gradient is orthogonal to the manifold's tangent space
+    # (on the joints that are not on a limit)
+    free = ~((out.q - model.lower <= 1e-7) | (model.upper - out.q <= 1e-7))
+    jac = problem.equality_jacobian(out.q)[:, free]
+    tangent = np.linalg.svd(jac)[2][jac.shape[0] :].T
+    assert np.max(np.abs(tangent.T @ problem.cost_gradient(out.q)[free])) < 1e-6
