@@ -11,11 +11,13 @@ global optimum can jump from one to another: a warm-started local method then
 stays on a branch that is no longer the best. This method keeps the set of
 branches, as configurations with their last values, and at every step
 
-1. moves each branch to the new task point: a predictor (minimum-norm
-   Gauss-Newton onto the manifold over the new point, ``assemble``, with the
-   joints that sit on a limit held there, so that a branch in a corner of the
-   feasible set stays in it), then SLSQP from there (the ``slsqp`` plugin's
-   step; ``ftol``, ``maxiter``, ``constraint_tol``). The branch of the last
+1. moves each branch to the new task point by a local solve from its previous
+   configuration: Newton on the KKT system, the joints on a limit kept there
+   while the constraints are restored (so a branch in a corner of the feasible
+   set stays in it); where Newton does not certify a minimum, a predictor
+   (minimum-norm Gauss-Newton onto the manifold over the new point,
+   ``assemble``, limit joints held) and SLSQP from there (the ``slsqp``
+   plugin's step; ``ftol``, ``maxiter``, ``constraint_tol``). The branch of the last
    answer goes first; with ``lazy``, another branch whose value is so far above
    the best that it cannot have come down to it since it was last solved (see
    ``_stale``) is left as it is for this step. A branch whose solve fails,
@@ -23,14 +25,21 @@ branches, as configurations with their last values, and at every step
    ``merge_tol``, revolute joints compared modulo 2 pi) is dropped;
 2. scans the model's chart of the self-motion manifold (``chart_names``,
    ``chart(target, coords)``, as ``reference-global`` does) on a coarse
-   ``scan`` ^ r grid, masked by the joint limits, and takes its local minima
-   (cells no larger than their 3^r neighbourhood). A grid minimum may be a new
-   basin when no branch lies within KNOWN_CELLS cells of it (a branch's cell is
-   the feasible grid configuration nearest to it in joint space); it is polished
-   by SLSQP if its lower bound (the cell's value less twice the largest variation
-   to its feasible neighbours, the bound of ``reference-global``) is below the
-   best branch, i.e. it could hold the better optimum. A polish that ends on a
-   tracked branch marks its cell as that branch's for CLAIM_STEPS steps;
+   ``scan`` ^ r grid (see :class:`ChartGrid`) and takes its local minima
+   (cells no larger than their 3^r neighbourhood). On the grid masked by the
+   joint limits, a minimum may be a new basin when no branch lies within
+   KNOWN_CELLS cells of it (a branch's cell is the feasible grid configuration
+   nearest to it); it is polished (a local solve from it) if its lower bound
+   (the cell's value less twice the largest variation to its feasible
+   neighbours, the bound of ``reference-global``) is below the best branch, i.e.
+   it could hold the better optimum. A polish that ends on a tracked branch marks
+   its cell as that branch's for CLAIM_STEPS steps. Known or not, a minimum whose
+   value is below the best branch is polished (that branch is beaten). A basin
+   that opens as a sliver of the feasible set between two limits, too thin to
+   hold a feasible cell, is seen on the same grid under an l1 penalty of the
+   limit violation, M = ``penalty`` x max |d phi/dq| at the best branch (an exact
+   penalty once M exceeds the bound multipliers): its minima outside the limits
+   whose penalized value is below the best branch are polished as well;
 3. re-seeds when the landscape changed under the answer: at the first step, and
    when the branch of the last answer was dropped (its basin closed or merged),
    the ``seeds`` best untracked minima of a finer ``seed_grid`` ^ r grid are
@@ -39,12 +48,16 @@ branches, as configurations with their last values, and at every step
    last answer keeps the lead on a tie (relative TIE), so the trajectory does not
    hop between equal optima. At most ``branches`` branches are kept, the lowest.
 
-Cost per step: one SLSQP solve per branch that could matter, the coarse scan
+The local solves are Newton's method on the KKT system with an active set of
+bounds (:func:`newton_kkt`), and SLSQP where Newton does not certify a local
+minimum (``solver`` "slsqp": SLSQP only).
+
+Cost per step: one local solve per branch that could matter, the coarse scan
 (``scan`` ^ 2 chart points in one numpy batch), and polishing only where a basin
 may have opened or the answer's basin closed; ``reference-global`` pays a 256^2
 grid and up to eight polishes at every step. The method relies on the grids: a
-basin that opens narrower than a ``scan`` cell (a sliver of the feasible set
-between two limits, say) is seen only once it is wider. On a model without a
+basin that opens narrower than a ``scan`` cell, and is not a limit corner the
+penalty shows, is seen only once it is wider. On a model without a
 chart, steps 2 and 3 draw ``seeds`` random feasible starts instead (as
 ``slsqp-multistart`` does), at the first step and when the answer's branch is
 dropped; no basin opening is then seen.
@@ -216,10 +229,28 @@ def on_limit(model: Manipulator, q: np.ndarray, tol: float = LIMIT_SLACK) -> boo
     return bool(np.any((q - model.lower <= tol) | (model.upper - q <= tol)))
 
 
-class ChartGrid:
-    """A regular grid over a model's chart at one task point: phi per cell, +inf where masked."""
+def embed(model: Manipulator, q: np.ndarray) -> np.ndarray:
+    """Configurations (..., n) as points of R^d: (cos q_i, sin q_i) for a revolute joint,
+    q_i for a prismatic one; Euclidean distance there is a wrap-aware joint distance."""
+    q = np.asarray(q, dtype=float)
+    revolute = _revolute_mask(model)
+    parts = [np.cos(q[..., revolute]), np.sin(q[..., revolute]), q[..., ~revolute]]
+    return np.concatenate(parts, axis=-1)
 
-    def __init__(self, problem: StepProblem, points: int) -> None:
+
+class ChartGrid:
+    """A regular grid over a model's chart at one task point.
+
+    ``values``: phi per cell, +inf where a joint is outside its limits (or phi is not
+    finite). ``search``: the landscape whose local minima are searched, phi + M v with
+    v = sum_i max(0, q_min,i - q_i, q_i - q_max,i) the cell's limit violation [m or rad]
+    and M = ``penalty`` [objective units per m or rad]; with M = inf, ``values``. An
+    exact l1 penalty (M above the bound multipliers) has the constrained minima as its
+    own, and keeps a basin that opens as a sliver of the feasible set between two
+    limits, narrower than a cell, visible to a coarse grid.
+    """
+
+    def __init__(self, problem: StepProblem, points: int, penalty: float = math.inf) -> None:
         model = problem.model
         axes, periodic = [], []
         for lo, hi in np.asarray(model.chart_bounds, dtype=float):
@@ -230,23 +261,35 @@ class ChartGrid:
         self.shape = tuple(len(a) for a in axes)
         coords = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, len(axes))
         self.q = model.chart(problem.target, coords)
-        feasible = inside_limits(model, self.q)
-        values = np.full(len(coords), np.inf)
-        if feasible.any():
+        with np.errstate(invalid="ignore"):
+            over = np.maximum(model.lower - self.q, self.q - model.upper)
+        violation = np.sum(np.maximum(over, 0.0), axis=-1)
+        violation = np.where(np.all(np.isfinite(self.q), axis=-1), violation, np.inf)
+        feasible = violation == 0.0
+        scored = feasible if math.isinf(penalty) else np.isfinite(violation)
+        phi = np.full(len(coords), np.inf)
+        if scored.any():
             with np.errstate(all="ignore"):
-                phi = np.asarray(problem.cost(self.q[feasible]), dtype=float)
-            values[feasible] = np.where(np.isfinite(phi), phi, np.inf)
-        self.values = values.reshape(self.shape)
+                found = np.asarray(problem.cost(self.q[scored]), dtype=float)
+            phi[scored] = np.where(np.isfinite(found), found, np.inf)
+        self.values = np.where(feasible, phi, np.inf).reshape(self.shape)
+        if math.isinf(penalty):
+            self.search = self.values
+        else:
+            with np.errstate(invalid="ignore"):
+                self.search = np.where(scored, phi + penalty * violation, np.inf).reshape(
+                    self.shape
+                )
 
-    def minima(self) -> tuple[np.ndarray, np.ndarray]:
-        """Local minima of the masked grid, best first: cell indices (c, r) and lower bounds (c,).
+    def minima(self, penalized: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """Local minima of ``values`` (or ``search``), best first: cells (c, r), lower bounds (c,).
 
-        Lower bound of a cell: phi_c - 2 max |phi_c - phi_j| over its feasible 3^r
-        neighbours j, the first-order bound of ``reference-global``.
+        Lower bound of a cell: s_c - 2 max |s_c - s_j| over its finite 3^r neighbours j,
+        the first-order bound of ``reference-global`` (meaningful on ``values`` only).
         """
         from scipy.ndimage import maximum_filter, minimum_filter
 
-        values = self.values
+        values = self.search if penalized else self.values
         feasible = np.isfinite(values)
         modes = ["wrap" if w else "nearest" for w in self.periodic]
         local = feasible & (values <= minimum_filter(values, size=3, mode=modes))
@@ -263,12 +306,17 @@ class ChartGrid:
         return self.q[np.ravel_multi_index(tuple(cell), self.shape)]
 
     def cells_of(self, model: Manipulator, qs: list[np.ndarray]) -> list[np.ndarray]:
-        """For each of ``qs``, the cell of the nearest feasible grid configuration (joint space)."""
+        """For each of ``qs``, the cell of the nearest feasible grid configuration.
+
+        Nearest in the embedding of :func:`embed` (Euclidean), by one matrix product.
+        """
         feasible = np.flatnonzero(np.isfinite(self.values.ravel()))
         if not qs or not feasible.size:
             return [np.zeros(len(self.shape), dtype=int) for _ in qs]
-        d = joint_distance(model, self.q[feasible][None, :, :], np.asarray(qs)[:, None, :])
-        nearest = feasible[np.argmin(d, axis=1)]
+        grid = embed(model, self.q[feasible])
+        points = embed(model, np.asarray(qs))
+        d2 = np.sum(grid**2, axis=1)[:, None] - 2.0 * grid @ points.T
+        nearest = feasible[np.argmin(d2, axis=0)]
         return [np.array(np.unravel_index(int(i), self.shape)) for i in nearest]
 
     def near(self, cell: np.ndarray, others: list[np.ndarray]) -> bool:
@@ -289,6 +337,7 @@ class Branch:
     q: np.ndarray
     value: float
     step: int
+    rate: float = 0.0  # |change of value| per step at its last solve
 
 
 @METHODS.register
@@ -311,6 +360,7 @@ class BranchTracking(Method):
         "merge_tol": 1e-4,
         "lazy": True,
         "solver": "newton",
+        "penalty": 2.0,
     }
 
     SOLVERS = ("newton", "slsqp")
@@ -404,13 +454,27 @@ class BranchTracking(Method):
         """Whether ``branch`` can be left unsolved at step ``k``: it cannot have become the best.
 
         Its value, last computed at step k_i, can have come down to the best value by at
-        most LAZY_SAFETY x rate x (k - k_i + 1), rate the largest change of a branch's
-        value per step seen in the last RATE_STEPS steps [objective units / step].
+        most LAZY_SAFETY x (r_i + r) x (k - k_i + 1), with r_i its own change per step when
+        last solved and r the largest change of a branch value per step seen in the last
+        RATE_STEPS steps [objective units / step].
         """
         if not self.params["lazy"] or not self._rates:
             return False
-        reach = LAZY_SAFETY * max(self._rates) * (k - branch.step + 1)
+        reach = LAZY_SAFETY * (branch.rate + max(self._rates)) * (k - branch.step + 1)
         return branch.value - best > reach
+
+    def _penalty(self, problem: StepProblem, fresh: list[Branch]) -> float:
+        """M of the scan's l1 penalty: ``penalty`` x max |d phi/dq| at the best branch.
+
+        The bound multipliers of an optimum are of the size of the objective's gradient;
+        ``penalty`` 0 (or no branch yet) masks the infeasible cells instead (M = inf).
+        """
+        factor = float(self.params["penalty"])
+        if factor <= 0 or not fresh:
+            return math.inf
+        best = min(fresh, key=lambda b: b.value)
+        slope = float(np.max(np.abs(problem.cost_gradient(best.q))))
+        return factor * slope if math.isfinite(slope) and slope > 0 else math.inf
 
     def step(self, problem: StepProblem) -> StepResult:
         model = problem.model
@@ -430,8 +494,9 @@ class BranchTracking(Method):
             iterations += its
             solves += 1
             if math.isfinite(value) and self._is_new(model, q, [b.q for b in fresh]):
-                fresh.append(Branch(unwrap_revolute(model, q, branch.q), value, k))
-                rates.append(abs(value - branch.value) / max(1, k - branch.step))
+                rate = abs(value - branch.value) / max(1, k - branch.step)
+                fresh.append(Branch(unwrap_revolute(model, q, branch.q), value, k, rate))
+                rates.append(rate)
             elif i == 0:
                 lost = True  # the basin of the answer closed: the landscape changed
         tracked = len(fresh) + len(stale)
@@ -447,7 +512,8 @@ class BranchTracking(Method):
             for points, reseed in grids:
                 known = [b.q for b in fresh + stale]
                 best = min((b.value for b in fresh), default=math.inf)
-                for cell, start in self._scan(problem, known, best, points, reseed):
+                penalty = self._penalty(problem, fresh)
+                for cell, start in self._scan(problem, known, best, points, reseed, penalty):
                     q, value, its = self._solve(problem, start)
                     iterations += its
                     solves += 1
@@ -506,15 +572,19 @@ class BranchTracking(Method):
         best: float,
         points: int,
         reseed: bool,
+        penalty: float = math.inf,
     ) -> list[tuple[np.ndarray, np.ndarray]]:
         """Grid cells and their configurations to polish: untracked minima, maybe better basins.
 
-        With ``reseed``, the ``seeds`` best untracked minima; otherwise those whose lower
-        bound is under the best branch, less the cells claimed by a known basin within the
-        last CLAIM_STEPS steps.
+        With ``reseed``, the ``seeds`` best untracked minima of ``values``; otherwise those
+        whose lower bound is under the best branch, less the cells claimed by a known basin
+        within the last CLAIM_STEPS steps; known or not, a minimum whose value is below the
+        best branch (which is then not the global optimum); and the minima of ``search``
+        outside the limits whose penalized value is below the best branch (with an exact
+        penalty, a feasible basin below it lies nearby: a sliver the grid does not see).
         """
         model = problem.model
-        grid = ChartGrid(problem, points)
+        grid = ChartGrid(problem, points, penalty)
         cells, floors = grid.minima()
         known = grid.cells_of(model, kept)
         if not reseed:
@@ -522,14 +592,24 @@ class BranchTracking(Method):
                 c: k for c, k in self._claimed.items() if problem.step - k <= CLAIM_STEPS
             }
             known += [np.array(c) for c in self._claimed]
+        below = best - TIE * max(1.0, abs(best))
         picked: list[tuple[np.ndarray, np.ndarray]] = []
         limit = int(self.params["seeds"]) if reseed else len(cells)
         for cell, floor in zip(cells, floors, strict=True):
             if len(picked) >= limit:
                 break
-            if grid.near(cell, known):
+            beaten = grid.values[tuple(cell)] < below
+            if grid.near(cell, known) and not beaten:
                 continue
             if reseed or floor < best:
                 picked.append((cell, grid.configuration(cell)))
                 known.append(cell)
+        if not reseed and grid.search is not grid.values:
+            cells, _ = grid.minima(penalized=True)
+            for cell in cells:
+                at = tuple(cell)
+                if grid.search[at] >= below:
+                    break
+                if np.isinf(grid.values[at]):  # a minimum of the penalty outside the limits
+                    picked.append((cell, grid.configuration(cell)))
         return picked

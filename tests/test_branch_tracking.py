@@ -300,3 +300,48 @@ def test_newton_kkt_agrees_with_slsqp_on_the_model(model, potential):
     jac = problem.equality_jacobian(out.q)[:, free]
     tangent = np.linalg.svd(jac)[2][jac.shape[0] :].T
     assert np.max(np.abs(tangent.T @ problem.cost_gradient(out.q)[free])) < 1e-6
+
+
+def test_penalized_grid_is_phi_plus_m_times_violation(model, potential):
+    q0 = model.initial_configuration()
+    problem = _problem(model, potential, model.task(q0), q0)
+    grid = ChartGrid(problem, 32, penalty=100.0)
+    q = grid.q.reshape(32, 32, -1)
+    violation = np.sum(np.maximum(0.0, np.maximum(model.lower - q, q - model.upper)), axis=-1)
+    phi = model.potential_energy(q)
+    feasible = violation == 0
+    assert feasible.any() and (~feasible).any()
+    np.testing.assert_allclose(grid.values[feasible], phi[feasible])
+    assert np.all(np.isinf(grid.values[~feasible]))
+    np.testing.assert_allclose(grid.search, phi + 100.0 * violation)
+    masked = ChartGrid(problem, 32)
+    assert masked.search is masked.values
+    np.testing.assert_array_equal(masked.values, grid.values)
+
+
+def test_a_basin_opening_as_a_sliver_between_two_limits_is_found(model, potential):
+    """Along this short line (from the basin-switch suite) the optimum jumps, at step 3,
+    into a corner of the feasible set (s1 and s2 on their limits) too thin for the 48^2
+    scan to hold a feasible cell; the l1-penalized scan sees it, the masked one does not."""
+    start, end, steps = np.array([4.5542, 4.8828]), np.array([4.6232, 5.2784]), 6
+    d = end - start
+    trajectory = path_trajectory(
+        "sliver",
+        lambda s: (start + s[:, None] * d, np.tile(d, (s.size, 1)), np.zeros((s.size, 2))),
+        1.0,
+        steps,
+    )
+    ref = METHODS.create("reference-global")
+    ref.setup(model, "position", potential, trajectory, np.random.default_rng(0))
+    q_init = model.initial_configuration()
+    q0 = ref.step(_problem(model, potential, start, q_init)).solution
+    ref_values, _ = reference.reference_values(
+        model, trajectory, "position", potential, np.tile(q0, (steps, 1)), None
+    )
+    gaps = {}
+    for name in ("branch-tracking", "branch-tracking[penalty=0]"):
+        q = METHODS.create(name).resolve(model, trajectory, "position", potential, q0).q
+        values = potential.value(model, "position", q, None, q)
+        gaps[name] = reference.optimality_gap(values, ref_values)
+    assert np.all(gaps["branch-tracking"] <= 1e-6), gaps
+    assert np.max(gaps["branch-tracking[penalty=0]"]) > 0.01
