@@ -37,6 +37,10 @@ if TYPE_CHECKING:
 
     from bench.manipulator import Manipulator
 
+#: Task-coordinate names taken for angles [rad] when a model declares no ``task_units``.
+ANGLE_NAMES = frozenset(
+    ("alpha", "beta", "gamma", "phi", "psi", "theta", "yaw", "pitch", "roll", "angle")
+)
 #: Smallest value drawn on a log axis; exact zeros (e.g. a closed loop) sit here.
 LOG_FLOOR = 1e-16
 #: Targets of the optimality-gap ECDF: 5 per decade from 1e-9 to 1e1 (COCO's spacing).
@@ -82,6 +86,10 @@ class ReportFigure:
     figure: Figure | None = None
     #: An animated SVG document instead of a matplotlib figure.
     svg: str | None = None
+    #: Its embedded HTML (``<img>`` or player) when reused from the report's figure cache.
+    embedded: str | None = None
+    #: Its key in that cache (None: not cached).
+    key: str | None = None
 
 
 # -- conventions ---------------------------------------------------------------------
@@ -114,12 +122,14 @@ def task_units(model: Manipulator | None, names: Sequence[str]) -> tuple[str, ..
     """Units of the task coordinates: the model's ``task_units`` if it declares them, else m.
 
     The benchmark's tasks are tip positions [m]; a model whose task includes an
-    orientation declares ``task_units = ("m", "m", "rad")`` on its class.
+    orientation declares ``task_units = ("m", "m", "rad")`` on its class. Undeclared,
+    a coordinate named as an angle (:data:`ANGLE_NAMES`: alpha, yaw, pitch, roll, ...)
+    is in rad and every other one in m.
     """
     declared = getattr(model, "task_units", None) if model is not None else None
     if declared and len(declared) == len(names):
         return tuple(str(u) for u in declared)
-    return ("m",) * len(names)
+    return tuple("rad" if n.lower() in ANGLE_NAMES else "m" for n in names)
 
 
 def integral_units(units: str) -> str:
@@ -206,6 +216,136 @@ def _note(ax: Axes, text: str) -> None:
     )
 
 
+# -- robust axes ---------------------------------------------------------------------------
+
+#: Tukey's fence factor of :func:`robust_limits`: values beyond k IQR of the quartiles are
+#: outliers (k = 3: Tukey's "far out").
+FENCE = 3.0
+#: Marker colour and note of values drawn clipped at an axis edge.
+CLIP_COLOUR = "#c0392b"
+
+
+def robust_limits(
+    values: Sequence[np.ndarray] | np.ndarray,
+    include: Sequence[float] = (),
+    pad: float = 0.05,
+) -> tuple[float, float]:
+    """Axis limits that a few wild values cannot decide: the range of the finite values,
+    cut at Tukey's fences [Q1 - k IQR, Q3 + k IQR] (k = :data:`FENCE`, quartiles of all
+    values pooled), widened to hold ``include`` (e.g. 0 for bars, joint limits) and
+    padded by ``pad`` of the span. The one rule of every comparison figure: pass only
+    the values of the scenarios that ran to the end (a diverged one must not decide
+    the axes of the others) and mark what falls outside with :func:`mark_clipped`.
+    """
+    if isinstance(values, np.ndarray):
+        values = [values]
+    pooled = [np.asarray(v, dtype=float).ravel() for v in values]
+    data = np.concatenate(pooled) if pooled else np.zeros(0)
+    data = data[np.isfinite(data)]
+    extra = [float(v) for v in include if math.isfinite(float(v))]
+    if data.size == 0 and not extra:
+        return (0.0, 1.0)
+    if data.size:
+        q1, q3 = np.percentile(data, [25.0, 75.0])
+        iqr = q3 - q1
+        lo = max(float(data.min()), q1 - FENCE * iqr)
+        hi = min(float(data.max()), q3 + FENCE * iqr)
+    else:
+        lo = hi = extra[0]
+    lo, hi = min([lo, *extra]), max([hi, *extra])
+    span = hi - lo
+    if not span > 0:
+        span = max(abs(hi), 1.0) * 0.1
+    return (lo - pad * span, hi + pad * span)
+
+
+def mark_clipped(
+    ax: Axes,
+    x: np.ndarray,
+    y: np.ndarray,
+    limits: tuple[float, float],
+    colour: str,
+    horizontal: bool = False,
+) -> int:
+    """Draw the points of (x, y) beyond ``limits`` on the axis edge, as triangles pointing
+    the way they went (in ``colour``, edged red); the count of such points. With
+    ``horizontal`` the limits are those of the x axis (bars) and ``y`` is the value."""
+    y = np.asarray(y, dtype=float)
+    x = np.asarray(x, dtype=float)
+    lo, hi = limits
+    count = 0
+    for side, where, marker in (
+        (hi, y > hi, ">" if horizontal else "^"),
+        (lo, y < lo, "<" if horizontal else "v"),
+    ):
+        if not where.any():
+            continue
+        count += int(where.sum())
+        edge = np.full(int(where.sum()), side)
+        px, py = (edge, x[where]) if horizontal else (x[where], edge)
+        ax.plot(
+            px,
+            py,
+            marker,
+            ls="none",
+            color=colour,
+            mec=CLIP_COLOUR,
+            mew=1.0,
+            ms=7,
+            clip_on=False,
+            zorder=5,
+        )
+    return count
+
+
+def clip_note(ax: Axes, count: int, largest: float | None = None) -> None:
+    """Say on the axes that ``count`` values lie beyond them (marked by triangles)."""
+    if count <= 0:
+        return
+    text = f"{count} value{'s' if count != 1 else ''} beyond the axis (triangles)"
+    if largest is not None and math.isfinite(largest):
+        text += f", extreme {largest:.3g}"
+    ax.text(
+        0.99,
+        0.01,
+        text,
+        transform=ax.transAxes,
+        ha="right",
+        va="bottom",
+        fontsize="x-small",
+        color=CLIP_COLOUR,
+        bbox={"facecolor": "white", "edgecolor": "none", "alpha": 0.8, "pad": 1.0},
+    )
+
+
+def _extreme(values: Sequence[np.ndarray], limits: tuple[float, float]) -> float | None:
+    """The value farthest beyond ``limits`` among ``values`` (None if none is)."""
+    lo, hi = limits
+    worst, far = None, 0.0
+    for v in values:
+        v = np.asarray(v, dtype=float)
+        v = v[np.isfinite(v)]
+        for w in v[(v > hi) | (v < lo)]:
+            d = max(w - hi, lo - w)
+            if d > far:
+                worst, far = float(w), d
+    return worst
+
+
+def _robust_y(
+    ax: Axes,
+    series: Sequence[tuple[np.ndarray, np.ndarray, str, bool]],
+    include: Sequence[float] = (),
+) -> None:
+    """Robust y limits of line series (x, y, colour, finished): the limits from the
+    finished series (all, if none finished), every point beyond them marked."""
+    deciding = [y for _, y, _, done in series if done] or [y for _, y, _, _ in series]
+    limits = robust_limits(deciding, include)
+    ax.set_ylim(*limits)
+    count = sum(mark_clipped(ax, x, y, limits, c) for x, y, c, _ in series)
+    clip_note(ax, count, _extreme([y for _, y, _, _ in series], limits))
+
+
 # -- per scenario ----------------------------------------------------------------------
 
 
@@ -276,13 +416,10 @@ def joint_trajectories_figure(
         ax = axes[i // ncols][i % ncols]
         q = steps[f"q_{name}"].to_numpy(dtype=float)
         lo, hi = float(model.lower[i]), float(model.upper[i])
-        finite_q = q[np.isfinite(q)]
-        span = [finite_q.min(), finite_q.max()] if finite_q.size else [0.0, 1.0]
-        for limit in (lo, hi):
-            if math.isfinite(limit):
-                span += [limit]
-        pad = 0.08 * max(span[1] - span[0], max(span) - min(span), 1e-3)
-        y0, y1 = min(span) - pad, max(span) + pad
+        limits = [v for v in (lo, hi) if math.isfinite(v)]
+        y0, y1 = robust_limits([q], include=limits, pad=0.08)
+        if y1 - y0 < 1e-3:
+            y0, y1 = (y0 + y1) / 2 - 5e-4, (y0 + y1) / 2 + 5e-4
         if math.isfinite(lo):
             ax.axhspan(y0, lo, color=FORBIDDEN_COLOUR, lw=0)
             ax.axhline(lo, color="#c0392b", lw=0.8, ls="--")
@@ -291,6 +428,8 @@ def joint_trajectories_figure(
             ax.axhline(hi, color="#c0392b", lw=0.8, ls="--")
         ax.plot(t, q, color=colour, lw=1.6)
         ax.set_ylim(y0, y1)
+        clip_note(ax, mark_clipped(ax, t, q, (y0, y1), colour))
+        ax.ticklabel_format(axis="y", useOffset=False)  # no offset text over the title
         role = "active" if model.joints[i].active else "passive"
         limits = "" if math.isfinite(lo) or math.isfinite(hi) else ", no limits"
         ax.set_title(f"{name} ({role}{limits})", fontsize="medium")
@@ -313,16 +452,21 @@ def time_series_figure(
     has_loops: bool = True,
     reference: str = "",
 ) -> Figure:
-    """Three panels: objective against time (with the reference where graded); task
-    error and loop-closure residual against time (log); wall time of each step (log)."""
-    fig = _new_figure(13.0, 3.5, layout=None)
-    ax_obj, ax_err, ax_time = fig.subplots(1, 3)
-    _grid_margins(fig, 1, 3, 0.8, 0.15, 0.5, 0.42, 0.95, 0.0)
+    """Two panels: objective against time (with the reference where graded; robust y
+    axis, :func:`robust_limits`); task error and loop-closure residual against time (log).
+    The wall time of each step is :func:`step_time_figure` (it changes from run to run)."""
+    fig = _new_figure(9.0, 3.5, layout=None)
+    ax_obj, ax_err = fig.subplots(1, 2)
+    _grid_margins(fig, 1, 2, 0.8, 0.15, 0.5, 0.42, 0.95, 0.0)
     t = steps["t"].to_numpy()
     ax_obj.plot(t, steps["objective_value"], color=colour, lw=1.8, label=objective)
     ref = steps["reference_value"] if "reference_value" in steps else None
     if ref is not None and np.isfinite(ref.to_numpy(dtype=float)).any():
         ax_obj.plot(t, ref, color=DESIRED_COLOUR, ls="--", lw=1.0, label=f"reference: {reference}")
+    ax_obj_series = [(t, steps["objective_value"].to_numpy(dtype=float), colour, True)]
+    if ref is not None:
+        ax_obj_series.append((t, ref.to_numpy(dtype=float), DESIRED_COLOUR, True))
+    _robust_y(ax_obj, ax_obj_series)
     ax_obj.set_xlabel("t [s]")
     ax_obj.set_ylabel(f"{objective} [{units or '1'}]")
     ax_obj.grid(True, alpha=0.3)
@@ -343,7 +487,15 @@ def time_series_figure(
     ax_err.set_ylabel(f"error [{task_unit}]")
     ax_err.grid(True, which="major", alpha=0.3)
     _legend_above(ax_err, ncols=2)
+    return fig
 
+
+def step_time_figure(steps: pd.DataFrame, colour: str) -> Figure:
+    """Wall time of each step [s] against the step index (log), not-converged steps
+    marked with red crosses."""
+    fig = _new_figure(4.6, 3.5, layout=None)
+    ax_time = fig.subplots(1, 1)
+    _grid_margins(fig, 1, 1, 0.8, 0.15, 0.5, 0.42, 0.0, 0.0)
     step = steps["step"].to_numpy()
     wall = _log_values(steps["wall_time"])
     ax_time.semilogy(step, wall, ".", color=colour, ms=3.5, label="converged")
@@ -495,7 +647,7 @@ def animation_svg(
     desired: np.ndarray | None,
     colour: str,
     obstacles: Sequence[float] | np.ndarray = (),
-    frames: int = 90,
+    frames: int = 60,
     inline: bool = True,
     salt: str = "rr",
 ) -> str:
@@ -568,19 +720,19 @@ def animation_svg(
             f'<animate attributeName="d" {timing} values="{";".join(d_values)}"/></path>'
         )
 
+    # The joints: one animated path drawn twice (a dark disc under a white one) by <use>,
+    # which inherits the stroke it sets, so that the key frames are stored once.
+    dots_id = f"rr-joints-{re.sub(r'[^A-Za-z0-9-]', '-', salt)}"
+    joints_path = animated([dots_d(f) for f in ends], "fill:none;stroke-linecap:round")
+    joints_path = joints_path.replace("<path ", f'<path id="{dots_id}" ', 1)
     layers = [
         animated(
             [links_d(f) for f in seg],
             f"fill:none;stroke:{colour};stroke-width:3.2;stroke-linecap:round",
         ),
-        animated(
-            [dots_d(f) for f in ends],
-            "fill:none;stroke:#333333;stroke-width:7;stroke-linecap:round",
-        ),
-        animated(
-            [dots_d(f) for f in ends],
-            "fill:none;stroke:#ffffff;stroke-width:4;stroke-linecap:round",
-        ),
+        f"<defs>{joints_path}</defs>",
+        f'<use href="#{dots_id}" style="stroke:#333333;stroke-width:7"/>',
+        f'<use href="#{dots_id}" style="stroke:#ffffff;stroke-width:4"/>',
     ]
     if tip is not None:
         tip_svg = to_svg(tip[keys])
@@ -600,11 +752,16 @@ def animation_svg(
 
 
 def objective_overlay_figure(
-    curves: Sequence[tuple[str, str, str, pd.DataFrame]], objective: str, units: str
+    curves: Sequence[tuple[str, str, str, pd.DataFrame]],
+    objective: str,
+    units: str,
+    finished: Sequence[bool] | None = None,
 ) -> Figure:
     """Objective against time of every scenario of one problem, overlaid.
 
-    ``curves``: (label, colour, line style, steps) per scenario.
+    ``curves``: (label, colour, line style, steps) per scenario; ``finished``: whether
+    each ran to the end (default all). The y axis follows :func:`robust_limits` over the
+    finished scenarios; values beyond it are marked on its edge.
     """
     fig = _new_figure(9.0, 3.9, layout="constrained")
     ax = fig.add_subplot()
@@ -612,6 +769,19 @@ def objective_overlay_figure(
         # widest first, so that curves that coincide stay visible under one another
         width = 1.2 + 2.2 * (len(curves) - 1 - i) / max(len(curves) - 1, 1)
         ax.plot(steps["t"], steps["objective_value"], color=colour, ls=style, lw=width, label=label)
+    done = list(finished) if finished is not None else [True] * len(curves)
+    _robust_y(
+        ax,
+        [
+            (
+                c[3]["t"].to_numpy(dtype=float),
+                c[3]["objective_value"].to_numpy(dtype=float),
+                c[1],
+                d,
+            )
+            for c, d in zip(curves, done, strict=True)
+        ],
+    )
     ax.set_xlabel("t [s]")
     ax.set_ylabel(f"{objective} [{units or '1'}]")
     ax.grid(True, alpha=0.3)
@@ -652,6 +822,18 @@ def totals_bar_figure(
         if column == "total_time" and np.all(shown > 0) and shown.max() / shown.min() > 50:
             ax.set_xscale("log")
             ax.xaxis.set_major_locator(LogLocator())
+        elif np.isfinite(values).any():
+            deciding = values[~stopped] if (~stopped & np.isfinite(values)).any() else values
+            limits = robust_limits([deciding], include=[0.0])
+            ax.set_xlim(*limits)
+            count = mark_clipped(ax, y, values, limits, "#ffffff", horizontal=True)
+            if count:
+                ax.set_title(
+                    f"{count} bar{'s' if count != 1 else ''} beyond the axis (triangles)",
+                    fontsize="small",
+                    color=CLIP_COLOUR,
+                    loc="right",
+                )
         for i, v in enumerate(values):
             text = f"{v:.4g}" if np.isfinite(v) else "n/a"
             if stopped[i]:
@@ -772,6 +954,14 @@ def pareto_figure(
         _log_if_wide(ax, "x", time)
         if log:
             _log_if_wide(ax, "y", quality)
+        elif np.isfinite(quality).any():
+            limits = robust_limits([quality])
+            ax.set_ylim(*limits)
+            count = sum(
+                mark_clipped(ax, time[i : i + 1], quality[i : i + 1], limits, c)
+                for i, c in enumerate(colours)
+            )
+            clip_note(ax, count, _extreme([quality], limits))
         _no_minor_ticks(ax)
         for name in ("x", "y"):
             if (ax.get_xscale() if name == "x" else ax.get_yscale()) == "linear":

@@ -33,7 +33,7 @@ import json
 import math
 import re
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -83,7 +83,44 @@ SUMMARY_COLUMNS: tuple[tuple[str, str, str | None], ...] = (
     ("total_time", "total time [s]", "min"),
     ("evaluations", "evaluations", "min"),
 )
+#: The columns that decide, shown at first; the others appear with "all columns".
+#: Identity columns with one value over the whole run are shown only with all columns.
+MAIN_COLUMNS = (
+    "method",
+    "manipulator",
+    "trajectory",
+    "level",
+    "objective",
+    "seed",
+    "status",
+    "feasible_fraction",
+    "max_task_error",
+    "max_loop_residual",
+    "objective_integral",
+    "gap_within_1e-06",
+    "total_time",
+)
+#: Columns whose value sums or averages over the steps done: partial for a scenario that
+#: stopped early (marked † in its row).
+PARTIAL_COLUMNS = (
+    "objective_integral",
+    "converged_fraction",
+    "feasible_fraction",
+    "median_gap",
+    "max_gap",
+    "gap_within_1e-06",
+    "gap_within_0.0001",
+    "gap_within_0.01",
+    "limit_violations",
+    "evaluations",
+)
 PROBLEM_KEYS = ("manipulator", "trajectory", "level", "objective")
+#: What every figure's caption says of its axes (bench.figures.robust_limits).
+AXIS_RULE = (
+    "Axes: the range of the scenarios that ran to the end, cut at Tukey's fences "
+    "(3 IQR beyond the quartiles), so that a wild or diverged scenario does not flatten "
+    "the others; values beyond are triangles on the edge."
+)
 
 
 # -- loading ---------------------------------------------------------------------------
@@ -105,6 +142,57 @@ class Run:
     models: dict[str, Manipulator | None] = field(default_factory=dict)
     model_errors: dict[str, str] = field(default_factory=dict)
 
+    #: Where drawn figures are kept for reuse (None: draw every figure).
+    cache: FigureCache | None = None
+    hashes: dict[tuple[str, bool], str] = field(default_factory=dict)
+
+    def data_hash(self, scenario: str, timing: bool = False) -> str:
+        """A digest of one scenario's numbers: its steps and summary row, without the
+        timing columns unless ``timing`` (timings differ from run to run; the rest is
+        reproducible bit for bit, so an unchanged scenario's drawings can be reused)."""
+        key = (scenario, timing)
+        if key not in self.hashes:
+            import hashlib
+
+            import pandas as pd
+
+            from bench.runner import TIMING_COLUMNS
+
+            digest = hashlib.sha256()
+            frame = self.steps.get(scenario)
+            rows = self.summary[self.summary["scenario"].astype(str) == scenario]
+            for table in (frame, rows):
+                if table is None:
+                    continue
+                if not timing:
+                    table = table.drop(columns=[c for c in TIMING_COLUMNS if c in table])
+                table = table.reindex(sorted(table.columns), axis=1)
+                digest.update(",".join(map(str, table.columns)).encode())
+                digest.update(pd.util.hash_pandas_object(table, index=False).to_numpy().tobytes())
+            self.hashes[key] = digest.hexdigest()
+        return self.hashes[key]
+
+    def figure(
+        self,
+        name: str,
+        title: str,
+        caption: str,
+        data: object,
+        draw: Callable[[], Any],
+        svg: bool = False,
+    ) -> figs.ReportFigure:
+        """A report figure drawn by ``draw()`` (a matplotlib figure, or SVG text with
+        ``svg``), or its embedded form from the figure cache when the same code drew it
+        from the same ``data`` before."""
+        key = self.cache.key(name, data, self) if self.cache is not None else None
+        body = self.cache.get(key) if key is not None and self.cache is not None else None
+        if body is not None:
+            return figs.ReportFigure(name, title, caption, embedded=body, key=key)
+        drawn = draw()
+        if svg:
+            return figs.ReportFigure(name, title, caption, svg=drawn, key=key)
+        return figs.ReportFigure(name, title, caption, drawn, key=key)
+
     def model(self, identity: str) -> Manipulator | None:
         """The manipulator of a scenario (None, with the reason kept, if it cannot load)."""
         if identity not in self.models:
@@ -116,6 +204,82 @@ class Run:
                 self.models[identity] = None
                 self.model_errors[identity] = f"{type(exc).__name__}: {exc}"
         return self.models[identity]
+
+
+class FigureCache:
+    """Embedded figures (the ``<img>`` or player of each) by a digest of what drew them:
+    the code (this module, bench.figures, bench.objectives, matplotlib's version and the
+    sources of the run's manipulator classes), the figure's name and its data. A file
+    per figure under ``DIRECTORY``, written atomically; an unreadable one is redrawn."""
+
+    def __init__(self, directory: Path) -> None:
+        self.directory = Path(directory)
+        self._code: str | None = None
+
+    def code_version(self, run: Run) -> str:
+        """Digest of the code that draws the figures of ``run``."""
+        if self._code is None:
+            import hashlib
+            import inspect
+
+            import matplotlib
+
+            digest = hashlib.sha256(matplotlib.__version__.encode())
+            from bench import objectives
+
+            files = {Path(__file__), Path(figs.__file__), Path(objectives.__file__)}
+            for identity in run.summary["manipulator"].unique():
+                model = run.model(str(identity))
+                if model is not None:
+                    try:
+                        files.add(Path(inspect.getfile(type(model))))
+                    except (TypeError, OSError):
+                        digest.update(str(identity).encode())
+            for path in sorted(files):
+                try:
+                    digest.update(path.read_bytes())
+                except OSError:
+                    digest.update(str(path).encode())
+            self._code = digest.hexdigest()
+        return self._code
+
+    def key(self, name: str, data: object, run: Run) -> str:
+        """The cache key of figure ``name`` drawn from ``data`` (any repr-able value)."""
+        import hashlib
+
+        text = f"{self.code_version(run)}\n{name}\n{data!r}"
+        return hashlib.sha256(text.encode()).hexdigest()[:40]
+
+    def get(self, key: str) -> str | None:
+        """The embedded figure stored under ``key``, or None."""
+        try:
+            return (self.directory / f"{key}.html").read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError):
+            return None
+
+    def put(self, key: str, body: str) -> None:
+        """Store an embedded figure (silently not, if the directory is not writable)."""
+        import os
+
+        try:
+            self.directory.mkdir(parents=True, exist_ok=True)
+            tmp = self.directory / f".{key}.{os.getpid()}.tmp"
+            tmp.write_text(body, encoding="utf-8")
+            tmp.replace(self.directory / f"{key}.html")
+        except OSError:
+            pass
+
+
+def default_figure_cache() -> FigureCache | None:
+    """The figure cache under the model cache (``$RRBENCH_CACHE_DIR/report-figures``);
+    None when ``RRBENCH_REPORT_CACHE=0``."""
+    import os
+
+    if os.environ.get("RRBENCH_REPORT_CACHE", "1").strip() == "0":
+        return None
+    from bench.codegen import cache_dir
+
+    return FigureCache(cache_dir() / "report-figures")
 
 
 def _read_json(path: Path) -> dict[str, Any]:
@@ -245,27 +409,72 @@ def _joint_matrix(steps: pd.DataFrame, model: Manipulator) -> np.ndarray | None:
     return steps[cols].to_numpy(dtype=float)
 
 
+def scenario_task_names(steps: pd.DataFrame, model: Manipulator | None) -> list[str]:
+    """The task coordinates of one scenario: its manipulator's ``task_names`` when the
+    table holds them, else the ``NAME_desired`` columns with a value in this scenario (a
+    run's step table is the union of every manipulator's columns, NaN where not its own)."""
+    if model is not None:
+        names = list(model.task_names)
+        if all(n in steps and f"{n}_desired" in steps for n in names):
+            return names
+    return [
+        c[: -len("_desired")]
+        for c in steps.columns
+        if c.endswith("_desired")
+        and c[: -len("_desired")] in steps
+        and np.isfinite(steps[c].to_numpy(dtype=float)).any()
+    ]
+
+
+def partial_note(row: Any, steps: pd.DataFrame | None = None) -> str:
+    """For a scenario that stopped early, the sentence that says what its figures and
+    numbers cover ("" for one that ran to the end)."""
+    status = str(row.get("status", ""))
+    if status not in STOPPED:
+        return ""
+    done, planned = format_value(row.get("steps_done")), format_value(row.get("steps"))
+    text = f"Stopped ({status}) after {done} of {planned} steps"
+    if steps is not None and len(steps) and "t" in steps:
+        text += f", at t = {float(steps['t'].iloc[-1]):.3g} s"
+    return text + ": this covers that part of the trajectory only."
+
+
 def scenario_figures(run: Run, index: int) -> Iterator[figs.ReportFigure]:
-    """The figures of one scenario (summary row ``index``), made one at a time."""
+    """The figures of one scenario (summary row ``index``), made one at a time; those of a
+    scenario that stopped early say in their caption that they cover part of it."""
+    row = run.summary.iloc[index]
+    note = partial_note(row, run.steps.get(str(row["scenario"])))
+    for figure in _scenario_figures(run, index):
+        if note:
+            figure.caption = f"{note} {figure.caption}"
+        yield figure
+
+
+def _scenario_figures(run: Run, index: int) -> Iterator[figs.ReportFigure]:
     row = run.summary.iloc[index]
     steps = run.steps.get(str(row["scenario"]))
     if steps is None or len(steps) == 0:
         return
     colour = run.colours[str(row["method"])]
     model = run.model(str(row["manipulator"]))
-    task_names = [c[: -len("_desired")] for c in steps.columns if c.endswith("_desired")]
+    task_names = scenario_task_names(steps, model)
     units = figs.task_units(model, task_names)
     method, objective = _slug(str(row["method"])), _slug(str(row["objective"]))
     stem = f"s{index + 1:02d}-{method}-{row['level']}-{objective}"
     if len(run.summary["seed"].unique()) > 1:
         stem += f"-seed{row['seed']}"
     label = str(row["scenario"])
+    # What the drawings depend on, apart from the code: the scenario's numbers without
+    # its timings, its colour and model, and the method's obstacles.
+    obstacles = method_obstacles(str(row["method"]))
+    data = (run.data_hash(label), colour, str(row["manipulator"]), obstacles, task_names)
     if task_names:
-        yield figs.ReportFigure(
+        yield run.figure(
             f"{stem}-path",
             "Tip path",
             f"Desired (dashed) and achieved task path of {label}.",
-            figs.tip_path_figure(steps, task_names, units, colour),
+            data,
+            lambda: figs.tip_path_figure(steps, task_names, units, colour),
         )
     q = _joint_matrix(steps, model) if model is not None else None
     if model is not None and q is not None:
@@ -280,41 +489,47 @@ def scenario_figures(run: Run, index: int) -> Iterator[figs.ReportFigure]:
             cols = [task_names[pos[a]], task_names[pos[b]]]
             tip = steps.loc[finite, cols].to_numpy(dtype=float)
             desired = steps.loc[finite, [f"{c}_desired" for c in cols]].to_numpy(dtype=float)
-        obstacles = method_obstacles(str(row["method"]))
         if len(points_ok) >= 2 and t_ok[-1] > t_ok[0]:
-            yield figs.ReportFigure(
+            yield run.figure(
                 f"{stem}-animation",
                 "Animation of the whole motion",
                 f"Real time, {t_ok[-1] - t_ok[0]:.3g} s; steps {len(points_ok)}.",
-                svg=figs.animation_svg(points_ok, t_ok, tip, desired, colour, obstacles, salt=stem),
+                data,
+                lambda: figs.animation_svg(
+                    points_ok, t_ok, tip, desired, colour, obstacles, salt=stem
+                ),
+                svg=True,
             )
         if len(points_ok):
-            yield figs.ReportFigure(
+            yield run.figure(
                 f"{stem}-snapshots",
                 "The manipulator along its path",
                 "Links (segments of the model), joints (circles) and ground pivots (squares) "
                 "at evenly spaced steps; dashed: desired tip path"
                 + ("; grey discs: the obstacles' surfaces of influence" if obstacles else "")
                 + ".",
-                figs.snapshots_figure(points_ok, t_ok, tip, desired, colour, obstacles),
+                data,
+                lambda: figs.snapshots_figure(points_ok, t_ok, tip, desired, colour, obstacles),
             )
-        yield figs.ReportFigure(
+        yield run.figure(
             f"{stem}-joints",
             "Joint trajectories",
             "Joint coordinates against time; shaded: outside the joint limits.",
-            figs.joint_trajectories_figure(steps, model, colour),
+            data,
+            lambda: figs.joint_trajectories_figure(steps, model, colour),
         )
     objective = str(row["objective"])
     reference = row.get("reference", "")
     reference = "" if not isinstance(reference, str) else reference
-    yield figs.ReportFigure(
+    yield run.figure(
         f"{stem}-series",
-        "Objective, errors and step time",
+        "Objective and errors",
         f"{objective} against time"
         + (f" (dashed: the reference {reference})" if reference else "")
         + "; task error and loop-closure residual (log scale; exact zeros drawn at "
-        f"{figs.LOG_FLOOR:g}); wall time of each step (red crosses: not converged).",
-        figs.time_series_figure(
+        f"{figs.LOG_FLOOR:g}). {AXIS_RULE}",
+        (*data, reference),
+        lambda: figs.time_series_figure(
             steps,
             objective,
             _objective_units(objective),
@@ -323,6 +538,13 @@ def scenario_figures(run: Run, index: int) -> Iterator[figs.ReportFigure]:
             has_loops=model is None or model.n_loops > 0,
             reference=reference,
         ),
+    )
+    yield run.figure(
+        f"{stem}-steptime",
+        "Step time",
+        "Wall time of each step (red crosses: not converged).",
+        (run.data_hash(label, timing=True), colour),
+        lambda: figs.step_time_figure(steps, colour),
     )
 
 
@@ -356,25 +578,38 @@ def problem_figures(
     what = (
         f"{problem['level']}/{objective} on {problem['manipulator']} along {problem['trajectory']}"
     )
-    curves = [
-        (lab, col, sty, run.steps[str(r["scenario"])])
-        for lab, col, sty, (_, r) in zip(labels, colours, styles, table.iterrows(), strict=True)
-        if str(r["scenario"]) in run.steps
-    ]
+    curves, finished_curves = [], []
+    for lab, col, sty, (_, r) in zip(labels, colours, styles, table.iterrows(), strict=True):
+        if str(r["scenario"]) in run.steps:
+            stopped = str(r["status"]) in STOPPED
+            curves.append(
+                (
+                    lab + (f" ({r['status']})" if stopped else ""),
+                    col,
+                    sty,
+                    run.steps[str(r["scenario"])],
+                )
+            )
+            finished_curves.append(not stopped)
+    members = [str(r["scenario"]) for _, r in table.iterrows()]
+    data = (tuple(labels), tuple(colours), tuple(styles), tuple(map(run.data_hash, members)))
+    timed = (*data, tuple(run.data_hash(m, timing=True) for m in members))
     if curves:
-        yield figs.ReportFigure(
+        yield run.figure(
             f"{stem}-objective",
             "Objective against time",
-            f"{objective} of every method, {what}.",
-            figs.objective_overlay_figure(curves, objective, units),
+            f"{objective} of every method, {what}. {AXIS_RULE}",
+            (*data, what),
+            lambda: figs.objective_overlay_figure(curves, objective, units, finished_curves),
         )
-    yield figs.ReportFigure(
+    yield run.figure(
         f"{stem}-totals",
         "Objective integral and total time",
         "Time integral of the objective (trapezoidal) and total wall time (setup and "
         "steps); hatched: stopped early (status in brackets), so its integral covers "
-        "part of the trajectory only.",
-        figs.totals_bar_figure(table, labels, colours, units),
+        f"part of the trajectory only. {AXIS_RULE}",
+        timed,
+        lambda: figs.totals_bar_figure(table, labels, colours, units),
     )
     gaps = []
     for lab, col, sty, (_, r) in zip(labels, colours, styles, table.iterrows(), strict=True):
@@ -390,24 +625,27 @@ def problem_figures(
         reference = ", ".join(
             sorted({str(v) for v in table.get("reference", []) if isinstance(v, str) and v})
         )
-        yield figs.ReportFigure(
+        yield run.figure(
             f"{stem}-gap-ecdf",
             "ECDF of the optimality gap",
             "Fraction of all planned steps whose gap (phi - phi_ref) / max(1, |phi_ref|) "
             f"against {reference or 'the reference'} is at most each target (COCO style); "
             "steps not run or not graded never count as reached.",
-            figs.gap_ecdf_figure(gaps),
+            data,
+            lambda: figs.gap_ecdf_figure(gaps),
         )
     finished = ~table["status"].isin(STOPPED).to_numpy()
     if finished.any():
         left_out = [lab for lab, ok in zip(labels, finished, strict=True) if not ok]
-        yield figs.ReportFigure(
+        yield run.figure(
             f"{stem}-pareto",
             "Time against quality",
             "Total time against objective integral and against max task error; dashed: "
-            "the Pareto front (no other scenario is both faster and better)."
+            "the Pareto front (no other scenario is both faster and better). "
+            + AXIS_RULE
             + (f" Not shown (stopped early): {', '.join(left_out)}." if left_out else ""),
-            figs.pareto_figure(
+            timed,
+            lambda: figs.pareto_figure(
                 table[finished],
                 [lab for lab, ok in zip(labels, finished, strict=True) if ok],
                 [c for c, ok in zip(colours, finished, strict=True) if ok],
@@ -535,13 +773,22 @@ def summary_table_html(run: Run) -> str:
     task_unit = _task_unit_heading(run)
     columns = shown_columns(run)
     best = best_cells(run)
+    single = {
+        c
+        for c, _, rule in columns
+        if rule is None and c != "method" and c in summary and summary[c].nunique() <= 1
+    }
+    more = {c for c, _, _ in columns if c not in MAIN_COLUMNS or c in single}
     head = "".join(
-        f'<th scope="col" title="click to sort">{esc(h.format(task=task_unit))}</th>'
-        for _, h, _ in columns
+        '<th scope="col" title="click to sort"'
+        + (' class="more"' if c in more else "")
+        + f">{esc(h.format(task=task_unit))}</th>"
+        for c, h, _ in columns
     )
     body = []
     for i, row in summary.iterrows():
         cells = []
+        stopped = str(row.get("status", "")) in STOPPED
         for column, _, _ in columns:
             value = row[column]
             if column == "method":
@@ -560,12 +807,38 @@ def summary_table_html(run: Run) -> str:
             if _is_number(value) and not math.isfinite(_as_float(value)):
                 sort_value = ""
             mark = int(i) in best.get(column, set())
-            cls = ' class="best" title="best in column"' if mark else ""
+            classes = (["best"] if mark else []) + (["more"] if column in more else [])
+            title = "best in column" if mark else ""
             star = "★ " if mark else ""
-            cells.append(f'<td data-v="{esc(sort_value)}"{cls}>{star}{esc(text)}</td>')
+            dagger = ""
+            if stopped and column in PARTIAL_COLUMNS and text != "-":
+                dagger = " †"
+                title = f"over the {format_value(row.get('steps_done'))} steps done only"
+            attrs = f' class="{" ".join(classes)}"' if classes else ""
+            attrs += f' title="{esc(title)}"' if title else ""
+            cells.append(f'<td data-v="{esc(sort_value)}"{attrs}>{star}{esc(text)}{dagger}</td>')
         body.append("<tr>" + "".join(cells) + "</tr>")
+    hidden = len(more)
+    toggle = (
+        f'<p class="note"><button type="button" id="rr-columns" data-more="{hidden}">'
+        f"Show all {len(columns)} columns</button> "
+        + (
+            "Hidden now: "
+            + ", ".join(esc(h.format(task=task_unit)) for c, h, _ in columns if c in more)
+            + (
+                " (one value for the whole run: "
+                + ", ".join(f"{esc(c)} {esc(summary[c].iloc[0])}" for c in sorted(single))
+                + ")"
+                if single
+                else ""
+            )
+            + ".</p>"
+        )
+        if hidden
+        else ""
+    )
     return (
-        '<div class="scroll"><table class="sortable summary" id="summary-table">'
+        toggle + '<div class="scroll"><table class="sortable summary" id="summary-table">'
         f"<thead><tr>{head}</tr></thead><tbody>{''.join(body)}</tbody></table></div>"
     )
 
@@ -665,7 +938,21 @@ def _metadata_html(run: Run) -> str:
     return f'<dl class="meta">{grid}</dl>{config}{resolved}{environment}{broken}'
 
 
-def _figure_html(figure: figs.ReportFigure, anchor: str) -> str:
+def _figure_html(figure: figs.ReportFigure, anchor: str, cache: FigureCache | None = None) -> str:
+    body, kind = _figure_body(figure)
+    if cache is not None and figure.key is not None and figure.embedded is None:
+        cache.put(figure.key, body)
+    return (
+        f'<figure class="rr-figure {kind} {esc(figure.name.rsplit("-", 1)[-1])}" '
+        f'id="{esc(anchor)}">{body}<figcaption><b>{esc(figure.title)}.</b> '
+        f"{esc(figure.caption)}</figcaption></figure>"
+    )
+
+
+def _figure_body(figure: figs.ReportFigure) -> tuple[str, str]:
+    """The embedded form of a figure (an ``<img>`` or an animation player) and its kind."""
+    if figure.embedded is not None:
+        return figure.embedded, ("animation" if "rr-player" in figure.embedded else "image")
     if figure.svg is not None:
         duration = re.search(r'dur="([0-9.eE+-]+)s"', figure.svg)
         seconds = float(duration.group(1)) if duration else 1.0
@@ -681,11 +968,7 @@ def _figure_html(figure: figs.ReportFigure, anchor: str) -> str:
         data = base64.b64encode(png).decode("ascii")
         body = f'<img src="data:image/png;base64,{data}" alt="{esc(figure.title)}">'
         kind = "image"
-    return (
-        f'<figure class="rr-figure {kind} {esc(figure.name.rsplit("-", 1)[-1])}" '
-        f'id="{esc(anchor)}">{body}<figcaption><b>{esc(figure.title)}.</b> '
-        f"{esc(figure.caption)}</figcaption></figure>"
-    )
+    return body, kind
 
 
 #: The page's style sheet and scripts, package data beside this module (bench/report_assets):
@@ -706,7 +989,7 @@ def section_html(run: Run, section: str) -> list[str]:
     out = []
     for k, figure in enumerate(section_figures(run, section)):
         try:
-            out.append(_figure_html(figure, f"{section}-fig-{k + 1}"))
+            out.append(_figure_html(figure, f"{section}-fig-{k + 1}", run.cache))
         finally:
             figs.close(figure.figure)
     return out
@@ -812,6 +1095,7 @@ def _worker_main(argv: Sequence[str]) -> int:
         except Exception as exc:  # drawn without that plugin, as the main process would
             print(f"report worker: cannot import {name}: {exc}", file=sys.stderr)
     run = load_run(Path(argv[1]))
+    run.cache = default_figure_cache()
     result = {section: section_html(run, section) for section in argv[3:]}
     sys.stdout.buffer.write(json.dumps(result).encode("utf-8"))
     return 0
@@ -891,7 +1175,8 @@ def render_html(run: Run, workers: int | None = None) -> str:
 <h2 id="summary">Summary</h2>
 <p class="note">One row per scenario; click a heading to sort. ★ marks the best value of a
 column among the scenarios that ran to the end (objective integral: among the scenarios of the
-same problem). Colours identify method configurations in every figure.</p>
+same problem); † marks a number of a scenario that stopped early, over the steps it did only.
+Colours identify method configurations in every figure.</p>
 {summary_table_html(run)}
 <h2 id="failures">Scenarios that did not end ok</h2>
 {_failures_html(run)}
@@ -917,6 +1202,7 @@ def write_report(run_dir: Path, out: Path | None = None, workers: int | None = N
     ``workers``: processes that draw the figures (see :func:`render_sections`).
     """
     run = load_run(run_dir)
+    run.cache = default_figure_cache()
     path = Path(out) if out is not None else Path(run_dir) / "report.html"
     text = render_html(run, workers)
     path.parent.mkdir(parents=True, exist_ok=True)

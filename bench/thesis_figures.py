@@ -49,6 +49,8 @@ LEVEL_NAMES = {
     "acceleration": "total power, acceleration level",
 }
 COLOURS = {"position": "#1f77b4", "velocity": "#d62728", "acceleration": "#2ca02c"}
+#: Statuses of a resolution that stopped before the end of the trajectory.
+STOPPED = ("diverged", "error", "timeout", "invalid")
 #: (file stem, thesis figure, steps-table column, axis label)
 FIGURES = (
     ("figure_9_1_tip_x", "9.1", "x_c", "x_c [m]"),
@@ -93,7 +95,7 @@ def select_resolutions(steps: Any, summary: Any | None = None) -> dict[str, Any]
 
 def _label(level: str, frame: Any) -> str:
     label = f"{LEVEL_NAMES[level]} ({frame['method'].iloc[0]})"
-    if frame.attrs.get("status") in ("diverged", "error", "timeout", "invalid"):
+    if frame.attrs.get("status") in STOPPED:
         label += f": {frame.attrs['status']} after {len(frame)} steps"
     return label
 
@@ -120,6 +122,22 @@ def _figure(resolutions: dict[str, Any], column: str, ylabel: str, title: str) -
             ms=3,
             label=_label(level, frame),
         )
+    from bench.figures import _robust_y
+
+    # The axes of every report figure (bench.figures.robust_limits): a resolution that
+    # diverged (the acceleration level's power runs to 1e15 W) does not flatten the others.
+    _robust_y(
+        ax,
+        [
+            (
+                frame["t"].to_numpy(dtype=float),
+                frame[column].to_numpy(dtype=float),
+                COLOURS[level],
+                frame.attrs.get("status") not in STOPPED,
+            )
+            for level, frame in resolutions.items()
+        ],
+    )
     ax.set_xlabel("t [s]")
     ax.set_ylabel(ylabel)
     ax.set_title(title, fontsize=10)

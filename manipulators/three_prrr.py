@@ -57,6 +57,8 @@ class ThreePRRR(Manipulator):
 
     name = "3-prrr"
     description = "planar 3-PRRR with triangle guides, thesis ch. 3 (pose task, redundancy 3)"
+    #: Units of the task (x, y, alpha): platform centre [m] and orientation [rad].
+    task_units = ("m", "m", "rad")
     parameters = {
         "L": 4.0,
         "l1": 0.8,

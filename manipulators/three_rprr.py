@@ -72,6 +72,8 @@ class ThreeRPRR(Manipulator):
 
     name = "3-rprr"
     description = "planar 3-RPRR parallel manipulator of thesis 5.2 (pose task, redundancy 3)"
+    #: Units of the task (x, y, alpha): platform centre [m] and orientation [rad].
+    task_units = ("m", "m", "rad")
     parameters = {
         "L": 4.0,
         "l2": 0.8,

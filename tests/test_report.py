@@ -298,7 +298,9 @@ def test_pool_and_single_process_draw_the_same(run_dir, html_text):
 def test_animation_keys_cover_the_motion(html_text):
     svg = html_text.split('class="rr-player"', 1)[1].split("</svg>", 1)[0]
     animate = re.findall(r"<animate ([^>]*)/>", svg)
-    assert len(animate) == 4  # links, joint outlines, joint faces, tip
+    assert len(animate) == 3  # links, joints (drawn twice by <use>: outline, face), tip
+    joints = re.search(r'<path id="([^"]+)"[^>]*><animate', svg).group(1)
+    assert len(re.findall(f'<use href="#{joints}"', svg)) == 2
     links = re.search(r'values="([^"]*)"', animate[0]).group(1).split(";")
     for attrs in animate:
         key_times = [float(v) for v in re.search(r'keyTimes="([^"]*)"', attrs).group(1).split(";")]
@@ -378,6 +380,7 @@ def test_cli_writes_report_figures_and_tables(crafted_outputs):
         "snapshots.png",
         "joints.png",
         "series.png",
+        "steptime.png",
     }
     for path in files:
         pixels = imread(path)
@@ -394,7 +397,7 @@ def test_standalone_animation_is_an_svg_document(html_text):
     root = ET.fromstring(report._standalone_svg(inline))
     assert root.tag == "{http://www.w3.org/2000/svg}svg"
     animate = root.findall(".//{http://www.w3.org/2000/svg}animate")
-    assert len(animate) == 4
+    assert len(animate) == 3  # links, joints (used twice), tip
 
 
 def test_bad_figure_format_names_the_option(crafted_dir, tmp_path):
@@ -612,3 +615,76 @@ def test_chromium_renders_without_errors(run_dir, html_text, tmp_path):
     area = pixels[y : y + h, x : x + w, :3]
     assert area.std() > 0.05
     assert np.mean(area.mean(axis=-1) < 0.9) > 0.01  # lines, labels, bars: not blank
+
+
+# -- robust axes and the figure cache -------------------------------------------------------
+
+
+def test_robust_limits_ignore_a_wild_series_and_hold_what_is_included():
+    calm = [np.sin(np.linspace(0, 6, 400)) * 5 + 5 for _ in range(12)]
+    wild = np.r_[np.full(390, 5.0), np.full(10, 700.0)]
+    lo, hi = figs.robust_limits([*calm, wild])
+    # the data's range below, Q3 + 3 IQR above (8.5 + 3 * 7): the 700 spikes do not count
+    assert -2 < lo < 0 and 10 < hi < 35
+    assert figs.robust_limits([np.array([1.0, 2.0])], include=[0.0, 10.0])[1] >= 10.0
+    assert figs.robust_limits([np.array([np.nan, np.inf])]) == (0.0, 1.0)
+    lo, hi = figs.robust_limits([np.full(5, 3.0)])  # constant: a span around it
+    assert lo < 3.0 < hi
+
+
+def test_clipped_values_are_marked_on_the_edge():
+    fig = figs._new_figure(4, 3)
+    ax = fig.add_subplot()
+    x = np.arange(6.0)
+    y = np.array([1.0, 2.0, 1e15, 1.5, -1e9, 1.0])
+    assert figs.mark_clipped(ax, x, y, (0.0, 3.0), "#123456") == 2
+    ups = [line for line in ax.lines if line.get_marker() == "^"]
+    assert len(ups) == 1 and list(ups[0].get_ydata()) == [3.0]
+    figs.close(fig)
+
+
+def test_a_diverged_scenario_does_not_decide_the_overlay_axis():
+    import pandas as pd
+
+    t = np.linspace(0, 1, 50)
+    calm = pd.DataFrame({"t": t, "objective_value": 1 + t})
+    diverged = pd.DataFrame({"t": t[:5], "objective_value": [1, 1e3, 1e8, 1e12, 1e15]})
+    fig = figs.objective_overlay_figure(
+        [("a", "#1f77b4", "-", calm), ("b", "#ff7f0e", "-", diverged)],
+        "power",
+        "W",
+        finished=[True, False],
+    )
+    lo, hi = fig.axes[0].get_ylim()
+    assert hi < 3 and lo > 0.5
+    assert any("beyond the axis" in text.get_text() for text in fig.axes[0].texts)
+    figs.close(fig)
+
+
+def test_figure_cache_reuses_unchanged_figures_and_redraws_timings(run_dir, tmp_path):
+    cache = report.FigureCache(tmp_path / "figures")
+
+    def loaded(change=None):
+        run = report.load_run(run_dir)
+        run.cache = cache
+        if change:
+            label = str(run.summary["scenario"].iloc[0])
+            run.steps[label] = run.steps[label].assign(**change(run.steps[label]))
+        return run
+
+    def reused(run):
+        figures = list(report.section_figures(run, "scenario-1"))
+        for f in figures:
+            figs.close(f.figure)
+        return {f.name.rsplit("-", 1)[-1] for f in figures if f.embedded is not None}
+
+    first = loaded()
+    fresh = report.section_html(first, "scenario-1")
+    assert reused(loaded()) == {"path", "animation", "snapshots", "joints", "series", "steptime"}
+    assert report.section_html(loaded(), "scenario-1") == fresh  # the same page
+    # another run of the same scenario: the same numbers, other timings
+    slower = loaded(lambda s: {"wall_time": s["wall_time"] * 2})
+    assert reused(slower) == {"path", "animation", "snapshots", "joints", "series"}
+    # other numbers, other keys: a changed joint trajectory is drawn again
+    moved = loaded(lambda s: {"q_s1": s["q_s1"] + 0.01})
+    assert reused(moved) == set()

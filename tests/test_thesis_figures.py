@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
 
@@ -92,3 +93,22 @@ def test_potential_energy_is_lowest_for_potential_energy_optimization(small_run)
     assert check["holds"].all(), check
     # ... and strictly so where the published start is far from the optimum (ch. 9).
     assert (check["position"] < check["velocity"] - 1.0).all()
+
+
+def test_a_diverged_resolution_does_not_flatten_figure_9_9():
+    import pandas as pd
+
+    from bench.thesis_figures import _figure
+
+    t = np.linspace(0, 4, 400)
+    finished = pd.DataFrame({"t": t, "power": np.sin(t), "method": "qp-acceleration"})
+    diverged = pd.DataFrame({"t": t[:5], "power": [0, 1e3, 1e8, 1e12, 1e15], "method": "slsqp"})
+    finished.attrs["status"], diverged.attrs["status"] = "ok", "diverged"
+    fig = _figure({"velocity": finished, "acceleration": diverged}, "power", "P [W]", "9.9")
+    lo, hi = fig.axes[0].get_ylim()
+    assert (
+        -1.0 < lo < -0.75 and 1.0 < hi < 1.2
+    )  # sin over [0, 4]; the 1e15 W of the diverged one is clipped
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)

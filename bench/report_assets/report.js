@@ -26,6 +26,15 @@
       th.addEventListener('click', function () { sortBy(table, col, th); });
     });
   });
+  var columns = document.getElementById('rr-columns');
+  var summary = document.getElementById('summary-table');
+  if (columns && summary) {
+    var label = columns.textContent;
+    columns.addEventListener('click', function () {
+      var all = summary.classList.toggle('all-columns');
+      columns.textContent = all ? 'Show the deciding columns only' : label;
+    });
+  }
   Array.prototype.forEach.call(document.querySelectorAll('.rr-player'), function (player) {
     var svg = player.querySelector('svg');
     var button = player.querySelector('button');

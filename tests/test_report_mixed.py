@@ -1,0 +1,78 @@
+"""The report of a run with several manipulators: each scenario's figures use its own
+manipulator's task coordinates and units (thesis-planar-4dof: x_c, y_c in m; 3-rprr: x, y
+in m and alpha in rad), never the union of the run's columns."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from bench import figures as figs
+from bench import report
+
+
+@pytest.fixture(scope="module")
+def mixed_run(tmp_path_factory):
+    from bench.config import parse_config
+    from bench.runner import run
+
+    data = {
+        "run": {"name": "mixed", "seeds": [0]},
+        "grid": [
+            {
+                "manipulators": ["thesis-planar-4dof"],
+                "trajectories": ["thesis-trajectory-1[steps=6,duration=0.6]"],
+                "levels": ["velocity"],
+                "objectives": ["kinetic"],
+                "methods": ["pseudoinverse", "damped-least-squares"],
+            },
+            {
+                "manipulators": ["3-rprr"],
+                "trajectories": ["line[dx=0.1,dy=0.05,steps=6,duration=0.6]"],
+                "levels": ["velocity"],
+                "objectives": ["kinetic"],
+                "methods": ["pseudoinverse"],
+            },
+        ],
+    }
+    out = tmp_path_factory.mktemp("mixed")
+    run(parse_config(data), out, progress=False, config_text=json.dumps(data))
+    return report.load_run(out)
+
+
+def _path_figure(run, index):
+    for figure in report.scenario_figures(run, index):
+        if figure.name.endswith("-path"):
+            return figure
+        figs.close(figure.figure)
+    raise AssertionError("no tip-path figure")
+
+
+def test_each_scenario_draws_its_own_task(mixed_run):
+    expected = {"thesis-planar-4dof": ("x_c", "y_c"), "3-rprr": ("x", "y", "alpha")}
+    for index, row in mixed_run.summary.iterrows():
+        steps = mixed_run.steps[str(row["scenario"])]
+        model = mixed_run.model(str(row["manipulator"]))
+        names = report.scenario_task_names(steps, model)
+        assert tuple(names) == expected[str(row["manipulator"])]
+        figure = _path_figure(mixed_run, int(index))
+        axes = [ax for ax in figure.figure.axes if ax.get_visible()]
+        assert len(axes) == (2 if len(names) > 2 else 1)
+        for ax in axes:  # every panel holds finite data: none is empty
+            assert any(np.isfinite(np.asarray(line.get_ydata(), float)).any() for line in ax.lines)
+        labels = [ax.get_xlabel() for ax in axes] + [ax.get_ylabel() for ax in axes]
+        if len(names) > 2:
+            assert axes[0].get_xlabel() == "x [m]" and axes[0].get_ylabel() == "y [m]"
+            assert "rad" in axes[1].get_ylabel()
+            assert [t.get_text() for t in axes[1].get_legend().get_texts()] == ["alpha [rad]"]
+        else:
+            assert labels[:1] == ["x_c [m]"] and not any("alpha" in lab for lab in labels)
+        figs.close(figure.figure)
+
+
+def test_task_units_of_an_undeclared_orientation_are_rad():
+    assert figs.task_units(None, ["x", "y", "z", "yaw", "pitch", "roll"]) == (
+        ("m",) * 3 + ("rad",) * 3
+    )
