@@ -116,10 +116,13 @@ PARTIAL_COLUMNS = (
 )
 PROBLEM_KEYS = ("manipulator", "trajectory", "level", "objective")
 #: What every figure's caption says of its axes (bench.figures.robust_limits).
-AXIS_RULE = (
-    "Axes: the range of the scenarios that ran to the end, cut at Tukey's fences "
-    "(3 IQR beyond the quartiles), so that a wild or diverged scenario does not flatten "
-    "the others; values beyond are triangles on the edge."
+AXIS_RULE = "Triangles on an edge: values beyond the axis (robust axes, see above)."
+#: The rule of every figure's axes, said once above the comparisons.
+AXIS_RULE_LONG = (
+    "Axes of every figure: the range of the scenarios that ran to the end, cut at Tukey's "
+    "fences (3 IQR beyond the quartiles of all their values), so that a wild or diverged "
+    "scenario does not flatten the others; values beyond the axis are drawn as triangles "
+    "on its edge and counted in red."
 )
 
 
@@ -1181,6 +1184,7 @@ Colours identify method configurations in every figure.</p>
 <h2 id="failures">Scenarios that did not end ok</h2>
 {_failures_html(run)}
 <h2 id="comparisons">Methods compared, problem by problem</h2>
+<p class="note">{esc(AXIS_RULE_LONG)}</p>
 {"".join(comparison)}
 <h2 id="scenarios">Scenarios</h2>
 {"".join(scenarios)}
