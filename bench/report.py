@@ -52,6 +52,9 @@ if TYPE_CHECKING:
 FIGURE_FORMATS = ("png", "svg", "pdf")
 #: Statuses of scenarios that stopped before the end of their trajectory (bench.method).
 STOPPED = ("error", "diverged", "invalid", "timeout")
+#: Statuses never starred nor put on a Pareto front: stopped early, or with an infeasible
+#: step (bench.metrics.grade); their numbers are not comparable with feasible runs'.
+UNRANKED = (*STOPPED, "infeasible")
 #: Resolution of figure files written by save_figures [dots per inch].
 FILE_DPI = 200
 
@@ -66,6 +69,8 @@ SUMMARY_COLUMNS: tuple[tuple[str, str, str | None], ...] = (
     ("objective", "objective", None),
     ("seed", "seed", None),
     ("status", "status", None),
+    ("feasible_fraction", "feasible steps [1]", None),
+    ("below_reference_steps", "steps below the reference", None),
     ("max_task_error", "max task error [{task}]", "min"),
     ("rms_task_error", "RMS task error [{task}]", "min"),
     ("max_loop_residual", "max loop-closure residual [m]", "min"),
@@ -637,7 +642,7 @@ def problem_figures(
             data,
             lambda: figs.gap_ecdf_figure(gaps),
         )
-    finished = ~table["status"].isin(STOPPED).to_numpy()
+    finished = ~table["status"].isin(UNRANKED).to_numpy()
     if finished.any():
         left_out = [lab for lab, ok in zip(labels, finished, strict=True) if not ok]
         yield run.figure(
@@ -646,7 +651,9 @@ def problem_figures(
             "Total time against objective integral and against max task error; dashed: "
             "the Pareto front (no other scenario is both faster and better). "
             + AXIS_RULE
-            + (f" Not shown (stopped early): {', '.join(left_out)}." if left_out else ""),
+            + (
+                f" Not shown (stopped early or infeasible): {', '.join(left_out)}." * bool(left_out)
+            ),
             timed,
             lambda: figs.pareto_figure(
                 table[finished],
@@ -659,16 +666,27 @@ def problem_figures(
 
 
 def section_ids(run: Run) -> list[str]:
-    """Ids of the report sections that hold figures: problems first, then scenarios."""
-    return [_problem_id(g) for g in range(len(problem_groups(run)))] + [
-        _scenario_id(i) for i in range(len(run.summary))
-    ]
+    """Ids of the report sections that hold figures: suites, problems, then scenarios
+    (problems and scenarios only up to bench.suite_report.SCENARIO_FIGURE_LIMIT)."""
+    from bench import suite_report
+
+    if not suite_report.report_scenarios(run):
+        return suite_report.section_ids(run)
+    return (
+        suite_report.section_ids(run)
+        + [_problem_id(g) for g in range(len(problem_groups(run)))]
+        + [_scenario_id(i) for i in range(len(run.summary))]
+    )
 
 
 def section_figures(run: Run, section: str) -> Iterator[figs.ReportFigure]:
     """The figures of one section (``problem-K`` or ``scenario-K``), made one at a time."""
     kind, _, number = section.rpartition("-")
     index = int(number) - 1
+    if kind == "suite":
+        from bench import suite_report
+
+        return suite_report.section_figures(run, section)
     if kind == "problem":
         problem, rows = problem_groups(run)[index]
         return problem_figures(run, index, problem, rows)
@@ -713,11 +731,11 @@ def format_value(value: object) -> str:
 def best_cells(run: Run) -> dict[str, set[int]]:
     """Rows holding the best value of each ranked summary column (ties all marked).
 
-    Only scenarios that ran to the end compete; ``min-problem`` columns are ranked
-    within each problem, since objectives of different problems do not compare.
+    Only scenarios that ran to the end with every step feasible compete; ``min-problem``
+    columns are ranked within each problem, since objectives do not compare across them.
     """
     summary = run.summary
-    eligible = ~summary["status"].isin(STOPPED).to_numpy()
+    eligible = ~summary["status"].isin(UNRANKED).to_numpy()
     problem = [tuple(str(r[k]) for k in PROBLEM_KEYS) for _, r in summary.iterrows()]
     best: dict[str, set[int]] = {}
     for column, _, rule in SUMMARY_COLUMNS:
@@ -850,6 +868,15 @@ def _failures_html(run: Run) -> str:
     rows = []
     for i, row in run.summary.iterrows():
         status = str(row.get("status", ""))
+        below = row.get("below_reference_steps", 0)
+        if _is_number(below) and below > 0:  # a finding about the reference (bench.reference)
+            rows.append(
+                f"<tr><td>{_status_badge('below reference')}</td><td><a "
+                f'href="#{_scenario_id(int(i))}">{esc(row["scenario"])}</a></td><td>-</td>'
+                f"<td>{esc(int(below))} feasible steps beat the certified reference "
+                f"{esc(row.get('reference', ''))}: its certificate failed there, so they are "
+                "not graded</td></tr>"
+            )
         if status == "ok":
             continue
         done = row.get("steps_done", "")
@@ -1116,6 +1143,11 @@ def render_html(run: Run, workers: int | None = None) -> str:
         '<li><a href="#summary">Summary</a></li>',
         '<li><a href="#failures">Not ok</a></li>',
     ]
+    from bench import suite_report
+
+    suite_page = suite_report.suite_html(run, sections)
+    if suite_page:
+        toc.insert(2, '<li><a href="#suites">Suites</a></li>')
     groups = problem_groups(run)
     comparison = []
     for g, (problem, rows) in enumerate(groups):
@@ -1181,13 +1213,18 @@ column among the scenarios that ran to the end (objective integral: among the sc
 same problem); † marks a number of a scenario that stopped early, over the steps it did only.
 Colours identify method configurations in every figure.</p>
 {summary_table_html(run)}
+{suite_page}
 <h2 id="failures">Scenarios that did not end ok</h2>
 {_failures_html(run)}
-<h2 id="comparisons">Methods compared, problem by problem</h2>
-<p class="note">{esc(AXIS_RULE_LONG)}</p>
-{"".join(comparison)}
-<h2 id="scenarios">Scenarios</h2>
-{"".join(scenarios)}
+{
+        suite_report.collapsed(
+            run,
+            "comparisons",
+            "Methods compared, problem by problem",
+            [f'<p class="note">{esc(AXIS_RULE_LONG)}</p>', *comparison],
+        )
+    }
+{suite_report.collapsed(run, "scenarios", "Scenarios", scenarios)}
 <footer>Written by rrbench from {esc(run.directory)}; every number is recomputed by the
 framework from the joint trajectories the methods returned.</footer>
 </main>
