@@ -208,7 +208,7 @@ def run_scenario(
     try:
         model = MANIPULATORS.create(scenario.manipulator)
         generator = TRAJECTORIES.create(scenario.trajectory)
-        trajectory = generator.generate(model.task(model.initial_configuration()))
+        trajectory = generator.generate_for(model)
         objective = OBJECTIVES.create(scenario.objective)
         method = METHODS.create(scenario.method)
         q0, qd0 = start_state(

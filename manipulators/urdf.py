@@ -96,11 +96,12 @@ def robots_root() -> Path:
     return root
 
 
-def _pinocchio() -> Any:
+def _pinocchio(plugin: str = "urdf") -> Any:
+    """The pinocchio module, or a ConfigError naming ``plugin`` and the extra to install."""
     try:
         import pinocchio
     except ImportError:
-        raise ConfigError("urdf", f"Pinocchio is not installed: {EXTRA_HINT}") from None
+        raise ConfigError(plugin, f"Pinocchio is not installed: {EXTRA_HINT}") from None
     return pinocchio
 
 
@@ -310,6 +311,15 @@ class PinocchioChain:
             return self._jacobian(q).copy()
         return self.batched(self._jacobian, (6, self.n), q)
 
+    def _linear_bias(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+        pin, model, data = self.pin, self.model, self.data
+        pin.forwardKinematics(model, data, q, qd, self.zero)
+        return pin.getFrameClassicalAcceleration(model, data, self.frame, self.world).linear
+
+    def linear_bias(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+        """Classical acceleration of the frame origin at qdd = 0 [m/s^2], (..., 3)."""
+        return self.batched(self._linear_bias, (3,), q, qd)
+
     def frame_bias(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
         """(classical acceleration at qdd = 0 (6), omega (3), R (9)), shape (..., 18)."""
         return self.batched(self._bias, (18,), q, qd)
@@ -356,6 +366,43 @@ class PinocchioChain:
     def joint_origin_jacobians(self, q: np.ndarray) -> np.ndarray:
         """Their Jacobians, (..., n + 1, 3, n)."""
         return self.batched(self._joint_origin_jacobians, (len(self.bodies) + 1, 3, self.n), q)
+
+
+class PinocchioDynamics:
+    """Dynamics of a serial Manipulator from its :class:`PinocchioChain` ``chain``.
+
+    Mixed into ``urdf`` and ``panda-7dof`` (whose chain is built from its DH table and
+    Gaz et al.'s inertials): every joint is an actuator (W = I), so the actuator forces
+    are the inverse dynamics. Requires Pinocchio (the robots extra).
+    """
+
+    chain: PinocchioChain
+    #: Distributions it needs beyond rrbench's own dependencies (the robots extra).
+    requirements: ClassVar[tuple[str, ...]] = ("pin",)
+
+    def potential_energy(self, q: np.ndarray) -> np.ndarray:
+        """U(q) = -sum m_i g . c_i of the moving bodies [J] (7.1), (...)."""
+        return self.chain.potential_energy(q)
+
+    def gravity(self, q: np.ndarray) -> np.ndarray:
+        """G(q) = dU/dq (Pinocchio's generalized gravity) [N m, N], (..., n)."""
+        return self.chain.gravity(q)
+
+    def mass_matrix(self, q: np.ndarray) -> np.ndarray:
+        """M(q) by CRBA [kg m^2, kg m, kg] (7.66), (..., n, n)."""
+        return self.chain.mass_matrix(q)
+
+    def coriolis(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+        """C(q, qd) qd: RNEA of the gravity-free chain at qdd = 0, (..., n)."""
+        return self.chain.coriolis(q, qd)
+
+    def actuator_forces(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
+        """tau = M qdd + C qd + G by RNEA [N m, N], (..., n): every joint is an actuator."""
+        return self.chain.inverse_dynamics(q, qd, qdd)
+
+    def body_com(self, q: np.ndarray) -> np.ndarray:
+        """Mass centre of the body each joint moves (locked bodies merged) [m], (..., n, 3)."""
+        return self.chain.body_com(q)
 
 
 # -- loading a URDF ----------------------------------------------------------------------------
@@ -442,12 +489,14 @@ def _frame_id(pin: Any, model: Any, name: str) -> int | None:
 
 
 @MANIPULATORS.register
-class Urdf(Manipulator):
+class Urdf(PinocchioDynamics, Manipulator):
     """A serial arm from a URDF (example-robot-data's or a file), on Pinocchio."""
 
     name = "urdf"
     description = "a URDF arm (example-robot-data or a file) on Pinocchio, position or pose task"
     parameters = {"robot": "panda", "path": "", "frame": "", "task": "position", "g": 9.81}
+    #: Distributions it needs beyond rrbench's own dependencies (the robots extra).
+    requirements: ClassVar[tuple[str, ...]] = ("pin", "example-robot-data")
     #: Segments shorter than this [m] (coincident joint origins) are not drawn.
     MIN_SEGMENT: ClassVar[float] = 1e-9
 
@@ -569,9 +618,9 @@ class Urdf(Manipulator):
 
     def task_bias(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
         """(d f_q / dt) qd: the classical acceleration of the frame at qdd = 0, (..., m)."""
-        out = self.chain.frame_bias(q, qd)
         if not self.pose:
-            return out[..., :3]
+            return self.chain.linear_bias(q, qd)
+        out = self.chain.frame_bias(q, qd)
         ref = self.reference_rotation
         rot = ref.T @ out[..., 9:].reshape(out.shape[:-1] + (3, 3))
         angles = zyx_angles(rot)
@@ -596,31 +645,6 @@ class Urdf(Manipulator):
 
     def loop_closure_bias(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
         return np.zeros(np.broadcast_shapes(np.shape(q), np.shape(qd))[:-1] + (0,))
-
-    # -- dynamics ------------------------------------------------------------------------------
-    def potential_energy(self, q: np.ndarray) -> np.ndarray:
-        """U(q) = -sum m_i g . c_i of the moving bodies [J] (7.1), (...)."""
-        return self.chain.potential_energy(q)
-
-    def gravity(self, q: np.ndarray) -> np.ndarray:
-        """G(q) = dU/dq (Pinocchio's generalized gravity) [N m, N], (..., n)."""
-        return self.chain.gravity(q)
-
-    def mass_matrix(self, q: np.ndarray) -> np.ndarray:
-        """M(q) by CRBA [kg m^2, kg m, kg], (..., n, n)."""
-        return self.chain.mass_matrix(q)
-
-    def coriolis(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
-        """C(q, qd) qd: RNEA of the gravity-free chain at qdd = 0, (..., n)."""
-        return self.chain.coriolis(q, qd)
-
-    def actuator_forces(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
-        """tau = M qdd + C qd + G by RNEA [N m, N], (..., n): every joint is an actuator."""
-        return self.chain.inverse_dynamics(q, qd, qdd)
-
-    def body_com(self, q: np.ndarray) -> np.ndarray:
-        """Mass centre of the body each joint moves (locked bodies merged) [m], (..., n, 3)."""
-        return self.chain.body_com(q)
 
     # -- link geometry -------------------------------------------------------------------------
     @cached_property
