@@ -345,3 +345,20 @@ def test_a_basin_opening_as_a_sliver_between_two_limits_is_found(model, potentia
         gaps[name] = reference.optimality_gap(values, ref_values)
     assert np.all(gaps["branch-tracking"] <= 1e-6), gaps
     assert np.max(gaps["branch-tracking[penalty=0]"]) > 0.01
+
+
+def test_the_global_claim_config_runs_every_method_on_the_basin_switch_suite():
+    from bench.config import DEFAULT_CONFIG, load_config
+
+    config = load_config(DEFAULT_CONFIG.parent / "global-claim.toml")
+    methods = {s.method for s in config.scenarios}
+    assert methods == {
+        "branch-tracking",
+        "slsqp",
+        "reference-global",
+        "slsqp-multistart",
+        "hybrid-ga",
+    }
+    trajectories = {s.trajectory for s in config.scenarios}
+    assert len(trajectories) >= 10 and all(t.startswith("line[") for t in trajectories)
+    assert {s.level for s in config.scenarios} == {"position"}
