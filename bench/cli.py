@@ -272,6 +272,9 @@ def _run(args: argparse.Namespace) -> int:
         timeout=args.timeout,
     )
     print(format_summary(summary))
+    from bench.suite_report import terminal_tables
+
+    print(terminal_tables(out), end="")
     for line in verdict_warnings(summary):
         print(f"rrbench: warning: {line}", file=sys.stderr)
     print(f"\nrun directory: {out}")
@@ -309,7 +312,10 @@ def _show(args: argparse.Namespace) -> int:
         with pd.option_context("display.max_columns", None, "display.width", 200):
             print(summary.to_string(index=False))
     else:
+        from bench.suite_report import terminal_tables
+
         print(format_summary(summary))
+        print(terminal_tables(args.run_dir), end="")
     reasons = summary[summary["status"] != "ok"]
     for _, row in reasons.iterrows():
         print(

@@ -516,3 +516,15 @@ def collapsed(run: Run, anchor: str, title: str, parts: Sequence[str]) -> str:
         f'<h2 id="{anchor}">{title}</h2>\n{note}<details><summary>{len(lines)} scenarios'
         f"</summary><ol>{''.join(lines)}</ol></details>"
     )
+
+
+def terminal_tables(run_dir: Any) -> str:
+    """The suite tables of a run directory as text for the terminal ('' without suites)."""
+    from bench.report import load_run
+
+    run = load_run(run_dir)
+    out = []
+    for group in suite_groups(run.summary):
+        out.append(f"\nsuite {group.title} ({len(group.rows)} scenarios):")
+        out.append(format_table(suite_table(run, group)))
+    return "\n".join(out) + ("\n" if out else "")

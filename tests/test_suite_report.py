@@ -162,3 +162,17 @@ def test_large_runs_collapse_their_scenarios(monkeypatch):
     html = render_html(run, workers=1)
     assert 'id="suites"' in html and 'id="suite-1-fig-1"' in html
     assert 'id="scenario-1"' not in html and "<details><summary>3 scenarios" in html
+
+
+def test_show_prints_the_suite_table(tmp_path, capsys):
+    from bench.cli import main
+    from bench.config import RunConfig, Scenario
+    from bench.runner import run
+
+    inst = SUITE.instances[0]
+    scenario = Scenario(inst.manipulator, inst.trajectory, "position", "potential", "slsqp", 0)
+    run(RunConfig("t", [scenario], "x"), tmp_path / "run", progress=False)
+    assert main(["show", str(tmp_path / "run")]) == 0
+    out = capsys.readouterr().out
+    assert "suite basin-switch: position/potential (1 scenarios)" in out
+    assert "0/1" in out  # slsqp does not succeed on a basin-switch instance
