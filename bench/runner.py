@@ -56,8 +56,9 @@ TIMING_COLUMNS = ("wall_time", "median_step_time", "p95_step_time", "total_time"
 def scenario_key(scenario: Scenario) -> str:
     """Cache key: the scenario's identity plus the source hashes of its plugins.
 
-    The plugins are the method, the manipulator and the reference that grades the
-    scenario (if any), so that editing any of them invalidates the cached result.
+    The plugins are the method, the manipulator (with ``data_hash``, the data file
+    it reads, if it has one) and the reference that grades the scenario (if any),
+    so that editing any of them invalidates the cached result.
     """
     from bench.manipulator import MANIPULATORS
     from bench.method import METHODS
@@ -70,6 +71,8 @@ def scenario_key(scenario: Scenario) -> str:
     ident = {k: v for k, v in scenario.as_dict().items() if k != "timeout"}
     ident["method_source"] = source_hash(method_cls)
     ident["manipulator_source"] = source_hash(type(model))
+    # the data a model reads besides its source (a URDF file), where it declares a hash of it
+    ident["manipulator_data"] = getattr(model, "data_hash", "")
     ident["reference_source"] = source_hash(ref_cls) if ref_cls is not None else ""
     text = json.dumps(ident, sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()[:20]

@@ -296,13 +296,19 @@ def test_configuration_errors(tmp_path):
     assert info.value.key == "urdf[frame]" and "panda_link8" in info.value.accepted
 
 
-def test_the_urdf_text_is_part_of_the_identity(tmp_path):
+def test_the_urdf_text_is_part_of_the_cache_key(tmp_path):
+    from bench.config import Scenario
+    from bench.runner import scenario_key
+
     root = _panda_xml()
     path = _write(root, tmp_path / "a.urdf")
-    first = MANIPULATORS.create(f"urdf[path={path},frame=panda_link8]").data_hash
+    name = f"urdf[path={path},frame=panda_link8]"
+    scenario = Scenario(name, "random-targets[n=5]", "position", "joint-limit", "slsqp", 0)
+    first = MANIPULATORS.create(name).data_hash, scenario_key(scenario)
     next(root.iter("mass")).set("value", "1.0")
     _write(root, path)
-    assert MANIPULATORS.create(f"urdf[path={path},frame=panda_link8]").data_hash != first
+    second = MANIPULATORS.create(name).data_hash, scenario_key(scenario)
+    assert first[0] != second[0] and first[1] != second[1]
 
 
 def test_listing_and_creating_do_not_import_pinocchio():
