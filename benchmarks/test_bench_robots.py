@@ -1,5 +1,6 @@
 """Model calls of the Panda: `urdf[robot=panda]` (Pinocchio) beside `panda-7dof`, 1 and 10,000
-configurations, with Pinocchio's own call as the floor of the framework's overhead.
+configurations, with Pinocchio's own call as the floor of the framework's overhead; and one
+step of `pseudoinverse` and `slsqp` on each model.
 
     python -m pytest benchmarks/test_bench_robots.py --benchmark-only --benchmark-group-by=group
 """
@@ -76,3 +77,56 @@ def test_pinocchio_kernel(benchmark: Any, models: dict[str, Manipulator], call: 
     benchmark.group = f"panda {call}, 1 configuration"
     out = benchmark(RAW[call], chain, q, qd)
     assert np.all(np.isfinite(out))
+
+
+#: Methods timed for one step on the Panda: (method, level, objective).
+STEPS = (
+    ("pseudoinverse", "velocity", "kinetic"),
+    ("slsqp", "velocity", "kinetic"),
+    ("slsqp", "position", "joint-limit"),
+)
+
+
+@pytest.mark.parametrize("method_name, level, objective_name", STEPS)
+@pytest.mark.parametrize("model_name", MODELS)
+def test_panda_method_step(
+    benchmark: Any,
+    models: dict[str, Manipulator],
+    model_name: str,
+    method_name: str,
+    level: str,
+    objective_name: str,
+) -> None:
+    """Step 1 of a 5 cm line from the initial configuration, on each Panda model."""
+    from bench.method import METHODS
+    from bench.objectives import OBJECTIVES
+    from bench.problem import build_step
+    from bench.trajectory import TRAJECTORIES
+
+    model = models[model_name]
+    method = METHODS.create(method_name)
+    objective = OBJECTIVES.create(objective_name)
+    trajectory = TRAJECTORIES.create("line[dx=-0.05,dy=0.0,steps=20,duration=1.0]").generate_for(
+        model
+    )
+    method.setup(model, level, objective, trajectory, np.random.default_rng(0))
+    q = model.initial_configuration()
+    k = 1
+    problem = build_step(
+        model,
+        level,
+        objective,
+        k,
+        float(trajectory.t[k]),
+        trajectory.dt,
+        q,
+        np.zeros(model.n_joints),
+        trajectory.x[k],
+        trajectory.xd[k],
+        trajectory.xdd[k],
+        q.copy() if level == "position" else np.zeros(model.n_joints),
+    )
+    benchmark.group = f"panda one step, {method_name} {level}"
+    method.step(problem)  # warm-up
+    result = benchmark(method.step, problem)
+    assert result.converged and np.asarray(result.solution).shape == (model.n_joints,)
