@@ -41,6 +41,13 @@ Closed chains are not handled yet: a URDF describes a tree, and Pinocchio's
 constraint models (``RigidConstraintModel``) would supply the loop closures
 g(q) = 0 and their Jacobians; this model has no loop closure (k = 0).
 
+The Panda of example-robot-data (``robot=panda``, frame ``panda_link8``, the flange)
+has the joint frames of Franka's modified DH table and Gaz et al.'s identified link
+inertials, so its kinematics equal ``panda-7dof``'s (tests: 1e-9); its dynamics add
+the hand (0.73 kg) and two fingers (0.015 kg each), locked, on link 7: about
+0.5 kg m^2 in M and 6 N m in G. Without them M, C qd and G equal ``panda-7dof``'s to
+1e-9, and U differs by a constant (link 1's unidentifiable centre-of-mass height).
+
 Initial configuration: the middle of every joint's range (0 for a joint without
 limits), the seed configuration of the classical IK benchmarks.
 """
@@ -233,6 +240,10 @@ class PinocchioChain:
         self.world = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
         #: The joints that carry a body (every joint of a reduced serial chain), 1..n.
         self.bodies = tuple(range(1, model.njoints))
+
+    def __reduce__(self) -> tuple[type, tuple[Any, int]]:
+        """Pickled (and deep-copied) as its model and frame; the scratch data is rebuilt."""
+        return (type(self), (self.model, self.frame))
 
     def batched(
         self, fun: Callable[..., Any], shape: tuple[int, ...], *arrays: np.ndarray

@@ -322,3 +322,19 @@ def test_listing_and_creating_do_not_import_pinocchio():
         "assert 'pinocchio' in sys.modules\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_models_pickle_and_copy(urdf_panda_pose, rng):
+    """A model crosses process boundaries and copies whole: the Pinocchio data is rebuilt."""
+    import copy
+    import pickle
+
+    q = _inside(urdf_panda_pose, rng, 3)
+    urdf_panda_pose.mass_matrix(q)  # the chain is loaded
+    panda = MANIPULATORS.create("panda-7dof[task=pose]")
+    panda.mass_matrix(q)
+    for model in (urdf_panda_pose, panda):
+        for other in (pickle.loads(pickle.dumps(model)), copy.deepcopy(model)):
+            assert other.chain.data is not model.chain.data
+            np.testing.assert_array_equal(other.mass_matrix(q), model.mass_matrix(q))
+            np.testing.assert_array_equal(other.task(q), model.task(q))
