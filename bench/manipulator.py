@@ -148,6 +148,27 @@ class Manipulator(Plugin):
     def upper(self) -> np.ndarray:
         return np.array([j.upper for j in self.joints], dtype=float)
 
+    def drive_limits(self) -> tuple[np.ndarray, np.ndarray]:
+        """Joint-rate and joint-acceleration limits (v, a), each shape (n,), inf = none.
+
+        |qd_i| <= v_i [rad/s or m/s] and |qdd_i| <= a_i [rad/s^2 or m/s^2]: what the
+        drives can do, imposed at the velocity and acceleration levels alongside the
+        position-limit bounds (bench.problem). The default is none; a model that
+        declares them documents its values.
+        """
+        none = np.full(self.n_joints, np.inf)
+        return none, none.copy()
+
+    @cached_property
+    def rate_limit(self) -> np.ndarray:
+        """v of :meth:`drive_limits`: |qd_i| <= v_i [rad/s or m/s], inf = none."""
+        return np.asarray(self.drive_limits()[0], dtype=float)
+
+    @cached_property
+    def acceleration_limit(self) -> np.ndarray:
+        """a of :meth:`drive_limits`: |qdd_i| <= a_i [rad/s^2 or m/s^2], inf = none."""
+        return np.asarray(self.drive_limits()[1], dtype=float)
+
     # -- generated functions -------------------------------------------------------
     @cached_property
     def _generated(self) -> ModuleType:

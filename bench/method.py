@@ -6,9 +6,45 @@ with defaults, and writes :meth:`Method.step`: given the
 Everything else lives here, once: building each step's problem, timing the step
 (only ``step`` is timed; ``setup`` is not), integrating velocity- and
 acceleration-level solutions forward with the thesis's explicit scheme
-(7.103), (7.113)-(7.115), optionally projecting the state back onto the
-loop-closure manifold, and turning exceptions, non-finite or mis-shaped answers
-into a status instead of a crash.
+(7.103), (7.113)-(7.115) or, at the acceleration level, the semi-implicit
+(symplectic) Euler or the trapezoidal step, optionally damping the self-motion and projecting the
+state back onto the loop-closure manifold, and turning exceptions, non-finite or
+mis-shaped answers into a status instead of a crash.
+
+Integration at the acceleration level, from (q_k, qd_k) with the answer qdd_k:
+
+- ``integrator="explicit"`` (the thesis): q_{k+1} = q_k + qd_k dt,
+  qd_{k+1} = qd_k + qdd_k dt (7.113), (7.115);
+- ``integrator="semi-implicit"``: qd_{k+1} = qd_k + qdd_k dt, then
+  q_{k+1} = q_k + qd_{k+1} dt (symplectic Euler: the new rates move the
+  configuration, so the position update is consistent with the acceleration
+  constraint to first order, and energy does not drift secularly);
+- ``integrator="trapezoidal"``: q_{k+1} = q_k + (qd_k + qd_{k+1}) dt / 2
+  = q_k + qd_k dt + qdd_k dt^2 / 2, qd_{k+1} = qd_k + qdd_k dt: the position
+  update is exact for a constant acceleration over the step. The two Euler
+  schemes leave a per-step task error of about dt^2 / 2 |fdot_q qd|, which
+  feedback K holds at about dt |fdot_q qd| / K; with the trapezoidal step the
+  feedback sees only the velocity update's error.
+
+Measured along trajectory 1 (least-squares accelerations, tests/test_acceleration.py):
+open loop every scheme drifts at first order in dt, the semi-implicit one by half
+as much as the explicit; with K = 10 the two Euler schemes are alike and the
+trapezoidal step leaves about a thirtieth of their task error.
+
+The step's acceleration bounds follow the scheme (bench.problem.acceleration_bounds).
+
+Self-motion damping ``null_damping`` = K_v [1/s]: the framework adds
+qdd_null = -K_v W N qd_a to the method's answer, N the null-space projector of
+the task Jacobian J = f_q W (5.26) in actuator coordinates and W = dq/dq_a, so
+that the task and loop-closure rows (A qdd = b) still hold exactly. With
+``null_metric="inertia"`` N = I - M_a^-1 J^T (J M_a^-1 J^T)^-1 J,
+M_a = W^T M W (the dynamically consistent projector: the added term removes
+self-motion kinetic energy, qd_a^T M_a qdd_null = -K_v |N qd_a|_M^2 <= 0);
+with ``"identity"`` N = I - J^+ J. The term is scaled down (by the largest
+factor in [0, 1]) where it would leave the step's bounds, and the message says
+so. It is the standard remedy of local acceleration and torque schemes
+(Hollerbach and Suh, 1987); the grading still compares the damped answer with
+the exact optimum of the undamped step, so its gap is the price of the damping.
 """
 
 from __future__ import annotations
@@ -22,7 +58,7 @@ import numpy as np
 
 from bench.manipulator import Manipulator
 from bench.objectives import Objective
-from bench.problem import StepProblem, build_step
+from bench.problem import INTEGRATORS, StepProblem, build_step
 from bench.registry import Plugin, Registry
 from bench.trajectory import TaskTrajectory
 
@@ -93,12 +129,25 @@ class Method(Plugin):
     #: inverse kinematics at the velocity level) and projection of each integrated
     #: state onto the loop-closure manifold.
     integrator_parameters: ClassVar[dict[str, object]] = {"feedback_gain": 0.0, "project": False}
+    #: Parameters added to every method that supports the acceleration level: the
+    #: integration scheme (one of bench.problem.INTEGRATORS), the self-motion damping
+    #: gain K_v [1/s] and the metric of its null-space projector ("inertia" or
+    #: "identity"); see the module docstring.
+    acceleration_parameters: ClassVar[dict[str, object]] = {
+        "integrator": "explicit",
+        "null_damping": 0.0,
+        "null_metric": "inertia",
+    }
 
     def __init_subclass__(cls, **kwargs: object) -> None:
         super().__init_subclass__(**kwargs)
         own = dict(cls.__dict__.get("parameters", {}))
-        if any(level != "position" for level in cls.__dict__.get("levels", ())):
+        levels = cls.__dict__.get("levels", ())
+        if any(level != "position" for level in levels):
             for key, value in Method.integrator_parameters.items():
+                own.setdefault(key, value)
+        if "acceleration" in levels:
+            for key, value in Method.acceleration_parameters.items():
                 own.setdefault(key, value)
         cls.parameters = own
 
@@ -151,6 +200,16 @@ class Method(Plugin):
             messages=[""] * steps,
         )
         start = time.perf_counter()
+        gain = float(self.params.get("feedback_gain", 0.0))
+        project = bool(self.params.get("project", False))
+        integrator = str(self.params.get("integrator", "explicit"))
+        damping = float(self.params.get("null_damping", 0.0))
+        metric = str(self.params.get("null_metric", "inertia"))
+        if level == "acceleration":
+            problem = _check_acceleration_options(integrator, damping, metric)
+            if problem:
+                res.status, res.reason = "error", f"setup: {problem}"
+                return res
         try:
             self.setup(model, level, objective, trajectory, np.random.default_rng(seed))
         except Exception as exc:  # a plugin bug is recorded, not raised
@@ -158,8 +217,6 @@ class Method(Plugin):
             return res
         res.setup_time = time.perf_counter() - start
 
-        gain = float(self.params.get("feedback_gain", 0.0))
-        project = bool(self.params.get("project", False))
         q = np.array(q0, dtype=float)
         qd = np.zeros(n) if qd0 is None else np.array(qd0, dtype=float)
         # warm start of step 0: the given configuration, rates, or zero accelerations
@@ -182,6 +239,7 @@ class Method(Plugin):
                 trajectory.xdd[k],
                 u_prev.copy(),
                 feedback_gain=gain,
+                integrator=integrator if level == "acceleration" else "explicit",
             )
             tic = time.perf_counter()
             try:
@@ -205,6 +263,10 @@ class Method(Plugin):
             res.iterations[k] = int(out.iterations)
             res.evaluations[k] = problem.evaluations
             res.messages[k] = str(out.message)
+            if level == "acceleration" and damping > 0:
+                u, scale = damp_self_motion(problem, u, damping, metric)
+                if scale < 1.0:
+                    res.messages[k] += f"; self-motion damping scaled by {scale:.3g} (bounds)"
             if out.diagnostics:
                 res.diagnostics.setdefault("steps", {})[k] = out.diagnostics
             if level == "position":
@@ -217,7 +279,13 @@ class Method(Plugin):
                     q = model.assemble(q).q
             else:
                 q_rows[k], qd_rows[k], qdd_rows[k] = q, qd, u
-                q, qd = q + qd * dt, qd + u * dt  # (7.113), (7.115)
+                if integrator == "explicit":
+                    q, qd = q + qd * dt, qd + u * dt  # (7.113), (7.115)
+                elif integrator == "semi-implicit":  # symplectic Euler
+                    qd = qd + u * dt
+                    q = q + qd * dt
+                else:  # trapezoidal: q_{k+1} = q_k + (qd_k + qd_{k+1}) dt / 2
+                    q, qd = q + qd * dt + 0.5 * u * dt**2, qd + u * dt
                 if project:
                     q = model.assemble(q).q
                     gq = model.loop_closure_jacobian(q)
@@ -242,6 +310,60 @@ class Method(Plugin):
             res.reason = f"{bad} of {res.steps_done} steps did not converge (first: step {first}: "
             res.reason += f"{res.messages[first]})"
         return res
+
+
+def _check_acceleration_options(integrator: str, damping: float, metric: str) -> str:
+    """ "" if the acceleration-level options are valid, else what is wrong with them."""
+    if integrator not in INTEGRATORS:
+        return f"integrator must be one of {', '.join(INTEGRATORS)}, got {integrator!r}"
+    if not (damping >= 0 and np.isfinite(damping)):
+        return f"null_damping must be a finite number >= 0 [1/s], got {damping!r}"
+    if metric not in DAMPING_METRICS:
+        return f"null_metric must be one of {', '.join(DAMPING_METRICS)}, got {metric!r}"
+    return ""
+
+
+#: Metrics of the self-motion damping's null-space projector (see the module docstring).
+DAMPING_METRICS: tuple[str, ...] = ("inertia", "identity")
+
+
+def null_space_projector(model: Manipulator, q: np.ndarray, metric: str = "inertia") -> np.ndarray:
+    """N (n_a x n_a), J N = 0 with J = f_q W (5.26): the self-motion projector of the actuators.
+
+    ``"inertia"``: N = I - M_a^-1 J^T (J M_a^-1 J^T)^-1 J with M_a = W^T M W, so that
+    M_a N is symmetric (N is M_a-orthogonal); ``"identity"``: N = I - J^+ J.
+    """
+    w = model.velocity_map(q)
+    jac = model.task_jacobian(q) @ w
+    eye = np.eye(w.shape[1])
+    if metric == "identity":
+        return eye - np.linalg.pinv(jac) @ jac
+    mass_a = w.T @ model.mass_matrix(q) @ w
+    inv_jt = np.linalg.solve(mass_a, jac.T)
+    return eye - inv_jt @ np.linalg.solve(jac @ inv_jt, jac)
+
+
+def damp_self_motion(
+    problem: StepProblem, u: np.ndarray, gain: float, metric: str = "inertia"
+) -> tuple[np.ndarray, float]:
+    """u + s qdd_null with qdd_null = -K_v W N qd_a, and the scale s in [0, 1] used.
+
+    s = 1 unless the full term would leave the step's bounds, in which case s is the
+    largest factor keeping u + s qdd_null inside them (0 if u is outside already).
+    A qdd_null = 0 exactly: W spans the null space of g_q and J N = 0.
+    """
+    model = problem.model
+    null = null_space_projector(model, problem.q, metric)
+    w = model.velocity_map(problem.q)
+    delta = -gain * (w @ (null @ problem.qd[model.active]))
+    if not np.all(np.isfinite(delta)):
+        return u, 0.0
+    scale = 1.0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        up = np.where(delta > 0, (problem.upper - u) / delta, np.inf)
+        down = np.where(delta < 0, (problem.lower - u) / delta, np.inf)
+    scale = float(np.clip(min(np.min(up), np.min(down), 1.0), 0.0, 1.0))
+    return u + scale * delta, scale
 
 
 def _drift(model: Manipulator, q: np.ndarray, target: np.ndarray) -> float:

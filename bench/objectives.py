@@ -45,6 +45,17 @@ class Objective(Plugin):
         """d phi / du, shape (..., n)."""
         raise NotImplementedError
 
+    def quadratic(
+        self, model: Manipulator, level: str, q: np.ndarray, qd: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray] | None:
+        """(H, c) with phi(u) = 1/2 u^T H u + c^T u + phi(0) at the state (q, qd), or None.
+
+        Objectives that are quadratic (or affine) in the level's unknown say so,
+        so that exact QP references can solve them; the default is None (not known
+        to be quadratic). Unbatched: q, qd of shape (n,).
+        """
+        return None
+
     def check(self, level: str) -> None:
         if level not in self.levels:
             raise ConfigError(
@@ -134,6 +145,13 @@ class TotalPower(Objective):
         grad = np.einsum("...ij,...j->...i", model.mass_matrix(q), w_qd)
         return np.broadcast_to(grad, np.shape(u)).copy()
 
+    def quadratic(
+        self, model: Manipulator, level: str, q: np.ndarray, qd: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """H = 0, c = M W qd_a: the power is affine in qdd."""
+        n = model.n_joints
+        return np.zeros((n, n)), self.gradient(model, level, q, qd, np.zeros(n))
+
 
 @OBJECTIVES.register
 class JointLimitDistance(Objective):
@@ -212,3 +230,71 @@ class ActuatorForceNorm(Objective):
         tau = model.actuator_forces(q, qd, u)
         w_tau = np.einsum("...ij,...j->...i", model.velocity_map(q), tau)
         return 2.0 * np.einsum("...ij,...j->...i", model.mass_matrix(q), w_tau)
+
+    def quadratic(
+        self, model: Manipulator, level: str, q: np.ndarray, qd: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray] | None:
+        """At the acceleration level tau_a = B u + d, B = W^T M, d = W^T (C qd + G):
+        H = 2 B^T B, c = 2 B^T d. None at the position level (not quadratic)."""
+        if level != "acceleration":
+            return None
+        b_mat, d = _force_map(model, q, qd)
+        return 2.0 * b_mat.T @ b_mat, 2.0 * b_mat.T @ d
+
+
+def _force_map(model: Manipulator, q: np.ndarray, qd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(B, d) with tau_a = B qdd + d: B = W^T M [kg, kg m, ...], d = W^T (C qd + G) [N, N m]."""
+    w = model.velocity_map(q)
+    b_mat = w.T @ model.mass_matrix(q)
+    return b_mat, w.T @ (model.coriolis(q, qd) + model.gravity(q))
+
+
+@OBJECTIVES.register
+class InertiaWeightedForceNorm(Objective):
+    """phi = tau_a^T M_a^-1 tau_a [J/s^2], M_a = W^T M W the inertia in actuator coordinates.
+
+    The inverse-inertia-weighted actuator-force norm of Kazerounian and Nedungadi
+    (1988), the remedy of the local torque-norm instability (Hollerbach and Suh,
+    1987): unlike ||tau_a||^2 it is consistent in units across revolute and
+    prismatic actuators, and on the manifold (qdd = W qdd_a + offset) its
+    minimiser is the motion of least constraint (Gauss): the self-motion is the
+    one the mechanism would make with no actuator effort along it, rather than
+    one driven to cancel torques. tau_a = W^T (M qdd + C qd + G); gradient
+    2 M W M_a^-1 tau_a (exact). Acceleration level only.
+    """
+
+    name = "inertia-force-norm"
+    description = "inverse-inertia-weighted actuator-force norm tau^T M_a^-1 tau [J/s^2]"
+    levels = ("acceleration",)
+    units = "J/s^2"
+
+    def value(
+        self, model: Manipulator, level: str, q: np.ndarray, qd: np.ndarray, u: np.ndarray
+    ) -> np.ndarray:
+        u = np.asarray(u, dtype=float)
+        qb, qdb = np.broadcast_to(q, u.shape), np.broadcast_to(qd, u.shape)
+        tau = model.actuator_forces(qb, qdb, u)
+        w = model.velocity_map(qb)
+        mass_a = np.einsum("...ji,...jk,...kl->...il", w, model.mass_matrix(qb), w)
+        return np.einsum("...i,...i->...", tau, np.linalg.solve(mass_a, tau[..., None])[..., 0])
+
+    def gradient(
+        self, model: Manipulator, level: str, q: np.ndarray, qd: np.ndarray, u: np.ndarray
+    ) -> np.ndarray:
+        u = np.asarray(u, dtype=float)
+        qb, qdb = np.broadcast_to(q, u.shape), np.broadcast_to(qd, u.shape)
+        tau = model.actuator_forces(qb, qdb, u)
+        w, mass = model.velocity_map(qb), model.mass_matrix(qb)
+        mass_a = np.einsum("...ji,...jk,...kl->...il", w, mass, w)
+        y = np.linalg.solve(mass_a, tau[..., None])[..., 0]
+        return 2.0 * np.einsum("...ij,...jk,...k->...i", mass, w, y)
+
+    def quadratic(
+        self, model: Manipulator, level: str, q: np.ndarray, qd: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """H = 2 B^T M_a^-1 B, c = 2 B^T M_a^-1 d with tau_a = B u + d (see ``force-norm``)."""
+        b_mat, d = _force_map(model, q, qd)
+        w = model.velocity_map(q)
+        mass_a = w.T @ model.mass_matrix(q) @ w
+        inv_b = np.linalg.solve(mass_a, b_mat)
+        return 2.0 * b_mat.T @ inv_b, 2.0 * inv_b.T @ d

@@ -12,7 +12,19 @@ and bounds lower <= u <= upper, and should minimise the objective:
                  b = [xdd_d - fdot_q qd + 2K (xd_d - f_q qd) + K^2 (x_d - f(q));
                       -gdot_q qd - 2K g_q qd - K^2 g(q)]  (Appendix D, derived);
                  bounds (7.119)-(7.120):
-                 (q_min - q_k - 2 qd_k dt)/dt^2 <= qdd <= (q_max - q_k - 2 qd_k dt)/dt^2.
+                 (q_min - q_k - 2 qd_k dt)/dt^2 <= qdd <= (q_max - q_k - 2 qd_k dt)/dt^2
+                 with the thesis's explicit scheme (they keep q_{k+2} inside the
+                 limits); with the semi-implicit scheme q_{k+1} = q_k + qd_k dt +
+                 qdd_k dt^2 is the next position they bound:
+                 (q_min - q_k - qd_k dt)/dt^2 <= qdd <= (q_max - q_k - qd_k dt)/dt^2,
+                 and with the trapezoidal one q_{k+1} = q_k + qd_k dt + qdd_k dt^2/2.
+
+Drive limits the model declares (Manipulator.drive_limits: |qd| <= v, |qdd| <= a)
+intersect these bounds: at the velocity level -v <= qd <= v; at the acceleration
+level -a <= qdd <= a and (-v - qd_k)/dt <= qdd <= (v - qd_k)/dt, which keeps the
+next rates qd_{k+1} = qd_k + qdd_k dt within v. Without them (the thesis's
+problem) the acceleration bounds, divided by dt^2, are far wider than any
+physical acceleration.
 
 K [1/s] is the feedback gain: K = 0 is the thesis's open-loop formulation, whose
 errors, once made by the integration, are never corrected; K > 0 closes the loop
@@ -32,23 +44,44 @@ import numpy as np
 from bench.manipulator import Manipulator
 from bench.objectives import Objective
 
+#: Integration schemes of the acceleration level (bench.method): the thesis's explicit
+#: Euler (7.113)-(7.115), the semi-implicit (symplectic) Euler and the trapezoidal step.
+INTEGRATORS: tuple[str, ...] = ("explicit", "semi-implicit", "trapezoidal")
+
 
 def rate_bounds(model: Manipulator, q: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """Joint-rate bounds that keep q + qd dt inside the limits (7.103)-(7.107) [units/s]."""
+    """Joint-rate bounds that keep q + qd dt inside the limits (7.103)-(7.107) [units/s],
+    intersected with the model's rate limits -v <= qd <= v."""
     with np.errstate(invalid="ignore"):
-        return (model.lower - q) / dt, (model.upper - q) / dt
+        lo, hi = (model.lower - q) / dt, (model.upper - q) / dt
+    return np.maximum(lo, -model.rate_limit), np.minimum(hi, model.rate_limit)
 
 
 def acceleration_bounds(
-    model: Manipulator, q: np.ndarray, qd: np.ndarray, dt: float
+    model: Manipulator, q: np.ndarray, qd: np.ndarray, dt: float, integrator: str = "explicit"
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Bounds that keep q_{k+2} = q + 2 qd dt + qdd dt^2 inside the limits (7.113)-(7.120)."""
+    """Acceleration bounds [units/s^2]: position limits, then the drive limits.
+
+    Explicit scheme: keep q_{k+2} = q + 2 qd dt + qdd dt^2 inside the limits
+    (7.113)-(7.120); semi-implicit: keep q_{k+1} = q + qd dt + qdd dt^2 inside them;
+    trapezoidal: q_{k+1} = q + qd dt + qdd dt^2 / 2.
+    Intersected with -a <= qdd <= a and (-v - qd)/dt <= qdd <= (v - qd)/dt, the
+    model's acceleration and rate limits.
+    """
+    if integrator not in INTEGRATORS:
+        raise ValueError(f"unknown integrator {integrator!r}; accepted: {INTEGRATORS}")
+    # q_next = q + lead qd dt + curve qdd dt^2 is the position the bounds keep inside
+    lead, curve = {"explicit": (2.0, 1.0), "semi-implicit": (1.0, 1.0)}.get(integrator, (1.0, 0.5))
     with np.errstate(invalid="ignore"):
-        lo = (model.lower - q - 2.0 * qd * dt) / dt**2
-        hi = (model.upper - q - 2.0 * qd * dt) / dt**2
-    return np.where(np.isfinite(model.lower), lo, -np.inf), np.where(
-        np.isfinite(model.upper), hi, np.inf
-    )
+        lo = (model.lower - q - lead * qd * dt) / (curve * dt**2)
+        hi = (model.upper - q - lead * qd * dt) / (curve * dt**2)
+    lo = np.where(np.isfinite(model.lower), lo, -np.inf)
+    hi = np.where(np.isfinite(model.upper), hi, np.inf)
+    v, a = model.rate_limit, model.acceleration_limit
+    with np.errstate(invalid="ignore"):
+        rate_lo = np.where(np.isfinite(v), (-v - qd) / dt, -np.inf)
+        rate_hi = np.where(np.isfinite(v), (v - qd) / dt, np.inf)
+    return np.maximum(np.maximum(lo, rate_lo), -a), np.minimum(np.minimum(hi, rate_hi), a)
 
 
 @dataclass(frozen=True)
@@ -158,8 +191,13 @@ def build_step(
     target_accel: np.ndarray,
     u0: np.ndarray,
     feedback_gain: float = 0.0,
+    integrator: str = "explicit",
 ) -> StepProblem:
-    """Assemble the step problem of ``level`` at the state (q, qd); see the module docstring."""
+    """Assemble the step problem of ``level`` at the state (q, qd); see the module docstring.
+
+    ``integrator`` (one of INTEGRATORS) is the scheme that will advance the state,
+    which the acceleration bounds depend on.
+    """
     args = dict(
         model=model,
         level=level,
@@ -185,7 +223,7 @@ def build_step(
             [target_rate + k * (target - model.task(q)), zeros - k * model.loop_closure(q)]
         )
     elif level == "acceleration":
-        lower, upper = acceleration_bounds(model, q, qd, dt)
+        lower, upper = acceleration_bounds(model, q, qd, dt, integrator)
         task_rate = model.task_jacobian(q) @ qd
         loop_rate = model.loop_closure_jacobian(q) @ qd
         b = np.concatenate(

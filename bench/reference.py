@@ -58,12 +58,14 @@ def reference_values(
     qd: np.ndarray | None,
     feedback_gain: float = 0.0,
     cache_dir: Path | None = None,
+    integrator: str = "explicit",
 ) -> tuple[np.ndarray, str]:
     """Reference objective value at every recorded step (NaN where the reference failed).
 
     ``q`` and ``qd`` are the states the method under test was in; the step problem
-    is rebuilt there with the same feedback gain, so the reference solves the very
-    problem the method was given.
+    is rebuilt there with the same feedback gain and integrator (the acceleration
+    bounds depend on it), so the reference solves the very problem the method was
+    given.
     """
     cls = reference_for(level, objective.name, model)
     if cls is None:
@@ -110,6 +112,7 @@ def reference_values(
             trajectory.xdd[k],
             u_prev.copy(),
             feedback_gain=feedback_gain,
+            integrator=integrator if level == "acceleration" else "explicit",
         )
         try:
             out = ref.step(problem)

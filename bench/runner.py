@@ -154,6 +154,7 @@ def run_scenario(
             resolution.q[:done],
             None if resolution.qd is None else resolution.qd[:done],
             feedback_gain=float(method.params.get("feedback_gain", 0.0)),
+            integrator=str(method.params.get("integrator", "explicit")),
             cache_dir=reference_cache,
         )
         gap = reference.optimality_gap(steps["objective_value"], ref_values)

@@ -17,8 +17,13 @@ Limits: every joint, the base joint included, in [-joint_limit, joint_limit]
 [rad]; the default 2.6 rad (149 deg) keeps the links from folding onto each other.
 ``joint_limit=inf`` gives an unlimited arm.
 
+Drive limits (``drive_limits=true``): every joint's rate |qd_i| <= ``rate_limit``
+[rad/s] and acceleration |qdd_i| <= ``accel_limit`` [rad/s^2], defaults 3 rad/s
+and 10 rad/s^2 (a light arm's joint drives); none by default.
+
 Parameters: ``n`` (2..10; ``planar-nr[n=7]`` is the 7-link variant),
-``link_length`` l, ``link_mass`` m, ``joint_limit``, ``g``.
+``link_length`` l, ``link_mass`` m, ``joint_limit``, ``g``, ``drive_limits``,
+``rate_limit``, ``accel_limit``.
 """
 
 from __future__ import annotations
@@ -49,6 +54,9 @@ class PlanarNR(Manipulator):
         "link_mass": 1.0,
         "joint_limit": 2.6,
         "g": 9.81,
+        "drive_limits": False,
+        "rate_limit": 3.0,
+        "accel_limit": 10.0,
     }
 
     def __init__(self, **params: object) -> None:
@@ -56,7 +64,7 @@ class PlanarNR(Manipulator):
         n = self.params["n"]
         if not (isinstance(n, int) and 2 <= n <= 10):
             raise ConfigError(f"{self.name}[n]", f"must be an integer in 2..10, got {n!r}")
-        for key in ("link_length", "link_mass", "joint_limit"):
+        for key in ("link_length", "link_mass", "joint_limit", "rate_limit", "accel_limit"):
             value = self.params[key]
             if not (isinstance(value, (int, float)) and value > 0):
                 raise ConfigError(f"{self.name}[{key}]", f"must be a number > 0, got {value!r}")
@@ -100,6 +108,16 @@ class PlanarNR(Manipulator):
             bodies=bodies,
             gravity=(0.0, -float(self.params["g"])),
             segments=segments,
+        )
+
+    def drive_limits(self) -> tuple[np.ndarray, np.ndarray]:
+        """(v, a) on every joint when ``drive_limits`` is true; none otherwise."""
+        n = int(self.params["n"])
+        if not self.params["drive_limits"]:
+            return np.full(n, np.inf), np.full(n, np.inf)
+        return (
+            np.full(n, float(self.params["rate_limit"])),
+            np.full(n, float(self.params["accel_limit"])),
         )
 
     def initial_bend(self) -> float:

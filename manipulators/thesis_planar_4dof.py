@@ -22,6 +22,14 @@ degree of redundancy is 2.
   equilateral plate, m4 Lp^2 / 12 (ERRATA: (7.97)-(7.100) give about five times
   the polar moment).
 - Limits (7.55)-(7.60) on the strokes; the revolute joints are unlimited.
+- Drive limits (not in the thesis; ``drive_limits=true`` imposes them): the
+  actuators' rates |theta_dot| <= ``rate_theta`` [rad/s], |s_i_dot| <= ``rate_s``
+  [m/s] and accelerations |theta_ddot| <= ``accel_theta`` [rad/s^2],
+  |s_i_ddot| <= ``accel_s`` [m/s^2]; defaults 0.5 rad/s, 0.5 m/s, 1 rad/s^2,
+  1 m/s^2, about twice the peak rates and eight times the peak accelerations of
+  the least-kinetic-energy resolution of ``thesis-trajectory-1`` (0.27 m/s,
+  0.12 m/s^2), the speed of a hydraulic cylinder of this size. The passive joints
+  have none.
 """
 
 from __future__ import annotations
@@ -66,6 +74,12 @@ class ThesisPlanar4DOF(Manipulator):
         "s2_max": 8.8,
         "s3_min": 3.2,
         "s3_max": 6.8,
+        # drive limits (not in the thesis): see the module docstring
+        "drive_limits": False,
+        "rate_theta": 0.5,
+        "rate_s": 0.5,
+        "accel_theta": 1.0,
+        "accel_s": 1.0,
     }
 
     chart_names = ("theta", "phi")
@@ -164,6 +178,15 @@ class ThesisPlanar4DOF(Manipulator):
             bodies=bodies,
             gravity=(0.0, -p["g"]),
         )
+
+    def drive_limits(self) -> tuple[np.ndarray, np.ndarray]:
+        """(v, a) on theta, s1, s2, s3 when ``drive_limits`` is true; none otherwise."""
+        v, a = np.full(8, np.inf), np.full(8, np.inf)
+        if self.params["drive_limits"]:
+            p = self.params
+            v[:4] = p["rate_theta"], p["rate_s"], p["rate_s"], p["rate_s"]
+            a[:4] = p["accel_theta"], p["accel_s"], p["accel_s"], p["accel_s"]
+        return v, a
 
     def initial_configuration(self) -> np.ndarray:
         """The chapter 9 initial configuration (four printed digits, not re-closed)."""

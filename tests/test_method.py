@@ -42,7 +42,13 @@ def test_integrator_parameters_only_for_integrated_levels():
         parameters = {"tol": 1e-6}
 
     assert PositionOnly.parameters == {"tol": 1e-6}
-    assert MinNormRates.parameters == {"feedback_gain": 0.0, "project": False}
+    assert MinNormRates.parameters == {
+        "feedback_gain": 0.0,
+        "project": False,
+        "integrator": "explicit",
+        "null_damping": 0.0,
+        "null_metric": "inertia",
+    }
 
 
 def test_velocity_integration_follows_the_thesis_scheme(thesis, short_arc):

@@ -18,7 +18,7 @@ from bench.objectives import (
 )
 from bench.problem import StepProblem, acceleration_bounds, build_step, rate_bounds
 
-NAMES = ("potential", "kinetic", "power", "joint-limit", "force-norm")
+NAMES = ("potential", "kinetic", "power", "joint-limit", "force-norm", "inertia-force-norm")
 CASES = [(name, level) for name in NAMES for level in OBJECTIVES.get(name).levels]
 
 
@@ -54,6 +54,7 @@ def test_objectives_are_registered():
         "power": ("acceleration",),
         "joint-limit": ("position",),
         "force-norm": ("position", "acceleration"),
+        "inertia-force-norm": ("acceleration",),
     }
 
 
