@@ -70,6 +70,10 @@ class Manipulator(Plugin):
     #: Scalar criteria the model provides for criterion-driven methods (e.g. the
     #: determinant of a direct-kinematics matrix, for singularity avoidance).
     criteria: ClassVar[tuple[str, ...]] = ()
+    #: Feasibility tolerances that differ from bench.metrics.Tolerances' defaults, by
+    #: name (task, loop, limit, equation, drift), e.g. {"task": 1e-5} for a model whose
+    #: task is only met to that by its solvers.
+    tolerances: ClassVar[dict[str, float]] = {}
 
     def describe(self) -> ManipulatorSpec:
         """The symbolic description of the model with its parameters substituted."""
@@ -192,6 +196,15 @@ class Manipulator(Plugin):
     def task(self, q: np.ndarray) -> np.ndarray:
         """Task coordinates x = f(q), shape (..., m)."""
         return self._generated.task(q)
+
+    def task_error(self, q: np.ndarray, target: np.ndarray) -> np.ndarray:
+        """Distance of f(q) from the task point ``target`` [task units], shape (...).
+
+        ||f(q) - x||_2 here; a model whose task holds an orientation overrides it
+        with the rotation angle of R_target^T R, so that the framework's verdict
+        never differences angles (which wrap, and weigh axes unevenly).
+        """
+        return np.linalg.norm(self.task(q) - np.asarray(target, dtype=float), axis=-1)
 
     def task_jacobian(self, q: np.ndarray) -> np.ndarray:
         """f_q = df/dq over all joints, shape (..., m, n)."""

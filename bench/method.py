@@ -58,14 +58,16 @@ import numpy as np
 
 from bench.manipulator import Manipulator
 from bench.objectives import Objective
-from bench.problem import INTEGRATORS, StepProblem, build_step
+from bench.problem import INTEGRATORS, StepProblem, acceleration_bounds, build_step
 from bench.registry import Plugin, Registry
 from bench.trajectory import TaskTrajectory
 
 #: Scenario statuses: ``ok`` every step converged; ``unconverged`` some step did
-#: not converge (the run went on, and the step is in the data); the others stopped
-#: the scenario at the step named in the reason.
-STATUSES = ("ok", "unconverged", "error", "diverged", "invalid", "timeout")
+#: not converge (the run went on, and the step is in the data); ``infeasible`` (set by
+#: the framework's grading, bench.metrics.grade) the scenario ran to the end but some
+#: recorded step failed a feasibility test; the others stopped the scenario at the
+#: step named in the reason.
+STATUSES = ("ok", "unconverged", "infeasible", "error", "diverged", "invalid", "timeout")
 #: Statuses of scenarios that stopped before the end of their trajectory.
 ABORTED = ("error", "diverged", "invalid", "timeout")
 
@@ -206,9 +208,9 @@ class Method(Plugin):
         damping = float(self.params.get("null_damping", 0.0))
         metric = str(self.params.get("null_metric", "inertia"))
         if level == "acceleration":
-            problem = _check_acceleration_options(integrator, damping, metric)
-            if problem:
-                res.status, res.reason = "error", f"setup: {problem}"
+            invalid = _check_acceleration_options(integrator, damping, metric)
+            if invalid:
+                res.status, res.reason = "error", f"setup: {invalid}"
                 return res
         try:
             self.setup(model, level, objective, trajectory, np.random.default_rng(seed))
@@ -264,7 +266,9 @@ class Method(Plugin):
             res.evaluations[k] = problem.evaluations
             res.messages[k] = str(out.message)
             if level == "acceleration" and damping > 0:
-                u, scale = damp_self_motion(problem, u, damping, metric)
+                # from the loop's own state and bounds, not from the problem the method held
+                lower, upper = acceleration_bounds(model, q, qd, dt, integrator)
+                u, scale = damp_self_motion(model, q, qd, lower, upper, u, damping, metric)
                 if scale < 1.0:
                     res.messages[k] += f"; self-motion damping scaled by {scale:.3g} (bounds)"
             if out.diagnostics:
@@ -344,31 +348,38 @@ def null_space_projector(model: Manipulator, q: np.ndarray, metric: str = "inert
 
 
 def damp_self_motion(
-    problem: StepProblem, u: np.ndarray, gain: float, metric: str = "inertia"
+    model: Manipulator,
+    q: np.ndarray,
+    qd: np.ndarray,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    u: np.ndarray,
+    gain: float,
+    metric: str = "inertia",
 ) -> tuple[np.ndarray, float]:
-    """u + s qdd_null with qdd_null = -K_v W N qd_a, and the scale s in [0, 1] used.
+    """u + s qdd_null with qdd_null = -K_v W N qd_a at the state (q, qd), and the scale s.
 
-    s = 1 unless the full term would leave the step's bounds, in which case s is the
-    largest factor keeping u + s qdd_null inside them (0 if u is outside already).
-    A qdd_null = 0 exactly: W spans the null space of g_q and J N = 0.
+    s = 1 unless the full term would leave the step's bounds [lower, upper], in which
+    case s in [0, 1] is the largest factor keeping u + s qdd_null inside them (0 if u
+    is outside already). A qdd_null = 0 exactly: W spans the null space of g_q and
+    J N = 0.
     """
-    model = problem.model
-    null = null_space_projector(model, problem.q, metric)
-    w = model.velocity_map(problem.q)
-    delta = -gain * (w @ (null @ problem.qd[model.active]))
+    null = null_space_projector(model, q, metric)
+    w = model.velocity_map(q)
+    delta = -gain * (w @ (null @ qd[model.active]))
     if not np.all(np.isfinite(delta)):
         return u, 0.0
     scale = 1.0
     with np.errstate(divide="ignore", invalid="ignore"):
-        up = np.where(delta > 0, (problem.upper - u) / delta, np.inf)
-        down = np.where(delta < 0, (problem.lower - u) / delta, np.inf)
+        up = np.where(delta > 0, (upper - u) / delta, np.inf)
+        down = np.where(delta < 0, (lower - u) / delta, np.inf)
     scale = float(np.clip(min(np.min(up), np.min(down), 1.0), 0.0, 1.0))
     return u + scale * delta, scale
 
 
 def _drift(model: Manipulator, q: np.ndarray, target: np.ndarray) -> float:
-    """Largest of the task error ||f(q) - x_d|| and the loop-closure residual max |g(q)|."""
-    task = float(np.linalg.norm(model.task(q) - target))
+    """Largest of the task error (model.task_error) and the loop-closure residual max |g(q)|."""
+    task = float(model.task_error(q, target))
     loop = float(np.max(np.abs(model.loop_closure(q)))) if model.n_loops else 0.0
     return max(task, loop)
 

@@ -104,7 +104,7 @@ def test_damping_keeps_the_constraints_and_dissipates_self_motion_power(thesis, 
     q, qd = state
     problem = _problem(thesis, q, qd)
     u = np.linalg.lstsq(problem.A, problem.b, rcond=None)[0]
-    damped, scale = damp_self_motion(problem, u, 5.0, "inertia")
+    damped, scale = damp_self_motion(thesis, q, qd, problem.lower, problem.upper, u, 5.0, "inertia")
     assert scale == 1.0
     np.testing.assert_allclose(problem.A @ damped, problem.b, atol=1e-10)
     assert np.linalg.norm(damped - u) > 1e-3
@@ -122,16 +122,16 @@ def test_damping_is_scaled_to_stay_inside_the_bounds(thesis, state):
     q, qd = state
     problem = _problem(thesis, q, qd)
     u = np.linalg.lstsq(problem.A, problem.b, rcond=None)[0]
-    full, _ = damp_self_motion(problem, u, 5.0)
+    full, _ = damp_self_motion(thesis, q, qd, problem.lower, problem.upper, u, 5.0)
     delta = full - u
     # squeeze the bounds of the most-moved joint to half of the damping step
     j = int(np.argmax(np.abs(delta)))
-    problem.lower, problem.upper = np.full(8, -np.inf), np.full(8, np.inf)
+    lower, upper = np.full(8, -np.inf), np.full(8, np.inf)
     if delta[j] > 0:
-        problem.upper[j] = u[j] + 0.5 * delta[j]
+        upper[j] = u[j] + 0.5 * delta[j]
     else:
-        problem.lower[j] = u[j] + 0.5 * delta[j]
-    damped, scale = damp_self_motion(problem, u, 5.0)
+        lower[j] = u[j] + 0.5 * delta[j]
+    damped, scale = damp_self_motion(thesis, q, qd, lower, upper, u, 5.0)
     assert scale == pytest.approx(0.5, rel=1e-12)
     np.testing.assert_allclose(damped, u + 0.5 * delta, rtol=1e-12)
     np.testing.assert_allclose(problem.A @ damped, problem.b, atol=1e-10)
