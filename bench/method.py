@@ -280,7 +280,7 @@ class Method(Plugin):
                 q_rows[k], qd_rows[k] = q, u
                 q = q + u * dt  # (7.103)
                 if project:
-                    q = model.assemble(q).q
+                    q = project_onto_loops(model, q)
             else:
                 q_rows[k], qd_rows[k], qdd_rows[k] = q, qd, u
                 if integrator == "explicit":
@@ -291,7 +291,7 @@ class Method(Plugin):
                 else:  # trapezoidal: q_{k+1} = q_k + (qd_k + qd_{k+1}) dt / 2
                     q, qd = q + qd * dt + 0.5 * u * dt**2, qd + u * dt
                 if project:
-                    q = model.assemble(q).q
+                    q = project_onto_loops(model, q)
                     gq = model.loop_closure_jacobian(q)
                     qd = qd - np.linalg.lstsq(gq, gq @ qd, rcond=None)[0]
             u_prev = u
@@ -314,6 +314,20 @@ class Method(Plugin):
             res.reason = f"{bad} of {res.steps_done} steps did not converge (first: step {first}: "
             res.reason += f"{res.messages[first]})"
         return res
+
+
+def project_onto_loops(model: Manipulator, q: np.ndarray) -> np.ndarray:
+    """The closed configuration nearest q (minimum-norm Gauss-Newton, Manipulator.assemble),
+    kept inside the joint limits: the bounds kept q inside them, and a joint the
+    projection pushed out is put back on its limit and held there while the others
+    close the loops again."""
+    closed = model.assemble(q).q
+    over = (closed < model.lower) | (closed > model.upper)
+    if not over.any():
+        return closed
+    clipped = np.clip(closed, model.lower, model.upper)
+    again = model.assemble(clipped, free=np.flatnonzero(~over))
+    return again.q if again.converged else closed
 
 
 def _check_acceleration_options(integrator: str, damping: float, metric: str) -> str:

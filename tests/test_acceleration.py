@@ -346,3 +346,19 @@ def test_every_acceleration_objective_has_a_scheme_that_stays_on_the_manifold(
         assert summary["max_gap"] <= 1e-9
     else:  # the damped torque: within a factor of about 2.5 of the exact undamped optimum
         assert summary["median_gap"] <= 1.0
+
+
+def test_projection_keeps_the_joint_limits(thesis_closed):
+    from bench.method import project_onto_loops
+
+    # a model whose s1 limit lies just below the closed configuration's s1
+    limit = float(thesis_closed[1]) - 1e-5
+    model = MANIPULATORS.create(f"thesis-planar-4dof[s1_max={limit!r}]")
+    q = thesis_closed.copy()
+    q[1] = limit  # on its limit, the loops opened by 1e-5
+    plain = model.assemble(q).q
+    assert plain[1] > model.upper[1] + 1e-7  # the bare projection pushes s1 outside
+    projected = project_onto_loops(model, q)
+    assert projected[1] == model.upper[1]
+    assert np.all(projected >= model.lower) and np.all(projected <= model.upper)
+    assert np.max(np.abs(model.loop_closure(projected))) < 1e-11
