@@ -126,6 +126,11 @@ class Method(Plugin):
         """Whether this method's ``references`` hold on ``model`` (e.g. it needs a chart)."""
         return True
 
+    #: False for a method whose answer depends on more than its seed (a wall-clock
+    #: budget, racing threads: TRAC-IK); the conformance kit then checks that two runs
+    #: under one seed reach the same statuses rather than the same states.
+    deterministic: ClassVar[bool] = True
+
     #: Parameters of the shared integrator, added to every method that supports a
     #: velocity or acceleration level: task-space feedback gain K [1/s] (closed-loop
     #: inverse kinematics at the velocity level) and projection of each integrated
@@ -201,6 +206,10 @@ class Method(Plugin):
             wall_time=np.full(steps, np.nan),
             messages=[""] * steps,
         )
+        if trajectory.independent and level != "position":
+            res.status = "error"
+            res.reason = f"setup: {trajectory.name} holds independent targets: position level only"
+            return res
         start = time.perf_counter()
         gain = float(self.params.get("feedback_gain", 0.0))
         project = bool(self.params.get("project", False))
@@ -227,6 +236,9 @@ class Method(Plugin):
             if timeout is not None and time.perf_counter() - start > timeout:
                 res.status, res.reason = "timeout", f"step {k}: exceeded {timeout:g} s"
                 break
+            if trajectory.independent:  # every target from the same seed configuration
+                q = np.array(q0, dtype=float)
+                u_prev = q.copy()
             problem = build_step(
                 model,
                 level,

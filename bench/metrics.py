@@ -8,7 +8,8 @@ trajectory, with the model's own functions. Definitions (per step k):
 - ``loop_residual`` = max_i |g_i(q_k)| [m];
 - ``limit_violation`` = max(0, max_i(lower_i - q_i, q_i - upper_i)) [m or rad];
 - joint rates and accelerations: the method's own where the level produces them,
-  else second-order central differences of the joint trajectory (np.gradient);
+  else second-order central differences of the joint trajectory (np.gradient), or
+  zero for independent targets (each answer is a pose at rest, not a motion);
 - ``objective_value``: the scenario's objective at the level's unknown;
 - ``potential_energy``, ``kinetic_energy``, ``power`` and the actuator forces
   ``tau_<joint>`` = W^T (M qdd + C qd + G), whatever the level, so that
@@ -115,7 +116,8 @@ def step_table(
     if resolution.qd is not None:
         qd = resolution.qd[:k]
     else:
-        qd = np.gradient(q, dt, axis=0) if k >= 2 else np.zeros_like(q)
+        moving = k >= 2 and not trajectory.independent
+        qd = np.gradient(q, dt, axis=0) if moving else np.zeros_like(q)
     if resolution.qdd is not None:
         qdd = resolution.qdd[:k]
     else:
@@ -345,9 +347,7 @@ def grade(
 
     model = MANIPULATORS.create(scenario.manipulator)
     objective = OBJECTIVES.create(scenario.objective)
-    trajectory = TRAJECTORIES.create(scenario.trajectory).generate(
-        model.task(model.initial_configuration())
-    )
+    trajectory = TRAJECTORIES.create(scenario.trajectory).generate_for(model)
     method_params = METHODS.create(scenario.method).params
     gain = float(method_params.get("feedback_gain", 0.0))
     integrator = str(method_params.get("integrator", "explicit"))  # the bounds depend on it
@@ -357,6 +357,8 @@ def grade(
     steps.update(feasibility(steps, level, tolerances))
     summary = summarize(model, steps, resolution, n_steps)
     summary.update(feasibility_summary(steps, level, tolerances))
+    if trajectory.independent:
+        summary.update(independent_summary(steps, n_steps))
     done = resolution.steps_done
     ref_values, ref_name = reference.reference_values(
         model,
@@ -386,3 +388,20 @@ def grade(
             reason += f"; {summary['reason']}"
         summary["status"], summary["reason"] = "infeasible", reason
     return steps, summary
+
+
+def independent_summary(steps: dict[str, np.ndarray], n_targets: int) -> dict[str, Any]:
+    """The IK-benchmark figures of a scenario of independent targets (``random-targets``).
+
+    ``success_rate`` = feasible solves / targets (a target never reached counts as a
+    failure), with feasibility the step's ``feasible`` verdict (:func:`feasibility`: task
+    error, loop residual and limit violation within the tolerances); ``mean_objective``
+    the objective over the feasible solves. The time per solve is the step time: its median and 95th
+    percentile are ``median_step_time`` and ``p95_step_time`` of :func:`summarize`.
+    """
+    feasible = np.asarray(steps["feasible"], dtype=bool)
+    values = np.asarray(steps["objective_value"], dtype=float)[feasible]
+    return {
+        "success_rate": float(np.sum(feasible)) / n_targets if n_targets else np.nan,
+        "mean_objective": float(np.mean(values)) if values.size else np.nan,
+    }

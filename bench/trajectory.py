@@ -10,6 +10,10 @@ absolute coordinates (``start=(x,y)`` of ``line`` and ``circle``, ``end=(x,y)`` 
 ``waypoints[points=(x0,y0,x1,y1,...)]``) a trajectory begins anywhere in the workspace; then
 `TrajectoryGenerator.starts_anywhere` is true and the framework assembles the start state at
 the trajectory's first point (see `bench.runner.start_state`).
+
+A set of independent targets is a trajectory too (``random-targets``, the classical IK
+benchmark protocol): its ``independent`` flag makes the stepping loop solve every step from
+the scenario's start configuration instead of from the previous answer.
 """
 
 from __future__ import annotations
@@ -17,11 +21,15 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from bench.errors import ConfigError
 from bench.registry import Plugin, Registry
+
+if TYPE_CHECKING:
+    from bench.manipulator import Manipulator
 
 PathFunction = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]]
 
@@ -41,6 +49,9 @@ class TaskTrajectory:
     x: np.ndarray
     xd: np.ndarray
     xdd: np.ndarray
+    #: The samples are independent problems, not a motion: every step is solved from
+    #: the scenario's start configuration (position level only), xd = xdd = 0.
+    independent: bool = False
 
     def __post_init__(self) -> None:
         for field in ("t", "x", "xd", "xdd"):
@@ -132,6 +143,11 @@ class TrajectoryGenerator(Plugin):
     def generate(self, start: np.ndarray) -> TaskTrajectory:
         """The trajectory starting at `start`; subclasses implement it."""
         raise NotImplementedError
+
+    def generate_for(self, model: Manipulator) -> TaskTrajectory:
+        """The trajectory for `model`: generate() from the task point of its initial
+        configuration, unless the generator needs more of the model (random-targets)."""
+        return self.generate(model.task(model.initial_configuration()))
 
     def starts_anywhere(self) -> bool:
         """Whether the first point is given in absolute coordinates rather than being the
@@ -388,3 +404,47 @@ class Waypoints(TrajectoryGenerator):
         xd[:, :2] = d * (ds / span)[:, None]
         xdd[:, :2] = d * (dds / span**2)[:, None]
         return TaskTrajectory(self.identity, t, x, xd, xdd)
+
+
+@TRAJECTORIES.register
+class RandomTargets(TrajectoryGenerator):
+    """``n`` independent task points: the forward kinematics x_i = f(q_i) of joint samples
+    q_i drawn uniformly within the limits (seeded by ``seed``), so every target is
+    reachable; the classical IK benchmark protocol (TRAC-IK's table, Robotics Toolbox).
+
+    Every target is solved from the same seed configuration, the model's initial one
+    (``independent``: the steps do not chain), and only at the position level. Samples
+    are 1 s apart with xd = xdd = 0 (the time axis only numbers the targets). A joint
+    without limits (a continuous one) is sampled in [-pi, pi). Serial chains only: a
+    sample of a closed chain would not close its loops.
+    """
+
+    name = "random-targets"
+    description = "n independent reachable targets, f(q) of uniform joint samples (IK protocol)"
+    parameters = {"n": 1000, "seed": 0}
+
+    def __init__(self, **params: object) -> None:
+        super().__init__(**params)
+        for key, low in (("n", 2), ("seed", 0)):
+            value = self.params[key]
+            ok = isinstance(value, int) and not isinstance(value, bool) and value >= low
+            self._check(key, ok, f"an integer >= {low}")
+
+    def generate(self, start: np.ndarray) -> TaskTrajectory:
+        raise ConfigError(self.identity, "needs the model (its limits and kinematics), not a start")
+
+    def samples(self, model: Manipulator) -> np.ndarray:
+        """The joint samples q_i, shape (n, n_joints), uniform within the limits."""
+        if model.n_loops:
+            raise ConfigError(self.identity, f"{model.identity} is a closed chain")
+        lower = np.where(np.isfinite(model.lower), model.lower, -math.pi)
+        upper = np.where(np.isfinite(model.upper), model.upper, math.pi)
+        rng = np.random.default_rng(int(self.params["seed"]))
+        return rng.uniform(lower, upper, size=(int(self.params["n"]), model.n_joints))
+
+    def generate_for(self, model: Manipulator) -> TaskTrajectory:
+        """x_i = f(q_i) of the samples, t_i = i [s], xd = xdd = 0, independent steps."""
+        x = np.asarray(model.task(self.samples(model)), dtype=float)
+        t = np.arange(x.shape[0], dtype=float)
+        zeros = np.zeros_like(x)
+        return TaskTrajectory(self.identity, t, x, zeros, zeros, independent=True)
