@@ -130,6 +130,9 @@ def reference_values(
         cache_path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(dir=cache_path.parent, suffix=".npy.tmp")
         os.close(fd)
+        mask = os.umask(0o022)
+        os.umask(mask)
+        os.chmod(tmp, 0o666 & ~mask)  # the mode of the run's other files, not mkstemp's 0600
         with open(tmp, "wb") as handle:
             np.save(handle, values)
         os.replace(tmp, cache_path)
