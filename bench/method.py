@@ -58,6 +58,7 @@ import numpy as np
 
 from bench.manipulator import Manipulator
 from bench.objectives import Objective
+from bench.params import Domain, Flag, Interval, Options
 from bench.problem import INTEGRATORS, StepProblem, acceleration_bounds, build_step
 from bench.registry import Plugin, Registry
 from bench.trajectory import TaskTrajectory
@@ -146,17 +147,32 @@ class Method(Plugin):
         "null_metric": "inertia",
     }
 
+    #: Domains of the shared parameters above.
+    integrator_domains: ClassVar[dict[str, Domain]] = {
+        "feedback_gain": Interval(float, 0.0, 1e6),
+        "project": Flag(),
+        "integrator": Options(INTEGRATORS),
+        "null_damping": Interval(float, 0.0, 1e6),
+        "null_metric": Options(("inertia", "identity")),
+    }
+
     def __init_subclass__(cls, **kwargs: object) -> None:
         super().__init_subclass__(**kwargs)
         own = dict(cls.__dict__.get("parameters", {}))
+        domains = dict(cls.__dict__.get("domains", {}))
         levels = cls.__dict__.get("levels", ())
+        shared: dict[str, object] = {}
         if any(level != "position" for level in levels):
-            for key, value in Method.integrator_parameters.items():
-                own.setdefault(key, value)
+            shared.update(Method.integrator_parameters)
         if "acceleration" in levels:
-            for key, value in Method.acceleration_parameters.items():
-                own.setdefault(key, value)
+            shared.update(Method.acceleration_parameters)
+        for key, value in shared.items():
+            if key not in own:
+                own[key] = value
+                if key in Method.integrator_domains:
+                    domains.setdefault(key, Method.integrator_domains[key])
         cls.parameters = own
+        cls.domains = domains
 
     def setup(
         self,

@@ -15,6 +15,7 @@ import numpy as np
 
 from bench.errors import ConfigError
 from bench.manipulator import Manipulator
+from bench.params import Interval
 from bench.registry import Plugin, Registry
 
 LEVELS: tuple[str, ...] = ("position", "velocity", "acceleration")
@@ -167,6 +168,7 @@ class JointLimitDistance(Objective):
     levels = ("position",)
     units = "1"
     parameters = {"p": 6.0}
+    domains = {"p": Interval(float, 1.0, 1e3)}
 
     def _scaled(self, model: Manipulator, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         finite = np.isfinite(model.lower) & np.isfinite(model.upper)

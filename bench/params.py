@@ -16,6 +16,7 @@ from __future__ import annotations
 import math
 import numbers
 from collections.abc import Callable, Mapping
+from dataclasses import dataclass
 
 from bench.errors import ConfigError
 
@@ -97,13 +98,14 @@ def _parse_params(body: str, fail: Callable[[str], ConfigError]) -> dict[str, st
     return params
 
 
-def coerce(key: str, raw: str, default: object) -> object:
+def coerce(key: str, raw: str, default: object, domain: Domain | None = None) -> object:
     """Convert the raw string `raw` of parameter `key` to the type of its `default`.
 
     bool: true/false/1/0/yes/no (case-insensitive); int: ``int(raw)``; float: ``float(raw)``
     (``1e-10``, ``inf``, ``-inf``; NaN is refused); str: the stripped text; tuple: ``(a,b)``
     (parentheses optional, ``()`` is empty, ``(a,)`` or ``(a)`` one element), each element coerced
-    like the default's first element (str if the default is empty); None: ``none`` gives None,
+    like the element type of ``domain`` (a :class:`TupleOf`) if given, else like the default's
+    first element (str if the default is empty); None: ``none`` gives None,
     otherwise a float if it parses, else the string. A bad value raises `ConfigError(key, ...)`,
     e.g. "expected a float, got 'abc'". An unsupported default type is a plugin bug: `TypeError`.
     """
@@ -132,7 +134,7 @@ def coerce(key: str, raw: str, default: object) -> object:
             parts.pop()  # "()" and the trailing comma of "(a,)"
         if "" in parts:
             raise ConfigError(key, f"empty element in tuple {raw!r}")
-        element = default[0] if default else ""
+        element = element_default(domain, default)
         return tuple(coerce(key, part, element) for part in parts)
     if default is None:
         if text.lower() == "none":
@@ -195,7 +197,11 @@ def canonical_name(name: str, params: Mapping[str, object], defaults: Mapping[st
 
 
 def resolve_params(
-    kind: str, name: str, raw: Mapping[str, str], defaults: Mapping[str, object]
+    kind: str,
+    name: str,
+    raw: Mapping[str, str],
+    defaults: Mapping[str, object],
+    domains: Mapping[str, Domain] | None = None,
 ) -> dict[str, object]:
     """Full parameter dict of plugin `name` (a `kind`, e.g. "method"): `defaults` updated with the
     `coerce`d `raw` values. An undeclared key ``k`` raises ``ConfigError(key="name[k]", ...)``
@@ -205,5 +211,221 @@ def resolve_params(
         key = f"{name}[{k}]"
         if k not in defaults:
             raise ConfigError(key, f"unknown parameter '{k}' of {kind} '{name}'", list(defaults))
-        resolved[k] = coerce(key, text, defaults[k])
+        resolved[k] = coerce(key, text, defaults[k], (domains or {}).get(k))
     return resolved
+
+
+# -- parameter domains (scikit-learn's ``_parameter_constraints``, checked once) -------------
+
+
+class Domain:
+    """The values a parameter accepts; a plugin declares one per key in ``domains``.
+
+    The framework checks every configured value against it (:func:`check_params`),
+    once, when the plugin is created, and refuses a value outside it with a
+    ConfigError naming the plugin, the key and the domain: a plugin writes no
+    checks of its own.
+    """
+
+    #: The type raw strings are coerced to (the element type, for tuples).
+    type: type = object
+
+    def contains(self, value: object) -> bool:
+        raise NotImplementedError
+
+    def describe(self) -> str:
+        raise NotImplementedError
+
+    def invalid(self) -> list[object]:
+        """Values outside the domain, for the kit's checks that they are refused."""
+        return []
+
+
+def _is_real(value: object) -> bool:
+    return isinstance(value, numbers.Real) and not isinstance(value, bool)
+
+
+@dataclass(frozen=True)
+class Interval(Domain):
+    """Finite numbers of ``type`` (int or float) between ``low`` and ``high`` (None: unbounded).
+
+    ``closed`` is "both", "left", "right" or "neither": which ends belong to the
+    interval. NaN is never inside, nor +-inf unless ``infinite`` (for a parameter
+    where inf means "no limit", e.g. an unlimited joint).
+    """
+
+    type: type
+    low: float | None = None
+    high: float | None = None
+    closed: str = "both"
+    infinite: bool = False
+
+    def contains(self, value: object) -> bool:
+        if self.type is int:
+            if not isinstance(value, numbers.Integral) or isinstance(value, bool):
+                return False
+        elif not _is_real(value):
+            return False
+        v = float(value)  # type: ignore[arg-type]
+        if math.isnan(v) or (math.isinf(v) and not self.infinite):
+            return False
+        if self.low is not None:
+            if v < self.low or (v == self.low and self.closed not in ("both", "left")):
+                return False
+        if self.high is not None:
+            if v > self.high or (v == self.high and self.closed not in ("both", "right")):
+                return False
+        return True
+
+    def describe(self) -> str:
+        left = "[" if self.closed in ("both", "left") and self.low is not None else "("
+        right = "]" if self.closed in ("both", "right") and self.high is not None else ")"
+        low = "-inf" if self.low is None else format_value(self.type(self.low))
+        high = "inf" if self.high is None else format_value(self.type(self.high))
+        kind = "an integer" if self.type is int else "a number"
+        kind = kind if self.infinite or self.type is int else "a finite number"
+        return f"{kind} in {left}{low}, {high}{right}"
+
+    def invalid(self) -> list[object]:
+        out: list[object] = []
+        if self.low is not None:
+            out.append(self.type(self.low - 1) if self.type is int else self.low - 1.0)
+            if self.closed not in ("both", "left"):
+                out.append(self.type(self.low))
+        if self.high is not None:
+            out.append(self.type(self.high + 1) if self.type is int else self.high * 2 + 1.0)
+        if self.type is float:
+            out += [-math.inf] if self.infinite else [math.inf, -math.inf]
+        return out
+
+
+@dataclass(frozen=True)
+class Options(Domain):
+    """One of the strings ``values``."""
+
+    values: tuple[str, ...]
+    type: type = str
+
+    def contains(self, value: object) -> bool:
+        return isinstance(value, str) and value in self.values
+
+    def describe(self) -> str:
+        return "one of " + ", ".join(self.values)
+
+    def invalid(self) -> list[object]:
+        return ["no-such-option"]
+
+
+@dataclass(frozen=True)
+class Flag(Domain):
+    """A bool."""
+
+    type: type = bool
+
+    def contains(self, value: object) -> bool:
+        return isinstance(value, bool)
+
+    def describe(self) -> str:
+        return "true or false"
+
+
+@dataclass(frozen=True)
+class Text(Domain):
+    """Any string (a name checked later against what the model declares, a file path)."""
+
+    type: type = str
+
+    def contains(self, value: object) -> bool:
+        return isinstance(value, str)
+
+    def describe(self) -> str:
+        return "a string"
+
+
+@dataclass(frozen=True)
+class TupleOf(Domain):
+    """A tuple whose elements are in ``element``; of ``length`` elements (or a multiple of
+    ``multiple_of``, e.g. 3 for obstacles (x, y, r)), if given. Raw strings of the
+    elements are coerced to ``element.type``, even when the default is empty."""
+
+    element: Domain
+    length: int | None = None
+    multiple_of: int | None = None
+
+    @property
+    def type(self) -> type:  # type: ignore[override]
+        return self.element.type
+
+    def contains(self, value: object) -> bool:
+        if not isinstance(value, tuple):
+            return False
+        if self.length is not None and len(value) != self.length:
+            return False
+        if self.multiple_of and len(value) % self.multiple_of:
+            return False
+        return all(self.element.contains(v) for v in value)
+
+    def describe(self) -> str:
+        size = ""
+        if self.length is not None:
+            size = f"{self.length} "
+        elif self.multiple_of:
+            size = f"a multiple of {self.multiple_of} "
+        return f"a tuple of {size}elements, each {self.element.describe()}"
+
+    def invalid(self) -> list[object]:
+        bad = self.element.invalid()
+        return [tuple([bad[0]] * (self.length or self.multiple_of or 1))] if bad else []
+
+
+def element_default(domain: Domain | None, default: tuple) -> object:
+    """What a tuple parameter's elements are coerced like: the domain's type, else the
+    default's first element, else a string."""
+    if isinstance(domain, TupleOf):
+        return {bool: False, int: 0, float: 0.0}.get(domain.type, "")
+    return default[0] if default else ""
+
+
+def check_params(
+    name: str,
+    params: Mapping[str, object],
+    domains: Mapping[str, Domain],
+    ordered: tuple[tuple[str, str], ...] = (),
+) -> None:
+    """Refuse parameters outside their declared domains, or ``ordered`` pairs (a, b) with
+    ``a >= b``: ConfigError with key ``name[key]`` saying the domain and the value."""
+    for key, domain in domains.items():
+        if key in params and not domain.contains(params[key]):
+            raise ConfigError(
+                f"{name}[{key}]",
+                f"{name}'s parameter {key} must be {domain.describe()}, "
+                f"got {format_value(params[key])}",
+                domain.values if isinstance(domain, Options) else None,
+            )
+    for low, high in ordered:
+        if params[low] >= params[high]:  # type: ignore[operator]
+            raise ConfigError(
+                f"{name}[{high}]",
+                f"{name}'s parameter {high} must exceed {low} ({format_value(params[low])}), "
+                f"got {format_value(params[high])}",
+            )
+
+
+#: Common domains of the built-in plugins.
+POSITIVE = Interval(float, 0.0, None, closed="neither")
+NON_NEGATIVE = Interval(float, 0.0, None)
+PROBABILITY = Interval(float, 0.0, 1.0)
+#: A tolerance: a finite number in (0, 1).
+TOLERANCE = Interval(float, 0.0, 1.0, closed="neither")
+#: An iteration budget: 1 to a million.
+ITERATIONS = Interval(int, 1, 10**6)
+#: A length of a mechanism [m]: positive, at most a kilometre.
+LENGTH = Interval(float, 0.0, 1e3, closed="right")
+#: A mass [kg] or a mass per length [kg/m]: positive, at most a thousand tonnes.
+MASS = Interval(float, 0.0, 1e6, closed="right")
+#: Gravity [m/s^2]: 0 (none) to 100.
+GRAVITY = Interval(float, 0.0, 100.0)
+#: A number of trajectory steps: 2 to a million.
+STEPS = Interval(int, 2, 10**6)
+#: A duration [s]: positive, at most a day.
+DURATION = Interval(float, 0.0, 86400.0, closed="right")

@@ -18,7 +18,7 @@ from types import ModuleType
 from typing import ClassVar, Generic, TypeVar
 
 from bench.errors import ConfigError, UnknownPluginError
-from bench.params import canonical_name, parse_name, resolve_params
+from bench.params import Domain, canonical_name, check_params, parse_name, resolve_params
 
 _SUPPORTED_DEFAULTS = (bool, int, float, str, tuple, type(None))
 
@@ -37,6 +37,12 @@ class Plugin:
 
     name: ClassVar[str]
     parameters: ClassVar[dict[str, object]] = {}
+    #: The domain of each parameter (bench.params: Interval, Options, Flag, Text, TupleOf),
+    #: checked by the framework when the plugin is created; tuples' element types come
+    #: from here. A parameter without one accepts any value of its default's type.
+    domains: ClassVar[dict[str, Domain]] = {}
+    #: Pairs (a, b) of parameters with a < b required (e.g. a stroke's lower and upper limit).
+    ordered: ClassVar[tuple[tuple[str, str], ...]] = ()
     description: ClassVar[str] = ""
 
     def __init__(self, **params: object) -> None:
@@ -49,6 +55,7 @@ class Plugin:
                     list(self.parameters),
                 )
         self.params: dict[str, object] = {**self.parameters, **params}
+        check_params(self.name, self.params, self.domains, self.ordered)
 
     @property
     def identity(self) -> str:
@@ -96,6 +103,14 @@ class Registry(Generic[P]):
         for key, default in cls.parameters.items():
             if not key.isidentifier() or not isinstance(default, _SUPPORTED_DEFAULTS):
                 raise ValueError(f"{name}: unsupported parameter {key}={default!r}")
+        for key, domain in cls.domains.items():
+            if key not in cls.parameters:
+                raise ValueError(f"{name}: a domain for the undeclared parameter {key!r}")
+            if not domain.contains(cls.parameters[key]):
+                raise ValueError(
+                    f"{name}: the default {key}={cls.parameters[key]!r} is outside its domain "
+                    f"({domain.describe()})"
+                )
         old = self._classes.get(name)
         if old is not None and _qualified(old) != _qualified(cls):
             raise ValueError(
@@ -123,7 +138,7 @@ class Registry(Generic[P]):
         types of the declared defaults)."""
         name, raw = parse_name(spec)
         cls = self.get(name)
-        return cls(**resolve_params(self.kind, name, raw, cls.parameters))
+        return cls(**resolve_params(self.kind, name, raw, cls.parameters, cls.domains))
 
     def __iter__(self) -> Iterator[type[P]]:
         return (self._classes[name] for name in self.names())

@@ -26,6 +26,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from bench.errors import ConfigError
+from bench.params import DURATION, LENGTH, STEPS, Interval, TupleOf
 from bench.registry import Plugin, Registry
 
 if TYPE_CHECKING:
@@ -233,6 +234,14 @@ class Line(TrajectoryGenerator):
     name = "line"
     description = "straight line to start + (dx, dy) (or to end), quintic rest-to-rest"
     parameters = {"dx": -1.0, "dy": -0.5, "duration": 5.0, "steps": 200, "start": (), "end": ()}
+    domains = {
+        "dx": Interval(float, -1e3, 1e3),
+        "dy": Interval(float, -1e3, 1e3),
+        "duration": DURATION,
+        "steps": STEPS,
+        "start": TupleOf(Interval(float, -1e6, 1e6)),
+        "end": TupleOf(Interval(float, -1e6, 1e6)),
+    }
 
     def __init__(self, **params: object) -> None:
         super().__init__(**params)
@@ -283,6 +292,14 @@ class Circle(TrajectoryGenerator):
         "duration": 8.0,
         "steps": 400,
         "start": (),
+    }
+    domains = {
+        "radius": LENGTH,
+        "sweep": Interval(float, -1e3, 1e3),
+        "start_angle": Interval(float, -1e3, 1e3),
+        "duration": DURATION,
+        "steps": STEPS,
+        "start": TupleOf(Interval(float, -1e6, 1e6)),
     }
 
     def __init__(self, **params: object) -> None:
@@ -342,6 +359,13 @@ class ThesisTrajectory1(Circle):
         "duration": 10.0,
         "steps": 400,
     }
+    domains = {
+        "radius": LENGTH,
+        "sweep": Interval(float, -1e3, 1e3),
+        "start_angle": Interval(float, -1e3, 1e3),
+        "duration": DURATION,
+        "steps": STEPS,
+    }
 
     def generate(self, start: np.ndarray | None = None) -> TaskTrajectory:
         """The arc from the published tip point; ``start`` is ignored."""
@@ -367,6 +391,7 @@ class Waypoints(TrajectoryGenerator):
     name = "waypoints"
     description = "polyline through absolute way points, at rest at each, quintic per segment"
     parameters = {"points": (), "duration": 5.0, "steps": 200}
+    domains = {"points": TupleOf(Interval(float, -1e6, 1e6)), "duration": DURATION, "steps": STEPS}
 
     def __init__(self, **params: object) -> None:
         super().__init__(**params)
@@ -422,6 +447,7 @@ class RandomTargets(TrajectoryGenerator):
     name = "random-targets"
     description = "n independent reachable targets, f(q) of uniform joint samples (IK protocol)"
     parameters = {"n": 1000, "seed": 0}
+    domains = {"n": Interval(int, 1, 10**6), "seed": Interval(int, 0, 2**63 - 1)}
 
     def __init__(self, **params: object) -> None:
         super().__init__(**params)

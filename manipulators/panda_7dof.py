@@ -79,6 +79,7 @@ import numpy as np
 from bench.errors import ConfigError
 from bench.manipulator import GENERATED, MANIPULATORS, Manipulator
 from bench.model import Body, Joint, ManipulatorSpec, Segment
+from bench.params import GRAVITY, Text
 from manipulators.urdf import PinocchioDynamics
 
 #: Modified DH parameters (a_{i-1} [m], d_i [m], alpha_{i-1} as a multiple of pi/2)
@@ -160,6 +161,7 @@ class Panda7DOF(PinocchioDynamics, Manipulator):
     name = "panda-7dof"
     description = "Franka Emika Panda 7R arm (modified DH), flange position (m=3) or pose (m=6)"
     parameters = {"task": "position", "g": 9.81}
+    domains = {"task": Text(), "g": GRAVITY}
 
     #: The initial configuration [rad]: the arm reaching forward in the x-z plane with
     #: q6 = q2 - q4, so that the flange frame is R_ref = Rot_x(pi) exactly; the flange

@@ -35,6 +35,7 @@ import numpy as np
 from bench.errors import ConfigError
 from bench.manipulator import MANIPULATORS, Manipulator
 from bench.model import Body, Joint, ManipulatorSpec, Segment
+from bench.params import GRAVITY, LENGTH, MASS, POSITIVE, Flag, Interval
 
 #: Initial-configuration design: the arm bent into a circular arc whose chord
 #: (base to tip) is REACH_FRACTION of the full reach n l, pointing at TIP_DIRECTION.
@@ -57,6 +58,16 @@ class PlanarNR(Manipulator):
         "drive_limits": False,
         "rate_limit": 3.0,
         "accel_limit": 10.0,
+    }
+    domains = {
+        "n": Interval(int, 2, 10),
+        "link_length": LENGTH,
+        "link_mass": MASS,
+        "joint_limit": Interval(float, 0.0, None, closed="neither", infinite=True),
+        "g": GRAVITY,
+        "drive_limits": Flag(),
+        "rate_limit": POSITIVE,
+        "accel_limit": POSITIVE,
     }
 
     def __init__(self, **params: object) -> None:

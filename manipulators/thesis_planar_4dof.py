@@ -40,6 +40,7 @@ import numpy as np
 
 from bench.manipulator import MANIPULATORS, Manipulator
 from bench.model import Body, Joint, ManipulatorSpec, Segment
+from bench.params import GRAVITY, LENGTH, MASS, POSITIVE, Flag
 
 
 @MANIPULATORS.register
@@ -81,6 +82,36 @@ class ThesisPlanar4DOF(Manipulator):
         "accel_theta": 1.0,
         "accel_s": 1.0,
     }
+    domains = {
+        "L1": LENGTH,
+        "Lp": LENGTH,
+        "LP1": LENGTH,
+        "LC1": LENGTH,
+        "LP2": LENGTH,
+        "LC2": LENGTH,
+        "LP3": LENGTH,
+        "LC3": LENGTH,
+        "a": LENGTH,
+        "b": LENGTH,
+        "c": LENGTH,
+        "d": LENGTH,
+        "rod_radius": LENGTH,
+        "plate_thickness": LENGTH,
+        "mu": MASS,
+        "g": GRAVITY,
+        "s1_min": LENGTH,
+        "s1_max": LENGTH,
+        "s2_min": LENGTH,
+        "s2_max": LENGTH,
+        "s3_min": LENGTH,
+        "s3_max": LENGTH,
+        "drive_limits": Flag(),
+        "rate_theta": POSITIVE,
+        "rate_s": POSITIVE,
+        "accel_theta": POSITIVE,
+        "accel_s": POSITIVE,
+    }
+    ordered = (("s1_min", "s1_max"), ("s2_min", "s2_max"), ("s3_min", "s3_max"))
 
     chart_names = ("theta", "phi")
 

@@ -49,6 +49,7 @@ import numpy as np
 from bench.errors import ConfigError
 from bench.manipulator import MANIPULATORS, Manipulator
 from bench.model import Body, Joint, ManipulatorSpec, Segment
+from bench.params import GRAVITY, LENGTH, MASS, Interval
 
 
 @MANIPULATORS.register
@@ -69,6 +70,17 @@ class ThreePRRR(Manipulator):
         "mu": 1.0,
         "platform_mass": 2.0,
         "g": 9.81,
+    }
+    domains = {
+        "L": LENGTH,
+        "l1": LENGTH,
+        "l2": LENGTH,
+        "l3": LENGTH,
+        "slider_margin": Interval(float, 0.0, 1e3),
+        "slider_mass": MASS,
+        "mu": MASS,
+        "platform_mass": MASS,
+        "g": GRAVITY,
     }
 
     #: Offset of the initial platform centre from the triangle's centroid [m]: the

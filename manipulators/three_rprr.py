@@ -61,6 +61,7 @@ import numpy as np
 from bench.errors import ConfigError
 from bench.manipulator import MANIPULATORS, Manipulator
 from bench.model import Body, Joint, ManipulatorSpec, Segment
+from bench.params import GRAVITY, LENGTH, MASS
 
 #: The platform vertex angle beta of (5.12)-(5.14) [rad].
 BETA = math.pi / 6
@@ -86,6 +87,19 @@ class ThreeRPRR(Manipulator):
         "platform_mass": 2.0,
         "g": 9.81,
     }
+    domains = {
+        "L": LENGTH,
+        "l2": LENGTH,
+        "l3": LENGTH,
+        "stroke_min": LENGTH,
+        "stroke_max": LENGTH,
+        "cylinder_length": LENGTH,
+        "piston_length": LENGTH,
+        "mu": MASS,
+        "platform_mass": MASS,
+        "g": GRAVITY,
+    }
+    ordered = (("stroke_min", "stroke_max"),)
     criteria = ("det_A",)
 
     #: Offset of the initial platform centre from the base centroid [m]: the default

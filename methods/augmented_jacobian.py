@@ -45,6 +45,7 @@ from bench.errors import ConfigError
 from bench.manipulator import Manipulator
 from bench.method import METHODS, Method, StepResult
 from bench.objectives import Objective
+from bench.params import Interval, Text, TupleOf
 from bench.problem import StepProblem
 from bench.trajectory import TaskTrajectory
 from bench.velocity_tools import (
@@ -67,6 +68,12 @@ class AugmentedJacobian(Method):
         "joints": (),
         "task_gain": 1.0,
         "max_condition": 1e3,
+    }
+    domains = {
+        "tasks": Text(),
+        "joints": TupleOf(Text()),
+        "task_gain": Interval(float, 0.0, 1e6),
+        "max_condition": Interval(float, 1.0, 1e16),
     }
     TASKS: ClassVar[tuple[str, ...]] = ("hold", "mid-range")
 

@@ -49,6 +49,7 @@ from bench.errors import ConfigError
 from bench.manipulator import Manipulator
 from bench.method import METHODS, Method, StepResult
 from bench.objectives import Objective
+from bench.params import Flag, Interval, TupleOf
 from bench.problem import StepProblem
 from bench.trajectory import TaskTrajectory
 from bench.velocity_tools import (
@@ -76,29 +77,19 @@ class ConfigurationControl(Method):
         "obstacles": (),
         "wo": 100.0,
     }
+    domains = {
+        "we": Interval(float, 0.0, 1e9),
+        "wv": Interval(float, 0.0, 1e9),
+        "w0": Interval(float, 0.0, 1e9),
+        "tau": Interval(float, 0.0, 0.5, closed="right"),
+        "one_sided": Flag(),
+        "obstacles": TupleOf(Interval(float, -1e3, 1e3), multiple_of=3),
+        "wo": Interval(float, 0.0, 1e9),
+    }
 
     def __init__(self, **params: object) -> None:
-        super().__init__(**params)
-        for key in ("we", "wv", "w0", "wo"):
-            if not float(self.params[key]) >= 0.0:
-                raise ConfigError(
-                    f"{self.name}[{key}]", f"must be a weight >= 0, got {self.params[key]!r}"
-                )
-        if not 0.0 < float(self.params["tau"]) <= 0.5:
-            raise ConfigError(
-                f"{self.name}[tau]",
-                f"must be a fraction of the joint range in (0, 0.5], got {self.params['tau']!r}",
-            )
-        try:
-            values = tuple(float(v) for v in self.params["obstacles"])
-        except (TypeError, ValueError):
-            raise ConfigError(
-                f"{self.name}[obstacles]",
-                f"must be numbers (x, y, r, ...) [m], got {self.params['obstacles']!r}",
-            ) from None
-        if not all(np.isfinite(values)):
-            raise ConfigError(f"{self.name}[obstacles]", f"must be finite, got {values!r}")
-        self.params["obstacles"] = values
+        super().__init__(**params)  # the framework checked the domains
+        self.params["obstacles"] = tuple(float(v) for v in self.params["obstacles"])
         self._obstacles: np.ndarray | None = None
 
     def setup(

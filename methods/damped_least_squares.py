@@ -27,8 +27,8 @@ from __future__ import annotations
 
 from typing import ClassVar
 
-from bench.errors import ConfigError
 from bench.method import METHODS, Method, StepResult
+from bench.params import Interval, Options
 from bench.problem import StepProblem
 from bench.velocity_tools import damped_least_squares, manipulability, non_finite_step
 
@@ -41,21 +41,16 @@ class DampedLeastSquares(Method):
     description = "damped least squares (J^T J + lambda^2 I)^-1 J^T xd, constant or adaptive"
     levels = ("velocity",)
     parameters = {"damping": "constant", "lam": 0.05, "lam_max": 0.2, "w0": 0.1}
+    domains = {
+        "damping": Options(("constant", "adaptive")),
+        "lam": Interval(float, 0.0, 1e6),
+        "lam_max": Interval(float, 0.0, 1e6),
+        "w0": Interval(float, 0.0, 1e6),
+    }
     DAMPINGS: ClassVar[tuple[str, ...]] = ("constant", "adaptive")
 
     def __init__(self, **params: object) -> None:
-        super().__init__(**params)
-        if self.params["damping"] not in self.DAMPINGS:
-            raise ConfigError(
-                f"{self.name}[damping]",
-                f"unknown damping {self.params['damping']!r}",
-                self.DAMPINGS,
-            )
-        for key in ("lam", "lam_max", "w0"):
-            if not float(self.params[key]) >= 0.0:
-                raise ConfigError(
-                    f"{self.name}[{key}]", f"must be a number >= 0, got {self.params[key]!r}"
-                )
+        super().__init__(**params)  # the framework checked the domains
 
     def damping_squared(self, w: float) -> float:
         """lambda^2 for a step whose task Jacobian has manipulability ``w``."""

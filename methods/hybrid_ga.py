@@ -82,6 +82,15 @@ from bench.ga.operators import (
 from bench.manipulator import Manipulator
 from bench.method import METHODS, Method, StepResult
 from bench.objectives import Objective
+from bench.params import (
+    ITERATIONS,
+    NON_NEGATIVE,
+    POSITIVE,
+    PROBABILITY,
+    TOLERANCE,
+    Interval,
+    Options,
+)
 from bench.problem import StepProblem
 from bench.trajectory import TaskTrajectory
 
@@ -119,25 +128,36 @@ class HybridGA(Method):
         "box_floor": 1.0,
         "prismatic_halfwidth": 1.0,
     }
+    domains = {
+        "population": Interval(int, 2, 10**5),
+        "generations": Interval(int, 0, 10**5),
+        "population_warm": Interval(int, 2, 10**5),
+        "generations_warm": Interval(int, 0, 10**5),
+        "q": Interval(float, 0.0, 1e3, closed="right"),
+        "q0": Interval(float, 0.0, 1e3),
+        "pc": PROBABILITY,
+        "pm": PROBABILITY,
+        "b": Interval(float, 0.0, 1e3),
+        "elite": Interval(int, 0, 10**5),
+        "maturer": Options(MATURERS),
+        "penalty": NON_NEGATIVE,
+        "viol_tol": TOLERANCE,
+        "grad_tol": TOLERANCE,
+        "max_outer": ITERATIONS,
+        "max_inner": ITERATIONS,
+        "max_iterations": ITERATIONS,
+        "optimum_tol": TOLERANCE,
+        "tie_tol": TOLERANCE,
+        "box_scale": POSITIVE,
+        "box_floor": NON_NEGATIVE,
+        "prismatic_halfwidth": POSITIVE,
+    }
 
     def __init__(self, **params: object) -> None:
         super().__init__(**params)
-        p = self.params
-        if p["maturer"] not in MATURERS:
-            raise ConfigError(
-                f"{self.name}[maturer]", f"unknown maturer {p['maturer']!r}", MATURERS
-            )
-        for key in ("population", "population_warm"):
-            if int(p[key]) < 2:
-                raise ConfigError(f"{self.name}[{key}]", f"must be >= 2, got {p[key]!r}")
-        for key in ("generations", "generations_warm", "elite"):
-            if int(p[key]) < 0:
-                raise ConfigError(f"{self.name}[{key}]", f"must be >= 0, got {p[key]!r}")
-        if not float(p["q"]) >= float(p["q0"]) >= 0.0 or float(p["q"]) <= 0.0:
+        p = self.params  # the framework checked each domain; q >= q0 relates two of them
+        if not float(p["q"]) >= float(p["q0"]):
             raise ConfigError(f"{self.name}[q]", "rank scaling needs q >= q0 >= 0 and q > 0")
-        for key in ("pc", "pm"):
-            if not 0.0 <= float(p[key]) <= 1.0:
-                raise ConfigError(f"{self.name}[{key}]", f"must be a probability, got {p[key]!r}")
         self.last_optima: list[tuple[float, np.ndarray]] = []
         self._carried: list[np.ndarray] = []
 

@@ -52,6 +52,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from bench.method import METHODS, Method, StepResult
+from bench.params import ITERATIONS, TOLERANCE, Interval
 from bench.problem import StepProblem
 
 #: Re-pivot when the chosen m' x m' block's reciprocal condition number falls below this.
@@ -114,6 +115,14 @@ class LagrangePosition(Method):
         "stall_tol": 1e-6,
         "max_step": 0.5,
         "fd_step": 1e-6,
+    }
+    domains = {
+        "tol": TOLERANCE,
+        "constraint_tol": TOLERANCE,
+        "max_iter": ITERATIONS,
+        "stall_tol": Interval(float, 0.0, 1.0),
+        "max_step": Interval(float, 0.0, 1e3, closed="right"),
+        "fd_step": TOLERANCE,
     }
 
     def step(self, problem: StepProblem) -> StepResult:

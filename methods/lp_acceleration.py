@@ -39,6 +39,7 @@ import numpy as np
 from bench.manipulator import Manipulator
 from bench.method import METHODS, Method, StepResult
 from bench.objectives import Objective
+from bench.params import TOLERANCE
 from bench.problem import StepProblem
 from bench.trajectory import TaskTrajectory
 from methods.qp_velocity import (
@@ -60,6 +61,7 @@ class LPAcceleration(Method):
     levels = ("acceleration",)
     references = {"acceleration": ("power",)}
     parameters = {"dual_tol": 1e-7}
+    domains = {"dual_tol": TOLERANCE}
 
     def setup(
         self,

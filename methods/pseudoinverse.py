@@ -39,8 +39,8 @@ from typing import ClassVar
 
 import numpy as np
 
-from bench.errors import ConfigError
 from bench.method import METHODS, Method, StepResult
+from bench.params import Interval, Options
 from bench.problem import StepProblem
 from bench.velocity_tools import (
     RCOND,
@@ -60,24 +60,16 @@ class PseudoInverse(Method):
     description = "pseudo-inverse plus null-space gradient of a cost, qd = J# xd + (I - J# J) v"
     levels = ("velocity",)
     parameters = {"cost": "joint-limit", "k": 1.0, "p": 6.0, "rcond": RCOND}
+    domains = {
+        "cost": Options(("objective", "joint-range", "joint-limit")),
+        "k": Interval(float, 0.0, 1e6),
+        "p": Interval(float, 1.0, 1e3),
+        "rcond": Interval(float, 0.0, 1.0, closed="left"),
+    }
     COSTS: ClassVar[tuple[str, ...]] = ("objective", "joint-range", "joint-limit")
 
     def __init__(self, **params: object) -> None:
-        super().__init__(**params)
-        if self.params["cost"] not in self.COSTS:
-            raise ConfigError(
-                f"{self.name}[cost]", f"unknown cost {self.params['cost']!r}", self.COSTS
-            )
-        checks = (
-            ("k", float(self.params["k"]) >= 0.0, "a gain >= 0"),
-            ("p", float(self.params["p"]) >= 1.0, "a norm order >= 1"),
-            ("rcond", 0.0 <= float(self.params["rcond"]) < 1.0, "a relative tolerance in [0, 1)"),
-        )
-        for key, ok, requirement in checks:
-            if not ok:
-                raise ConfigError(
-                    f"{self.name}[{key}]", f"must be {requirement}, got {self.params[key]!r}"
-                )
+        super().__init__(**params)  # the framework checked the domains
         self._k = float(self.params["k"])
         self._rcond = float(self.params["rcond"])
 

@@ -33,6 +33,7 @@ from bench.errors import ConfigError
 from bench.manipulator import Manipulator
 from bench.method import METHODS, Method, StepResult
 from bench.objectives import Objective
+from bench.params import Interval
 from bench.problem import StepProblem
 from bench.trajectory import TaskTrajectory
 from methods.qp_velocity import BoxQP, active_set_polish, describe_active, solved
@@ -46,6 +47,7 @@ class QPAcceleration(Method):
     description = "total power + epsilon ||qdd||^2 (7.108), (7.119)-(7.120): cvxpy/Clarabel QP"
     levels = ("acceleration",)
     parameters = {"epsilon": 1.0}
+    domains = {"epsilon": Interval(float, 0.0, 1e6, closed="right")}
 
     def setup(
         self,

@@ -36,6 +36,7 @@ import numpy as np
 from bench.manipulator import Manipulator
 from bench.method import METHODS, Method, StepResult
 from bench.objectives import Objective
+from bench.params import Flag
 from bench.problem import StepProblem
 from bench.trajectory import TaskTrajectory
 
@@ -293,6 +294,7 @@ class QPVelocity(Method):
     levels = ("velocity",)
     references = {"velocity": ("kinetic",)}
     parameters = {"polish": True}
+    domains = {"polish": Flag()}
 
     def setup(
         self,

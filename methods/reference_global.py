@@ -53,6 +53,7 @@ import numpy as np
 
 from bench.manipulator import Manipulator
 from bench.method import METHODS, Method, StepResult
+from bench.params import ITERATIONS, TOLERANCE, Interval
 from bench.problem import StepProblem
 from methods.slsqp_multistart import (
     inside_limits,
@@ -114,6 +115,14 @@ class ReferenceGlobal(Method):
         "maxiter": 500,
         "constraint_tol": 1e-9,
         "fallback_starts": 200,
+    }
+    domains = {
+        "grid": Interval(int, 2, 10**5),
+        "polish": Interval(int, 0, 10**5),
+        "ftol": TOLERANCE,
+        "maxiter": ITERATIONS,
+        "constraint_tol": TOLERANCE,
+        "fallback_starts": Interval(int, 0, 10**6),
     }
 
     last_resolution: GridResolution | None = None

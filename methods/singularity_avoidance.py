@@ -32,6 +32,7 @@ from bench.errors import ConfigError
 from bench.manipulator import Manipulator
 from bench.method import METHODS, Method, StepResult
 from bench.objectives import Objective
+from bench.params import ITERATIONS, POSITIVE, TOLERANCE, Text
 from bench.problem import StepProblem
 from bench.trajectory import TaskTrajectory
 
@@ -65,6 +66,15 @@ class SingularityAvoidance(Method):
         "ftol": 1e-10,
         "maxiter": 200,
         "constraint_tol": 1e-7,
+    }
+    domains = {
+        "criterion": Text(),
+        "max_rate": POSITIVE,
+        "sense": Text(),
+        "fd_step": TOLERANCE,
+        "ftol": TOLERANCE,
+        "maxiter": ITERATIONS,
+        "constraint_tol": TOLERANCE,
     }
 
     def setup(

@@ -13,6 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from bench.method import METHODS, Method, StepResult
+from bench.params import ITERATIONS, TOLERANCE, Flag
 from bench.problem import StepProblem
 
 
@@ -24,6 +25,12 @@ class SLSQP(Method):
     description = "SciPy SLSQP on the level's constrained problem, warm-started"
     levels = ("position", "velocity", "acceleration")
     parameters = {"ftol": 1e-9, "maxiter": 200, "constraint_tol": 1e-7, "scale_objective": True}
+    domains = {
+        "ftol": TOLERANCE,
+        "maxiter": ITERATIONS,
+        "constraint_tol": TOLERANCE,
+        "scale_objective": Flag(),
+    }
 
     def step(self, problem: StepProblem) -> StepResult:
         from scipy.optimize import Bounds, minimize

@@ -36,6 +36,7 @@ import numpy as np
 
 from bench.manipulator import Manipulator
 from bench.method import METHODS, Method, StepResult
+from bench.params import ITERATIONS, TOLERANCE, Interval
 from bench.problem import StepProblem
 
 #: Rejection-sampling rounds of chart starts before giving up on the missing ones.
@@ -153,6 +154,12 @@ class SLSQPMultistart(Method):
     description = "SciPy SLSQP from N random feasible starts plus the warm start, best kept"
     levels = ("position",)
     parameters = {"starts": 20, "ftol": 1e-9, "maxiter": 200, "constraint_tol": 1e-7}
+    domains = {
+        "starts": Interval(int, 0, 10**5),
+        "ftol": TOLERANCE,
+        "maxiter": ITERATIONS,
+        "constraint_tol": TOLERANCE,
+    }
 
     def step(self, problem: StepProblem) -> StepResult:
         model = problem.model

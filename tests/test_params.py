@@ -208,3 +208,116 @@ def test_resolve_params_reports_bad_value_with_parametrized_key():
     with pytest.raises(ConfigError) as info:
         resolve_params("method", "slsqp", {"ftol": "abc"}, DEFAULTS)
     assert str(info.value) == "config key 'slsqp[ftol]': expected a float, got 'abc'"
+
+
+# -- declared domains, checked by the framework -------------------------------------------
+
+
+def _builtin_plugins():
+    from bench.manipulator import MANIPULATORS
+    from bench.method import METHODS
+    from bench.objectives import OBJECTIVES
+    from bench.trajectory import TRAJECTORIES
+
+    for registry in (METHODS, MANIPULATORS, OBJECTIVES, TRAJECTORIES):
+        for cls in registry:
+            if cls.__module__.split(".")[0] in ("bench", "methods", "manipulators"):
+                yield registry, cls
+
+
+#: Built-in plugins of other modules still being written this session, whose
+#: parameters have no declared domain yet (they keep their own checks).
+UNDECLARED = {"trac-ik", "levenberg-marquardt", "branch-tracking", "urdf"}
+
+
+def test_every_builtin_parameter_has_a_domain_that_holds_its_default():
+    missing = {
+        cls.name: sorted(set(cls.parameters) - set(cls.domains))
+        for _, cls in _builtin_plugins()
+        if cls.name not in UNDECLARED and set(cls.parameters) - set(cls.domains)
+    }
+    assert missing == {}
+    for _, cls in _builtin_plugins():
+        for key, domain in cls.domains.items():
+            assert domain.contains(cls.parameters[key]), (cls.name, key)
+
+
+def test_values_outside_a_declared_domain_are_refused_naming_plugin_key_and_domain():
+    """The kit's way (scikit-learn): generate invalid values from each declaration."""
+    from bench.params import format_value
+
+    tried = 0
+    for registry, cls in _builtin_plugins():
+        for key, domain in cls.domains.items():
+            for bad in domain.invalid():
+                with pytest.raises(ConfigError) as err:
+                    registry.create(f"{cls.name}[{key}={format_value(bad)}]")
+                assert err.value.key == f"{cls.name}[{key}]"
+                assert f"{cls.name}'s parameter {key} must be" in str(err.value)
+                tried += 1
+    assert tried > 100
+
+
+@pytest.mark.parametrize(
+    "spec, key",
+    [
+        ("slsqp[ftol=inf]", "ftol"),
+        ("slsqp[ftol=-1]", "ftol"),
+        ("slsqp[maxiter=0]", "maxiter"),
+        ("slsqp-multistart[starts=-1]", "starts"),
+        ("reference-global[grid=0]", "grid"),
+        ("pseudoinverse[feedback_gain=inf]", "feedback_gain"),
+        ("pseudoinverse[feedback_gain=-10]", "feedback_gain"),
+    ],
+)
+def test_the_issues_bad_method_parameters_are_refused(spec, key):
+    from bench.method import METHODS
+
+    with pytest.raises(ConfigError, match=rf"parameter {key} must be"):
+        METHODS.create(spec)
+
+
+@pytest.mark.parametrize(
+    "kind, spec, key",
+    [
+        ("objective", "joint-limit[p=-inf]", "p"),
+        ("manipulator", "thesis-planar-4dof[L1=inf]", "L1"),
+        ("manipulator", "thesis-planar-4dof[L1=-2]", "L1"),
+        ("manipulator", "thesis-planar-4dof[s2_min=9.0]", "s2_max"),  # inverted stroke limits
+        ("trajectory", "circle[radius=1e300]", "radius"),
+        ("trajectory", "line[steps=100000000000]", "steps"),
+    ],
+)
+def test_the_issues_bad_model_and_task_parameters_are_refused(kind, spec, key):
+    from bench.manipulator import MANIPULATORS
+    from bench.objectives import OBJECTIVES
+    from bench.trajectory import TRAJECTORIES
+
+    registry = {"objective": OBJECTIVES, "manipulator": MANIPULATORS, "trajectory": TRAJECTORIES}
+    with pytest.raises(ConfigError) as err:
+        registry[kind].create(spec)
+    assert err.value.key.endswith(f"[{key}]")
+
+
+def test_tuple_elements_take_the_declared_type_even_with_an_empty_default():
+    from bench.params import Interval, TupleOf, coerce
+
+    domain = TupleOf(Interval(float, -10.0, 10.0), multiple_of=3)
+    assert coerce("k", "(1,2,0.5)", (), domain) == (1.0, 2.0, 0.5)
+    assert coerce("k", "(a,b)", ()) == ("a", "b")  # no domain: strings, as before
+    with pytest.raises(ConfigError):
+        coerce("k", "(x,2,3)", (), domain)
+    assert not domain.contains((1.0, 2.0))
+
+
+def test_a_plugin_whose_default_is_outside_its_domain_is_refused_at_registration():
+    from bench.params import Interval
+    from bench.registry import Plugin, Registry
+
+    class Bad(Plugin):
+        name = "bad"
+        parameters = {"x": -1.0}
+        domains = {"x": Interval(float, 0.0, 1.0)}
+
+    with pytest.raises(ValueError, match="outside its domain"):
+        Registry("thing").register(Bad)

@@ -123,7 +123,7 @@ def test_bad_parameters_name_the_key(spec, key):
 
 
 def test_bad_parameter_given_directly():
-    with pytest.raises(ConfigError, match=r"'line\[steps\]'.*integer >= 2"):
+    with pytest.raises(ConfigError, match=r"'line\[steps\]'.*an integer in \[2, "):
         Line(steps=1)
 
 

@@ -191,7 +191,7 @@ def test_bad_joint_names_and_obstacles_fail_in_setup(arm, thesis):
             thesis, "velocity", KINETIC, trajectory, rng
         )
     assert err.value.accepted == ["s1", "s2", "s3"]
-    with pytest.raises(ConfigError, match=r"\(x, y, r, \.\.\.\)"):
+    with pytest.raises(ConfigError, match=r"obstacles must be a tuple of a multiple of 3"):
         METHODS.create("configuration-control[obstacles=(1.0,2.0)]").setup(
             arm, "velocity", KINETIC, trajectory, rng
         )
@@ -199,7 +199,7 @@ def test_bad_joint_names_and_obstacles_fail_in_setup(arm, thesis):
         METHODS.create("configuration-control[obstacles=(1.0,2.0,-0.1)]").setup(
             arm, "velocity", KINETIC, trajectory, rng
         )
-    with pytest.raises(ConfigError, match="numbers"):
+    with pytest.raises(ConfigError, match="expected a float"):  # the declared element type
         METHODS.create("configuration-control[obstacles=(1.0,a,0.1)]")
     # Parsed from text, obstacles become floats: the identity round-trips.
     method = METHODS.create("configuration-control[obstacles=(1,2,0.5)]")
