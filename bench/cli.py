@@ -215,6 +215,132 @@ def _list(kind: str | None) -> int:
     return 0
 
 
+#: An "ok" scenario whose max task error exceeds this [task units] is marked in the summary:
+#: it ran to the end without tracking its task (configuration-control's 0.27 m, say).
+TASK_ERROR_MARK = 1e-2
+#: Statuses of scenarios that stopped before the end (their sums cover part of it).
+STOPPED = ("error", "diverged", "invalid", "timeout")
+#: Terminal summary columns, most important first: (column, heading). The last ones are
+#: dropped first when the terminal is too narrow.
+TERMINAL_COLUMNS = (
+    ("method", "method"),
+    ("problem", "level/objective"),  # pos, vel, acc
+    ("status", "status"),
+    ("feasible_fraction", "feasible"),
+    ("max_task_error", "task err"),
+    ("max_loop_residual", "loop res"),
+    ("objective_integral", "obj integral"),
+    ("gap_within_1e-06", "gap<=1e-6"),
+    ("total_time", "time [s]"),
+    ("manipulator", "manipulator"),
+    ("trajectory", "trajectory"),
+    ("seed", "seed"),
+)
+#: Levels as the terminal summary writes them.
+LEVEL_SHORT = {"position": "pos", "velocity": "vel", "acceleration": "acc"}
+#: Columns summed or averaged over the steps done: partial for a stopped scenario (†).
+PARTIAL = ("objective_integral", "gap_within_1e-06", "feasible_fraction")
+
+
+def _cell(value: object) -> str:
+    import numpy as np
+
+    if isinstance(value, (float, np.floating)):
+        return f"{float(value):.3g}" if math.isfinite(float(value)) else "-"
+    if isinstance(value, (int, np.integer)) and not isinstance(value, bool):
+        return str(int(value))
+    text = str(value)
+    return "-" if text in ("nan", "None", "") else text
+
+
+def _fit(text: str, width: int) -> str:
+    return text if len(text) <= width else text[: max(width - 1, 0)] + "…"
+
+
+def terminal_summary(summary: Any, width: int | None = None) -> str:
+    """The summary table for a terminal ``width`` characters wide (default: this
+    terminal's, shutil.get_terminal_size), then the scenarios that did not end ok with
+    their reasons. Columns are dropped from the least important (TERMINAL_COLUMNS) and
+    method names shortened with "…" until every line fits; identity columns with one
+    value for the whole run are said once above the table. "ok*" marks an ok scenario
+    whose max task error exceeds TASK_ERROR_MARK; "†" a number of a stopped scenario
+    that covers the steps it did only."""
+    import shutil
+    import textwrap
+
+    width = max(int(width or shutil.get_terminal_size((100, 24)).columns), 40)
+    rows = []
+    for _, r in summary.iterrows():
+        row = {c: _cell(r[c]) if c in r else "-" for c, _ in TERMINAL_COLUMNS if c != "problem"}
+        level = str(r.get("level", ""))
+        row["problem"] = f"{LEVEL_SHORT.get(level, level)}/{r.get('objective', '')}"
+        status = str(r.get("status", ""))
+        error = float(r["max_task_error"]) if "max_task_error" in r else math.nan
+        if status == "ok" and error > TASK_ERROR_MARK:
+            row["status"] = "ok*"
+        if status in STOPPED:
+            for c in PARTIAL:
+                if row.get(c, "-") != "-":
+                    row[c] += "†"
+        rows.append(row)
+    present = [(c, h) for c, h in TERMINAL_COLUMNS if c == "problem" or c in summary]
+    constant = [
+        (c, h)
+        for c, h in present
+        if c in ("manipulator", "trajectory", "seed") and len({r[c] for r in rows}) <= 1
+    ]
+    columns = [ch for ch in present if ch not in constant]
+
+    def widths(cols: list[tuple[str, str]]) -> list[int]:
+        return [max([len(h)] + [len(r[c]) for r in rows]) for c, h in cols]
+
+    def total(w: list[int]) -> int:
+        return sum(w) + 2 * (len(w) - 1)
+
+    w = widths(columns)
+    if total(w) > width:  # shorten the method names first, then drop the last columns
+        w[0] = min(w[0], max(20, width // 5))
+    while len(columns) > 3 and total(w) > width:
+        columns, w = columns[:-1], w[:-1]
+    if total(w) > width:
+        w[0] = max(8, w[0] - (total(w) - width))
+    right = {c for c, _ in columns[3:] if c not in ("manipulator", "trajectory")}
+
+    def line(cells: list[str]) -> str:
+        out = []
+        for (c, _), k, text in zip(columns, w, cells, strict=True):
+            text = _fit(text, k)
+            out.append(text.rjust(k) if c in right else text.ljust(k))
+        return _fit("  ".join(out).rstrip(), width)
+
+    lines = []
+    if constant:
+        lines.append(_fit(", ".join(f"{h}: {rows[0][c]}" for c, h in constant), width))
+    lines.append(line([h for _, h in columns]))
+    lines += [line([r[c] for c, _ in columns]) for r in rows]
+    dropped = [h for c, h in present if (c, h) not in columns and (c, h) not in constant]
+    notes = []
+    if any(r["status"] == "ok*" for r in rows):
+        notes.append(f"ok*: ran to the end, but its max task error is above {TASK_ERROR_MARK:g}")
+    if any("†" in v for r in rows for v in r.values()):
+        notes.append("†: over the steps done before the scenario stopped")
+    if dropped:
+        notes.append("not shown at this width: " + ", ".join(dropped))
+    if notes:
+        lines += [""] + [_fit(n, width) for n in notes]
+    bad = [r for _, r in summary.iterrows() if str(r.get("status", "")) != "ok"]
+    if bad:
+        lines += ["", f"not ok ({len(bad)} of {len(summary)}):"]
+        several = "manipulator" in summary and summary["manipulator"].nunique() > 1
+        for r in bad:
+            head = f"  {r['status']}: {r['method']} {r['level']}/{r['objective']}"
+            if several:
+                head += f" on {r['manipulator']}"
+            text = f"{head}: {_cell(r.get('reason', ''))}"
+            lines += textwrap.wrap(text, width, subsequent_indent="      ", break_on_hyphens=False)
+    return "\n".join(lines)
+
+
 def run_exit_status(summary: Any) -> int:
     """Exit status of ``rrbench run`` for its summary table: 1 if a scenario failed, else 0."""
     return 1 if summary["status"].isin(FAILING).any() else 0
@@ -237,7 +363,7 @@ def verdict_warnings(summary: Any) -> list[str]:
 def _run(args: argparse.Namespace) -> int:
     from bench.config import DEFAULT_CONFIG, load_config
     from bench.executors import import_plugin_modules, make_executor
-    from bench.runner import default_run_dir, format_summary, run
+    from bench.runner import default_run_dir, run
 
     if args.timeout is not None and not (math.isfinite(args.timeout) and args.timeout > 0):
         raise ConfigError("--timeout", f"expected a positive number of seconds, got {args.timeout}")
@@ -271,7 +397,7 @@ def _run(args: argparse.Namespace) -> int:
         executor=executor,
         timeout=args.timeout,
     )
-    print(format_summary(summary))
+    print(terminal_summary(summary))
     for line in verdict_warnings(summary):
         print(f"rrbench: warning: {line}", file=sys.stderr)
     print(f"\nrun directory: {out}")
@@ -299,22 +425,17 @@ def _run(args: argparse.Namespace) -> int:
 def _show(args: argparse.Namespace) -> int:
     import pandas as pd
 
-    from bench.runner import format_summary
-
     path = args.run_dir / "summary.parquet"
     if not path.exists():
         raise RRBenchError(f"{args.run_dir}: not a run directory (no summary.parquet)")
     summary = pd.read_parquet(path)
-    if args.all_columns:
-        with pd.option_context("display.max_columns", None, "display.width", 200):
-            print(summary.to_string(index=False))
+    if args.all_columns:  # every column, in blocks as wide as the terminal
+        import shutil
+
+        width = shutil.get_terminal_size((100, 24)).columns
+        print(summary.to_string(index=False, line_width=width, max_colwidth=width // 3))
     else:
-        print(format_summary(summary))
-    reasons = summary[summary["status"] != "ok"]
-    for _, row in reasons.iterrows():
-        print(
-            f"{row['status']}: {row['method']} {row['level']}/{row['objective']}: {row['reason']}"
-        )
+        print(terminal_summary(summary))
     return 0
 
 
