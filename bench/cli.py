@@ -557,6 +557,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help()
         return 2
     try:
+        if args.command in ("list", "run", "solve"):
+            from bench.registry import load_plugin_modules
+
+            load_plugin_modules()  # RRBENCH_PLUGIN_MODULES, the same way in every command
         if args.command == "list":
             return _list(args.kind)
         if args.command == "run":

@@ -18,13 +18,21 @@ class ConfigError(RRBenchError):
 
     `str()` reads like ``config key 'levels[1]': unknown level 'pos'; accepted: position,
     velocity, acceleration``; the ``accepted`` part appears only when `accepted` is given.
+    A key that starts with "-" is called an option (``option '--timeout': ...``), one in
+    capitals an environment variable.
     """
 
     def __init__(self, key: str, message: str, accepted: Sequence[str] | None = None) -> None:
         self.key = key
         self.message = message
         self.accepted = None if accepted is None else list(accepted)
-        text = f"config key '{key}': {message}"
+        if key.startswith("-"):  # a command-line option, e.g. --timeout
+            what = "option"
+        elif key.isupper() and key.replace("_", "").isalnum():  # RRBENCH_PLUGIN_MODULES
+            what = "environment variable"
+        else:
+            what = "config key"
+        text = f"{what} '{key}': {message}"
         if self.accepted is not None:
             text += f"; accepted: {', '.join(self.accepted) or '(none)'}"
         super().__init__(text)

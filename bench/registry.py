@@ -12,12 +12,12 @@ from __future__ import annotations
 import importlib
 import pkgutil
 import warnings
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from importlib.metadata import entry_points
 from types import ModuleType
 from typing import ClassVar, Generic, TypeVar
 
-from bench.errors import ConfigError, UnknownPluginError
+from bench.errors import ConfigError, RRBenchError, UnknownPluginError
 from bench.params import canonical_name, parse_name, resolve_params
 
 _SUPPORTED_DEFAULTS = (bool, int, float, str, tuple, type(None))
@@ -80,6 +80,7 @@ class Registry(Generic[P]):
         self.broken: dict[str, str] = {}
         self._classes: dict[str, type[P]] = {}
         self._discovered = False
+        self._clash: PluginClashError | None = None
 
     def register(self, cls: type[P]) -> type[P]:
         """Register `cls` under ``cls.name``; usable as a class decorator (returns `cls`).
@@ -96,12 +97,14 @@ class Registry(Generic[P]):
         for key, default in cls.parameters.items():
             if not key.isidentifier() or not isinstance(default, _SUPPORTED_DEFAULTS):
                 raise ValueError(f"{name}: unsupported parameter {key}={default!r}")
+        if not self._discovered and not _inside(cls, self.package):
+            # A plugin from outside the package (RRBENCH_PLUGIN_MODULES, a test, a script)
+            # meets the built-ins first, so that a name clash is refused as it is for an
+            # entry point, whatever the order of the imports.
+            self._discover()
         old = self._classes.get(name)
         if old is not None and _qualified(old) != _qualified(cls):
-            raise ValueError(
-                f"{self.kind} name '{name}' of {_qualified(cls)} is already taken by "
-                f"{_qualified(old)}"
-            )
+            raise PluginClashError(self.kind, name, old, cls)
         self._classes[name] = cls
         return cls
 
@@ -139,7 +142,11 @@ class Registry(Generic[P]):
         return len(self._classes)
 
     def _discover(self) -> None:
-        """Import the package modules and load the entry points, once."""
+        """Import the package modules and load the entry points, once. A name clash
+        (:class:`PluginClashError`) is not a broken plugin: it is raised, now and on every
+        later use of the registry, until one of the two definitions is renamed."""
+        if self._clash is not None:
+            raise self._clash
         if self._discovered:
             return
         self._discovered = True  # set first: plugin modules may use the registry on import
@@ -153,6 +160,9 @@ class Registry(Generic[P]):
                         self.register(obj)  # a no-op if its module registered it already
                     elif not isinstance(obj, ModuleType):
                         raise TypeError(f"{ep.value} is neither a plugin class nor a module")
+                except PluginClashError as exc:
+                    self._clash = exc
+                    raise
                 except Exception as exc:  # a broken plugin must not break the registry
                     self._mark_broken(ep.name, exc)
 
@@ -167,6 +177,9 @@ class Registry(Generic[P]):
                 continue
             try:
                 importlib.import_module(info.name)
+            except PluginClashError as exc:
+                self._clash = exc
+                raise
             except Exception as exc:
                 self._mark_broken(info.name, exc)
 
@@ -179,6 +192,80 @@ class Registry(Generic[P]):
 
 def _qualified(cls: type) -> str:
     return f"{cls.__module__}.{cls.__qualname__}"
+
+
+def _inside(cls: type, package: str | None) -> bool:
+    module = str(getattr(cls, "__module__", ""))
+    return package is not None and (module == package or module.startswith(package + "."))
+
+
+def _where(cls: type) -> str:
+    """A plugin class and the file that defines it, for messages."""
+    import inspect
+
+    try:
+        return f"{_qualified(cls)} ({inspect.getfile(cls)})"
+    except (TypeError, OSError):
+        return _qualified(cls)
+
+
+class PluginClashError(RRBenchError, ValueError):
+    """Two plugin classes under one name: refused on every route (package, entry point,
+    RRBENCH_PLUGIN_MODULES), naming both definitions."""
+
+    def __init__(self, kind: str, name: str, old: type, new: type) -> None:
+        self.name, self.old, self.new = name, old, new
+        super().__init__(
+            f"{kind} name '{name}' of {_where(new)} is already taken by {_where(old)}: "
+            "rename one of them"
+        )
+
+
+#: Environment variable naming plugin modules to import (comma-separated), in every command.
+PLUGIN_MODULES_ENV = "RRBENCH_PLUGIN_MODULES"
+
+
+def load_plugin_modules(names: Iterable[str] | None = None) -> list[str]:
+    """Import the plugin modules ``names`` (default: those of RRBENCH_PLUGIN_MODULES), so
+    that they register their plugins; the modules imported. A module that cannot be
+    imported is a ConfigError naming it (a misspelt name must not end as "unknown
+    method"); a name clash with a registered plugin is a :class:`PluginClashError`.
+    Every command of the CLI calls this first, so that list, solve and run see the same
+    plugins."""
+    import os
+    import sys
+
+    if names is None:
+        names = os.environ.get(PLUGIN_MODULES_ENV, "").split(",")
+    loaded = []
+    for name in (n.strip() for n in names):
+        if not name or name == "__main__":
+            continue
+        if name not in sys.modules:
+            try:
+                importlib.import_module(name)
+            except RRBenchError:
+                raise
+            except (Exception, SystemExit) as exc:
+                raise ConfigError(
+                    PLUGIN_MODULES_ENV,
+                    f"cannot import plugin module '{name}': {type(exc).__name__}: {exc}",
+                ) from None
+        loaded.append(name)
+    return loaded
+
+
+def plugin_files(classes: Iterable[type]) -> dict[str, str]:
+    """The file that defines each plugin class, by its ``module.QualName``."""
+    import inspect
+
+    out = {}
+    for cls in classes:
+        try:
+            out[_qualified(cls)] = inspect.getfile(cls)
+        except (TypeError, OSError):
+            out[_qualified(cls)] = "<unknown>"
+    return out
 
 
 def source_hash(cls: type) -> str:

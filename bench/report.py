@@ -917,6 +917,11 @@ def _metadata_html(run: Run) -> str:
             f"{len(run.summary)}" + (f" (+{len(run.missing)} not run)" if run.missing else ""),
         ),
         ("seeds", ", ".join(str(s) for s in seeds)),
+        ("config file", env.get("config_file") or "-"),
+        (
+            "plugin files",
+            "; ".join(f"{k}: {v}" for k, v in (env.get("plugin_files") or {}).items()) or "-",
+        ),
         ("git commit", env.get("git_commit") or "-"),
         ("python", env.get("python", "")),
         ("versions", ", ".join(f"{k} {v}" for k, v in versions.items() if v)),

@@ -42,6 +42,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from bench.config import RunConfig, Scenario
+from bench.errors import RRBenchError
 from bench.method import ABORTED
 
 if TYPE_CHECKING:
@@ -249,33 +250,72 @@ def run_scenario(
     return steps, summary
 
 
-def environment() -> dict[str, Any]:
-    """Versions, git commit, platform and date: what a reader needs to reproduce a run."""
-    from importlib import metadata
-
-    versions = {}
-    for dist in ("rrbench", "numpy", "scipy", "sympy", "pandas", "pyarrow"):
-        try:
-            versions[dist] = metadata.version(dist)
-        except metadata.PackageNotFoundError:
-            versions[dist] = None
-    commit = None
+def _git_commit(directory: Path) -> str | None:
+    """The commit checked out where ``directory`` lies (None outside a git checkout)."""
     try:
         out = subprocess.run(
             ["git", "rev-parse", "HEAD"],
-            cwd=Path(__file__).resolve().parent,
+            cwd=directory,
             capture_output=True,
             text=True,
             timeout=5,
         )
-        if out.returncode == 0:
-            commit = out.stdout.strip()
+        return out.stdout.strip() if out.returncode == 0 else None
     except (OSError, subprocess.SubprocessError):
-        pass
+        return None
+
+
+def environment(config: RunConfig | None = None) -> dict[str, Any]:
+    """Versions, git commit, platform and date: what a reader needs to reproduce a run.
+
+    With the run's ``config``: ``config_file`` (its path), ``plugin_files`` (the file of
+    every method and manipulator class its scenarios use) and the versions of the
+    distributions those plugins come from; ``git_commit`` is that of the checkout the
+    config file lies in (else of the one this package was loaded from, else None:
+    after ``pip install .`` the framework itself is no checkout), ``rrbench_commit``
+    that of this package's own checkout.
+    """
+    from importlib import metadata
+
+    dists = ["rrbench", "numpy", "scipy", "sympy", "pandas", "pyarrow", "cvxpy", "clarabel"]
+    dists += ["matplotlib"]
+    files: dict[str, str] = {}
+    config_file = None
+    if config is not None:
+        from bench.manipulator import MANIPULATORS
+        from bench.method import METHODS
+        from bench.registry import plugin_files
+
+        classes = []
+        for scenario in config.scenarios:
+            pairs = ((METHODS, scenario.method), (MANIPULATORS, scenario.manipulator))
+            for registry, spec in pairs:
+                try:
+                    classes.append(registry.get(spec.split("[")[0]))
+                except RRBenchError:
+                    continue
+        files = plugin_files(dict.fromkeys(classes))
+        owners = metadata.packages_distributions()
+        for qualified in files:
+            top = qualified.split(".")[0]
+            dists += owners.get(top, [])
+        if config.source and config.source != "<config>" and Path(config.source).exists():
+            config_file = str(Path(config.source).resolve())
+    versions = {}
+    for dist in dict.fromkeys(dists):
+        try:
+            versions[dist] = metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            versions[dist] = None
+    own = _git_commit(Path(__file__).resolve().parent)
+    commit = _git_commit(Path(config_file).parent) if config_file else None
     return {
         "python": sys.version.split()[0],
         "versions": versions,
-        "git_commit": commit,
+        "git_commit": commit or own,
+        "rrbench_commit": own,
+        "config_file": config_file,
+        "plugin_files": files,
         "platform": platform.platform(),
         "machine": platform.machine(),
         "processor": platform.processor() or None,
@@ -510,7 +550,7 @@ def run(
         if nonempty
         else pd.DataFrame(columns=list(SCENARIO_COLUMNS))
     )
-    env = environment()
+    env = environment(config)
     env["wall_time"] = time.perf_counter() - started
     env["scenarios"] = len(keys)
     env["executed"] = len(tasks)

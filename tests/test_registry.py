@@ -198,3 +198,45 @@ def test_register_rejects_invalid_plugins():
     with pytest.raises(TypeError):
         reg.register(dict)
     assert reg.names() == []
+
+
+def test_a_name_clash_is_refused_the_same_way_on_both_routes(plugins, monkeypatch, tmp_path):
+    from bench.registry import PluginClashError
+
+    write(
+        tmp_path / f"{plugins}_clash.py",
+        """
+        from bench.registry import Plugin
+
+        class OtherX(Plugin):
+            name = "x"
+        """,
+    )
+    clash = importlib.import_module(f"{plugins}_clash")
+    # the entry-point route: loaded after the package, it meets the package's x
+    monkeypatch.setattr(
+        registry_module,
+        "entry_points",
+        lambda *, group: [EntryPoint("x", f"{plugins}_clash:OtherX", group)],
+    )
+    reg = widgets(plugins)
+    for _ in range(2):  # refused now and on every later use, not skipped
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # the broken module's warning
+            with pytest.raises(PluginClashError) as err:
+                reg.names()
+        text = str(err.value)
+        assert f"{plugins}.xmod.X" in text and f"{plugins}_clash.OtherX" in text
+        assert "xmod.py" in text and "_clash.py" in text
+    # the module route (RRBENCH_PLUGIN_MODULES, a script): registered before discovery, it
+    # still meets the package's x first, whichever is imported first
+    monkeypatch.setattr(registry_module, "entry_points", lambda *, group: [])
+    for module in [m for m in sys.modules if m.startswith(f"{plugins}.") or m == plugins]:
+        del sys.modules[module]
+    fresh = widgets(plugins)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        with pytest.raises(PluginClashError) as err:
+            fresh.register(clash.OtherX)
+    assert f"{plugins}.xmod.X" in str(err.value) and "OtherX" in str(err.value)
+    assert fresh.get("x").__module__ == f"{plugins}.xmod"  # the package's x stays
