@@ -161,13 +161,30 @@ def _parser() -> argparse.ArgumentParser:
             "at the acceleration level the task acceleration."
         ),
     )
-    p.add_argument("--manipulator", default="thesis-planar-4dof")
-    p.add_argument("--method", default="slsqp")
-    p.add_argument("--level", default="position", choices=("position", "velocity", "acceleration"))
-    p.add_argument("--objective", default=None, help="default: the level's thesis objective")
-    p.add_argument("--target", required=True, help="comma-separated task values, e.g. 4.5,6.0")
-    p.add_argument("--dt", type=float, default=0.025, help="time step for rate bounds [s]")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--manipulator", default="thesis-planar-4dof", help="manipulator (default: %(default)s)"
+    )
+    p.add_argument("--method", default="slsqp", help="method (default: %(default)s)")
+    p.add_argument(
+        "--level",
+        default="position",
+        choices=("position", "velocity", "acceleration"),
+        help="level (default: %(default)s)",
+    )
+    p.add_argument(
+        "--objective",
+        default=None,
+        help="default: the level's thesis objective (potential, kinetic, power)",
+    )
+    p.add_argument(
+        "--target",
+        required=True,
+        help="comma-separated task values, e.g. 4.5,6.0 or -0.1,0.2 (rates may be negative)",
+    )
+    p.add_argument(
+        "--dt", type=float, default=0.025, help="time step of the rate bounds [s] (default: 0.025)"
+    )
+    p.add_argument("--seed", type=int, default=0, help="random seed (default: %(default)s)")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     return parser
 
@@ -341,6 +358,41 @@ def terminal_summary(summary: Any, width: int | None = None) -> str:
     return "\n".join(lines)
 
 
+def canonical_filter(text: str) -> str | None:
+    """The canonical name of a ``--filter`` that names a plugin configuration (e.g.
+    ``pseudoinverse[k=2]`` gives ``pseudoinverse[k=2.0]``, as scenario labels write it),
+    or None if it names none."""
+    from bench.manipulator import MANIPULATORS
+    from bench.method import METHODS
+    from bench.objectives import OBJECTIVES
+    from bench.params import canonical_name, parse_name, resolve_params
+    from bench.trajectory import TRAJECTORIES
+
+    try:
+        name, raw = parse_name(text.strip())
+    except RRBenchError:
+        return None
+    for registry in (METHODS, MANIPULATORS, TRAJECTORIES, OBJECTIVES):
+        if name in registry:
+            cls = registry.get(name)
+            try:
+                params = resolve_params(registry.kind, name, raw, cls.parameters)
+            except RRBenchError:
+                return None
+            return canonical_name(name, params, cls.parameters)
+    return None
+
+
+def _matches(label: str, text: str, canonical: str | None) -> bool:
+    """A scenario label matches a filter that it contains, or whose canonical plugin
+    name is one of its parts (``method | manipulator | trajectory | level/objective``)."""
+    if text in label:
+        return True
+    parts = [p.strip() for p in label.split("|")]
+    parts += [q for p in parts for q in p.split("/")]
+    return canonical is not None and canonical in parts
+
+
 def run_exit_status(summary: Any) -> int:
     """Exit status of ``rrbench run`` for its summary table: 1 if a scenario failed, else 0."""
     return 1 if summary["status"].isin(FAILING).any() else 0
@@ -383,8 +435,15 @@ def _run(args: argparse.Namespace) -> int:
     else:
         config = load_config(path)
         config_text = path.read_text()
+    if args.workers is not None and args.executor in ("serial", "inline"):
+        raise ConfigError(
+            "--workers", f"--executor {args.executor} runs one scenario at a time: drop --workers"
+        )
     if args.filter:
-        config.scenarios = [s for s in config.scenarios if all(f in s.label for f in args.filter)]
+        wanted = [(f, canonical_filter(f)) for f in args.filter]
+        config.scenarios = [
+            s for s in config.scenarios if all(_matches(s.label, f, c) for f, c in wanted)
+        ]
         if not config.scenarios:
             raise ConfigError("--filter", "no scenario label contains " + " and ".join(args.filter))
     out = args.out or default_run_dir(config)
@@ -532,13 +591,35 @@ def _solve(args: argparse.Namespace) -> int:
         print(json.dumps(record, indent=2))
     else:
         unit = {"position": "", "velocity": " (rates)", "acceleration": " (accelerations)"}
-        print(f"{record['status']}: {record['message']}")
+        message = str(record["message"] or "").strip()
+        print(f"{record['status']}: {message}" if message else str(record["status"]))
         print(f"joints{unit[args.level]}:")
         for name, value in record["joints"].items():
             print(f"  {name:>12} = {value: .6f}")
         for key in ("objective_value", "task_residual", "loop_closure_residual", "bound_violation"):
             print(f"{key.replace('_', ' ')}: {record[key]:.6g}")
     return 0 if result.converged else 1
+
+
+#: Options whose value may start with "-" (a negative number): argparse would take it for
+#: an option, so ``--target -0.1,0.2`` is read as ``--target=-0.1,0.2``.
+NEGATIVE_VALUE_OPTIONS = ("--target",)
+
+
+def _join_negative_values(argv: Sequence[str]) -> list[str]:
+    out: list[str] = []
+    args = list(argv)
+    i = 0
+    while i < len(args):
+        if args[i] in NEGATIVE_VALUE_OPTIONS and i + 1 < len(args):
+            value = args[i + 1]
+            if value.startswith("-") and value[1:2].replace(".", "0").isdigit():
+                out.append(f"{args[i]}={value}")
+                i += 2
+                continue
+        out.append(args[i])
+        i += 1
+    return out
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -552,7 +633,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         for name in THREAD_VARIABLES:
             os.environ.setdefault(name, "1")
     parser = _parser()
-    args = parser.parse_args(argv)
+    args = parser.parse_args(_join_negative_values(sys.argv[1:] if argv is None else argv))
     if args.command is None:
         parser.print_help()
         return 2

@@ -1338,7 +1338,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--format",
-        default="png",
+        default=None,
         metavar="FMT",
         help=f"format of --figures files: {', '.join(FIGURE_FORMATS)} (default: png)",
     )
@@ -1353,7 +1353,10 @@ def main(args: argparse.Namespace) -> int:
     User errors (not a run directory, a bad --format) raise ConfigError, which the
     CLI reports in one line with exit status 2.
     """
-    fmt = str(getattr(args, "format", "png")).lower()
+    given = getattr(args, "format", None)
+    if given is not None and getattr(args, "figures", None) is None:
+        raise ConfigError("--format", "applies to --figures files: give --figures DIR too")
+    fmt = str(given or "png").lower()
     if getattr(args, "figures", None) is not None and fmt not in FIGURE_FORMATS:
         raise ConfigError("--format", f"unknown figure format {fmt!r}", FIGURE_FORMATS)
     tic = time.perf_counter()
