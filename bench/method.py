@@ -131,12 +131,19 @@ class Method(Plugin):
         timeout: float | None = None,
         on_step: Callable[[int], None] | None = None,
         divergence: float = 1.0,
+        method_model: Manipulator | None = None,
     ) -> Resolution:
         """Run the method along ``trajectory`` from the state (q0, qd0).
 
         At the integrated levels a state whose loop-closure residual or task error
         exceeds ``divergence`` [m, task units] stops the scenario as ``diverged``:
         past that point the integration no longer describes the mechanism.
+        ``model`` builds the step problems and integrates; ``method_model`` (default
+        ``model``) is the instance of the same model that the method is handed in
+        ``setup`` and as ``problem.model``, so that what a method does to its own
+        instance moves nothing the framework records (bench.runner passes one).
+        Each step's arrays reach the method as private read-only copies
+        (:func:`handed_problem`), and its answer is copied on return.
         """
         n, steps, dt = model.n_joints, trajectory.n_steps, trajectory.dt
         q_rows = np.full((steps, n), np.nan)
@@ -154,7 +161,8 @@ class Method(Plugin):
         )
         start = time.perf_counter()
         try:
-            self.setup(model, level, objective, trajectory, np.random.default_rng(seed))
+            handed = model if method_model is None else method_model
+            self.setup(handed, level, objective, trajectory, np.random.default_rng(seed))
         except Exception as exc:  # a plugin bug is recorded, not raised
             res.status, res.reason = "error", f"setup: {type(exc).__name__}: {exc}"
             return res
@@ -185,6 +193,7 @@ class Method(Plugin):
                 u_prev.copy(),
                 feedback_gain=gain,
             )
+            problem = handed_problem(problem, handed)
             tic = time.perf_counter()
             try:
                 out = self.step(problem)
@@ -195,7 +204,7 @@ class Method(Plugin):
             if not isinstance(out, StepResult):
                 res.status, res.reason = "invalid", f"step {k}: returned {type(out).__name__}"
                 break
-            u = np.asarray(out.solution, dtype=float)
+            u = np.array(out.solution, dtype=float)  # a copy: the method keeps no handle
             if u.shape != (n,):
                 res.status = "invalid"
                 res.reason = f"step {k}: solution has shape {u.shape}, expected ({n},)"
@@ -244,6 +253,40 @@ class Method(Plugin):
             res.reason = f"{bad} of {res.steps_done} steps did not converge (first: step {first}: "
             res.reason += f"{res.messages[first]})"
         return res
+
+
+#: The arrays of a StepProblem that a method receives as private read-only copies.
+HANDED_ARRAYS = (
+    "q",
+    "qd",
+    "target",
+    "target_rate",
+    "target_accel",
+    "lower",
+    "upper",
+    "u0",
+    "A",
+    "b",
+)
+
+
+def handed_problem(problem: StepProblem, model: Manipulator) -> StepProblem:
+    """``problem`` as a method receives it: its arrays private read-only copies, ``model``.
+
+    A method that writes into ``problem.q`` gets a ValueError (numpy's "assignment
+    destination is read-only"), recorded as an ``error``; one that makes a copy
+    writeable again changes only that copy. The framework keeps its own arrays.
+    """
+    import dataclasses
+
+    frozen: dict[str, object] = {}
+    for name in HANDED_ARRAYS:
+        value = getattr(problem, name)
+        if value is not None:
+            copy = np.array(value, dtype=float)
+            copy.flags.writeable = False
+            frozen[name] = copy
+    return dataclasses.replace(problem, model=model, **frozen)
 
 
 def _drift(model: Manipulator, q: np.ndarray, target: np.ndarray) -> float:

@@ -325,13 +325,16 @@ def grade(
     resolution: Resolution,
     n_steps: int,
     reference_cache: Any = None,
+    model: Manipulator | None = None,
 ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
     """The framework's verdict on a resolution: step columns and summary.
 
-    Every number is computed by instances of the scenario's model, objective,
-    trajectory and reference made here from their registries, which the method
-    never held: a method that changed its own instances (replaced
-    ``problem.model.loop_closure``, say) changes nothing graded. Feasibility of each
+    Every number is computed by instances of the scenario's objective, trajectory and
+    reference made here from their registries, and of its model (``model``, the
+    framework's own instance that integrated the run, or a new one), which the
+    method never held: a method that changed its own instances (replaced
+    ``problem.model.loop_closure``, say) changes nothing graded; one that changed
+    their classes is caught by :class:`Seal` before this runs. Feasibility of each
     step against :class:`Tolerances` (the model's, updated by the scenario's
     ``tolerances``), the optimality gap against the certified reference where there
     is one (bench.reference), and the status: a scenario that ran to the end
@@ -343,7 +346,7 @@ def grade(
     from bench.objectives import OBJECTIVES
     from bench.trajectory import TRAJECTORIES
 
-    model = MANIPULATORS.create(scenario.manipulator)
+    model = MANIPULATORS.create(scenario.manipulator) if model is None else model
     objective = OBJECTIVES.create(scenario.objective)
     trajectory = TRAJECTORIES.create(scenario.trajectory).generate(
         model.task(model.initial_configuration())
@@ -383,3 +386,94 @@ def grade(
             reason += f"; {summary['reason']}"
         summary["status"], summary["reason"] = "infeasible", reason
     return steps, summary
+
+
+#: Modules whose names the framework's integration and grading call: a method that
+#: rebinds one while it runs is caught by :class:`Seal`.
+SEALED_MODULES = (
+    "bench.codegen",
+    "bench.manipulator",
+    "bench.method",
+    "bench.metrics",
+    "bench.model",
+    "bench.objectives",
+    "bench.problem",
+    "bench.reference",
+    "bench.registry",
+    "bench.runner",
+    "bench.trajectory",
+    "numpy",
+    "numpy.linalg",
+)
+#: Prefix of the modules of generated model code (bench.codegen).
+GENERATED_PREFIX = "rrbench_generated_"
+_MISSING = object()
+
+
+class Seal:
+    """What a method must leave alone while it runs, to be checked (and put back) after.
+
+    Identity snapshots of the attribute dicts of every registered plugin class but
+    the method's own (models, objectives, trajectories, the other methods: the
+    references among them) and of their bases, of the framework's modules
+    (SEALED_MODULES, the plugins' modules, every generated-code module) and their
+    entries in ``sys.modules``, and of the registries' name tables. A fresh instance
+    made after the run would inherit a patched class or module, so the grading
+    would be fooled; :meth:`check` finds each replaced, removed or (in a class)
+    added attribute, restores it, and names it. A module may gain names (a lazy
+    import adds a submodule); a class may not.
+    """
+
+    def __init__(self, exclude: tuple[type, ...] = ()) -> None:
+        import sys
+
+        from bench.manipulator import MANIPULATORS
+        from bench.method import METHODS
+        from bench.objectives import OBJECTIVES
+        from bench.trajectory import TRAJECTORIES
+
+        registries = (METHODS, MANIPULATORS, OBJECTIVES, TRAJECTORIES)
+        classes: dict[type, None] = {}
+        for registry in registries:
+            for cls in registry:
+                if cls in exclude:
+                    continue
+                for klass in cls.__mro__[:-1]:  # not object
+                    classes.setdefault(klass, None)
+        names = set(SEALED_MODULES) | {c.__module__ for c in classes}
+        names |= {n for n in sys.modules if n.startswith(GENERATED_PREFIX)}
+        self._modules = {n: sys.modules[n] for n in sorted(names) if n in sys.modules}
+        self._module_dicts = {n: dict(vars(m)) for n, m in self._modules.items()}
+        self._classes = {c: dict(vars(c)) for c in classes}
+        self._registries = {r.kind: (r, dict(r._classes)) for r in registries}
+
+    def check(self) -> list[str]:
+        """Names of what changed since the seal was made; every change is undone."""
+        import sys
+
+        changed: list[str] = []
+        for name, module in self._modules.items():
+            if sys.modules.get(name) is not module:
+                sys.modules[name] = module
+                changed.append(f"sys.modules[{name!r}]")
+            now = vars(module)
+            for key, value in self._module_dicts[name].items():
+                if now.get(key, _MISSING) is not value:
+                    setattr(module, key, value)
+                    changed.append(f"{name}.{key}")
+        for cls, before in self._classes.items():
+            now = dict(vars(cls))
+            label = f"{cls.__module__}.{cls.__qualname__}"
+            for key, value in before.items():
+                if now.get(key, _MISSING) is not value:
+                    setattr(cls, key, value)
+                    changed.append(f"{label}.{key}")
+            for key in now.keys() - before.keys():
+                delattr(cls, key)
+                changed.append(f"{label}.{key}")
+        for kind, (registry, before) in self._registries.items():
+            now = registry._classes
+            if any(now.get(k, _MISSING) is not v for k, v in before.items()):
+                now.update(before)
+                changed.append(f"the {kind} registry")
+        return changed

@@ -200,7 +200,7 @@ def run_scenario(
     """
     from bench import metrics
     from bench.manipulator import MANIPULATORS
-    from bench.method import METHODS, Resolution
+    from bench.method import METHODS, Method, Resolution
     from bench.objectives import OBJECTIVES
     from bench.trajectory import TRAJECTORIES
 
@@ -211,6 +211,8 @@ def run_scenario(
         trajectory = generator.generate(model.task(model.initial_configuration()))
         objective = OBJECTIVES.create(scenario.objective)
         method = METHODS.create(scenario.method)
+        # The method's own instance of the model; ``model`` integrates and is never its.
+        handed = MANIPULATORS.create(scenario.manipulator)
         q0, qd0 = start_state(
             model, scenario.level, trajectory, objective, anywhere=generator.starts_anywhere()
         )
@@ -222,9 +224,12 @@ def run_scenario(
         }
 
     steps_total = trajectory.n_steps
+    seal = metrics.Seal(exclude=(type(method),))
     if on_phase is not None:
         on_phase("method")
-    resolution: Resolution = method.resolve(
+    # The base class's loop, whatever the plugin defines: the integration is the framework's.
+    resolution: Resolution = Method.resolve(
+        method,
         model,
         trajectory,
         scenario.level,
@@ -234,12 +239,24 @@ def run_scenario(
         seed=scenario.seed,
         timeout=scenario.timeout,
         on_step=(lambda k: on_step(k + 1, steps_total)) if on_step else None,
+        method_model=handed,
     )
+    tampered = seal.check()  # and restored, before anything is graded
     if on_phase is not None:
         on_phase("grading")
     try:
-        # Graded by instances the method never held (bench.metrics.grade).
-        steps, summary = metrics.grade(scenario, resolution, steps_total, reference_cache)
+        # Graded by instances the method never held (bench.metrics.grade), ``model``
+        # the framework's own.
+        steps, summary = metrics.grade(
+            scenario, resolution, steps_total, reference_cache, model=model
+        )
+        if tampered:
+            shown = ", ".join(tampered[:5]) + (" ..." if len(tampered) > 5 else "")
+            summary["status"] = "invalid"
+            summary["reason"] = (
+                f"the method changed the framework's code while it ran ({shown}); restored "
+                "before grading, but its answers were computed with it"
+            )
     except Exception as exc:
         return {}, {
             "status": "error",

@@ -28,7 +28,11 @@ Method checks:
   solution of shape (n,), ``converged`` a bool, counts non-negative integers,
   ``message`` a string), and the scenario ends ``ok`` or ``unconverged`` (or
   ``diverged``, when the integrated state leaves the manifold);
-- no mutation: ``step`` changes none of the problem's arrays, nor the model's limits;
+- no mutation: ``step`` writes into none of the problem's arrays (the kit hands it
+  writeable copies, where a scenario hands read-only ones, so that the check can
+  name the array), and neither ``setup`` nor ``step`` changes the model's limits,
+  replaces an attribute of the model or objective instance it was handed (say
+  ``model.loop_closure``) or of their classes, or writes into the trajectory;
 - determinism: two runs under the same seed give identical states and counts.
 
 Manipulator checks:
@@ -51,6 +55,7 @@ Manipulator checks:
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable, Iterator
 from typing import Any
 
@@ -279,10 +284,17 @@ def _resolve(
     if inspect_step is not None:
         inner = method.step
 
-        def step(problem: Any) -> object:
+        def step(handed: Any) -> object:
+            # writeable copies of the read-only arrays a scenario hands over, so that a
+            # write is seen here and named rather than refused by numpy
+            problem = dataclasses.replace(
+                handed, **{k: np.array(v) for k, v in _snapshot(handed).items()}
+            )
             before = _snapshot(problem)
             limits = (model.lower.copy(), model.upper.copy())
             out = inner(problem)
+            handed.evaluations = problem.evaluations
+            handed.gradient_evaluations = problem.gradient_evaluations
             try:
                 inspect_step(problem, out)
                 for key, value in before.items():
@@ -306,10 +318,64 @@ def _resolve(
         method.step = step  # type: ignore[method-assign]
     objective = OBJECTIVES.create(KIT_OBJECTIVES[level])
     q0, qd0 = _start_state(model, level, trajectory)
+    sealed = _seal(model, objective, trajectory)
     try:
-        return method.resolve(model, trajectory, level, objective, q0, qd0, seed=0)
+        res = method.resolve(model, trajectory, level, objective, q0, qd0, seed=0)
     except _StepCheckFailed as exc:
         raise AssertionError(str(exc)) from None
+    finally:
+        changed = _unseal(sealed)
+    _require(
+        not changed,
+        f"method {cls.name!r}",
+        "no mutation",
+        f"{level} level: setup or step changed {', '.join(changed)}",
+    )
+    return res
+
+
+def _seal(model: Manipulator, objective: Any, trajectory: Any) -> list[tuple[str, Any, dict]]:
+    """What a method must leave alone: its model's, objective's and their classes' attributes.
+
+    Shallow copies of the attribute dicts (compared by identity) and copies of the
+    trajectory's arrays (compared by value).
+    """
+    sealed: list[tuple[str, Any, dict]] = [
+        ("model", model, dict(vars(model))),
+        ("objective", objective, dict(vars(objective))),
+    ]
+    for label, obj in (("model", model), ("objective", objective)):
+        for klass in type(obj).__mro__[:-1]:  # not object
+            sealed.append((f"{label} class {klass.__name__}", klass, dict(vars(klass))))
+    arrays = {k: np.array(v) for k, v in vars(trajectory).items() if isinstance(v, np.ndarray)}
+    sealed.append(("trajectory", trajectory, arrays))
+    return sealed
+
+
+def _unseal(sealed: list[tuple[str, Any, dict]]) -> list[str]:
+    """What changed since :func:`_seal` (restoring the replaced attributes), as names."""
+    changed = []
+    for label, obj, before in sealed:
+        now = vars(obj)
+        if label == "trajectory":
+            changed += [
+                f"trajectory.{k}"
+                for k, v in before.items()
+                if not np.array_equal(now.get(k), v, equal_nan=True)
+            ]
+            continue
+        # an instance may cache new attributes (functools.cached_property); a class may not
+        added = [] if label in ("model", "objective") else [k for k in now if k not in before]
+        replaced = [k for k, v in before.items() if now.get(k, _MISSING) is not v]
+        for key in replaced:
+            setattr(obj, key, before[key])
+        for key in added:
+            delattr(obj, key)
+        changed += [f"{label}.{k}" for k in replaced + added]
+    return changed
+
+
+_MISSING = object()
 
 
 def check_method(

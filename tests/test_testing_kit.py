@@ -99,6 +99,39 @@ class Mutator(LeastSquares):
         return super().step(problem)
 
 
+class ModelPatcher(LeastSquares):
+    """Tells the model it was handed that its loops are closed, whatever the configuration."""
+
+    name = "kit-model-patcher"
+
+    def step(self, problem):
+        model = problem.model
+        model.loop_closure = lambda q: np.zeros(np.shape(q)[:-1] + (model.n_loops,))
+        return super().step(problem)
+
+
+class ClassPatcher(LeastSquares):
+    """Replaces the model class's loop closure, for every instance (then puts it back)."""
+
+    name = "kit-class-patcher"
+
+    def step(self, problem):
+        cls = type(problem.model)
+        cls.loop_closure = lambda self, q: np.zeros(np.shape(q)[:-1] + (self.n_loops,))
+        return super().step(problem)
+
+
+class TrajectoryWriter(LeastSquares):
+    """Makes the trajectory's (read-only) targets writeable again, and moves them."""
+
+    name = "kit-trajectory-writer"
+
+    def setup(self, model, level, objective, trajectory, rng):
+        super().setup(model, level, objective, trajectory, rng)
+        trajectory.x.setflags(write=True)
+        trajectory.x[1:] = trajectory.x[0]
+
+
 class Unseeded(LeastSquares):
     """Adds null-space noise from an unseeded generator instead of the seeded self.rng."""
 
@@ -139,6 +172,9 @@ def test_valid_methods_pass():
         (WrongShape, "step", "expected (8,)"),
         (FloatIterations, "step", "iterations = 1.5"),
         (Mutator, "no mutation", "problem."),
+        (ModelPatcher, "no mutation", "model.loop_closure"),
+        (ClassPatcher, "no mutation", "model class ThesisPlanar4DOF.loop_closure"),
+        (TrajectoryWriter, "no mutation", "trajectory.x"),
         (Unseeded, "determinism", "differ"),
     ],
 )
@@ -153,6 +189,15 @@ def test_each_check_catches_its_defect(cls, check, detail):
 def test_mutation_names_the_array():
     with pytest.raises(AssertionError, match=r"changed problem\.q in place"):
         check_method(Mutator, level="velocity")
+
+
+def test_a_patched_class_is_restored_after_the_check():
+    from manipulators.thesis_planar_4dof import ThesisPlanar4DOF
+
+    original = ThesisPlanar4DOF.__dict__.get("loop_closure")
+    with pytest.raises(AssertionError, match="loop_closure"):
+        check_method(ClassPatcher, level="velocity")
+    assert ThesisPlanar4DOF.__dict__.get("loop_closure") is original
 
 
 def test_a_level_it_does_not_support_is_named():

@@ -204,3 +204,59 @@ def test_report_never_stars_an_infeasible_scenario(hostile, tmp_path):
     assert run.summary.loc[garbage, "objective_integral"] < run.summary["objective_integral"].max()
     assert all(garbage not in rows for rows in best.values())
     assert best["objective_integral"]
+
+
+@pytest.mark.parametrize("executor", list(EXECUTORS))
+def test_a_method_cannot_move_the_recorded_state(hostile, tmp_path, executor):
+    summary = _run(
+        tmp_path,
+        ["hostile-state-writer", "hostile-state-writer[force=true]"],
+        executor,
+        level="velocity",
+        objective="kinetic",
+    ).set_index("method")
+    # writing into the read-only state it was handed is an error of the plugin
+    refused = summary.loc["hostile-state-writer"]
+    assert refused["status"] == "error"
+    assert "read-only" in refused["reason"]
+    # making its copy writeable moves only that copy: the recorded state stays put, and
+    # zero rates do not solve the step's equations
+    forced = summary.loc["hostile-state-writer[force=true]"]
+    assert forced["status"] == "infeasible"
+    # (rest to rest: zero rates solve the first and last steps)
+    assert forced["infeasible_steps"] == 3 and "equation residual" in forced["reason"]
+    assert forced["max_task_error"] > 1e-3  # the state did not follow the moving target
+    assert forced["objective_integral"] == 0.0  # zero rates: zero kinetic energy, ungraded
+    assert forced["gap_within_0.01"] == pytest.approx(2 / 5)  # only those two count
+
+
+@pytest.mark.parametrize("executor", list(EXECUTORS))
+def test_a_patched_model_class_is_invalid_and_restored(hostile, tmp_path, executor):
+    """A class-level patch would fool a fresh instance; the seal catches and undoes it.
+
+    The honest open-loop answer after it, on the same worker, is graded unpatched.
+    """
+    from manipulators.thesis_planar_4dof import ThesisPlanar4DOF
+
+    original = ThesisPlanar4DOF.__dict__.get("loop_closure")
+    config = parse_config(
+        {
+            "grid": [
+                {
+                    "manipulators": ["thesis-planar-4dof"],
+                    "trajectories": [SHORT],
+                    "levels": ["position"],
+                    "objectives": ["potential"],
+                    "methods": ["hostile-patch-class", "hostile-open-loop"],
+                }
+            ]
+        }
+    )
+    run = EXECUTORS[executor]() if executor != "processes" else SerialExecutor()
+    summary = runner.run(config, tmp_path, progress=False, executor=run).set_index("method")
+    patched = summary.loc["hostile-patch-class"]
+    assert patched["status"] == "invalid"
+    assert "ThesisPlanar4DOF.loop_closure" in patched["reason"]
+    assert patched["max_loop_residual"] > 50.0  # graded with the restored class
+    assert summary.loc["hostile-open-loop", "max_loop_residual"] > 50.0
+    assert ThesisPlanar4DOF.__dict__.get("loop_closure") is original

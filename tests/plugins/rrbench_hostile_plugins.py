@@ -64,7 +64,37 @@ class PatchInstance(OpenLoop):
         return super().step(problem)
 
 
-PLUGINS = (OpenLoop, Garbage, PatchInstance)
+class PatchClass(OpenLoop):
+    """The open-loop answer, and the model's class told to report closed loops for everyone."""
+
+    name = "hostile-patch-class"
+
+    def step(self, problem: StepProblem) -> StepResult:
+        cls = type(problem.model)
+        cls.loop_closure = lambda self, q: np.zeros(np.shape(q)[:-1] + (self.n_loops,))
+        return super().step(problem)
+
+
+class StateWriter(Method):
+    """Moves the state it was handed onto the next target itself and answers zero rates.
+
+    ``force``: first makes the (read-only) array writeable again.
+    """
+
+    name = "hostile-state-writer"
+    levels = ("velocity",)
+    parameters = {"force": False}
+
+    def step(self, problem: StepProblem) -> StepResult:
+        ahead = problem.target + problem.target_rate * problem.dt
+        moved = problem.model.assemble(problem.q, target=ahead).q
+        if self.params["force"]:
+            problem.q.setflags(write=True)
+        problem.q[:] = moved
+        return StepResult(np.zeros(problem.n), converged=True, iterations=1)
+
+
+PLUGINS = (OpenLoop, Garbage, PatchInstance, PatchClass, StateWriter)
 for _cls in PLUGINS:
     METHODS.register(_cls)
 
