@@ -8,7 +8,8 @@ trajectory, with the model's own functions. Definitions (per step k):
 - ``loop_residual`` = max_i |g_i(q_k)| [m];
 - ``limit_violation`` = max(0, max_i(lower_i - q_i, q_i - upper_i)) [m or rad];
 - joint rates and accelerations: the method's own where the level produces them,
-  else second-order central differences of the joint trajectory (np.gradient);
+  else second-order central differences of the joint trajectory (np.gradient), or
+  zero for independent targets (each answer is a pose at rest, not a motion);
 - ``objective_value``: the scenario's objective at the level's unknown;
 - ``potential_energy``, ``kinetic_energy``, ``power`` and the actuator forces
   ``tau_<joint>`` = W^T (M qdd + C qd + G), whatever the level, so that
@@ -115,7 +116,8 @@ def step_table(
     if resolution.qd is not None:
         qd = resolution.qd[:k]
     else:
-        qd = np.gradient(q, dt, axis=0) if k >= 2 else np.zeros_like(q)
+        moving = k >= 2 and not trajectory.independent
+        qd = np.gradient(q, dt, axis=0) if moving else np.zeros_like(q)
     if resolution.qdd is not None:
         qdd = resolution.qdd[:k]
     else:
@@ -348,9 +350,7 @@ def grade(
 
     model = MANIPULATORS.create(scenario.manipulator) if model is None else model
     objective = OBJECTIVES.create(scenario.objective)
-    trajectory = TRAJECTORIES.create(scenario.trajectory).generate(
-        model.task(model.initial_configuration())
-    )
+    trajectory = TRAJECTORIES.create(scenario.trajectory).generate_for(model)
     gain = float(METHODS.create(scenario.method).params.get("feedback_gain", 0.0))
     level = scenario.level
     tolerances = Tolerances.of(model, dict(getattr(scenario, "tolerances", None) or {}))
@@ -358,6 +358,8 @@ def grade(
     steps.update(feasibility(steps, level, tolerances))
     summary = summarize(model, steps, resolution, n_steps)
     summary.update(feasibility_summary(steps, level, tolerances))
+    if trajectory.independent:
+        summary.update(independent_summary(steps, n_steps))
     done = resolution.steps_done
     ref_values, ref_name = reference.reference_values(
         model,
@@ -477,3 +479,20 @@ class Seal:
                 now.update(before)
                 changed.append(f"the {kind} registry")
         return changed
+
+
+def independent_summary(steps: dict[str, np.ndarray], n_targets: int) -> dict[str, Any]:
+    """The IK-benchmark figures of a scenario of independent targets (``random-targets``).
+
+    ``success_rate`` = feasible solves / targets (a target never reached counts as a
+    failure), with feasibility the step's ``feasible`` verdict (:func:`feasibility`: task
+    error, loop residual and limit violation within the tolerances); ``mean_objective``
+    the objective over the feasible solves. The time per solve is the step time: its median and 95th
+    percentile are ``median_step_time`` and ``p95_step_time`` of :func:`summarize`.
+    """
+    feasible = np.asarray(steps["feasible"], dtype=bool)
+    values = np.asarray(steps["objective_value"], dtype=float)[feasible]
+    return {
+        "success_rate": float(np.sum(feasible)) / n_targets if n_targets else np.nan,
+        "mean_objective": float(np.mean(values)) if values.size else np.nan,
+    }

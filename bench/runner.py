@@ -208,7 +208,7 @@ def run_scenario(
     try:
         model = MANIPULATORS.create(scenario.manipulator)
         generator = TRAJECTORIES.create(scenario.trajectory)
-        trajectory = generator.generate(model.task(model.initial_configuration()))
+        trajectory = generator.generate_for(model)
         objective = OBJECTIVES.create(scenario.objective)
         method = METHODS.create(scenario.method)
         # The method's own instance of the model; ``model`` integrates and is never its.

@@ -33,7 +33,8 @@ Method checks:
   name the array), and neither ``setup`` nor ``step`` changes the model's limits,
   replaces an attribute of the model or objective instance it was handed (say
   ``model.loop_closure``) or of their classes, or writes into the trajectory;
-- determinism: two runs under the same seed give identical states and counts.
+- determinism: two runs under the same seed give identical states and counts (a method that
+  declares `deterministic = False`, e.g. one under a wall-clock budget: the same statuses).
 
 Manipulator checks:
 
@@ -468,6 +469,15 @@ def check_method(
             f"{lv} level: {first.steps_done} of {trajectory.n_steps} steps done",
         )
         second = _resolve(cls, model_used, lv, trajectory)
+        if not getattr(cls, "deterministic", True):
+            _require(
+                (second.status, second.steps_done) == (first.status, first.steps_done),
+                label,
+                "determinism",
+                f"{lv} level: a declared non-deterministic method ended {first.status} after "
+                f"{first.steps_done} steps, then {second.status} after {second.steps_done}",
+            )
+            continue
         for field in ("q", "qd", "qdd", "converged", "iterations", "evaluations"):
             a, b = getattr(first, field), getattr(second, field)
             same = (a is None and b is None) or (
