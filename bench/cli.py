@@ -274,7 +274,7 @@ def _fit(text: str, width: int) -> str:
     return text if len(text) <= width else text[: max(width - 1, 0)] + "…"
 
 
-def terminal_summary(summary: Any, width: int | None = None) -> str:
+def terminal_summary(summary: Any, width: int | None = None, reasons: bool = True) -> str:
     """The summary table for a terminal ``width`` characters wide (default: this
     terminal's, shutil.get_terminal_size), then the scenarios that did not end ok with
     their reasons. Columns are dropped from the least important (TERMINAL_COLUMNS) and
@@ -283,7 +283,6 @@ def terminal_summary(summary: Any, width: int | None = None) -> str:
     whose max task error exceeds TASK_ERROR_MARK; "†" a number of a stopped scenario
     that covers the steps it did only."""
     import shutil
-    import textwrap
 
     width = max(int(width or shutil.get_terminal_size((100, 24)).columns), 40)
     rows = []
@@ -345,17 +344,29 @@ def terminal_summary(summary: Any, width: int | None = None) -> str:
         notes.append("not shown at this width: " + ", ".join(dropped))
     if notes:
         lines += [""] + [_fit(n, width) for n in notes]
+    text = "\n".join(lines)
+    return text + ("\n" + not_ok_summary(summary, width).rstrip("\n") if reasons else "")
+
+
+def not_ok_summary(summary: Any, width: int | None = None) -> str:
+    """The scenarios that did not end ok, one wrapped paragraph each with its reason,
+    after a blank line and a heading ("" when every scenario ended ok)."""
+    import shutil
+    import textwrap
+
+    width = max(int(width or shutil.get_terminal_size((100, 24)).columns), 40)
     bad = [r for _, r in summary.iterrows() if str(r.get("status", "")) != "ok"]
-    if bad:
-        lines += ["", f"not ok ({len(bad)} of {len(summary)}):"]
-        several = "manipulator" in summary and summary["manipulator"].nunique() > 1
-        for r in bad:
-            head = f"  {r['status']}: {r['method']} {r['level']}/{r['objective']}"
-            if several:
-                head += f" on {r['manipulator']}"
-            text = f"{head}: {_cell(r.get('reason', ''))}"
-            lines += textwrap.wrap(text, width, subsequent_indent="      ", break_on_hyphens=False)
-    return "\n".join(lines)
+    if not bad:
+        return ""
+    lines = ["", f"not ok ({len(bad)} of {len(summary)}):"]
+    several = "manipulator" in summary and summary["manipulator"].nunique() > 1
+    for r in bad:
+        head = f"  {r['status']}: {r['method']} {r['level']}/{r['objective']}"
+        if several:
+            head += f" on {r['manipulator']}"
+        text = f"{head}: {_cell(r.get('reason', ''))}"
+        lines += textwrap.wrap(text, width, subsequent_indent="      ", break_on_hyphens=False)
+    return "\n".join(lines) + "\n"
 
 
 def canonical_filter(text: str) -> str | None:
@@ -456,7 +467,11 @@ def _run(args: argparse.Namespace) -> int:
         executor=executor,
         timeout=args.timeout,
     )
-    print(terminal_summary(summary))
+    from bench.suite_report import terminal_tables
+
+    print(terminal_summary(summary, reasons=False))
+    print(terminal_tables(out), end="")
+    print(not_ok_summary(summary), end="")
     for line in verdict_warnings(summary):
         print(f"rrbench: warning: {line}", file=sys.stderr)
     print(f"\nrun directory: {out}")
@@ -494,7 +509,11 @@ def _show(args: argparse.Namespace) -> int:
         width = shutil.get_terminal_size((100, 24)).columns
         print(summary.to_string(index=False, line_width=width, max_colwidth=width // 3))
     else:
-        print(terminal_summary(summary))
+        from bench.suite_report import terminal_tables
+
+        print(terminal_summary(summary, reasons=False))
+        print(terminal_tables(args.run_dir), end="")
+        print(not_ok_summary(summary), end="")
     return 0
 
 

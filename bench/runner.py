@@ -57,8 +57,9 @@ TIMING_COLUMNS = ("wall_time", "median_step_time", "p95_step_time", "total_time"
 def scenario_key(scenario: Scenario) -> str:
     """Cache key: the scenario's identity plus the source hashes of its plugins.
 
-    The plugins are the method, the manipulator and the reference that grades the
-    scenario (if any), so that editing any of them invalidates the cached result.
+    The plugins are the method, the manipulator (with ``data_hash``, the data file
+    it reads, if it has one) and the reference that grades the scenario (if any),
+    so that editing any of them invalidates the cached result.
     """
     from bench.manipulator import MANIPULATORS
     from bench.method import METHODS
@@ -71,6 +72,8 @@ def scenario_key(scenario: Scenario) -> str:
     ident = {k: v for k, v in scenario.as_dict().items() if k != "timeout"}
     ident["method_source"] = source_hash(method_cls)
     ident["manipulator_source"] = source_hash(type(model))
+    # the data a model reads besides its source (a URDF file), where it declares a hash of it
+    ident["manipulator_data"] = getattr(model, "data_hash", "")
     ident["reference_source"] = source_hash(ref_cls) if ref_cls is not None else ""
     text = json.dumps(ident, sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()[:20]
@@ -201,7 +204,7 @@ def run_scenario(
     """
     from bench import metrics
     from bench.manipulator import MANIPULATORS
-    from bench.method import METHODS, Resolution
+    from bench.method import METHODS, Method, Resolution
     from bench.objectives import OBJECTIVES
     from bench.trajectory import TRAJECTORIES
 
@@ -212,6 +215,8 @@ def run_scenario(
         trajectory = generator.generate_for(model)
         objective = OBJECTIVES.create(scenario.objective)
         method = METHODS.create(scenario.method)
+        # The method's own instance of the model; ``model`` integrates and is never its.
+        handed = MANIPULATORS.create(scenario.manipulator)
         q0, qd0 = start_state(
             model, scenario.level, trajectory, objective, anywhere=generator.starts_anywhere()
         )
@@ -223,9 +228,12 @@ def run_scenario(
         }
 
     steps_total = trajectory.n_steps
+    seal = metrics.Seal(exclude=(type(method),))
     if on_phase is not None:
         on_phase("method")
-    resolution: Resolution = method.resolve(
+    # The base class's loop, whatever the plugin defines: the integration is the framework's.
+    resolution: Resolution = Method.resolve(
+        method,
         model,
         trajectory,
         scenario.level,
@@ -235,12 +243,24 @@ def run_scenario(
         seed=scenario.seed,
         timeout=scenario.timeout,
         on_step=(lambda k: on_step(k + 1, steps_total)) if on_step else None,
+        method_model=handed,
     )
+    tampered = seal.check()  # and restored, before anything is graded
     if on_phase is not None:
         on_phase("grading")
     try:
-        # Graded by instances the method never held (bench.metrics.grade).
-        steps, summary = metrics.grade(scenario, resolution, steps_total, reference_cache)
+        # Graded by instances the method never held (bench.metrics.grade), ``model``
+        # the framework's own.
+        steps, summary = metrics.grade(
+            scenario, resolution, steps_total, reference_cache, model=model
+        )
+        if tampered:
+            shown = ", ".join(tampered[:5]) + (" ..." if len(tampered) > 5 else "")
+            summary["status"] = "invalid"
+            summary["reason"] = (
+                f"the method changed the framework's code while it ran ({shown}); restored "
+                "before grading, but its answers were computed with it"
+            )
     except Exception as exc:
         return {}, {
             "status": "error",
