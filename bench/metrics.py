@@ -348,7 +348,9 @@ def grade(
     model = MANIPULATORS.create(scenario.manipulator)
     objective = OBJECTIVES.create(scenario.objective)
     trajectory = TRAJECTORIES.create(scenario.trajectory).generate_for(model)
-    gain = float(METHODS.create(scenario.method).params.get("feedback_gain", 0.0))
+    method_params = METHODS.create(scenario.method).params
+    gain = float(method_params.get("feedback_gain", 0.0))
+    integrator = str(method_params.get("integrator", "explicit"))  # the bounds depend on it
     level = scenario.level
     tolerances = Tolerances.of(model, dict(getattr(scenario, "tolerances", None) or {}))
     steps = step_table(model, trajectory, level, objective, resolution, feedback_gain=gain)
@@ -367,6 +369,7 @@ def grade(
         None if resolution.qd is None else resolution.qd[:done],
         feedback_gain=gain,
         cache_dir=reference_cache,
+        integrator=integrator,
     )
     gap = reference.optimality_gap(steps["objective_value"], ref_values)
     verdict = reference.gap_verdict(gap, steps["feasible"])

@@ -1,6 +1,7 @@
-"""One step of methods on `urdf[robot=panda]` (Pinocchio): `pseudoinverse` and `pink` at the
-velocity level, `slsqp`, `levenberg-marquardt` and `trac-ik` at the position level, beside
-`pseudoinverse`, `slsqp` and `levenberg-marquardt` on `panda-7dof` (generated code).
+"""One step of the peers and the IK built-in on `urdf[robot=panda]` (Pinocchio): `pink` at the
+velocity level, `trac-ik` and `levenberg-marquardt` at the position level, beside
+`levenberg-marquardt` on `panda-7dof` (generated code); `pseudoinverse` and `slsqp` on both
+models are in test_bench_robots.py.
 
     python -m pytest benchmarks/test_bench_robot_steps.py --benchmark-only
 
@@ -27,13 +28,9 @@ URDF = "urdf[robot=panda,task=pose]"
 BUILTIN = "panda-7dof[task=pose]"
 OBJECTIVE = {"position": "joint-limit", "velocity": "kinetic"}
 CASES = [
-    (URDF, "pseudoinverse", "velocity"),
     (URDF, "pink", "velocity"),
-    (URDF, "slsqp", "position"),
     (URDF, "levenberg-marquardt[refine=0]", "position"),
     (URDF, "trac-ik", "position"),
-    (BUILTIN, "pseudoinverse", "velocity"),
-    (BUILTIN, "slsqp", "position"),
     (BUILTIN, "levenberg-marquardt[refine=0]", "position"),
 ]
 
