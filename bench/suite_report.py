@@ -12,6 +12,9 @@ Over all (instance, seed, step) triples of a method:
   denominator is every planned step (COCO's censoring);
 - success per instance: a run (instance, seed) succeeds when it ran to its end and
   at least ``SUCCESS_FRACTION`` (99 %) of its planned steps are within 1e-6;
+- feasible: the fraction of all planned steps the framework found feasible; the worst
+  task error of any run (drift of an integrated level shows here, not in the gap, which
+  grades each step at the state the method was in);
 - time: total time and median step time of each run, their median and interquartile
   range across the runs (instances and seeds);
 - across seeds (stochastic methods, several seeds): the fraction within 1e-6 of each
@@ -130,6 +133,8 @@ class MethodRuns:
     total_time: np.ndarray
     median_step_time: np.ndarray
     feasibility_known: bool
+    feasible_steps: int = 0
+    max_task_error: float = 0.0
 
     @property
     def planned(self) -> int:
@@ -188,6 +193,10 @@ def method_runs(run: Run, group: SuiteGroup) -> list[MethodRuns]:
             entry.median_step_time, float(row.get("median_step_time", np.nan))
         )
         entry.feasibility_known &= frame is not None and "feasible" in frame
+        error = float(row.get("max_task_error", np.nan))
+        entry.max_task_error = max(entry.max_task_error, error) if np.isfinite(error) else np.nan
+        if frame is not None and "feasible" in frame:
+            entry.feasible_steps += int(frame["feasible"].to_numpy(dtype=bool)[:planned].sum())
     return list(out.values())
 
 
@@ -233,7 +242,11 @@ def suite_table(run: Run, group: SuiteGroup) -> pd.DataFrame:
                 "within_1e-06_seed_mean": mean,
                 "within_1e-06_ci_low": lo,
                 "within_1e-06_ci_high": hi,
+                "max_task_error": m.max_task_error,
                 "feasibility_graded": m.feasibility_known,
+                "feasible_fraction": (
+                    m.feasible_steps / m.planned if m.feasibility_known and m.planned else math.nan
+                ),
             }
         )
         rows.append(row)
@@ -250,7 +263,9 @@ def format_table(table: pd.DataFrame) -> str:
         "≤1e-6": out["within_1e-06"].map("{:.3f}".format),
         "≤1e-4": out["within_0.0001"].map("{:.3f}".format),
         "≤1e-2": out["within_0.01"].map("{:.3f}".format),
+        "feasible": out["feasible_fraction"].map("{:.3f}".format),
         "success": [f"{s}/{r}" for s, r in zip(out["success_runs"], out["runs"], strict=True)],
+        "max task err": out["max_task_error"].map("{:.2g}".format),
         "total [s] median (IQR)": [
             f"{m:.3g} ({a:.3g}-{b:.3g})"
             for m, a, b in zip(
@@ -458,7 +473,8 @@ def suite_html(run: Run, sections: dict[str, list[str]]) -> str:
         table = suite_table(run, group)
         head = (
             "<tr><th>method</th><th>instances</th><th>seeds</th><th>≤ 1e-6</th><th>≤ 1e-4</th>"
-            "<th>≤ 1e-2</th><th>success</th><th>total time [s] median (IQR)</th>"
+            "<th>≤ 1e-2</th><th>feasible</th><th>success</th><th>max task error</th>"
+            "<th>total time [s] median (IQR)</th>"
             "<th>step time [ms] median (IQR)</th><th>≤ 1e-6 across seeds, 95 % CI</th></tr>"
         )
         body = []
@@ -472,7 +488,8 @@ def suite_html(run: Run, sections: dict[str, list[str]]) -> str:
             body.append(
                 f"<tr><td>{esc(r['method'])}</td><td>{r['instances']}</td><td>{r['seeds']}</td>"
                 + "".join(f"<td>{r[f'within_{t:g}']:.3f}</td>" for t in GAP_TARGETS)
-                + f"<td>{r['success_runs']} of {r['runs']}</td>"
+                + f"<td>{r['feasible_fraction']:.3f}</td>"
+                + f"<td>{r['success_runs']} of {r['runs']}</td><td>{r['max_task_error']:.2g}</td>"
                 f"<td>{r['total_time_median']:.3g} ({r['total_time_q25']:.3g}–"
                 f"{r['total_time_q75']:.3g})</td>"
                 f"<td>{1e3 * r['step_time_median']:.3g} ({1e3 * r['step_time_q25']:.3g}–"

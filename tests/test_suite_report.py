@@ -89,6 +89,9 @@ def test_fractions_count_only_feasible_graded_steps_over_all_planned():
     assert m.within(1e-4) == pytest.approx(5 / 8)
     assert m.within(1.0) == pytest.approx(6 / 8)
     assert m.feasibility_known
+    table = sr.suite_table(run, sr.suite_groups(run.summary)[0])
+    assert table["feasible_fraction"].iloc[0] == pytest.approx(7 / 8)
+    assert table["max_task_error"].iloc[0] == pytest.approx(1e-12)
 
 
 def test_success_needs_the_end_and_99_percent_within():

@@ -279,3 +279,16 @@ def test_data_files_are_what_the_scripts_write():
     instances = build.build_singular(rng)
     stored = json.loads((suites.DATA / "singular.json").read_text())["instances"]
     assert [i["trajectory"] for i in instances] == [i["trajectory"] for i in stored]
+
+
+def test_singular_circles_touch_the_reach_of_planar_nr():
+    model = MANIPULATORS.create("planar-nr")
+    reach = model.params["n"] * model.params["link_length"]
+    circles = [i for i in suites.get("singular").instances if i.trajectory.startswith("circle")]
+    assert circles
+    for inst in circles:
+        traj = TRAJECTORIES.create(inst.trajectory).generate(np.zeros(2))
+        radius = np.linalg.norm(traj.x, axis=1)
+        k = int(np.argmax(radius))
+        assert reach - 1e-5 <= radius[k] <= reach
+        assert np.linalg.norm(traj.xd[k]) > 0.5 * np.max(np.linalg.norm(traj.xd, axis=1))

@@ -18,8 +18,10 @@ and stored with it under ``found``:
   published start (relative trajectories: they start from the published initial
   configuration, whose passive Jacobian g_p is near singular, see ``found``);
   on planar-nr (reach 3 m), lines from inside radially onto the boundary
-  (``through``: the stretched arm, where the task Jacobian loses rank) and
-  chords tangent to the circle of radius 2.95 m (``near``).
+  (``through``: the stretched arm, where the task Jacobian loses rank), full
+  circles inside the reach that touch it once, at full speed halfway
+  (``through``, within 1e-5 m of the reach), and chords tangent to the circle of
+  radius 2.95 m (``near``).
 """
 
 from __future__ import annotations
@@ -40,6 +42,9 @@ PANDA = "panda-7dof"
 POSITION = {"levels": ["position"], "objectives": ["potential"]}
 VELOCITY = {"levels": ["velocity"], "objectives": ["kinetic"]}
 VELOCITY_METHODS = ["pseudoinverse", "damped-least-squares", "qp-velocity", "slsqp"]
+#: How far inside the reach [m] the touching circles of ``singular`` aim (rounding keeps
+#: them reachable).
+TOUCH = 2e-6
 
 
 def _line(start: np.ndarray, end: np.ndarray) -> str:
@@ -170,7 +175,32 @@ def build_singular(rng: np.random.Generator) -> list[dict[str, object]]:
         name = _line(2.95 * e - 0.3 * tangent, 2.95 * e + 0.3 * tangent)
         if _starts(PLANAR, name, "velocity", "kinetic"):
             out.append({"manipulator": PLANAR, "trajectory": name, "kind": "near"})
+    for _ in range(4):
+        # a full circle inside the reach that touches it once, at full speed halfway (an odd
+        # number of samples puts one on the touch)
+        a, r = math.radians(rng.uniform(30.0, 110.0)), float(np.round(rng.uniform(0.3, 0.5), 3))
+        e = np.array([math.cos(a), math.sin(a)])
+        start = [float(v) for v in np.round((reach - TOUCH - 2 * r) * e, 6)]
+        name = canonical(
+            f"circle[start=({start[0]!r},{start[1]!r}),radius={r!r},start_angle={a + math.pi!r},"
+            f"sweep={2 * math.pi!r},steps={STEPS + 1},duration={DURATION!r}]"
+        )
+        traj = _trajectory(PLANAR, name)
+        closest = reach - float(np.max(np.linalg.norm(traj.x, axis=1)))
+        if 0.0 <= closest <= 1e-5 and _starts(PLANAR, name, "velocity", "kinetic"):
+            found = {"closest_to_reach": closest}
+            out.append(
+                {"manipulator": PLANAR, "trajectory": name, "kind": "through", "found": found}
+            )
     return out
+
+
+def _trajectory(manipulator: str, name: str) -> object:
+    from bench.manipulator import MANIPULATORS
+    from bench.trajectory import TRAJECTORIES
+
+    model = MANIPULATORS.create(manipulator)
+    return TRAJECTORIES.create(name).generate(model.task(model.initial_configuration()))
 
 
 SUITES = {
@@ -190,11 +220,16 @@ SUITES = {
     ),
     "singular": (
         "paths near and through singularities: from the published thesis start (passive "
-        "Jacobian near singular) and onto the reach of planar-nr (stretched arm)",
+        "Jacobian near singular); onto, through and near the reach of planar-nr (stretched arm)",
         build_singular,
         [
             {"manipulators": [THESIS], **POSITION, "methods": ["slsqp", "reference-global"]},
-            {"manipulators": [THESIS, PLANAR], **VELOCITY, "methods": VELOCITY_METHODS},
+            {
+                "manipulators": [THESIS, PLANAR],
+                **VELOCITY,
+                # open loop drifts where the path meets the singularity: closed loop beside it
+                "methods": [*VELOCITY_METHODS, "slsqp[feedback_gain=10.0]"],
+            },
         ],
     ),
 }
