@@ -4,10 +4,10 @@
 and ``steps.parquet`` (for instance of ``rrbench run bench/configs/acceleration.toml``),
 keeps the acceleration-level scenarios and writes
 
-- one PNG per (manipulator, trajectory): the norm of the actuator rates
-  ||qd_a|| = sqrt(sum_i qd_a,i^2) [rad/s and m/s, as the actuators' units mix]
-  against time [s], one curve per scheme (objective and method configuration),
-  on a log scale,
+- one PNG per (manipulator, trajectory), a panel per objective: the norm of the
+  actuator rates ||qd_a|| = sqrt(sum_i qd_a,i^2) [rad/s and m/s, as the
+  actuators' units mix] against time [s], one curve per scheme (method
+  configuration), on a log scale,
   a cross where a scheme left the manifold (``diverged``): the Hollerbach-Suh
   blow-up of the local torque norm and what its fixes do;
 - ``acceleration_table.csv`` and ``acceleration_table.md``: per scheme the steps
@@ -127,23 +127,27 @@ def write_acceleration_figures(
     for (manipulator, trajectory), group in accel.groupby(
         ["manipulator", "trajectory"], sort=False
     ):
-        fig, ax = plt.subplots(figsize=(7.5, 4.2))
-        for _, row in group.iterrows():
-            mine = steps[steps["scenario"] == row["scenario"]]
-            if not len(mine):
-                continue
-            cols = _active_rate_columns(mine, manipulator)
-            norm = np.linalg.norm(mine[cols].to_numpy(dtype=float), axis=1)
-            label = f"{row['objective']}: {row['method']} ({row['status']}, {len(mine)} steps)"
-            (line,) = ax.plot(mine["t"], np.maximum(norm, 1e-6), label=label, lw=1.3)
-            if row["status"] == "diverged":
-                ax.plot(mine["t"].iloc[-1], max(norm[-1], 1e-6), "x", color=line.get_color())
-        ax.set_yscale("log")
-        ax.set_xlabel("t [s]")
-        ax.set_ylabel("||qd_a|| (actuator rates)")
-        ax.set_title(f"{manipulator}, {trajectory}", fontsize=9)
-        ax.grid(True, which="both", alpha=0.3)
-        ax.legend(fontsize=6.5, loc="best")
+        objectives = list(dict.fromkeys(group["objective"]))
+        fig, axes = plt.subplots(
+            len(objectives), 1, figsize=(13.5, 2.9 * len(objectives)), sharex=True, squeeze=False
+        )
+        for ax, objective in zip(axes[:, 0], objectives, strict=True):
+            for _, row in group[group["objective"] == objective].iterrows():
+                mine = steps[steps["scenario"] == row["scenario"]]
+                if not len(mine):
+                    continue
+                cols = _active_rate_columns(mine, manipulator)
+                norm = np.maximum(np.linalg.norm(mine[cols].to_numpy(dtype=float), axis=1), 1e-6)
+                label = f"{row['method']} ({row['status']}, {len(mine)} steps)"
+                (line,) = ax.plot(mine["t"], norm, label=label, lw=1.3)
+                if row["status"] == "diverged":
+                    ax.plot(mine["t"].iloc[-1], norm[-1], "x", color=line.get_color(), ms=8)
+            ax.set_yscale("log")
+            ax.set_ylabel("||qd_a||")
+            ax.set_title(f"{objective}: {manipulator}, {trajectory}", fontsize=9)
+            ax.grid(True, which="both", alpha=0.3)
+            ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+        axes[-1, 0].set_xlabel("t [s]")
         fig.tight_layout()
         path = out / f"rate_norm__{_stem(manipulator, trajectory)}.png"
         fig.savefig(path, dpi=110)
