@@ -362,3 +362,33 @@ def test_projection_keeps_the_joint_limits(thesis_closed):
     assert projected[1] == model.upper[1]
     assert np.all(projected >= model.lower) and np.all(projected <= model.upper)
     assert np.max(np.abs(model.loop_closure(projected))) < 1e-11
+
+
+def test_active_set_enumeration_matches_clarabel(rng):
+    """Random strictly convex QPs on the null space of A with tight boxes (several bounds
+    active): the enumerated KKT point is Clarabel's optimum."""
+    from methods.qp_force import enumerate_active_sets
+    from methods.qp_velocity import BoxQP, mass_factor, solved
+
+    n, rows = 8, 5
+    qp = BoxQP(n, rows, quadratic=True, linear=True)
+    hits = 0
+    for _ in range(20):
+        a = rng.normal(size=(rows, n))
+        b_mat = rng.normal(size=(4, n))
+        hessian = 2 * b_mat.T @ b_mat  # rank 4 < n, PD on null(A) (dimension 3) generically
+        linear = rng.normal(scale=3.0, size=n)
+        b = rng.normal(size=rows)
+        lower, upper = np.full(n, -0.5), np.full(n, 0.5)
+        found, tried = enumerate_active_sets(hessian, linear, a, b, lower, upper)
+        answer = qp.solve(a, b, lower, upper, R=mass_factor(hessian), c=linear)
+        if not solved(answer.status):
+            assert found is None  # infeasible box
+            continue
+        hits += 1
+        assert found is not None and tried >= 1
+        np.testing.assert_allclose(found, answer.u, atol=1e-6)
+        value = 0.5 * found @ hessian @ found + linear @ found
+        ref = 0.5 * answer.u @ hessian @ answer.u + linear @ answer.u
+        assert value <= ref + 1e-9 * max(1.0, abs(ref))
+    assert hits >= 5
