@@ -48,8 +48,9 @@ the hand (0.73 kg) and two fingers (0.015 kg each), locked, on link 7: about
 0.5 kg m^2 in M and 6 N m in G. Without them M, C qd and G equal ``panda-7dof``'s to
 1e-9, and U differs by a constant (link 1's unidentifiable centre-of-mass height).
 
-Initial configuration: the middle of every joint's range (0 for a joint without
-limits), the seed configuration of the classical IK benchmarks.
+Initial configuration: ``q0`` (joint values in the chain's order), or by default the
+middle of every joint's range (0 for a joint without limits), the seed configuration
+of the classical IK benchmarks.
 """
 
 from __future__ import annotations
@@ -505,7 +506,14 @@ class Urdf(PinocchioDynamics, Manipulator):
 
     name = "urdf"
     description = "a URDF arm (example-robot-data or a file) on Pinocchio, position or pose task"
-    parameters = {"robot": "panda", "path": "", "frame": "", "task": "position", "g": 9.81}
+    parameters = {
+        "robot": "panda",
+        "path": "",
+        "frame": "",
+        "task": "position",
+        "g": 9.81,
+        "q0": (),
+    }
     #: Distributions it needs beyond rrbench's own dependencies (the robots extra).
     requirements: ClassVar[tuple[str, ...]] = ("pin", "example-robot-data")
     #: Segments shorter than this [m] (coincident joint origins) are not drawn.
@@ -525,6 +533,15 @@ class Urdf(PinocchioDynamics, Manipulator):
         g = self.params["g"]
         if not (isinstance(g, (int, float)) and math.isfinite(g) and g >= 0):
             raise ConfigError("urdf[g]", f"must be a finite number >= 0, got {g!r}")
+        try:
+            q0 = tuple(float(v) for v in self.params["q0"])  # type: ignore[union-attr]
+        except (TypeError, ValueError):
+            q0 = (math.nan,)
+        if not all(map(math.isfinite, q0)):
+            raise ConfigError(
+                "urdf[q0]", f"must be joint values like (0.0,-0.8), got {self.params['q0']!r}"
+            )
+        self.params["q0"] = q0  # canonical floats: one identity for (0,1) and (0.0,1.0)
 
     # -- the model -----------------------------------------------------------------------------
     @property
@@ -580,8 +597,22 @@ class Urdf(PinocchioDynamics, Manipulator):
         return self.params["task"] == "pose"
 
     def initial_configuration(self) -> np.ndarray:
-        """The middle of every joint's range, 0 for a joint without limits [rad, m]."""
+        """``q0`` if given, else the middle of every joint's range (0 without limits) [rad, m].
+
+        Mid-range is the seed of the classical IK benchmarks, but not always a regular
+        configuration: the UR arms' (q5 = 0) and the Kinova's (upright) are singular
+        for the pose task; ``q0`` names another.
+        """
         lo, hi = self.lower, self.upper
+        if self.params["q0"]:
+            q0 = np.array(self.params["q0"], dtype=float)
+            if q0.shape != lo.shape:
+                raise ConfigError(
+                    "urdf[q0]", f"{q0.size} values for the {lo.size} joints {self.joint_names}"
+                )
+            if np.any((q0 < lo) | (q0 > hi)):
+                raise ConfigError("urdf[q0]", f"{tuple(q0)} is outside the joint limits")
+            return q0
         finite = np.isfinite(lo) & np.isfinite(hi)
         return np.where(finite, 0.5 * (np.where(finite, lo, 0) + np.where(finite, hi, 0)), 0.0)
 

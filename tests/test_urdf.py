@@ -338,3 +338,17 @@ def test_models_pickle_and_copy(urdf_panda_pose, rng):
             assert other.chain.data is not model.chain.data
             np.testing.assert_array_equal(other.mass_matrix(q), model.mass_matrix(q))
             np.testing.assert_array_equal(other.task(q), model.task(q))
+
+
+def test_initial_configuration_can_be_given(rng):
+    q0 = (0.0, -0.785398, 0.0, -2.35619, 0.0, 1.5707, 0.785398)  # the SRDF's "default"
+    name = "urdf[q0=(0,-0.785398,0,-2.35619,0,1.5707,0.785398),task=pose]"
+    model = MANIPULATORS.create(name)
+    np.testing.assert_array_equal(model.initial_configuration(), q0)
+    np.testing.assert_allclose(model.task(np.array(q0))[3:], 0.0, atol=1e-12)  # R_ref is its own
+    again = MANIPULATORS.create(model.identity)
+    assert again.params == model.params and again.identity == model.identity
+    check_manipulator(_variant(q0=q0, task="pose"))
+    for bad, match in (("(1,2)", "7 joints"), ("(9,0,0,-1,0,1,0)", "outside"), ("(a)", "joint")):
+        with pytest.raises(ConfigError, match=match):
+            MANIPULATORS.create(f"urdf[q0={bad}]").initial_configuration()
