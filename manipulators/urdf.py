@@ -563,10 +563,18 @@ class Urdf(PinocchioDynamics, Manipulator):
 
     @property
     def data_hash(self) -> str:
-        """sha256 (16 hex digits) of the URDF text: the data the plugin's source does not hold."""
+        """sha256 (16 hex digits) of the URDF text: the data the plugin's source does not hold.
+
+        "missing" where the file cannot be read (example-robot-data not installed, say):
+        the scenario then fails at its setup with the reason, not the run at its keys.
+        """
         import hashlib
 
-        return hashlib.sha256(self.urdf_text.encode()).hexdigest()[:16]
+        try:
+            text = self.urdf_text
+        except (ConfigError, OSError):
+            return "missing"
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
 
     @cached_property
     def _loaded(self) -> tuple[PinocchioChain, list[Joint]]:
