@@ -352,3 +352,20 @@ def test_initial_configuration_can_be_given(rng):
     for bad, match in (("(1,2)", "7 joints"), ("(9,0,0,-1,0,1,0)", "outside"), ("(a)", "joint")):
         with pytest.raises(ConfigError, match=match):
             MANIPULATORS.create(f"urdf[q0={bad}]").initial_configuration()
+
+
+def test_without_the_extra_the_scenario_fails_not_the_run(monkeypatch):
+    """No example-robot-data: the cache key still forms, and the scenario ends as an error."""
+    import manipulators.urdf as module
+    from bench.config import Scenario
+    from bench.runner import run_scenario, scenario_key
+
+    def missing():
+        raise ConfigError("urdf[robot]", "example-robot-data is not installed")
+
+    monkeypatch.setattr(module, "robots_root", missing)
+    scenario = Scenario("urdf", "random-targets[n=3]", "position", "joint-limit", "slsqp", 0)
+    assert MANIPULATORS.create("urdf").data_hash == "missing"
+    assert scenario_key(scenario)
+    steps, summary = run_scenario(scenario)
+    assert summary["status"] == "error" and "example-robot-data" in summary["reason"]
