@@ -296,13 +296,19 @@ def test_configuration_errors(tmp_path):
     assert info.value.key == "urdf[frame]" and "panda_link8" in info.value.accepted
 
 
-def test_the_urdf_text_is_part_of_the_identity(tmp_path):
+def test_the_urdf_text_is_part_of_the_cache_key(tmp_path):
+    from bench.config import Scenario
+    from bench.runner import scenario_key
+
     root = _panda_xml()
     path = _write(root, tmp_path / "a.urdf")
-    first = MANIPULATORS.create(f"urdf[path={path},frame=panda_link8]").data_hash
+    name = f"urdf[path={path},frame=panda_link8]"
+    scenario = Scenario(name, "random-targets[n=5]", "position", "joint-limit", "slsqp", 0)
+    first = MANIPULATORS.create(name).data_hash, scenario_key(scenario)
     next(root.iter("mass")).set("value", "1.0")
     _write(root, path)
-    assert MANIPULATORS.create(f"urdf[path={path},frame=panda_link8]").data_hash != first
+    second = MANIPULATORS.create(name).data_hash, scenario_key(scenario)
+    assert first[0] != second[0] and first[1] != second[1]
 
 
 def test_listing_and_creating_do_not_import_pinocchio():
@@ -316,3 +322,50 @@ def test_listing_and_creating_do_not_import_pinocchio():
         "assert 'pinocchio' in sys.modules\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_models_pickle_and_copy(urdf_panda_pose, rng):
+    """A model crosses process boundaries and copies whole: the Pinocchio data is rebuilt."""
+    import copy
+    import pickle
+
+    q = _inside(urdf_panda_pose, rng, 3)
+    urdf_panda_pose.mass_matrix(q)  # the chain is loaded
+    panda = MANIPULATORS.create("panda-7dof[task=pose]")
+    panda.mass_matrix(q)
+    for model in (urdf_panda_pose, panda):
+        for other in (pickle.loads(pickle.dumps(model)), copy.deepcopy(model)):
+            assert other.chain.data is not model.chain.data
+            np.testing.assert_array_equal(other.mass_matrix(q), model.mass_matrix(q))
+            np.testing.assert_array_equal(other.task(q), model.task(q))
+
+
+def test_initial_configuration_can_be_given(rng):
+    q0 = (0.0, -0.785398, 0.0, -2.35619, 0.0, 1.5707, 0.785398)  # the SRDF's "default"
+    name = "urdf[q0=(0,-0.785398,0,-2.35619,0,1.5707,0.785398),task=pose]"
+    model = MANIPULATORS.create(name)
+    np.testing.assert_array_equal(model.initial_configuration(), q0)
+    np.testing.assert_allclose(model.task(np.array(q0))[3:], 0.0, atol=1e-12)  # R_ref is its own
+    again = MANIPULATORS.create(model.identity)
+    assert again.params == model.params and again.identity == model.identity
+    check_manipulator(_variant(q0=q0, task="pose"))
+    for bad, match in (("(1,2)", "7 joints"), ("(9,0,0,-1,0,1,0)", "outside"), ("(a)", "joint")):
+        with pytest.raises(ConfigError, match=match):
+            MANIPULATORS.create(f"urdf[q0={bad}]").initial_configuration()
+
+
+def test_without_the_extra_the_scenario_fails_not_the_run(monkeypatch):
+    """No example-robot-data: the cache key still forms, and the scenario ends as an error."""
+    import manipulators.urdf as module
+    from bench.config import Scenario
+    from bench.runner import run_scenario, scenario_key
+
+    def missing():
+        raise ConfigError("urdf[robot]", "example-robot-data is not installed")
+
+    monkeypatch.setattr(module, "robots_root", missing)
+    scenario = Scenario("urdf", "random-targets[n=3]", "position", "joint-limit", "slsqp", 0)
+    assert MANIPULATORS.create("urdf").data_hash == "missing"
+    assert scenario_key(scenario)
+    steps, summary = run_scenario(scenario)
+    assert summary["status"] == "error" and "example-robot-data" in summary["reason"]
