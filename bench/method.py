@@ -201,12 +201,19 @@ class Method(Plugin):
         timeout: float | None = None,
         on_step: Callable[[int], None] | None = None,
         divergence: float = 1.0,
+        method_model: Manipulator | None = None,
     ) -> Resolution:
         """Run the method along ``trajectory`` from the state (q0, qd0).
 
         At the integrated levels a state whose loop-closure residual or task error
         exceeds ``divergence`` [m, task units] stops the scenario as ``diverged``:
         past that point the integration no longer describes the mechanism.
+        ``model`` builds the step problems and integrates; ``method_model`` (default
+        ``model``) is the instance of the same model that the method is handed in
+        ``setup`` and as ``problem.model``, so that what a method does to its own
+        instance moves nothing the framework records (bench.runner passes one).
+        Each step's arrays reach the method as private read-only copies
+        (:func:`handed_problem`), and its answer is copied on return.
         """
         n, steps, dt = model.n_joints, trajectory.n_steps, trajectory.dt
         q_rows = np.full((steps, n), np.nan)
@@ -238,7 +245,8 @@ class Method(Plugin):
                 res.status, res.reason = "error", f"setup: {invalid}"
                 return res
         try:
-            self.setup(model, level, objective, trajectory, np.random.default_rng(seed))
+            handed = model if method_model is None else method_model
+            self.setup(handed, level, objective, trajectory, np.random.default_rng(seed))
         except (Exception, SystemExit) as exc:  # a plugin bug is recorded, not raised
             res.status, res.reason = "error", f"setup: {_exception_text(exc)}"
             return res
@@ -271,6 +279,7 @@ class Method(Plugin):
                 feedback_gain=gain,
                 integrator=integrator if level == "acceleration" else "explicit",
             )
+            problem = handed_problem(problem, handed)
             tic = time.perf_counter()
             try:
                 out = self.step(problem)
@@ -278,7 +287,7 @@ class Method(Plugin):
                 res.status, res.reason = "error", f"step {k}: {_exception_text(exc)}"
                 break
             res.wall_time[k] = time.perf_counter() - tic
-            checked = _check_result(out, n)
+            checked = _check_result(out, n)  # u is a copy: the method keeps no handle
             if isinstance(checked, str):
                 res.status, res.reason = "invalid", f"step {k}: {checked}"
                 break
@@ -389,6 +398,40 @@ def _check_result(out: object, n: int) -> tuple[np.ndarray, str] | str:
     if len(message) > MESSAGE_LIMIT:
         message = message[:MESSAGE_LIMIT] + f"... [{len(message) - MESSAGE_LIMIT} more characters]"
     return raw.astype(float), message
+
+
+#: The arrays of a StepProblem that a method receives as private read-only copies.
+HANDED_ARRAYS = (
+    "q",
+    "qd",
+    "target",
+    "target_rate",
+    "target_accel",
+    "lower",
+    "upper",
+    "u0",
+    "A",
+    "b",
+)
+
+
+def handed_problem(problem: StepProblem, model: Manipulator) -> StepProblem:
+    """``problem`` as a method receives it: its arrays private read-only copies, ``model``.
+
+    A method that writes into ``problem.q`` gets a ValueError (numpy's "assignment
+    destination is read-only"), recorded as an ``error``; one that makes a copy
+    writeable again changes only that copy. The framework keeps its own arrays.
+    """
+    import dataclasses
+
+    frozen: dict[str, object] = {}
+    for name in HANDED_ARRAYS:
+        value = getattr(problem, name)
+        if value is not None:
+            copy = np.array(value, dtype=float)
+            copy.flags.writeable = False
+            frozen[name] = copy
+    return dataclasses.replace(problem, model=model, **frozen)
 
 
 def project_onto_loops(model: Manipulator, q: np.ndarray) -> np.ndarray:

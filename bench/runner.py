@@ -210,7 +210,7 @@ def run_scenario(
     """
     from bench import metrics
     from bench.manipulator import MANIPULATORS
-    from bench.method import METHODS, Resolution
+    from bench.method import METHODS, Method, Resolution
     from bench.objectives import OBJECTIVES
     from bench.trajectory import TRAJECTORIES
 
@@ -221,6 +221,8 @@ def run_scenario(
         trajectory = generator.generate_for(model)
         objective = OBJECTIVES.create(scenario.objective)
         method = METHODS.create(scenario.method)
+        # The method's own instance of the model; ``model`` integrates and is never its.
+        handed = MANIPULATORS.create(scenario.manipulator)
         q0, qd0 = start_state(
             model, scenario.level, trajectory, objective, anywhere=generator.starts_anywhere()
         )
@@ -232,9 +234,12 @@ def run_scenario(
         }
 
     steps_total = trajectory.n_steps
+    seal = metrics.Seal(exclude=(type(method),))
     if on_phase is not None:
         on_phase("method")
-    resolution: Resolution = method.resolve(
+    # The base class's loop, whatever the plugin defines: the integration is the framework's.
+    resolution: Resolution = Method.resolve(
+        method,
         model,
         trajectory,
         scenario.level,
@@ -244,7 +249,9 @@ def run_scenario(
         seed=scenario.seed,
         timeout=scenario.timeout,
         on_step=(lambda k: on_step(k + 1, steps_total)) if on_step else None,
+        method_model=handed,
     )
+    tampered = seal.check()  # and restored, before anything is graded
     if on_phase is not None:
         on_phase("grading")
     if resolution.steps_done == 0:  # stopped before its first step: nothing to grade
@@ -255,8 +262,18 @@ def run_scenario(
             "total_time": time.perf_counter() - tic,
         }
     try:
-        # Graded by instances the method never held (bench.metrics.grade).
-        steps, summary = metrics.grade(scenario, resolution, steps_total, reference_cache)
+        # Graded by instances the method never held (bench.metrics.grade), ``model``
+        # the framework's own.
+        steps, summary = metrics.grade(
+            scenario, resolution, steps_total, reference_cache, model=model
+        )
+        if tampered:
+            shown = ", ".join(tampered[:5]) + (" ..." if len(tampered) > 5 else "")
+            summary["status"] = "invalid"
+            summary["reason"] = (
+                f"the method changed the framework's code while it ran ({shown}); restored "
+                "before grading, but its answers were computed with it"
+            )
     except Exception as exc:
         return {}, {
             "status": "error",
@@ -266,33 +283,72 @@ def run_scenario(
     return steps, summary
 
 
-def environment() -> dict[str, Any]:
-    """Versions, git commit, platform and date: what a reader needs to reproduce a run."""
-    from importlib import metadata
-
-    versions = {}
-    for dist in ("rrbench", "numpy", "scipy", "sympy", "pandas", "pyarrow"):
-        try:
-            versions[dist] = metadata.version(dist)
-        except metadata.PackageNotFoundError:
-            versions[dist] = None
-    commit = None
+def _git_commit(directory: Path) -> str | None:
+    """The commit checked out where ``directory`` lies (None outside a git checkout)."""
     try:
         out = subprocess.run(
             ["git", "rev-parse", "HEAD"],
-            cwd=Path(__file__).resolve().parent,
+            cwd=directory,
             capture_output=True,
             text=True,
             timeout=5,
         )
-        if out.returncode == 0:
-            commit = out.stdout.strip()
+        return out.stdout.strip() if out.returncode == 0 else None
     except (OSError, subprocess.SubprocessError):
-        pass
+        return None
+
+
+def environment(config: RunConfig | None = None) -> dict[str, Any]:
+    """Versions, git commit, platform and date: what a reader needs to reproduce a run.
+
+    With the run's ``config``: ``config_file`` (its path), ``plugin_files`` (the file of
+    every method and manipulator class its scenarios use) and the versions of the
+    distributions those plugins come from; ``git_commit`` is that of the checkout the
+    config file lies in (else of the one this package was loaded from, else None:
+    after ``pip install .`` the framework itself is no checkout), ``rrbench_commit``
+    that of this package's own checkout.
+    """
+    from importlib import metadata
+
+    dists = ["rrbench", "numpy", "scipy", "sympy", "pandas", "pyarrow", "cvxpy", "clarabel"]
+    dists += ["matplotlib"]
+    files: dict[str, str] = {}
+    config_file = None
+    if config is not None:
+        from bench.manipulator import MANIPULATORS
+        from bench.method import METHODS
+        from bench.registry import plugin_files
+
+        classes = []
+        for scenario in config.scenarios:
+            pairs = ((METHODS, scenario.method), (MANIPULATORS, scenario.manipulator))
+            for registry, spec in pairs:
+                try:
+                    classes.append(registry.get(spec.split("[")[0]))
+                except RRBenchError:
+                    continue
+        files = plugin_files(dict.fromkeys(classes))
+        owners = metadata.packages_distributions()
+        for qualified in files:
+            top = qualified.split(".")[0]
+            dists += owners.get(top, [])
+        if config.source and config.source != "<config>" and Path(config.source).exists():
+            config_file = str(Path(config.source).resolve())
+    versions = {}
+    for dist in dict.fromkeys(dists):
+        try:
+            versions[dist] = metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            versions[dist] = None
+    own = _git_commit(Path(__file__).resolve().parent)
+    commit = _git_commit(Path(config_file).parent) if config_file else None
     return {
         "python": sys.version.split()[0],
         "versions": versions,
-        "git_commit": commit,
+        "git_commit": commit or own,
+        "rrbench_commit": own,
+        "config_file": config_file,
+        "plugin_files": files,
         "platform": platform.platform(),
         "machine": platform.machine(),
         "processor": platform.processor() or None,
@@ -703,7 +759,7 @@ def _run_locked(
         if nonempty
         else pd.DataFrame(columns=list(SCENARIO_COLUMNS))
     )
-    env = environment()
+    env = environment(config)
     env["wall_time"] = time.perf_counter() - started
     env["scenarios"] = len(keys)
     env["executed"] = len(tasks)
