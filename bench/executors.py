@@ -467,7 +467,11 @@ def _isolate(owner: int) -> None:
             os.closerange(3, 4096)
             signal.signal(signal.SIGINT, signal.SIG_IGN)
             signal.signal(signal.SIGTERM, signal.SIG_DFL)
-            while os.getppid() == worker and _start_time(owner) == owner_start:
+            while (
+                owner_start is not None  # None: the run was gone before the worker started
+                and os.getppid() == worker
+                and _start_time(owner) == owner_start
+            ):
                 time.sleep(REAPER_INTERVAL)
             os.killpg(worker, signal.SIGKILL)
         finally:
@@ -521,18 +525,19 @@ def inline_reaper_main(owner: int, token: str = "", interval: float = 0.5) -> No
     them (those still alive with the same start time) and every process whose
     environment carries the run's ``token`` (what the run started since its last
     look). It ends quietly when its standard input closes while the run is alive
-    (the run ended normally).
+    (the run ended normally and wrote "done" first).
     """
     import select
 
     owner_start = _start_time(owner)
     known: list[tuple[int, str]] = []
-    while True:
+    while owner_start is not None:  # None: the run was gone before its reaper started
         ready, _, _ = select.select([sys.stdin], [], [], interval)
-        alive = _start_time(owner) == owner_start
-        if ready and not sys.stdin.buffer.read1(4096) and alive:
-            return  # end of input from a live run: the run ended normally
-        if not alive:
+        if ready:
+            if sys.stdin.buffer.read1(4096).endswith(b"done"):
+                return  # the run ended normally
+            break  # end of input without "done": the run died (its files are closed)
+        if _start_time(owner) != owner_start:
             break
         tree, todo, found = _children(), [owner], []
         while todo:
@@ -561,7 +566,8 @@ def _start_inline_reaper() -> subprocess.Popen | None:
         return None
     token = f"{os.getpid()}-{time.time_ns()}"
     os.environ[INLINE_RUN_ENV] = token
-    code = (
+    code = (  # this process's sys.path: the reaper imports the same bench as the run
+        f"import sys; sys.path[:] = {list(sys.path)!r}; "
         "from bench.executors import inline_reaper_main; "
         f"inline_reaper_main({os.getpid()}, {token!r})"
     )
@@ -905,7 +911,11 @@ class InlineExecutor(Executor):
             os.environ.pop(INLINE_RUN_ENV, None)
             if reaper is not None:
                 assert reaper.stdin is not None
-                reaper.stdin.close()
+                try:
+                    reaper.stdin.write(b"done")
+                    reaper.stdin.close()
+                except OSError:  # the reaper is gone already
+                    pass
                 reaper.wait()
 
 

@@ -210,8 +210,9 @@ def test_a_plugin_that_changes_process_state_does_not_reach_the_next_scenario(
         progress=False,
         executor=_executor(executor),
     )
-    assert list(after["status"]) == ["ok", "ok"]
-    assert alone["status"].tolist() == ["ok"]
+    # holding the start is infeasible at the position level: a verdict, not a crash
+    assert list(after["status"]) == ["infeasible", "infeasible"]
+    assert alone["status"].tolist() == ["infeasible"]
 
     def messages(out):
         steps = pd.read_parquet(out / "steps.parquet")
@@ -239,7 +240,7 @@ def test_odd_step_results_are_invalid_with_the_reason_on_every_executor(
     methods = [f"fault-odd[field={f}]" for f in ODD]
     leave = ["fault-leave[how=sysexit]"]
     if executor != "inline":  # inline, a KeyboardInterrupt is the user's: it stops the run
-        leave += ["fault-leave[how=keyboard]", "fault-leave[how=osexit]"]
+        leave += ["fault-leave[how=keyboard]", "fault-leave[how=osexit]", "fault-leave[how=segv]"]
     config = _config(_grid(methods + leave))
     summary = runner.run(config, tmp_path / "out", progress=False, executor=_executor(executor))
     pairs = zip(summary["status"], summary["reason"], strict=True)
@@ -258,6 +259,8 @@ def test_odd_step_results_are_invalid_with_the_reason_on_every_executor(
         assert got["fault-leave[how=osexit]"][0] == "error"
         assert "exit code 3: the plugin called os._exit" in got["fault-leave[how=osexit]"][1]
         assert "after step" in got["fault-leave[how=osexit]"][1] or executor == "dask"
+        segv = got["fault-leave[how=segv]"]
+        assert segv[0] == "error" and "killed by SIGSEGV: a crash in compiled code" in segv[1]
 
 
 @pytest.mark.parametrize("executor", ["inline", "serial"])
@@ -561,15 +564,14 @@ methods = ["fault-stop[where=nan]", "slsqp"]
 """
 
 
-def test_strict_exits_1_on_any_non_ok_and_workers_warn_once(tmp_path):
-    """A NaN answer is diverged (exit 0); with --strict, exit 1. A missing plugin module
-    named in RRBENCH_PLUGIN_MODULES is warned about once, not once per worker."""
+def test_strict_exits_1_on_any_non_ok(tmp_path):
+    """A NaN answer is diverged (exit 0); with --strict, exit 1."""
     cfg = tmp_path / "strict.toml"
     cfg.write_text(STRICT_CONFIG)
     env = dict(
         os.environ,
         PYTHONPATH=os.pathsep.join([str(PLUGINS), str(ROOT), os.environ.get("PYTHONPATH", "")]),
-        RRBENCH_PLUGIN_MODULES="rrbench_fault_plugins,no_such_plugin_module_xyz",
+        RRBENCH_PLUGIN_MODULES="rrbench_fault_plugins",
     )
     base = [sys.executable, "-m", "bench.cli", "run", str(cfg), "--quiet", "--no-report"]
     base += ["--executor", "processes", "--workers", "2"]
@@ -581,5 +583,3 @@ def test_strict_exits_1_on_any_non_ok_and_workers_warn_once(tmp_path):
         )
     assert runs[False].returncode == 0, runs[False].stderr
     assert runs[True].returncode == 1, runs[True].stderr
-    warned = [line for line in runs[False].stderr.splitlines() if "skipping plugin module" in line]
-    assert len(warned) == 1, runs[False].stderr

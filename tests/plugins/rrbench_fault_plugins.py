@@ -112,7 +112,7 @@ class Odd(Method):
 
 
 class Leave(Method):
-    """Leaves the interpreter at step 1: ``how`` is sysexit, keyboard or osexit."""
+    """Leaves the interpreter at step 1: ``how`` is sysexit, keyboard, segv or osexit."""
 
     name = "fault-leave"
     levels = ("position",)
@@ -125,6 +125,10 @@ class Leave(Method):
                 sys.exit(3)
             if how == "keyboard":
                 raise KeyboardInterrupt
+            if how == "segv":
+                import ctypes
+
+                ctypes.string_at(0)  # a crash in compiled code: SIGSEGV
             os._exit(3)
         return StepResult(problem.u0.copy(), converged=True)
 
