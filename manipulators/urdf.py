@@ -449,6 +449,9 @@ def load_chain(xml: str, frame: str, source: str) -> tuple[Any, list[Joint], int
     """
     pin = _pinocchio()
     xml, continuous = _unlimited_continuous(xml)
+    # Pinocchio reads a mimic joint as an independent one: find them in the URDF itself.
+    joints = ET.fromstring(xml).iter("joint")
+    mimics = {j.get("name") for j in joints if j.find("mimic") is not None}
     try:
         full = pin.buildModelFromXML(xml)
     except Exception as exc:
@@ -473,7 +476,7 @@ def load_chain(xml: str, frame: str, source: str) -> tuple[Any, list[Joint], int
             keep.append(jid)
     if not keep:
         raise ConfigError("urdf[frame]", f"no joint of {source} moves frame {frame!r}")
-    mimic = [full.names[j] for j in keep if "Mimic" in full.joints[j].shortname()]
+    mimic = [full.names[j] for j in keep if full.names[j] in mimics]
     if mimic:
         raise ConfigError("urdf", f"{source}: mimic joints on the chain: {mimic}")
     q_lock = np.clip(np.zeros(full.nq), lower, upper)

@@ -276,6 +276,18 @@ def test_a_zero_width_joint_is_locked(tmp_path):
     np.testing.assert_allclose(model.task(q6), full.task(q7), atol=1e-12)
 
 
+def test_a_mimic_joint_on_the_chain_is_refused(tmp_path):
+    root = _panda_xml()
+    for joint in root.iter("joint"):
+        if joint.get("name") == "panda_joint7":
+            ET.SubElement(joint, "mimic", joint="panda_joint6")
+    path = _write(root, tmp_path / "mimic.urdf")
+    with pytest.raises(ConfigError, match="mimic joints on the chain"):
+        MANIPULATORS.create(f"urdf[path={path},frame=panda_link8]").initial_configuration()
+    # the Panda's own mimic joint, a finger, is off the chain and locked
+    assert MANIPULATORS.create("urdf").n_joints == 7
+
+
 def test_configuration_errors(tmp_path):
     cases = {
         "urdf[robot=nope]": "urdf[robot]",
