@@ -324,6 +324,13 @@ class Panda7DOF(PinocchioDynamics, Manipulator):
         x, target = self.task(q), np.asarray(target, dtype=float)
         return pose_error(x[..., :3], x[..., 3:], target[..., :3], target[..., 3:])
 
+    def frame_transform(self, q: np.ndarray) -> np.ndarray:
+        """Flange transform in the base frame, (..., 4, 4) [m]: from the pose task's own
+        coordinates, or (position task) from the Pinocchio chain of the dynamics."""
+        if self.params["task"] == "pose":
+            return self.task_transform(self.task(q))
+        return self.chain.placement(q)
+
     # -- dynamics on Pinocchio ---------------------------------------------------------------
     def pinocchio_model(self) -> Any:
         """The chain as a Pinocchio model: joint i a revolute joint about z_i placed at

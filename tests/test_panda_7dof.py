@@ -286,3 +286,13 @@ def test_dynamics_equal_the_hand_assembled_jacobian_form(panda):
         ("actuator_forces", panda.actuator_forces(q, qd, qdd)),
     ):
         np.testing.assert_allclose(value, data[name], rtol=0, atol=1e-9, err_msg=name)
+
+
+@needs_pinocchio
+def test_flange_transform_of_both_tasks(panda, panda_pose, rng):
+    """The pose task's frame (from its ZYX coordinates) is the Pinocchio chain's flange,
+    and both are the independent DH product."""
+    q = _inside(panda, rng, 5)
+    np.testing.assert_allclose(panda_pose.frame_transform(q), panda.frame_transform(q), atol=1e-12)
+    for qi, t in zip(q, panda.frame_transform(q), strict=True):
+        np.testing.assert_allclose(t, _frames(qi)[-1], atol=1e-12)
