@@ -189,6 +189,9 @@ class Method(Plugin):
     ) -> Resolution:
         """Run the method along ``trajectory`` from the state (q0, qd0).
 
+        Each position step starts where the last ended, except along independent
+        targets (``trajectory.independent``, e.g. random-targets): there every step
+        starts from q0, and only the position level is accepted.
         At the integrated levels a state whose loop-closure residual or task error
         exceeds ``divergence`` [m, task units] stops the scenario as ``diverged``:
         past that point the integration no longer describes the mechanism.
