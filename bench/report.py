@@ -1147,7 +1147,7 @@ def render_html(run: Run, workers: int | None = None) -> str:
 
     suite_page = suite_report.suite_html(run, sections)
     if suite_page:
-        toc.insert(2, '<li><a href="#suites">Suites</a></li>')
+        toc.insert(1, '<li><a href="#suites">Suites</a></li>')
     groups = problem_groups(run)
     comparison = []
     for g, (problem, rows) in enumerate(groups):
@@ -1188,6 +1188,11 @@ def render_html(run: Run, workers: int | None = None) -> str:
             f'<section class="scenario" id="{sid}"><h3>{esc(row["scenario"])}</h3>'
             f'<p class="info">{info}</p>{figures_html}</section>'
         )
+    if not suite_report.report_scenarios(run):  # collapsed: no entry per problem or scenario
+        toc = toc[: 4 if suite_page else 3] + [
+            '<li><a href="#comparisons">Methods compared</a></li>',
+            '<li><a href="#scenarios">Scenarios</a></li>',
+        ]
     stamp = run.environment.get("date", "")
     return f"""<!DOCTYPE html>
 <html lang="en">
@@ -1207,13 +1212,13 @@ def render_html(run: Run, workers: int | None = None) -> str:
 <nav><b>Contents</b><ol>{"".join(toc)}</ol></nav>
 <h2 id="run">Run</h2>
 {_metadata_html(run)}
+{suite_page}
 <h2 id="summary">Summary</h2>
 <p class="note">One row per scenario; click a heading to sort. ★ marks the best value of a
 column among the scenarios that ran to the end (objective integral: among the scenarios of the
 same problem); † marks a number of a scenario that stopped early, over the steps it did only.
 Colours identify method configurations in every figure.</p>
 {summary_table_html(run)}
-{suite_page}
 <h2 id="failures">Scenarios that did not end ok</h2>
 {_failures_html(run)}
 {

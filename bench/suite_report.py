@@ -522,11 +522,13 @@ def collapsed(run: Run, anchor: str, title: str, parts: Sequence[str]) -> str:
     if anchor != "scenarios":
         return f'<h2 id="{anchor}">{title}</h2>\n{note}'
     lines = []
-    for _, row in run.summary.iterrows():
+    for i, row in run.summary.iterrows():
         reason = row.get("reason", "")
         reason = f" · {esc(reason)}" if isinstance(reason, str) and reason else ""
         lines.append(
-            f"<li>{esc(row['scenario'])} · <b>{esc(row['status'])}</b> · steps "
+            # the summary table's links land here (a browser opens the <details> for them)
+            f'<li id="scenario-{int(i) + 1}">{esc(row["scenario"])} · '
+            f"<b>{esc(row['status'])}</b> · steps "
             f"{esc(row.get('steps_done', ''))} of {esc(row.get('steps', ''))}{reason}</li>"
         )
     return (

@@ -154,7 +154,7 @@ def test_report_gets_a_suite_page_before_the_scenarios():
         seeds=[0, 0, 1, 1],
     )
     html = render_html(run, workers=1)
-    assert html.index('id="suites"') < html.index('id="scenarios"')
+    assert html.index('id="suites"') < html.index('id="summary"') < html.index('id="scenarios"')
     assert 'id="suite-1-fig-1"' in html and "Performance profile" in html
     assert 'id="scenario-1"' in html  # small run: per-scenario sections drawn
 
@@ -164,7 +164,9 @@ def test_large_runs_collapse_their_scenarios(monkeypatch):
     run = make_run([[0.0] * 3] * 3)
     html = render_html(run, workers=1)
     assert 'id="suites"' in html and 'id="suite-1-fig-1"' in html
-    assert 'id="scenario-1"' not in html and "<details><summary>3 scenarios" in html
+    assert 'class="scenario"' not in html and "<details><summary>3 scenarios" in html
+    assert '<li id="scenario-1">' in html  # where the summary table's links land
+    assert "Compare position" not in html and 'href="#scenarios"' in html
 
 
 def test_show_prints_the_suite_table(tmp_path, capsys):
