@@ -5,6 +5,15 @@ Every generated function takes arrays whose last axis holds the joint variables
 shape ``(..., *out_shape)``: one call evaluates a whole batch of configurations.
 The generated source is plain numpy, written to a cache directory as a Python
 module, so that a warm start imports it without touching sympy.
+
+Integrity: the first line of a cache entry records its key, the sha256 of the
+expressions it was generated from (:func:`expression_hash`) and the sha256 of the
+rest of its text. An entry is used only if its key is the one asked for and its
+text matches its hash (one edited constant does not), and it is executed from
+that verified text; otherwise it is rebuilt. The expression hash is checked only
+when asked (``RRBENCH_CODEGEN_VERIFY=1``, or ``verify=True``): that costs the
+derivation a cache exists to avoid, and the key already hashes every source the
+expressions come from.
 """
 
 from __future__ import annotations
@@ -22,6 +31,10 @@ from typing import Any
 
 #: Bump when the generated code changes shape, so that old caches are not reused.
 CODEGEN_VERSION = "1"
+#: Start of the integrity line that opens every cache entry.
+HEADER_PREFIX = "# rrbench-codegen"
+#: Environment variable that makes every cache hit re-derive and compare its expressions.
+VERIFY_ENV = "RRBENCH_CODEGEN_VERIFY"
 
 
 @dataclass(frozen=True)
@@ -133,12 +146,48 @@ def source_key(*parts: str) -> str:
     return digest.hexdigest()[:24]
 
 
-def _import_file(path: Path, module_name: str) -> ModuleType:
-    spec = importlib.util.spec_from_file_location(module_name, path)
-    if spec is None or spec.loader is None:  # pragma: no cover - importlib contract
-        raise ImportError(f"cannot import generated module {path.name}")
+def expression_hash(functions: Mapping[str, FunctionDef]) -> str:
+    """sha256 over every function's name, argument symbols, expression (sympy srepr)
+    and output form: what a cache entry was generated from."""
+    import sympy
+
+    digest = hashlib.sha256()
+    for name in sorted(functions):
+        fdef = functions[name]
+        args = [(arg, [str(sym) for sym in symbols]) for arg, symbols in fdef.args]
+        digest.update(repr((name, args, fdef.vector)).encode())
+        digest.update(sympy.srepr(fdef.expr).encode())
+    return digest.hexdigest()
+
+
+def _text_hash(text: str) -> str:
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def _with_header(key: str, expressions: str, source: str) -> str:
+    """``source`` preceded by its integrity line (see the module docstring)."""
+    line = f"{HEADER_PREFIX} key={key} expressions={expressions} text={_text_hash(source)}"
+    return f"{line}\n{source}"
+
+
+def _verified(text: str, key: str) -> tuple[str, str] | None:
+    """(expression hash, body) of a cache entry whose header holds, else None."""
+    head, _, body = text.partition("\n")
+    fields = dict(f.split("=", 1) for f in head.split()[2:] if "=" in f)
+    if not head.startswith(HEADER_PREFIX + " ") or fields.get("key") != key:
+        return None
+    if fields.get("text") != _text_hash(body) or "expressions" not in fields:
+        return None
+    return fields["expressions"], body
+
+
+def _import_text(text: str, path: Path, module_name: str) -> ModuleType:
+    """A module executed from ``text`` (already verified), named ``module_name``."""
+    spec = importlib.util.spec_from_loader(module_name, loader=None, origin=str(path))
+    assert spec is not None
     module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
+    module.__file__ = str(path)
+    exec(compile(text, str(path), "exec"), module.__dict__)
     return module
 
 
@@ -147,33 +196,47 @@ def load_or_build(
     prefix: str,
     build: Callable[[], Mapping[str, FunctionDef]],
     required: Sequence[str] = (),
+    verify: bool | None = None,
 ) -> ModuleType:
     """Import the generated module for ``key`` from the cache, building it on a miss.
 
     ``build`` is called only on a miss; its functions are generated, written
     atomically (temporary file then rename, so concurrent workers never read a
-    half-written module) and imported. A cache entry that does not import, or
-    lacks one of the ``required`` functions, is rebuilt.
+    half-written module) with their integrity line, and imported. A cache entry
+    whose integrity line does not hold (see the module docstring), that does not
+    import, or that lacks one of the ``required`` functions, is rebuilt; with
+    ``verify`` (default: ``$RRBENCH_CODEGEN_VERIFY`` set to 1) so is one whose
+    expressions differ from those ``build`` derives now.
     """
     directory = cache_dir()
     path = directory / f"{prefix}_{key}.py"
     module_name = f"rrbench_generated_{prefix.replace('-', '_')}_{key}"
     if module_name in sys.modules:
         return sys.modules[module_name]
-    if path.exists():
+    if verify is None:
+        verify = os.environ.get(VERIFY_ENV, "") == "1"
+    functions = build() if verify else None
+    try:
+        text = path.read_text()
+        entry = _verified(text, key)
+    except (OSError, UnicodeDecodeError):
+        entry = None
+    if entry is not None and (functions is None or entry[0] == expression_hash(functions)):
         try:
-            module = _import_file(path, module_name)
+            module = _import_text(text, path, module_name)
             if all(callable(getattr(module, name, None)) for name in required):
                 sys.modules[module_name] = module
                 return module
-        except Exception:  # corrupted entry: fall through and rebuild it
+        except Exception:  # a damaged entry: fall through and rebuild it
             pass
-    source = generate_source(build(), header=f"key {key}")
+    functions = build() if functions is None else functions
+    source = generate_source(functions, header=f"key {key}")
+    text = _with_header(key, expression_hash(functions), source)
     directory.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=directory, suffix=".tmp")
     with os.fdopen(fd, "w") as handle:
-        handle.write(source)
+        handle.write(text)
     os.replace(tmp, path)
-    module = _import_file(path, module_name)
+    module = _import_text(text, path, module_name)
     sys.modules[module_name] = module
     return module

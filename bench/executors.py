@@ -174,13 +174,19 @@ def import_plugin_modules(names: Iterable[str] | None = None) -> dict[str, str]:
 
 
 def plugin_modules(scenario: Scenario) -> tuple[str, ...]:
-    """Modules defining the method and manipulator classes of ``scenario``."""
+    """Modules defining the method, manipulator, objective and trajectory of ``scenario``."""
     from bench.manipulator import MANIPULATORS
     from bench.method import METHODS
+    from bench.objectives import OBJECTIVES
+    from bench.trajectory import TRAJECTORIES
 
-    method_cls = METHODS.get(scenario.method.split("[")[0])
-    model_cls = MANIPULATORS.get(scenario.manipulator.split("[")[0])
-    return tuple(dict.fromkeys((method_cls.__module__, model_cls.__module__)))
+    classes = (
+        METHODS.get(scenario.method.split("[")[0]),
+        MANIPULATORS.get(scenario.manipulator.split("[")[0]),
+        OBJECTIVES.get(scenario.objective.split("[")[0]),
+        TRAJECTORIES.get(scenario.trajectory.split("[")[0]),
+    )
+    return tuple(dict.fromkeys(cls.__module__ for cls in classes))
 
 
 def execute_task(

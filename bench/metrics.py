@@ -41,6 +41,9 @@ ones (``task``, ``loop``, ``limits``, ``equation``), empty otherwise.
 from __future__ import annotations
 
 import dataclasses
+import functools
+import hashlib
+import json
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -372,6 +375,10 @@ def grade(
         None if resolution.qd is None else resolution.qd[:done],
         feedback_gain=gain,
         cache_dir=reference_cache,
+        cache_ident=json.dumps(
+            {k: v for k, v in source_identity(scenario).items() if k != "method_source"},
+            sort_keys=True,
+        ),
         integrator=integrator,
     )
     gap = reference.optimality_gap(steps["objective_value"], ref_values)
@@ -391,6 +398,75 @@ def grade(
             reason += f"; {summary['reason']}"
         summary["status"], summary["reason"] = "infeasible", reason
     return steps, summary
+
+
+#: Framework modules whose code makes a scenario's numbers (the method loop, the step
+#: problems, the model layer, the grading); with GRADING_FUNCTIONS of bench.runner (the
+#: rest of bench.runner is the run directory's) their source is the grading version
+#: that every cache key holds.
+GRADING_MODULES = (
+    "bench.codegen",
+    "bench.manipulator",
+    "bench.method",
+    "bench.metrics",
+    "bench.model",
+    "bench.problem",
+    "bench.reference",
+)
+GRADING_FUNCTIONS = ("run_scenario", "start_state", "_optimal_start")
+
+
+@functools.lru_cache(maxsize=1)
+def grading_version() -> str:
+    """sha256 (16 hex digits) of the framework's grading code (GRADING_MODULES and
+    GRADING_FUNCTIONS), computed once per process."""
+    import importlib
+    import inspect
+
+    import bench.runner
+
+    digest = hashlib.sha256()
+    for name in GRADING_MODULES:
+        digest.update(inspect.getsource(importlib.import_module(name)).encode())
+    for name in GRADING_FUNCTIONS:
+        function = getattr(bench.runner, name, None)
+        digest.update(inspect.getsource(function).encode() if function is not None else b"-")
+    return digest.hexdigest()[:16]
+
+
+def plugin_source(cls: type) -> str:
+    """sha256 (16 hex digits) over the modules of ``cls`` and of its bases: a plugin that
+    subclasses another module's plugin changes its key when either file changes."""
+    from bench.registry import source_hash
+
+    digest = hashlib.sha256()
+    for klass in cls.__mro__:
+        if klass.__module__ != "builtins":
+            digest.update(source_hash(klass).encode())
+    return digest.hexdigest()[:16]
+
+
+def source_identity(scenario: Any) -> dict[str, str]:
+    """The sources that make a scenario's numbers, hashed: its method, manipulator,
+    objective, trajectory and reference (if any) plugins, and the grading version."""
+    from bench.manipulator import MANIPULATORS
+    from bench.method import METHODS
+    from bench.objectives import OBJECTIVES
+    from bench.params import parse_name
+    from bench.reference import reference_for
+    from bench.trajectory import TRAJECTORIES
+
+    model = MANIPULATORS.create(scenario.manipulator)
+    objective = parse_name(scenario.objective)[0]
+    ref_cls = reference_for(scenario.level, objective, model)
+    return {
+        "method_source": plugin_source(METHODS.get(parse_name(scenario.method)[0])),
+        "manipulator_source": plugin_source(type(model)),
+        "objective_source": plugin_source(OBJECTIVES.get(objective)),
+        "trajectory_source": plugin_source(TRAJECTORIES.get(parse_name(scenario.trajectory)[0])),
+        "reference_source": plugin_source(ref_cls) if ref_cls is not None else "",
+        "grading_version": grading_version(),
+    }
 
 
 #: Modules whose names the framework's integration and grading call: a method that

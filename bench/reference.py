@@ -9,7 +9,8 @@ test was in (position level: at the same task point), and reports
     gap_k = (phi(u_k) - phi_ref,k) / max(1, |phi_ref,k|)
 
 so a method is never graded by its own claim. Position-level references do not
-depend on the method's states, so their values are cached per run directory.
+depend on the method's states, so their values are cached per run directory
+(``references/KEY.npz``, checked when read; ``rrbench run --force`` rebuilds them).
 """
 
 from __future__ import annotations
@@ -62,13 +63,17 @@ def reference_values(
     feedback_gain: float = 0.0,
     cache_dir: Path | None = None,
     integrator: str = "explicit",
+    cache_ident: str = "",
 ) -> tuple[np.ndarray, str]:
     """Reference objective value at every recorded step (NaN where the reference failed).
 
     ``q`` and ``qd`` are the states the method under test was in; the step problem
     is rebuilt there with the same feedback gain and integrator (the acceleration
     bounds depend on it), so the reference solves the very problem the method was
-    given.
+    given. Position-level values are cached in ``cache_dir`` (see
+    :func:`_load_cached`) under a key over the model, trajectory, objective,
+    reference and their sources, and ``cache_ident`` (bench.metrics.grade passes the
+    scenario's source identity and grading version).
     """
     cls = reference_for(level, objective.name, model)
     if cls is None:
@@ -86,15 +91,14 @@ def reference_values(
                 ref.identity,
                 source_hash(cls),
                 steps,
+                cache_ident,
             ]
         )
         key = hashlib.sha256(ident.encode()).hexdigest()[:20]
-        cache_path = Path(cache_dir) / f"{key}.npy"
-        if cache_path.exists():
-            try:
-                return np.load(cache_path), ref.identity
-            except (OSError, ValueError):
-                pass
+        cache_path = Path(cache_dir) / f"{key}.npz"
+        cached = _load_cached(cache_path, key, steps)
+        if cached is not None:
+            return cached, ref.identity
     ref.setup(model, level, objective, trajectory, np.random.default_rng(0))
     n = model.n_joints
     values = np.full(steps, np.nan)
@@ -128,12 +132,38 @@ def reference_values(
             u_prev = u
     if cache_path is not None:
         cache_path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=cache_path.parent, suffix=".npy.tmp")
+        fd, tmp = tempfile.mkstemp(dir=cache_path.parent, suffix=".npz.tmp")
         os.close(fd)
         with open(tmp, "wb") as handle:
-            np.save(handle, values)
+            np.savez(handle, values=values, key=np.array(key), digest=np.array(_digest(values)))
         os.replace(tmp, cache_path)
     return values, ref.identity
+
+
+def _digest(values: np.ndarray) -> str:
+    """sha256 of the values' bytes (float64, C order)."""
+    return hashlib.sha256(np.ascontiguousarray(values, dtype=float).tobytes()).hexdigest()
+
+
+def _load_cached(path: Path, key: str, steps: int) -> np.ndarray | None:
+    """The cached reference values at ``path``, or None to recompute them.
+
+    A cache file holds the values, its key and the sha256 of the values: one whose
+    key is not the file's name, whose values do not match their digest (edited by
+    hand, half written) or have the wrong length is not used (and is overwritten).
+    """
+    if not path.exists():
+        return None
+    try:
+        data = np.load(path, allow_pickle=False)
+        if not hasattr(data, "files"):  # a bare array (.npy), not a cache entry
+            return None
+        with data:
+            values = np.array(data["values"], dtype=float)
+            ok = str(data["key"]) == key == path.stem and str(data["digest"]) == _digest(values)
+    except (OSError, ValueError, KeyError, EOFError):
+        return None
+    return values if ok and values.shape == (steps,) else None
 
 
 def optimality_gap(values: np.ndarray, reference: np.ndarray) -> np.ndarray:

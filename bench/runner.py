@@ -8,14 +8,17 @@ Layout of a run directory::
     scenarios/KEY.parquet, scenarios/KEY.json
                          one finished scenario's steps and summary, written
                          atomically as soon as it ends
+    references/KEY.npz   position-level reference values, keyed like the scenarios
+                         and rebuilt by ``force`` (bench.reference)
     steps.parquet / steps.csv       every step of every scenario (tidy: one row a step)
     summary.parquet / summary.csv   one row per scenario
 
 The cache key of a scenario is a hash of the scenario (method configuration,
-manipulator, trajectory, level, objective, seed) and of the source of the
-plugin modules involved; re-running a config in the same directory skips
-scenarios already finished and re-runs those that aborted (error, diverged,
-invalid, timeout), which are never cached.
+manipulator, trajectory, level, objective, seed), of the source of the method,
+manipulator, objective, trajectory and reference plugin modules and of the
+framework's grading code (:func:`bench.metrics.source_identity`); re-running a
+config in the same directory skips scenarios already finished and re-runs those
+that aborted (error, diverged, invalid, timeout), which are never cached.
 
 Scenarios run through an executor (:mod:`bench.executors`: in this process, in
 a pool of worker processes killed at their timeout, or on a Dask cluster); this
@@ -31,6 +34,7 @@ import hashlib
 import json
 import os
 import platform
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -54,26 +58,17 @@ TIMING_COLUMNS = ("wall_time", "median_step_time", "p95_step_time", "total_time"
 
 
 def scenario_key(scenario: Scenario) -> str:
-    """Cache key: the scenario's identity plus the source hashes of its plugins.
+    """Cache key: the scenario's identity plus the hashes of every source that made it.
 
-    The plugins are the method, the manipulator (with ``data_hash``, the data file
-    it reads, if it has one) and the reference that grades the scenario (if any),
-    so that editing any of them invalidates the cached result.
+    Those are the method, manipulator, objective, trajectory and reference (if any)
+    plugins' modules (and their bases') and the framework's grading version
+    (:func:`bench.metrics.source_identity`), so that editing any of them invalidates
+    the cached result.
     """
-    from bench.manipulator import MANIPULATORS
-    from bench.method import METHODS
-    from bench.reference import reference_for
-    from bench.registry import source_hash
+    from bench.metrics import source_identity
 
-    method_cls = METHODS.get(scenario.method.split("[")[0])
-    model = MANIPULATORS.create(scenario.manipulator)
-    ref_cls = reference_for(scenario.level, scenario.objective.split("[")[0], model)
     ident = {k: v for k, v in scenario.as_dict().items() if k != "timeout"}
-    ident["method_source"] = source_hash(method_cls)
-    ident["manipulator_source"] = source_hash(type(model))
-    # the data a model reads besides its source (a URDF file), where it declares a hash of it
-    ident["manipulator_data"] = getattr(model, "data_hash", "")
-    ident["reference_source"] = source_hash(ref_cls) if ref_cls is not None else ""
+    ident.update(source_identity(scenario))
     text = json.dumps(ident, sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()[:20]
 
@@ -484,6 +479,8 @@ def run(
     scen_dir.mkdir(parents=True, exist_ok=True)
     for stale in scen_dir.glob(".*.tmp"):  # left by a run killed in the middle of a write
         stale.unlink(missing_ok=True)
+    if force:  # the references graded with are rebuilt too, not only the scenarios
+        shutil.rmtree(out / "references", ignore_errors=True)
     started = time.perf_counter()
     if config_text is not None:
         (out / "config.toml").write_text(config_text)

@@ -298,3 +298,54 @@ def test_cache_entry_missing_a_required_function_is_rebuilt(tmp_path, monkeypatc
     module = codegen.load_or_build(key, "t", build, required=("double",))
     assert calls == [1]
     assert module.double(np.array([3.0])) == 6.0
+
+
+def test_an_edited_constant_is_caught_and_rebuilt(cache):
+    """A cache entry whose text no longer matches its recorded hash is not used."""
+    key = source_key("test_codegen", uuid.uuid4().hex)
+    path, module_name = _paths(key, cache)
+    build = _Build()
+    load_or_build(key, "cgtest", build)
+    good = path.read_text()
+    assert good.startswith(f"{codegen.HEADER_PREFIX} key={key} expressions=")
+    del sys.modules[module_name]
+    edited = good.replace("2 * q_1", "3 * q_1").replace("2*q_1", "3*q_1")
+    assert edited != good
+    path.write_text(edited)
+
+    module = load_or_build(key, "cgtest", build)
+    assert build.calls == 2  # rebuilt, not served
+    np.testing.assert_allclose(module.f([2.0, 3.0]), [6.0, 8.0])
+    assert path.read_text() == good
+
+
+def test_an_entry_under_another_key_is_not_used(cache):
+    k1 = source_key("test_codegen", uuid.uuid4().hex)
+    k2 = source_key("test_codegen", uuid.uuid4().hex)
+    build = _Build()
+    load_or_build(k1, "cgtest", build)
+    p1, _ = _paths(k1, cache)
+    p2, name2 = _paths(k2, cache)
+    p2.write_text(p1.read_text())  # a valid entry, copied over another key's file
+    load_or_build(k2, "cgtest", build)
+    assert build.calls == 2
+    assert f"key={k2} " in p2.read_text().partition("\n")[0]
+    del sys.modules[name2]
+
+
+def test_verify_rebuilds_an_entry_whose_expressions_changed(cache, monkeypatch):
+    key = source_key("test_codegen", uuid.uuid4().hex)
+    path, module_name = _paths(key, cache)
+    load_or_build(key, "cgtest", _Build())
+    del sys.modules[module_name]
+
+    def other():
+        return {"f": FunctionDef([("q", (A, B))], sp.Matrix([A * B, A + 5 * B]))}
+
+    # without verification the key is trusted (it hashes the expressions' sources)
+    assert load_or_build(key, "cgtest", other).f([2.0, 3.0])[1] == 8.0
+    del sys.modules[module_name]
+    monkeypatch.setenv(codegen.VERIFY_ENV, "1")
+    assert load_or_build(key, "cgtest", other).f([2.0, 3.0])[1] == 17.0
+    assert codegen.expression_hash(other()) in path.read_text().partition("\n")[0]
+    del sys.modules[module_name]

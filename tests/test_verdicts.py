@@ -260,3 +260,113 @@ def test_a_patched_model_class_is_invalid_and_restored(hostile, tmp_path, execut
     assert patched["max_loop_residual"] > 50.0  # graded with the restored class
     assert summary.loc["hostile-open-loop", "max_loop_residual"] > 50.0
     assert ThesisPlanar4DOF.__dict__.get("loop_closure") is original
+
+
+# -- cache keys ------------------------------------------------------------------------------------
+
+OBJECTIVE_MODULE = '''
+import numpy as np
+
+from bench.objectives import OBJECTIVES, Objective
+
+
+@OBJECTIVES.register
+class ScaledPotential(Objective):
+    """SCALE times the potential energy [J]."""
+
+    name = "test-scaled-potential"
+    levels = ("position",)
+
+    def value(self, model, level, q, qd, u):
+        return SCALE * model.potential_energy(u)
+
+    def gradient(self, model, level, q, qd, u):
+        return SCALE * model.gravity(u)
+
+
+SCALE = 1.0
+'''
+
+
+@pytest.mark.parametrize("executor", list(EXECUTORS))
+def test_an_edited_out_of_tree_objective_is_not_served_from_the_cache(
+    tmp_path, monkeypatch, executor
+):
+    import importlib
+    import sys
+
+    from bench.objectives import OBJECTIVES
+
+    plugin_dir = tmp_path / "plugins"
+    plugin_dir.mkdir()
+    module_name = f"rrbench_scaled_{executor}"
+    source = plugin_dir / f"{module_name}.py"
+    source.write_text(OBJECTIVE_MODULE)
+    monkeypatch.syspath_prepend(str(plugin_dir))
+    monkeypatch.setattr(sys, "dont_write_bytecode", True)
+    OBJECTIVES.names()
+    module = importlib.import_module(module_name)
+    try:
+        out = tmp_path / "run"
+        kw = {"objective": "test-scaled-potential"}
+        first = _run(out, ["slsqp"], executor, **kw).iloc[0]
+        source.write_text(OBJECTIVE_MODULE.replace("SCALE = 1.0", "SCALE = 1000.0"))
+        importlib.reload(module)  # what a new process would import
+        second = _run(out, ["slsqp"], executor, **kw).iloc[0]
+    finally:
+        OBJECTIVES._classes.pop("test-scaled-potential", None)
+        sys.modules.pop(module_name, None)
+    assert first["status"] == second["status"] == "ok"
+    assert second["key"] != first["key"]
+    assert second["objective_integral"] == pytest.approx(1000.0 * first["objective_integral"])
+
+
+def test_scenario_keys_cover_every_plugin_and_the_grading_code(monkeypatch):
+    from bench.config import Scenario
+
+    scenario = Scenario("thesis-planar-4dof", SHORT, "position", "potential", "slsqp", 0)
+    ident = metrics.source_identity(scenario)
+    assert set(ident) == {
+        "method_source",
+        "manipulator_source",
+        "objective_source",
+        "trajectory_source",
+        "reference_source",
+        "grading_version",
+    }
+    assert all(ident.values())  # reference-global grades position/potential
+    key = runner.scenario_key(scenario)
+    monkeypatch.setattr(metrics, "grading_version", lambda: "another grading")
+    assert runner.scenario_key(scenario) != key
+
+
+@pytest.mark.parametrize("executor", list(EXECUTORS))
+def test_force_rebuilds_a_forged_reference_cache(tmp_path, executor):
+    first = _run(tmp_path, ["slsqp"], executor).iloc[0]
+    assert first["gap_within_1e-06"] == 1.0
+    (cached,) = (tmp_path / "references").glob("*.npz")
+    with np.load(cached) as data:
+        values, key = data["values"], str(data["key"])
+    halved = values / 2  # a well-formed entry with wrong values: only --force can tell
+    np.savez(cached, values=halved, key=np.array(key), digest=np.array(reference._digest(halved)))
+    again = _run(tmp_path, ["slsqp"], executor, force=True).iloc[0]
+    assert again["gap_within_1e-06"] == 1.0 and again["max_gap"] < 1e-6
+    with np.load(cached) as data:
+        np.testing.assert_array_equal(data["values"], values)
+
+
+def test_a_reference_cache_entry_is_checked_when_read(tmp_path):
+    values = np.array([1.0, 2.0, 3.0])
+    path = tmp_path / "abc.npz"
+    np.savez(path, values=values, key=np.array("abc"), digest=np.array(reference._digest(values)))
+    np.testing.assert_array_equal(reference._load_cached(path, "abc", 3), values)
+    assert reference._load_cached(path, "abc", 4) is None  # another length
+    assert reference._load_cached(path, "xyz", 3) is None  # another key
+    np.savez(
+        path, values=values / 2, key=np.array("abc"), digest=np.array(reference._digest(values))
+    )
+    assert reference._load_cached(path, "abc", 3) is None  # edited values
+    np.save(tmp_path / "abc.npy", values)
+    bare = tmp_path / "abc.npy"
+    bare.rename(path)  # a bare array under the entry's name
+    assert reference._load_cached(path, "abc", 3) is None
