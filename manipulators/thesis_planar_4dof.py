@@ -89,6 +89,15 @@ class ThesisPlanar4DOF(Manipulator):
     #: to about 2e-4. The platform angle is phi = theta + theta12 + theta3p = pi/12.
     PUBLISHED_INITIAL = (math.pi / 3, 4.8204, 5.3629, 3.3358, -0.0863, -0.6991, 1.8170, 0.1855)
 
+    def __init__(self, **params: object) -> None:
+        super().__init__(**params)
+        from bench.errors import ConfigError
+
+        for key in ("rate_theta", "rate_s", "accel_theta", "accel_s"):
+            value = self.params[key]
+            if not (isinstance(value, (int, float)) and value > 0):
+                raise ConfigError(f"{self.name}[{key}]", f"must be a number > 0, got {value!r}")
+
     def masses(self) -> dict[str, float]:
         """Link masses [kg], (7.38)-(7.48)."""
         p = self.params

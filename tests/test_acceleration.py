@@ -392,3 +392,37 @@ def test_active_set_enumeration_matches_clarabel(rng):
         ref = 0.5 * answer.u @ hessian @ answer.u + linear @ answer.u
         assert value <= ref + 1e-9 * max(1.0, abs(ref))
     assert hits >= 5
+
+
+def test_drive_limit_parameters_are_checked():
+    from bench.errors import ConfigError
+
+    for name in (
+        "thesis-planar-4dof[rate_s=0.0]",
+        "thesis-planar-4dof[accel_theta=-1.0]",
+        "planar-nr[accel_limit=0.0]",
+    ):
+        with pytest.raises(ConfigError):
+            MANIPULATORS.create(name)
+
+
+def test_damping_applies_to_any_method(thesis):
+    """The loop adds -K_v W N qd_a to whatever the method answered (here least squares)."""
+    arc = TRAJECTORIES.create("thesis-trajectory-1[steps=40,duration=1.0]").generate()
+    q0, qd0 = _start(thesis, arc)
+    power = OBJECTIVES.create("power")
+    res = LeastSquares(null_damping=5.0).resolve(thesis, arc, "acceleration", power, q0, qd0)
+    assert res.status == "ok"
+    moved = 0.0
+    for k in range(arc.n_steps):
+        q, qd = res.q[k], res.qd[k]
+        p = build_step(
+            thesis, "acceleration", power, k, arc.t[k], arc.dt, q, qd,
+            arc.x[k], arc.xd[k], arc.xdd[k], np.zeros(8),
+        )  # fmt: skip
+        plain = np.linalg.lstsq(p.A, p.b, rcond=None)[0]
+        null = null_space_projector(thesis, q, "inertia")
+        expected = plain - 5.0 * thesis.velocity_map(q) @ (null @ qd[thesis.active])
+        np.testing.assert_allclose(res.qdd[k], expected, rtol=1e-9, atol=1e-12)
+        moved = max(moved, float(np.max(np.abs(res.qdd[k] - plain))))
+    assert moved > 1e-4
