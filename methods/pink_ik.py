@@ -54,7 +54,7 @@ class PinkIK(Method):
     levels = ("velocity",)
     references: ClassVar[dict[str, tuple[str, ...]]] = {}
     #: Needs the robots extra (pin-pink, qpsolvers with daqp, a urdf model on Pinocchio).
-    requirements: ClassVar[tuple[str, ...]] = ("pink", "qpsolvers", "pin")
+    requirements: ClassVar[tuple[str, ...]] = ("pin-pink", "qpsolvers", "pin")
     parameters = {
         "solver": "daqp",
         "position_cost": 1.0,
