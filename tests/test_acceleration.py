@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from bench.config import Scenario
+from bench.errors import ConfigError
 from bench.manipulator import MANIPULATORS
 from bench.method import METHODS, Method, StepResult, damp_self_motion, null_space_projector
 from bench.objectives import OBJECTIVES
@@ -246,10 +247,11 @@ def test_bad_acceleration_options_are_errors(thesis):
         ({"null_damping": -1.0}, "null_damping"),
         ({"null_metric": "euclid"}, "null_metric"),
     ]:
-        res = LeastSquares(**params).resolve(
-            thesis, arc, "acceleration", OBJECTIVES.create("power"), q0, qd0
-        )
-        assert res.status == "error" and text in res.reason
+        # refused by the framework's parameter domains when the method is created
+        with pytest.raises(ConfigError, match=f"parameter {text} must be"):
+            LeastSquares(**params)
+    res = LeastSquares().resolve(thesis, arc, "acceleration", OBJECTIVES.create("power"), q0, qd0)
+    assert res.status != "error"
     assert "integrator" in LeastSquares.parameters
     assert "integrator" not in METHODS.get("qp-velocity").parameters
 
