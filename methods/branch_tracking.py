@@ -18,11 +18,14 @@ branches, as configurations with their last values, and at every step
    (minimum-norm Gauss-Newton onto the manifold over the new point,
    ``assemble``, limit joints held) and SLSQP from there (the ``slsqp``
    plugin's step; ``ftol``, ``maxiter``, ``constraint_tol``). The branch of the last
-   answer goes first; with ``lazy``, another branch whose value is so far above
-   the best that it cannot have come down to it since it was last solved (see
-   ``_stale``) is left as it is for this step. A branch whose solve fails,
-   leaves the limits, or lands on another (max joint difference below
-   ``merge_tol``, revolute joints compared modulo 2 pi) is dropped;
+   answer goes first; with ``lazy`` (off by default), another branch whose value
+   is so far above the best that it cannot have come down to it since it was last
+   solved (see ``_stale``) is left as it is for this step: about a fifth faster on
+   the basin-switch suite, but a rate seen in the past bounds the future only
+   where the landscape changes smoothly (the force-norm criterion's does not).
+   A branch whose solve fails, leaves the limits, or lands on another (max joint
+   difference below ``merge_tol``, revolute joints compared modulo 2 pi) is
+   dropped;
 2. scans the model's chart of the self-motion manifold (``chart_names``,
    ``chart(target, coords)``, as ``reference-global`` does) on a coarse
    ``scan`` ^ r grid (see :class:`ChartGrid`) and takes its local minima
@@ -358,7 +361,7 @@ class BranchTracking(Method):
         "maxiter": 200,
         "constraint_tol": 1e-9,
         "merge_tol": 1e-4,
-        "lazy": True,
+        "lazy": False,
         "solver": "newton",
         "penalty": 2.0,
     }
@@ -549,8 +552,8 @@ class BranchTracking(Method):
         ):
             best = 0  # a tie goes to the last answer's branch: no hopping between equal optima
         answer = fresh[best]
-        others = [fresh[i] for i in order if i != best] + stale
-        others.sort(key=lambda b: b.value)
+        # the solved branches first, lowest first: a stale value is out of date
+        others = [fresh[i] for i in order if i != best] + sorted(stale, key=lambda b: b.value)
         self._branches = [answer, *others][: max(1, int(self.params["branches"]))]
         message = (
             f"best of {len(fresh)} branches solved ({tracked} tracked, {len(stale)} left, "

@@ -197,8 +197,8 @@ def test_branch_tracking_follows_the_global_optimum(model, potential, basin_swit
 
 
 def test_lazy_tracking_changes_nothing_here(model, potential, basin_switch):
-    eager, _ = _gaps(model, potential, "branch-tracking[lazy=false]", basin_switch)
-    lazy, _ = _gaps(model, potential, "branch-tracking", basin_switch)
+    eager, _ = _gaps(model, potential, "branch-tracking", basin_switch)
+    lazy, _ = _gaps(model, potential, "branch-tracking[lazy=true]", basin_switch)
     np.testing.assert_allclose(lazy, eager, atol=1e-6)
 
 
