@@ -161,13 +161,30 @@ def _parser() -> argparse.ArgumentParser:
             "at the acceleration level the task acceleration."
         ),
     )
-    p.add_argument("--manipulator", default="thesis-planar-4dof")
-    p.add_argument("--method", default="slsqp")
-    p.add_argument("--level", default="position", choices=("position", "velocity", "acceleration"))
-    p.add_argument("--objective", default=None, help="default: the level's thesis objective")
-    p.add_argument("--target", required=True, help="comma-separated task values, e.g. 4.5,6.0")
-    p.add_argument("--dt", type=float, default=0.025, help="time step for rate bounds [s]")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--manipulator", default="thesis-planar-4dof", help="manipulator (default: %(default)s)"
+    )
+    p.add_argument("--method", default="slsqp", help="method (default: %(default)s)")
+    p.add_argument(
+        "--level",
+        default="position",
+        choices=("position", "velocity", "acceleration"),
+        help="level (default: %(default)s)",
+    )
+    p.add_argument(
+        "--objective",
+        default=None,
+        help="default: the level's thesis objective (potential, kinetic, power)",
+    )
+    p.add_argument(
+        "--target",
+        required=True,
+        help="comma-separated task values, e.g. 4.5,6.0 or -0.1,0.2 (rates may be negative)",
+    )
+    p.add_argument(
+        "--dt", type=float, default=0.025, help="time step of the rate bounds [s] (default: 0.025)"
+    )
+    p.add_argument("--seed", type=int, default=0, help="random seed (default: %(default)s)")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     return parser
 
@@ -215,6 +232,178 @@ def _list(kind: str | None) -> int:
     return 0
 
 
+#: An "ok" scenario whose max task error exceeds this [task units] is marked in the summary:
+#: it ran to the end without tracking its task (configuration-control's 0.27 m, say).
+TASK_ERROR_MARK = 1e-2
+#: Statuses of scenarios that stopped before the end (their sums cover part of it).
+STOPPED = ("error", "diverged", "invalid", "timeout")
+#: Terminal summary columns, most important first: (column, heading). The last ones are
+#: dropped first when the terminal is too narrow.
+TERMINAL_COLUMNS = (
+    ("method", "method"),
+    ("problem", "level/objective"),  # pos, vel, acc
+    ("status", "status"),
+    ("feasible_fraction", "feasible"),
+    ("max_task_error", "task err"),
+    ("max_loop_residual", "loop res"),
+    ("objective_integral", "obj integral"),
+    ("gap_within_1e-06", "gap<=1e-6"),
+    ("total_time", "time [s]"),
+    ("manipulator", "manipulator"),
+    ("trajectory", "trajectory"),
+    ("seed", "seed"),
+)
+#: Levels as the terminal summary writes them.
+LEVEL_SHORT = {"position": "pos", "velocity": "vel", "acceleration": "acc"}
+#: Columns summed or averaged over the steps done: partial for a stopped scenario (†).
+PARTIAL = ("objective_integral", "gap_within_1e-06", "feasible_fraction")
+
+
+def _cell(value: object) -> str:
+    import numpy as np
+
+    if isinstance(value, (float, np.floating)):
+        return f"{float(value):.3g}" if math.isfinite(float(value)) else "-"
+    if isinstance(value, (int, np.integer)) and not isinstance(value, bool):
+        return str(int(value))
+    text = str(value)
+    return "-" if text in ("nan", "None", "") else text
+
+
+def _fit(text: str, width: int) -> str:
+    return text if len(text) <= width else text[: max(width - 1, 0)] + "…"
+
+
+def terminal_summary(summary: Any, width: int | None = None, reasons: bool = True) -> str:
+    """The summary table for a terminal ``width`` characters wide (default: this
+    terminal's, shutil.get_terminal_size), then the scenarios that did not end ok with
+    their reasons. Columns are dropped from the least important (TERMINAL_COLUMNS) and
+    method names shortened with "…" until every line fits; identity columns with one
+    value for the whole run are said once above the table. "ok*" marks an ok scenario
+    whose max task error exceeds TASK_ERROR_MARK; "†" a number of a stopped scenario
+    that covers the steps it did only."""
+    import shutil
+
+    width = max(int(width or shutil.get_terminal_size((100, 24)).columns), 40)
+    rows = []
+    for _, r in summary.iterrows():
+        row = {c: _cell(r[c]) if c in r else "-" for c, _ in TERMINAL_COLUMNS if c != "problem"}
+        level = str(r.get("level", ""))
+        row["problem"] = f"{LEVEL_SHORT.get(level, level)}/{r.get('objective', '')}"
+        status = str(r.get("status", ""))
+        error = float(r["max_task_error"]) if "max_task_error" in r else math.nan
+        if status == "ok" and error > TASK_ERROR_MARK:
+            row["status"] = "ok*"
+        if status in STOPPED:
+            for c in PARTIAL:
+                if row.get(c, "-") != "-":
+                    row[c] += "†"
+        rows.append(row)
+    present = [(c, h) for c, h in TERMINAL_COLUMNS if c == "problem" or c in summary]
+    constant = [
+        (c, h)
+        for c, h in present
+        if c in ("manipulator", "trajectory", "seed") and len({r[c] for r in rows}) <= 1
+    ]
+    columns = [ch for ch in present if ch not in constant]
+
+    def widths(cols: list[tuple[str, str]]) -> list[int]:
+        return [max([len(h)] + [len(r[c]) for r in rows]) for c, h in cols]
+
+    def total(w: list[int]) -> int:
+        return sum(w) + 2 * (len(w) - 1)
+
+    w = widths(columns)
+    if total(w) > width:  # shorten the method names first, then drop the last columns
+        w[0] = min(w[0], max(20, width // 5))
+    while len(columns) > 3 and total(w) > width:
+        columns, w = columns[:-1], w[:-1]
+    if total(w) > width:
+        w[0] = max(8, w[0] - (total(w) - width))
+    right = {c for c, _ in columns[3:] if c not in ("manipulator", "trajectory")}
+
+    def line(cells: list[str]) -> str:
+        out = []
+        for (c, _), k, text in zip(columns, w, cells, strict=True):
+            text = _fit(text, k)
+            out.append(text.rjust(k) if c in right else text.ljust(k))
+        return _fit("  ".join(out).rstrip(), width)
+
+    lines = []
+    if constant:
+        lines.append(_fit(", ".join(f"{h}: {rows[0][c]}" for c, h in constant), width))
+    lines.append(line([h for _, h in columns]))
+    lines += [line([r[c] for c, _ in columns]) for r in rows]
+    dropped = [h for c, h in present if (c, h) not in columns and (c, h) not in constant]
+    notes = []
+    if any(r["status"] == "ok*" for r in rows):
+        notes.append(f"ok*: ran to the end, but its max task error is above {TASK_ERROR_MARK:g}")
+    if any("†" in v for r in rows for v in r.values()):
+        notes.append("†: over the steps done before the scenario stopped")
+    if dropped:
+        notes.append("not shown at this width: " + ", ".join(dropped))
+    if notes:
+        lines += [""] + [_fit(n, width) for n in notes]
+    text = "\n".join(lines)
+    return text + ("\n" + not_ok_summary(summary, width).rstrip("\n") if reasons else "")
+
+
+def not_ok_summary(summary: Any, width: int | None = None) -> str:
+    """The scenarios that did not end ok, one wrapped paragraph each with its reason,
+    after a blank line and a heading ("" when every scenario ended ok)."""
+    import shutil
+    import textwrap
+
+    width = max(int(width or shutil.get_terminal_size((100, 24)).columns), 40)
+    bad = [r for _, r in summary.iterrows() if str(r.get("status", "")) != "ok"]
+    if not bad:
+        return ""
+    lines = ["", f"not ok ({len(bad)} of {len(summary)}):"]
+    several = "manipulator" in summary and summary["manipulator"].nunique() > 1
+    for r in bad:
+        head = f"  {r['status']}: {r['method']} {r['level']}/{r['objective']}"
+        if several:
+            head += f" on {r['manipulator']}"
+        text = f"{head}: {_cell(r.get('reason', ''))}"
+        lines += textwrap.wrap(text, width, subsequent_indent="      ", break_on_hyphens=False)
+    return "\n".join(lines) + "\n"
+
+
+def canonical_filter(text: str) -> str | None:
+    """The canonical name of a ``--filter`` that names a plugin configuration (e.g.
+    ``pseudoinverse[k=2]`` gives ``pseudoinverse[k=2.0]``, as scenario labels write it),
+    or None if it names none."""
+    from bench.manipulator import MANIPULATORS
+    from bench.method import METHODS
+    from bench.objectives import OBJECTIVES
+    from bench.params import canonical_name, parse_name, resolve_params
+    from bench.trajectory import TRAJECTORIES
+
+    try:
+        name, raw = parse_name(text.strip())
+    except RRBenchError:
+        return None
+    for registry in (METHODS, MANIPULATORS, TRAJECTORIES, OBJECTIVES):
+        if name in registry:
+            cls = registry.get(name)
+            try:
+                params = resolve_params(registry.kind, name, raw, cls.parameters)
+            except RRBenchError:
+                return None
+            return canonical_name(name, params, cls.parameters)
+    return None
+
+
+def _matches(label: str, text: str, canonical: str | None) -> bool:
+    """A scenario label matches a filter that it contains, or whose canonical plugin
+    name is one of its parts (``method | manipulator | trajectory | level/objective``)."""
+    if text in label:
+        return True
+    parts = [p.strip() for p in label.split("|")]
+    parts += [q for p in parts for q in p.split("/")]
+    return canonical is not None and canonical in parts
+
+
 def run_exit_status(summary: Any) -> int:
     """Exit status of ``rrbench run`` for its summary table: 1 if a scenario failed, else 0."""
     return 1 if summary["status"].isin(FAILING).any() else 0
@@ -237,7 +426,7 @@ def verdict_warnings(summary: Any) -> list[str]:
 def _run(args: argparse.Namespace) -> int:
     from bench.config import DEFAULT_CONFIG, load_config
     from bench.executors import import_plugin_modules, make_executor
-    from bench.runner import default_run_dir, format_summary, run
+    from bench.runner import default_run_dir, run
 
     if args.timeout is not None and not (math.isfinite(args.timeout) and args.timeout > 0):
         raise ConfigError("--timeout", f"expected a positive number of seconds, got {args.timeout}")
@@ -257,8 +446,15 @@ def _run(args: argparse.Namespace) -> int:
     else:
         config = load_config(path)
         config_text = path.read_text()
+    if args.workers is not None and args.executor in ("serial", "inline"):
+        raise ConfigError(
+            "--workers", f"--executor {args.executor} runs one scenario at a time: drop --workers"
+        )
     if args.filter:
-        config.scenarios = [s for s in config.scenarios if all(f in s.label for f in args.filter)]
+        wanted = [(f, canonical_filter(f)) for f in args.filter]
+        config.scenarios = [
+            s for s in config.scenarios if all(_matches(s.label, f, c) for f, c in wanted)
+        ]
         if not config.scenarios:
             raise ConfigError("--filter", "no scenario label contains " + " and ".join(args.filter))
     out = args.out or default_run_dir(config)
@@ -271,10 +467,11 @@ def _run(args: argparse.Namespace) -> int:
         executor=executor,
         timeout=args.timeout,
     )
-    print(format_summary(summary))
     from bench.suite_report import terminal_tables
 
+    print(terminal_summary(summary, reasons=False))
     print(terminal_tables(out), end="")
+    print(not_ok_summary(summary), end="")
     for line in verdict_warnings(summary):
         print(f"rrbench: warning: {line}", file=sys.stderr)
     print(f"\nrun directory: {out}")
@@ -302,25 +499,21 @@ def _run(args: argparse.Namespace) -> int:
 def _show(args: argparse.Namespace) -> int:
     import pandas as pd
 
-    from bench.runner import format_summary
-
     path = args.run_dir / "summary.parquet"
     if not path.exists():
         raise RRBenchError(f"{args.run_dir}: not a run directory (no summary.parquet)")
     summary = pd.read_parquet(path)
-    if args.all_columns:
-        with pd.option_context("display.max_columns", None, "display.width", 200):
-            print(summary.to_string(index=False))
+    if args.all_columns:  # every column, in blocks as wide as the terminal
+        import shutil
+
+        width = shutil.get_terminal_size((100, 24)).columns
+        print(summary.to_string(index=False, line_width=width, max_colwidth=width // 3))
     else:
         from bench.suite_report import terminal_tables
 
-        print(format_summary(summary))
+        print(terminal_summary(summary, reasons=False))
         print(terminal_tables(args.run_dir), end="")
-    reasons = summary[summary["status"] != "ok"]
-    for _, row in reasons.iterrows():
-        print(
-            f"{row['status']}: {row['method']} {row['level']}/{row['objective']}: {row['reason']}"
-        )
+        print(not_ok_summary(summary), end="")
     return 0
 
 
@@ -417,13 +610,35 @@ def _solve(args: argparse.Namespace) -> int:
         print(json.dumps(record, indent=2))
     else:
         unit = {"position": "", "velocity": " (rates)", "acceleration": " (accelerations)"}
-        print(f"{record['status']}: {record['message']}")
+        message = str(record["message"] or "").strip()
+        print(f"{record['status']}: {message}" if message else str(record["status"]))
         print(f"joints{unit[args.level]}:")
         for name, value in record["joints"].items():
             print(f"  {name:>12} = {value: .6f}")
         for key in ("objective_value", "task_residual", "loop_closure_residual", "bound_violation"):
             print(f"{key.replace('_', ' ')}: {record[key]:.6g}")
     return 0 if result.converged else 1
+
+
+#: Options whose value may start with "-" (a negative number): argparse would take it for
+#: an option, so ``--target -0.1,0.2`` is read as ``--target=-0.1,0.2``.
+NEGATIVE_VALUE_OPTIONS = ("--target",)
+
+
+def _join_negative_values(argv: Sequence[str]) -> list[str]:
+    out: list[str] = []
+    args = list(argv)
+    i = 0
+    while i < len(args):
+        if args[i] in NEGATIVE_VALUE_OPTIONS and i + 1 < len(args):
+            value = args[i + 1]
+            if value.startswith("-") and value[1:2].replace(".", "0").isdigit():
+                out.append(f"{args[i]}={value}")
+                i += 2
+                continue
+        out.append(args[i])
+        i += 1
+    return out
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -437,11 +652,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         for name in THREAD_VARIABLES:
             os.environ.setdefault(name, "1")
     parser = _parser()
-    args = parser.parse_args(argv)
+    args = parser.parse_args(_join_negative_values(sys.argv[1:] if argv is None else argv))
     if args.command is None:
         parser.print_help()
         return 2
     try:
+        if args.command in ("list", "run", "solve"):
+            from bench.registry import load_plugin_modules
+
+            load_plugin_modules()  # RRBENCH_PLUGIN_MODULES, the same way in every command
         if args.command == "list":
             return _list(args.kind)
         if args.command == "run":

@@ -41,6 +41,9 @@ ones (``task``, ``loop``, ``limits``, ``equation``), empty otherwise.
 from __future__ import annotations
 
 import dataclasses
+import functools
+import hashlib
+import json
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -327,13 +330,16 @@ def grade(
     resolution: Resolution,
     n_steps: int,
     reference_cache: Any = None,
+    model: Manipulator | None = None,
 ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
     """The framework's verdict on a resolution: step columns and summary.
 
-    Every number is computed by instances of the scenario's model, objective,
-    trajectory and reference made here from their registries, which the method
-    never held: a method that changed its own instances (replaced
-    ``problem.model.loop_closure``, say) changes nothing graded. Feasibility of each
+    Every number is computed by instances of the scenario's objective, trajectory and
+    reference made here from their registries, and of its model (``model``, the
+    framework's own instance that integrated the run, or a new one), which the
+    method never held: a method that changed its own instances (replaced
+    ``problem.model.loop_closure``, say) changes nothing graded; one that changed
+    their classes is caught by :class:`Seal` before this runs. Feasibility of each
     step against :class:`Tolerances` (the model's, updated by the scenario's
     ``tolerances``), the optimality gap against the certified reference where there
     is one (bench.reference), and the status: a scenario that ran to the end
@@ -345,7 +351,7 @@ def grade(
     from bench.objectives import OBJECTIVES
     from bench.trajectory import TRAJECTORIES
 
-    model = MANIPULATORS.create(scenario.manipulator)
+    model = MANIPULATORS.create(scenario.manipulator) if model is None else model
     objective = OBJECTIVES.create(scenario.objective)
     trajectory = TRAJECTORIES.create(scenario.trajectory).generate_for(model)
     method_params = METHODS.create(scenario.method).params
@@ -369,6 +375,10 @@ def grade(
         None if resolution.qd is None else resolution.qd[:done],
         feedback_gain=gain,
         cache_dir=reference_cache,
+        cache_ident=json.dumps(
+            {k: v for k, v in source_identity(scenario).items() if k != "method_source"},
+            sort_keys=True,
+        ),
         integrator=integrator,
     )
     gap = reference.optimality_gap(steps["objective_value"], ref_values)
@@ -388,6 +398,166 @@ def grade(
             reason += f"; {summary['reason']}"
         summary["status"], summary["reason"] = "infeasible", reason
     return steps, summary
+
+
+#: Framework modules whose code makes a scenario's numbers (the method loop, the step
+#: problems, the model layer, the grading); with GRADING_FUNCTIONS of bench.runner (the
+#: rest of bench.runner is the run directory's) their source is the grading version
+#: that every cache key holds.
+GRADING_MODULES = (
+    "bench.codegen",
+    "bench.manipulator",
+    "bench.method",
+    "bench.metrics",
+    "bench.model",
+    "bench.problem",
+    "bench.reference",
+)
+GRADING_FUNCTIONS = ("run_scenario", "start_state", "_optimal_start")
+
+
+@functools.lru_cache(maxsize=1)
+def grading_version() -> str:
+    """sha256 (16 hex digits) of the framework's grading code (GRADING_MODULES and
+    GRADING_FUNCTIONS), computed once per process."""
+    import importlib
+    import inspect
+
+    import bench.runner
+
+    digest = hashlib.sha256()
+    for name in GRADING_MODULES:
+        digest.update(inspect.getsource(importlib.import_module(name)).encode())
+    for name in GRADING_FUNCTIONS:
+        function = getattr(bench.runner, name, None)
+        digest.update(inspect.getsource(function).encode() if function is not None else b"-")
+    return digest.hexdigest()[:16]
+
+
+def plugin_source(cls: type) -> str:
+    """sha256 (16 hex digits) over the modules of ``cls`` and of its bases: a plugin that
+    subclasses another module's plugin changes its key when either file changes."""
+    from bench.registry import source_hash
+
+    digest = hashlib.sha256()
+    for klass in cls.__mro__:
+        if klass.__module__ != "builtins":
+            digest.update(source_hash(klass).encode())
+    return digest.hexdigest()[:16]
+
+
+def source_identity(scenario: Any) -> dict[str, str]:
+    """The sources that make a scenario's numbers, hashed: its method, manipulator,
+    objective, trajectory and reference (if any) plugins, and the grading version."""
+    from bench.manipulator import MANIPULATORS
+    from bench.method import METHODS
+    from bench.objectives import OBJECTIVES
+    from bench.params import parse_name
+    from bench.reference import reference_for
+    from bench.trajectory import TRAJECTORIES
+
+    model = MANIPULATORS.create(scenario.manipulator)
+    objective = parse_name(scenario.objective)[0]
+    ref_cls = reference_for(scenario.level, objective, model)
+    return {
+        "method_source": plugin_source(METHODS.get(parse_name(scenario.method)[0])),
+        "manipulator_source": plugin_source(type(model)),
+        "objective_source": plugin_source(OBJECTIVES.get(objective)),
+        "trajectory_source": plugin_source(TRAJECTORIES.get(parse_name(scenario.trajectory)[0])),
+        "reference_source": plugin_source(ref_cls) if ref_cls is not None else "",
+        "grading_version": grading_version(),
+    }
+
+
+#: Modules whose names the framework's integration and grading call: a method that
+#: rebinds one while it runs is caught by :class:`Seal`.
+SEALED_MODULES = (
+    "bench.codegen",
+    "bench.manipulator",
+    "bench.method",
+    "bench.metrics",
+    "bench.model",
+    "bench.objectives",
+    "bench.problem",
+    "bench.reference",
+    "bench.registry",
+    "bench.runner",
+    "bench.trajectory",
+    "numpy",
+    "numpy.linalg",
+)
+#: Prefix of the modules of generated model code (bench.codegen).
+GENERATED_PREFIX = "rrbench_generated_"
+_MISSING = object()
+
+
+class Seal:
+    """What a method must leave alone while it runs, to be checked (and put back) after.
+
+    Identity snapshots of the attribute dicts of every registered plugin class but
+    the method's own (models, objectives, trajectories, the other methods: the
+    references among them) and of their bases, of the framework's modules
+    (SEALED_MODULES, the plugins' modules, every generated-code module) and their
+    entries in ``sys.modules``, and of the registries' name tables. A fresh instance
+    made after the run would inherit a patched class or module, so the grading
+    would be fooled; :meth:`check` finds each replaced, removed or (in a class)
+    added attribute, restores it, and names it. A module may gain names (a lazy
+    import adds a submodule); a class may not.
+    """
+
+    def __init__(self, exclude: tuple[type, ...] = ()) -> None:
+        import sys
+
+        from bench.manipulator import MANIPULATORS
+        from bench.method import METHODS
+        from bench.objectives import OBJECTIVES
+        from bench.trajectory import TRAJECTORIES
+
+        registries = (METHODS, MANIPULATORS, OBJECTIVES, TRAJECTORIES)
+        classes: dict[type, None] = {}
+        for registry in registries:
+            for cls in registry:
+                if cls in exclude:
+                    continue
+                for klass in cls.__mro__[:-1]:  # not object
+                    classes.setdefault(klass, None)
+        names = set(SEALED_MODULES) | {c.__module__ for c in classes}
+        names |= {n for n in sys.modules if n.startswith(GENERATED_PREFIX)}
+        self._modules = {n: sys.modules[n] for n in sorted(names) if n in sys.modules}
+        self._module_dicts = {n: dict(vars(m)) for n, m in self._modules.items()}
+        self._classes = {c: dict(vars(c)) for c in classes}
+        self._registries = {r.kind: (r, dict(r._classes)) for r in registries}
+
+    def check(self) -> list[str]:
+        """Names of what changed since the seal was made; every change is undone."""
+        import sys
+
+        changed: list[str] = []
+        for name, module in self._modules.items():
+            if sys.modules.get(name) is not module:
+                sys.modules[name] = module
+                changed.append(f"sys.modules[{name!r}]")
+            now = vars(module)
+            for key, value in self._module_dicts[name].items():
+                if now.get(key, _MISSING) is not value:
+                    setattr(module, key, value)
+                    changed.append(f"{name}.{key}")
+        for cls, before in self._classes.items():
+            now = dict(vars(cls))
+            label = f"{cls.__module__}.{cls.__qualname__}"
+            for key, value in before.items():
+                if now.get(key, _MISSING) is not value:
+                    setattr(cls, key, value)
+                    changed.append(f"{label}.{key}")
+            for key in now.keys() - before.keys():
+                delattr(cls, key)
+                changed.append(f"{label}.{key}")
+        for kind, (registry, before) in self._registries.items():
+            now = registry._classes
+            if any(now.get(k, _MISSING) is not v for k, v in before.items()):
+                now.update(before)
+                changed.append(f"the {kind} registry")
+        return changed
 
 
 def independent_summary(steps: dict[str, np.ndarray], n_targets: int) -> dict[str, Any]:

@@ -8,14 +8,17 @@ Layout of a run directory::
     scenarios/KEY.parquet, scenarios/KEY.json
                          one finished scenario's steps and summary, written
                          atomically as soon as it ends
+    references/KEY.npz   position-level reference values, keyed like the scenarios
+                         and rebuilt by ``force`` (bench.reference)
     steps.parquet / steps.csv       every step of every scenario (tidy: one row a step)
     summary.parquet / summary.csv   one row per scenario
 
 The cache key of a scenario is a hash of the scenario (method configuration,
-manipulator, trajectory, level, objective, seed) and of the source of the
-plugin modules involved; re-running a config in the same directory skips
-scenarios already finished and re-runs those that aborted (error, diverged,
-invalid, timeout), which are never cached.
+manipulator, trajectory, level, objective, seed), of the source of the method,
+manipulator, objective, trajectory and reference plugin modules and of the
+framework's grading code (:func:`bench.metrics.source_identity`); re-running a
+config in the same directory skips scenarios already finished and re-runs those
+that aborted (error, diverged, invalid, timeout), which are never cached.
 
 Scenarios run through an executor (:mod:`bench.executors`: in this process, in
 a pool of worker processes killed at their timeout, or on a Dask cluster); this
@@ -31,6 +34,7 @@ import hashlib
 import json
 import os
 import platform
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -42,6 +46,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from bench.config import RunConfig, Scenario
+from bench.errors import RRBenchError
 from bench.method import ABORTED
 
 if TYPE_CHECKING:
@@ -54,26 +59,17 @@ TIMING_COLUMNS = ("wall_time", "median_step_time", "p95_step_time", "total_time"
 
 
 def scenario_key(scenario: Scenario) -> str:
-    """Cache key: the scenario's identity plus the source hashes of its plugins.
+    """Cache key: the scenario's identity plus the hashes of every source that made it.
 
-    The plugins are the method, the manipulator (with ``data_hash``, the data file
-    it reads, if it has one) and the reference that grades the scenario (if any),
-    so that editing any of them invalidates the cached result.
+    Those are the method, manipulator, objective, trajectory and reference (if any)
+    plugins' modules (and their bases') and the framework's grading version
+    (:func:`bench.metrics.source_identity`), so that editing any of them invalidates
+    the cached result.
     """
-    from bench.manipulator import MANIPULATORS
-    from bench.method import METHODS
-    from bench.reference import reference_for
-    from bench.registry import source_hash
+    from bench.metrics import source_identity
 
-    method_cls = METHODS.get(scenario.method.split("[")[0])
-    model = MANIPULATORS.create(scenario.manipulator)
-    ref_cls = reference_for(scenario.level, scenario.objective.split("[")[0], model)
     ident = {k: v for k, v in scenario.as_dict().items() if k != "timeout"}
-    ident["method_source"] = source_hash(method_cls)
-    ident["manipulator_source"] = source_hash(type(model))
-    # the data a model reads besides its source (a URDF file), where it declares a hash of it
-    ident["manipulator_data"] = getattr(model, "data_hash", "")
-    ident["reference_source"] = source_hash(ref_cls) if ref_cls is not None else ""
+    ident.update(source_identity(scenario))
     text = json.dumps(ident, sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()[:20]
 
@@ -203,7 +199,7 @@ def run_scenario(
     """
     from bench import metrics
     from bench.manipulator import MANIPULATORS
-    from bench.method import METHODS, Resolution
+    from bench.method import METHODS, Method, Resolution
     from bench.objectives import OBJECTIVES
     from bench.trajectory import TRAJECTORIES
 
@@ -214,6 +210,8 @@ def run_scenario(
         trajectory = generator.generate_for(model)
         objective = OBJECTIVES.create(scenario.objective)
         method = METHODS.create(scenario.method)
+        # The method's own instance of the model; ``model`` integrates and is never its.
+        handed = MANIPULATORS.create(scenario.manipulator)
         q0, qd0 = start_state(
             model, scenario.level, trajectory, objective, anywhere=generator.starts_anywhere()
         )
@@ -225,9 +223,12 @@ def run_scenario(
         }
 
     steps_total = trajectory.n_steps
+    seal = metrics.Seal(exclude=(type(method),))
     if on_phase is not None:
         on_phase("method")
-    resolution: Resolution = method.resolve(
+    # The base class's loop, whatever the plugin defines: the integration is the framework's.
+    resolution: Resolution = Method.resolve(
+        method,
         model,
         trajectory,
         scenario.level,
@@ -237,12 +238,24 @@ def run_scenario(
         seed=scenario.seed,
         timeout=scenario.timeout,
         on_step=(lambda k: on_step(k + 1, steps_total)) if on_step else None,
+        method_model=handed,
     )
+    tampered = seal.check()  # and restored, before anything is graded
     if on_phase is not None:
         on_phase("grading")
     try:
-        # Graded by instances the method never held (bench.metrics.grade).
-        steps, summary = metrics.grade(scenario, resolution, steps_total, reference_cache)
+        # Graded by instances the method never held (bench.metrics.grade), ``model``
+        # the framework's own.
+        steps, summary = metrics.grade(
+            scenario, resolution, steps_total, reference_cache, model=model
+        )
+        if tampered:
+            shown = ", ".join(tampered[:5]) + (" ..." if len(tampered) > 5 else "")
+            summary["status"] = "invalid"
+            summary["reason"] = (
+                f"the method changed the framework's code while it ran ({shown}); restored "
+                "before grading, but its answers were computed with it"
+            )
     except Exception as exc:
         return {}, {
             "status": "error",
@@ -252,33 +265,72 @@ def run_scenario(
     return steps, summary
 
 
-def environment() -> dict[str, Any]:
-    """Versions, git commit, platform and date: what a reader needs to reproduce a run."""
-    from importlib import metadata
-
-    versions = {}
-    for dist in ("rrbench", "numpy", "scipy", "sympy", "pandas", "pyarrow"):
-        try:
-            versions[dist] = metadata.version(dist)
-        except metadata.PackageNotFoundError:
-            versions[dist] = None
-    commit = None
+def _git_commit(directory: Path) -> str | None:
+    """The commit checked out where ``directory`` lies (None outside a git checkout)."""
     try:
         out = subprocess.run(
             ["git", "rev-parse", "HEAD"],
-            cwd=Path(__file__).resolve().parent,
+            cwd=directory,
             capture_output=True,
             text=True,
             timeout=5,
         )
-        if out.returncode == 0:
-            commit = out.stdout.strip()
+        return out.stdout.strip() if out.returncode == 0 else None
     except (OSError, subprocess.SubprocessError):
-        pass
+        return None
+
+
+def environment(config: RunConfig | None = None) -> dict[str, Any]:
+    """Versions, git commit, platform and date: what a reader needs to reproduce a run.
+
+    With the run's ``config``: ``config_file`` (its path), ``plugin_files`` (the file of
+    every method and manipulator class its scenarios use) and the versions of the
+    distributions those plugins come from; ``git_commit`` is that of the checkout the
+    config file lies in (else of the one this package was loaded from, else None:
+    after ``pip install .`` the framework itself is no checkout), ``rrbench_commit``
+    that of this package's own checkout.
+    """
+    from importlib import metadata
+
+    dists = ["rrbench", "numpy", "scipy", "sympy", "pandas", "pyarrow", "cvxpy", "clarabel"]
+    dists += ["matplotlib"]
+    files: dict[str, str] = {}
+    config_file = None
+    if config is not None:
+        from bench.manipulator import MANIPULATORS
+        from bench.method import METHODS
+        from bench.registry import plugin_files
+
+        classes = []
+        for scenario in config.scenarios:
+            pairs = ((METHODS, scenario.method), (MANIPULATORS, scenario.manipulator))
+            for registry, spec in pairs:
+                try:
+                    classes.append(registry.get(spec.split("[")[0]))
+                except RRBenchError:
+                    continue
+        files = plugin_files(dict.fromkeys(classes))
+        owners = metadata.packages_distributions()
+        for qualified in files:
+            top = qualified.split(".")[0]
+            dists += owners.get(top, [])
+        if config.source and config.source != "<config>" and Path(config.source).exists():
+            config_file = str(Path(config.source).resolve())
+    versions = {}
+    for dist in dict.fromkeys(dists):
+        try:
+            versions[dist] = metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            versions[dist] = None
+    own = _git_commit(Path(__file__).resolve().parent)
+    commit = _git_commit(Path(config_file).parent) if config_file else None
     return {
         "python": sys.version.split()[0],
         "versions": versions,
-        "git_commit": commit,
+        "git_commit": commit or own,
+        "rrbench_commit": own,
+        "config_file": config_file,
+        "plugin_files": files,
         "platform": platform.platform(),
         "machine": platform.machine(),
         "processor": platform.processor() or None,
@@ -467,6 +519,8 @@ def run(
     scen_dir.mkdir(parents=True, exist_ok=True)
     for stale in scen_dir.glob(".*.tmp"):  # left by a run killed in the middle of a write
         stale.unlink(missing_ok=True)
+    if force:  # the references graded with are rebuilt too, not only the scenarios
+        shutil.rmtree(out / "references", ignore_errors=True)
     started = time.perf_counter()
     if config_text is not None:
         (out / "config.toml").write_text(config_text)
@@ -513,7 +567,7 @@ def run(
         if nonempty
         else pd.DataFrame(columns=list(SCENARIO_COLUMNS))
     )
-    env = environment()
+    env = environment(config)
     env["wall_time"] = time.perf_counter() - started
     env["scenarios"] = len(keys)
     env["executed"] = len(tasks)

@@ -204,3 +204,169 @@ def test_report_never_stars_an_infeasible_scenario(hostile, tmp_path):
     assert run.summary.loc[garbage, "objective_integral"] < run.summary["objective_integral"].max()
     assert all(garbage not in rows for rows in best.values())
     assert best["objective_integral"]
+
+
+@pytest.mark.parametrize("executor", list(EXECUTORS))
+def test_a_method_cannot_move_the_recorded_state(hostile, tmp_path, executor):
+    summary = _run(
+        tmp_path,
+        ["hostile-state-writer", "hostile-state-writer[force=true]"],
+        executor,
+        level="velocity",
+        objective="kinetic",
+    ).set_index("method")
+    # writing into the read-only state it was handed is an error of the plugin
+    refused = summary.loc["hostile-state-writer"]
+    assert refused["status"] == "error"
+    assert "read-only" in refused["reason"]
+    # making its copy writeable moves only that copy: the recorded state stays put, and
+    # zero rates do not solve the step's equations
+    forced = summary.loc["hostile-state-writer[force=true]"]
+    assert forced["status"] == "infeasible"
+    # (rest to rest: zero rates solve the first and last steps)
+    assert forced["infeasible_steps"] == 3 and "equation residual" in forced["reason"]
+    assert forced["max_task_error"] > 1e-3  # the state did not follow the moving target
+    assert forced["objective_integral"] == 0.0  # zero rates: zero kinetic energy, ungraded
+    assert forced["gap_within_0.01"] == pytest.approx(2 / 5)  # only those two count
+
+
+@pytest.mark.parametrize("executor", list(EXECUTORS))
+def test_a_patched_model_class_is_invalid_and_restored(hostile, tmp_path, executor):
+    """A class-level patch would fool a fresh instance; the seal catches and undoes it.
+
+    The honest open-loop answer after it, on the same worker, is graded unpatched.
+    """
+    from manipulators.thesis_planar_4dof import ThesisPlanar4DOF
+
+    original = ThesisPlanar4DOF.__dict__.get("loop_closure")
+    config = parse_config(
+        {
+            "grid": [
+                {
+                    "manipulators": ["thesis-planar-4dof"],
+                    "trajectories": [SHORT],
+                    "levels": ["position"],
+                    "objectives": ["potential"],
+                    "methods": ["hostile-patch-class", "hostile-open-loop"],
+                }
+            ]
+        }
+    )
+    run = EXECUTORS[executor]() if executor != "processes" else SerialExecutor()
+    summary = runner.run(config, tmp_path, progress=False, executor=run).set_index("method")
+    patched = summary.loc["hostile-patch-class"]
+    assert patched["status"] == "invalid"
+    assert "ThesisPlanar4DOF.loop_closure" in patched["reason"]
+    assert patched["max_loop_residual"] > 50.0  # graded with the restored class
+    assert summary.loc["hostile-open-loop", "max_loop_residual"] > 50.0
+    assert ThesisPlanar4DOF.__dict__.get("loop_closure") is original
+
+
+# -- cache keys ------------------------------------------------------------------------------------
+
+OBJECTIVE_MODULE = '''
+import numpy as np
+
+from bench.objectives import OBJECTIVES, Objective
+
+
+@OBJECTIVES.register
+class ScaledPotential(Objective):
+    """SCALE times the potential energy [J]."""
+
+    name = "test-scaled-potential"
+    levels = ("position",)
+
+    def value(self, model, level, q, qd, u):
+        return SCALE * model.potential_energy(u)
+
+    def gradient(self, model, level, q, qd, u):
+        return SCALE * model.gravity(u)
+
+
+SCALE = 1.0
+'''
+
+
+@pytest.mark.parametrize("executor", list(EXECUTORS))
+def test_an_edited_out_of_tree_objective_is_not_served_from_the_cache(
+    tmp_path, monkeypatch, executor
+):
+    import importlib
+    import sys
+
+    from bench.objectives import OBJECTIVES
+
+    plugin_dir = tmp_path / "plugins"
+    plugin_dir.mkdir()
+    module_name = f"rrbench_scaled_{executor}"
+    source = plugin_dir / f"{module_name}.py"
+    source.write_text(OBJECTIVE_MODULE)
+    monkeypatch.syspath_prepend(str(plugin_dir))
+    monkeypatch.setattr(sys, "dont_write_bytecode", True)
+    OBJECTIVES.names()
+    module = importlib.import_module(module_name)
+    try:
+        out = tmp_path / "run"
+        kw = {"objective": "test-scaled-potential"}
+        first = _run(out, ["slsqp"], executor, **kw).iloc[0]
+        source.write_text(OBJECTIVE_MODULE.replace("SCALE = 1.0", "SCALE = 1000.0"))
+        importlib.reload(module)  # what a new process would import
+        second = _run(out, ["slsqp"], executor, **kw).iloc[0]
+    finally:
+        OBJECTIVES._classes.pop("test-scaled-potential", None)
+        sys.modules.pop(module_name, None)
+    assert first["status"] == second["status"] == "ok"
+    assert second["key"] != first["key"]
+    assert second["objective_integral"] == pytest.approx(1000.0 * first["objective_integral"])
+
+
+def test_scenario_keys_cover_every_plugin_and_the_grading_code(monkeypatch):
+    from bench.config import Scenario
+
+    scenario = Scenario("thesis-planar-4dof", SHORT, "position", "potential", "slsqp", 0)
+    ident = metrics.source_identity(scenario)
+    assert set(ident) == {
+        "method_source",
+        "manipulator_source",
+        "objective_source",
+        "trajectory_source",
+        "reference_source",
+        "grading_version",
+    }
+    assert all(ident.values())  # reference-global grades position/potential
+    key = runner.scenario_key(scenario)
+    monkeypatch.setattr(metrics, "grading_version", lambda: "another grading")
+    assert runner.scenario_key(scenario) != key
+
+
+@pytest.mark.parametrize("executor", list(EXECUTORS))
+def test_force_rebuilds_a_forged_reference_cache(tmp_path, executor):
+    first = _run(tmp_path, ["slsqp"], executor).iloc[0]
+    assert first["gap_within_1e-06"] == 1.0
+    (cached,) = (tmp_path / "references").glob("*.npz")
+    with np.load(cached) as data:
+        values, key = data["values"], str(data["key"])
+    halved = values / 2  # a well-formed entry with wrong values: only --force can tell
+    np.savez(cached, values=halved, key=np.array(key), digest=np.array(reference._digest(halved)))
+    again = _run(tmp_path, ["slsqp"], executor, force=True).iloc[0]
+    assert again["gap_within_1e-06"] == 1.0 and again["max_gap"] < 1e-6
+    with np.load(cached) as data:
+        np.testing.assert_array_equal(data["values"], values)
+
+
+def test_a_reference_cache_entry_is_checked_when_read(tmp_path):
+    values = np.array([1.0, 2.0, 3.0])
+    path = tmp_path / "abc.npz"
+    np.savez(path, values=values, key=np.array("abc"), digest=np.array(reference._digest(values)))
+    np.testing.assert_array_equal(reference._load_cached(path, "abc", 3), values)
+    assert reference._load_cached(path, "abc", 4) is None  # another length
+    assert reference._load_cached(path, "xyz", 3) is None  # another key
+    np.savez(
+        path, values=values / 2, key=np.array("abc"), digest=np.array(reference._digest(values))
+    )
+    assert reference._load_cached(path, "abc", 3) is None  # edited values
+    np.save(tmp_path / "abc.npy", values)
+    bare = tmp_path / "abc.npy"
+    bare.rename(path)  # a bare array under the entry's name
+    assert reference._load_cached(path, "abc", 3) is None
