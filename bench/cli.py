@@ -30,7 +30,8 @@ exit status:
        feasibility tolerance at some step is a result (status diverged,
        unconverged or infeasible, with its reason)
   1    some scenario failed: error (the plugin raised, or its worker died),
-       invalid (an answer of the wrong type or shape) or timeout (killed at its
+       invalid (an answer of the wrong type or shape, or a change to the
+       framework's or a plugin's code while it ran) or timeout (killed at its
        time limit); the run still went on and wrote its tables
   2    a user error (unknown plugin, bad config key or value, bad option), or
        an executor that cannot start (unreachable Dask scheduler, workers that

@@ -17,6 +17,7 @@ defined at the level and the method supports it::
     objectives = ["potential", "kinetic", "power"]
     methods = ["slsqp", "slsqp[ftol=1e-12]"]
     timeout = 120          # optional: overrides [run] timeout for this grid
+    tolerances = {task = 1e-5}  # optional: feasibility tolerances (bench.metrics.Tolerances)
 
 Every name may carry parameters (``circle[radius=0.3]``); a bad key, value or
 name is reported with the key it came from and the accepted values. A trajectory
@@ -29,7 +30,7 @@ from __future__ import annotations
 import itertools
 import sys
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -44,7 +45,16 @@ else:  # pragma: no cover - Python 3.10
 RUN_KEYS = ("name", "seeds", "timeout", "description", "figures")
 #: Extra figure sets a config may ask for at the end of its run ([run] figures = [...]).
 FIGURE_SETS = ("thesis",)
-GRID_KEYS = ("manipulators", "trajectories", "levels", "objectives", "methods", "seeds", "timeout")
+GRID_KEYS = (
+    "manipulators",
+    "trajectories",
+    "levels",
+    "objectives",
+    "methods",
+    "seeds",
+    "timeout",
+    "tolerances",
+)
 TOP_KEYS = ("run", "grid")
 DEFAULT_CONFIG = Path(__file__).parent / "configs" / "default.toml"
 
@@ -60,6 +70,9 @@ class Scenario:
     method: str
     seed: int
     timeout: float | None = None
+    #: Feasibility tolerances of this scenario that override the model's and the
+    #: defaults (bench.metrics.Tolerances), as sorted (name, value) pairs.
+    tolerances: tuple[tuple[str, float], ...] = ()
 
     @property
     def label(self) -> str:
@@ -78,7 +91,32 @@ class Scenario:
             "objective": self.objective,
             "seed": self.seed,
             "timeout": self.timeout,
+            # only where declared, so that other scenarios keep their identity
+            **({"tolerances": _tolerance_text(self.tolerances)} if self.tolerances else {}),
         }
+
+
+def _tolerance_text(tolerances: tuple[tuple[str, float], ...]) -> str:
+    return ",".join(f"{k}={v:g}" for k, v in tolerances)
+
+
+def _tolerances(value: object, key: str) -> tuple[tuple[str, float], ...]:
+    """A grid's ``tolerances`` table as sorted (name, value) pairs; ConfigError if bad."""
+    import math
+
+    from bench.metrics import Tolerances
+
+    accepted = [f.name for f in fields(Tolerances)]
+    if not isinstance(value, Mapping):
+        raise ConfigError(key, f"expected a table of tolerances, got {value!r}", accepted)
+    pairs = []
+    for name, number in value.items():
+        if name not in accepted:
+            raise ConfigError(f"{key}.{name}", f"unknown tolerance {name!r}", accepted)
+        if isinstance(number, bool) or not isinstance(number, (int, float)) or not number > 0:
+            raise ConfigError(f"{key}.{name}", f"expected a positive number, got {number!r}")
+        pairs.append((str(name), float(number) if math.isfinite(number) else math.inf))
+    return tuple(sorted(pairs))
 
 
 @dataclass
@@ -192,6 +230,9 @@ def parse_config(data: Mapping[str, Any], source: str = "<config>") -> RunConfig
         timeout = (
             _timeout(grid["timeout"], f"{where}.timeout") if "timeout" in grid else run_timeout
         )
+        tolerances = (
+            _tolerances(grid["tolerances"], f"{where}.tolerances") if "tolerances" in grid else ()
+        )
         manipulators = [
             _canonical(MANIPULATORS, s, f"{where}.manipulators[{i}]")
             for i, s in enumerate(lists["manipulators"])
@@ -218,7 +259,7 @@ def parse_config(data: Mapping[str, Any], source: str = "<config>") -> RunConfig
             if level not in obj_cls.levels or level not in meth_cls.levels:
                 skipped += 1
                 continue
-            scenario = Scenario(man, traj, level, obj, meth, seed, timeout)
+            scenario = Scenario(man, traj, level, obj, meth, seed, timeout, tolerances)
             count += 1
             if scenario not in seen:
                 seen.add(scenario)

@@ -370,3 +370,72 @@ def test_a_reference_cache_entry_is_checked_when_read(tmp_path):
     bare = tmp_path / "abc.npy"
     bare.rename(path)  # a bare array under the entry's name
     assert reference._load_cached(path, "abc", 3) is None
+
+
+# -- per-scenario tolerances, and a reference that is beaten -------------------------------------
+
+
+def test_a_grid_overrides_the_tolerances_of_its_scenarios(tmp_path):
+    from bench.errors import ConfigError
+
+    grid = {
+        "manipulators": ["thesis-planar-4dof"],
+        "trajectories": ["thesis-trajectory-1[steps=40]"],
+        "levels": ["position"],
+        "objectives": ["potential"],
+        "methods": ["lagrange-position"],
+        "tolerances": {"limit": 2.0},
+    }
+    config = parse_config({"grid": [grid]})
+    assert config.scenarios[0].tolerances == (("limit", 2.0),)
+    row = runner.run(config, tmp_path, progress=False).iloc[0]
+    # its worst stroke violation (1.19 m) is within the declared 2 m: feasible by that standard
+    assert row["status"] == "ok" and row["tolerance_limit"] == 2.0
+    assert row["limit_violations"] == 22 and row["feasible_fraction"] == 1.0
+    for bad, key in (({"tsak": 1.0}, "tolerances.tsak"), ({"task": -1.0}, "tolerances.task")):
+        with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
+            parse_config({"grid": [dict(grid, tolerances=bad)]})
+
+
+class _NotOptimal(__import__("bench.method").method.Method):
+    """Declares the position-level potential-energy reference, and answers a configuration
+    on the task away from the optimum (cylinders 1 and 3 moved): a certificate that fails."""
+
+    name = "a-false-reference"
+    levels = ("position",)
+    references = {"position": ("potential",)}
+
+    def step(self, problem):
+        from bench.method import StepResult
+
+        model = problem.model
+        away = (
+            model.initial_configuration() + 0.6 * np.array([1, -1]) @ np.eye(model.n_joints)[[1, 3]]
+        )
+        assembly = model.assemble(away, target=problem.target)
+        return StepResult(assembly.q, converged=assembly.converged)
+
+
+def test_beating_the_reference_is_a_finding_not_a_success(tmp_path, monkeypatch):
+    from bench.cli import verdict_warnings
+    from bench.method import METHODS
+    from bench.report import _failures_html, load_run
+
+    METHODS.names()
+    monkeypatch.setitem(METHODS._classes, _NotOptimal.name, _NotOptimal)
+    trajectory = "thesis-trajectory-1[sweep=-0.2,duration=1.0,steps=10]"
+    summary = _run(tmp_path, ["slsqp"], trajectory=trajectory)
+    row = summary.iloc[0]
+    assert row["reference"] == "a-false-reference"
+    assert row["status"] == "ok"  # the method is fine: the finding is about the reference
+    steps = __import__("pandas").read_parquet(tmp_path / "steps.parquet")
+    below = steps["below_reference"].to_numpy()
+    assert row["below_reference_steps"] == below.sum() > 0
+    assert (steps["optimality_gap"][below] < -reference.BELOW_REFERENCE_TOL).all()
+    # not graded: in no gap fraction, not in the gap statistics
+    assert row["graded_fraction"] == pytest.approx(1 - below.mean())
+    assert row["gap_within_0.01"] <= row["graded_fraction"]
+    assert not row["median_gap"] < -reference.BELOW_REFERENCE_TOL  # NaN when none is graded
+    (line,) = verdict_warnings(summary)
+    assert "below the reference a-false-reference" in line
+    assert "beat the certified reference" in _failures_html(load_run(tmp_path))
