@@ -448,7 +448,8 @@ def plugin_source(cls: type) -> str:
 
 def source_identity(scenario: Any) -> dict[str, str]:
     """The sources that make a scenario's numbers, hashed: its method, manipulator,
-    objective, trajectory and reference (if any) plugins, and the grading version."""
+    objective, trajectory and reference (if any) plugins, the data its model reads
+    (``data_hash``, where a model has one) and the grading version."""
     from bench.manipulator import MANIPULATORS
     from bench.method import METHODS
     from bench.objectives import OBJECTIVES
@@ -462,6 +463,8 @@ def source_identity(scenario: Any) -> dict[str, str]:
     return {
         "method_source": plugin_source(METHODS.get(parse_name(scenario.method)[0])),
         "manipulator_source": plugin_source(type(model)),
+        # data a model reads besides its source (a URDF file: urdf's data_hash)
+        "manipulator_data": str(getattr(model, "data_hash", "")),
         "objective_source": plugin_source(OBJECTIVES.get(objective)),
         "trajectory_source": plugin_source(TRAJECTORIES.get(parse_name(scenario.trajectory)[0])),
         "reference_source": plugin_source(ref_cls) if ref_cls is not None else "",

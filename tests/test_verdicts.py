@@ -329,11 +329,13 @@ def test_scenario_keys_cover_every_plugin_and_the_grading_code(monkeypatch):
     assert set(ident) == {
         "method_source",
         "manipulator_source",
+        "manipulator_data",
         "objective_source",
         "trajectory_source",
         "reference_source",
         "grading_version",
     }
+    assert ident.pop("manipulator_data") == ""  # the thesis model reads no data file
     assert all(ident.values())  # reference-global grades position/potential
     key = runner.scenario_key(scenario)
     monkeypatch.setattr(metrics, "grading_version", lambda: "another grading")
