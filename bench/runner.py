@@ -66,14 +66,10 @@ def scenario_key(scenario: Scenario) -> str:
     (:func:`bench.metrics.source_identity`), so that editing any of them invalidates
     the cached result.
     """
-    from bench.manipulator import MANIPULATORS
     from bench.metrics import source_identity
 
     ident = {k: v for k, v in scenario.as_dict().items() if k != "timeout"}
     ident.update(source_identity(scenario))
-    # data a model reads besides its source (a URDF file: urdf's data_hash)
-    model = MANIPULATORS.create(scenario.manipulator)
-    ident["manipulator_data"] = str(getattr(model, "data_hash", ""))
     text = json.dumps(ident, sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()[:20]
 
