@@ -53,8 +53,8 @@ class PinkIK(Method):
     description = "pin-pink differential IK (frame task, posture task) as a QP, on urdf models"
     levels = ("velocity",)
     references: ClassVar[dict[str, tuple[str, ...]]] = {}
-    #: Needs the robots extra (pin-pink, qpsolvers with daqp, a urdf model on Pinocchio).
-    requirements: ClassVar[tuple[str, ...]] = ("pink", "qpsolvers", "pin")
+    #: Distributions of the robots extra it needs (daqp: the default QP solver).
+    requirements: ClassVar[tuple[str, ...]] = ("pin-pink", "qpsolvers", "daqp", "pin")
     parameters = {
         "solver": "daqp",
         "position_cost": 1.0,

@@ -158,7 +158,7 @@ class TracIK(Method):
     #: Two solvers race in threads under a wall-clock timeout: the answer is not a
     #: function of the seed alone.
     deterministic: ClassVar[bool] = False
-    #: Needs the robots extra (pytracik, and a urdf model on Pinocchio).
+    #: Distributions of the robots extra it needs (a urdf model runs on Pinocchio).
     requirements: ClassVar[tuple[str, ...]] = ("pytracik", "pin")
     parameters = {
         "solve_type": "Speed",
