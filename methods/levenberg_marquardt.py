@@ -47,14 +47,16 @@ bounded by ``max_searches`` and ``iterations`` and the answer is reproducible fr
 Self-motion: from the converged configuration, at most ``refine`` iterations of projected
 gradient descent of the scenario's objective phi on the solution manifold::
 
-    d = -N grad phi,   N = I - J^+ J   (the null-space projector of the residual Jacobian),
+    d = -N grad phi,   N = I - A^+ A,   A = [J; rows e_i of the joints held at a limit],
     q' = clip(q + alpha d / ||d||_inf) corrected back onto e = 0 by at most three Gauss-Newton
-    steps q' <- clip(q' + J^+ e),
+    steps q' <- clip(q' + J_free^+ e),
 
-kept if ||e(q')|| <= ``tolerance`` and phi(q') < phi(q) (then alpha doubles, up to max_step),
-else alpha is quartered; it ends when alpha < 1e-9 rad or ||N grad phi||_inf <= 1e-9 phi units
-per joint unit (a stationary point of phi on the manifold, or a limit). ``refine=0`` returns the
-first solution found, like TRAC-IK's Speed mode.
+where a joint at a limit that the descent pushes further out is held there (an active set, grown
+until no free joint is pushed out; its column is zeroed in the corrections, J_free). A step
+is kept if ||e(q')|| <= ``tolerance`` and phi(q') < phi(q) (then alpha doubles, up to
+max_step), else alpha is quartered; it ends when alpha < 1e-9 rad or ||d||_inf <= 1e-9 phi
+units per joint unit (a stationary point of phi on the manifold and the active limits).
+``refine=0`` returns the first solution found, like TRAC-IK's Speed mode.
 """
 
 from __future__ import annotations
@@ -354,8 +356,10 @@ class LevenbergMarquardt(Method):
         """Projected gradient descent of phi on the solution manifold (module docstring)."""
         model = problem.model
         lower, upper = model.lower, model.upper
+        n = model.n_joints
         tol = float(self.params["tolerance"])
-        alpha = float(self.params["max_step"]) * 0.1
+        max_step = float(self.params["max_step"])
+        alpha = 0.1 * max_step
         value = float(problem.cost(q))
         jac = residual.jacobian(q)
         kept = 0
@@ -364,26 +368,36 @@ class LevenbergMarquardt(Method):
             if time.perf_counter() > deadline:
                 reason = "time budget"
                 break
-            pinv = np.linalg.pinv(jac)
             gradient = problem.cost_gradient(q)
-            direction = -(gradient - pinv @ (jac @ gradient))
+            at_limit = np.zeros(n, dtype=bool)
+            for _ in range(n + 1):  # grow the active set until no free joint is pushed out
+                rows = np.concatenate([jac, np.eye(n)[at_limit]], axis=0)
+                direction = -(gradient - np.linalg.pinv(rows) @ (rows @ gradient))
+                pushed = ((q <= lower) & (direction < -1e-15)) | (
+                    (q >= upper) & (direction > 1e-15)
+                )
+                if not (pushed & ~at_limit).any():
+                    break
+                at_limit |= pushed
             size = float(np.max(np.abs(direction)))
             if size <= 1e-9:
-                reason = "stationary on the manifold"
+                reason = "stationary on the manifold" + (" at a limit" if at_limit.any() else "")
                 break
             trial = np.clip(q + alpha * direction / size, lower, upper)
+            free = ~at_limit
             e_t = residual.error(trial)
             for _ in range(CORRECTIONS):
                 if float(np.linalg.norm(e_t)) <= tol:
                     break
-                jac_t = residual.jacobian(trial)
-                trial = np.clip(trial + np.linalg.lstsq(jac_t, e_t, rcond=None)[0], lower, upper)
+                jac_t = residual.jacobian(trial) * free  # the joints at a limit stay there
+                correction = np.linalg.lstsq(jac_t, e_t, rcond=None)[0]
+                trial = np.clip(trial + correction, lower, upper)
                 e_t = residual.error(trial)
             trial_value = float(problem.cost(trial))
             if float(np.linalg.norm(e_t)) <= tol and trial_value < value:
                 q, value = trial, trial_value
                 jac = residual.jacobian(q)
-                alpha = min(2.0 * alpha, float(self.params["max_step"]))
+                alpha = min(2.0 * alpha, max_step)
                 kept += 1
             else:
                 alpha *= 0.25

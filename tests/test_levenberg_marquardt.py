@@ -258,3 +258,20 @@ def test_lockstep_batches_solve_like_single_searches():
     single, single_ok, _ = method._search_one(residual, seed, deadline=np.inf)
     assert ok[0] == single_ok
     np.testing.assert_allclose(rows[0], single, atol=1e-12)
+
+
+def test_self_motion_descent_reaches_the_certified_optimum_on_the_thesis_model():
+    # The potential-energy optimum of the thesis model has s1 on its limit (README): the
+    # descent holds it there (the active set) and reaches the global reference's value.
+    scenario = Scenario(
+        "thesis-planar-4dof",
+        "thesis-trajectory-1[steps=8]",
+        "position",
+        "potential",
+        "levenberg-marquardt[refine=300]",
+        0,
+    )
+    steps, summary = run_scenario(scenario)
+    assert summary["status"] == "ok", summary["reason"]
+    assert summary["reference"]
+    assert np.max(np.abs(steps["optimality_gap"])) < 1e-5
