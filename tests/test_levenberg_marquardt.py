@@ -111,8 +111,11 @@ def test_panda_pose_transform_and_geometric_jacobian():
         spin = spin @ np.swapaxes(rot, -1, -2)
         omega = np.stack([spin[..., 2, 1], spin[..., 0, 2], spin[..., 1, 0]], axis=-1)
         np.testing.assert_allclose(jac[..., 3:, j], omega, atol=1e-8)
+    # the position task names no orientation, but its flange is the same frame
+    position = _panda("position")
     with pytest.raises(ValueError):
-        _panda("position").frame_transform(q)
+        position.task_transform(np.zeros(6))
+    np.testing.assert_allclose(position.frame_transform(q), frame, atol=1e-9)
 
 
 def test_residual_is_the_se3_error_and_vanishes_at_the_target():
