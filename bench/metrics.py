@@ -462,6 +462,8 @@ def source_identity(scenario: Any) -> dict[str, str]:
     return {
         "method_source": plugin_source(METHODS.get(parse_name(scenario.method)[0])),
         "manipulator_source": plugin_source(type(model)),
+        # data a model reads besides its source (a urdf model's URDF text)
+        "manipulator_data": str(getattr(model, "data_hash", "")),
         "objective_source": plugin_source(OBJECTIVES.get(objective)),
         "trajectory_source": plugin_source(TRAJECTORIES.get(parse_name(scenario.trajectory)[0])),
         "reference_source": plugin_source(ref_cls) if ref_cls is not None else "",
