@@ -76,7 +76,7 @@ SUMMARY_COLUMNS: tuple[tuple[str, str, str | None], ...] = (
     ("max_loop_residual", "max loop-closure residual [m]", "min"),
     ("limit_violations", "limit violations [steps]", "min"),
     ("worst_limit_violation", "worst limit violation [m or rad]", "min"),
-    ("objective_integral", "objective integral [objective units s]", "min-problem"),
+    ("objective_integral", "objective integral (unit in the cell)", "min-problem"),
     ("median_gap", "median optimality gap [1]", "min"),
     ("max_gap", "max optimality gap [1]", "min"),
     ("gap_within_1e-06", "steps with gap ≤ 1e-6 [1]", "max"),
@@ -814,7 +814,8 @@ def summary_table_html(run: Run) -> str:
             value = row[column]
             if column == "method":
                 colour = run.colours[str(value)]
-                link = f'<a href="#{_scenario_id(int(i))}">{esc(value)}</a>'
+                breakable = re.sub(r"([\[,])", r"\1<wbr>", esc(value))  # wrap long names
+                link = f'<a href="#{_scenario_id(int(i))}">{breakable}</a>'
                 cells.append(
                     f'<td data-v="{esc(value)}"><span class="swatch" '
                     f'style="background:{colour}"></span>{link}</td>'

@@ -6,13 +6,28 @@ import numpy as np
 import pytest
 
 
-@pytest.fixture(scope="session", autouse=True)
-def _generated_code_cache(tmp_path_factory: pytest.TempPathFactory) -> None:
-    """Point the code cache at a fresh directory so tests exercise the derivation too."""
+def pytest_configure(config: pytest.Config) -> None:
+    """Point the model and figure caches at a fresh directory, before collection imports
+    any test module (a module that builds a model on import would otherwise write into
+    the user's ~/.cache/rrbench), so that tests exercise the derivation too. An explicit
+    RRBENCH_CACHE_DIR is kept."""
     import os
+    import tempfile
 
     if "RRBENCH_CACHE_DIR" not in os.environ:
-        os.environ["RRBENCH_CACHE_DIR"] = str(tmp_path_factory.mktemp("rrbench-cache"))
+        directory = tempfile.mkdtemp(prefix="rrbench-test-cache-")
+        os.environ["RRBENCH_CACHE_DIR"] = directory
+        config._rrbench_cache = directory  # type: ignore[attr-defined]
+
+
+def pytest_unconfigure(config: pytest.Config) -> None:
+    import os
+    import shutil
+
+    directory = getattr(config, "_rrbench_cache", None)
+    if directory:
+        shutil.rmtree(directory, ignore_errors=True)
+        os.environ.pop("RRBENCH_CACHE_DIR", None)
 
 
 @pytest.fixture(scope="session")
