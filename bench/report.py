@@ -162,8 +162,6 @@ class Run:
         if key not in self.hashes:
             import hashlib
 
-            import pandas as pd
-
             from bench.runner import TIMING_COLUMNS
 
             digest = hashlib.sha256()
@@ -172,11 +170,15 @@ class Run:
             for table in (frame, rows):
                 if table is None:
                     continue
-                if not timing:
-                    table = table.drop(columns=[c for c in TIMING_COLUMNS if c in table])
-                table = table.reindex(sorted(table.columns), axis=1)
-                digest.update(",".join(map(str, table.columns)).encode())
-                digest.update(pd.util.hash_pandas_object(table, index=False).to_numpy().tobytes())
+                for column in sorted(map(str, table.columns)):
+                    if not timing and column in TIMING_COLUMNS:
+                        continue
+                    values = table[column].to_numpy()
+                    digest.update(column.encode() + b"\0" + str(values.dtype).encode())
+                    if values.dtype.kind in "biufc":  # numbers: their bytes
+                        digest.update(np.ascontiguousarray(values).tobytes())
+                    else:  # text, flags with gaps, ...: their printed form
+                        digest.update("\x1f".join(map(str, values)).encode())
             self.hashes[key] = digest.hexdigest()
         return self.hashes[key]
 
@@ -418,13 +420,11 @@ def _joint_matrix(steps: pd.DataFrame, model: Manipulator) -> np.ndarray | None:
 
 
 def scenario_task_names(steps: pd.DataFrame, model: Manipulator | None) -> list[str]:
-    """The task coordinates of one scenario: its manipulator's ``task_names`` when the
-    table holds them, else the ``NAME_desired`` columns with a value in this scenario (a
-    run's step table is the union of every manipulator's columns, NaN where not its own)."""
-    if model is not None:
-        names = list(model.task_names)
-        if all(n in steps and f"{n}_desired" in steps for n in names):
-            return names
+    """The task coordinates of one scenario: the ``NAME_desired`` columns with a value in
+    this scenario (a run's step table is the union of every manipulator's columns, NaN
+    where not its own), in the table's order, which is the manipulator's. Read from the
+    table rather than from ``model.task_names``, which would build the model's symbolic
+    description (seconds) even when every figure comes from the cache."""
     return [
         c[: -len("_desired")]
         for c in steps.columns
@@ -484,31 +484,58 @@ def _scenario_figures(run: Run, index: int) -> Iterator[figs.ReportFigure]:
             data,
             lambda: figs.tip_path_figure(steps, task_names, units, colour),
         )
-    q = _joint_matrix(steps, model) if model is not None else None
-    if model is not None and q is not None:
-        points = model.segment_points(q)
-        dim = points.shape[-1]
-        finite = np.all(np.isfinite(points.reshape(len(points), -1)), axis=1)
-        points_ok, t_ok = points[finite], steps["t"].to_numpy(dtype=float)[finite]
-        tip = desired = None
-        a, b = figs._projection_axes(points_ok) if len(points_ok) else (0, 1)
-        pos = [i for i, u in enumerate(units) if u == "m"]
-        if len(pos) >= dim:
-            cols = [task_names[pos[a]], task_names[pos[b]]]
-            tip = steps.loc[finite, cols].to_numpy(dtype=float)
-            desired = steps.loc[finite, [f"{c}_desired" for c in cols]].to_numpy(dtype=float)
-        if len(points_ok) >= 2 and t_ok[-1] > t_ok[0]:
+    # Which rows have a configuration, read from the table; the model's geometry is
+    # evaluated only when a figure that needs it is drawn (not when it comes from the cache).
+    qcols = [
+        c
+        for c in steps.columns
+        if c.startswith("q_") and np.isfinite(steps[c].to_numpy(float)).any()
+    ]
+    if model is not None and qcols:
+        rows_ok = np.all(np.isfinite(steps[qcols].to_numpy(dtype=float)), axis=1)
+        t_ok = steps["t"].to_numpy(dtype=float)[rows_ok]
+        memo: dict[str, Any] = {}
+
+        def motion() -> dict[str, Any]:
+            """Segment points of the finite rows, the tip and desired paths in the plane
+            the motion is drawn in (computed once, on first use)."""
+            if not memo:
+                q = _joint_matrix(steps, model)
+                if q is None:
+                    raise ValueError(f"the joint columns of {label} do not match {model.name}")
+                points = model.segment_points(q)
+                dim = points.shape[-1]
+                finite = np.all(np.isfinite(points.reshape(len(points), -1)), axis=1)
+                memo.update(points=points[finite], t=steps["t"].to_numpy(dtype=float)[finite])
+                memo["tip"] = memo["desired"] = None
+                a, b = figs._projection_axes(memo["points"]) if finite.any() else (0, 1)
+                pos = [i for i, u in enumerate(units) if u == "m"]
+                if len(pos) >= dim:
+                    cols = [task_names[pos[a]], task_names[pos[b]]]
+                    memo["tip"] = steps.loc[finite, cols].to_numpy(dtype=float)
+                    memo["desired"] = steps.loc[finite, [f"{c}_desired" for c in cols]].to_numpy(
+                        dtype=float
+                    )
+            return memo
+
+        if len(t_ok) >= 2 and t_ok[-1] > t_ok[0]:
             yield run.figure(
                 f"{stem}-animation",
                 "Animation of the whole motion",
-                f"Real time, {t_ok[-1] - t_ok[0]:.3g} s; steps {len(points_ok)}.",
+                f"Real time, {t_ok[-1] - t_ok[0]:.3g} s; steps {len(t_ok)}.",
                 data,
                 lambda: figs.animation_svg(
-                    points_ok, t_ok, tip, desired, colour, obstacles, salt=stem
+                    motion()["points"],
+                    motion()["t"],
+                    motion()["tip"],
+                    motion()["desired"],
+                    colour,
+                    obstacles,
+                    salt=stem,
                 ),
                 svg=True,
             )
-        if len(points_ok):
+        if len(t_ok):
             yield run.figure(
                 f"{stem}-snapshots",
                 "The manipulator along its path",
@@ -517,7 +544,14 @@ def _scenario_figures(run: Run, index: int) -> Iterator[figs.ReportFigure]:
                 + ("; grey discs: the obstacles' surfaces of influence" if obstacles else "")
                 + ".",
                 data,
-                lambda: figs.snapshots_figure(points_ok, t_ok, tip, desired, colour, obstacles),
+                lambda: figs.snapshots_figure(
+                    motion()["points"],
+                    motion()["t"],
+                    motion()["tip"],
+                    motion()["desired"],
+                    colour,
+                    obstacles,
+                ),
             )
         yield run.figure(
             f"{stem}-joints",
