@@ -152,6 +152,8 @@ class Run:
 
     #: Where drawn figures are kept for reuse (None: draw every figure).
     cache: FigureCache | None = None
+    #: While set, :meth:`figure` draws nothing (render_sections counts the misses).
+    probe: bool = False
     hashes: dict[tuple[str, bool], str] = field(default_factory=dict)
 
     def data_hash(self, scenario: str, timing: bool = False) -> str:
@@ -170,15 +172,17 @@ class Run:
             for table in (frame, rows):
                 if table is None:
                     continue
-                for column in sorted(map(str, table.columns)):
-                    if not timing and column in TIMING_COLUMNS:
-                        continue
-                    values = table[column].to_numpy()
-                    digest.update(column.encode() + b"\0" + str(values.dtype).encode())
-                    if values.dtype.kind in "biufc":  # numbers: their bytes
-                        digest.update(np.ascontiguousarray(values).tobytes())
-                    else:  # text, flags with gaps, ...: their printed form
-                        digest.update("\x1f".join(map(str, values)).encode())
+                if not timing:
+                    table = table.drop(columns=[c for c in TIMING_COLUMNS if c in table])
+                table = table.reindex(sorted(map(str, table.columns)), axis=1)
+                numbers = table.select_dtypes(include="number")
+                others = table.drop(columns=list(numbers.columns))
+                # numbers by their bytes, in one block; text and the rest by printed form
+                digest.update("\x1f".join(numbers.columns).encode() + b"\0")
+                digest.update(np.ascontiguousarray(numbers.to_numpy(dtype=float)).tobytes())
+                digest.update("\x1f".join(others.columns).encode() + b"\0")
+                for column in others.columns:  # (object arrays' bytes would be addresses)
+                    digest.update("\x1f".join(map(str, others[column].tolist())).encode())
             self.hashes[key] = digest.hexdigest()
         return self.hashes[key]
 
@@ -198,6 +202,8 @@ class Run:
         body = self.cache.get(key) if key is not None and self.cache is not None else None
         if body is not None:
             return figs.ReportFigure(name, title, caption, embedded=body, key=key)
+        if self.probe:  # counting what is not cached: draw nothing
+            return figs.ReportFigure(name, title, caption, key=key)
         drawn = draw()
         if svg:
             return figs.ReportFigure(name, title, caption, svg=drawn, key=key)
@@ -1065,6 +1071,19 @@ def section_html(run: Run, section: str) -> list[str]:
     return out
 
 
+#: At most this many figures to draw (the others from the cache): drawn in this process.
+IN_PROCESS_FIGURES = 48
+
+
+def _missing_figures(run: Run, section: str) -> int:
+    """How many figures of ``section`` the figure cache does not hold (none is drawn)."""
+    run.probe = True
+    try:
+        return sum(f.embedded is None and f.svg is None for f in section_figures(run, section))
+    finally:
+        run.probe = False
+
+
 def _default_workers(sections: int) -> int:
     import os
 
@@ -1136,10 +1155,18 @@ def render_sections(run: Run, workers: int | None = None) -> dict[str, list[str]
     overrides). Matplotlib draws in one thread, so processes are what scale; a worker
     that fails leaves its sections to this process, with a warning."""
     ids = section_ids(run)
-    workers = _default_workers(len(ids)) if workers is None else max(1, int(workers))
+    todo = ids
+    if workers is None and run.cache is not None:
+        # Worker processes cost a second or two each to start (imports, reading the run):
+        # worth it only for many figures to draw, not for the few of a warm cache.
+        missing = {s: _missing_figures(run, s) for s in ids}
+        todo = [s for s in ids if missing[s]]
+        if sum(missing.values()) <= IN_PROCESS_FIGURES:
+            workers = 1
+    workers = _default_workers(len(todo)) if workers is None else max(1, int(workers))
     done: dict[str, list[str]] = {}
-    if workers > 1 and len(ids) > 1:
-        chunks = [ids[i::workers] for i in range(min(workers, len(ids)))]
+    if workers > 1 and len(todo) > 1:
+        chunks = [todo[i::workers] for i in range(min(workers, len(todo)))]
         try:
             modules = _plugin_modules(run)
             done = _draw_in_subprocesses(run.directory.resolve(), chunks, modules)

@@ -688,3 +688,14 @@ def test_figure_cache_reuses_unchanged_figures_and_redraws_timings(run_dir, tmp_
     # other numbers, other keys: a changed joint trajectory is drawn again
     moved = loaded(lambda s: {"q_s1": s["q_s1"] + 0.01})
     assert reused(moved) == set()
+
+
+def test_missing_figures_are_counted_without_drawing(run_dir, tmp_path):
+    run = report.load_run(run_dir)
+    run.cache = report.FigureCache(tmp_path / "figures")
+    count = len(list(report.section_figures(report.load_run(run_dir), "scenario-1")))
+    assert report._missing_figures(run, "scenario-1") == count  # nothing cached yet
+    assert not list((tmp_path / "figures").glob("*"))  # and nothing drawn
+    report.section_html(run, "scenario-1")
+    assert report._missing_figures(run, "scenario-1") == 0
+    assert not run.probe
