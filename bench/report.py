@@ -959,10 +959,7 @@ def _metadata_html(run: Run) -> str:
         ),
         ("seeds", ", ".join(str(s) for s in seeds)),
         ("config file", env.get("config_file") or "-"),
-        (
-            "plugin files",
-            "; ".join(f"{k}: {v}" for k, v in (env.get("plugin_files") or {}).items()) or "-",
-        ),
+        ("plugin files", _plugin_dirs(env.get("plugin_files") or {})),
         ("git commit", env.get("git_commit") or "-"),
         ("python", env.get("python", "")),
         ("versions", ", ".join(f"{k} {v}" for k, v in versions.items() if v)),
@@ -1012,6 +1009,15 @@ def _metadata_html(run: Run) -> str:
             + "</p>"
         )
     return f'<dl class="meta">{grid}</dl>{config}{resolved}{environment}{broken}'
+
+
+def _plugin_dirs(files: dict[str, str]) -> str:
+    """How many plugin classes a run used and the directories of their files (each file is
+    listed in environment.json)."""
+    if not files:
+        return "-"
+    dirs = sorted({str(Path(f).parent) for f in files.values() if f != "<unknown>"})
+    return f"{len(files)} classes from " + ", ".join(dirs) + " (each file: environment.json)"
 
 
 def _figure_html(figure: figs.ReportFigure, anchor: str, cache: FigureCache | None = None) -> str:
