@@ -260,3 +260,184 @@ def test_a_patched_model_class_is_invalid_and_restored(hostile, tmp_path, execut
     assert patched["max_loop_residual"] > 50.0  # graded with the restored class
     assert summary.loc["hostile-open-loop", "max_loop_residual"] > 50.0
     assert ThesisPlanar4DOF.__dict__.get("loop_closure") is original
+
+
+# -- cache keys ------------------------------------------------------------------------------------
+
+OBJECTIVE_MODULE = '''
+import numpy as np
+
+from bench.objectives import OBJECTIVES, Objective
+
+
+@OBJECTIVES.register
+class ScaledPotential(Objective):
+    """SCALE times the potential energy [J]."""
+
+    name = "test-scaled-potential"
+    levels = ("position",)
+
+    def value(self, model, level, q, qd, u):
+        return SCALE * model.potential_energy(u)
+
+    def gradient(self, model, level, q, qd, u):
+        return SCALE * model.gravity(u)
+
+
+SCALE = 1.0
+'''
+
+
+@pytest.mark.parametrize("executor", list(EXECUTORS))
+def test_an_edited_out_of_tree_objective_is_not_served_from_the_cache(
+    tmp_path, monkeypatch, executor
+):
+    import importlib
+    import sys
+
+    from bench.objectives import OBJECTIVES
+
+    plugin_dir = tmp_path / "plugins"
+    plugin_dir.mkdir()
+    module_name = f"rrbench_scaled_{executor}"
+    source = plugin_dir / f"{module_name}.py"
+    source.write_text(OBJECTIVE_MODULE)
+    monkeypatch.syspath_prepend(str(plugin_dir))
+    monkeypatch.setattr(sys, "dont_write_bytecode", True)
+    OBJECTIVES.names()
+    module = importlib.import_module(module_name)
+    try:
+        out = tmp_path / "run"
+        kw = {"objective": "test-scaled-potential"}
+        first = _run(out, ["slsqp"], executor, **kw).iloc[0]
+        source.write_text(OBJECTIVE_MODULE.replace("SCALE = 1.0", "SCALE = 1000.0"))
+        importlib.reload(module)  # what a new process would import
+        second = _run(out, ["slsqp"], executor, **kw).iloc[0]
+    finally:
+        OBJECTIVES._classes.pop("test-scaled-potential", None)
+        sys.modules.pop(module_name, None)
+    assert first["status"] == second["status"] == "ok"
+    assert second["key"] != first["key"]
+    assert second["objective_integral"] == pytest.approx(1000.0 * first["objective_integral"])
+
+
+def test_scenario_keys_cover_every_plugin_and_the_grading_code(monkeypatch):
+    from bench.config import Scenario
+
+    scenario = Scenario("thesis-planar-4dof", SHORT, "position", "potential", "slsqp", 0)
+    ident = metrics.source_identity(scenario)
+    assert set(ident) == {
+        "method_source",
+        "manipulator_source",
+        "manipulator_data",
+        "objective_source",
+        "trajectory_source",
+        "reference_source",
+        "grading_version",
+    }
+    assert ident.pop("manipulator_data") == ""  # the thesis model reads no data file
+    assert all(ident.values())  # reference-global grades position/potential
+    key = runner.scenario_key(scenario)
+    monkeypatch.setattr(metrics, "grading_version", lambda: "another grading")
+    assert runner.scenario_key(scenario) != key
+
+
+@pytest.mark.parametrize("executor", list(EXECUTORS))
+def test_force_rebuilds_a_forged_reference_cache(tmp_path, executor):
+    first = _run(tmp_path, ["slsqp"], executor).iloc[0]
+    assert first["gap_within_1e-06"] == 1.0
+    (cached,) = (tmp_path / "references").glob("*.npz")
+    with np.load(cached) as data:
+        values, key = data["values"], str(data["key"])
+    halved = values / 2  # a well-formed entry with wrong values: only --force can tell
+    np.savez(cached, values=halved, key=np.array(key), digest=np.array(reference._digest(halved)))
+    again = _run(tmp_path, ["slsqp"], executor, force=True).iloc[0]
+    assert again["gap_within_1e-06"] == 1.0 and again["max_gap"] < 1e-6
+    with np.load(cached) as data:
+        np.testing.assert_array_equal(data["values"], values)
+
+
+def test_a_reference_cache_entry_is_checked_when_read(tmp_path):
+    values = np.array([1.0, 2.0, 3.0])
+    path = tmp_path / "abc.npz"
+    np.savez(path, values=values, key=np.array("abc"), digest=np.array(reference._digest(values)))
+    np.testing.assert_array_equal(reference._load_cached(path, "abc", 3), values)
+    assert reference._load_cached(path, "abc", 4) is None  # another length
+    assert reference._load_cached(path, "xyz", 3) is None  # another key
+    np.savez(
+        path, values=values / 2, key=np.array("abc"), digest=np.array(reference._digest(values))
+    )
+    assert reference._load_cached(path, "abc", 3) is None  # edited values
+    np.save(tmp_path / "abc.npy", values)
+    bare = tmp_path / "abc.npy"
+    bare.rename(path)  # a bare array under the entry's name
+    assert reference._load_cached(path, "abc", 3) is None
+
+
+# -- per-scenario tolerances, and a reference that is beaten -------------------------------------
+
+
+def test_a_grid_overrides_the_tolerances_of_its_scenarios(tmp_path):
+    from bench.errors import ConfigError
+
+    grid = {
+        "manipulators": ["thesis-planar-4dof"],
+        "trajectories": ["thesis-trajectory-1[steps=40]"],
+        "levels": ["position"],
+        "objectives": ["potential"],
+        "methods": ["lagrange-position"],
+        "tolerances": {"limit": 2.0},
+    }
+    config = parse_config({"grid": [grid]})
+    assert config.scenarios[0].tolerances == (("limit", 2.0),)
+    row = runner.run(config, tmp_path, progress=False).iloc[0]
+    # its worst stroke violation (1.19 m) is within the declared 2 m: feasible by that standard
+    assert row["status"] == "ok" and row["tolerance_limit"] == 2.0
+    assert row["limit_violations"] == 22 and row["feasible_fraction"] == 1.0
+    for bad, key in (({"tsak": 1.0}, "tolerances.tsak"), ({"task": -1.0}, "tolerances.task")):
+        with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
+            parse_config({"grid": [dict(grid, tolerances=bad)]})
+
+
+class _NotOptimal(__import__("bench.method").method.Method):
+    """Declares the position-level potential-energy reference, and answers a configuration
+    on the task away from the optimum (cylinders 1 and 3 moved): a certificate that fails."""
+
+    name = "a-false-reference"
+    levels = ("position",)
+    references = {"position": ("potential",)}
+
+    def step(self, problem):
+        from bench.method import StepResult
+
+        model = problem.model
+        away = (
+            model.initial_configuration() + 0.6 * np.array([1, -1]) @ np.eye(model.n_joints)[[1, 3]]
+        )
+        assembly = model.assemble(away, target=problem.target)
+        return StepResult(assembly.q, converged=assembly.converged)
+
+
+def test_beating_the_reference_is_a_finding_not_a_success(tmp_path, monkeypatch):
+    from bench.cli import verdict_warnings
+    from bench.method import METHODS
+    from bench.report import _failures_html, load_run
+
+    METHODS.names()
+    monkeypatch.setitem(METHODS._classes, _NotOptimal.name, _NotOptimal)
+    trajectory = "thesis-trajectory-1[sweep=-0.2,duration=1.0,steps=10]"
+    summary = _run(tmp_path, ["slsqp"], trajectory=trajectory)
+    row = summary.iloc[0]
+    assert row["reference"] == "a-false-reference"
+    assert row["status"] == "ok"  # the method is fine: the finding is about the reference
+    steps = __import__("pandas").read_parquet(tmp_path / "steps.parquet")
+    below = steps["below_reference"].to_numpy()
+    assert row["below_reference_steps"] == below.sum() > 0
+    assert (steps["optimality_gap"][below] < -reference.BELOW_REFERENCE_TOL).all()
+    # not graded: in no gap fraction, not in the gap statistics
+    assert row["graded_fraction"] == pytest.approx(1 - below.mean())
+    assert row["gap_within_0.01"] <= row["graded_fraction"]
+    assert not row["median_gap"] < -reference.BELOW_REFERENCE_TOL  # NaN when none is graded
+    (line,) = verdict_warnings(summary)
+    assert "below the reference a-false-reference" in line
+    assert "beat the certified reference" in _failures_html(load_run(tmp_path))
