@@ -76,7 +76,7 @@ SUMMARY_COLUMNS: tuple[tuple[str, str, str | None], ...] = (
     ("max_loop_residual", "max loop-closure residual [m]", "min"),
     ("limit_violations", "limit violations [steps]", "min"),
     ("worst_limit_violation", "worst limit violation [m or rad]", "min"),
-    ("objective_integral", "objective integral [objective units s]", "min-problem"),
+    ("objective_integral", "objective integral (unit in the cell)", "min-problem"),
     ("median_gap", "median optimality gap [1]", "min"),
     ("max_gap", "max optimality gap [1]", "min"),
     ("gap_within_1e-06", "steps with gap ≤ 1e-6 [1]", "max"),
@@ -152,6 +152,8 @@ class Run:
 
     #: Where drawn figures are kept for reuse (None: draw every figure).
     cache: FigureCache | None = None
+    #: While set, :meth:`figure` draws nothing (render_sections counts the misses).
+    probe: bool = False
     hashes: dict[tuple[str, bool], str] = field(default_factory=dict)
 
     def data_hash(self, scenario: str, timing: bool = False) -> str:
@@ -161,8 +163,6 @@ class Run:
         key = (scenario, timing)
         if key not in self.hashes:
             import hashlib
-
-            import pandas as pd
 
             from bench.runner import TIMING_COLUMNS
 
@@ -174,9 +174,15 @@ class Run:
                     continue
                 if not timing:
                     table = table.drop(columns=[c for c in TIMING_COLUMNS if c in table])
-                table = table.reindex(sorted(table.columns), axis=1)
-                digest.update(",".join(map(str, table.columns)).encode())
-                digest.update(pd.util.hash_pandas_object(table, index=False).to_numpy().tobytes())
+                table = table.reindex(sorted(map(str, table.columns)), axis=1)
+                numbers = table.select_dtypes(include="number")
+                others = table.drop(columns=list(numbers.columns))
+                # numbers by their bytes, in one block; text and the rest by printed form
+                digest.update("\x1f".join(numbers.columns).encode() + b"\0")
+                digest.update(np.ascontiguousarray(numbers.to_numpy(dtype=float)).tobytes())
+                digest.update("\x1f".join(others.columns).encode() + b"\0")
+                for column in others.columns:  # (object arrays' bytes would be addresses)
+                    digest.update("\x1f".join(map(str, others[column].tolist())).encode())
             self.hashes[key] = digest.hexdigest()
         return self.hashes[key]
 
@@ -196,6 +202,8 @@ class Run:
         body = self.cache.get(key) if key is not None and self.cache is not None else None
         if body is not None:
             return figs.ReportFigure(name, title, caption, embedded=body, key=key)
+        if self.probe:  # counting what is not cached: draw nothing
+            return figs.ReportFigure(name, title, caption, key=key)
         drawn = draw()
         if svg:
             return figs.ReportFigure(name, title, caption, svg=drawn, key=key)
@@ -418,13 +426,11 @@ def _joint_matrix(steps: pd.DataFrame, model: Manipulator) -> np.ndarray | None:
 
 
 def scenario_task_names(steps: pd.DataFrame, model: Manipulator | None) -> list[str]:
-    """The task coordinates of one scenario: its manipulator's ``task_names`` when the
-    table holds them, else the ``NAME_desired`` columns with a value in this scenario (a
-    run's step table is the union of every manipulator's columns, NaN where not its own)."""
-    if model is not None:
-        names = list(model.task_names)
-        if all(n in steps and f"{n}_desired" in steps for n in names):
-            return names
+    """The task coordinates of one scenario: the ``NAME_desired`` columns with a value in
+    this scenario (a run's step table is the union of every manipulator's columns, NaN
+    where not its own), in the table's order, which is the manipulator's. Read from the
+    table rather than from ``model.task_names``, which would build the model's symbolic
+    description (seconds) even when every figure comes from the cache."""
     return [
         c[: -len("_desired")]
         for c in steps.columns
@@ -484,31 +490,58 @@ def _scenario_figures(run: Run, index: int) -> Iterator[figs.ReportFigure]:
             data,
             lambda: figs.tip_path_figure(steps, task_names, units, colour),
         )
-    q = _joint_matrix(steps, model) if model is not None else None
-    if model is not None and q is not None:
-        points = model.segment_points(q)
-        dim = points.shape[-1]
-        finite = np.all(np.isfinite(points.reshape(len(points), -1)), axis=1)
-        points_ok, t_ok = points[finite], steps["t"].to_numpy(dtype=float)[finite]
-        tip = desired = None
-        a, b = figs._projection_axes(points_ok) if len(points_ok) else (0, 1)
-        pos = [i for i, u in enumerate(units) if u == "m"]
-        if len(pos) >= dim:
-            cols = [task_names[pos[a]], task_names[pos[b]]]
-            tip = steps.loc[finite, cols].to_numpy(dtype=float)
-            desired = steps.loc[finite, [f"{c}_desired" for c in cols]].to_numpy(dtype=float)
-        if len(points_ok) >= 2 and t_ok[-1] > t_ok[0]:
+    # Which rows have a configuration, read from the table; the model's geometry is
+    # evaluated only when a figure that needs it is drawn (not when it comes from the cache).
+    qcols = [
+        c
+        for c in steps.columns
+        if c.startswith("q_") and np.isfinite(steps[c].to_numpy(float)).any()
+    ]
+    if model is not None and qcols:
+        rows_ok = np.all(np.isfinite(steps[qcols].to_numpy(dtype=float)), axis=1)
+        t_ok = steps["t"].to_numpy(dtype=float)[rows_ok]
+        memo: dict[str, Any] = {}
+
+        def motion() -> dict[str, Any]:
+            """Segment points of the finite rows, the tip and desired paths in the plane
+            the motion is drawn in (computed once, on first use)."""
+            if not memo:
+                q = _joint_matrix(steps, model)
+                if q is None:
+                    raise ValueError(f"the joint columns of {label} do not match {model.name}")
+                points = model.segment_points(q)
+                dim = points.shape[-1]
+                finite = np.all(np.isfinite(points.reshape(len(points), -1)), axis=1)
+                memo.update(points=points[finite], t=steps["t"].to_numpy(dtype=float)[finite])
+                memo["tip"] = memo["desired"] = None
+                a, b = figs._projection_axes(memo["points"]) if finite.any() else (0, 1)
+                pos = [i for i, u in enumerate(units) if u == "m"]
+                if len(pos) >= dim:
+                    cols = [task_names[pos[a]], task_names[pos[b]]]
+                    memo["tip"] = steps.loc[finite, cols].to_numpy(dtype=float)
+                    memo["desired"] = steps.loc[finite, [f"{c}_desired" for c in cols]].to_numpy(
+                        dtype=float
+                    )
+            return memo
+
+        if len(t_ok) >= 2 and t_ok[-1] > t_ok[0]:
             yield run.figure(
                 f"{stem}-animation",
                 "Animation of the whole motion",
-                f"Real time, {t_ok[-1] - t_ok[0]:.3g} s; steps {len(points_ok)}.",
+                f"Real time, {t_ok[-1] - t_ok[0]:.3g} s; steps {len(t_ok)}.",
                 data,
                 lambda: figs.animation_svg(
-                    points_ok, t_ok, tip, desired, colour, obstacles, salt=stem
+                    motion()["points"],
+                    motion()["t"],
+                    motion()["tip"],
+                    motion()["desired"],
+                    colour,
+                    obstacles,
+                    salt=stem,
                 ),
                 svg=True,
             )
-        if len(points_ok):
+        if len(t_ok):
             yield run.figure(
                 f"{stem}-snapshots",
                 "The manipulator along its path",
@@ -517,7 +550,14 @@ def _scenario_figures(run: Run, index: int) -> Iterator[figs.ReportFigure]:
                 + ("; grey discs: the obstacles' surfaces of influence" if obstacles else "")
                 + ".",
                 data,
-                lambda: figs.snapshots_figure(points_ok, t_ok, tip, desired, colour, obstacles),
+                lambda: figs.snapshots_figure(
+                    motion()["points"],
+                    motion()["t"],
+                    motion()["tip"],
+                    motion()["desired"],
+                    colour,
+                    obstacles,
+                ),
             )
         yield run.figure(
             f"{stem}-joints",
@@ -814,7 +854,8 @@ def summary_table_html(run: Run) -> str:
             value = row[column]
             if column == "method":
                 colour = run.colours[str(value)]
-                link = f'<a href="#{_scenario_id(int(i))}">{esc(value)}</a>'
+                breakable = re.sub(r"([\[,])", r"\1<wbr>", esc(value))  # wrap long names
+                link = f'<a href="#{_scenario_id(int(i))}">{breakable}</a>'
                 cells.append(
                     f'<td data-v="{esc(value)}"><span class="swatch" '
                     f'style="background:{colour}"></span>{link}</td>'
@@ -918,10 +959,7 @@ def _metadata_html(run: Run) -> str:
         ),
         ("seeds", ", ".join(str(s) for s in seeds)),
         ("config file", env.get("config_file") or "-"),
-        (
-            "plugin files",
-            "; ".join(f"{k}: {v}" for k, v in (env.get("plugin_files") or {}).items()) or "-",
-        ),
+        ("plugin files", _plugin_dirs(env.get("plugin_files") or {})),
         ("git commit", env.get("git_commit") or "-"),
         ("python", env.get("python", "")),
         ("versions", ", ".join(f"{k} {v}" for k, v in versions.items() if v)),
@@ -971,6 +1009,15 @@ def _metadata_html(run: Run) -> str:
             + "</p>"
         )
     return f'<dl class="meta">{grid}</dl>{config}{resolved}{environment}{broken}'
+
+
+def _plugin_dirs(files: dict[str, str]) -> str:
+    """How many plugin classes a run used and the directories of their files (each file is
+    listed in environment.json)."""
+    if not files:
+        return "-"
+    dirs = sorted({str(Path(f).parent) for f in files.values() if f != "<unknown>"})
+    return f"{len(files)} classes from " + ", ".join(dirs) + " (each file: environment.json)"
 
 
 def _figure_html(figure: figs.ReportFigure, anchor: str, cache: FigureCache | None = None) -> str:
@@ -1028,6 +1075,19 @@ def section_html(run: Run, section: str) -> list[str]:
         finally:
             figs.close(figure.figure)
     return out
+
+
+#: At most this many figures to draw (the others from the cache): drawn in this process.
+IN_PROCESS_FIGURES = 48
+
+
+def _missing_figures(run: Run, section: str) -> int:
+    """How many figures of ``section`` the figure cache does not hold (none is drawn)."""
+    run.probe = True
+    try:
+        return sum(f.embedded is None and f.svg is None for f in section_figures(run, section))
+    finally:
+        run.probe = False
 
 
 def _default_workers(sections: int) -> int:
@@ -1101,10 +1161,18 @@ def render_sections(run: Run, workers: int | None = None) -> dict[str, list[str]
     overrides). Matplotlib draws in one thread, so processes are what scale; a worker
     that fails leaves its sections to this process, with a warning."""
     ids = section_ids(run)
-    workers = _default_workers(len(ids)) if workers is None else max(1, int(workers))
+    todo = ids
+    if workers is None and run.cache is not None:
+        # Worker processes cost a second or two each to start (imports, reading the run):
+        # worth it only for many figures to draw, not for the few of a warm cache.
+        missing = {s: _missing_figures(run, s) for s in ids}
+        todo = [s for s in ids if missing[s]]
+        if sum(missing.values()) <= IN_PROCESS_FIGURES:
+            workers = 1
+    workers = _default_workers(len(todo)) if workers is None else max(1, int(workers))
     done: dict[str, list[str]] = {}
-    if workers > 1 and len(ids) > 1:
-        chunks = [ids[i::workers] for i in range(min(workers, len(ids)))]
+    if workers > 1 and len(todo) > 1:
+        chunks = [todo[i::workers] for i in range(min(workers, len(todo)))]
         try:
             modules = _plugin_modules(run)
             done = _draw_in_subprocesses(run.directory.resolve(), chunks, modules)
