@@ -111,11 +111,11 @@ def test_panda_pose_transform_and_geometric_jacobian():
         spin = spin @ np.swapaxes(rot, -1, -2)
         omega = np.stack([spin[..., 2, 1], spin[..., 0, 2], spin[..., 1, 0]], axis=-1)
         np.testing.assert_allclose(jac[..., 3:, j], omega, atol=1e-8)
-    # a position task still names its frame: the flange of the same chain
+    # the position task names no orientation, but its flange is the same frame
     position = _panda("position")
-    np.testing.assert_allclose(
-        position.frame_transform(q)[..., :3, 3], frame[..., :3, 3], atol=1e-12
-    )
+    with pytest.raises(ValueError):
+        position.task_transform(np.zeros(6))
+    np.testing.assert_allclose(position.frame_transform(q), frame, atol=1e-9)
 
 
 def test_residual_is_the_se3_error_and_vanishes_at_the_target():
@@ -261,3 +261,20 @@ def test_lockstep_batches_solve_like_single_searches():
     single, single_ok, _ = method._search_one(residual, seed, deadline=np.inf)
     assert ok[0] == single_ok
     np.testing.assert_allclose(rows[0], single, atol=1e-12)
+
+
+def test_self_motion_descent_reaches_the_certified_optimum_on_the_thesis_model():
+    # The potential-energy optimum of the thesis model has s1 on its limit (README): the
+    # descent holds it there (the active set) and reaches the global reference's value.
+    scenario = Scenario(
+        "thesis-planar-4dof",
+        "thesis-trajectory-1[steps=8]",
+        "position",
+        "potential",
+        "levenberg-marquardt[refine=300]",
+        0,
+    )
+    steps, summary = run_scenario(scenario)
+    assert summary["status"] == "ok", summary["reason"]
+    assert summary["reference"]
+    assert np.max(np.abs(steps["optimality_gap"])) < 1e-5
