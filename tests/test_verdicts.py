@@ -1,7 +1,8 @@
 """Verdicts that cannot be fooled: feasibility, reference findings, hostile plugins.
 
 Each hostile plugin of tests/plugins/rrbench_hostile_plugins.py is run on every
-local executor (inline, a serial worker, a pool of workers) and must be caught.
+executor (inline, a serial worker, a pool of workers, a local Dask cluster) and must be
+caught.
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ import pytest
 
 from bench import metrics, reference, runner
 from bench.config import parse_config
-from bench.executors import InlineExecutor, ProcessExecutor, SerialExecutor
+from bench.executors import DaskExecutor, InlineExecutor, ProcessExecutor, SerialExecutor
 from bench.manipulator import MANIPULATORS
 from bench.objectives import OBJECTIVES
 from bench.problem import build_step
@@ -26,6 +27,7 @@ EXECUTORS = {
     "inline": InlineExecutor,
     "serial": SerialExecutor,
     "processes": lambda: ProcessExecutor(workers=2),
+    "dask": lambda: DaskExecutor(workers=1),
 }
 
 
@@ -40,6 +42,8 @@ def hostile(monkeypatch):
 
 
 def _run(tmp_path, methods, executor="inline", level="position", objective="potential", **kw):
+    if executor == "dask":
+        pytest.importorskip("distributed")
     grid = {
         "manipulators": ["thesis-planar-4dof"],
         "trajectories": [kw.pop("trajectory", SHORT)],
