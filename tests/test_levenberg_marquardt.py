@@ -200,6 +200,7 @@ def test_an_unreachable_target_is_an_unconverged_step_inside_the_limits():
 
 
 def test_graded_by_the_framework_along_a_trajectory():
+    pytest.importorskip("pinocchio", reason="panda-7dof's dynamics need the robots extra")
     scenario = Scenario(
         "panda-7dof[task=pose]",
         "line[dx=0.1,dy=0.05,steps=8,duration=1.0]",
