@@ -8,8 +8,10 @@ Over all (instance, seed, step) triples of a method:
 - fraction of steps within each target of ``GAP_TARGETS`` (1e-6, 1e-4, 1e-2): a step
   counts when the framework graded it, the gap (phi - phi_ref) / max(1, |phi_ref|)
   is at most the target and the step is feasible (the framework's ``feasible`` column
-  where the run has it); steps not run, not graded or infeasible never count, and the
-  denominator is every planned step (COCO's censoring);
+  where the run has it) and not below its reference by more than the tolerance
+  (:func:`bench.reference.gap_verdict`, the scenario summary's rule); steps not run,
+  not graded, infeasible or below their reference never count, and the denominator is
+  every planned step (COCO's censoring);
 - success per instance: a run (instance, seed) succeeds when it ran to its end and
   at least ``SUCCESS_FRACTION`` (99 %) of its planned steps are within 1e-6;
 - feasible: the fraction of all planned steps the framework found feasible; the worst
@@ -94,7 +96,12 @@ def _graded(frame: pd.DataFrame | None, planned: int) -> tuple[np.ndarray, np.nd
     if "optimality_gap" in frame:
         g = frame["optimality_gap"].to_numpy(dtype=float)[:n]
         if "feasible" in frame:
-            g = np.where(frame["feasible"].to_numpy(dtype=bool)[:n], g, np.nan)
+            # the scenario summary's own rule: only feasible steps not below their
+            # reference are graded (a beaten reference is a finding, not a success)
+            from bench.reference import gap_verdict
+
+            feasible = frame["feasible"].to_numpy(dtype=bool)[:n]
+            g = np.where(gap_verdict(g, feasible)["graded"], g, np.nan)
         gap[:n] = g
     if "wall_time" in frame:
         time[:n] = frame["wall_time"].to_numpy(dtype=float)[:n]

@@ -94,6 +94,16 @@ def test_fractions_count_only_feasible_graded_steps_over_all_planned():
     assert table["max_task_error"].iloc[0] == pytest.approx(1e-12)
 
 
+def test_a_step_below_its_reference_counts_as_within_no_target():
+    # the scenario summary censors a feasible step that beats its certified reference;
+    # the suite table must count it the same way
+    gaps = [[0.0, -0.034, 0.0, 0.0]]
+    run = make_run(gaps, feasible=[[True] * 4])
+    (m,) = sr.method_runs(run, sr.suite_groups(run.summary)[0])
+    assert m.within(1e-6) == pytest.approx(3 / 4)
+    assert m.within(1.0) == pytest.approx(3 / 4)
+
+
 def test_success_needs_the_end_and_99_percent_within():
     ok = [0.0] * 100
     one_bad = [0.0] * 99 + [1.0]
