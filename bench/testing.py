@@ -63,7 +63,7 @@ from typing import Any
 import numpy as np
 
 from bench.manipulator import Manipulator
-from bench.method import Method, StepResult
+from bench.method import HANDED_ARRAYS, Method, StepResult
 from bench.objectives import LEVELS
 from bench.params import parse_name
 from bench.registry import Plugin, Registry
@@ -211,24 +211,10 @@ def _start_state(
     return start_state(model, level, trajectory)
 
 
-_PROBLEM_ARRAYS = (
-    "q",
-    "qd",
-    "target",
-    "target_rate",
-    "target_accel",
-    "lower",
-    "upper",
-    "u0",
-    "A",
-    "b",
-)
-
-
 def _snapshot(problem: Any) -> dict[str, np.ndarray]:
     return {
         k: np.array(getattr(problem, k), copy=True)
-        for k in _PROBLEM_ARRAYS
+        for k in HANDED_ARRAYS
         if getattr(problem, k) is not None
     }
 
