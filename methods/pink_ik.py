@@ -32,7 +32,6 @@ is no reference.
 
 from __future__ import annotations
 
-import math
 from typing import Any, ClassVar
 
 import numpy as np
@@ -41,6 +40,7 @@ from bench.errors import ConfigError
 from bench.manipulator import Manipulator
 from bench.method import METHODS, Method, StepResult
 from bench.objectives import Objective
+from bench.params import NON_NEGATIVE, POSITIVE, Text
 from bench.problem import StepProblem
 from bench.trajectory import TaskTrajectory
 
@@ -62,20 +62,19 @@ class PinkIK(Method):
         "posture_cost": 1e-3,
         "damping": 1e-12,
     }
+    #: The frame task is the task: its cost must be > 0; the others may vanish.
+    domains = {
+        "solver": Text(),
+        "position_cost": POSITIVE,
+        "orientation_cost": NON_NEGATIVE,
+        "posture_cost": NON_NEGATIVE,
+        "damping": NON_NEGATIVE,
+    }
 
     @classmethod
     def certifies(cls, model: Manipulator) -> bool:
         """Never: pink's soft tasks certify no objective's optimum."""
         return False
-
-    def __init__(self, **params: object) -> None:
-        super().__init__(**params)
-        for key in ("position_cost", "orientation_cost", "posture_cost", "damping"):
-            value = self.params[key]
-            if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
-                raise ConfigError(f"pink[{key}]", f"must be a finite number >= 0, got {value!r}")
-        if not float(self.params["position_cost"]) > 0:
-            raise ConfigError("pink[position_cost]", "must be > 0: the frame task is the task")
 
     def setup(
         self,

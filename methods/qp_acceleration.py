@@ -29,7 +29,6 @@ import math
 
 import numpy as np
 
-from bench.errors import ConfigError
 from bench.manipulator import Manipulator
 from bench.method import METHODS, Method, StepResult
 from bench.objectives import Objective
@@ -57,13 +56,8 @@ class QPAcceleration(Method):
         trajectory: TaskTrajectory,
         rng: np.random.Generator,
     ) -> None:
-        """Check epsilon and build the parametrised QP once."""
+        """Build the parametrised QP once (epsilon's domain is checked by the framework)."""
         super().setup(model, level, objective, trajectory, rng)
-        epsilon = float(self.params["epsilon"])
-        if not (epsilon > 0 and math.isfinite(epsilon)):
-            raise ConfigError(
-                f"{self.name}[epsilon]", f"must be a finite number > 0, got {epsilon!r}"
-            )
         rows = model.task_dim + model.n_loops
         self.qp = BoxQP(model.n_joints, rows, quadratic=True, linear=True)
 

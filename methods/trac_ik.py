@@ -54,6 +54,7 @@ from bench.errors import ConfigError
 from bench.manipulator import Manipulator
 from bench.method import METHODS, Method, StepResult
 from bench.objectives import Objective
+from bench.params import POSITIVE, Interval, Options
 from bench.problem import StepProblem
 from bench.trajectory import TaskTrajectory
 
@@ -166,28 +167,17 @@ class TracIK(Method):
         "tolerance": 1e-5,
         "orientation_tries": 8,
     }
+    domains = {
+        "solve_type": Options(SOLVE_TYPES),
+        "timeout": POSITIVE,
+        "tolerance": POSITIVE,
+        "orientation_tries": Interval(int, 0, None),
+    }
 
     @classmethod
     def certifies(cls, model: Manipulator) -> bool:
         """Never: TRAC-IK certifies no objective's optimum."""
         return False
-
-    def __init__(self, **params: object) -> None:
-        super().__init__(**params)
-        p = self.params
-        if p["solve_type"] not in SOLVE_TYPES:
-            raise ConfigError(
-                "trac-ik[solve_type]", f"unknown solve type {p['solve_type']!r}", SOLVE_TYPES
-            )
-        for key in ("timeout", "tolerance"):
-            value = p[key]
-            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
-                raise ConfigError(f"trac-ik[{key}]", f"must be a number > 0, got {value!r}")
-        tries = p["orientation_tries"]
-        if not (isinstance(tries, int) and not isinstance(tries, bool) and tries >= 0):
-            raise ConfigError(
-                "trac-ik[orientation_tries]", f"must be an integer >= 0, got {tries!r}"
-            )
 
     def setup(
         self,

@@ -227,7 +227,7 @@ def _builtin_plugins():
 
 #: Built-in plugins of other modules still being written this session, whose
 #: parameters have no declared domain yet (they keep their own checks).
-UNDECLARED = {"trac-ik", "pink", "levenberg-marquardt", "branch-tracking", "urdf"}
+UNDECLARED = {"levenberg-marquardt", "branch-tracking", "urdf"}
 
 
 def test_every_builtin_parameter_has_a_domain_that_holds_its_default():
