@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from bench.errors import ConfigError, RRBenchError
-from bench.executors import DEFAULT_EXECUTOR, EXECUTORS
+from bench.run.executors import DEFAULT_EXECUTOR, EXECUTORS
 
 #: Scenario statuses after which ``rrbench run`` exits with status 1: the plugin
 #: broke or hung. A method that diverges or fails to converge is a result.
@@ -147,12 +147,12 @@ def _parser() -> argparse.ArgumentParser:
             "optionally the same figures and the tables as files, for papers."
         ),
     )
-    from bench.report import add_arguments as report_arguments
+    from bench.report.build import add_arguments as report_arguments
 
     report_arguments(p)
 
-    from bench.compare import COMPARE_EPILOG
-    from bench.compare import add_arguments as compare_arguments
+    from bench.report.compare import COMPARE_EPILOG
+    from bench.report.compare import add_arguments as compare_arguments
 
     p = sub.add_parser(
         "compare",
@@ -444,9 +444,9 @@ def verdict_warnings(summary: Any) -> list[str]:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from bench.config import DEFAULT_CONFIG, load_config
-    from bench.executors import import_plugin_modules, make_executor
-    from bench.runner import default_run_dir, run
+    from bench.run.config import DEFAULT_CONFIG, load_config
+    from bench.run.executors import import_plugin_modules, make_executor
+    from bench.run.runner import default_run_dir, run
 
     if args.timeout is not None and not (math.isfinite(args.timeout) and args.timeout > 0):
         raise ConfigError("--timeout", f"expected a positive number of seconds, got {args.timeout}")
@@ -456,7 +456,7 @@ def _run(args: argparse.Namespace) -> int:
     path = Path(args.config) if args.config else DEFAULT_CONFIG
     if args.suite is not None:
         from bench import suites
-        from bench.config import parse_config
+        from bench.run.config import parse_config
 
         if args.config:
             raise ConfigError("--suite", "give either a config file or --suite, not both")
@@ -488,7 +488,7 @@ def _run(args: argparse.Namespace) -> int:
         timeout=args.timeout,
         wait=args.wait,
     )
-    from bench.suite_report import terminal_tables
+    from bench.report.suites import terminal_tables
 
     print(terminal_summary(summary, reasons=False))
     print(terminal_tables(out), end="")
@@ -497,14 +497,14 @@ def _run(args: argparse.Namespace) -> int:
         print(f"rrbench: warning: {line}", file=sys.stderr)
     print(f"\nrun directory: {out}")
     if not args.no_report:
-        from bench.report import write_report
+        from bench.report.build import write_report
 
         try:
             print(f"report: {write_report(out)}")
         except Exception as exc:  # a broken figure must not lose the run's tables
             print(f"rrbench: warning: no report ({type(exc).__name__}: {exc})", file=sys.stderr)
     if "thesis" in config.figures:
-        from bench.thesis_figures import write_thesis_figures
+        from bench.report.thesis_figures import write_thesis_figures
 
         try:
             paths = write_thesis_figures(out, out / "thesis-figures")
@@ -519,7 +519,7 @@ def _run(args: argparse.Namespace) -> int:
 
 def _show(args: argparse.Namespace) -> int:
 
-    from bench.runner import read_run
+    from bench.run.runner import read_run
 
     tables = read_run(args.run_dir)  # one line naming a damaged or missing file
     summary = tables.summary
@@ -529,7 +529,7 @@ def _show(args: argparse.Namespace) -> int:
         width = shutil.get_terminal_size((100, 24)).columns
         print(summary.to_string(index=False, line_width=width, max_colwidth=width // 3))
     else:
-        from bench.suite_report import terminal_tables
+        from bench.report.suites import terminal_tables
 
         print(terminal_summary(summary, reasons=False))
         print(terminal_tables(args.run_dir), end="")
@@ -672,11 +672,11 @@ def _join_negative_values(argv: Sequence[str]) -> list[str]:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``rrbench`` console script."""
-    from bench.executors import THREAD_VARIABLES
+    from bench.run.executors import THREAD_VARIABLES
 
     # One BLAS thread, as in every worker (unless the user chose): the thread count
     # changes the last bits of a result, and an inline run must match the others.
-    # Set before anything imports numpy (building the parser imports bench.report).
+    # Set before anything imports numpy (building the parser imports bench.report.build).
     if "numpy" not in sys.modules:
         for name in THREAD_VARIABLES:
             os.environ.setdefault(name, "1")
@@ -697,11 +697,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.command == "show":
             return _show(args)
         if args.command == "report":
-            from bench.report import main as report_main
+            from bench.report.build import main as report_main
 
             return report_main(args)
         if args.command == "compare":
-            from bench.compare import main as compare_main
+            from bench.report.compare import main as compare_main
 
             return compare_main(args)
         return _solve(args)

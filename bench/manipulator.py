@@ -70,7 +70,7 @@ class Manipulator(Plugin):
     #: Scalar criteria the model provides for criterion-driven methods (e.g. the
     #: determinant of a direct-kinematics matrix, for singularity avoidance).
     criteria: ClassVar[tuple[str, ...]] = ()
-    #: Feasibility tolerances that differ from bench.metrics.Tolerances' defaults, by
+    #: Feasibility tolerances that differ from bench.run.metrics.Tolerances' defaults, by
     #: name (task, loop, limit, equation, drift), e.g. {"task": 1e-5} for a model whose
     #: task is only met to that by its solvers.
     tolerances: ClassVar[dict[str, float]] = {}

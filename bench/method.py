@@ -65,7 +65,7 @@ from bench.trajectory import TaskTrajectory
 
 #: Scenario statuses: ``ok`` every step converged; ``unconverged`` some step did
 #: not converge (the run went on, and the step is in the data); ``infeasible`` (set by
-#: the framework's grading, bench.metrics.grade) the scenario ran to the end but some
+#: the framework's grading, bench.run.metrics.grade) the scenario ran to the end but some
 #: recorded step failed a feasibility test; the others stopped the scenario at the
 #: step named in the reason.
 STATUSES = ("ok", "unconverged", "infeasible", "error", "diverged", "invalid", "timeout")
@@ -117,7 +117,7 @@ class Method(Plugin):
 
     levels: ClassVar[tuple[str, ...]] = ()
     #: Problems this method solves exactly, by level: {"velocity": ("kinetic",)}. The
-    #: framework grades other methods against it (bench.reference); declare only
+    #: framework grades other methods against it (bench.run.reference); declare only
     #: what is certified (a convex problem solved to tolerance, or a global search
     #: with a stated resolution).
     references: ClassVar[dict[str, tuple[str, ...]]] = {}
@@ -214,7 +214,7 @@ class Method(Plugin):
         ``model`` builds the step problems and integrates; ``method_model`` (default
         ``model``) is the instance of the same model that the method is handed in
         ``setup`` and as ``problem.model``, so that what a method does to its own
-        instance moves nothing the framework records (bench.runner passes one).
+        instance moves nothing the framework records (bench.run.runner passes one).
         Each step's arrays reach the method as private read-only copies
         (:func:`handed_problem`), and its answer is copied on return.
         """

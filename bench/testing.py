@@ -205,8 +205,8 @@ def _check_identity(cls: type[Plugin], label: str) -> None:
 def _start_state(
     model: Manipulator, level: str, trajectory: Any
 ) -> tuple[np.ndarray, np.ndarray | None]:
-    """The state a scenario starts from (bench.runner.start_state, relative trajectory)."""
-    from bench.runner import start_state
+    """The state a scenario starts from (bench.run.runner.start_state, relative trajectory)."""
+    from bench.run.runner import start_state
 
     return start_state(model, level, trajectory)
 

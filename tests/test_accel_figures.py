@@ -1,13 +1,13 @@
-"""The acceleration study's figures and table (bench/accel_figures.py) from a small run."""
+"""The acceleration study's figures and table (bench/report/accel_figures.py) from a small run."""
 
 from __future__ import annotations
 
 import numpy as np
 import pandas as pd
 
-from bench import runner
-from bench.accel_figures import acceleration_table, main, markdown_table
-from bench.config import parse_config
+from bench.report.accel_figures import acceleration_table, main, markdown_table
+from bench.run import runner
+from bench.run.config import parse_config
 
 
 def test_figures_and_table_from_a_run(tmp_path):

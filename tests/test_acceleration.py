@@ -6,14 +6,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from bench.config import Scenario
 from bench.errors import ConfigError
 from bench.manipulator import MANIPULATORS
 from bench.method import METHODS, Method, StepResult, damp_self_motion, null_space_projector
 from bench.objectives import OBJECTIVES
 from bench.problem import INTEGRATORS, acceleration_bounds, build_step, rate_bounds
-from bench.reference import reference_for
-from bench.runner import run_scenario
+from bench.run.config import Scenario
+from bench.run.reference import reference_for
+from bench.run.runner import run_scenario
 from bench.trajectory import TRAJECTORIES
 from tests.dynamics_checks import energy_rate, sinusoidal_motion
 

@@ -4,7 +4,7 @@ The path below is a straight line on ``thesis-planar-4dof`` found by a search wi
 ``reference-global`` over the workspace: along it the global optimum of the potential
 energy moves to another basin, and warm-started ``slsqp`` (started, like
 branch-tracking, at the global optimum of the first point) ends more than 1 % above
-it. Both are graded by the framework's own reference (bench.reference).
+it. Both are graded by the framework's own reference (bench.run.reference).
 """
 
 from __future__ import annotations
@@ -12,11 +12,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from bench import reference
 from bench.manipulator import MANIPULATORS
 from bench.method import METHODS
 from bench.objectives import OBJECTIVES
 from bench.problem import build_step
+from bench.run import reference
 from bench.testing import check_method
 from bench.trajectory import path_trajectory
 from methods.branch_tracking import BranchTracking, ChartGrid, joint_distance, on_limit
@@ -348,7 +348,7 @@ def test_a_basin_opening_as_a_sliver_between_two_limits_is_found(model, potentia
 
 
 def test_the_global_claim_config_runs_every_method_on_the_basin_switch_suite():
-    from bench.config import DEFAULT_CONFIG, load_config
+    from bench.run.config import DEFAULT_CONFIG, load_config
 
     config = load_config(DEFAULT_CONFIG.parent / "global-claim.toml")
     methods = {s.method for s in config.scenarios}

@@ -9,11 +9,11 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from bench import runner
 from bench.cli import main
-from bench.compare import Thresholds, compare_runs, format_comparison
-from bench.config import parse_config
 from bench.method import METHODS, StepResult
+from bench.report.compare import Thresholds, compare_runs, format_comparison
+from bench.run import runner
+from bench.run.config import parse_config
 from methods.slsqp import SLSQP
 
 TRAJECTORY = "thesis-trajectory-1[duration=0.8,steps=8]"  # canonical order

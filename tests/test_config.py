@@ -6,9 +6,9 @@ from pathlib import Path
 
 import pytest
 
-from bench.config import load_config, parse_config
 from bench.errors import ConfigError, RRBenchError, UnknownPluginError
 from bench.method import METHODS
+from bench.run.config import load_config, parse_config
 
 DATA = Path(__file__).parent / "data"
 

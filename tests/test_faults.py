@@ -19,9 +19,9 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from bench import runner
-from bench.config import parse_config
-from bench.executors import DaskExecutor, InlineExecutor, ProcessExecutor, SerialExecutor
+from bench.run import runner
+from bench.run.config import parse_config
+from bench.run.executors import DaskExecutor, InlineExecutor, ProcessExecutor, SerialExecutor
 
 PLUGINS = Path(__file__).parent / "plugins"
 ROOT = Path(__file__).resolve().parents[1]
@@ -520,8 +520,8 @@ def test_bad_solve_input_is_a_one_line_error(args, key, capsys):
 @pytest.mark.parametrize("address", ["garbage://x", "tcp://127.0.0.1:1"])
 def test_a_bad_or_unreachable_dask_scheduler_is_a_one_line_error(address, tmp_path, capsys):
     pytest.importorskip("distributed")
-    from bench import executors
     from bench.cli import main
+    from bench.run import executors
 
     assert executors.SCHEDULER_TIMEOUT <= 5.0
     cfg = tmp_path / "c.toml"

@@ -9,13 +9,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from bench.config import Scenario
 from bench.errors import ConfigError
 from bench.manipulator import MANIPULATORS, Manipulator
 from bench.method import METHODS
 from bench.objectives import OBJECTIVES
 from bench.problem import build_step
-from bench.runner import run_scenario
+from bench.run.config import Scenario
+from bench.run.runner import run_scenario
 from bench.testing import check_method
 from methods.levenberg_marquardt import LevenbergMarquardt, Residual, rotation_log
 

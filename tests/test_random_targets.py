@@ -5,12 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from bench.config import Scenario
 from bench.errors import ConfigError
 from bench.manipulator import MANIPULATORS
 from bench.method import Method, StepResult
 from bench.objectives import OBJECTIVES
-from bench.runner import run_scenario
+from bench.run.config import Scenario
+from bench.run.runner import run_scenario
 from bench.trajectory import TRAJECTORIES
 
 

@@ -12,7 +12,7 @@ README = (ROOT / "README.md").read_text(encoding="utf-8")
 
 
 def test_scenario_count_is_the_default_configs():
-    from bench.config import DEFAULT_CONFIG, load_config
+    from bench.run.config import DEFAULT_CONFIG, load_config
 
     said = re.search(r"runs the default benchmark \((\d+) scenarios", README)
     assert said, "the quick start no longer says how many scenarios the default runs"

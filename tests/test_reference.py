@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from bench import reference, runner
-from bench.config import parse_config
 from bench.method import METHODS, Method, StepResult
+from bench.run import reference, runner
+from bench.run.config import parse_config
 
 
 class KKTKinetic(Method):
@@ -96,7 +96,7 @@ def test_a_reference_grades_only_where_it_certifies(thesis):
 
 
 def test_the_grading_reference_is_part_of_the_cache_key(monkeypatch):
-    from bench.config import Scenario
+    from bench.run.config import Scenario
 
     scenario = Scenario(
         "thesis-planar-4dof", "thesis-trajectory-1", "velocity", "kinetic", "slsqp", 0

@@ -22,10 +22,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bench import figures as figs
-from bench import report
 from bench.errors import ConfigError
 from bench.method import METHODS, Method, StepResult
+from bench.report import build as report
+from bench.report import figures as figs
 
 SCRIPT_TEXT = "<script>alert(1)</script>"
 STEPS = 20
@@ -53,8 +53,8 @@ class FlakyRates(Method):
 @pytest.fixture(scope="module")
 def run_dir(tmp_path_factory):
     """A real run directory: three scenarios, one of which errors; and its report."""
-    from bench.config import parse_config
-    from bench.runner import run
+    from bench.run.config import parse_config
+    from bench.run.runner import run
 
     METHODS.register(FlakyRates)
     try:

@@ -9,14 +9,14 @@ import json
 import numpy as np
 import pytest
 
-from bench import figures as figs
-from bench import report
+from bench.report import build as report
+from bench.report import figures as figs
 
 
 @pytest.fixture(scope="module")
 def mixed_run(tmp_path_factory):
-    from bench.config import parse_config
-    from bench.runner import run
+    from bench.run.config import parse_config
+    from bench.run.runner import run
 
     data = {
         "run": {"name": "mixed", "seeds": [0]},

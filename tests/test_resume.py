@@ -13,9 +13,9 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from bench import runner
-from bench.config import load_config
-from bench.executors import ProcessExecutor, SerialExecutor
+from bench.run import runner
+from bench.run.config import load_config
+from bench.run.executors import ProcessExecutor, SerialExecutor
 
 PLUGINS = Path(__file__).parent / "plugins"
 ROOT = Path(__file__).resolve().parents[1]

@@ -9,9 +9,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from bench import runner
-from bench.config import load_config, parse_config
 from bench.method import METHODS, Method, StepResult
+from bench.run import runner
+from bench.run.config import load_config, parse_config
 
 DATA = Path(__file__).parent / "data"
 

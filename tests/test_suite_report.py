@@ -7,10 +7,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from bench import figures as figs
-from bench import suite_report as sr
 from bench import suites
-from bench.report import Run, render_html
+from bench.report import figures as figs
+from bench.report import suites as sr
+from bench.report.build import Run, render_html
 
 SUITE = suites.get("basin-switch")
 MAN = SUITE.instances[0].manipulator
@@ -181,8 +181,8 @@ def test_large_runs_collapse_their_scenarios(monkeypatch):
 
 def test_show_prints_the_suite_table(tmp_path, capsys):
     from bench.cli import main
-    from bench.config import RunConfig, Scenario
-    from bench.runner import run
+    from bench.run.config import RunConfig, Scenario
+    from bench.run.runner import run
 
     inst = SUITE.instances[0]
     scenario = Scenario(inst.manipulator, inst.trajectory, "position", "potential", "slsqp", 0)

@@ -8,13 +8,13 @@ import pytest
 
 from bench import suites
 from bench.cli import main
-from bench.config import Scenario, parse_config
 from bench.errors import ConfigError
 from bench.manipulator import MANIPULATORS
 from bench.method import METHODS
 from bench.objectives import OBJECTIVES
 from bench.problem import build_step
-from bench.runner import run_scenario, start_state
+from bench.run.config import Scenario, parse_config
+from bench.run.runner import run_scenario, start_state
 from bench.trajectory import TRAJECTORIES
 
 if sys.version_info >= (3, 11):

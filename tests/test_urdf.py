@@ -309,8 +309,8 @@ def test_configuration_errors(tmp_path):
 
 
 def test_the_urdf_text_is_part_of_the_cache_key(tmp_path):
-    from bench.config import Scenario
-    from bench.runner import scenario_key
+    from bench.run.config import Scenario
+    from bench.run.runner import scenario_key
 
     root = _panda_xml()
     path = _write(root, tmp_path / "a.urdf")
@@ -369,8 +369,8 @@ def test_initial_configuration_can_be_given(rng):
 def test_without_the_extra_the_scenario_fails_not_the_run(monkeypatch):
     """No example-robot-data: the cache key still forms, and the scenario ends as an error."""
     import manipulators.urdf as module
-    from bench.config import Scenario
-    from bench.runner import run_scenario, scenario_key
+    from bench.run.config import Scenario
+    from bench.run.runner import run_scenario, scenario_key
 
     def missing():
         raise ConfigError("urdf[robot]", "example-robot-data is not installed")

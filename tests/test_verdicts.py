@@ -12,12 +12,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bench import metrics, reference, runner
-from bench.config import parse_config
-from bench.executors import DaskExecutor, InlineExecutor, ProcessExecutor, SerialExecutor
 from bench.manipulator import MANIPULATORS
 from bench.objectives import OBJECTIVES
 from bench.problem import build_step
+from bench.run import metrics, reference, runner
+from bench.run.config import parse_config
+from bench.run.executors import DaskExecutor, InlineExecutor, ProcessExecutor, SerialExecutor
 from bench.trajectory import TRAJECTORIES
 
 PLUGINS = Path(__file__).parent / "plugins"
@@ -104,7 +104,7 @@ def test_feasibility_names_each_failed_test_and_nan_fails():
 
 @pytest.mark.parametrize("level", ["velocity", "acceleration"])
 def test_equation_residual_is_the_step_problems(level, rng):
-    """The batched residual of bench.metrics rebuilds A u = b exactly as bench.problem does."""
+    """The batched residual of bench.run.metrics rebuilds A u = b exactly as bench.problem does."""
     model = MANIPULATORS.create("thesis-planar-4dof")
     trajectory = TRAJECTORIES.create(SHORT).generate(model.task(model.initial_configuration()))
     k = trajectory.n_steps
@@ -198,7 +198,7 @@ def test_lagrange_position_shows_its_stroke_limit_violations(tmp_path):
 
 
 def test_report_never_stars_an_infeasible_scenario(hostile, tmp_path):
-    from bench.report import best_cells, load_run
+    from bench.report.build import best_cells, load_run
 
     _run(tmp_path, ["hostile-garbage", "slsqp"])
     run = load_run(tmp_path)
@@ -326,7 +326,7 @@ def test_an_edited_out_of_tree_objective_is_not_served_from_the_cache(
 
 
 def test_scenario_keys_cover_every_plugin_and_the_grading_code(monkeypatch):
-    from bench.config import Scenario
+    from bench.run.config import Scenario
 
     scenario = Scenario("thesis-planar-4dof", SHORT, "position", "potential", "slsqp", 0)
     ident = metrics.source_identity(scenario)
@@ -425,7 +425,7 @@ class _NotOptimal(__import__("bench.method").method.Method):
 def test_beating_the_reference_is_a_finding_not_a_success(tmp_path, monkeypatch):
     from bench.cli import verdict_warnings
     from bench.method import METHODS
-    from bench.report import _failures_html, load_run
+    from bench.report.build import _failures_html, load_run
 
     METHODS.names()
     monkeypatch.setitem(METHODS._classes, _NotOptimal.name, _NotOptimal)

@@ -30,7 +30,7 @@ and two tables, as CSV and Markdown:
 
 A resolution that stopped early (the acceleration level diverges, see
 bench/method.py) is drawn over the steps it did, and its legend says so.
-``python -m bench.thesis_figures RUN_DIR [OUT_DIR]`` does the same from a shell.
+``python -m bench.report.thesis_figures RUN_DIR [OUT_DIR]`` does the same from a shell.
 """
 
 from __future__ import annotations
@@ -122,9 +122,9 @@ def _figure(resolutions: dict[str, Any], column: str, ylabel: str, title: str) -
             ms=3,
             label=_label(level, frame),
         )
-    from bench.figures import _robust_y
+    from bench.report.figures import _robust_y
 
-    # The axes of every report figure (bench.figures.robust_limits): a resolution that
+    # The axes of every report figure (bench.report.figures.robust_limits): a resolution that
     # diverged (the acceleration level's power runs to 1e15 W) does not flatten the others.
     _robust_y(
         ax,
@@ -368,10 +368,13 @@ def write_thesis_figures(run_dir: Path, out_dir: Path, optima_steps: int = 10) -
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m bench.thesis_figures RUN_DIR [OUT_DIR]`` (default OUT_DIR: RUN_DIR/thesis)."""
+    """``python -m bench.report.thesis_figures RUN_DIR [OUT_DIR]``.
+
+    OUT_DIR defaults to RUN_DIR/thesis.
+    """
     args = sys.argv[1:] if argv is None else argv
     if not args or len(args) > 2 or args[0] in ("-h", "--help"):
-        print("usage: python -m bench.thesis_figures RUN_DIR [OUT_DIR]", file=sys.stderr)
+        print("usage: python -m bench.report.thesis_figures RUN_DIR [OUT_DIR]", file=sys.stderr)
         return 2
     run_dir = Path(args[0])
     out_dir = Path(args[1]) if len(args) > 1 else run_dir / "thesis"

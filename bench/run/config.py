@@ -17,7 +17,7 @@ defined at the level and the method supports it::
     objectives = ["potential", "kinetic", "power"]
     methods = ["slsqp", "slsqp[ftol=1e-12]"]
     timeout = 120          # optional: overrides [run] timeout for this grid
-    tolerances = {task = 1e-5}  # optional: feasibility tolerances (bench.metrics.Tolerances)
+    tolerances = {task = 1e-5}  # optional: feasibility tolerances (bench.run.metrics.Tolerances)
 
 Every name may carry parameters (``circle[radius=0.3]``); a bad key, value or
 name is reported with the key it came from and the accepted values. A trajectory
@@ -59,7 +59,7 @@ GRID_KEYS = (
 TOP_KEYS = ("run", "grid")
 #: Largest seed: seeds are stored as 64-bit integers in the result tables.
 MAX_SEED = 2**63 - 1
-DEFAULT_CONFIG = Path(__file__).parent / "configs" / "default.toml"
+DEFAULT_CONFIG = Path(__file__).parents[1] / "configs" / "default.toml"
 
 
 @dataclass(frozen=True)
@@ -74,7 +74,7 @@ class Scenario:
     seed: int
     timeout: float | None = None
     #: Feasibility tolerances of this scenario that override the model's and the
-    #: defaults (bench.metrics.Tolerances), as sorted (name, value) pairs.
+    #: defaults (bench.run.metrics.Tolerances), as sorted (name, value) pairs.
     tolerances: tuple[tuple[str, float], ...] = ()
 
     @property
@@ -107,7 +107,7 @@ def _tolerances(value: object, key: str) -> tuple[tuple[str, float], ...]:
     """A grid's ``tolerances`` table as sorted (name, value) pairs; ConfigError if bad."""
     import math
 
-    from bench.metrics import Tolerances
+    from bench.run.metrics import Tolerances
 
     accepted = [f.name for f in fields(Tolerances)]
     if not isinstance(value, Mapping):

@@ -1,7 +1,7 @@
 """A self-contained HTML report of a run directory, and its figures and tables as files.
 
 ``rrbench report RUN_DIR [--out FILE] [--figures DIR --format svg] [--tables DIR]``
-reads a run directory written by :func:`bench.runner.run` (config.toml,
+reads a run directory written by :func:`bench.run.runner.run` (config.toml,
 resolved.json, environment.json, summary.parquet, steps.parquet; or, for a run
 that was interrupted, the per-scenario files under ``scenarios/``) and writes one
 HTML file that opens from disk in any browser without network access:
@@ -40,8 +40,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from bench import figures as figs
 from bench.errors import ConfigError, RRBenchError
+from bench.report import figures as figs
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -53,7 +53,7 @@ FIGURE_FORMATS = ("png", "svg", "pdf")
 #: Statuses of scenarios that stopped before the end of their trajectory (bench.method).
 STOPPED = ("error", "diverged", "invalid", "timeout")
 #: Statuses never starred nor put on a Pareto front: stopped early, or with an infeasible
-#: step (bench.metrics.grade); their numbers are not comparable with feasible runs'.
+#: step (bench.run.metrics.grade); their numbers are not comparable with feasible runs'.
 UNRANKED = (*STOPPED, "infeasible")
 #: Resolution of figure files written by save_figures [dots per inch].
 FILE_DPI = 200
@@ -120,7 +120,7 @@ PARTIAL_COLUMNS = (
     "evaluations",
 )
 PROBLEM_KEYS = ("manipulator", "trajectory", "level", "objective")
-#: What every figure's caption says of its axes (bench.figures.robust_limits).
+#: What every figure's caption says of its axes (bench.report.figures.robust_limits).
 AXIS_RULE = "Triangles on an edge: values beyond the axis (robust axes, see above)."
 #: The rule of every figure's axes, said once above the comparisons.
 AXIS_RULE_LONG = (
@@ -164,7 +164,7 @@ class Run:
         if key not in self.hashes:
             import hashlib
 
-            from bench.runner import TIMING_COLUMNS
+            from bench.run.runner import TIMING_COLUMNS
 
             digest = hashlib.sha256()
             frame = self.steps.get(scenario)
@@ -224,7 +224,7 @@ class Run:
 
 class FigureCache:
     """Embedded figures (the ``<img>`` or player of each) by a digest of what drew them:
-    the code (this module, bench.figures, bench.objectives, matplotlib's version and the
+    the code (this module, bench.report.figures, bench.objectives, matplotlib's version and the
     sources of the run's manipulator classes), the figure's name and its data. A file
     per figure under ``DIRECTORY``, written atomically; an unreadable one is redrawn."""
 
@@ -306,9 +306,9 @@ def _read_json(path: Path) -> dict[str, Any]:
 
 
 def load_run(run_dir: Path) -> Run:
-    """Read a run directory (:func:`bench.runner.read_run`: RRBenchError naming a bad file)."""
+    """Read a run directory (:func:`bench.run.runner.read_run`: RRBenchError naming a bad file)."""
 
-    from bench.runner import read_run
+    from bench.run.runner import read_run
 
     run_dir = Path(run_dir)
     tables = read_run(run_dir)  # one-line errors naming a damaged or missing file
@@ -686,8 +686,8 @@ def problem_figures(
 
 def section_ids(run: Run) -> list[str]:
     """Ids of the report sections that hold figures: suites, problems, then scenarios
-    (problems and scenarios only up to bench.suite_report.SCENARIO_FIGURE_LIMIT)."""
-    from bench import suite_report
+    (problems and scenarios only up to bench.report.suites.SCENARIO_FIGURE_LIMIT)."""
+    from bench.report import suites as suite_report
 
     if not suite_report.report_scenarios(run):
         return suite_report.section_ids(run)
@@ -703,7 +703,7 @@ def section_figures(run: Run, section: str) -> Iterator[figs.ReportFigure]:
     kind, _, number = section.rpartition("-")
     index = int(number) - 1
     if kind == "suite":
-        from bench import suite_report
+        from bench.report import suites as suite_report
 
         return suite_report.section_figures(run, section)
     if kind == "problem":
@@ -889,7 +889,7 @@ def _failures_html(run: Run) -> str:
     for i, row in run.summary.iterrows():
         status = str(row.get("status", ""))
         below = row.get("below_reference_steps", 0)
-        if _is_number(below) and below > 0:  # a finding about the reference (bench.reference)
+        if _is_number(below) and below > 0:  # a finding about the reference (bench.run.reference)
             rows.append(
                 f"<tr><td>{_status_badge('below reference')}</td><td><a "
                 f'href="#{_scenario_id(int(i))}">{esc(row["scenario"])}</a></td><td>-</td>'
@@ -1032,12 +1032,12 @@ def _figure_body(figure: figs.ReportFigure) -> tuple[str, str]:
     return body, kind
 
 
-#: The page's style sheet and scripts, package data beside this module (bench/report_assets):
+#: The page's style sheet and scripts, package data beside this module (bench/report/assets):
 #: report.css; error-catcher.js, run before anything else (errors of the page's scripts,
 #: failed resources and console.error calls are written into the DOM, data-rr-errors and
 #: #rr-errors); report.js, table sorting, the animation players and the readiness marker
 #: for tests.
-ASSETS = Path(__file__).with_name("report_assets")
+ASSETS = Path(__file__).with_name("assets")
 
 
 def asset(name: str) -> str:
@@ -1097,7 +1097,7 @@ def _plugin_modules(run: Run) -> list[str]:
 def _draw_in_subprocesses(
     run_dir: Path, chunks: Sequence[Sequence[str]], modules: Sequence[str] = ()
 ) -> dict[str, list[str]]:
-    """Draw each chunk of sections in a fresh ``python -m bench.report --worker`` process.
+    """Draw each chunk of sections in a fresh ``python -m bench.report.build --worker`` process.
 
     Fresh interpreters rather than multiprocessing: nothing of the caller's main module
     is re-imported (an unguarded script would run again under spawn), and no process
@@ -1109,11 +1109,18 @@ def _draw_in_subprocesses(
     import sys
 
     env = dict(os.environ)
-    paths = [str(Path(__file__).resolve().parents[1])] + [p for p in sys.path if p]
+    paths = [str(Path(__file__).resolve().parents[2])] + [p for p in sys.path if p]
     env["PYTHONPATH"] = os.pathsep.join(dict.fromkeys(paths))
     procs = [
         subprocess.Popen(
-            [sys.executable, "-m", "bench.report", "--worker", str(run_dir), ",".join(modules)]
+            [
+                sys.executable,
+                "-m",
+                "bench.report.build",
+                "--worker",
+                str(run_dir),
+                ",".join(modules),
+            ]
             + list(chunk),
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
@@ -1163,13 +1170,16 @@ def render_sections(run: Run, workers: int | None = None) -> dict[str, list[str]
 
 
 def _worker_main(argv: Sequence[str]) -> int:
-    """``python -m bench.report --worker RUN_DIR MODULES SECTION...``: the sections' HTML
+    """``python -m bench.report.build --worker RUN_DIR MODULES SECTION...``: the sections' HTML
     as JSON on stdout; MODULES (comma-separated, may be empty) are imported first."""
     import importlib
     import sys
 
     if len(argv) < 3 or argv[0] != "--worker":
-        print("usage: python -m bench.report --worker RUN_DIR MODULES SECTION...", file=sys.stderr)
+        print(
+            "usage: python -m bench.report.build --worker RUN_DIR MODULES SECTION...",
+            file=sys.stderr,
+        )
         return 2
     for name in filter(None, argv[2].split(",")):
         try:
@@ -1195,7 +1205,7 @@ def render_html(run: Run, workers: int | None = None) -> str:
         '<li><a href="#summary">Summary</a></li>',
         '<li><a href="#failures">Not ok</a></li>',
     ]
-    from bench import suite_report
+    from bench.report import suites as suite_report
 
     suite_page = suite_report.suite_html(run, sections)
     if suite_page:

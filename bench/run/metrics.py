@@ -342,13 +342,13 @@ def grade(
     their classes is caught by :class:`Seal` before this runs. Feasibility of each
     step against :class:`Tolerances` (the model's, updated by the scenario's
     ``tolerances``), the optimality gap against the certified reference where there
-    is one (bench.reference), and the status: a scenario that ran to the end
+    is one (bench.run.reference), and the status: a scenario that ran to the end
     (``ok`` or ``unconverged``) with an infeasible step is ``infeasible``.
     """
-    from bench import reference
     from bench.manipulator import MANIPULATORS
     from bench.method import METHODS
     from bench.objectives import OBJECTIVES
+    from bench.run import reference
     from bench.trajectory import TRAJECTORIES
 
     model = MANIPULATORS.create(scenario.manipulator) if model is None else model
@@ -401,17 +401,17 @@ def grade(
 
 
 #: Framework modules whose code makes a scenario's numbers (the method loop, the step
-#: problems, the model layer, the grading); with GRADING_FUNCTIONS of bench.runner (the
-#: rest of bench.runner is the run directory's) their source is the grading version
+#: problems, the model layer, the grading); with GRADING_FUNCTIONS of bench.run.runner (the
+#: rest of bench.run.runner is the run directory's) their source is the grading version
 #: that every cache key holds.
 GRADING_MODULES = (
     "bench.codegen",
     "bench.manipulator",
     "bench.method",
-    "bench.metrics",
+    "bench.run.metrics",
     "bench.model",
     "bench.problem",
-    "bench.reference",
+    "bench.run.reference",
 )
 GRADING_FUNCTIONS = ("run_scenario", "start_state", "_optimal_start")
 
@@ -423,13 +423,13 @@ def grading_version() -> str:
     import importlib
     import inspect
 
-    import bench.runner
+    import bench.run.runner
 
     digest = hashlib.sha256()
     for name in GRADING_MODULES:
         digest.update(inspect.getsource(importlib.import_module(name)).encode())
     for name in GRADING_FUNCTIONS:
-        function = getattr(bench.runner, name, None)
+        function = getattr(bench.run.runner, name, None)
         digest.update(inspect.getsource(function).encode() if function is not None else b"-")
     return digest.hexdigest()[:16]
 
@@ -454,7 +454,7 @@ def source_identity(scenario: Any) -> dict[str, str]:
     from bench.method import METHODS
     from bench.objectives import OBJECTIVES
     from bench.params import parse_name
-    from bench.reference import reference_for
+    from bench.run.reference import reference_for
     from bench.trajectory import TRAJECTORIES
 
     model = MANIPULATORS.create(scenario.manipulator)
@@ -478,13 +478,13 @@ SEALED_MODULES = (
     "bench.codegen",
     "bench.manipulator",
     "bench.method",
-    "bench.metrics",
+    "bench.run.metrics",
     "bench.model",
     "bench.objectives",
     "bench.problem",
-    "bench.reference",
+    "bench.run.reference",
     "bench.registry",
-    "bench.runner",
+    "bench.run.runner",
     "bench.trajectory",
     "numpy",
     "numpy.linalg",

@@ -15,7 +15,7 @@ keeps the acceleration-level scenarios and writes
   median and largest optimality gap to the exact reference of every visited
   state (as graded by the framework), and the method's time (setup and steps).
 
-``python -m bench.accel_figures RUN_DIR [OUT_DIR]`` does the same from a shell
+``python -m bench.report.accel_figures RUN_DIR [OUT_DIR]`` does the same from a shell
 (OUT_DIR defaults to RUN_DIR/acceleration-figures).
 """
 
@@ -157,10 +157,10 @@ def write_acceleration_figures(
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m bench.accel_figures RUN_DIR [OUT_DIR]``."""
+    """``python -m bench.report.accel_figures RUN_DIR [OUT_DIR]``."""
     args = list(sys.argv[1:] if argv is None else argv)
     if not 1 <= len(args) <= 2:
-        print("usage: python -m bench.accel_figures RUN_DIR [OUT_DIR]", file=sys.stderr)
+        print("usage: python -m bench.report.accel_figures RUN_DIR [OUT_DIR]", file=sys.stderr)
         return 2
     for path in write_acceleration_figures(*args):
         print(path)

@@ -9,7 +9,7 @@ Over all (instance, seed, step) triples of a method:
   counts when the framework graded it, the gap (phi - phi_ref) / max(1, |phi_ref|)
   is at most the target and the step is feasible (the framework's ``feasible`` column
   where the run has it) and not below its reference by more than the tolerance
-  (:func:`bench.reference.gap_verdict`, the scenario summary's rule); steps not run,
+  (:func:`bench.run.reference.gap_verdict`, the scenario summary's rule); steps not run,
   not graded, infeasible or below their reference never count, and the denominator is
   every planned step (COCO's censoring);
 - success per instance: a run (instance, seed) succeeds when it ran to its end and
@@ -42,10 +42,10 @@ if TYPE_CHECKING:
     import pandas as pd
     from matplotlib.figure import Figure
 
-    from bench.figures import ReportFigure
-    from bench.report import Run
+    from bench.report.build import Run
+    from bench.report.figures import ReportFigure
 
-#: Gap targets of the suite tables (as bench.reference.GAP_TARGETS).
+#: Gap targets of the suite tables (as bench.run.reference.GAP_TARGETS).
 GAP_TARGETS = (1e-6, 1e-4, 1e-2)
 #: Fraction of a run's planned steps within 1e-6 for the run to count as a success.
 SUCCESS_FRACTION = 0.99
@@ -98,7 +98,7 @@ def _graded(frame: pd.DataFrame | None, planned: int) -> tuple[np.ndarray, np.nd
         if "feasible" in frame:
             # the scenario summary's own rule: only feasible steps not below their
             # reference are graded (a beaten reference is a finding, not a success)
-            from bench.reference import gap_verdict
+            from bench.run.reference import gap_verdict
 
             feasible = frame["feasible"].to_numpy(dtype=bool)[:n]
             g = np.where(gap_verdict(g, feasible)["graded"], g, np.nan)
@@ -324,7 +324,7 @@ def _profile_times(runs: list[MethodRuns]) -> tuple[np.ndarray, list[str]]:
 
 
 def _new(width: float = 9.0, height: float = 3.9) -> Figure:
-    from bench.figures import _new_figure
+    from bench.report.figures import _new_figure
 
     return _new_figure(width, height)
 
@@ -402,7 +402,7 @@ def seeds_figure(runs: list[MethodRuns], colours: dict[str, str]) -> Figure:
 
 def group_figures(run: Run, index: int, group: SuiteGroup) -> Iterator[ReportFigure]:
     """The figures of one suite group, made one at a time."""
-    from bench import figures as figs
+    from bench.report import figures as figs
 
     runs = method_runs(run, group)
     colours = {m.method: run.colours.get(m.method, "#333333") for m in runs}
@@ -464,7 +464,7 @@ def report_scenarios(run: Run) -> bool:
 
 def suite_html(run: Run, sections: dict[str, list[str]]) -> str:
     """The report's suite page: per suite group its table and figures ('' without suites)."""
-    from bench.report import esc
+    from bench.report.build import esc
 
     groups = suite_groups(run.summary)
     if not groups:
@@ -517,7 +517,7 @@ def collapsed(run: Run, anchor: str, title: str, parts: Sequence[str]) -> str:
     per-problem or per-scenario figures are drawn: the part becomes a note and, for the
     scenarios, one collapsed list of one line each (label, status, steps, reason), so that
     the page stays small and opens at its summary."""
-    from bench.report import esc
+    from bench.report.build import esc
 
     if report_scenarios(run):
         return f'<h2 id="{anchor}">{title}</h2>\n{"".join(parts)}'
@@ -546,7 +546,7 @@ def collapsed(run: Run, anchor: str, title: str, parts: Sequence[str]) -> str:
 
 def terminal_tables(run_dir: Any) -> str:
     """The suite tables of a run directory as text for the terminal ('' without suites)."""
-    from bench.report import load_run
+    from bench.report.build import load_run
 
     run = load_run(run_dir)
     out = []

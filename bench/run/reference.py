@@ -72,7 +72,7 @@ def reference_values(
     bounds depend on it), so the reference solves the very problem the method was
     given. Position-level values are cached in ``cache_dir`` (see
     :func:`_load_cached`) under a key over the model, trajectory, objective,
-    reference and their sources, and ``cache_ident`` (bench.metrics.grade passes the
+    reference and their sources, and ``cache_ident`` (bench.run.metrics.grade passes the
     scenario's source identity and grading version).
     """
     cls = reference_for(level, objective.name, model)

@@ -1,6 +1,6 @@
 """Figures of a run, drawn with matplotlib (Agg canvas, no pyplot state).
 
-Every function takes the tidy tables of a run directory (see bench.runner) and
+Every function takes the tidy tables of a run directory (see bench.run.runner) and
 returns a :class:`matplotlib.figure.Figure`, except :func:`animation_svg`, which
 returns an animated SVG document. Conventions, so that figures read alike:
 
@@ -13,7 +13,7 @@ returns an animated SVG document. Conventions, so that figures read alike:
   with values at or below :data:`LOG_FLOOR` drawn at the floor.
 
 The optimality gap of a step is gap_k = (phi_k - phi_ref,k) / max(1, |phi_ref,k|)
-(bench.reference); its ECDF is drawn as COCO draws run-length distributions: the
+(bench.run.reference); its ECDF is drawn as COCO draws run-length distributions: the
 fraction of all planned steps whose gap is at most a target epsilon, over
 log-spaced targets, with steps that were never run or never graded counted as
 not reaching any target.

@@ -12,7 +12,7 @@ Executors (``rrbench run --executor NAME``):
 - ``inline``: in the calling process, with no worker and no hard timeout (the
   method loop checks the timeout between steps only). For a debugger or a
   profiler, and for tests that patch plugins in memory; the default of the
-  Python API :func:`bench.runner.run`.
+  Python API :func:`bench.run.runner.run`.
 
 A worker process runs one scenario at a time and answers with progress and
 the scenario's step columns and summary over a private channel (its standard
@@ -25,7 +25,7 @@ worker takes the parent's ``sys.path`` (a local executor's), imports the
 modules that registered the scenario's plugins and those named in
 ``RRBENCH_PLUGIN_MODULES`` (comma-separated), so a plugin registered from any
 importable module runs there. As with multiprocessing, a script that calls
-:func:`bench.runner.run` with a worker executor needs the
+:func:`bench.run.runner.run` with a worker executor needs the
 ``if __name__ == "__main__":`` guard. BLAS thread pools are limited to one
 thread per worker (``OMP_NUM_THREADS`` and friends, unless set): the workers do
 not oversubscribe the cores, and since the thread count changes the last bits
@@ -73,7 +73,7 @@ from bench.errors import ConfigError, RRBenchError
 if TYPE_CHECKING:  # the command line imports this module: keep it free of numpy
     import numpy as np
 
-    from bench.config import Scenario
+    from bench.run.config import Scenario
 
 #: Names accepted by ``--executor``, in the order ``--help`` lists them.
 EXECUTORS = ("processes", "serial", "dask", "inline")
@@ -91,7 +91,13 @@ THREAD_VARIABLES = (
 #: Imported by a worker before it takes a scenario: the framework's grading and the
 #: solver libraries that methods import inside ``step``, whose first import would
 #: otherwise be timed as part of the first step of the worker's first scenario.
-WARM_IMPORTS = ("bench.metrics", "bench.reference", "scipy.optimize", "scipy.linalg", "cvxpy")
+WARM_IMPORTS = (
+    "bench.run.metrics",
+    "bench.run.reference",
+    "scipy.optimize",
+    "scipy.linalg",
+    "cvxpy",
+)
 #: Seconds between two progress messages of a worker.
 PROGRESS_INTERVAL = 0.1
 #: Seconds a worker is given to start (import the framework and discover plugins).
@@ -283,7 +289,7 @@ def execute_task(
 ) -> ScenarioOutcome:
     """Run ``task`` in this process, from the process's first state (never raises for a
     failing plugin)."""
-    from bench import runner
+    from bench.run import runner
 
     reset_process_state()
     tic = time.perf_counter()
@@ -366,7 +372,7 @@ _BOOTSTRAP = (
     "_f = os.fdopen(os.dup(0), 'rb')\n"
     "_n = struct.unpack('>Q', _f.read(8))[0]\n"
     "sys.path[:] = pickle.loads(_f.read(_n)) or sys.path\n"
-    "from bench.executors import subprocess_worker_main\n"
+    "from bench.run.executors import subprocess_worker_main\n"
     "subprocess_worker_main(_f)\n"
 )
 
@@ -574,7 +580,7 @@ def _start_inline_reaper() -> subprocess.Popen | None:
     os.environ[INLINE_RUN_ENV] = token
     code = (  # this process's sys.path: the reaper imports the same bench as the run
         f"import sys; sys.path[:] = {list(sys.path)!r}; "
-        "from bench.executors import inline_reaper_main; "
+        "from bench.run.executors import inline_reaper_main; "
         f"inline_reaper_main({os.getpid()}, {token!r})"
     )
     try:
@@ -716,7 +722,7 @@ def _fork_context() -> Any:
         from multiprocessing import forkserver
 
         if forkserver._forkserver._forkserver_pid is None:
-            ctx.set_forkserver_preload(["bench.executors", "bench.runner", *WARM_IMPORTS])
+            ctx.set_forkserver_preload(["bench.run.executors", "bench.run.runner", *WARM_IMPORTS])
             saved = {name: os.environ.get(name) for name in THREAD_VARIABLES}
             os.environ.update(
                 {k: v for k, v in worker_environment().items() if k in THREAD_VARIABLES}

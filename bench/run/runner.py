@@ -9,7 +9,7 @@ Layout of a run directory::
                          one finished scenario's steps and summary, written
                          atomically as soon as it ends
     references/KEY.npz   position-level reference values, keyed like the scenarios
-                         and rebuilt by ``force`` (bench.reference)
+                         and rebuilt by ``force`` (bench.run.reference)
     steps.parquet / steps.csv       every step of every scenario (tidy: one row a step)
     summary.parquet / summary.csv   one row per scenario
     .rrbench-run         marks the directory as a run directory: a run refuses a
@@ -20,14 +20,14 @@ Layout of a run directory::
 The cache key of a scenario is a hash of the scenario (method configuration,
 manipulator, trajectory, level, objective, seed), of the source of the method,
 manipulator, objective, trajectory and reference plugin modules and of the
-framework's grading code (:func:`bench.metrics.source_identity`); re-running a
+framework's grading code (:func:`bench.run.metrics.source_identity`); re-running a
 config in the same directory skips scenarios already finished (ok, unconverged,
 diverged, infeasible: results of the method) and re-runs those that failed
 (error, invalid, timeout), which are never cached. A record is reused only if
 it reads back whole and the key stored in it is its file name; otherwise it is
 run again, with a warning.
 
-Scenarios run through an executor (:mod:`bench.executors`: in this process, in
+Scenarios run through an executor (:mod:`bench.run.executors`: in this process, in
 a pool of worker processes killed at their timeout, or on a Dask cluster); this
 process alone writes the run directory, one scenario at a time as each ends,
 so a run killed at any moment and started again loses no finished scenario and
@@ -53,11 +53,11 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from bench.config import RunConfig, Scenario
 from bench.errors import ConfigError, RRBenchError
+from bench.run.config import RunConfig, Scenario
 
 if TYPE_CHECKING:
-    from bench.executors import Executor, ScenarioOutcome, ScenarioTask
+    from bench.run.executors import Executor, ScenarioOutcome, ScenarioTask
 
 SCENARIO_COLUMNS = ("scenario", "method", "manipulator", "trajectory", "level", "objective", "seed")
 #: Columns measured in seconds of this machine: the only ones that differ between two
@@ -70,10 +70,10 @@ def scenario_key(scenario: Scenario) -> str:
 
     Those are the method, manipulator, objective, trajectory and reference (if any)
     plugins' modules (and their bases') and the framework's grading version
-    (:func:`bench.metrics.source_identity`), so that editing any of them invalidates
+    (:func:`bench.run.metrics.source_identity`), so that editing any of them invalidates
     the cached result.
     """
-    from bench.metrics import source_identity
+    from bench.run.metrics import source_identity
 
     ident = {k: v for k, v in scenario.as_dict().items() if k != "timeout"}
     ident.update(source_identity(scenario))
@@ -100,7 +100,7 @@ def start_state(
 
     - position level: the global optimum of the scenario's objective over the
       self-motion manifold at x_0, as the certified position-level reference
-      (:func:`bench.reference.reference_for`, e.g. ``reference-global``) finds it;
+      (:func:`bench.run.reference.reference_for`, e.g. ``reference-global``) finds it;
     - velocity and acceleration levels: the rest pose of least potential energy at
       x_0 (the same reference with the ``potential`` objective);
     - where no certified reference exists (e.g. a serial arm without a chart of its
@@ -153,7 +153,7 @@ def _optimal_start(
     """
     from bench.objectives import OBJECTIVES
     from bench.problem import build_step
-    from bench.reference import reference_for
+    from bench.run.reference import reference_for
 
     if level != "position" or objective is None or "position" not in objective.levels:
         objective = OBJECTIVES.create("potential")
@@ -197,17 +197,17 @@ def run_scenario(
     """Run one scenario in this process; never raises for a failing method or model.
 
     Where the scenario's level and objective have a registered reference
-    (bench.reference), each step is also graded against it: columns
+    (bench.run.reference), each step is also graded against it: columns
     ``reference_value`` and ``optimality_gap``, and the gap summary.
     ``on_phase`` is called with "method" when the method's loop begins (after the
     model, trajectory and start state are set up) and with "grading" when it is
     done and the framework's grading begins: a worker's time limit starts again at
     each.
     """
-    from bench import metrics
     from bench.manipulator import MANIPULATORS
     from bench.method import METHODS, Method, Resolution
     from bench.objectives import OBJECTIVES
+    from bench.run import metrics
     from bench.trajectory import TRAJECTORIES
 
     tic = time.perf_counter()
@@ -258,7 +258,7 @@ def run_scenario(
             "total_time": time.perf_counter() - tic,
         }
     try:
-        # Graded by instances the method never held (bench.metrics.grade), ``model``
+        # Graded by instances the method never held (bench.run.metrics.grade), ``model``
         # the framework's own.
         steps, summary = metrics.grade(
             scenario, resolution, steps_total, reference_cache, model=model
@@ -651,8 +651,8 @@ def run(
 ) -> Any:
     """Run every scenario of ``config`` into the run directory ``out``; returns the summary.
 
-    ``executor`` is a name of :data:`bench.executors.EXECUTORS` (with ``workers`` and
-    ``scheduler``) or an :class:`~bench.executors.Executor`; the Python API runs in
+    ``executor`` is a name of :data:`bench.run.executors.EXECUTORS` (with ``workers`` and
+    ``scheduler``) or an :class:`~bench.run.executors.Executor`; the Python API runs in
     this process by default (``inline``), ``rrbench run`` in a pool of worker
     processes. ``timeout`` [s], when given, replaces every scenario's time limit
     (it is not part of the cache key). Scenarios finished in an earlier run into
@@ -664,7 +664,7 @@ def run(
     """
     import dataclasses
 
-    from bench.executors import Executor, make_executor
+    from bench.run.executors import Executor, make_executor
 
     runner_executor = (
         executor if isinstance(executor, Executor) else make_executor(executor, workers, scheduler)
@@ -690,7 +690,7 @@ def _run_locked(
     """:func:`run` once the run directory is checked and locked."""
     import pandas as pd
 
-    from bench.executors import ScenarioTask, plugin_modules
+    from bench.run.executors import ScenarioTask, plugin_modules
 
     scen_dir = out / "scenarios"
     scen_dir.mkdir(parents=True, exist_ok=True)

@@ -55,7 +55,7 @@ STATUS_RANK = {
     "error": 3,
 }
 ABORTED_RANK = 3
-#: Gap targets compared (the summary's ``gap_within_T`` columns, see bench.reference).
+#: Gap targets compared (the summary's ``gap_within_T`` columns, see bench.run.reference).
 GAP_COLUMNS = ("gap_within_1e-06", "gap_within_0.0001", "gap_within_0.01")
 #: Smallest relative noise band of a time ratio: the two-core machine's timer jitter.
 MIN_BAND = 0.05

@@ -1,0 +1,14 @@
+"""Running a benchmark: from a config file to a directory of tidy tables.
+
+The layers, each a module of this package:
+
+- :mod:`bench.run.config`: the TOML grid, parsed and checked into :class:`Scenario` records
+  (no numpy, no model layer).
+- :mod:`bench.run.runner`: the run directory (marker, lock, cached records, tables,
+  ``environment.json``) and the loop that hands scenarios to an executor.
+- :mod:`bench.run.metrics` and :mod:`bench.run.reference`: the framework's verdict,
+  computed from state the method never held, and the certified references it grades
+  against.
+- :mod:`bench.run.executors`: where scenarios run (in this process, in worker processes,
+  on a Dask cluster).
+"""
