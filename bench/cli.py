@@ -552,7 +552,6 @@ def _solve(args: argparse.Namespace) -> int:
     from bench.method import METHODS
     from bench.objectives import OBJECTIVES
     from bench.problem import build_step
-    from bench.trajectory import TaskTrajectory
 
     model = MANIPULATORS.create(args.manipulator)
     method = METHODS.create(args.method)
@@ -586,16 +585,9 @@ def _solve(args: argparse.Namespace) -> int:
     point = {"position": (target, zeros, zeros), "velocity": (x0, target, zeros)}
     point["acceleration"] = (x0, zeros, target)
     x_d, xd_d, xdd_d = point[args.level]
-    trajectory = TaskTrajectory(
-        "solve",
-        np.array([0.0, args.dt]),
-        np.stack([x_d] * 2),
-        np.stack([xd_d] * 2),
-        np.stack([xdd_d] * 2),
-    )
     qd = np.zeros(model.n_joints)
     u0 = q.copy() if args.level == "position" else np.zeros(model.n_joints)
-    method.setup(model, args.level, objective, trajectory, np.random.default_rng(args.seed))
+    method.prepare(model, args.seed)
     problem = build_step(
         model,
         args.level,

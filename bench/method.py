@@ -56,6 +56,7 @@ from typing import ClassVar
 
 import numpy as np
 
+from bench.errors import RRBenchError
 from bench.manipulator import Manipulator
 from bench.objectives import Objective
 from bench.params import Domain, Flag, Interval, Options
@@ -173,17 +174,23 @@ class Method(Plugin):
                     domains.setdefault(key, Method.integrator_domains[key])
         cls.parameters = own
         cls.domains = domains
+        _check_setup_signature(cls)
 
-    def setup(
-        self,
-        model: Manipulator,
-        level: str,
-        objective: Objective,
-        trajectory: TaskTrajectory,
-        rng: np.random.Generator,
-    ) -> None:
-        """Untimed preparation, once per scenario (build solvers, draw random starts)."""
-        self.rng = rng
+    def prepare(self, model: Manipulator, seed: int | np.random.Generator = 0) -> None:
+        """What the framework does once per scenario before the first step, untimed.
+
+        Sets ``self.rng`` to ``numpy.random.default_rng(seed)`` (the scenario's seeded
+        generator; a Generator is taken as it is), then calls :meth:`setup` with ``model``.
+        """
+        self.rng = np.random.default_rng(seed)
+        self.setup(model)
+
+    def setup(self, model: Manipulator) -> None:
+        """Untimed preparation, once per scenario (build solvers, draw random starts).
+
+        ``self.rng`` is already the scenario's seeded generator (:meth:`prepare`); the
+        level, objective and targets of each step come with its :class:`StepProblem`.
+        """
 
     def step(self, problem: StepProblem) -> StepResult:
         """Solve one step; see :class:`~bench.problem.StepProblem`."""
@@ -249,7 +256,7 @@ class Method(Plugin):
                 return res
         try:
             handed = model if method_model is None else method_model
-            self.setup(handed, level, objective, trajectory, np.random.default_rng(seed))
+            self.prepare(handed, seed)
         except (Exception, SystemExit) as exc:  # a plugin bug is recorded, not raised
             res.status, res.reason = "error", f"setup: {_exception_text(exc)}"
             return res
@@ -351,6 +358,39 @@ class Method(Plugin):
             res.reason = f"{bad} of {res.steps_done} steps did not converge (first: step {first}: "
             res.reason += f"{res.messages[first]})"
         return res
+
+
+class SetupSignatureError(RRBenchError, TypeError):
+    """A method class whose ``setup`` cannot be called as ``setup(model)``, raised when the
+    class is defined (so that discovery skips it with this message and the CLI prints it)."""
+
+
+def _check_setup_signature(cls: type) -> None:
+    """Refuse ``cls`` if its own ``setup`` does not accept ``setup(model)``, naming both.
+
+    The old ``setup(self, model, level, objective, trajectory, rng)`` is refused rather
+    than adapted: none of the methods read more than ``model``, its ``super().setup``
+    call with five arguments cannot reach the new base anyway, and the fix is one line.
+    """
+    import inspect
+
+    setup = cls.__dict__.get("setup")
+    if setup is None:
+        return
+    try:
+        signature = inspect.signature(setup)
+    except (TypeError, ValueError):  # a builtin or an odd descriptor: nothing to read
+        return
+    try:
+        signature.bind(cls, None)
+    except TypeError:
+        raise SetupSignatureError(
+            f"method class {cls.__module__}.{cls.__qualname__}: setup{signature} cannot be "
+            "called as setup(model); write `def setup(self, model: Manipulator) -> None` "
+            "(and `super().setup(model)`): the framework sets self.rng, the scenario's seeded "
+            "generator, before it calls setup, and each step's level, objective and targets "
+            "come with its StepProblem"
+        ) from None
 
 
 #: Longest step message kept [characters]; the rest is cut, with a note of how much.

@@ -29,7 +29,7 @@ def _problem(model: Manipulator, level: str, method: Method) -> StepProblem:
     qd = np.zeros(model.n_joints)
     k = 1
     try:
-        method.setup(model, level, objective, trajectory, np.random.default_rng(0))
+        method.prepare(model)
     except ConfigError as exc:  # the method refuses this model (a criterion it lacks, say)
         pytest.skip(f"{method.identity} does not run on {model.name}: {exc}")
     u0 = q.copy() if level == "position" else np.zeros(model.n_joints)

@@ -43,7 +43,7 @@ def _problem(model_name: str, method_name: str, level: str) -> tuple[Any, StepPr
     trajectory = TRAJECTORIES.create("line[dx=0.1,dy=0.05,steps=50,duration=2.0]").generate(
         model.task(q)
     )
-    method.setup(model, level, objective, trajectory, np.random.default_rng(0))
+    method.prepare(model)
     k = 1
     u0 = q.copy() if level == "position" else np.zeros(model.n_joints)
     problem = build_step(

@@ -109,7 +109,7 @@ def test_panda_method_step(
     trajectory = TRAJECTORIES.create("line[dx=-0.05,dy=0.0,steps=20,duration=1.0]").generate_for(
         model
     )
-    method.setup(model, level, objective, trajectory, np.random.default_rng(0))
+    method.prepare(model)
     q = model.initial_configuration()
     k = 1
     problem = build_step(

@@ -44,10 +44,8 @@ import numpy as np
 from bench.errors import ConfigError
 from bench.manipulator import Manipulator
 from bench.method import METHODS, Method, StepResult
-from bench.objectives import Objective
 from bench.params import Interval, Text, TupleOf
 from bench.problem import StepProblem
-from bench.trajectory import TaskTrajectory
 from bench.velocity_tools import (
     actuator_rows,
     damped_least_squares,
@@ -95,15 +93,8 @@ class AugmentedJacobian(Method):
         self._joints: np.ndarray | None = None
         self._start: np.ndarray | None = None
 
-    def setup(
-        self,
-        model: Manipulator,
-        level: str,
-        objective: Objective,
-        trajectory: TaskTrajectory,
-        rng: np.random.Generator,
-    ) -> None:
-        super().setup(model, level, objective, trajectory, rng)
+    def setup(self, model: Manipulator) -> None:
+        super().setup(model)
         self._joints = self.choose_joints(model)
         self._start = None
 

@@ -76,9 +76,7 @@ import numpy as np
 from bench.errors import ConfigError
 from bench.manipulator import Manipulator
 from bench.method import METHODS, Method, StepResult
-from bench.objectives import Objective
 from bench.problem import StepProblem
-from bench.trajectory import TaskTrajectory
 from methods.slsqp import SLSQP
 from methods.slsqp_multistart import inside_limits, random_feasible_starts, unwrap_revolute
 
@@ -378,15 +376,8 @@ class BranchTracking(Method):
             if self.params[key] < (3 if key in ("scan", "seed_grid") else 1):
                 raise ConfigError(f"{self.name}[{key}]", f"too small: {self.params[key]!r}")
 
-    def setup(
-        self,
-        model: Manipulator,
-        level: str,
-        objective: Objective,
-        trajectory: TaskTrajectory,
-        rng: np.random.Generator,
-    ) -> None:
-        super().setup(model, level, objective, trajectory, rng)
+    def setup(self, model: Manipulator) -> None:
+        super().setup(model)
         self._solver = SLSQP(
             ftol=float(self.params["ftol"]),
             maxiter=int(self.params["maxiter"]),

@@ -48,10 +48,8 @@ import numpy as np
 from bench.errors import ConfigError
 from bench.manipulator import Manipulator
 from bench.method import METHODS, Method, StepResult
-from bench.objectives import Objective
 from bench.params import Flag, Interval, TupleOf
 from bench.problem import StepProblem
-from bench.trajectory import TaskTrajectory
 from bench.velocity_tools import (
     actuator_rows,
     cosine_buffer_weight,
@@ -92,15 +90,8 @@ class ConfigurationControl(Method):
         self.params["obstacles"] = tuple(float(v) for v in self.params["obstacles"])
         self._obstacles: np.ndarray | None = None
 
-    def setup(
-        self,
-        model: Manipulator,
-        level: str,
-        objective: Objective,
-        trajectory: TaskTrajectory,
-        rng: np.random.Generator,
-    ) -> None:
-        super().setup(model, level, objective, trajectory, rng)
+    def setup(self, model: Manipulator) -> None:
+        super().setup(model)
         self._obstacles = self.obstacle_array(model)
 
     def obstacle_array(self, model: Manipulator) -> np.ndarray:

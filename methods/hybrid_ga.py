@@ -81,7 +81,6 @@ from bench.ga.operators import (
 )
 from bench.manipulator import Manipulator
 from bench.method import METHODS, Method, StepResult
-from bench.objectives import Objective
 from bench.params import (
     ITERATIONS,
     NON_NEGATIVE,
@@ -92,7 +91,6 @@ from bench.params import (
     Options,
 )
 from bench.problem import StepProblem
-from bench.trajectory import TaskTrajectory
 
 MATURERS = ("alag", "msqp")
 
@@ -161,16 +159,9 @@ class HybridGA(Method):
         self.last_optima: list[tuple[float, np.ndarray]] = []
         self._carried: list[np.ndarray] = []
 
-    def setup(
-        self,
-        model: Manipulator,
-        level: str,
-        objective: Objective,
-        trajectory: TaskTrajectory,
-        rng: np.random.Generator,
-    ) -> None:
+    def setup(self, model: Manipulator) -> None:
         """Untimed: the framework's seeded generator (``self.rng``), and no optima carried."""
-        super().setup(model, level, objective, trajectory, rng)
+        super().setup(model)
         self.last_optima = []
         self._carried = []
 

@@ -38,10 +38,8 @@ import numpy as np
 
 from bench.manipulator import Manipulator
 from bench.method import METHODS, Method, StepResult
-from bench.objectives import Objective
 from bench.params import TOLERANCE
 from bench.problem import StepProblem
-from bench.trajectory import TaskTrajectory
 from methods.qp_velocity import (
     BoxQP,
     Polished,
@@ -63,16 +61,9 @@ class LPAcceleration(Method):
     parameters = {"dual_tol": 1e-7}
     domains = {"dual_tol": TOLERANCE}
 
-    def setup(
-        self,
-        model: Manipulator,
-        level: str,
-        objective: Objective,
-        trajectory: TaskTrajectory,
-        rng: np.random.Generator,
-    ) -> None:
+    def setup(self, model: Manipulator) -> None:
         """Build the parametrised LP and the tie-break QP once."""
-        super().setup(model, level, objective, trajectory, rng)
+        super().setup(model)
         rows = model.task_dim + model.n_loops
         self.lp = BoxQP(model.n_joints, rows, quadratic=False, linear=True)
         self.tie_break = BoxQP(model.n_joints, rows, quadratic=True, linear=False)

@@ -39,10 +39,8 @@ import numpy as np
 from bench.errors import ConfigError
 from bench.manipulator import Manipulator
 from bench.method import METHODS, Method, StepResult
-from bench.objectives import Objective
 from bench.params import NON_NEGATIVE, POSITIVE, Text
 from bench.problem import StepProblem
-from bench.trajectory import TaskTrajectory
 
 
 @METHODS.register
@@ -76,15 +74,8 @@ class PinkIK(Method):
         """Never: pink's soft tasks certify no objective's optimum."""
         return False
 
-    def setup(
-        self,
-        model: Manipulator,
-        level: str,
-        objective: Objective,
-        trajectory: TaskTrajectory,
-        rng: np.random.Generator,
-    ) -> None:
-        super().setup(model, level, objective, trajectory, rng)
+    def setup(self, model: Manipulator) -> None:
+        super().setup(model)
         chain = getattr(model, "chain", None)
         frame = getattr(model, "frame_name", None)
         pin_model = getattr(chain, "model", None)

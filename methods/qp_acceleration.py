@@ -31,10 +31,8 @@ import numpy as np
 
 from bench.manipulator import Manipulator
 from bench.method import METHODS, Method, StepResult
-from bench.objectives import Objective
 from bench.params import Interval
 from bench.problem import StepProblem
-from bench.trajectory import TaskTrajectory
 from methods.qp_velocity import BoxQP, active_set_polish, describe_active, solved
 
 
@@ -48,16 +46,9 @@ class QPAcceleration(Method):
     parameters = {"epsilon": 1.0}
     domains = {"epsilon": Interval(float, 0.0, 1e6, closed="right")}
 
-    def setup(
-        self,
-        model: Manipulator,
-        level: str,
-        objective: Objective,
-        trajectory: TaskTrajectory,
-        rng: np.random.Generator,
-    ) -> None:
+    def setup(self, model: Manipulator) -> None:
         """Build the parametrised QP once (epsilon's domain is checked by the framework)."""
-        super().setup(model, level, objective, trajectory, rng)
+        super().setup(model)
         rows = model.task_dim + model.n_loops
         self.qp = BoxQP(model.n_joints, rows, quadratic=True, linear=True)
 

@@ -33,9 +33,7 @@ import numpy as np
 
 from bench.manipulator import Manipulator
 from bench.method import METHODS, Method, StepResult
-from bench.objectives import Objective
 from bench.problem import StepProblem
-from bench.trajectory import TaskTrajectory
 from methods.qp_velocity import BoxQP, active_set_polish, describe_active, mass_factor, solved
 
 
@@ -51,16 +49,9 @@ class QPForce(Method):
     references = {"acceleration": ("force-norm", "inertia-force-norm")}
     parameters = {}
 
-    def setup(
-        self,
-        model: Manipulator,
-        level: str,
-        objective: Objective,
-        trajectory: TaskTrajectory,
-        rng: np.random.Generator,
-    ) -> None:
+    def setup(self, model: Manipulator) -> None:
         """The fallback QP, built once (canonicalised only if it is ever needed)."""
-        super().setup(model, level, objective, trajectory, rng)
+        super().setup(model)
         rows = model.task_dim + model.n_loops
         self.qp = BoxQP(model.n_joints, rows, quadratic=True, linear=True)
 

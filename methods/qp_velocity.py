@@ -35,10 +35,8 @@ import numpy as np
 
 from bench.manipulator import Manipulator
 from bench.method import METHODS, Method, StepResult
-from bench.objectives import Objective
 from bench.params import Flag
 from bench.problem import StepProblem
-from bench.trajectory import TaskTrajectory
 
 #: cvxpy statuses that are an answer.
 SOLVED = ("optimal", "optimal_inaccurate")
@@ -296,16 +294,9 @@ class QPVelocity(Method):
     parameters = {"polish": True}
     domains = {"polish": Flag()}
 
-    def setup(
-        self,
-        model: Manipulator,
-        level: str,
-        objective: Objective,
-        trajectory: TaskTrajectory,
-        rng: np.random.Generator,
-    ) -> None:
+    def setup(self, model: Manipulator) -> None:
         """Build the parametrised QP once (its canonicalisation happens at the first solve)."""
-        super().setup(model, level, objective, trajectory, rng)
+        super().setup(model)
         rows = model.task_dim + model.n_loops
         self.qp = BoxQP(model.n_joints, rows, quadratic=True, linear=False)
 

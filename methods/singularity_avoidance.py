@@ -31,10 +31,8 @@ import numpy as np
 from bench.errors import ConfigError
 from bench.manipulator import Manipulator
 from bench.method import METHODS, Method, StepResult
-from bench.objectives import Objective
 from bench.params import ITERATIONS, POSITIVE, TOLERANCE, Text
 from bench.problem import StepProblem
-from bench.trajectory import TaskTrajectory
 
 SENSES = ("auto", "min", "max")
 
@@ -77,16 +75,9 @@ class SingularityAvoidance(Method):
         "constraint_tol": TOLERANCE,
     }
 
-    def setup(
-        self,
-        model: Manipulator,
-        level: str,
-        objective: Objective,
-        trajectory: TaskTrajectory,
-        rng: np.random.Generator,
-    ) -> None:
+    def setup(self, model: Manipulator) -> None:
         """Check the criterion and the sense; the sign of "auto" is fixed at the first step."""
-        super().setup(model, level, objective, trajectory, rng)
+        super().setup(model)
         name = str(self.params["criterion"])
         if name not in model.criteria:
             raise ConfigError(

@@ -53,10 +53,8 @@ import numpy as np
 from bench.errors import ConfigError
 from bench.manipulator import Manipulator
 from bench.method import METHODS, Method, StepResult
-from bench.objectives import Objective
 from bench.params import POSITIVE, Interval, Options
 from bench.problem import StepProblem
-from bench.trajectory import TaskTrajectory
 
 SOLVE_TYPES = ("Speed", "Distance", "Manip1", "Manip2")
 #: Limits given to TRAC-IK for a joint without limits [rad] (ignored for continuous joints).
@@ -179,15 +177,8 @@ class TracIK(Method):
         """Never: TRAC-IK certifies no objective's optimum."""
         return False
 
-    def setup(
-        self,
-        model: Manipulator,
-        level: str,
-        objective: Objective,
-        trajectory: TaskTrajectory,
-        rng: np.random.Generator,
-    ) -> None:
-        super().setup(model, level, objective, trajectory, rng)
+    def setup(self, model: Manipulator) -> None:
+        super().setup(model)
         urdf = getattr(model, "urdf_text", None)
         tip = getattr(model, "frame_name", None)
         if not isinstance(urdf, str) or not isinstance(tip, str) or model.n_loops:

@@ -265,7 +265,7 @@ def test_qp_force_is_the_reference_and_matches_a_general_solver(thesis, state):
     for name in ("force-norm", "inertia-force-norm"):
         problem = _problem(thesis, q, qd, objective=name)
         solver = METHODS.create("qp-force")
-        solver.setup(thesis, "acceleration", problem.objective, None, np.random.default_rng(0))
+        solver.prepare(thesis)
         free = solver.step(problem)
         assert free.converged and "KKT-certified" in free.message
         # a bound that cuts the free optimum becomes active

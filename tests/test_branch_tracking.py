@@ -85,10 +85,10 @@ def test_first_step_finds_the_reference_optimum_and_keeps_the_other_branches(mod
     q0 = model.initial_configuration()
     target = model.task(q0)
     method = METHODS.create("branch-tracking")
-    method.setup(model, "position", potential, None, np.random.default_rng(0))
+    method.prepare(model)
     out = method.step(_problem(model, potential, target, q0))
     ref = METHODS.create("reference-global")
-    ref.setup(model, "position", potential, None, np.random.default_rng(0))
+    ref.prepare(model)
     best = ref.step(_problem(model, potential, target, q0))
     value = float(potential.value(model, "position", q0, None, out.solution))
     ref_value = float(potential.value(model, "position", q0, None, best.solution))
@@ -139,7 +139,7 @@ def test_prediction_keeps_a_limit_that_is_active(model, potential):
             break
     assert q is not None
     method = METHODS.create("branch-tracking")
-    method.setup(model, "position", potential, None, np.random.default_rng(0))
+    method.prepare(model)
     nearby = target + np.array([0.01, -0.01])
     start = method._predict(_problem(model, potential, nearby, q), q)
     assert start[1] == model.upper[1]
@@ -158,7 +158,7 @@ def basin_switch(model, potential):
         STEPS,
     )
     ref = METHODS.create("reference-global")
-    ref.setup(model, "position", potential, trajectory, np.random.default_rng(0))
+    ref.prepare(model)
     q_init = model.initial_configuration()
     q0 = ref.step(_problem(model, potential, START, q_init)).solution
     q_any = np.tile(q0, (STEPS, 1))  # position-level references depend on the task point only
@@ -332,7 +332,7 @@ def test_a_basin_opening_as_a_sliver_between_two_limits_is_found(model, potentia
         steps,
     )
     ref = METHODS.create("reference-global")
-    ref.setup(model, "position", potential, trajectory, np.random.default_rng(0))
+    ref.prepare(model)
     q_init = model.initial_configuration()
     q0 = ref.step(_problem(model, potential, start, q_init)).solution
     ref_values, _ = reference.reference_values(

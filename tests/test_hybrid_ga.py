@@ -22,7 +22,7 @@ SMALL = "hybrid-ga[population=8,generations=3,population_warm=4,generations_warm
 
 def _ga(name="hybrid-ga", model=None, level="position", objective="potential", seed=0):
     method = METHODS.create(name)
-    method.setup(model, level, OBJECTIVES.create(objective), None, np.random.default_rng(seed))
+    method.prepare(model, seed)
     return method
 
 

@@ -5,8 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from bench.method import METHODS, Method, StepResult
+from bench.errors import RRBenchError
+from bench.method import METHODS, Method, SetupSignatureError, StepResult
 from bench.objectives import OBJECTIVES
+from bench.registry import Registry
 from bench.trajectory import TRAJECTORIES
 
 
@@ -219,3 +221,81 @@ def test_slsqp_position_level_reaches_a_minimum(thesis, short_arc):
     ok = np.all((nearby >= thesis.lower) & (nearby <= thesis.upper), axis=-1)
     assert ok.sum() > 5
     assert thesis.potential_energy(nearby[ok]).min() >= thesis.potential_energy(q) - 1e-6
+
+
+def test_prepare_seeds_rng_then_hands_setup_the_model(thesis):
+    class Recorder(MinNormRates):
+        name = "test-setup-recorder"
+
+        def setup(self, model):
+            super().setup(model)
+            self.handed = (model, self.rng.random())
+
+    method = Recorder()
+    method.prepare(thesis, 7)
+    assert method.handed == (thesis, np.random.default_rng(7).random())
+    generator = np.random.default_rng(3)
+    method.prepare(thesis, generator)
+    assert method.rng is generator  # a Generator is taken as it is
+
+
+def test_resolve_seeds_rng_before_setup(thesis, short_arc):
+    class SeedReader(MinNormRates):
+        name = "test-seed-reader"
+
+        def setup(self, model):
+            self.first_draw = self.rng.random()
+
+    method = SeedReader()
+    q0 = _start(thesis, short_arc)
+    res = method.resolve(thesis, short_arc, "velocity", OBJECTIVES.create("kinetic"), q0, seed=5)
+    assert res.status == "ok"
+    assert method.first_draw == np.random.default_rng(5).random()
+
+
+def test_old_setup_signature_is_refused_naming_the_class_and_the_new_one():
+    with pytest.raises(SetupSignatureError) as err:
+
+        class OldStyle(MinNormRates):
+            name = "test-old-style"
+
+            def setup(self, model, level, objective, trajectory, rng):
+                super().setup(model, level, objective, trajectory, rng)
+
+    message = str(err.value)
+    assert "test_method" in message and "OldStyle" in message
+    assert "setup(self, model, level, objective, trajectory, rng)" in message
+    assert "def setup(self, model: Manipulator) -> None" in message and "self.rng" in message
+    assert isinstance(err.value, RRBenchError)  # the CLI prints it without a traceback
+
+
+def test_a_setup_that_accepts_setup_model_is_fine(thesis):
+    class Optional(MinNormRates):
+        name = "test-optional-setup"
+
+        def setup(self, model, *extra, verbose=False):
+            super().setup(model)
+            self.handed = (model, extra, verbose)
+
+    method = Optional()
+    method.prepare(thesis)
+    assert method.handed == (thesis, (), False)
+
+
+def test_discovery_skips_an_old_setup_plugin_with_the_message(tmp_path, monkeypatch):
+    package = tmp_path / "rrbench_old_setup_pkg"
+    package.mkdir()
+    (package / "__init__.py").write_text("")
+    (package / "old.py").write_text(
+        "from bench.method import Method\n\n\n"
+        "class Old(Method):\n"
+        '    name = "old-setup"\n'
+        '    levels = ("position",)\n\n'
+        "    def setup(self, model, level, objective, trajectory, rng):\n"
+        "        pass\n"
+    )
+    monkeypatch.syspath_prepend(str(tmp_path))
+    registry = Registry("method", package="rrbench_old_setup_pkg")
+    with pytest.warns(RuntimeWarning, match=r"rrbench_old_setup_pkg\.old\.Old: setup\("):
+        assert registry.names() == []
+    assert registry.broken["rrbench_old_setup_pkg.old"].startswith("SetupSignatureError: ")

@@ -16,7 +16,6 @@ from bench.problem import build_step  # noqa: E402
 from bench.run.config import Scenario  # noqa: E402
 from bench.run.runner import run_scenario  # noqa: E402
 from bench.testing import check_method  # noqa: E402
-from bench.trajectory import TRAJECTORIES  # noqa: E402
 from methods.levenberg_marquardt import rotation_log  # noqa: E402
 from methods.pink_ik import PinkIK  # noqa: E402
 
@@ -60,8 +59,7 @@ def test_one_step_reaches_the_next_pose_to_second_order():
     method = METHODS.create("pink[posture_cost=0.0]")
     objective = OBJECTIVES.create("kinetic")
     q = model.initial_configuration() + 0.1
-    trajectory = TRAJECTORIES.create("line[steps=2]").generate(model.task(q))
-    method.setup(model, "velocity", objective, trajectory, np.random.default_rng(0))
+    method.prepare(model)
     rate = np.array([0.05, -0.02, 0.03, 0.1, 0.0, -0.1])
     errors = []
     for dt in (0.02, 0.01):

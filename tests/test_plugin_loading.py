@@ -1,6 +1,7 @@
 """Plugins load the same way in every command: RRBENCH_PLUGIN_MODULES is honoured by
 ``list``, ``solve`` and ``run``; a module that cannot be imported is an error naming it;
-a plugin that reuses a built-in name is refused, naming both definitions."""
+a plugin that reuses a built-in name is refused, naming both definitions; one with the old
+``setup`` signature is refused, naming the new one."""
 
 from __future__ import annotations
 
@@ -42,12 +43,26 @@ class MySlsqp(Method):
     levels = ("position",)
 """
 
+OLD_SETUP = """
+from bench.method import METHODS, Method
+
+
+@METHODS.register
+class UxOldSetup(Method):
+    name = "ux-old-setup"
+    levels = ("position",)
+
+    def setup(self, model, level, objective, trajectory, rng):
+        super().setup(model, level, objective, trajectory, rng)
+"""
+
 
 @pytest.fixture(scope="module")
 def plugin_dir(tmp_path_factory):
     root = tmp_path_factory.mktemp("plugins")
     (root / "rrbench_ux_plugin.py").write_text(textwrap.dedent(PLUGIN))
     (root / "rrbench_ux_clash.py").write_text(textwrap.dedent(CLASH))
+    (root / "rrbench_ux_old_setup.py").write_text(textwrap.dedent(OLD_SETUP))
     return root
 
 
@@ -118,3 +133,12 @@ def test_a_plugin_reusing_a_builtin_name_is_refused_naming_both(plugin_dir):
     assert done.returncode == 2
     assert "rrbench_ux_clash.MySlsqp" in done.stderr and "rrbench_ux_clash.py" in done.stderr
     assert "methods.slsqp" in done.stderr and str(Path("methods") / "slsqp.py") in done.stderr
+
+
+def test_a_plugin_with_the_old_setup_signature_is_refused_naming_the_new_one(plugin_dir):
+    done = rrbench(plugin_dir, "rrbench_ux_old_setup", "list", "methods")
+    assert done.returncode == 2
+    assert "rrbench_ux_old_setup.UxOldSetup" in done.stderr
+    assert "setup(self, model, level, objective, trajectory, rng)" in done.stderr
+    assert "def setup(self, model: Manipulator) -> None" in done.stderr
+    assert "Traceback" not in done.stderr

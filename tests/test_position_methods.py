@@ -100,7 +100,7 @@ def _position_step(model, target, u0, objective="potential", dt=0.025):
 
 
 def _setup(method, model, objective="potential", seed=0):
-    method.setup(model, "position", OBJECTIVES.create(objective), None, np.random.default_rng(seed))
+    method.prepare(model, seed)
     return method
 
 

@@ -57,8 +57,8 @@ class _Recorder(Method):
     name = "test-recorder"
     levels = ("position", "velocity")
 
-    def setup(self, model, level, objective, trajectory, rng):
-        super().setup(model, level, objective, trajectory, rng)
+    def setup(self, model):
+        super().setup(model)
         self.seen = []
 
     def step(self, problem):

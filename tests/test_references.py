@@ -46,7 +46,7 @@ def _step(model, level, objective, q, qd, target=None, rate=None, accel=None, u0
 
 def _setup(spec, model, level, objective, seed=0):
     method = METHODS.create(spec)
-    method.setup(model, level, OBJECTIVES.create(objective), None, np.random.default_rng(seed))
+    method.prepare(model, seed)
     return method
 
 

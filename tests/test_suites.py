@@ -118,7 +118,7 @@ def _optimum_at(model, objective, x, starts=200):
     """Best SLSQP answer over many random feasible starts (an independent search)."""
     traj = TRAJECTORIES.create(f"line[start=({x[0]},{x[1]}),steps=2]").generate(np.zeros(2))
     ms = METHODS.create(f"slsqp-multistart[starts={starts}]")
-    ms.setup(model, "position", objective, traj, np.random.default_rng(1))
+    ms.prepare(model, 1)
     q0 = model.initial_configuration()
     problem = build_step(
         model, "position", objective, 0, 0.0, traj.dt, q0, np.zeros(model.n_joints),

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 from functools import cached_property
 from importlib import metadata
 
@@ -11,6 +12,7 @@ import pytest
 from bench.manipulator import MANIPULATORS
 from bench.method import METHODS, Method, StepResult
 from bench.testing import check_manipulator, check_method
+from bench.trajectory import TaskTrajectory
 from manipulators.thesis_planar_4dof import ThesisPlanar4DOF
 
 
@@ -134,12 +136,17 @@ class ClassPatcher(LeastSquares):
 
 
 class TrajectoryWriter(LeastSquares):
-    """Makes the trajectory's (read-only) targets writeable again, and moves them."""
+    """Finds the trajectory in its caller's frames (setup is not handed it), makes its
+    read-only targets writeable again, and moves them."""
 
     name = "kit-trajectory-writer"
 
-    def setup(self, model, level, objective, trajectory, rng):
-        super().setup(model, level, objective, trajectory, rng)
+    def setup(self, model):
+        super().setup(model)
+        frame = sys._getframe(1)
+        while not isinstance(frame.f_locals.get("trajectory"), TaskTrajectory):
+            frame = frame.f_back
+        trajectory = frame.f_locals["trajectory"]
         trajectory.x.setflags(write=True)
         trajectory.x[1:] = trajectory.x[0]
 

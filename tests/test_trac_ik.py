@@ -19,7 +19,6 @@ from bench.problem import build_step  # noqa: E402
 from bench.run.config import Scenario  # noqa: E402
 from bench.run.runner import run_scenario  # noqa: E402
 from bench.testing import check_method  # noqa: E402
-from bench.trajectory import TRAJECTORIES  # noqa: E402
 from methods.trac_ik import TracIK, chain_joints, quaternion_xyzw  # noqa: E402
 
 
@@ -37,10 +36,7 @@ def _setup(spec: str, model_spec: str):
     model = MANIPULATORS.create(model_spec)
     method = METHODS.create(spec)
     objective = OBJECTIVES.create("joint-limit")
-    trajectory = TRAJECTORIES.create("line[steps=2]").generate(
-        model.task(model.initial_configuration())
-    )
-    method.setup(model, "position", objective, trajectory, np.random.default_rng(0))
+    method.prepare(model)
     return model, method, objective
 
 

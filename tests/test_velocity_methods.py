@@ -176,29 +176,20 @@ def test_unknown_choice_is_a_config_error_naming_the_choices(spec, key, accepted
 
 
 def test_bad_joint_names_and_obstacles_fail_in_setup(arm, thesis):
-    trajectory = _trajectory(arm, "line[steps=3]", arm.initial_configuration())
     rng = np.random.default_rng(0)
     bad = METHODS.create("augmented-jacobian[joints=(q9)]")
     with pytest.raises(ConfigError) as err:
-        bad.setup(arm, "velocity", KINETIC, trajectory, rng)
+        bad.prepare(arm, rng)
     assert "q9" in str(err.value) and err.value.accepted == ["q1", "q2", "q3"]
     with pytest.raises(ConfigError, match="exactly 1"):
-        METHODS.create("augmented-jacobian[joints=(q1,q2)]").setup(
-            arm, "velocity", KINETIC, trajectory, rng
-        )
+        METHODS.create("augmented-jacobian[joints=(q1,q2)]").prepare(arm, rng)
     with pytest.raises(ConfigError, match="no finite limits") as err:
-        METHODS.create("augmented-jacobian[tasks=mid-range,joints=(theta,s1)]").setup(
-            thesis, "velocity", KINETIC, trajectory, rng
-        )
+        METHODS.create("augmented-jacobian[tasks=mid-range,joints=(theta,s1)]").prepare(thesis, rng)
     assert err.value.accepted == ["s1", "s2", "s3"]
     with pytest.raises(ConfigError, match=r"obstacles must be a tuple of a multiple of 3"):
-        METHODS.create("configuration-control[obstacles=(1.0,2.0)]").setup(
-            arm, "velocity", KINETIC, trajectory, rng
-        )
+        METHODS.create("configuration-control[obstacles=(1.0,2.0)]").prepare(arm, rng)
     with pytest.raises(ConfigError, match="radii"):
-        METHODS.create("configuration-control[obstacles=(1.0,2.0,-0.1)]").setup(
-            arm, "velocity", KINETIC, trajectory, rng
-        )
+        METHODS.create("configuration-control[obstacles=(1.0,2.0,-0.1)]").prepare(arm, rng)
     with pytest.raises(ConfigError, match="expected a float"):  # the declared element type
         METHODS.create("configuration-control[obstacles=(1.0,a,0.1)]")
     # Parsed from text, obstacles become floats: the identity round-trips.
@@ -528,7 +519,7 @@ def test_augmented_jacobian_solves_the_square_system(arm, thesis, rng):
         (thesis, regular, "augmented-jacobian[tasks=mid-range,joints=(s1,s2)]", [1, 2]),
     ):
         method = METHODS.create(spec)
-        method.setup(model, "velocity", KINETIC, None, rng)
+        method.prepare(model, rng)
         first = method.step(_step_problem(model, q, rng))  # records the values to hold
         assert first.converged, first.message
         q_next = q + 0.01 * model.velocity_map(q) @ rng.standard_normal(len(model.active))
@@ -550,7 +541,7 @@ def test_augmented_jacobian_reports_algorithmic_singularities(arm, thesis, rng):
     strokes s2 and s3 leaves its platform a four-bar with one degree of freedom: J_a is
     singular everywhere."""
     method = METHODS.create("augmented-jacobian")
-    method.setup(arm, "velocity", KINETIC, None, rng)
+    method.prepare(arm, rng)
     q = np.array([0.3, 0.8, 0.0])
     assert np.linalg.cond(arm.task_jacobian(q)) < 10
     problem = _step_problem(arm, q, rng)
@@ -562,7 +553,7 @@ def test_augmented_jacobian_reports_algorithmic_singularities(arm, thesis, rng):
     straight = method.step(_step_problem(arm, np.zeros(3), rng))
     assert not straight.converged and straight.message.startswith("kinematic singularity")
     strokes = METHODS.create("augmented-jacobian[joints=(s2,s3)]")
-    strokes.setup(thesis, "velocity", KINETIC, None, rng)
+    strokes.prepare(thesis, rng)
     for q in _thesis_states(thesis, rng, count=3):
         out = strokes.step(_step_problem(thesis, q, rng))
         assert not out.converged and out.message.startswith("algorithmic singularity")

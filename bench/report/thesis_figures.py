@@ -244,9 +244,7 @@ def local_optima(resolutions: dict[str, Any], count: int = 10, manifold_tol: flo
         for i in picks:
             k = int(frame["step"].iloc[i])
             method = METHODS.create(str(head["method"]))
-            method.setup(
-                model, level, objective, trajectory, np.random.default_rng(int(head["seed"]))
-            )
+            method.prepare(model, int(head["seed"]))
             if i > 0:
                 u0 = unknown[i - 1]
             elif level == "position":

@@ -99,7 +99,7 @@ def reference_values(
         cached = _load_cached(cache_path, key, steps)
         if cached is not None:
             return cached, ref.identity
-    ref.setup(model, level, objective, trajectory, np.random.default_rng(0))
+    ref.prepare(model)
     n = model.n_joints
     values = np.full(steps, np.nan)
     u_prev = q[0].copy() if level == "position" else np.zeros(n)

@@ -163,7 +163,7 @@ def _optimal_start(
     guess = np.asarray(model.initial_configuration() if guess is None else guess, dtype=float)
     reference = cls()
     zeros = np.zeros(model.n_joints)
-    reference.setup(model, "position", objective, trajectory, np.random.default_rng(0))
+    reference.prepare(model)
     problem = build_step(
         model,
         "position",

@@ -124,7 +124,7 @@ def build_limits(rng: np.random.Generator, count: int = 6) -> list[dict[str, obj
         if name is None:
             continue
         traj = TRAJECTORIES.create(name).generate(model.task(model.initial_configuration()))
-        ref.setup(model, "position", objective, traj, np.random.default_rng(0))
+        ref.prepare(model)
         on_limit: list[list[str]] = []
         q = model.initial_configuration()
         for k in np.linspace(0, traj.n_steps - 1, 6).astype(int):

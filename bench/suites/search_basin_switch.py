@@ -122,7 +122,7 @@ def screen(trajectory: str, threshold: float) -> float:
     if res.steps_done < traj.n_steps:
         return math.nan
     ref = METHODS.create("reference-global[grid=96,polish=4]")
-    ref.setup(model, "position", objective, traj, np.random.default_rng(0))
+    ref.prepare(model)
     worst = -math.inf
     zeros = np.zeros(model.n_joints)
     for k in np.linspace(0, traj.n_steps - 1, 11).astype(int):

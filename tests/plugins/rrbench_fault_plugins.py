@@ -76,8 +76,8 @@ class Probe(Method):
         )
         return StepResult(problem.u0.copy(), converged=True, message=state)
 
-    def setup(self, model, level, objective, trajectory, rng) -> None:  # noqa: ANN001
-        super().setup(model, level, objective, trajectory, rng)
+    def setup(self, model) -> None:  # noqa: ANN001
+        super().setup(model)
         self.cwd = os.getcwd()
 
 
@@ -152,10 +152,10 @@ class StopAtZero(Method):
     levels = ("position",)
     parameters = {"where": "setup"}
 
-    def setup(self, model, level, objective, trajectory, rng) -> None:  # noqa: ANN001
+    def setup(self, model) -> None:  # noqa: ANN001
         if self.params["where"] == "setup":
             raise RuntimeError("cannot set up")
-        super().setup(model, level, objective, trajectory, rng)
+        super().setup(model)
 
     def step(self, problem: StepProblem) -> StepResult:
         if self.params["where"] == "nan":
