@@ -43,15 +43,11 @@ class MySlsqp(Method):
     levels = ("position",)
 """
 
+# the class is refused when it is defined, before any registration
 OLD_SETUP = """
-from bench.method import METHODS, Method
+from bench.method import Method
 
-
-@METHODS.register
 class UxOldSetup(Method):
-    name = "ux-old-setup"
-    levels = ("position",)
-
     def setup(self, model, level, objective, trajectory, rng):
         super().setup(model, level, objective, trajectory, rng)
 """
