@@ -17,12 +17,9 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from bench.core import FAILED, STOPPED, Status
 from bench.errors import ConfigError, RRBenchError
 from bench.run.executors import DEFAULT_EXECUTOR, EXECUTORS
-
-#: Scenario statuses after which ``rrbench run`` exits with status 1: the plugin
-#: broke or hung. A method that diverges or fails to converge is a result.
-FAILING = ("error", "invalid", "timeout")
 
 RUN_EPILOG = """\
 exit status:
@@ -250,8 +247,6 @@ def _list(kind: str | None) -> int:
 #: An "ok" scenario whose max task error exceeds this [task units] is marked in the summary:
 #: it ran to the end without tracking its task (configuration-control's 0.27 m, say).
 TASK_ERROR_MARK = 1e-2
-#: Statuses of scenarios that stopped before the end (their sums cover part of it).
-STOPPED = ("error", "diverged", "invalid", "timeout")
 #: Terminal summary columns, most important first: (column, heading). The last ones are
 #: dropped first when the terminal is too narrow.
 TERMINAL_COLUMNS = (
@@ -307,7 +302,7 @@ def terminal_summary(summary: Any, width: int | None = None, reasons: bool = Tru
         row["problem"] = f"{LEVEL_SHORT.get(level, level)}/{r.get('objective', '')}"
         status = str(r.get("status", ""))
         error = float(r["max_task_error"]) if "max_task_error" in r else math.nan
-        if status == "ok" and error > TASK_ERROR_MARK:
+        if status == Status.OK and error > TASK_ERROR_MARK:
             row["status"] = "ok*"
         if status in STOPPED:
             for c in PARTIAL:
@@ -370,7 +365,7 @@ def not_ok_summary(summary: Any, width: int | None = None) -> str:
     import textwrap
 
     width = max(int(width or shutil.get_terminal_size((100, 24)).columns), 40)
-    bad = [r for _, r in summary.iterrows() if str(r.get("status", "")) != "ok"]
+    bad = [r for _, r in summary.iterrows() if str(r.get("status", "")) != Status.OK]
     if not bad:
         return ""
     lines = ["", f"not ok ({len(bad)} of {len(summary)}):"]
@@ -425,8 +420,8 @@ def run_exit_status(summary: Any, strict: bool = False) -> int:
     ``strict``: 1 unless every scenario is ``ok``.
     """
     if strict:
-        return 0 if summary["status"].eq("ok").all() else 1
-    return 1 if summary["status"].isin(FAILING).any() else 0
+        return 0 if summary["status"].eq(Status.OK).all() else 1
+    return 1 if summary["status"].isin(FAILED).any() else 0
 
 
 def verdict_warnings(summary: Any) -> list[str]:

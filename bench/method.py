@@ -56,21 +56,13 @@ from typing import ClassVar
 
 import numpy as np
 
+from bench.core import Status
 from bench.manipulator import Manipulator
 from bench.objectives import Objective
 from bench.params import Domain, Flag, Interval, Options
 from bench.problem import INTEGRATORS, StepProblem, acceleration_bounds, build_step
 from bench.registry import Plugin, Registry
 from bench.trajectory import TaskTrajectory
-
-#: Scenario statuses: ``ok`` every step converged; ``unconverged`` some step did
-#: not converge (the run went on, and the step is in the data); ``infeasible`` (set by
-#: the framework's grading, bench.run.metrics.grade) the scenario ran to the end but some
-#: recorded step failed a feasibility test; the others stopped the scenario at the
-#: step named in the reason.
-STATUSES = ("ok", "unconverged", "infeasible", "error", "diverged", "invalid", "timeout")
-#: Statuses of scenarios that stopped before the end of their trajectory.
-ABORTED = ("error", "diverged", "invalid", "timeout")
 
 
 @dataclass(frozen=True)
@@ -105,7 +97,8 @@ class Resolution:
     evaluations: np.ndarray
     wall_time: np.ndarray
     messages: list[str]
-    status: str = "ok"
+    #: How the run ended (a :class:`~bench.core.Status`).
+    status: str = Status.OK
     reason: str = ""
     setup_time: float = 0.0
     steps_done: int = 0
@@ -233,7 +226,7 @@ class Method(Plugin):
             messages=[""] * steps,
         )
         if trajectory.independent and level != "position":
-            res.status = "error"
+            res.status = Status.ERROR
             res.reason = f"setup: {trajectory.name} holds independent targets: position level only"
             return res
         start = time.perf_counter()
@@ -245,13 +238,13 @@ class Method(Plugin):
         if level == "acceleration":
             invalid = _check_acceleration_options(integrator, damping, metric)
             if invalid:
-                res.status, res.reason = "error", f"setup: {invalid}"
+                res.status, res.reason = Status.ERROR, f"setup: {invalid}"
                 return res
         try:
             handed = model if method_model is None else method_model
             self.setup(handed, level, objective, trajectory, np.random.default_rng(seed))
         except (Exception, SystemExit) as exc:  # a plugin bug is recorded, not raised
-            res.status, res.reason = "error", f"setup: {_exception_text(exc)}"
+            res.status, res.reason = Status.ERROR, f"setup: {_exception_text(exc)}"
             return res
         res.setup_time = time.perf_counter() - start
 
@@ -261,7 +254,7 @@ class Method(Plugin):
         u_prev = {"position": q, "velocity": qd}.get(level, np.zeros(n)).copy()
         for k in range(steps):
             if timeout is not None and time.perf_counter() - start > timeout:
-                res.status, res.reason = "timeout", f"step {k}: exceeded {timeout:g} s"
+                res.status, res.reason = Status.TIMEOUT, f"step {k}: exceeded {timeout:g} s"
                 break
             if trajectory.independent:  # every target from the same seed configuration
                 q = np.array(q0, dtype=float)
@@ -287,16 +280,16 @@ class Method(Plugin):
             try:
                 out = self.step(problem)
             except (Exception, SystemExit) as exc:
-                res.status, res.reason = "error", f"step {k}: {_exception_text(exc)}"
+                res.status, res.reason = Status.ERROR, f"step {k}: {_exception_text(exc)}"
                 break
             res.wall_time[k] = time.perf_counter() - tic
             checked = _check_result(out, n)  # u is a copy: the method keeps no handle
             if isinstance(checked, str):
-                res.status, res.reason = "invalid", f"step {k}: {checked}"
+                res.status, res.reason = Status.INVALID, f"step {k}: {checked}"
                 break
             u, message = checked
             if not np.all(np.isfinite(u)):
-                res.status, res.reason = "diverged", f"step {k}: non-finite solution"
+                res.status, res.reason = Status.DIVERGED, f"step {k}: non-finite solution"
                 break
             res.converged[k] = bool(out.converged)
             res.iterations[k] = int(out.iterations)
@@ -338,16 +331,16 @@ class Method(Plugin):
             if level != "position":
                 drift = _drift(model, q_rows[k], trajectory.x[k])
                 if not drift <= divergence:
-                    res.status = "diverged"
+                    res.status = Status.DIVERGED
                     res.reason = (
                         f"step {k}: state left the task or loop-closure manifold by {drift:.3g} "
                         f"(> {divergence:g})"
                     )
                     break
-        if res.status == "ok" and not res.converged[: res.steps_done].all():
+        if res.status == Status.OK and not res.converged[: res.steps_done].all():
             bad = int((~res.converged[: res.steps_done]).sum())
             first = int(np.argmin(res.converged[: res.steps_done]))
-            res.status = "unconverged"
+            res.status = Status.UNCONVERGED
             res.reason = f"{bad} of {res.steps_done} steps did not converge (first: step {first}: "
             res.reason += f"{res.messages[first]})"
         return res

@@ -13,12 +13,11 @@ from typing import ClassVar
 
 import numpy as np
 
+from bench.core import LEVELS
 from bench.errors import ConfigError
 from bench.manipulator import Manipulator
 from bench.params import Interval
 from bench.registry import Plugin, Registry
-
-LEVELS: tuple[str, ...] = ("position", "velocity", "acceleration")
 
 
 def check_level(level: str, key: str = "level") -> str:

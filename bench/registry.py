@@ -136,6 +136,13 @@ class Registry(Generic[P]):
         except KeyError:
             raise UnknownPluginError(self.kind, name, self.names()) from None
 
+    def class_of(self, identity: str) -> type[P]:
+        """The class that a parametrized name such as ``slsqp[ftol=1e-10]`` names (here, the
+        class registered as ``slsqp``); its parameters are neither read nor checked. The one
+        parser of identities, :func:`~bench.params.parse_name`, reads the name: malformed
+        text raises `ConfigError`, an unknown name `UnknownPluginError`."""
+        return self.get(parse_name(identity)[0])
+
     def create(self, spec: str) -> P:
         """Instantiate a parametrized name such as ``slsqp[ftol=1e-10]`` (raw values coerced to the
         types of the declared defaults)."""

@@ -14,7 +14,7 @@ problem.q in place``.
 Method checks:
 
 - declaration: a :class:`~bench.method.Method` subclass with a valid name,
-  ``levels`` a non-empty subset of :data:`~bench.objectives.LEVELS`,
+  ``levels`` a non-empty subset of :data:`~bench.core.LEVELS`,
   ``parameters`` with identifier keys and defaults of the supported types,
   ``references`` naming registered objectives at declared levels, and a ``step``;
 - identity: the parametrized name of the default and of a changed value of each
@@ -62,9 +62,9 @@ from typing import Any
 
 import numpy as np
 
+from bench.core import LEVELS, Status
 from bench.manipulator import Manipulator
 from bench.method import HANDED_ARRAYS, Method, StepResult
-from bench.objectives import LEVELS
 from bench.params import parse_name
 from bench.registry import Plugin, Registry
 
@@ -443,13 +443,13 @@ def check_method(
         # right shape (checked above), and open-loop integration may still leave the
         # manifold (the thesis's power objective is linear in the accelerations).
         _require(
-            first.status in ("ok", "unconverged", "diverged"),
+            first.status in (Status.OK, Status.UNCONVERGED, Status.DIVERGED),
             label,
             "step",
             f"{lv} level along {spec}: status {first.status} ({first.reason})",
         )
         _require(
-            first.steps_done == trajectory.n_steps or first.status == "diverged",
+            first.steps_done == trajectory.n_steps or first.status == Status.DIVERGED,
             label,
             "step",
             f"{lv} level: {first.steps_done} of {trajectory.n_steps} steps done",

@@ -28,13 +28,13 @@ def _grid(**over):
 def test_default_config_has_every_registered_method_at_a_supported_level():
     config = load_config()
     assert config.name == "default"
-    used = {s.method.split("[")[0] for s in config.scenarios}
+    used = {METHODS.class_of(s.method).name for s in config.scenarios}
     # methods that need an optional extra (``requirements``: the robots' peers) run in
     # their own configs (bench/configs/ik.toml), so that the quick start stays light
     light = {n for n in METHODS.names() if not getattr(METHODS.get(n), "requirements", ())}
     assert used == light
     for s in config.scenarios:
-        assert s.level in METHODS.get(s.method.split("[")[0]).levels
+        assert s.level in METHODS.class_of(s.method).levels
 
 
 def test_thesis_resolutions_are_in_the_default_benchmark():

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from bench.core import LEVELS
 from bench.errors import ConfigError
 from bench.objectives import (
-    LEVELS,
     OBJECTIVES,
     ActuatorForceNorm,
     JointLimitDistance,

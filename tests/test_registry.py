@@ -116,6 +116,20 @@ def test_create_resolves_parameters_and_canonical_identity(plugins):
     assert repr(reg.create("y")) == "<Y y>"
 
 
+def test_class_of_reads_the_name_of_an_identity_with_the_one_parser(plugins):
+    reg = widgets(plugins)
+    discover_quietly(reg)
+    x = reg.get("x")
+    assert reg.class_of("x") is x
+    assert reg.class_of(reg.create("x[a=3,tag=fancy]").identity) is x
+    assert reg.class_of(" x [ a = (1, 2) ]") is x  # parse_name's whitespace and tuple rules
+    assert reg.class_of("x[c=3]") is x  # parameters are not resolved: no key is checked
+    with pytest.raises(UnknownPluginError, match="unknown widget 'nope'"):
+        reg.class_of("nope[a=1]")
+    with pytest.raises(ConfigError, match="missing ']'"):
+        reg.class_of("x[a=1")
+
+
 def test_unknown_name_lists_registered_names(plugins):
     reg = widgets(plugins)
     discover_quietly(reg)

@@ -28,6 +28,8 @@ from typing import Any
 
 import numpy as np
 
+from bench.core import Status
+
 #: Columns of the table, with their headings.
 TABLE_COLUMNS = {
     "manipulator": "manipulator",
@@ -140,7 +142,7 @@ def write_acceleration_figures(
                 norm = np.maximum(np.linalg.norm(mine[cols].to_numpy(dtype=float), axis=1), 1e-6)
                 label = f"{row['method']} ({row['status']}, {len(mine)} steps)"
                 (line,) = ax.plot(mine["t"], norm, label=label, lw=1.3)
-                if row["status"] == "diverged":
+                if row["status"] == Status.DIVERGED:
                     ax.plot(mine["t"].iloc[-1], norm[-1], "x", color=line.get_color(), ms=8)
             ax.set_yscale("log")
             ax.set_ylabel("||qd_a||")

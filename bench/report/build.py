@@ -40,6 +40,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from bench.core import STOPPED, Status
 from bench.errors import ConfigError, RRBenchError
 from bench.report import figures as figs
 
@@ -50,11 +51,9 @@ if TYPE_CHECKING:
 
 #: Formats of ``--figures`` files.
 FIGURE_FORMATS = ("png", "svg", "pdf")
-#: Statuses of scenarios that stopped before the end of their trajectory (bench.method).
-STOPPED = ("error", "diverged", "invalid", "timeout")
 #: Statuses never starred nor put on a Pareto front: stopped early, or with an infeasible
 #: step (bench.run.metrics.grade); their numbers are not comparable with feasible runs'.
-UNRANKED = (*STOPPED, "infeasible")
+UNRANKED = (*STOPPED, Status.INFEASIBLE)
 #: Resolution of figure files written by save_figures [dots per inch].
 FILE_DPI = 200
 
@@ -348,7 +347,7 @@ def _objective_units(objective: str) -> str:
     from bench.objectives import OBJECTIVES
 
     try:
-        return str(OBJECTIVES.get(objective.split("[")[0]).units)
+        return str(OBJECTIVES.class_of(objective).units)
     except Exception:
         return ""
 
@@ -792,7 +791,7 @@ def _task_unit_heading(run: Run) -> str:
 
 
 def _status_badge(status: str) -> str:
-    kind = "ok" if status == "ok" else ("warn" if status == "unconverged" else "bad")
+    kind = "ok" if status == Status.OK else ("warn" if status == Status.UNCONVERGED else "bad")
     return f'<span class="badge {kind}">{esc(status)}</span>'
 
 
@@ -897,7 +896,7 @@ def _failures_html(run: Run) -> str:
                 f"{esc(row.get('reference', ''))}: its certificate failed there, so they are "
                 "not graded</td></tr>"
             )
-        if status == "ok":
+        if status == Status.OK:
             continue
         done = row.get("steps_done", "")
         planned = row.get("steps", "")
@@ -1088,7 +1087,7 @@ def _plugin_modules(run: Run) -> list[str]:
     for registry, column in ((METHODS, "method"), (MANIPULATORS, "manipulator")):
         for identity in run.summary[column].unique():
             try:
-                modules.append(registry.get(str(identity).split("[")[0]).__module__)
+                modules.append(registry.class_of(str(identity)).__module__)
             except Exception:  # not installed here: the figures do without it
                 continue
     return [m for m in dict.fromkeys(modules) if m != "__main__"]

@@ -40,21 +40,18 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from bench.core import STOPPED, Status
 from bench.errors import RRBenchError
 
 #: Scenario columns that together are a scenario's identity (its label is derived from them).
 IDENTITY_COLUMNS = ("method", "manipulator", "trajectory", "level", "objective", "seed")
-#: Worse is higher. A status not listed (a future one) ranks with the aborted ones.
+#: Worse is higher: the statuses that stopped the scenario rank last, and so does a
+#: status not listed (a future one).
+STOPPED_RANK = 3
 STATUS_RANK = {
-    "ok": 0,
-    "unconverged": 1,
-    "infeasible": 2,
-    "diverged": 3,
-    "timeout": 3,
-    "invalid": 3,
-    "error": 3,
+    **{Status.OK: 0, Status.UNCONVERGED: 1, Status.INFEASIBLE: 2},
+    **dict.fromkeys(STOPPED, STOPPED_RANK),
 }
-ABORTED_RANK = 3
 #: Gap targets compared (the summary's ``gap_within_T`` columns, see bench.run.reference).
 GAP_COLUMNS = ("gap_within_1e-06", "gap_within_0.0001", "gap_within_0.01")
 #: Smallest relative noise band of a time ratio: the two-core machine's timer jitter.
@@ -227,7 +224,7 @@ def _number(row: Any, column: str) -> float:
 
 
 def _rank(status: str) -> int:
-    return STATUS_RANK.get(status, ABORTED_RANK)
+    return STATUS_RANK.get(status, STOPPED_RANK)
 
 
 def _feasible(run: RunTables, label: str, row: Any) -> float:

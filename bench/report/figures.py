@@ -30,6 +30,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from bench.core import STOPPED
+
 if TYPE_CHECKING:
     import pandas as pd
     from matplotlib.axes import Axes
@@ -807,7 +809,7 @@ def totals_bar_figure(
     ax_int, ax_time = fig.subplots(1, 2, sharey=True)
     y = np.arange(count)
     status = rows["status"].astype(str).to_numpy()
-    stopped = np.isin(status, ("error", "diverged", "invalid", "timeout"))
+    stopped = np.isin(status, STOPPED)
     for ax, column, xlabel in (
         (ax_int, "objective_integral", f"objective integral [{integral_units(units)}]"),
         (ax_time, "total_time", "total time [s]"),

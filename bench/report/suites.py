@@ -38,6 +38,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from bench.core import STOPPED
+
 if TYPE_CHECKING:
     import pandas as pd
     from matplotlib.figure import Figure
@@ -49,8 +51,6 @@ if TYPE_CHECKING:
 GAP_TARGETS = (1e-6, 1e-4, 1e-2)
 #: Fraction of a run's planned steps within 1e-6 for the run to count as a success.
 SUCCESS_FRACTION = 0.99
-#: Statuses of runs that stopped before the end of their trajectory.
-STOPPED = ("error", "diverged", "invalid", "timeout")
 #: Above this many scenarios a report draws no per-scenario figures (see report_scenarios).
 SCENARIO_FIGURE_LIMIT = 40
 

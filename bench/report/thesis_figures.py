@@ -41,6 +41,8 @@ from typing import Any
 
 import numpy as np
 
+from bench.core import STOPPED, Status
+
 #: The thesis's objective at each level (ch. 7).
 THESIS_OBJECTIVES = {"position": "potential", "velocity": "kinetic", "acceleration": "power"}
 LEVEL_NAMES = {
@@ -49,8 +51,6 @@ LEVEL_NAMES = {
     "acceleration": "total power, acceleration level",
 }
 COLOURS = {"position": "#1f77b4", "velocity": "#d62728", "acceleration": "#2ca02c"}
-#: Statuses of a resolution that stopped before the end of the trajectory.
-STOPPED = ("diverged", "error", "timeout", "invalid")
 #: (file stem, thesis figure, steps-table column, axis label)
 FIGURES = (
     ("figure_9_1_tip_x", "9.1", "x_c", "x_c [m]"),
@@ -82,7 +82,7 @@ def select_resolutions(steps: Any, summary: Any | None = None) -> dict[str, Any]
         first = keys.sort_values(["ga", "method", "seed"]).iloc[0]
         frame = rows[rows["scenario"] == first["scenario"]].sort_values("step").copy()
         frame.attrs["scenario"] = str(first["scenario"])
-        status, reason = "ok", ""
+        status, reason = Status.OK, ""
         if summary is not None and "scenario" in summary:
             match = summary[summary["scenario"] == first["scenario"]]
             if len(match):

@@ -35,8 +35,8 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
+from bench.core import LEVELS
 from bench.errors import ConfigError, RRBenchError, UnknownPluginError
-from bench.objectives import LEVELS
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -266,11 +266,11 @@ def parse_config(data: Mapping[str, Any], source: str = "<config>") -> RunConfig
             for t in suites.expand(s, man, f"{where}.trajectories[{i}]")
         ]
         objectives = [
-            (_canonical(OBJECTIVES, s, f"{where}.objectives[{i}]"), OBJECTIVES.get(s.split("[")[0]))
+            (_canonical(OBJECTIVES, s, f"{where}.objectives[{i}]"), OBJECTIVES.class_of(s))
             for i, s in enumerate(lists["objectives"])
         ]
         methods = [
-            (_canonical(METHODS, s, f"{where}.methods[{i}]"), METHODS.get(s.split("[")[0]))
+            (_canonical(METHODS, s, f"{where}.methods[{i}]"), METHODS.class_of(s))
             for i, s in enumerate(lists["methods"])
         ]
         count = 0

@@ -68,6 +68,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, TYPE_CHECKING, Any, ClassVar, Protocol
 
+from bench.core import Status
 from bench.errors import ConfigError, RRBenchError
 
 if TYPE_CHECKING:  # the command line imports this module: keep it free of numpy
@@ -191,10 +192,10 @@ def plugin_modules(scenario: Scenario) -> tuple[str, ...]:
     from bench.trajectory import TRAJECTORIES
 
     classes = (
-        METHODS.get(scenario.method.split("[")[0]),
-        MANIPULATORS.get(scenario.manipulator.split("[")[0]),
-        OBJECTIVES.get(scenario.objective.split("[")[0]),
-        TRAJECTORIES.get(scenario.trajectory.split("[")[0]),
+        METHODS.class_of(scenario.method),
+        MANIPULATORS.class_of(scenario.manipulator),
+        OBJECTIVES.class_of(scenario.objective),
+        TRAJECTORIES.class_of(scenario.trajectory),
     )
     return tuple(dict.fromkeys(cls.__module__ for cls in classes))
 
@@ -313,7 +314,7 @@ def _timeout_outcome(
         "grading": "the method finished, but grading it against the reference did not end",
     }[phase]
     reason = f"killed after {seconds:.1f} s (timeout {limit:g} s): {what}"
-    summary = {"status": "timeout", "reason": reason, "total_time": seconds}
+    summary = {"status": Status.TIMEOUT, "reason": reason, "total_time": seconds}
     return ScenarioOutcome(task.index, {}, summary, seconds, worker)
 
 
@@ -354,7 +355,7 @@ def _died_outcome(
         phase, "the method's loop" + (f", after step {step}" if step else "")
     )
     summary = {
-        "status": "error",
+        "status": Status.ERROR,
         "reason": f"worker process died during {where} ({how})",
         "total_time": seconds,
     }
@@ -652,7 +653,7 @@ def _worker_loop(receive: Callable[[], object | None], send: Callable[[object], 
             pickle.dumps(outcome)  # an unpicklable summary is a plugin bug, reported below
         except BaseException as exc:  # SystemExit, KeyboardInterrupt from a plugin: a status
             summary = {
-                "status": "error",
+                "status": Status.ERROR,
                 "reason": f"worker: {_describe_exception(exc)}",
                 "total_time": time.perf_counter() - tic,
             }
@@ -1135,7 +1136,10 @@ class DaskExecutor(Executor):
                 try:
                     outcome = future.result()
                 except Exception as exc:  # a lost Dask worker, a task that could not run
-                    summary = {"status": "error", "reason": f"dask: {type(exc).__name__}: {exc}"}
+                    summary = {
+                        "status": Status.ERROR,
+                        "reason": f"dask: {type(exc).__name__}: {exc}",
+                    }
                     outcome = ScenarioOutcome(task.index, {}, summary, 0.0, "dask")
                 listener.started(task)
                 listener.finished(task, outcome)

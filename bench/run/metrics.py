@@ -51,6 +51,7 @@ from typing import Any
 
 import numpy as np
 
+from bench.core import Status
 from bench.manipulator import Manipulator
 from bench.method import Resolution
 from bench.objectives import Objective
@@ -389,14 +390,14 @@ def grade(
     summary["reference"] = ref_name
     summary["below_reference_steps"] = int(np.sum(verdict["below_reference"]))
     summary.update(reference.gap_summary(gap, verdict["graded"]) if ref_name else {})
-    if summary["status"] in ("ok", "unconverged") and summary["infeasible_steps"]:
+    if summary["status"] in (Status.OK, Status.UNCONVERGED) and summary["infeasible_steps"]:
         reason = (
             f"{summary['infeasible_steps']} of {done} steps infeasible "
             f"(first: {summary['first_infeasible']})"
         )
-        if summary["status"] == "unconverged":
+        if summary["status"] == Status.UNCONVERGED:
             reason += f"; {summary['reason']}"
-        summary["status"], summary["reason"] = "infeasible", reason
+        summary["status"], summary["reason"] = Status.INFEASIBLE, reason
     return steps, summary
 
 
@@ -453,20 +454,19 @@ def source_identity(scenario: Any) -> dict[str, str]:
     from bench.manipulator import MANIPULATORS
     from bench.method import METHODS
     from bench.objectives import OBJECTIVES
-    from bench.params import parse_name
     from bench.run.reference import reference_for
     from bench.trajectory import TRAJECTORIES
 
     model = MANIPULATORS.create(scenario.manipulator)
-    objective = parse_name(scenario.objective)[0]
-    ref_cls = reference_for(scenario.level, objective, model)
+    objective = OBJECTIVES.class_of(scenario.objective)
+    ref_cls = reference_for(scenario.level, objective.name, model)
     return {
-        "method_source": plugin_source(METHODS.get(parse_name(scenario.method)[0])),
+        "method_source": plugin_source(METHODS.class_of(scenario.method)),
         "manipulator_source": plugin_source(type(model)),
         # data a model reads besides its source (a URDF file: urdf's data_hash)
         "manipulator_data": str(getattr(model, "data_hash", "")),
-        "objective_source": plugin_source(OBJECTIVES.get(objective)),
-        "trajectory_source": plugin_source(TRAJECTORIES.get(parse_name(scenario.trajectory)[0])),
+        "objective_source": plugin_source(objective),
+        "trajectory_source": plugin_source(TRAJECTORIES.class_of(scenario.trajectory)),
         "reference_source": plugin_source(ref_cls) if ref_cls is not None else "",
         "grading_version": grading_version(),
     }

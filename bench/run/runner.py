@@ -53,6 +53,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from bench.core import FAILED, Status
 from bench.errors import ConfigError, RRBenchError
 from bench.run.config import RunConfig, Scenario
 
@@ -224,7 +225,7 @@ def run_scenario(
         )
     except Exception as exc:  # the scenario could not even start: record it
         return {}, {
-            "status": "error",
+            "status": Status.ERROR,
             "reason": f"setup: {type(exc).__name__}: {exc}",
             "total_time": time.perf_counter() - tic,
         }
@@ -252,7 +253,7 @@ def run_scenario(
         on_phase("grading")
     if resolution.steps_done == 0:  # stopped before its first step: nothing to grade
         return {}, {
-            "status": resolution.status if resolution.status != "ok" else "error",
+            "status": resolution.status if resolution.status != Status.OK else Status.ERROR,
             "reason": resolution.reason or "no step was done",
             "steps_done": 0,
             "total_time": time.perf_counter() - tic,
@@ -265,14 +266,14 @@ def run_scenario(
         )
         if tampered:
             shown = ", ".join(tampered[:5]) + (" ..." if len(tampered) > 5 else "")
-            summary["status"] = "invalid"
+            summary["status"] = Status.INVALID
             summary["reason"] = (
                 f"the method changed the framework's code while it ran ({shown}); restored "
                 "before grading, but its answers were computed with it"
             )
     except Exception as exc:
         return {}, {
-            "status": "error",
+            "status": Status.ERROR,
             "reason": f"metrics: {type(exc).__name__}: {exc}",
             "total_time": time.perf_counter() - tic,
         }
@@ -320,7 +321,7 @@ def environment(config: RunConfig | None = None) -> dict[str, Any]:
             pairs = ((METHODS, scenario.method), (MANIPULATORS, scenario.manipulator))
             for registry, spec in pairs:
                 try:
-                    classes.append(registry.get(spec.split("[")[0]))
+                    classes.append(registry.class_of(spec))
                 except RRBenchError:
                     continue
         files = plugin_files(dict.fromkeys(classes))
@@ -459,9 +460,6 @@ def default_run_dir(config: RunConfig, root: Path = Path("reports")) -> Path:
     return root / f"{config.name}-{stamp}"
 
 
-#: Statuses that are not cached: the plugin broke or hung, or the run was cut short, so
-#: running it again may give another answer. ``diverged`` is a result, and cached.
-UNCACHED = ("error", "invalid", "timeout")
 #: Longest text kept in a table cell (a step's message, a scenario's reason) [characters].
 TEXT_LIMIT = 2000
 #: The file that marks a directory as an rrbench run directory.
@@ -478,7 +476,7 @@ def _finished_record(scen_dir: Path, key: str) -> tuple[dict[str, Any], Any] | N
     """The summary and step table of a scenario finished in an earlier run, or None.
 
     None when there is no record, or it is of a status that is not cached
-    (:data:`UNCACHED`); :class:`DamagedRecord`, saying what is wrong, for a record
+    (:data:`bench.core.FAILED`); :class:`DamagedRecord`, saying what is wrong, for a record
     that does not read back whole: its summary is not a JSON object with a status,
     the key stored in it is not its file name (a record copied over another), its
     step table is missing or unreadable, or holds another number of steps.
@@ -500,7 +498,7 @@ def _finished_record(scen_dir: Path, key: str) -> tuple[dict[str, Any], Any] | N
         raise DamagedRecord(f"{path.name}: not a scenario record")
     if record.get("key") != key:
         raise DamagedRecord(f"{path.name}: holds the record of key {record.get('key')!r}")
-    if record["status"] in UNCACHED:
+    if record["status"] in FAILED:
         return None
     table = scen_dir / f"{key}.parquet"
     try:

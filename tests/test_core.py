@@ -1,0 +1,59 @@
+"""bench.core: the statuses and levels, their plain values, and that they load no numpy."""
+
+from __future__ import annotations
+
+import io
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from bench.core import FAILED, LEVELS, STOPPED, Status
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.mark.parametrize("status", list(Status))
+def test_a_status_is_written_as_its_plain_value(status):
+    value = status.value
+    assert status == value and hash(status) == hash(value)
+    assert str(status) == f"{status}" == value and f"{status:>12}" == f"{value:>12}"
+    assert json.dumps({"status": status}) == json.dumps({"status": value})
+    buffer = io.BytesIO()
+    pd.DataFrame({"status": [status, value]}).to_parquet(buffer)
+    back = pd.read_parquet(io.BytesIO(buffer.getvalue()))["status"].tolist()
+    assert back == [value, value] and all(type(v) is str for v in back)
+
+
+def test_the_groupings_partition_the_statuses():
+    assert [s.value for s in Status] == [
+        "ok",
+        "unconverged",
+        "infeasible",
+        "error",
+        "diverged",
+        "invalid",
+        "timeout",
+    ]
+    ran_to_the_end = {Status.OK, Status.UNCONVERGED, Status.INFEASIBLE}
+    assert set(STOPPED) == set(Status) - ran_to_the_end
+    # a failure of the plugin or the run stops the scenario; a divergence is a result
+    assert set(FAILED) == set(STOPPED) - {Status.DIVERGED}
+    assert pd.Series(["ok", "timeout", "diverged"]).isin(FAILED).tolist() == [False, True, False]
+    assert LEVELS == ("position", "velocity", "acceleration")
+
+
+def test_parsing_a_config_loads_neither_numpy_nor_the_model_layer():
+    code = (
+        "import sys, bench.core, bench.run.config\n"
+        "loaded = sorted(m for m in ('numpy', 'bench.manipulator', 'bench.model') "
+        "if m in sys.modules)\n"
+        "assert not loaded, loaded\n"
+    )
+    done = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=ROOT
+    )
+    assert done.returncode == 0, done.stderr
