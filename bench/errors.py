@@ -1,7 +1,7 @@
 """Exceptions of rrbench.
 
-Every error the user can fix (bad configuration, unknown plugin name) is an `RRBenchError`; the
-CLI prints its message without a traceback and exits with status 2.
+Every error the user can fix (bad configuration, unknown plugin name) is an
+:class:`RRBenchError`; the CLI prints its message without a traceback and exits with status 2.
 """
 
 from __future__ import annotations
@@ -16,8 +16,8 @@ class RRBenchError(Exception):
 class ConfigError(RRBenchError):
     """A bad configuration value.
 
-    `str()` reads like ``config key 'levels[1]': unknown level 'pos'; accepted: position,
-    velocity, acceleration``; the ``accepted`` part appears only when `accepted` is given.
+    ``str()`` reads like ``config key 'levels[1]': unknown level 'pos'; accepted: position,
+    velocity, acceleration``; the ``accepted`` part appears only when ``accepted`` is given.
     A key that starts with "-" is called an option (``option '--timeout': ...``), one in
     capitals an environment variable.
     """
@@ -41,7 +41,7 @@ class ConfigError(RRBenchError):
 class UnknownPluginError(RRBenchError):
     """A plugin name that is not registered.
 
-    `str()` reads like ``unknown method 'foo'; registered methods: a, b, c``.
+    ``str()`` reads like ``unknown method 'foo'; registered methods: a, b, c``.
     """
 
     def __init__(self, kind: str, name: str, registered: Sequence[str]) -> None:

@@ -4,8 +4,8 @@ A plugin configuration is identified by its parametrized name, e.g.
 ``slsqp[ftol=1e-10,maxiter=50]``: the plugin name followed by an optional bracketed list of
 ``key=value`` pairs. That one string is at once the CLI filter, the results-table key and the
 plot label, so it has a canonical form
-(`canonical_name`): only the parameters that differ from their defaults, in declaration order, with
-values written by `format_value`.
+(:func:`canonical_name`): only the parameters that differ from their defaults, in declaration order,
+with values written by :func:`format_value`.
 
 Supported parameter types (the type of the declared default decides): bool, int, float, str,
 tuple of those, and None (meaning "optional"; then "none", a float or a string is accepted).
@@ -30,8 +30,8 @@ def parse_name(text: str) -> tuple[str, dict[str, str]]:
     ``"slsqp[ftol=1e-10, maxiter=50]"`` gives ``("slsqp", {"ftol": "1e-10", "maxiter": "50"})``
     and ``"slsqp"`` gives ``("slsqp", {})``. Whitespace around names, keys and values is ignored.
     Tuple values are written in parentheses, ``hold[joints=(s1,theta)]``; commas inside
-    parentheses do not separate parameters. Values are returned verbatim (stripped); `coerce`
-    converts them. Malformed text raises `ConfigError` whose key is `text`.
+    parentheses do not separate parameters. Values are returned verbatim (stripped); :func:`coerce`
+    converts them. Malformed text raises :class:`ConfigError` whose key is ``text``.
     """
 
     def fail(message: str) -> ConfigError:
@@ -99,15 +99,15 @@ def _parse_params(body: str, fail: Callable[[str], ConfigError]) -> dict[str, st
 
 
 def coerce(key: str, raw: str, default: object, domain: Domain | None = None) -> object:
-    """Convert the raw string `raw` of parameter `key` to the type of its `default`.
+    """Convert the raw string ``raw`` of parameter ``key`` to the type of its ``default``.
 
     bool: true/false/1/0/yes/no (case-insensitive); int: ``int(raw)``; float: ``float(raw)``
     (``1e-10``, ``inf``, ``-inf``; NaN is refused); str: the stripped text; tuple: ``(a,b)``
     (parentheses optional, ``()`` is empty, ``(a,)`` or ``(a)`` one element), each element coerced
     like the element type of ``domain`` (a :class:`TupleOf`) if given, else like the default's
     first element (str if the default is empty); None: ``none`` gives None,
-    otherwise a float if it parses, else the string. A bad value raises `ConfigError(key, ...)`,
-    e.g. "expected a float, got 'abc'". An unsupported default type is a plugin bug: `TypeError`.
+    otherwise a float if it parses, else the string. A bad value raises ``ConfigError(key, ...)``,
+    e.g. "expected a float, got 'abc'". An unsupported default type is a plugin bug: ``TypeError``.
     """
     text = raw.strip()
     if isinstance(default, bool):
@@ -147,7 +147,7 @@ def coerce(key: str, raw: str, default: object, domain: Domain | None = None) ->
 
 
 def _to_float(key: str, raw: str) -> float:
-    """`float(raw)` that refuses NaN and reports failures as `ConfigError`."""
+    """``float(raw)`` that refuses NaN and reports failures as :class:`ConfigError`."""
     try:
         value = float(raw)
     except ValueError:
@@ -158,7 +158,7 @@ def _to_float(key: str, raw: str) -> float:
 
 
 def format_value(v: object) -> str:
-    """Canonical text of a parameter value, the inverse of `coerce`.
+    """Canonical text of a parameter value, the inverse of :func:`coerce`.
 
     bool -> "true"/"false"; int -> ``str(v)``; float -> ``repr(float(v))`` (so integer-valued
     floats keep their ".0", e.g. "100.0", and 1e-10 is "1e-10"); tuple -> "(a,b)" with elements
@@ -178,12 +178,13 @@ def format_value(v: object) -> str:
 
 
 def canonical_name(name: str, params: Mapping[str, object], defaults: Mapping[str, object]) -> str:
-    """The identity string of plugin `name` configured with `params`.
+    """The identity string of plugin ``name`` configured with ``params``.
 
     Lists only the parameters whose value differs (``!=``) from the default, in the order of
-    `defaults` (declaration order), as ``key=format_value(value)`` joined by "," without spaces:
-    ``slsqp[ftol=1e-10,maxiter=50]``, or plain ``slsqp`` when none differ. Keys of `params` absent
-    from `defaults` raise `ValueError` (they would silently drop out of the identity).
+    ``defaults`` (declaration order), as ``key=format_value(value)`` joined by "," without
+    spaces: ``slsqp[ftol=1e-10,maxiter=50]``, or plain ``slsqp`` when none differ. Keys of
+    ``params`` absent from ``defaults`` raise ``ValueError`` (they would silently drop out of the
+    identity).
     """
     extra = [k for k in params if k not in defaults]
     if extra:
@@ -203,9 +204,10 @@ def resolve_params(
     defaults: Mapping[str, object],
     domains: Mapping[str, Domain] | None = None,
 ) -> dict[str, object]:
-    """Full parameter dict of plugin `name` (a `kind`, e.g. "method"): `defaults` updated with the
-    `coerce`d `raw` values. An undeclared key ``k`` raises ``ConfigError(key="name[k]", ...)``
-    listing the accepted keys; a bad value raises `ConfigError` with the same key form."""
+    """Full parameter dict of plugin ``name`` (a ``kind``, e.g. "method"): ``defaults`` updated
+    with the ``raw`` values converted by :func:`coerce`. An undeclared key ``k`` raises
+    ``ConfigError(key="name[k]", ...)`` listing the accepted keys; a bad value raises
+    :class:`ConfigError` with the same key form."""
     resolved = dict(defaults)
     for k, text in raw.items():
         key = f"{name}[{k}]"
