@@ -136,7 +136,7 @@ def _all_names(tree: ast.Module) -> set[str]:
     return names
 
 
-def _resolves(target: str, root: Path) -> bool:
+def resolves(target: str, root: Path) -> bool:
     """Whether a qualified target (``bench.run.runner.run``) names a module or a name in one."""
     parts = target.split(".")
     for cut in range(len(parts), 0, -1):
@@ -175,7 +175,7 @@ def reference_problems(text: str, tree: ast.Module, root: Path) -> list[tuple[in
         target = target.split("<")[-1].rstrip(">").strip()  # :func:`title <target>`
         head = target.split(".")[0]
         if head in PACKAGES:
-            ok = _resolves(target, root)
+            ok = resolves(target, root)
         elif "." in target:
             continue  # another library's name (``html.escape``), or Class.member below
         else:

@@ -1,11 +1,14 @@
 """The README's numbers and pointers hold: its scenario count is what the default config
 expands to, its quick start is the two documented commands, and it points inside the
-repository for the thesis notes."""
+repository for the thesis notes, and every module path or package name that it and the docs
+give exists in the tree."""
 
 from __future__ import annotations
 
 import re
 from pathlib import Path
+
+import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 README = (ROOT / "README.md").read_text(encoding="utf-8")
@@ -43,3 +46,49 @@ def test_the_tests_never_use_the_users_cache():
 
     home = Path.home() / ".cache" / "rrbench"
     assert cache_dir().resolve() != home.resolve()
+
+
+def stale_mentions(text: str) -> list[str]:
+    """The repository paths (``bench/run/``) and dotted package names (``bench.run.metrics``)
+    a Markdown text gives that do not exist in the tree; ``NAME``-style placeholders aside."""
+    from test_docstrings import resolves
+
+    stale = set()
+    for token in re.findall(r"(?<![\w.-])(?:bench|methods|manipulators)[./][\w./*-]*", text):
+        token = token.rstrip(".,:")
+        if re.search(r"\b[A-Z]{2,}\b", token):  # a placeholder: manipulators/NAME.py
+            continue
+        if "/" in token:
+            ok = any(ROOT.glob(token.rstrip("/"))) if "*" in token else (ROOT / token).exists()
+        else:
+            ok = resolves(token, ROOT)
+        if not ok:
+            stale.add(token)
+    return sorted(stale)
+
+
+DOCS = [
+    "README.md",
+    "benchmarks/README.md",
+    *sorted(f"docs/{p.name}" for p in ROOT.glob("docs/*.md")),
+]
+
+
+@pytest.mark.parametrize("doc", DOCS)
+def test_every_module_and_name_the_docs_give_exists(doc):
+    stale = stale_mentions((ROOT / doc).read_text(encoding="utf-8"))
+    assert not stale, f"{doc} names what does not exist: {stale}"
+
+
+def test_a_moved_module_or_function_is_caught():
+    text = (
+        "See `bench/run/no_such.py`, `bench.run.metrics.no_such`, bench.no_such and\n"
+        "`bench/suites/data/*.nothing`; fine: `bench.run.metrics.grade`, `bench/run/`,\n"
+        "`manipulators/NAME.py`, `rrbench.methods`, `methods/`."
+    )
+    assert stale_mentions(text) == [
+        "bench.no_such",
+        "bench.run.metrics.no_such",
+        "bench/run/no_such.py",
+        "bench/suites/data/*.nothing",
+    ]
