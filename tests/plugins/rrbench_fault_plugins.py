@@ -17,8 +17,8 @@ import subprocess
 import sys
 import time
 import warnings
-from collections.abc import Iterator
 
+import _plugin_registration
 import numpy as np
 
 from bench.method import METHODS, Method, StepResult
@@ -168,14 +168,6 @@ for _cls in PLUGINS:
     METHODS.register(_cls)
 
 
-@contextlib.contextmanager
-def registered() -> Iterator[None]:
-    """Register the hostile plugins for the duration of a ``with`` block."""
-    METHODS.names()
-    for cls in PLUGINS:
-        METHODS.register(cls)
-    try:
-        yield
-    finally:
-        for cls in PLUGINS:
-            METHODS._classes.pop(cls.name, None)
+def registered() -> contextlib.AbstractContextManager[None]:
+    """Register the fault plugins for the duration of a ``with`` block."""
+    return _plugin_registration.registered(PLUGINS)

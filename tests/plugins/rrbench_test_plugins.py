@@ -10,8 +10,8 @@ from __future__ import annotations
 import contextlib
 import os
 import time
-from collections.abc import Iterator
 
+import _plugin_registration
 import numpy as np
 
 from bench.method import METHODS, Method, StepResult
@@ -72,14 +72,6 @@ for _cls in PLUGINS:
     METHODS.register(_cls)
 
 
-@contextlib.contextmanager
-def registered() -> Iterator[None]:
+def registered() -> contextlib.AbstractContextManager[None]:
     """Register the test plugins for the duration of a ``with`` block."""
-    METHODS.names()  # discover the built-ins first, so that only ours are removed after
-    for cls in PLUGINS:
-        METHODS.register(cls)
-    try:
-        yield
-    finally:
-        for cls in PLUGINS:
-            METHODS._classes.pop(cls.name, None)
+    return _plugin_registration.registered(PLUGINS)
