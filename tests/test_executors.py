@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
+from run_tables import untimed_tables
 
 from bench.errors import ConfigError
 from bench.method import METHODS
@@ -50,17 +51,6 @@ def _config(methods, levels=("position", "velocity"), timeout=None, steps=6, see
     return parse_config({"run": {"seeds": list(seeds)}, "grid": [grid]})
 
 
-def _tables(out):
-    """The run's summary and step tables without the columns that are seconds of this machine."""
-    summary = pd.read_parquet(out / "summary.parquet")
-    steps = pd.read_parquet(out / "steps.parquet")
-    drop = list(runner.TIMING_COLUMNS)
-    return (
-        summary.drop(columns=[c for c in drop if c in summary]),
-        steps.drop(columns=[c for c in drop if c in steps]),
-    )
-
-
 IDENTITY_CONFIG = """
 [run]
 name = "identity"
@@ -87,7 +77,7 @@ def serial_tables(identity_config, tmp_path_factory):
     out = tmp_path_factory.mktemp("serial")
     config = load_config(identity_config)
     runner.run(config, out, progress=False, executor=SerialExecutor())
-    summary, steps = _tables(out)
+    summary, steps = untimed_tables(out)
     assert len(summary) == len(config.scenarios) == 4
     assert set(summary["status"]) <= {"ok", "unconverged"}
     assert len(steps) == 4 * 6
@@ -96,7 +86,7 @@ def serial_tables(identity_config, tmp_path_factory):
 
 def _assert_same_tables(out, expected):
     """Bit for bit: an exact comparison of every column but the timings."""
-    summary, steps = _tables(out)
+    summary, steps = untimed_tables(out)
     pd.testing.assert_frame_equal(summary, expected[0], check_exact=True)
     pd.testing.assert_frame_equal(steps, expected[1], check_exact=True)
 

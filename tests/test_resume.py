@@ -12,6 +12,7 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
+from run_tables import untimed_tables
 
 from bench.run import runner
 from bench.run.config import load_config
@@ -71,17 +72,6 @@ def quick_config(tmp_path):
     return load_config(path)
 
 
-def _tables(out):
-    """Summary and steps without timing columns, in the config's order."""
-    summary = pd.read_parquet(out / "summary.parquet")
-    steps = pd.read_parquet(out / "steps.parquet")
-    drop = list(runner.TIMING_COLUMNS)
-    return (
-        summary.drop(columns=[c for c in drop if c in summary]),
-        steps.drop(columns=[c for c in drop if c in steps]),
-    )
-
-
 def _executed(out):
     return json.loads((out / "environment.json").read_text())["executed"]
 
@@ -137,8 +127,8 @@ def test_sigkill_in_the_middle_then_resume(test_plugins, config_path, tmp_path):
 
     fresh = tmp_path / "uninterrupted"
     runner.run(load_config(config_path), fresh, progress=False, executor=SerialExecutor())
-    summary, steps = _tables(out)
-    expected_summary, expected_steps = _tables(fresh)
+    summary, steps = untimed_tables(out)
+    expected_summary, expected_steps = untimed_tables(fresh)
     # no row lost, none duplicated, every value the same
     assert summary["key"].is_unique and len(summary) == total
     assert not steps.duplicated(subset=["scenario", "step"]).any()
@@ -180,7 +170,7 @@ def test_damaged_scenario_files_are_run_again(test_plugins, quick_config, tmp_pa
     config = quick_config
     tmp_path = tmp_path / "run"
     runner.run(config, tmp_path, progress=False, executor=SerialExecutor())
-    expected = _tables(tmp_path)
+    expected = untimed_tables(tmp_path)
     resolved = json.loads((tmp_path / "resolved.json").read_text())["scenarios"]
     scen = tmp_path / "scenarios"
     ok_keys = [s["key"] for s in resolved if s["method"] != "test-fault"]
@@ -192,5 +182,5 @@ def test_damaged_scenario_files_are_run_again(test_plugins, quick_config, tmp_pa
     runner.run(config, tmp_path, progress=False, executor=SerialExecutor())
     assert _executed(tmp_path) == 2 + 2  # the two damaged ones and the two failures
     assert not stale.exists()
-    for got, want in zip(_tables(tmp_path), expected, strict=True):
+    for got, want in zip(untimed_tables(tmp_path), expected, strict=True):
         pd.testing.assert_frame_equal(got, want, check_exact=True)
