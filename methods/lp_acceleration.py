@@ -42,10 +42,11 @@ from bench.objectives import Objective
 from bench.params import TOLERANCE
 from bench.problem import StepProblem
 from bench.trajectory import TaskTrajectory
-from methods.qp_velocity import (
+from methods._convex import (
     BoxQP,
     Polished,
     active_set_polish,
+    clarabel_failure,
     describe_active,
     mass_factor,
     solved,
@@ -73,10 +74,9 @@ class LPAcceleration(Method):
     ) -> None:
         """Build the parametrised LP and the tie-break QP once."""
         super().setup(model, level, objective, trajectory, rng)
-        rows = model.task_dim + model.n_loops
-        self.lp = BoxQP(model.n_joints, rows, quadratic=False, linear=True)
-        self.tie_break = BoxQP(model.n_joints, rows, quadratic=True, linear=False)
-        self.recession = BoxQP(model.n_joints, rows, quadratic=False, linear=True)
+        self.lp = BoxQP.for_model(model, quadratic=False, linear=True)
+        self.tie_break = BoxQP.for_model(model, quadratic=True, linear=False)
+        self.recession = BoxQP.for_model(model, quadratic=False, linear=True)
 
     def step(self, problem: StepProblem) -> StepResult:
         model, n = problem.model, problem.n
@@ -167,9 +167,4 @@ class LPAcceleration(Method):
             )
             if solved(ray.status) and ray.u is not None and float(c @ ray.u) < -1e-9 * size:
                 status = f"unbounded (descent ray c.d = {float(c @ ray.u):.3g}; Clarabel: {status})"
-        return StepResult(
-            np.asarray(problem.u0, float),
-            converged=False,
-            iterations=iterations,
-            message=f"Clarabel: {status}",
-        )
+        return clarabel_failure(problem, status, iterations)

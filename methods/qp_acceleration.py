@@ -35,7 +35,7 @@ from bench.objectives import Objective
 from bench.params import Interval
 from bench.problem import StepProblem
 from bench.trajectory import TaskTrajectory
-from methods.qp_velocity import BoxQP, active_set_polish, describe_active, solved
+from methods._convex import BoxQP, solve_and_polish
 
 
 @METHODS.register
@@ -58,35 +58,11 @@ class QPAcceleration(Method):
     ) -> None:
         """Build the parametrised QP once (epsilon's domain is checked by the framework)."""
         super().setup(model, level, objective, trajectory, rng)
-        rows = model.task_dim + model.n_loops
-        self.qp = BoxQP(model.n_joints, rows, quadratic=True, linear=True)
+        self.qp = BoxQP.for_model(model, quadratic=True, linear=True)
 
     def step(self, problem: StepProblem) -> StepResult:
         epsilon = float(self.params["epsilon"])
         c = problem.cost_gradient(problem.u0)
         hessian = 2.0 * epsilon * np.eye(problem.n)
-        answer = self.qp.solve(
-            problem.A,
-            problem.b,
-            problem.lower,
-            problem.upper,
-            R=math.sqrt(2.0 * epsilon) * np.eye(problem.n),
-            c=c,
-        )
-        if not solved(answer.status) or answer.u is None:
-            return StepResult(
-                np.asarray(problem.u0, float),
-                converged=False,
-                iterations=answer.iterations,
-                message=f"Clarabel: {answer.status}",
-            )
-        polished = active_set_polish(
-            hessian, c, problem.A, problem.b, problem.lower, problem.upper, answer.u
-        )
-        u = polished.u
-        note = f"Clarabel {answer.status} in {answer.iterations} iterations"
-        if polished.certified:
-            note += f"; KKT-certified ({describe_active(problem.model, polished.active)})"
-        else:
-            note += "; active-set polishing failed, solver's point kept"
-        return StepResult(u, converged=True, iterations=answer.iterations, message=note)
+        root = math.sqrt(2.0 * epsilon) * np.eye(problem.n)  # R^T R = H
+        return solve_and_polish(self.qp, problem, hessian, root, c)

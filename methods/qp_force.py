@@ -16,7 +16,7 @@ feedback if any) and the acceleration bounds (7.119)-(7.120) with the model's
 drive limits. H is only semidefinite in all n joints, but positive definite on
 the null space of A (there qdd = W qdd_a and qdd^T H qdd = 2 |M_a qdd_a|^2, or
 2 qdd_a^T M_a qdd_a): the optimum is unique. It is found by the active-set KKT
-solve of ``qp-velocity`` (:func:`~methods.qp_velocity.active_set_polish`), started
+solve of ``qp-velocity`` (:func:`~methods._convex.active_set_polish`), started
 from the equality-constrained optimum; where its exchanges do not certify a point
 (the free optimum violating more bounds than there are free directions, as with
 drive limits), by enumerating the active sets of at most r = n - rank(A) bounds
@@ -36,7 +36,13 @@ from bench.method import METHODS, Method, StepResult
 from bench.objectives import Objective
 from bench.problem import StepProblem
 from bench.trajectory import TaskTrajectory
-from methods.qp_velocity import BoxQP, active_set_polish, describe_active, mass_factor, solved
+from methods._convex import (
+    BoxQP,
+    active_set_polish,
+    describe_active,
+    mass_factor,
+    solve_and_polish,
+)
 
 
 @METHODS.register
@@ -61,8 +67,7 @@ class QPForce(Method):
     ) -> None:
         """The fallback QP, built once (canonicalised only if it is ever needed)."""
         super().setup(model, level, objective, trajectory, rng)
-        rows = model.task_dim + model.n_loops
-        self.qp = BoxQP(model.n_joints, rows, quadratic=True, linear=True)
+        self.qp = BoxQP.for_model(model, quadratic=True, linear=True)
 
     def step(self, problem: StepProblem) -> StepResult:
         form = problem.objective.quadratic(problem.model, problem.level, problem.q, problem.qd)
@@ -99,23 +104,7 @@ class QPForce(Method):
             active = describe_active(problem.model, polished.active)
             note = f"active-set KKT solve ({tried} sets); KKT-certified ({active})"
             return StepResult(polished.u, converged=True, iterations=tried, message=note)
-        answer = self.qp.solve(a, b, problem.lower, problem.upper, R=mass_factor(hessian), c=linear)
-        if not solved(answer.status) or answer.u is None:
-            return StepResult(
-                np.asarray(problem.u0, float),
-                converged=False,
-                iterations=answer.iterations,
-                message=f"Clarabel: {answer.status}",
-            )
-        polished = active_set_polish(hessian, linear, a, b, problem.lower, problem.upper, answer.u)
-        note = f"Clarabel {answer.status} in {answer.iterations} iterations"
-        if polished.certified:
-            note += f"; KKT-certified ({describe_active(problem.model, polished.active)})"
-            return StepResult(
-                polished.u, converged=True, iterations=answer.iterations, message=note
-            )
-        note += "; active-set polishing failed, solver's point kept"
-        return StepResult(answer.u, converged=True, iterations=answer.iterations, message=note)
+        return solve_and_polish(self.qp, problem, hessian, mass_factor(hessian), linear)
 
 
 def enumerate_active_sets(

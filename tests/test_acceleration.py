@@ -369,8 +369,8 @@ def test_projection_keeps_the_joint_limits(thesis_closed):
 def test_active_set_enumeration_matches_clarabel(rng):
     """Random strictly convex QPs on the null space of A with tight boxes (several bounds
     active): the enumerated KKT point is Clarabel's optimum."""
+    from methods._convex import BoxQP, mass_factor, solved
     from methods.qp_force import enumerate_active_sets
-    from methods.qp_velocity import BoxQP, mass_factor, solved
 
     n, rows = 8, 5
     qp = BoxQP(n, rows, quadratic=True, linear=True)

@@ -17,7 +17,7 @@ from bench.method import METHODS
 from bench.model import Body, Joint, ManipulatorSpec
 from bench.objectives import OBJECTIVES
 from bench.problem import build_step
-from methods.qp_velocity import BoxQP, active_set_polish
+from methods._convex import BoxQP, active_set_polish
 from methods.reference_global import ReferenceGlobal
 from methods.slsqp_multistart import local_solves, random_feasible_starts
 
@@ -55,6 +55,16 @@ def _kkt(hessian, linear, a, b):
     n, k = len(hessian), len(b)
     kkt = np.block([[hessian, a.T], [a, np.zeros((k, k))]])
     return np.linalg.solve(kkt, np.concatenate([-linear, b]))[:n]
+
+
+def _assert_least_m_norm_inside(out, problem):
+    """``out`` converged to the direct solve of min 1/2 u^T M u s.t. A u = b, which lies
+    strictly inside the step's bounds (so no bound is active at the optimum)."""
+    assert out.converged, out.message
+    mass = problem.model.mass_matrix(problem.q)
+    direct = _kkt(mass, np.zeros(problem.n), problem.A, problem.b)
+    assert np.all(direct > problem.lower) and np.all(direct < problem.upper)
+    np.testing.assert_allclose(out.solution, direct, rtol=1e-9, atol=1e-12)
 
 
 @pytest.fixture(scope="module")
@@ -182,11 +192,7 @@ def test_qp_velocity_matches_the_kkt_solve_when_no_bound_is_active(thesis, movin
     rate = np.array([0.3, -0.2])
     problem = _step(thesis, "velocity", "kinetic", q, np.zeros(8), rate=rate)
     out = _setup("qp-velocity", thesis, "velocity", "kinetic").step(problem)
-    assert out.converged, out.message
-    mass = thesis.mass_matrix(q)
-    direct = _kkt(mass, np.zeros(8), problem.A, problem.b)
-    assert np.all(direct > problem.lower) and np.all(direct < problem.upper)
-    np.testing.assert_allclose(out.solution, direct, rtol=1e-9, atol=1e-12)
+    _assert_least_m_norm_inside(out, problem)
     assert "KKT-certified" in out.message and "no bound active" in out.message
 
 
@@ -299,11 +305,7 @@ def test_lp_acceleration_at_rest_returns_the_least_kinetic_norm_acceleration(the
     problem = _step(thesis, "acceleration", "power", q, np.zeros(8), accel=np.array([0.5, -0.4]))
     np.testing.assert_array_equal(problem.cost_gradient(np.zeros(8)), 0.0)  # degenerate LP
     out = _setup("lp-acceleration", thesis, "acceleration", "power").step(problem)
-    assert out.converged, out.message
-    mass = thesis.mass_matrix(q)
-    direct = _kkt(mass, np.zeros(8), problem.A, problem.b)
-    assert np.all(direct > problem.lower) and np.all(direct < problem.upper)
-    np.testing.assert_allclose(out.solution, direct, rtol=1e-9, atol=1e-12)
+    _assert_least_m_norm_inside(out, problem)
     assert "least-M-norm" in out.message
 
 
