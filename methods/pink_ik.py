@@ -43,6 +43,7 @@ from bench.objectives import Objective
 from bench.params import NON_NEGATIVE, POSITIVE, Text
 from bench.problem import StepProblem
 from bench.trajectory import TaskTrajectory
+from methods._urdf_ik import has_orientation, missing_extra
 
 
 @METHODS.register
@@ -71,11 +72,6 @@ class PinkIK(Method):
         "damping": NON_NEGATIVE,
     }
 
-    @classmethod
-    def certifies(cls, model: Manipulator) -> bool:
-        """Never: pink's soft tasks certify no objective's optimum."""
-        return False
-
     def setup(
         self,
         model: Manipulator,
@@ -95,9 +91,7 @@ class PinkIK(Method):
             import qpsolvers
             from pink.tasks import FrameTask, PostureTask
         except ImportError:
-            raise ConfigError(
-                "pink", "pin-pink is not installed: pip install 'rrbench[robots]'"
-            ) from None
+            raise missing_extra("pink", "pin-pink") from None
         solver = str(self.params["solver"])
         if solver not in qpsolvers.available_solvers:
             raise ConfigError(
@@ -108,7 +102,7 @@ class PinkIK(Method):
         if pin_model.nq != model.n_joints or pin_model.nv != model.n_joints:
             raise ConfigError("pink", f"{model.identity}: Pinocchio's nq, nv != the joints")
         self._pink: Any = pink
-        self._pose = self._has_orientation(model)
+        self._pose = has_orientation(model)
         q0 = model.initial_configuration()
         self._configuration = pink.Configuration(pin_model, pin_model.createData(), q0)
         self._frame_task = FrameTask(
@@ -120,14 +114,6 @@ class PinkIK(Method):
         self._posture_task = PostureTask(cost=float(self.params["posture_cost"]))
         self._posture_task.set_target(q0)
         self._solver = solver
-
-    @staticmethod
-    def _has_orientation(model: Manipulator) -> bool:
-        try:
-            model.task_transform(np.zeros(model.task_dim))
-        except (NotImplementedError, ValueError):
-            return False
-        return True
 
     def step(self, problem: StepProblem) -> StepResult:
         import pinocchio as pin

@@ -57,6 +57,7 @@ from bench.objectives import Objective
 from bench.params import POSITIVE, Interval, Options
 from bench.problem import StepProblem
 from bench.trajectory import TaskTrajectory
+from methods._urdf_ik import has_orientation, missing_extra
 
 SOLVE_TYPES = ("Speed", "Distance", "Manip1", "Manip2")
 #: Limits given to TRAC-IK for a joint without limits [rad] (ignored for continuous joints).
@@ -174,11 +175,6 @@ class TracIK(Method):
         "orientation_tries": Interval(int, 0, None),
     }
 
-    @classmethod
-    def certifies(cls, model: Manipulator) -> bool:
-        """Never: TRAC-IK certifies no objective's optimum."""
-        return False
-
     def setup(
         self,
         model: Manipulator,
@@ -195,9 +191,7 @@ class TracIK(Method):
         try:
             import pytracik
         except ImportError:
-            raise ConfigError(
-                "trac-ik", "pytracik is not installed: pip install 'rrbench[robots]'"
-            ) from None
+            raise missing_extra("trac-ik", "pytracik") from None
         base, names = chain_joints(urdf, tip)
         if names != list(model.joint_names):
             raise ConfigError(
@@ -228,15 +222,7 @@ class TracIK(Method):
         self._lib: Any = pytracik
         self._solver = solver
         self._lower, self._upper = lower, upper
-        self._pose = self._has_orientation(model)
-
-    @staticmethod
-    def _has_orientation(model: Manipulator) -> bool:
-        try:
-            model.task_transform(np.zeros(model.task_dim))
-        except (NotImplementedError, ValueError):
-            return False
-        return True
+        self._pose = has_orientation(model)
 
     def _solve(self, seed: np.ndarray, position: np.ndarray, rot: np.ndarray) -> np.ndarray:
         """One ``ik`` call: (status, q_1 .. q_n)."""
