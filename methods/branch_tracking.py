@@ -452,6 +452,18 @@ class BranchTracking(Method):
         tol = float(self.params["merge_tol"])
         return all(joint_distance(model, q, other) > tol for other in kept)
 
+    def _open(
+        self, problem: StepProblem, start: np.ndarray, fresh: list[Branch]
+    ) -> tuple[bool, int]:
+        """Solve from ``start``: a finite optimum distinct from every branch of ``fresh`` opens
+        a branch (appended to ``fresh``). Returns (whether it opened one, the solver's
+        iterations)."""
+        q, value, its = self._solve(problem, start)
+        new = math.isfinite(value) and self._is_new(problem.model, q, [b.q for b in fresh])
+        if new:
+            fresh.append(Branch(q, value, problem.step))
+        return new, its
+
     # -- the step --------------------------------------------------------------------
     def _stale(self, branch: Branch, best: float, k: int) -> bool:
         """Whether ``branch`` can be left unsolved at step ``k``: it cannot have become the best.
@@ -517,24 +529,16 @@ class BranchTracking(Method):
                 best = min((b.value for b in fresh), default=math.inf)
                 penalty = self._penalty(problem, fresh)
                 for cell, start in self._scan(problem, known, best, points, reseed, penalty):
-                    q, value, its = self._solve(problem, start)
-                    iterations += its
-                    solves += 1
-                    if math.isfinite(value) and self._is_new(model, q, [b.q for b in fresh]):
-                        fresh.append(Branch(q, value, k))
-                        opened += 1
-                    elif not reseed:
+                    new, its = self._open(problem, start, fresh)
+                    iterations, solves, opened = iterations + its, solves + 1, opened + new
+                    if not new and not reseed:
                         # that grid minimum is a known basin's: skip it for a while
                         self._claimed[tuple(cell)] = k
         elif lost:
             count = int(self.params["seeds"])
             for start in random_feasible_starts(model, problem.target, count, self.rng, problem.u0):
-                q, value, its = self._solve(problem, start)
-                iterations += its
-                solves += 1
-                if math.isfinite(value) and self._is_new(model, q, [b.q for b in fresh]):
-                    fresh.append(Branch(q, value, k))
-                    opened += 1
+                new, its = self._open(problem, start, fresh)
+                iterations, solves, opened = iterations + its, solves + 1, opened + new
 
         if not fresh:
             self._branches = []

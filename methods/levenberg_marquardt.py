@@ -252,16 +252,24 @@ class LevenbergMarquardt(Method):
                 )
 
     # -- the search ---------------------------------------------------------------------------
+    def _search_settings(self) -> tuple[float, float, float, int]:
+        """What a search reads of the parameters: the squared ``tolerance`` [cost units],
+        ``damping``, ``max_step`` [rad or m] and the ``iterations`` budget."""
+        p = self.params
+        return (
+            float(p["tolerance"]) ** 2,
+            float(p["damping"]),
+            float(p["max_step"]),
+            int(p["iterations"]),
+        )
+
     def _search(
         self, residual: Residual, q: np.ndarray, deadline: float
     ) -> tuple[np.ndarray, np.ndarray, int]:
         """Lockstep LM from the rows of q (b, n): (final q, converged (b,), evaluations)."""
         model = residual.model
         lower, upper = model.lower, model.upper
-        tol2 = float(self.params["tolerance"]) ** 2
-        damping = float(self.params["damping"])
-        max_step = float(self.params["max_step"])
-        iterations = int(self.params["iterations"])
+        tol2, damping, max_step, iterations = self._search_settings()
         q = np.clip(q, lower, upper)
         e, jac = residual.error(q), residual.jacobian(q)
         cost = np.einsum("...i,...i->...", e, e)
@@ -312,10 +320,7 @@ class LevenbergMarquardt(Method):
         """
         model = residual.model
         lower, upper = model.lower, model.upper
-        tol2 = float(self.params["tolerance"]) ** 2
-        damping = float(self.params["damping"])
-        max_step = float(self.params["max_step"])
-        iterations = int(self.params["iterations"])
+        tol2, damping, max_step, iterations = self._search_settings()
         q = np.clip(q, lower, upper)
         e, jac = residual.error(q), residual.jacobian(q)
         cost = float(e @ e)
