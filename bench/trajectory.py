@@ -359,13 +359,8 @@ class ThesisTrajectory1(Circle):
         "duration": 10.0,
         "steps": 400,
     }
-    domains = {
-        "radius": LENGTH,
-        "sweep": Interval(float, -1e3, 1e3),
-        "start_angle": Interval(float, -1e3, 1e3),
-        "duration": DURATION,
-        "steps": STEPS,
-    }
+    #: The circle's domains, but for ``start``: the start point is fixed.
+    domains = {key: domain for key, domain in Circle.domains.items() if key != "start"}
 
     def generate(self, start: np.ndarray | None = None) -> TaskTrajectory:
         """The arc from the published tip point; ``start`` is ignored."""

@@ -178,6 +178,12 @@ def _batch(a: Array, batch: int) -> Array:
     return a if a.ndim == 3 else np.broadcast_to(a, (batch,) + a.shape[-2:])
 
 
+def _batch_start(batch: int) -> tuple[Array, Array, Array]:
+    """What a batched solver of ``batch`` points starts from: converged (B,) all False,
+    iterations (B,) all 0 and the indices of the points still active (all of them)."""
+    return np.zeros(batch, dtype=bool), np.zeros(batch, dtype=int), np.arange(batch)
+
+
 def _violation(h: Array, g: Array) -> Array:
     """VIOL = max(|h_i|, max(0, g_j)) per chromosome, shape (B,)."""
     viol = np.max(np.abs(h), axis=-1, initial=0.0)
@@ -201,6 +207,32 @@ class Maturation:
     equality_multipliers: Array
     bound_multipliers: Array
     iterations: Array
+
+    @classmethod
+    def of(
+        cls,
+        program: NonlinearProgram,
+        x: Array,
+        converged: Array,
+        v: Array,
+        u: Array,
+        iterations: Array,
+    ) -> Maturation:
+        """The record of the points x (B, n) of ``program``, where a maturer stopped.
+
+        f and VIOL are evaluated at x; ``v`` (B, l) are the multipliers of h, ``u``
+        those of the finite bounds only, expanded by
+        :meth:`NonlinearProgram.full_bounds` to (B, 2n).
+        """
+        return cls(
+            x=x,
+            objective=program.objective(x),
+            violation=program.violation(x),
+            converged=converged,
+            equality_multipliers=v,
+            bound_multipliers=program.full_bounds(u),
+            iterations=iterations,
+        )
 
 
 # -- linear algebra ----------------------------------------------------------------------
@@ -352,9 +384,7 @@ def levenberg_marquardt(
     grad = np.zeros((batch, n))
     hess = np.zeros((batch, n, n))
     stale = np.ones(batch, dtype=bool)
-    converged = np.zeros(batch, dtype=bool)
-    iterations = np.zeros(batch, dtype=int)
-    active = np.arange(batch)
+    converged, iterations, active = _batch_start(batch)
     eye = np.eye(n)
     limit = np.broadcast_to(np.asarray(max_iter, dtype=int), (batch,))
     for _ in range(int(limit.max(initial=0)) + 1):
@@ -487,9 +517,7 @@ def alag(
     mu_in = np.full(u.shape, float(penalty))
     kappa = np.full(batch, float(kappa0))
     viol_ref = np.full(batch, np.inf)
-    converged = np.zeros(batch, dtype=bool)
-    iterations = np.zeros(batch, dtype=int)
-    active = np.arange(batch)
+    converged, iterations, active = _batch_start(batch)
     for _ in range(max_outer):
         if active.size == 0:
             break
@@ -535,15 +563,7 @@ def alag(
         if max_iterations is not None:
             spent = iterations[active] >= max_iterations
         active = active[~kkt & finite & ~(saturated & ~improved) & ~spent]
-    return Maturation(
-        x=x,
-        objective=program.objective(x),
-        violation=program.violation(x),
-        converged=converged,
-        equality_multipliers=v,
-        bound_multipliers=program.full_bounds(u),
-        iterations=iterations,
-    )
+    return Maturation.of(program, x, converged, v, u, iterations)
 
 
 # -- MSQP ----------------------------------------------------------------------------------
@@ -789,9 +809,7 @@ def msqp(
     v = np.zeros(h.shape)
     u = np.zeros((batch, program.n_bounds))
     mu_e = np.full(batch, float(merit_penalty))
-    converged = np.zeros(batch, dtype=bool)
-    iterations = np.zeros(batch, dtype=int)
-    active = np.arange(batch)
+    converged, iterations, active = _batch_start(batch)
     for _ in range(max_iter):
         if active.size == 0:
             break
@@ -869,12 +887,4 @@ def msqp(
         h[idx] = prog.equality(x_new)
         iterations[idx] += 1
         active = idx
-    return Maturation(
-        x=x,
-        objective=program.objective(x),
-        violation=program.violation(x),
-        converged=converged,
-        equality_multipliers=v,
-        bound_multipliers=program.full_bounds(u),
-        iterations=iterations,
-    )
+    return Maturation.of(program, x, converged, v, u, iterations)

@@ -420,6 +420,30 @@ exit status: 0 no regression (or no --fail-on-regression); 1 a regression;
 """
 
 
+#: The threshold options of ``rrbench compare``: (option, :class:`Thresholds` field, metavar,
+#: help); :func:`add_arguments` declares them and :func:`main` checks them (>= 0).
+THRESHOLD_OPTIONS = (
+    (
+        "--max-gap-drop",
+        "gap_drop",
+        "X",
+        "largest tolerated fall of a gap fraction [fraction of steps] (default %(default)g)",
+    ),
+    (
+        "--max-objective-rise",
+        "objective_rise",
+        "Y",
+        "largest tolerated relative rise of the objective integral (default %(default)g)",
+    ),
+    (
+        "--time-factor",
+        "time_factor",
+        "Z",
+        "slower beyond 1 + Z x noise band is a regression (default %(default)g; inf: never)",
+    ),
+)
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The options of ``rrbench compare``."""
     parser.add_argument("run_a", type=Path, help="baseline run directory")
@@ -429,38 +453,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="exit 1 if some common scenario regressed beyond the thresholds",
     )
-    parser.add_argument(
-        "--max-gap-drop",
-        type=float,
-        default=Thresholds.gap_drop,
-        metavar="X",
-        help="largest tolerated fall of a gap fraction [fraction of steps] (default %(default)g)",
-    )
-    parser.add_argument(
-        "--max-objective-rise",
-        type=float,
-        default=Thresholds.objective_rise,
-        metavar="Y",
-        help="largest tolerated relative rise of the objective integral (default %(default)g)",
-    )
-    parser.add_argument(
-        "--time-factor",
-        type=float,
-        default=Thresholds.time_factor,
-        metavar="Z",
-        help="slower beyond 1 + Z x noise band is a regression (default %(default)g; inf: never)",
-    )
+    for flag, name, metavar, text in THRESHOLD_OPTIONS:
+        default = getattr(Thresholds, name)
+        parser.add_argument(flag, type=float, default=default, metavar=metavar, help=text)
     parser.add_argument("--json", action="store_true", help="print the comparison as JSON")
 
 
 def main(args: argparse.Namespace) -> int:
     """``rrbench compare``: print the comparison; exit status as COMPARE_EPILOG says."""
-    for option in ("max_gap_drop", "max_objective_rise", "time_factor"):
-        value = getattr(args, option)
+    values = {}
+    for flag, name, _, _ in THRESHOLD_OPTIONS:
+        value = getattr(args, flag.removeprefix("--").replace("-", "_"))
         if not value >= 0:  # also refuses NaN
-            flag = "--" + option.replace("_", "-")
             raise RRBenchError(f"{flag}: expected a number >= 0, got {value}")
-    thresholds = Thresholds(args.max_gap_drop, args.max_objective_rise, args.time_factor)
+        values[name] = value
+    thresholds = Thresholds(**values)
     comparison = compare_runs(args.run_a, args.run_b, thresholds)
     if args.json:
         print(json.dumps(comparison.as_dict(), indent=2))

@@ -333,28 +333,51 @@ def _legend(fig: Figure, ax: Any) -> None:
     ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, frameon=False)
 
 
+def _fraction_figure(
+    runs: list[MethodRuns],
+    colours: dict[str, str],
+    x: np.ndarray,
+    fractions: Sequence[Sequence[float]],
+    xlabel: str,
+    ylabel: str,
+    base: float = 10,
+) -> Figure:
+    """One step curve per method of a fraction in [0, 1] [1] over ``x`` on a log axis of
+    ``base``: the shared frame of the ECDF and performance-profile figures."""
+    fig = _new()
+    ax = fig.add_subplot()
+    for m, fraction in zip(runs, fractions, strict=True):
+        ax.step(x, fraction, where="post", color=colours.get(m.method), lw=1.8, label=m.method)
+    ax.set_xscale("log", base=base)
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.grid(True, alpha=0.3)
+    _legend(fig, ax)
+    return fig
+
+
 def time_to_target_figure(runs: list[MethodRuns], colours: dict[str, str]) -> Figure:
     """ECDF over all (instance, seed, step) triples of the step time of the steps solved to
     1e-6: the fraction solved within each time budget (unsolved steps never count)."""
-    fig = _new()
-    ax = fig.add_subplot()
     pooled = np.concatenate([t for m in runs for t in m.times]) if runs else np.zeros(0)
     finite = pooled[np.isfinite(pooled) & (pooled > 0)]
     lo = max(float(finite.min()) / 2, 1e-6) if finite.size else 1e-5
     hi = float(finite.max()) * 2 if finite.size else 1.0
     budgets = np.logspace(math.log10(lo), math.log10(hi), 80)
+    fractions = []
     for m in runs:
         gap, time = np.concatenate(m.gaps), np.concatenate(m.times)
         solved = time[gap <= GAP_TARGETS[0]]
-        frac = [np.sum(solved <= b) / max(len(gap), 1) for b in budgets]
-        ax.step(budgets, frac, where="post", color=colours.get(m.method), lw=1.8, label=m.method)
-    ax.set_xscale("log")
-    ax.set_ylim(-0.02, 1.02)
-    ax.set_xlabel("time budget per step [s]")
-    ax.set_ylabel("fraction of (instance, step) pairs\nsolved to gap ≤ 1e-6 [1]")
-    ax.grid(True, alpha=0.3)
-    _legend(fig, ax)
-    return fig
+        fractions.append([np.sum(solved <= b) / max(len(gap), 1) for b in budgets])
+    return _fraction_figure(
+        runs,
+        colours,
+        budgets,
+        fractions,
+        "time budget per step [s]",
+        "fraction of (instance, step) pairs\nsolved to gap ≤ 1e-6 [1]",
+    )
 
 
 def profile_figure(runs: list[MethodRuns], colours: dict[str, str]) -> Figure:
@@ -367,17 +390,15 @@ def profile_figure(runs: list[MethodRuns], colours: dict[str, str]) -> Figure:
     top = max(2.0, float(np.max(ratios)) * 1.5) if ratios.size else 2.0
     taus = np.logspace(0, math.log10(top), 100)
     rho = performance_profile(times, taus) if finite.size else np.zeros((len(runs), len(taus)))
-    fig = _new()
-    ax = fig.add_subplot()
-    for m, r in zip(runs, rho, strict=True):
-        ax.step(taus, r, where="post", color=colours.get(m.method), lw=1.8, label=m.method)
-    ax.set_xscale("log", base=2)
-    ax.set_ylim(-0.02, 1.02)
-    ax.set_xlabel("τ: total time within τ × the fastest successful method [1]")
-    ax.set_ylabel("fraction of instances ρ(τ) [1]")
-    ax.grid(True, alpha=0.3)
-    _legend(fig, ax)
-    return fig
+    return _fraction_figure(
+        runs,
+        colours,
+        taus,
+        rho,
+        "τ: total time within τ × the fastest successful method [1]",
+        "fraction of instances ρ(τ) [1]",
+        base=2,
+    )
 
 
 def seeds_figure(runs: list[MethodRuns], colours: dict[str, str]) -> Figure:
