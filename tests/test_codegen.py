@@ -190,6 +190,17 @@ def _paths(key: str, tmp_path):
     return path, module_name
 
 
+def _built_once(cache):
+    """A fresh key's entry built into ``cache`` and its module dropped from sys.modules, so
+    that the next load reads the file: (key, the file, the build, the file's text)."""
+    key = source_key("test_codegen", uuid.uuid4().hex)
+    path, module_name = _paths(key, cache)
+    build = _Build()
+    load_or_build(key, "cgtest", build)
+    del sys.modules[module_name]
+    return key, path, build, path.read_text()
+
+
 def test_cache_dir_follows_the_environment(tmp_path, monkeypatch):
     monkeypatch.setenv("RRBENCH_CACHE_DIR", str(tmp_path / "here"))
     assert codegen.cache_dir() == tmp_path / "here"
@@ -228,12 +239,7 @@ def test_load_or_build_builds_on_a_miss_then_imports_from_disk(cache):
 
 
 def test_corrupted_cache_entry_is_rebuilt(cache):
-    key = source_key("test_codegen", uuid.uuid4().hex)
-    path, module_name = _paths(key, cache)
-    build = _Build()
-    load_or_build(key, "cgtest", build)
-    good = path.read_text()
-    del sys.modules[module_name]
+    key, path, build, good = _built_once(cache)
 
     garbage = "def f(q:\n    this is not python ((( \x00\n" * 7
     assert len(garbage) != len(good)  # no stale bytecode can match it
@@ -302,13 +308,8 @@ def test_cache_entry_missing_a_required_function_is_rebuilt(tmp_path, monkeypatc
 
 def test_an_edited_constant_is_caught_and_rebuilt(cache):
     """A cache entry whose text no longer matches its recorded hash is not used."""
-    key = source_key("test_codegen", uuid.uuid4().hex)
-    path, module_name = _paths(key, cache)
-    build = _Build()
-    load_or_build(key, "cgtest", build)
-    good = path.read_text()
+    key, path, build, good = _built_once(cache)
     assert good.startswith(f"{codegen.HEADER_PREFIX} key={key} expressions=")
-    del sys.modules[module_name]
     edited = good.replace("2 * q_1", "3 * q_1").replace("2*q_1", "3*q_1")
     assert edited != good
     path.write_text(edited)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from least_squares import LeastSquares
 
 from bench.method import METHODS, Method, StepResult
 from bench.objectives import OBJECTIVES
@@ -24,17 +25,6 @@ def _start(thesis, trajectory):
     return thesis.assemble(thesis.initial_configuration(), target=trajectory.x[0]).q
 
 
-class MinNormRates(Method):
-    """Least-squares rates of A qd = b: exact tracking with no optimisation."""
-
-    name = "test-min-norm"
-    levels = ("velocity", "acceleration")
-
-    def step(self, problem):
-        u = np.linalg.lstsq(problem.A, problem.b, rcond=None)[0]
-        return StepResult(u, converged=True, iterations=1)
-
-
 def test_integrator_parameters_only_for_integrated_levels():
     class PositionOnly(Method):
         name = "test-position-only"
@@ -42,7 +32,7 @@ def test_integrator_parameters_only_for_integrated_levels():
         parameters = {"tol": 1e-6}
 
     assert PositionOnly.parameters == {"tol": 1e-6}
-    assert MinNormRates.parameters == {
+    assert LeastSquares.parameters == {
         "feedback_gain": 0.0,
         "project": False,
         "integrator": "explicit",
@@ -53,7 +43,7 @@ def test_integrator_parameters_only_for_integrated_levels():
 
 def test_velocity_integration_follows_the_thesis_scheme(thesis, short_arc):
     q0 = _start(thesis, short_arc)
-    res = MinNormRates().resolve(
+    res = LeastSquares().resolve(
         thesis, short_arc, "velocity", OBJECTIVES.create("kinetic"), q0, np.zeros(8)
     )
     assert res.status == "ok"
@@ -70,7 +60,7 @@ def test_feedback_and_projection_reduce_drift(thesis, short_arc):
     kinetic = OBJECTIVES.create("kinetic")
     errors = {}
     for spec in ({}, {"feedback_gain": 20.0}, {"project": True}):
-        res = MinNormRates(**spec).resolve(thesis, short_arc, "velocity", kinetic, q0)
+        res = LeastSquares(**spec).resolve(thesis, short_arc, "velocity", kinetic, q0)
         task = np.linalg.norm(thesis.task(res.q) - short_arc.x, axis=-1).max()
         loop = np.abs(thesis.loop_closure(res.q)).max()
         errors[tuple(spec)] = (task, loop)
@@ -83,7 +73,7 @@ def test_feedback_and_projection_reduce_drift(thesis, short_arc):
 
 def test_acceleration_level_tracks_with_consistent_integration(thesis, fine_arc):
     q0 = _start(thesis, fine_arc)
-    res = MinNormRates(feedback_gain=10.0).resolve(
+    res = LeastSquares(feedback_gain=10.0).resolve(
         thesis, fine_arc, "acceleration", OBJECTIVES.create("power"), q0, np.zeros(8)
     )
     assert res.status == "ok"

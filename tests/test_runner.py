@@ -72,6 +72,18 @@ def test_objective_is_recomputed_by_the_framework(small_run):
     np.testing.assert_allclose(pos["objective_value"], model.potential_energy(q), rtol=1e-12)
 
 
+def _run_one(tmp_path, trajectory, level, objective, method):
+    """The summary of a run of one scenario on the thesis manipulator, into ``tmp_path``."""
+    grid = {
+        "manipulators": ["thesis-planar-4dof"],
+        "trajectories": [trajectory],
+        "levels": [level],
+        "objectives": [objective],
+        "methods": [method],
+    }
+    return runner.run(parse_config({"grid": [grid]}), tmp_path, progress=False)
+
+
 class Liar(Method):
     """Claims convergence while never moving: the framework's metrics must show it."""
 
@@ -85,20 +97,9 @@ class Liar(Method):
 def test_a_method_cannot_grade_itself(tmp_path, monkeypatch):
     METHODS.names()  # discover the built-ins first
     monkeypatch.setitem(METHODS._classes, "test-liar", Liar)  # removed again after the test
-    config = parse_config(
-        {
-            "grid": [
-                {
-                    "manipulators": ["thesis-planar-4dof"],
-                    "trajectories": ["thesis-trajectory-1[steps=10,duration=2.0]"],
-                    "levels": ["position"],
-                    "objectives": ["potential"],
-                    "methods": ["test-liar"],
-                }
-            ]
-        }
+    summary = _run_one(
+        tmp_path, "thesis-trajectory-1[steps=10,duration=2.0]", "position", "potential", "test-liar"
     )
-    summary = runner.run(config, tmp_path, progress=False)
     row = summary.iloc[0]
     assert row["converged_fraction"] == 1.0
     assert row["max_task_error"] > 0.05  # the tip never followed the arc
@@ -138,39 +139,19 @@ def test_scenario_that_cannot_start_is_recorded(tmp_path, monkeypatch):
 
     broken = np.full(8, np.nan)
     monkeypatch.setattr(ThesisPlanar4DOF, "initial_configuration", lambda self: broken)
-    config = parse_config(
-        {
-            "grid": [
-                {
-                    "manipulators": ["thesis-planar-4dof"],
-                    "trajectories": ["thesis-trajectory-1[steps=5]"],
-                    "levels": ["velocity"],
-                    "objectives": ["kinetic"],
-                    "methods": ["slsqp"],
-                }
-            ]
-        }
-    )
-    summary = runner.run(config, tmp_path, progress=False)
+    summary = _run_one(tmp_path, "thesis-trajectory-1[steps=5]", "velocity", "kinetic", "slsqp")
     assert summary.iloc[0]["status"] == "error"
     assert summary.iloc[0]["reason"].startswith("setup: ")
 
 
 def test_unreachable_target_is_a_failed_step_and_the_run_goes_on(tmp_path):
-    config = parse_config(
-        {
-            "grid": [
-                {
-                    "manipulators": ["thesis-planar-4dof"],
-                    "trajectories": ["line[dx=8.0,dy=0.0,steps=6,duration=1.0]"],
-                    "levels": ["position"],
-                    "objectives": ["potential"],
-                    "methods": ["slsqp[maxiter=50]"],
-                }
-            ]
-        }
+    summary = _run_one(
+        tmp_path,
+        "line[dx=8.0,dy=0.0,steps=6,duration=1.0]",
+        "position",
+        "potential",
+        "slsqp[maxiter=50]",
     )
-    summary = runner.run(config, tmp_path, progress=False)
     row = summary.iloc[0]
     # off the task and unconverged: the verdict is infeasibility, and the reason says both
     assert row["status"] == "infeasible"

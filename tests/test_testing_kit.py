@@ -7,6 +7,7 @@ from importlib import metadata
 
 import numpy as np
 import pytest
+from least_squares import LeastSquares
 
 from bench.manipulator import MANIPULATORS
 from bench.method import METHODS, Method, StepResult
@@ -36,17 +37,6 @@ def test_builtin_manipulator_passes_the_kit(name):
 
 
 # -- methods that each break one rule ----------------------------------------------------------
-
-
-class LeastSquares(Method):
-    """A valid method: least-squares rates (the kit's positive control)."""
-
-    name = "kit-least-squares"
-    levels = ("velocity", "acceleration")
-
-    def step(self, problem):
-        u = np.linalg.lstsq(problem.A, problem.b, rcond=None)[0]
-        return StepResult(u, converged=True, iterations=1)
 
 
 class UnknownLevel(LeastSquares):

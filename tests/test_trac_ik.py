@@ -83,6 +83,19 @@ def test_chain_of_the_panda_urdf():
         chain_joints(model.urdf_text, "no_such_link")
 
 
+def _reach_random_goals(model, method, objective, seed):
+    """Three targets, the tip at configurations drawn uniformly within the limits (generator
+    ``seed``), each solved from the initial configuration: every step must converge. Yields
+    (target, the step's solution)."""
+    rng = np.random.default_rng(seed)
+    start = model.initial_configuration()
+    for goal in rng.uniform(model.lower, model.upper, size=(3, model.n_joints)):
+        target = model.task(goal)
+        out = method.step(_problem(model, objective, target, start))
+        assert out.converged, out.message
+        yield target, out.solution
+
+
 @pytest.mark.parametrize("solve_type", ["Speed", "Distance", "Manip1", "Manip2"])
 def test_solves_random_reachable_poses_within_limits(solve_type, capfd):
     model, method, objective = _setup(
@@ -91,13 +104,7 @@ def test_solves_random_reachable_poses_within_limits(solve_type, capfd):
     )
     # KDL's warning about the Panda's root inertia went to the captured C stdout, not ours
     assert "inertia" not in capfd.readouterr().out
-    rng = np.random.default_rng(1)
-    seed = model.initial_configuration()
-    for goal in rng.uniform(model.lower, model.upper, size=(3, 7)):
-        target = model.task(goal)
-        out = method.step(_problem(model, objective, target, seed))
-        assert out.converged, out.message
-        q = out.solution
+    for target, q in _reach_random_goals(model, method, objective, seed=1):
         assert np.all(q >= model.lower) and np.all(q <= model.upper)
         assert float(model.task_error(q, target)) <= 1e-6
 
@@ -106,13 +113,8 @@ def test_position_task_is_solved_with_sampled_orientations():
     model, method, objective = _setup(
         "trac-ik[timeout=0.05,tolerance=1e-8]", "urdf[robot=panda,task=position]"
     )
-    rng = np.random.default_rng(2)
-    seed = model.initial_configuration()
-    for goal in rng.uniform(model.lower, model.upper, size=(3, 7)):
-        target = model.task(goal)
-        out = method.step(_problem(model, objective, target, seed))
-        assert out.converged, out.message
-        assert np.linalg.norm(model.task(out.solution) - target) <= 1e-6
+    for target, q in _reach_random_goals(model, method, objective, seed=2):
+        assert np.linalg.norm(model.task(q) - target) <= 1e-6
 
 
 def test_unreachable_target_is_an_unconverged_step():
