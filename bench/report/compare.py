@@ -40,21 +40,18 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from bench.core import STOPPED, Status
 from bench.errors import RRBenchError
 
 #: Scenario columns that together are a scenario's identity (its label is derived from them).
 IDENTITY_COLUMNS = ("method", "manipulator", "trajectory", "level", "objective", "seed")
-#: Worse is higher. A status not listed (a future one) ranks with the aborted ones.
+#: Worse is higher: the statuses that stopped the scenario rank last, and so does a
+#: status not listed (a future one).
+STOPPED_RANK = 3
 STATUS_RANK = {
-    "ok": 0,
-    "unconverged": 1,
-    "infeasible": 2,
-    "diverged": 3,
-    "timeout": 3,
-    "invalid": 3,
-    "error": 3,
+    **{Status.OK: 0, Status.UNCONVERGED: 1, Status.INFEASIBLE: 2},
+    **dict.fromkeys(STOPPED, STOPPED_RANK),
 }
-ABORTED_RANK = 3
 #: Gap targets compared (the summary's ``gap_within_T`` columns, see bench.run.reference).
 GAP_COLUMNS = ("gap_within_1e-06", "gap_within_0.0001", "gap_within_0.01")
 #: Smallest relative noise band of a time ratio: the two-core machine's timer jitter.
@@ -227,7 +224,7 @@ def _number(row: Any, column: str) -> float:
 
 
 def _rank(status: str) -> int:
-    return STATUS_RANK.get(status, ABORTED_RANK)
+    return STATUS_RANK.get(status, STOPPED_RANK)
 
 
 def _feasible(run: RunTables, label: str, row: Any) -> float:
@@ -420,6 +417,30 @@ exit status: 0 no regression (or no --fail-on-regression); 1 a regression;
 """
 
 
+#: The threshold options of ``rrbench compare``: (option, :class:`Thresholds` field, metavar,
+#: help); :func:`add_arguments` declares them and :func:`main` checks them (>= 0).
+THRESHOLD_OPTIONS = (
+    (
+        "--max-gap-drop",
+        "gap_drop",
+        "X",
+        "largest tolerated fall of a gap fraction [fraction of steps] (default %(default)g)",
+    ),
+    (
+        "--max-objective-rise",
+        "objective_rise",
+        "Y",
+        "largest tolerated relative rise of the objective integral (default %(default)g)",
+    ),
+    (
+        "--time-factor",
+        "time_factor",
+        "Z",
+        "slower beyond 1 + Z x noise band is a regression (default %(default)g; inf: never)",
+    ),
+)
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The options of ``rrbench compare``."""
     parser.add_argument("run_a", type=Path, help="baseline run directory")
@@ -429,38 +450,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="exit 1 if some common scenario regressed beyond the thresholds",
     )
-    parser.add_argument(
-        "--max-gap-drop",
-        type=float,
-        default=Thresholds.gap_drop,
-        metavar="X",
-        help="largest tolerated fall of a gap fraction [fraction of steps] (default %(default)g)",
-    )
-    parser.add_argument(
-        "--max-objective-rise",
-        type=float,
-        default=Thresholds.objective_rise,
-        metavar="Y",
-        help="largest tolerated relative rise of the objective integral (default %(default)g)",
-    )
-    parser.add_argument(
-        "--time-factor",
-        type=float,
-        default=Thresholds.time_factor,
-        metavar="Z",
-        help="slower beyond 1 + Z x noise band is a regression (default %(default)g; inf: never)",
-    )
+    for flag, name, metavar, text in THRESHOLD_OPTIONS:
+        default = getattr(Thresholds, name)
+        parser.add_argument(flag, type=float, default=default, metavar=metavar, help=text)
     parser.add_argument("--json", action="store_true", help="print the comparison as JSON")
 
 
 def main(args: argparse.Namespace) -> int:
     """``rrbench compare``: print the comparison; exit status as COMPARE_EPILOG says."""
-    for option in ("max_gap_drop", "max_objective_rise", "time_factor"):
-        value = getattr(args, option)
+    values = {}
+    for flag, name, _, _ in THRESHOLD_OPTIONS:
+        value = getattr(args, flag.removeprefix("--").replace("-", "_"))
         if not value >= 0:  # also refuses NaN
-            flag = "--" + option.replace("_", "-")
             raise RRBenchError(f"{flag}: expected a number >= 0, got {value}")
-    thresholds = Thresholds(args.max_gap_drop, args.max_objective_rise, args.time_factor)
+        values[name] = value
+    thresholds = Thresholds(**values)
     comparison = compare_runs(args.run_a, args.run_b, thresholds)
     if args.json:
         print(json.dumps(comparison.as_dict(), indent=2))
