@@ -214,7 +214,7 @@ def test_slsqp_position_level_reaches_a_minimum(thesis, short_arc):
 
 
 def test_prepare_seeds_rng_then_hands_setup_the_model(thesis):
-    class Recorder(MinNormRates):
+    class Recorder(LeastSquares):
         name = "test-setup-recorder"
 
         def setup(self, model):
@@ -230,7 +230,7 @@ def test_prepare_seeds_rng_then_hands_setup_the_model(thesis):
 
 
 def test_resolve_seeds_rng_before_setup(thesis, short_arc):
-    class SeedReader(MinNormRates):
+    class SeedReader(LeastSquares):
         name = "test-seed-reader"
 
         def setup(self, model):
@@ -246,7 +246,7 @@ def test_resolve_seeds_rng_before_setup(thesis, short_arc):
 def test_old_setup_signature_is_refused_naming_the_class_and_the_new_one():
     with pytest.raises(SetupSignatureError) as err:
 
-        class OldStyle(MinNormRates):
+        class OldStyle(LeastSquares):
             name = "test-old-style"
 
             def setup(self, model, level, objective, trajectory, rng):
@@ -260,7 +260,7 @@ def test_old_setup_signature_is_refused_naming_the_class_and_the_new_one():
 
 
 def test_a_setup_that_accepts_setup_model_is_fine(thesis):
-    class Optional(MinNormRates):
+    class Optional(LeastSquares):
         name = "test-optional-setup"
 
         def setup(self, model, *extra, verbose=False):
