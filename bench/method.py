@@ -214,7 +214,7 @@ class Method(Plugin):
         ``model`` builds the step problems and integrates; ``method_model`` (default
         ``model``) is the instance of the same model that the method is handed in
         ``setup`` and as ``problem.model``, so that what a method does to its own
-        instance moves nothing the framework records (bench.run.runner passes one).
+        instance moves nothing the framework records (bench.run.scenario passes one).
         Each step's arrays reach the method as private read-only copies
         (:func:`handed_problem`), and its answer is copied on return.
         """

@@ -202,15 +202,6 @@ def _check_identity(cls: type[Plugin], label: str) -> None:
 # -- methods -----------------------------------------------------------------------------------
 
 
-def _start_state(
-    model: Manipulator, level: str, trajectory: Any
-) -> tuple[np.ndarray, np.ndarray | None]:
-    """The state a scenario starts from (bench.run.runner.start_state, relative trajectory)."""
-    from bench.run.runner import start_state
-
-    return start_state(model, level, trajectory)
-
-
 def _snapshot(problem: Any) -> dict[str, np.ndarray]:
     return {
         k: np.array(getattr(problem, k), copy=True)
@@ -264,8 +255,10 @@ def _resolve(
     trajectory: Any,
     inspect_step: Callable[[Any, object], None] | None = None,
 ) -> Any:
-    """A fresh instance of ``cls`` along ``trajectory`` under seed 0 (step wrapped if asked)."""
+    """A fresh instance of ``cls`` along ``trajectory`` under seed 0 (step wrapped if asked),
+    from the state a scenario starts from (:func:`bench.run.scenario.start_state`)."""
     from bench.objectives import OBJECTIVES
+    from bench.run.scenario import start_state
 
     method = cls()
     if inspect_step is not None:
@@ -304,7 +297,7 @@ def _resolve(
 
         method.step = step  # type: ignore[method-assign]
     objective = OBJECTIVES.create(KIT_OBJECTIVES[level])
-    q0, qd0 = _start_state(model, level, trajectory)
+    q0, qd0 = start_state(model, level, trajectory)
     sealed = _seal(model, objective, trajectory)
     try:
         res = method.resolve(model, trajectory, level, objective, q0, qd0, seed=0)

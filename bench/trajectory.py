@@ -9,7 +9,7 @@ Where a trajectory begins: by default relative to the manipulator's initial tip 
 absolute coordinates (``start=(x,y)`` of ``line`` and ``circle``, ``end=(x,y)`` of ``line``,
 ``waypoints[points=(x0,y0,x1,y1,...)]``) a trajectory begins anywhere in the workspace; then
 `TrajectoryGenerator.starts_anywhere` is true and the framework assembles the start state at
-the trajectory's first point (see `bench.run.runner.start_state`).
+the trajectory's first point (see `bench.run.scenario.start_state`).
 
 A set of independent targets is a trajectory too (``random-targets``, the classical IK
 benchmark protocol): its ``independent`` flag makes the stepping loop solve every step from

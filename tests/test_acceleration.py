@@ -13,7 +13,7 @@ from bench.objectives import OBJECTIVES
 from bench.problem import INTEGRATORS, acceleration_bounds, build_step, rate_bounds
 from bench.run.config import Scenario
 from bench.run.reference import reference_for
-from bench.run.runner import run_scenario
+from bench.run.scenario import run_scenario
 from bench.trajectory import TRAJECTORIES
 from tests.dynamics_checks import energy_rate, sinusoidal_motion
 

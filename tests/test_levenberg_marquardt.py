@@ -15,7 +15,7 @@ from bench.method import METHODS
 from bench.objectives import OBJECTIVES
 from bench.problem import build_step
 from bench.run.config import Scenario
-from bench.run.runner import run_scenario
+from bench.run.scenario import run_scenario
 from bench.testing import check_method
 from methods.levenberg_marquardt import LevenbergMarquardt, Residual, rotation_log
 

@@ -10,7 +10,7 @@ from bench.manipulator import MANIPULATORS
 from bench.method import Method, StepResult
 from bench.objectives import OBJECTIVES
 from bench.run.config import Scenario
-from bench.run.runner import run_scenario
+from bench.run.scenario import run_scenario
 from bench.trajectory import TRAJECTORIES
 
 

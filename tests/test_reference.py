@@ -8,6 +8,7 @@ import pytest
 from bench.method import METHODS, Method, StepResult
 from bench.run import reference, runner
 from bench.run.config import parse_config
+from bench.run.scenario import scenario_key
 
 
 class KKTKinetic(Method):
@@ -101,7 +102,7 @@ def test_the_grading_reference_is_part_of_the_cache_key(monkeypatch):
     scenario = Scenario(
         "thesis-planar-4dof", "thesis-trajectory-1", "velocity", "kinetic", "slsqp", 0
     )
-    graded = runner.scenario_key(scenario)
+    graded = scenario_key(scenario)
     METHODS.names()
     monkeypatch.delitem(METHODS._classes, "qp-velocity")
-    assert runner.scenario_key(scenario) != graded
+    assert scenario_key(scenario) != graded

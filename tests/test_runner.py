@@ -10,7 +10,7 @@ import pandas as pd
 import pytest
 
 from bench.method import METHODS, Method, StepResult
-from bench.run import runner
+from bench.run import runner, scenario
 from bench.run.config import load_config, parse_config
 
 DATA = Path(__file__).parent / "data"
@@ -107,13 +107,13 @@ def test_a_method_cannot_grade_itself(tmp_path, monkeypatch):
 def test_resume_skips_finished_and_reruns_aborted(tmp_path, monkeypatch):
     config = load_config(DATA / "small.toml")
     calls = []
-    real = runner.run_scenario
+    real = scenario.run_scenario
 
-    def counting(scenario, on_step=None, **kwargs):
-        calls.append(scenario.label)
-        return real(scenario, on_step, **kwargs)
+    def counting(case, on_step=None, **kwargs):
+        calls.append(case.label)
+        return real(case, on_step, **kwargs)
 
-    monkeypatch.setattr(runner, "run_scenario", counting)
+    monkeypatch.setattr(scenario, "run_scenario", counting)
     first = runner.run(config, tmp_path, progress=False)
     assert len(calls) == 4
     # mark one scenario as aborted: it must be re-run, the others kept

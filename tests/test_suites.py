@@ -14,7 +14,7 @@ from bench.method import METHODS
 from bench.objectives import OBJECTIVES
 from bench.problem import build_step
 from bench.run.config import Scenario, parse_config
-from bench.run.runner import run_scenario, start_state
+from bench.run.scenario import run_scenario, start_state
 from bench.trajectory import TRAJECTORIES
 
 if sys.version_info >= (3, 11):
@@ -164,15 +164,20 @@ def test_anywhere_without_a_reference_assembles_the_initial_configuration():
         start_state(model, "position", unreachable, OBJECTIVES.create("potential"), True)
 
 
-def test_testing_kit_uses_the_runner_start(thesis):
-    from bench.testing import _start_state
+def test_testing_kit_starts_where_a_scenario_starts(thesis, monkeypatch):
+    from bench import testing
+    from bench.run import scenario
 
-    traj = TRAJECTORIES.create("line[steps=5]").generate(
-        thesis.task(thesis.initial_configuration())
-    )
-    for level in ("position", "velocity"):
-        a, b = _start_state(thesis, level, traj), start_state(thesis, level, traj)
-        np.testing.assert_array_equal(a[0], b[0])
+    calls = []
+    real = scenario.start_state
+
+    def spy(model, level, trajectory, *args, **kwargs):
+        calls.append((model, level))
+        return real(model, level, trajectory, *args, **kwargs)
+
+    monkeypatch.setattr(scenario, "start_state", spy)
+    testing.check_method(METHODS.get("pseudoinverse"), model=thesis, level="velocity")
+    assert calls and all(call == (thesis, "velocity") for call in calls)
 
 
 def test_scenario_from_anywhere_starts_on_the_reference(tmp_path):

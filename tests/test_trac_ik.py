@@ -17,7 +17,7 @@ from bench.method import METHODS  # noqa: E402
 from bench.objectives import OBJECTIVES  # noqa: E402
 from bench.problem import build_step  # noqa: E402
 from bench.run.config import Scenario  # noqa: E402
-from bench.run.runner import run_scenario  # noqa: E402
+from bench.run.scenario import run_scenario  # noqa: E402
 from bench.testing import check_method  # noqa: E402
 from bench.trajectory import TRAJECTORIES  # noqa: E402
 from methods.trac_ik import TracIK, chain_joints, quaternion_xyzw  # noqa: E402

@@ -310,7 +310,7 @@ def test_configuration_errors(tmp_path):
 
 def test_the_urdf_text_is_part_of_the_cache_key(tmp_path):
     from bench.run.config import Scenario
-    from bench.run.runner import scenario_key
+    from bench.run.scenario import scenario_key
 
     root = _panda_xml()
     path = _write(root, tmp_path / "a.urdf")
@@ -370,7 +370,7 @@ def test_without_the_extra_the_scenario_fails_not_the_run(monkeypatch):
     """No example-robot-data: the cache key still forms, and the scenario ends as an error."""
     import manipulators.urdf as module
     from bench.run.config import Scenario
-    from bench.run.runner import run_scenario, scenario_key
+    from bench.run.scenario import run_scenario, scenario_key
 
     def missing():
         raise ConfigError("urdf[robot]", "example-robot-data is not installed")

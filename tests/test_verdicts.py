@@ -18,6 +18,7 @@ from bench.problem import build_step
 from bench.run import metrics, reference, runner
 from bench.run.config import parse_config
 from bench.run.executors import DaskExecutor, InlineExecutor, ProcessExecutor, SerialExecutor
+from bench.run.scenario import scenario_key
 from bench.trajectory import TRAJECTORIES
 
 PLUGINS = Path(__file__).parent / "plugins"
@@ -341,9 +342,9 @@ def test_scenario_keys_cover_every_plugin_and_the_grading_code(monkeypatch):
     }
     assert ident.pop("manipulator_data") == ""  # the thesis model reads no data file
     assert all(ident.values())  # reference-global grades position/potential
-    key = runner.scenario_key(scenario)
+    key = scenario_key(scenario)
     monkeypatch.setattr(metrics, "grading_version", lambda: "another grading")
-    assert runner.scenario_key(scenario) != key
+    assert scenario_key(scenario) != key
 
 
 @pytest.mark.parametrize("executor", list(EXECUTORS))

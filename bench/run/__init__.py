@@ -4,6 +4,9 @@ The layers, each a module of this package:
 
 - :mod:`bench.run.config`: the TOML grid, parsed and checked into :class:`Scenario` records
   (no numpy, no model layer).
+- :mod:`bench.run.scenario`: one scenario, from its description to its graded step table
+  (its cache key, its start state, :func:`~bench.run.scenario.run_scenario`), the pipeline
+  the runner, the executors' workers and the plugin kit share.
 - :mod:`bench.run.runner`: the run directory (marker, lock, cached records, tables,
   ``environment.json``) and the loop that hands scenarios to an executor.
 - :mod:`bench.run.metrics` and :mod:`bench.run.reference`: the framework's verdict,

@@ -289,14 +289,16 @@ def execute_task(
 ) -> ScenarioOutcome:
     """Run ``task`` in this process, from the process's first state (never raises for a
     failing plugin)."""
-    from bench.run import runner
+    from bench.run import scenario
 
     reset_process_state()
     tic = time.perf_counter()
     cache = Path(task.reference_cache) if task.reference_cache else None
     extra = {} if on_phase is None else {"on_phase": on_phase}
     try:
-        steps, summary = runner.run_scenario(task.scenario, on_step, reference_cache=cache, **extra)
+        steps, summary = scenario.run_scenario(
+            task.scenario, on_step, reference_cache=cache, **extra
+        )
     finally:
         if _STATE is not None:
             _STATE.restore()  # the caller of an inline run gets its own state back
@@ -722,7 +724,7 @@ def _fork_context() -> Any:
         from multiprocessing import forkserver
 
         if forkserver._forkserver._forkserver_pid is None:
-            ctx.set_forkserver_preload(["bench.run.executors", "bench.run.runner", *WARM_IMPORTS])
+            ctx.set_forkserver_preload(["bench.run.executors", "bench.run.scenario", *WARM_IMPORTS])
             saved = {name: os.environ.get(name) for name in THREAD_VARIABLES}
             os.environ.update(
                 {k: v for k, v in worker_environment().items() if k in THREAD_VARIABLES}

@@ -400,10 +400,9 @@ def grade(
     return steps, summary
 
 
-#: Framework modules whose code makes a scenario's numbers (the method loop, the step
-#: problems, the model layer, the grading); with GRADING_FUNCTIONS of bench.run.runner (the
-#: rest of bench.run.runner is the run directory's) their source is the grading version
-#: that every cache key holds.
+#: Framework modules whose code makes a scenario's numbers (the single-scenario pipeline,
+#: the method loop, the step problems, the model layer, the grading): their source is the
+#: grading version that every cache key holds.
 GRADING_MODULES = (
     "bench.codegen",
     "bench.manipulator",
@@ -412,25 +411,20 @@ GRADING_MODULES = (
     "bench.model",
     "bench.problem",
     "bench.run.reference",
+    "bench.run.scenario",
 )
-GRADING_FUNCTIONS = ("run_scenario", "start_state", "_optimal_start")
 
 
 @functools.lru_cache(maxsize=1)
 def grading_version() -> str:
-    """sha256 (16 hex digits) of the framework's grading code (GRADING_MODULES and
-    GRADING_FUNCTIONS), computed once per process."""
+    """sha256 (16 hex digits) of the framework's grading code (GRADING_MODULES), computed
+    once per process."""
     import importlib
     import inspect
-
-    import bench.run.runner
 
     digest = hashlib.sha256()
     for name in GRADING_MODULES:
         digest.update(inspect.getsource(importlib.import_module(name)).encode())
-    for name in GRADING_FUNCTIONS:
-        function = getattr(bench.run.runner, name, None)
-        digest.update(inspect.getsource(function).encode() if function is not None else b"-")
     return digest.hexdigest()[:16]
 
 
@@ -485,6 +479,7 @@ SEALED_MODULES = (
     "bench.run.reference",
     "bench.registry",
     "bench.run.runner",
+    "bench.run.scenario",
     "bench.trajectory",
     "numpy",
     "numpy.linalg",

@@ -3,7 +3,7 @@
 A suite is a set of instances, each a (manipulator, trajectory) pair whose
 trajectory begins anywhere in the workspace (absolute coordinates, see
 :mod:`bench.trajectory`; the framework starts each at the rule of
-:func:`bench.run.runner.start_state`), plus the grids that ``rrbench run --suite NAME``
+:func:`bench.run.scenario.start_state`), plus the grids that ``rrbench run --suite NAME``
 runs on them (levels, objectives, methods, seeds). The instances are data,
 ``bench/suites/data/NAME.json``, written by the script that found them
 (``search_basin_switch`` for ``basin-switch``, ``build`` for the others), with

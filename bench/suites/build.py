@@ -3,7 +3,7 @@
     python -m bench.suites.build [--seed 0] [--only NAME]
 
 Every instance is checked before it is kept: its trajectory must start (the
-any-start rule of :func:`bench.run.runner.start_state` assembles a configuration
+any-start rule of :func:`bench.run.scenario.start_state` assembles a configuration
 inside the joint limits) and the property its suite names must hold, measured
 and stored with it under ``found``:
 
@@ -60,7 +60,7 @@ def _starts(manipulator: str, trajectory: str, level: str, objective: str) -> bo
     """Whether the any-start rule assembles a start configuration for the instance."""
     from bench.manipulator import MANIPULATORS
     from bench.objectives import OBJECTIVES
-    from bench.run.runner import start_state
+    from bench.run.scenario import start_state
     from bench.trajectory import TRAJECTORIES
 
     model = MANIPULATORS.create(manipulator)

@@ -4,7 +4,7 @@ A basin-switch path is a straight line along which the global optimum of the
 position-level potential energy (7.1) jumps from one basin of the self-motion
 manifold to another, so that warm-started local ``slsqp``, started at the
 global optimum of the first point (the any-start rule of
-:func:`bench.run.runner.start_state`), ends at least ``--threshold`` (1 %) above the
+:func:`bench.run.scenario.start_state`), ends at least ``--threshold`` (1 %) above the
 optimum on part of the path:
 
     max_k  gap_k >= threshold,   gap_k = (U(q_k) - U*_k) / max(1, |U*_k|)
@@ -18,7 +18,7 @@ are inside the stroke limits), start uniform in the box BOX, direction uniform,
 length uniform in LENGTHS [m], coordinates rounded to the millimetre. Each
 candidate is screened cheaply (slsqp along the path; a coarse 96 x 96
 reference at 11 evenly spaced steps; kept if the screened gap exceeds half the
-threshold), then verified with the framework itself (:func:`bench.run.runner.run_scenario`,
+threshold), then verified with the framework itself (:func:`bench.run.scenario.run_scenario`,
 every step graded by the full reference). Verified instances are written as
 the suite's data file (the first ``--keep``), with the numbers that qualified them;
 the search record states how many of the screened lines qualified.
@@ -110,7 +110,7 @@ def screen(trajectory: str, threshold: float) -> float:
     from bench.method import METHODS
     from bench.objectives import OBJECTIVES
     from bench.problem import build_step
-    from bench.run.runner import start_state
+    from bench.run.scenario import start_state
     from bench.trajectory import TRAJECTORIES
 
     model = MANIPULATORS.create(MANIPULATOR)
@@ -142,7 +142,7 @@ def screen(trajectory: str, threshold: float) -> float:
 def verify(trajectory: str, cache: Path) -> dict[str, float]:
     """The framework's own grading of warm-started slsqp along the path."""
     from bench.run.config import Scenario
-    from bench.run.runner import run_scenario
+    from bench.run.scenario import run_scenario
 
     scenario = Scenario(MANIPULATOR, trajectory, "position", "potential", "slsqp", 0)
     steps, summary = run_scenario(scenario, reference_cache=cache)

@@ -1,0 +1,49 @@
+"""The single-scenario pipeline: its cache key, its start state, a failure kept as data."""
+
+from __future__ import annotations
+
+import dataclasses
+import inspect
+
+from bench.run import metrics, scenario
+from bench.run.config import Scenario
+
+THESIS = "thesis-planar-4dof"
+LINE = "line[steps=4]"
+
+
+def test_the_grading_version_covers_the_pipeline(monkeypatch):
+    for function in (scenario.run_scenario, scenario.start_state, scenario._optimal_start):
+        assert function.__module__ in metrics.GRADING_MODULES
+    metrics.grading_version.cache_clear()
+    before = metrics.grading_version()
+    real = inspect.getsource
+
+    def edited(obj, *args, **kwargs):
+        text = real(obj, *args, **kwargs)
+        return text + "\n# an edit\n" if obj is scenario else text
+
+    monkeypatch.setattr(inspect, "getsource", edited)
+    metrics.grading_version.cache_clear()
+    try:
+        assert metrics.grading_version() != before
+    finally:
+        metrics.grading_version.cache_clear()
+
+
+def test_the_key_holds_the_scenario_but_not_its_timeout():
+    case = Scenario(THESIS, LINE, "position", "potential", "slsqp", 0)
+    key = scenario.scenario_key(case)
+    assert scenario.scenario_key(dataclasses.replace(case, timeout=5.0)) == key
+    assert scenario.scenario_key(dataclasses.replace(case, seed=1)) != key
+
+
+def test_a_start_that_cannot_be_assembled_is_recorded_not_raised():
+    unreachable = "line[start=(4,6),end=(4.1,6),steps=4]"
+    steps, summary = scenario.run_scenario(
+        Scenario("planar-nr", unreachable, "velocity", "kinetic", "pseudoinverse", 0)
+    )
+    assert steps == {}
+    assert summary["status"] == "error"
+    assert summary["reason"].startswith("setup: RuntimeError: ")
+    assert "cannot be closed onto the trajectory start" in summary["reason"]
