@@ -28,6 +28,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from bench.core import Status
+
 if TYPE_CHECKING:
     from bench.run.config import Scenario
 
@@ -191,7 +193,7 @@ def run_scenario(
         )
     except Exception as exc:  # the scenario could not even start: record it
         return {}, {
-            "status": "error",
+            "status": Status.ERROR,
             "reason": f"setup: {type(exc).__name__}: {exc}",
             "total_time": time.perf_counter() - tic,
         }
@@ -219,7 +221,7 @@ def run_scenario(
         on_phase("grading")
     if resolution.steps_done == 0:  # stopped before its first step: nothing to grade
         return {}, {
-            "status": resolution.status if resolution.status != "ok" else "error",
+            "status": resolution.status if resolution.status != Status.OK else Status.ERROR,
             "reason": resolution.reason or "no step was done",
             "steps_done": 0,
             "total_time": time.perf_counter() - tic,
@@ -232,14 +234,14 @@ def run_scenario(
         )
         if tampered:
             shown = ", ".join(tampered[:5]) + (" ..." if len(tampered) > 5 else "")
-            summary["status"] = "invalid"
+            summary["status"] = Status.INVALID
             summary["reason"] = (
                 f"the method changed the framework's code while it ran ({shown}); restored "
                 "before grading, but its answers were computed with it"
             )
     except Exception as exc:
         return {}, {
-            "status": "error",
+            "status": Status.ERROR,
             "reason": f"metrics: {type(exc).__name__}: {exc}",
             "total_time": time.perf_counter() - tic,
         }
