@@ -147,7 +147,7 @@ def _parser() -> argparse.ArgumentParser:
             "optionally the same figures and the tables as files, for papers."
         ),
     )
-    from bench.report.build import add_arguments as report_arguments
+    from bench.report import add_arguments as report_arguments
 
     report_arguments(p)
 
@@ -497,7 +497,7 @@ def _run(args: argparse.Namespace) -> int:
         print(f"rrbench: warning: {line}", file=sys.stderr)
     print(f"\nrun directory: {out}")
     if not args.no_report:
-        from bench.report.build import write_report
+        from bench.report import write_report
 
         try:
             print(f"report: {write_report(out)}")
@@ -676,7 +676,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     # One BLAS thread, as in every worker (unless the user chose): the thread count
     # changes the last bits of a result, and an inline run must match the others.
-    # Set before anything imports numpy (building the parser imports bench.report.build).
+    # Set before anything imports numpy (building the parser imports bench.report.export).
     if "numpy" not in sys.modules:
         for name in THREAD_VARIABLES:
             os.environ.setdefault(name, "1")
@@ -697,7 +697,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.command == "show":
             return _show(args)
         if args.command == "report":
-            from bench.report.build import main as report_main
+            from bench.report import main as report_main
 
             return report_main(args)
         if args.command == "compare":

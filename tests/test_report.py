@@ -22,10 +22,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import bench.report as report
 from bench.errors import ConfigError
 from bench.method import METHODS, Method, StepResult
-from bench.report import build as report
+from bench.report import contents, export, load, render
 from bench.report import figures as figs
+from bench.report import html as report_html
 
 SCRIPT_TEXT = "<script>alert(1)</script>"
 STEPS = 20
@@ -269,13 +271,13 @@ def test_failed_scenario_is_listed_with_its_reason(html_text):
 
 
 def test_obstacles_of_the_method_are_drawn(run_dir):
-    assert report.method_obstacles("test-flaky-rates") == ()  # not registered any more
-    run = report.load_run(run_dir)
+    assert contents.method_obstacles("test-flaky-rates") == ()  # not registered any more
+    run = load.load_run(run_dir)
     i = int(np.flatnonzero(run.summary["method"] == "test-flaky-rates")[0])
     METHODS.register(FlakyRates)
     try:
-        assert report.method_obstacles("test-flaky-rates") == OBSTACLES
-        snapshots = next(f for f in report.scenario_figures(run, i) if "snapshots" in f.name)
+        assert contents.method_obstacles("test-flaky-rates") == OBSTACLES
+        snapshots = next(f for f in contents.scenario_figures(run, i) if "snapshots" in f.name)
     finally:
         METHODS._classes.pop(FlakyRates.name, None)
     from matplotlib.patches import Circle
@@ -288,8 +290,8 @@ def test_obstacles_of_the_method_are_drawn(run_dir):
 
 
 def test_pool_and_single_process_draw_the_same(run_dir, html_text):
-    run = report.load_run(run_dir)
-    fragments = report.section_html(run, "problem-1")  # the report was drawn by workers
+    run = load.load_run(run_dir)
+    fragments = render.section_html(run, "problem-1")  # the report was drawn by workers
     assert len(fragments) >= 3  # objective, totals, pareto (and the gap ECDF if graded)
     for fragment in fragments:
         assert fragment in html_text
@@ -384,7 +386,7 @@ def test_cli_writes_report_figures_and_tables(crafted_outputs):
     }
     for path in files:
         pixels = imread(path)
-        assert pixels.shape[1] >= 4.5 * report.FILE_DPI  # every figure is 4.6 in wide or more
+        assert pixels.shape[1] >= 4.5 * export.FILE_DPI  # every figure is 4.6 in wide or more
         assert pixels[..., :3].std() > 0.05
     assert (out / "t" / "summary.csv").exists() and (out / "t" / "summary.md").exists()
 
@@ -394,7 +396,7 @@ def test_standalone_animation_is_an_svg_document(html_text):
 
     inline = "<svg " + html_text.split('class="rr-player"', 1)[1].split("<svg ", 1)[1]
     inline = inline.split("</svg>", 1)[0] + "</svg>"
-    root = ET.fromstring(report._standalone_svg(inline))
+    root = ET.fromstring(export._standalone_svg(inline))
     assert root.tag == "{http://www.w3.org/2000/svg}svg"
     animate = root.findall(".//{http://www.w3.org/2000/svg}animate")
     assert len(animate) == 3  # links, joints (used twice), tip
@@ -402,7 +404,7 @@ def test_standalone_animation_is_an_svg_document(html_text):
 
 def test_bad_figure_format_names_the_option(crafted_dir, tmp_path):
     with pytest.raises(ConfigError) as err:
-        report.save_figures(crafted_dir, tmp_path, "jpeg")
+        export.save_figures(crafted_dir, tmp_path, "jpeg")
     assert err.value.key == "--format"
     assert err.value.accepted == ["png", "svg", "pdf"]
     assert "--format" in str(err.value) and "png, svg, pdf" in str(err.value)
@@ -417,7 +419,7 @@ def test_not_a_run_directory(tmp_path):
 def test_tables(run_dir, tmp_path):
     import pandas as pd
 
-    csv_path, md_path = report.save_tables(run_dir, tmp_path)
+    csv_path, md_path = export.save_tables(run_dir, tmp_path)
     summary = _summary(run_dir)
     table = pd.read_csv(csv_path)
     assert list(table.columns) == list(summary.columns) and len(table) == len(summary)
@@ -432,13 +434,13 @@ def test_tables(run_dir, tmp_path):
 
 
 def test_best_cells_skip_stopped_scenarios_and_rank_objectives_per_problem(run_dir):
-    run = report.load_run(run_dir)
+    run = load.load_run(run_dir)
     summary = run.summary.copy()
     summary.loc[:, "max_task_error"] = [0.3, 0.2, 0.1]
     summary.loc[:, "status"] = ["ok", "ok", "error"]
     summary.loc[:, "objective_integral"] = [50.0, 9.0, 1.0]
     run.summary = summary
-    best = report.best_cells(run)
+    best = report_html.best_cells(run)
     assert best["max_task_error"] == {1}  # row 2 is smaller but stopped early
     # rows 0 and 1 are different problems (position/potential, velocity/kinetic)
     assert best["objective_integral"] == {0, 1}
@@ -662,10 +664,10 @@ def test_a_diverged_scenario_does_not_decide_the_overlay_axis():
 
 
 def test_figure_cache_reuses_unchanged_figures_and_redraws_timings(run_dir, tmp_path):
-    cache = report.FigureCache(tmp_path / "figures")
+    cache = render.FigureCache(tmp_path / "figures")
 
     def loaded(change=None):
-        run = report.load_run(run_dir)
+        run = load.load_run(run_dir)
         run.cache = cache
         if change:
             label = str(run.summary["scenario"].iloc[0])
@@ -673,15 +675,15 @@ def test_figure_cache_reuses_unchanged_figures_and_redraws_timings(run_dir, tmp_
         return run
 
     def reused(run):
-        figures = list(report.section_figures(run, "scenario-1"))
+        figures = list(contents.section_figures(run, "scenario-1"))
         for f in figures:
             figs.close(f.figure)
         return {f.name.rsplit("-", 1)[-1] for f in figures if f.embedded is not None}
 
     first = loaded()
-    fresh = report.section_html(first, "scenario-1")
+    fresh = render.section_html(first, "scenario-1")
     assert reused(loaded()) == {"path", "animation", "snapshots", "joints", "series", "steptime"}
-    assert report.section_html(loaded(), "scenario-1") == fresh  # the same page
+    assert render.section_html(loaded(), "scenario-1") == fresh  # the same page
     # another run of the same scenario: the same numbers, other timings
     slower = loaded(lambda s: {"wall_time": s["wall_time"] * 2})
     assert reused(slower) == {"path", "animation", "snapshots", "joints", "series"}
@@ -691,11 +693,11 @@ def test_figure_cache_reuses_unchanged_figures_and_redraws_timings(run_dir, tmp_
 
 
 def test_missing_figures_are_counted_without_drawing(run_dir, tmp_path):
-    run = report.load_run(run_dir)
-    run.cache = report.FigureCache(tmp_path / "figures")
-    count = len(list(report.section_figures(report.load_run(run_dir), "scenario-1")))
-    assert report._missing_figures(run, "scenario-1") == count  # nothing cached yet
+    run = load.load_run(run_dir)
+    run.cache = render.FigureCache(tmp_path / "figures")
+    count = len(list(contents.section_figures(load.load_run(run_dir), "scenario-1")))
+    assert render._missing_figures(run, "scenario-1") == count  # nothing cached yet
     assert not list((tmp_path / "figures").glob("*"))  # and nothing drawn
-    report.section_html(run, "scenario-1")
-    assert report._missing_figures(run, "scenario-1") == 0
+    render.section_html(run, "scenario-1")
+    assert render._missing_figures(run, "scenario-1") == 0
     assert not run.probe

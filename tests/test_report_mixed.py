@@ -9,7 +9,7 @@ import json
 import numpy as np
 import pytest
 
-from bench.report import build as report
+from bench.report import contents, load
 from bench.report import figures as figs
 
 
@@ -39,11 +39,11 @@ def mixed_run(tmp_path_factory):
     }
     out = tmp_path_factory.mktemp("mixed")
     run(parse_config(data), out, progress=False, config_text=json.dumps(data))
-    return report.load_run(out)
+    return load.load_run(out)
 
 
 def _path_figure(run, index):
-    for figure in report.scenario_figures(run, index):
+    for figure in contents.scenario_figures(run, index):
         if figure.name.endswith("-path"):
             return figure
         figs.close(figure.figure)
@@ -55,7 +55,7 @@ def test_each_scenario_draws_its_own_task(mixed_run):
     for index, row in mixed_run.summary.iterrows():
         steps = mixed_run.steps[str(row["scenario"])]
         model = mixed_run.model(str(row["manipulator"]))
-        names = report.scenario_task_names(steps, model)
+        names = contents.scenario_task_names(steps, model)
         assert tuple(names) == expected[str(row["manipulator"])]
         figure = _path_figure(mixed_run, int(index))
         axes = [ax for ax in figure.figure.axes if ax.get_visible()]

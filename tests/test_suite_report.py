@@ -9,8 +9,9 @@ import pytest
 
 from bench import suites
 from bench.report import figures as figs
+from bench.report import render_html
 from bench.report import suites as sr
-from bench.report.build import Run, render_html
+from bench.report.load import Run
 
 SUITE = suites.get("basin-switch")
 MAN = SUITE.instances[0].manipulator

@@ -198,7 +198,8 @@ def test_lagrange_position_shows_its_stroke_limit_violations(tmp_path):
 
 
 def test_report_never_stars_an_infeasible_scenario(hostile, tmp_path):
-    from bench.report.build import best_cells, load_run
+    from bench.report.html import best_cells
+    from bench.report.load import load_run
 
     _run(tmp_path, ["hostile-garbage", "slsqp"])
     run = load_run(tmp_path)
@@ -425,7 +426,8 @@ class _NotOptimal(__import__("bench.method").method.Method):
 def test_beating_the_reference_is_a_finding_not_a_success(tmp_path, monkeypatch):
     from bench.cli import verdict_warnings
     from bench.method import METHODS
-    from bench.report.build import _failures_html, load_run
+    from bench.report.html import _failures_html
+    from bench.report.load import load_run
 
     METHODS.names()
     monkeypatch.setitem(METHODS._classes, _NotOptimal.name, _NotOptimal)

@@ -1,12 +1,120 @@
 """Reading a run: the self-contained HTML report, its figures, and run comparisons.
 
-- :mod:`bench.report.build`: loads a run directory, chooses the figures, writes
-  ``report.html`` and exports figures and tables (``rrbench report``).
-- :mod:`bench.report.figures`: the matplotlib figures of one run.
-- :mod:`bench.report.thesis_figures`, :mod:`bench.report.accel_figures`: the stand-ins for
-  the thesis's figures and the acceleration study.
-- :mod:`bench.report.suites`: suite-level tables and figures.
-- :mod:`bench.report.compare`: ``rrbench compare RUN_A RUN_B``.
+``rrbench report RUN_DIR [--out FILE] [--figures DIR --format svg] [--tables DIR]``
+(:func:`main`) writes one HTML file that opens from disk in any browser without network
+access (:func:`write_report`), and optionally the same figures and tables as files.
+The report is built by:
 
-The page's style sheet and scripts are package data in ``assets/``.
+- :mod:`bench.report.load`: reads a run directory (also a partial one) into a
+  :class:`~bench.report.load.Run`, with the models and objectives its figures ask about.
+- :mod:`bench.report.contents`: the report's sections and the figures each shows.
+- :mod:`bench.report.render`: draws them, in this process or in worker processes, and
+  keeps each one in the figure cache.
+- :mod:`bench.report.html`: the page (metadata, summary table, what did not end ok, the
+  sections), every text escaped; its style sheet and scripts are package data in ``assets/``.
+- :mod:`bench.report.export`: the figures and tables as files (``--figures``, ``--tables``).
+- :mod:`bench.report.figures`: the matplotlib figures of one run.
+
+Beside it: :mod:`bench.report.thesis_figures`, :mod:`bench.report.accel_figures` (the
+stand-ins for the thesis's figures and the acceleration study), :mod:`bench.report.suites`
+(suite-level tables and figures) and :mod:`bench.report.compare` (``rrbench compare RUN_A
+RUN_B``).
+
+This module imports its parts when called, so that importing one of them (the figures, the
+comparison) does not load the others.
 """
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from bench.errors import ConfigError
+
+if TYPE_CHECKING:
+    from bench.report.load import Run
+
+
+def render_html(run: Run, workers: int | None = None) -> str:
+    """The whole report of ``run`` as one HTML document, its figures drawn by ``workers``
+    processes (see :func:`bench.report.render.render_sections`)."""
+    from bench.report.html import page
+    from bench.report.render import render_sections
+
+    for identity in run.summary["manipulator"].unique():
+        run.model(str(identity))  # here, so that the metadata lists models that fail to load
+    return page(run, render_sections(run, workers))
+
+
+def write_report(run_dir: Path, out: Path | None = None, workers: int | None = None) -> Path:
+    """Write the HTML report of ``run_dir`` (default ``run_dir/report.html``); its path.
+
+    ``workers``: processes that draw the figures (see
+    :func:`bench.report.render.render_sections`).
+    """
+    path = Path(out) if out is not None else Path(run_dir) / "report.html"
+    if path.is_dir():
+        raise ConfigError("--out", f"{path} is a directory; give the report's file name")
+    from bench.report.load import load_run
+    from bench.report.render import default_figure_cache
+
+    run = load_run(run_dir)
+    run.cache = default_figure_cache()
+    text = render_html(run, workers)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")
+    try:
+        tmp.write_text(text, encoding="utf-8")
+        tmp.replace(path)
+    finally:
+        tmp.unlink(missing_ok=True)  # no temporary file left behind if the rename failed
+    return path
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Arguments of ``rrbench report``."""
+    from bench.report.export import FIGURE_FORMATS
+
+    parser.add_argument("run_dir", type=Path, metavar="RUN_DIR", help="a run directory")
+    parser.add_argument("--out", type=Path, metavar="FILE", help="default: RUN_DIR/report.html")
+    parser.add_argument(
+        "--figures", type=Path, metavar="DIR", help="also save every figure as a file in DIR"
+    )
+    parser.add_argument(
+        "--format",
+        default=None,
+        metavar="FMT",
+        help=f"format of --figures files: {', '.join(FIGURE_FORMATS)} (default: png)",
+    )
+    parser.add_argument(
+        "--tables", type=Path, metavar="DIR", help="also save the summary as CSV and Markdown"
+    )
+
+
+def main(args: argparse.Namespace) -> int:
+    """``rrbench report``: write the report (and figures, tables); print what was written.
+
+    User errors (not a run directory, a bad --format) raise ConfigError, which the
+    CLI reports in one line with exit status 2.
+    """
+    from bench.report.export import FIGURE_FORMATS, save_figures, save_tables
+
+    given = getattr(args, "format", None)
+    if given is not None and getattr(args, "figures", None) is None:
+        raise ConfigError("--format", "applies to --figures files: give --figures DIR too")
+    fmt = str(given or "png").lower()
+    if getattr(args, "figures", None) is not None and fmt not in FIGURE_FORMATS:
+        raise ConfigError("--format", f"unknown figure format {fmt!r}", FIGURE_FORMATS)
+    tic = time.perf_counter()
+    path = write_report(args.run_dir, getattr(args, "out", None))
+    size = path.stat().st_size
+    print(f"report: {path} ({size / 1e6:.2f} MB, {time.perf_counter() - tic:.1f} s)")
+    if getattr(args, "figures", None) is not None:
+        files = save_figures(args.run_dir, args.figures, fmt)
+        print(f"figures: {len(files)} files in {args.figures}")
+    if getattr(args, "tables", None) is not None:
+        files = save_tables(args.run_dir, args.tables)
+        print("tables: " + ", ".join(str(f) for f in files))
+    return 0

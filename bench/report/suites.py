@@ -42,8 +42,8 @@ if TYPE_CHECKING:
     import pandas as pd
     from matplotlib.figure import Figure
 
-    from bench.report.build import Run
     from bench.report.figures import ReportFigure
+    from bench.report.load import Run
 
 #: Gap targets of the suite tables (as bench.run.reference.GAP_TARGETS).
 GAP_TARGETS = (1e-6, 1e-4, 1e-2)
@@ -464,7 +464,7 @@ def report_scenarios(run: Run) -> bool:
 
 def suite_html(run: Run, sections: dict[str, list[str]]) -> str:
     """The report's suite page: per suite group its table and figures ('' without suites)."""
-    from bench.report.build import esc
+    from bench.report.html import esc
 
     groups = suite_groups(run.summary)
     if not groups:
@@ -517,7 +517,7 @@ def collapsed(run: Run, anchor: str, title: str, parts: Sequence[str]) -> str:
     per-problem or per-scenario figures are drawn: the part becomes a note and, for the
     scenarios, one collapsed list of one line each (label, status, steps, reason), so that
     the page stays small and opens at its summary."""
-    from bench.report.build import esc
+    from bench.report.html import esc
 
     if report_scenarios(run):
         return f'<h2 id="{anchor}">{title}</h2>\n{"".join(parts)}'
@@ -546,7 +546,7 @@ def collapsed(run: Run, anchor: str, title: str, parts: Sequence[str]) -> str:
 
 def terminal_tables(run_dir: Any) -> str:
     """The suite tables of a run directory as text for the terminal ('' without suites)."""
-    from bench.report.build import load_run
+    from bench.report.load import load_run
 
     run = load_run(run_dir)
     out = []
