@@ -18,10 +18,11 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from bench.core import STOPPED
 from bench.errors import RRBenchError
 from bench.report import figures as figs
 from bench.report.html import format_value, problem_id, scenario_id
-from bench.report.load import STOPPED, UNRANKED, Run, objective_units, problem_groups
+from bench.report.load import UNRANKED, Run, objective_units, problem_groups
 
 if TYPE_CHECKING:
     import pandas as pd

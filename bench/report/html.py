@@ -26,8 +26,9 @@ from typing import Any
 
 import numpy as np
 
+from bench.core import STOPPED, Status
 from bench.report import figures as figs
-from bench.report.load import PROBLEM_KEYS, STOPPED, UNRANKED, Run, objective_units, problem_groups
+from bench.report.load import PROBLEM_KEYS, UNRANKED, Run, objective_units, problem_groups
 
 #: Summary columns shown in the report and the Markdown table: (column, heading, best).
 #: best: "min" or "max" over the scenarios that ran to the end, "min-problem" among the
@@ -178,7 +179,7 @@ def task_unit_heading(run: Run) -> str:
 
 
 def _status_badge(status: str) -> str:
-    kind = "ok" if status == "ok" else ("warn" if status == "unconverged" else "bad")
+    kind = "ok" if status == Status.OK else ("warn" if status == Status.UNCONVERGED else "bad")
     return f'<span class="badge {kind}">{esc(status)}</span>'
 
 
@@ -283,7 +284,7 @@ def _failures_html(run: Run) -> str:
                 f"{esc(row.get('reference', ''))}: its certificate failed there, so they are "
                 "not graded</td></tr>"
             )
-        if status == "ok":
+        if status == Status.OK:
             continue
         done = row.get("steps_done", "")
         planned = row.get("steps", "")

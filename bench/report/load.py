@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from bench.core import STOPPED, Status
 from bench.report import figures as figs
 
 if TYPE_CHECKING:
@@ -28,11 +29,9 @@ if TYPE_CHECKING:
     from bench.report.render import FigureCache
 
 
-#: Statuses of scenarios that stopped before the end of their trajectory (bench.method).
-STOPPED = ("error", "diverged", "invalid", "timeout")
 #: Statuses never starred nor put on a Pareto front: stopped early, or with an infeasible
 #: step (bench.run.metrics.grade); their numbers are not comparable with feasible runs'.
-UNRANKED = (*STOPPED, "infeasible")
+UNRANKED = (*STOPPED, Status.INFEASIBLE)
 #: The columns that make a problem: its scenarios differ by method configuration and seed.
 PROBLEM_KEYS = ("manipulator", "trajectory", "level", "objective")
 
@@ -169,7 +168,7 @@ def objective_units(objective: str) -> str:
     from bench.objectives import OBJECTIVES
 
     try:
-        return str(OBJECTIVES.get(objective.split("[")[0]).units)
+        return str(OBJECTIVES.class_of(objective).units)
     except Exception:
         return ""
 

@@ -178,7 +178,7 @@ def _plugin_modules(run: Run) -> list[str]:
     for registry, column in ((METHODS, "method"), (MANIPULATORS, "manipulator")):
         for identity in run.summary[column].unique():
             try:
-                modules.append(registry.get(str(identity).split("[")[0]).__module__)
+                modules.append(registry.class_of(str(identity)).__module__)
             except Exception:  # not installed here: the figures do without it
                 continue
     return [m for m in dict.fromkeys(modules) if m != "__main__"]
