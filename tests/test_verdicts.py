@@ -18,6 +18,7 @@ from bench.problem import build_step
 from bench.run import metrics, reference, runner
 from bench.run.config import parse_config
 from bench.run.executors import DaskExecutor, InlineExecutor, ProcessExecutor, SerialExecutor
+from bench.run.scenario import scenario_key
 from bench.trajectory import TRAJECTORIES
 
 PLUGINS = Path(__file__).parent / "plugins"
@@ -198,7 +199,8 @@ def test_lagrange_position_shows_its_stroke_limit_violations(tmp_path):
 
 
 def test_report_never_stars_an_infeasible_scenario(hostile, tmp_path):
-    from bench.report.build import best_cells, load_run
+    from bench.report.html import best_cells
+    from bench.report.load import load_run
 
     _run(tmp_path, ["hostile-garbage", "slsqp"])
     run = load_run(tmp_path)
@@ -341,9 +343,9 @@ def test_scenario_keys_cover_every_plugin_and_the_grading_code(monkeypatch):
     }
     assert ident.pop("manipulator_data") == ""  # the thesis model reads no data file
     assert all(ident.values())  # reference-global grades position/potential
-    key = runner.scenario_key(scenario)
+    key = scenario_key(scenario)
     monkeypatch.setattr(metrics, "grading_version", lambda: "another grading")
-    assert runner.scenario_key(scenario) != key
+    assert scenario_key(scenario) != key
 
 
 @pytest.mark.parametrize("executor", list(EXECUTORS))
@@ -425,7 +427,8 @@ class _NotOptimal(__import__("bench.method").method.Method):
 def test_beating_the_reference_is_a_finding_not_a_success(tmp_path, monkeypatch):
     from bench.cli import verdict_warnings
     from bench.method import METHODS
-    from bench.report.build import _failures_html, load_run
+    from bench.report.html import _failures_html
+    from bench.report.load import load_run
 
     METHODS.names()
     monkeypatch.setitem(METHODS._classes, _NotOptimal.name, _NotOptimal)
