@@ -79,22 +79,13 @@ def test_show_on_a_non_run_directory_is_a_user_error(tmp_path, capsys):
     assert "not a run directory" in capsys.readouterr().err
 
 
-def test_solve_json(capsys):
+def test_solve_json(capsys, thesis):
     args = ["solve", "--manipulator", "thesis-planar-4dof", "--method", "slsqp"]
     args += ["--level", "position", "--objective", "potential", "--target", "4.5775,6.4999"]
     assert main([*args, "--json"]) == 0
     record = json.loads(capsys.readouterr().out)
     assert record["status"] == "converged"
-    assert set(record["joints"]) == {
-        "theta",
-        "s1",
-        "s2",
-        "s3",
-        "theta12",
-        "theta3p",
-        "theta06",
-        "theta08",
-    }
+    assert set(record["joints"]) == set(thesis.joint_names)  # (their names: test_thesis_*)
     assert record["task_residual"] < 1e-8
     assert record["loop_closure_residual"] < 1e-8
     assert record["joints"]["s1"] == pytest.approx(6.8, abs=1e-6)  # on its limit
