@@ -218,7 +218,8 @@ class Manipulator(Plugin):
             type(self).__module__,
             type(self).__qualname__,
             repr(sorted(self.params.items())),
-            _module_source(type(self)),
+            # the model's module and those of its model bases (e.g. manipulators._platform)
+            *(_module_source(k) for k in type(self).__mro__ if _is_model_base(k)),
             inspect.getsource(bench.model),
             inspect.getsource(bench.codegen),
         ]
@@ -383,6 +384,13 @@ class Manipulator(Plugin):
             r, a = residual(q)
         norm = float(np.max(np.abs(r))) if r.size else 0.0
         return Assembly(q, norm, max_iter, bool(norm <= tol))
+
+
+def _is_model_base(cls: type) -> bool:
+    """Whether ``cls``, of a model's MRO, is a model class whose module's source is part of
+    the generated code's key: a subclass of Manipulator (the model's own class and a shared
+    base such as ``manipulators._platform.PlanarPlatform``), not Manipulator itself."""
+    return issubclass(cls, Manipulator) and cls is not Manipulator
 
 
 def _module_source(cls: type) -> str:

@@ -42,24 +42,22 @@ the mechanism stands in a vertical plane, as the thesis's case study.
 from __future__ import annotations
 
 import math
-from typing import Any
 
 import numpy as np
 
 from bench.errors import ConfigError
-from bench.manipulator import MANIPULATORS, Manipulator
+from bench.manipulator import MANIPULATORS
 from bench.model import Body, Joint, ManipulatorSpec, Segment
 from bench.params import GRAVITY, LENGTH, MASS, Interval
+from manipulators._platform import PlanarPlatform, base_triangle_symbolic, planar_unit
 
 
 @MANIPULATORS.register
-class ThreePRRR(Manipulator):
+class ThreePRRR(PlanarPlatform):
     """Planar 3-PRRR (triangle guides) parallel manipulator, six actuators, pose task."""
 
     name = "3-prrr"
     description = "planar 3-PRRR with triangle guides, thesis ch. 3 (pose task, redundancy 3)"
-    #: Units of the task (x, y, alpha): platform centre [m] and orientation [rad].
-    task_units = ("m", "m", "rad")
     parameters = {
         "L": 4.0,
         "l1": 0.8,
@@ -83,24 +81,16 @@ class ThreePRRR(Manipulator):
         "g": GRAVITY,
     }
 
-    #: Offset of the initial platform centre from the triangle's centroid [m]: the
-    #: default line (dx, dy) = (-1, -0.5) then runs symmetrically through the centroid.
-    START_OFFSET = (0.5, 0.25)
-
     def __init__(self, **params: object) -> None:
-        super().__init__(**params)
+        super().__init__(**params)  # the domains: lengths and masses > 0
         p = self.params
-        for key in self.parameters:
-            if key not in ("g", "slider_margin") and not float(p[key]) > 0:
-                raise ConfigError(f"{self.name}[{key}]", f"must be > 0, got {p[key]!r}")
         if not 0 <= p["slider_margin"] < p["L"] / 2:
             raise ConfigError(f"{self.name}[slider_margin]", "must be in [0, L/2)")
 
     # -- geometry --------------------------------------------------------------------
     def guide_vertices(self) -> np.ndarray:
-        """V_1, V_2, V_3 [m], shape (3, 2), counter-clockwise."""
-        side = float(self.params["L"])
-        return np.array([[0.0, 0.0], [side, 0.0], [side / 2, math.sqrt(3.0) / 2 * side]])
+        """V_1, V_2, V_3 [m], shape (3, 2), counter-clockwise: the base triangle."""
+        return self.base_triangle()
 
     @staticmethod
     def guide_angles() -> tuple[float, float, float]:
@@ -130,11 +120,8 @@ class ThreePRRR(Manipulator):
         sliders, joint_angles = symbols[0:6:2], symbols[1:6:2]
         distal_angles, alpha = symbols[6:9], symbols[9]
 
-        def e(angle: Any) -> Any:
-            return sp.Matrix([sp.cos(angle), sp.sin(angle)])
-
-        side = sp.Float(p["L"])
-        vertices = [sp.Matrix(v) for v in ((0, 0), (side, 0), (side / 2, sp.sqrt(3) / 2 * side))]
+        e = planar_unit
+        vertices = base_triangle_symbolic(sp.Float(p["L"]))
         guide = [sp.pi * 2 * i / 3 for i in range(3)]  # angle(u_i)
         gamma = [-sp.pi / 2 + 2 * sp.pi * i / 3 for i in range(3)]
         carriages = [vertices[i] + sliders[i] * e(guide[i]) for i in range(3)]  # A_i
@@ -163,13 +150,6 @@ class ThreePRRR(Manipulator):
                 Segment(f"proximal{i + 1}", tuple(carriages[i]), tuple(elbows[i])),
                 Segment(f"distal{i + 1}", tuple(elbows[i]), tuple(ends[i])),
             ]
-        bodies.append(
-            Body("platform", m["platform"], tuple(centre), m["platform"] * p["l3"] ** 2 / 4, alpha)
-        )
-        for i, j in ((0, 1), (1, 2), (2, 0)):
-            segments.append(
-                Segment(f"platform{i + 1}{j + 1}", tuple(platform[i]), tuple(platform[j]))
-            )
         margin = float(p["slider_margin"])
         joints: list[Joint] = []
         for i in range(3):
@@ -178,17 +158,7 @@ class ThreePRRR(Manipulator):
                 Joint(f"theta{i + 1}", "revolute", True, 0.0, math.pi),
             ]
         joints += [Joint(f"phi{i + 1}", "revolute", False) for i in range(3)]
-        joints.append(Joint("alpha", "revolute", False))
-        return ManipulatorSpec(
-            joints=tuple(joints),
-            symbols=symbols,
-            task_names=("x", "y", "alpha"),
-            task=(centre[0], centre[1], alpha),
-            loop_closure=tuple(loop[0]) + tuple(loop[1]),
-            bodies=tuple(bodies),
-            gravity=(0.0, -float(p["g"])),
-            segments=tuple(segments),
-        )
+        return self.platform_spec(symbols, joints, bodies, segments, centre, platform, loop)
 
     # -- configurations ---------------------------------------------------------------
     def from_sliders(
@@ -256,8 +226,7 @@ class ThreePRRR(Manipulator):
         Sliders from :meth:`right_angle_sliders`, elbows turned counter-clockwise
         from A_i B_i (s_i = +1), which keeps the proximal links inside the triangle.
         """
-        centroid = self.guide_vertices().mean(axis=0)
-        pose = np.array([*(centroid + np.array(self.START_OFFSET)), 0.0])
+        pose = self.start_pose()
         sliders = self.right_angle_sliders(pose)
         if not np.all(np.isfinite(sliders)):
             raise ConfigError(

@@ -59,22 +59,21 @@ from typing import Any
 import numpy as np
 
 from bench.errors import ConfigError
-from bench.manipulator import MANIPULATORS, Manipulator
+from bench.manipulator import MANIPULATORS
 from bench.model import Body, Joint, ManipulatorSpec, Segment
 from bench.params import GRAVITY, LENGTH, MASS
+from manipulators._platform import PlanarPlatform, base_triangle_symbolic, planar_unit
 
 #: The platform vertex angle beta of (5.12)-(5.14) [rad].
 BETA = math.pi / 6
 
 
 @MANIPULATORS.register
-class ThreeRPRR(Manipulator):
+class ThreeRPRR(PlanarPlatform):
     """Planar 3-RPRR parallel manipulator, six actuators, platform pose task (x, y, alpha)."""
 
     name = "3-rprr"
     description = "planar 3-RPRR parallel manipulator of thesis 5.2 (pose task, redundancy 3)"
-    #: Units of the task (x, y, alpha): platform centre [m] and orientation [rad].
-    task_units = ("m", "m", "rad")
     parameters = {
         "L": 4.0,
         "l2": 0.8,
@@ -102,18 +101,9 @@ class ThreeRPRR(Manipulator):
     ordered = (("stroke_min", "stroke_max"),)
     criteria = ("det_A",)
 
-    #: Offset of the initial platform centre from the base centroid [m]: the default
-    #: line (dx, dy) = (-1, -0.5) then runs symmetrically through the centroid.
-    START_OFFSET = (0.5, 0.25)
-
     def __init__(self, **params: object) -> None:
-        super().__init__(**params)
+        super().__init__(**params)  # the domains (lengths, masses > 0) and stroke_min < max
         p = self.params
-        for key in self.parameters:
-            if key != "g" and not float(p[key]) > 0:
-                raise ConfigError(f"{self.name}[{key}]", f"must be > 0, got {p[key]!r}")
-        if not p["stroke_min"] < p["stroke_max"]:
-            raise ConfigError(f"{self.name}[stroke_max]", "must exceed stroke_min")
         if not (
             p["piston_length"] <= p["stroke_min"]
             and p["stroke_max"] <= p["piston_length"] + p["cylinder_length"]
@@ -126,9 +116,8 @@ class ThreeRPRR(Manipulator):
 
     # -- geometry --------------------------------------------------------------------
     def base_pivots(self) -> np.ndarray:
-        """O_1, O_2, O_3 [m], shape (3, 2)."""
-        side = float(self.params["L"])
-        return np.array([[0.0, 0.0], [side, 0.0], [side / 2, math.sqrt(3.0) / 2 * side]])
+        """O_1, O_2, O_3 [m], shape (3, 2): the base triangle."""
+        return self.base_triangle()
 
     def platform_vertex_offsets(self, alpha: Any, trig: Any = np) -> list[tuple[Any, Any]]:
         """B_i - P of (5.12)-(5.14) for platform angle ``alpha`` (numpy or sympy ``trig``)."""
@@ -178,15 +167,8 @@ class ThreeRPRR(Manipulator):
         strokes, angles = symbols[0:6:2], symbols[1:6:2]
         link_angles, alpha = symbols[6:9], symbols[9]
 
-        def e(angle: Any) -> Any:
-            return sp.Matrix([sp.cos(angle), sp.sin(angle)])
-
-        side = sp.Float(p["L"])
-        pivots = [
-            sp.Matrix([0, 0]),
-            sp.Matrix([side, 0]),
-            sp.Matrix([side / 2, sp.sqrt(3) / 2 * side]),
-        ]
+        e = planar_unit
+        pivots = base_triangle_symbolic(sp.Float(p["L"]))
         elbows = [pivots[i] + strokes[i] * e(angles[i]) for i in range(3)]  # A_i
         ends = [elbows[i] + p["l2"] * e(link_angles[i]) for i in range(3)]  # B_i through the legs
         offsets = [sp.Matrix(o) for o in self.platform_vertex_offsets(alpha, sp)]
@@ -213,13 +195,6 @@ class ThreeRPRR(Manipulator):
                 Segment(f"piston{i + 1}", tuple(elbows[i] - lp * axis), tuple(elbows[i])),
                 Segment(f"link{i + 1}", tuple(elbows[i]), tuple(ends[i])),
             ]
-        bodies.append(
-            Body("platform", m["platform"], tuple(centre), m["platform"] * p["l3"] ** 2 / 4, alpha)
-        )
-        for i, j in ((0, 1), (1, 2), (2, 0)):
-            segments.append(
-                Segment(f"platform{i + 1}{j + 1}", tuple(vertices[i]), tuple(vertices[j]))
-            )
         joints: list[Joint] = []
         for i in range(3):
             joints += [
@@ -227,17 +202,7 @@ class ThreeRPRR(Manipulator):
                 Joint(f"theta{i + 1}1", "revolute", True),
             ]
         joints += [Joint(f"theta{i + 1}2", "revolute", False) for i in range(3)]
-        joints.append(Joint("alpha", "revolute", False))
-        return ManipulatorSpec(
-            joints=tuple(joints),
-            symbols=symbols,
-            task_names=("x", "y", "alpha"),
-            task=(centre[0], centre[1], alpha),
-            loop_closure=tuple(loop[0]) + tuple(loop[1]),
-            bodies=tuple(bodies),
-            gravity=(0.0, -float(p["g"])),
-            segments=tuple(segments),
-        )
+        return self.platform_spec(symbols, joints, bodies, segments, centre, vertices, loop)
 
     # -- the A and B matrices of (5.15) -----------------------------------------------
     @cached_property
@@ -351,6 +316,5 @@ class ThreeRPRR(Manipulator):
         links keep every point of the default ``line`` and ``circle`` reachable
         with strokes in 1.25-2.69 m and the same det A.
         """
-        centroid = self.base_pivots().mean(axis=0)
-        pose = np.array([*(centroid + np.array(self.START_OFFSET)), 0.0])
+        pose = self.start_pose()
         return self.from_chart(pose, self.tangential_link_angles(pose))
