@@ -17,7 +17,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from bench.core import FAILED, STOPPED, Status
+from bench.core import FAILED, LEVELS, STOPPED, Status
 from bench.errors import ConfigError, RRBenchError
 from bench.run.executors import DEFAULT_EXECUTOR, EXECUTORS
 
@@ -180,7 +180,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--level",
         default="position",
-        choices=("position", "velocity", "acceleration"),
+        choices=LEVELS,
         help="level (default: %(default)s)",
     )
     p.add_argument(
