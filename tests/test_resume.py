@@ -14,6 +14,7 @@ import pandas as pd
 import pytest
 from run_tables import untimed_tables
 
+from bench.core import FAILED
 from bench.run import runner
 from bench.run.config import load_config
 from bench.run.executors import ProcessExecutor, SerialExecutor
@@ -146,7 +147,7 @@ def test_rerun_skips_the_finished_reruns_failures_and_force_reruns_all(
     pool = ProcessExecutor(workers=2)
     first = runner.run(config, tmp_path, progress=False, executor=pool)
     assert _executed(tmp_path) == 6
-    failed = first["status"].isin(("error", "diverged", "invalid", "timeout"))
+    failed = first["status"].isin(FAILED)  # not cached: run again
     assert failed.sum() == 2  # test-fault raises at step 1, for both seeds
     stamps = {p.name: p.stat().st_mtime_ns for p in (tmp_path / "scenarios").iterdir()}
 
