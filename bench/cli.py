@@ -546,7 +546,8 @@ def _solve(args: argparse.Namespace) -> int:
     from bench.manipulator import MANIPULATORS
     from bench.method import METHODS
     from bench.objectives import OBJECTIVES
-    from bench.problem import build_step
+    from bench.problem import State, build_step
+    from bench.trajectory import TaskSample
 
     model = MANIPULATORS.create(args.manipulator)
     method = METHODS.create(args.method)
@@ -587,14 +588,8 @@ def _solve(args: argparse.Namespace) -> int:
         model,
         args.level,
         objective,
-        0,
-        0.0,
-        args.dt,
-        q,
-        qd,
-        x_d,
-        xd_d,
-        xdd_d,
+        TaskSample(0, 0.0, args.dt, x_d, xd_d, xdd_d),
+        State(q, qd),
         u0,
         feedback_gain=float(method.params.get("feedback_gain", 0.0)),
     )

@@ -61,7 +61,7 @@ from bench.errors import RRBenchError
 from bench.manipulator import Manipulator
 from bench.objectives import Objective
 from bench.params import Domain, Flag, Interval, Options
-from bench.problem import INTEGRATORS, StepProblem, acceleration_bounds, build_step
+from bench.problem import INTEGRATORS, State, StepProblem, acceleration_bounds, build_step
 from bench.registry import Plugin, Registry
 from bench.trajectory import TaskTrajectory
 
@@ -270,14 +270,8 @@ class Method(Plugin):
                 model,
                 level,
                 objective,
-                k,
-                float(trajectory.t[k]),
-                dt,
-                q,
-                qd,
-                trajectory.x[k],
-                trajectory.xd[k],
-                trajectory.xdd[k],
+                trajectory.sample(k),
+                State(q, qd),
                 u_prev.copy(),
                 feedback_gain=gain,
                 integrator=integrator if level == "acceleration" else "explicit",

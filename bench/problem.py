@@ -43,6 +43,7 @@ import numpy as np
 
 from bench.manipulator import Manipulator
 from bench.objectives import Objective
+from bench.trajectory import TaskSample
 
 #: Integration schemes of the acceleration level (bench.method): the thesis's explicit
 #: Euler (7.113)-(7.115), the semi-implicit (symplectic) Euler and the trapezoidal step.
@@ -82,6 +83,15 @@ def acceleration_bounds(
         rate_lo = np.where(np.isfinite(v), (-v - qd) / dt, -np.inf)
         rate_hi = np.where(np.isfinite(v), (v - qd) / dt, np.inf)
     return np.maximum(np.maximum(lo, rate_lo), -a), np.minimum(np.minimum(hi, rate_hi), a)
+
+
+@dataclass(frozen=True)
+class State:
+    """The state a step starts from: the configuration q (n,) and joint rates qd (n,)
+    [units/s]; ``qd`` None is rest (zero rates), as at the position level."""
+
+    q: np.ndarray
+    qd: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -181,29 +191,32 @@ def build_step(
     model: Manipulator,
     level: str,
     objective: Objective,
-    step: int,
-    t: float,
-    dt: float,
-    q: np.ndarray,
-    qd: np.ndarray,
-    target: np.ndarray,
-    target_rate: np.ndarray,
-    target_accel: np.ndarray,
+    sample: TaskSample,
+    state: State,
     u0: np.ndarray,
+    *,
     feedback_gain: float = 0.0,
     integrator: str = "explicit",
 ) -> StepProblem:
-    """Assemble the step problem of ``level`` at the state (q, qd); see the module docstring.
+    """Assemble the step problem of ``level`` towards ``sample`` from ``state``, with the
+    warm start ``u0``; see the module docstring.
 
-    ``integrator`` (one of INTEGRATORS) is the scheme that will advance the state,
-    which the acceleration bounds depend on.
+    The problem's ``step``, ``t``, ``dt``, ``target``, ``target_rate`` and
+    ``target_accel`` are the sample's k, t, dt, x, xd and xdd; its ``q`` and ``qd``
+    the state's (zeros where ``state.qd`` is None). ``feedback_gain`` is K [1/s];
+    ``integrator`` (one of :data:`INTEGRATORS`) is the scheme that will advance the
+    state, which the acceleration bounds depend on.
     """
+    q = state.q
+    qd = np.zeros(model.n_joints) if state.qd is None else state.qd
+    dt = sample.dt
+    target, target_rate, target_accel = sample.x, sample.xd, sample.xdd
     args = dict(
         model=model,
         level=level,
         objective=objective,
-        step=step,
-        t=t,
+        step=sample.step,
+        t=sample.t,
         dt=dt,
         q=q,
         qd=qd,

@@ -36,6 +36,20 @@ PathFunction = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]]
 
 
 @dataclass(frozen=True)
+class TaskSample:
+    """Sample ``step`` = k of a task trajectory (:meth:`TaskTrajectory.sample`): the instant
+    t_k [s], the sampling step dt [s], and the desired task x_k (m,), rate xd_k (m,)
+    [units/s] and acceleration xdd_k (m,) [units/s^2]."""
+
+    step: int
+    t: float
+    dt: float
+    x: np.ndarray
+    xd: np.ndarray
+    xdd: np.ndarray
+
+
+@dataclass(frozen=True)
 class TaskTrajectory:
     """Desired task-space motion sampled at N instants: t (N,) [s], x (N, m), xd (N, m)
     [units/s], xdd (N, m) [units/s^2].
@@ -96,6 +110,17 @@ class TaskTrajectory:
     def task_dim(self) -> int:
         """Task-space dimension m."""
         return int(self.x.shape[1])
+
+    def sample(self, k: int) -> TaskSample:
+        """Sample ``k``, 0 <= k < N: t_k, dt and read-only views of x_k, xd_k, xdd_k.
+
+        Raises ``IndexError`` for any other ``k`` (a negative one too: a step index
+        counts from the start).
+        """
+        k = int(k)
+        if not 0 <= k < self.t.size:
+            raise IndexError(f"trajectory {self.name!r}: sample {k} of {self.t.size}")
+        return TaskSample(k, float(self.t[k]), self.dt, self.x[k], self.xd[k], self.xdd[k])
 
 
 def quintic_time_scaling(tau: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

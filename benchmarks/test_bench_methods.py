@@ -11,7 +11,7 @@ import pytest
 from bench.errors import ConfigError
 from bench.manipulator import Manipulator
 from bench.method import METHODS, Method
-from bench.problem import StepProblem
+from bench.problem import State, StepProblem
 
 OBJECTIVE = {"position": "potential", "velocity": "kinetic", "acceleration": "power"}
 CASES = [(name, level) for name in METHODS.names() for level in METHODS.get(name).levels]
@@ -37,14 +37,8 @@ def _problem(model: Manipulator, level: str, method: Method) -> StepProblem:
         model,
         level,
         objective,
-        k,
-        float(trajectory.t[k]),
-        trajectory.dt,
-        q,
-        qd,
-        trajectory.x[k],
-        trajectory.xd[k],
-        trajectory.xdd[k],
+        trajectory.sample(k),
+        State(q, qd),
         u0,
         feedback_gain=float(method.params.get("feedback_gain", 0.0)),
     )

@@ -21,7 +21,7 @@ pytest.importorskip("pinocchio", reason="the robots extra is not installed")
 from bench.manipulator import MANIPULATORS  # noqa: E402
 from bench.method import METHODS  # noqa: E402
 from bench.objectives import OBJECTIVES  # noqa: E402
-from bench.problem import StepProblem, build_step  # noqa: E402
+from bench.problem import State, StepProblem, build_step  # noqa: E402
 from bench.trajectory import TRAJECTORIES  # noqa: E402
 
 URDF = "urdf[robot=panda,task=pose]"
@@ -46,20 +46,7 @@ def _problem(model_name: str, method_name: str, level: str) -> tuple[Any, StepPr
     method.prepare(model)
     k = 1
     u0 = q.copy() if level == "position" else np.zeros(model.n_joints)
-    problem = build_step(
-        model,
-        level,
-        objective,
-        k,
-        float(trajectory.t[k]),
-        trajectory.dt,
-        q,
-        np.zeros(model.n_joints),
-        trajectory.x[k],
-        trajectory.xd[k],
-        trajectory.xdd[k],
-        u0,
-    )
+    problem = build_step(model, level, objective, trajectory.sample(k), State(q), u0)
     return method, problem
 
 

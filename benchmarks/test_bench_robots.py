@@ -100,7 +100,7 @@ def test_panda_method_step(
     """Step 1 of a 5 cm line from the initial configuration, on each Panda model."""
     from bench.method import METHODS
     from bench.objectives import OBJECTIVES
-    from bench.problem import build_step
+    from bench.problem import State, build_step
     from bench.trajectory import TRAJECTORIES
 
     model = models[model_name]
@@ -116,14 +116,8 @@ def test_panda_method_step(
         model,
         level,
         objective,
-        k,
-        float(trajectory.t[k]),
-        trajectory.dt,
-        q,
-        np.zeros(model.n_joints),
-        trajectory.x[k],
-        trajectory.xd[k],
-        trajectory.xdd[k],
+        trajectory.sample(k),
+        State(q),
         q.copy() if level == "position" else np.zeros(model.n_joints),
     )
     benchmark.group = f"panda one step, {method_name} {level}"

@@ -10,11 +10,11 @@ from bench.errors import ConfigError
 from bench.manipulator import MANIPULATORS
 from bench.method import METHODS, Method, StepResult, damp_self_motion, null_space_projector
 from bench.objectives import OBJECTIVES
-from bench.problem import INTEGRATORS, acceleration_bounds, build_step, rate_bounds
+from bench.problem import INTEGRATORS, State, acceleration_bounds, build_step, rate_bounds
 from bench.run.config import Scenario
 from bench.run.reference import reference_for
 from bench.run.scenario import run_scenario
-from bench.trajectory import TRAJECTORIES
+from bench.trajectory import TRAJECTORIES, TaskSample
 from tests.dynamics_checks import energy_rate, sinusoidal_motion
 
 QUADRATIC = ("power", "force-norm", "inertia-force-norm")
@@ -35,14 +35,8 @@ def _problem(model, q, qd, integrator="explicit", objective="force-norm", gain=0
         model,
         "acceleration",
         OBJECTIVES.create(objective),
-        0,
-        0.0,
-        0.025,
-        q,
-        qd,
-        x,
-        xd,
-        np.array([0.1, -0.2]),
+        TaskSample(0, 0.0, 0.025, x, xd, np.array([0.1, -0.2])),
+        State(q, qd),
         np.zeros(model.n_joints),
         feedback_gain=gain,
         integrator=integrator,
@@ -418,10 +412,7 @@ def test_damping_applies_to_any_method(thesis):
     moved = 0.0
     for k in range(arc.n_steps):
         q, qd = res.q[k], res.qd[k]
-        p = build_step(
-            thesis, "acceleration", power, k, arc.t[k], arc.dt, q, qd,
-            arc.x[k], arc.xd[k], arc.xdd[k], np.zeros(8),
-        )  # fmt: skip
+        p = build_step(thesis, "acceleration", power, arc.sample(k), State(q, qd), np.zeros(8))
         plain = np.linalg.lstsq(p.A, p.b, rcond=None)[0]
         null = null_space_projector(thesis, q, "inertia")
         expected = plain - 5.0 * thesis.velocity_map(q) @ (null @ qd[thesis.active])

@@ -15,10 +15,10 @@ import pytest
 from bench.manipulator import MANIPULATORS
 from bench.method import METHODS
 from bench.objectives import OBJECTIVES
-from bench.problem import build_step
+from bench.problem import State, build_step
 from bench.run import reference
 from bench.testing import check_method
-from bench.trajectory import path_trajectory
+from bench.trajectory import TaskSample, path_trajectory
 from methods.branch_tracking import BranchTracking, ChartGrid, joint_distance, on_limit
 
 START, END = np.array([3.9456, 4.9464]), np.array([5.8224, 5.1915])  # tip points [m]
@@ -38,7 +38,12 @@ def potential():
 def _problem(model, objective, target, u0, step=0):
     zeros = np.zeros(model.task_dim)
     return build_step(
-        model, "position", objective, step, 0.0, 0.1, u0, np.zeros(8), target, zeros, zeros, u0
+        model,
+        "position",
+        objective,
+        TaskSample(step, 0.0, 0.1, target, zeros, zeros),
+        State(u0),
+        u0,
     )
 
 

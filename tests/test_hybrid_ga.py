@@ -11,8 +11,8 @@ import pytest
 from bench.errors import ConfigError
 from bench.method import METHODS
 from bench.objectives import OBJECTIVES
-from bench.problem import build_step
-from bench.trajectory import TRAJECTORIES
+from bench.problem import State, build_step
+from bench.trajectory import TRAJECTORIES, TaskSample
 
 #: The published initial tip point (thesis ch. 9).
 TIP = np.array([4.5775, 6.4999])
@@ -30,7 +30,7 @@ def _position_step(model, u0, target=TIP):
     objective = OBJECTIVES.create("potential")
     zeros = np.zeros(2)
     return build_step(
-        model, "position", objective, 0, 0.0, 0.025, u0, np.zeros(8), target, zeros, zeros, u0
+        model, "position", objective, TaskSample(0, 0.0, 0.025, target, zeros, zeros), State(u0), u0
     )
 
 
@@ -75,14 +75,8 @@ def test_search_boxes_of_the_three_levels(thesis, thesis_closed):
         thesis,
         "velocity",
         OBJECTIVES.create("kinetic"),
-        k,
-        arc.t[k],
-        arc.dt,
-        thesis_closed,
-        np.zeros(8),
-        arc.x[k],
-        arc.xd[k],
-        arc.xdd[k],
+        arc.sample(k),
+        State(thesis_closed),
         np.zeros(8),
     )
     box = ga.search_box(problem)
@@ -153,20 +147,7 @@ def _moving_state(thesis, thesis_closed, k=120):
 def test_velocity_level_gives_the_one_optimum_of_the_convex_qp(thesis, thesis_closed, maturer):
     arc, k, q, qd = _moving_state(thesis, thesis_closed)
     objective = OBJECTIVES.create("kinetic")
-    problem = build_step(
-        thesis,
-        "velocity",
-        objective,
-        k,
-        arc.t[k],
-        arc.dt,
-        q,
-        qd,
-        arc.x[k],
-        arc.xd[k],
-        arc.xdd[k],
-        qd,
-    )
+    problem = build_step(thesis, "velocity", objective, arc.sample(k), State(q, qd), qd)
     ga = _ga(
         f"hybrid-ga[maturer={maturer},population=6,generations=2]", thesis, "velocity", "kinetic"
     )
@@ -187,18 +168,7 @@ def test_acceleration_level_gives_the_lp_optimum_on_the_bounds(thesis, thesis_cl
     arc, k, q, qd = _moving_state(thesis, thesis_closed)
     objective = OBJECTIVES.create("power")
     problem = build_step(
-        thesis,
-        "acceleration",
-        objective,
-        k,
-        arc.t[k],
-        arc.dt,
-        q,
-        qd,
-        arc.x[k],
-        arc.xd[k],
-        arc.xdd[k],
-        np.zeros(8),
+        thesis, "acceleration", objective, arc.sample(k), State(q, qd), np.zeros(8)
     )
     ga = _ga("hybrid-ga[population=6,generations=2]", thesis, "acceleration", "power")
     out = ga.step(problem)

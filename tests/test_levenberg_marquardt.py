@@ -13,10 +13,11 @@ from bench.errors import ConfigError
 from bench.manipulator import MANIPULATORS, Manipulator
 from bench.method import METHODS
 from bench.objectives import OBJECTIVES
-from bench.problem import build_step
+from bench.problem import State, build_step
 from bench.run.config import Scenario
 from bench.run.scenario import run_scenario
 from bench.testing import check_method
+from bench.trajectory import TaskSample
 from methods.levenberg_marquardt import LevenbergMarquardt, Residual, rotation_log
 
 
@@ -45,14 +46,8 @@ def _problem(
         model,
         "position",
         OBJECTIVES.create(objective),
-        0,
-        0.0,
-        0.01,
-        seed,
-        np.zeros(n),
-        target,
-        np.zeros_like(target),
-        np.zeros_like(target),
+        TaskSample(0, 0.0, 0.01, target, np.zeros_like(target), np.zeros_like(target)),
+        State(seed, np.zeros(n)),
         seed.copy(),
     )
 

@@ -16,7 +16,8 @@ from bench.objectives import (
     TotalPower,
     check_level,
 )
-from bench.problem import StepProblem, acceleration_bounds, build_step, rate_bounds
+from bench.problem import State, StepProblem, acceleration_bounds, build_step, rate_bounds
+from bench.trajectory import TaskSample
 
 NAMES = ("potential", "kinetic", "power", "joint-limit", "force-norm", "inertia-force-norm")
 CASES = [(name, level) for name in NAMES for level in OBJECTIVES.get(name).levels]
@@ -224,14 +225,8 @@ def _step(thesis, level, q, qd, target, rate, accel, gain=0.0, objective=None):
         model=thesis,
         level=level,
         objective=objective or OBJECTIVES.create("kinetic"),
-        step=3,
-        t=0.3,
-        dt=0.01,
-        q=q,
-        qd=qd,
-        target=target,
-        target_rate=rate,
-        target_accel=accel,
+        sample=TaskSample(step=3, t=0.3, dt=0.01, x=target, xd=rate, xdd=accel),
+        state=State(q, qd),
         u0=qd,
         feedback_gain=gain,
     )
@@ -332,14 +327,8 @@ def test_active_form_reproduces_every_solution(thesis, thesis_regular, rng):
             thesis,
             level,
             objective,
-            0,
-            0.0,
-            0.01,
-            q_off,
-            qd,
-            thesis.task(q) + 0.01,
-            rng.normal(size=2),
-            rng.normal(size=2),
+            TaskSample(0, 0.0, 0.01, thesis.task(q) + 0.01, rng.normal(size=2), rng.normal(size=2)),
+            State(q_off, qd),
             np.zeros(8),
             feedback_gain=gain,
         )

@@ -12,10 +12,11 @@ from bench.errors import ConfigError  # noqa: E402
 from bench.manipulator import MANIPULATORS  # noqa: E402
 from bench.method import METHODS  # noqa: E402
 from bench.objectives import OBJECTIVES  # noqa: E402
-from bench.problem import build_step  # noqa: E402
+from bench.problem import State, build_step  # noqa: E402
 from bench.run.config import Scenario  # noqa: E402
 from bench.run.scenario import run_scenario  # noqa: E402
 from bench.testing import check_method  # noqa: E402
+from bench.trajectory import TaskSample  # noqa: E402
 from methods.levenberg_marquardt import rotation_log  # noqa: E402
 from methods.pink_ik import PinkIK  # noqa: E402
 
@@ -64,7 +65,12 @@ def test_one_step_reaches_the_next_pose_to_second_order():
     errors = []
     for dt in (0.02, 0.01):
         problem = build_step(
-            model, "velocity", objective, 0, 0.0, dt, q, 0 * q, model.task(q), rate, 0 * rate, 0 * q
+            model,
+            "velocity",
+            objective,
+            TaskSample(0, 0.0, dt, model.task(q), rate, 0 * rate),
+            State(q, 0 * q),
+            0 * q,
         )
         out = method.step(problem)
         assert out.converged, out.message

@@ -18,8 +18,8 @@ from bench.manipulator import Manipulator
 from bench.method import METHODS
 from bench.model import Body, Joint, ManipulatorSpec
 from bench.objectives import OBJECTIVES
-from bench.problem import build_step
-from bench.trajectory import TaskTrajectory
+from bench.problem import State, build_step
+from bench.trajectory import TaskSample, TaskTrajectory
 from methods.lagrange_position import (
     Pivot,
     choose_columns,
@@ -87,14 +87,8 @@ def _position_step(model, target, u0, objective="potential", dt=0.025):
         model,
         "position",
         OBJECTIVES.create(objective),
-        0,
-        0.0,
-        dt,
-        np.asarray(u0, float),
-        np.zeros(model.n_joints),
-        np.asarray(target, float),
-        zeros,
-        zeros,
+        TaskSample(0, 0.0, dt, np.asarray(target, float), zeros, zeros),
+        State(np.asarray(u0, float)),
         np.asarray(u0, float),
     )
 

@@ -16,7 +16,8 @@ from bench.manipulator import Manipulator
 from bench.method import METHODS
 from bench.model import Body, Joint, ManipulatorSpec
 from bench.objectives import OBJECTIVES
-from bench.problem import build_step
+from bench.problem import State, build_step
+from bench.trajectory import TaskSample
 from methods._convex import BoxQP, active_set_polish
 from methods.reference_global import ReferenceGlobal
 from methods.slsqp_multistart import local_solves, random_feasible_starts
@@ -32,14 +33,15 @@ def _step(model, level, objective, q, qd, target=None, rate=None, accel=None, u0
         model,
         level,
         OBJECTIVES.create(objective),
-        0,
-        0.0,
-        DT,
-        np.asarray(q, float),
-        np.asarray(qd, float),
-        model.task(q) if target is None else np.asarray(target, float),
-        zeros if rate is None else np.asarray(rate, float),
-        zeros if accel is None else np.asarray(accel, float),
+        TaskSample(
+            0,
+            0.0,
+            DT,
+            model.task(q) if target is None else np.asarray(target, float),
+            zeros if rate is None else np.asarray(rate, float),
+            zeros if accel is None else np.asarray(accel, float),
+        ),
+        State(np.asarray(q, float), np.asarray(qd, float)),
         np.asarray(q if u0 is None else u0, float),
     )
 

@@ -12,10 +12,10 @@ from bench.errors import ConfigError
 from bench.manipulator import MANIPULATORS
 from bench.method import METHODS
 from bench.objectives import OBJECTIVES
-from bench.problem import build_step
+from bench.problem import State, build_step
 from bench.run.config import Scenario, parse_config
 from bench.run.scenario import run_scenario, start_state
-from bench.trajectory import TRAJECTORIES
+from bench.trajectory import TRAJECTORIES, TaskSample
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -121,9 +121,13 @@ def _optimum_at(model, objective, x, starts=200):
     ms.prepare(model, 1)
     q0 = model.initial_configuration()
     problem = build_step(
-        model, "position", objective, 0, 0.0, traj.dt, q0, np.zeros(model.n_joints),
-        traj.x[0], traj.xd[0], traj.xdd[0], q0.copy(),
-    )  # fmt: skip
+        model,
+        "position",
+        objective,
+        TaskSample(0, 0.0, traj.dt, traj.x[0], traj.xd[0], traj.xdd[0]),
+        State(q0),
+        q0.copy(),
+    )
     out = ms.step(problem)
     return float(problem.cost(out.solution))
 

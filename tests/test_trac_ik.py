@@ -15,10 +15,11 @@ from bench.errors import ConfigError  # noqa: E402
 from bench.manipulator import MANIPULATORS  # noqa: E402
 from bench.method import METHODS  # noqa: E402
 from bench.objectives import OBJECTIVES  # noqa: E402
-from bench.problem import build_step  # noqa: E402
+from bench.problem import State, build_step  # noqa: E402
 from bench.run.config import Scenario  # noqa: E402
 from bench.run.scenario import run_scenario  # noqa: E402
 from bench.testing import check_method  # noqa: E402
+from bench.trajectory import TaskSample  # noqa: E402
 from methods.trac_ik import TracIK, chain_joints, quaternion_xyzw  # noqa: E402
 
 
@@ -46,14 +47,8 @@ def _problem(model, objective, target, seed):
         model,
         "position",
         objective,
-        0,
-        0.0,
-        0.01,
-        seed,
-        0 * seed,
-        target,
-        zeros,
-        zeros,
+        TaskSample(0, 0.0, 0.01, target, zeros, zeros),
+        State(seed, 0 * seed),
         seed.copy(),
     )
 

@@ -8,6 +8,7 @@ from bench.trajectory import (
     TRAJECTORIES,
     Circle,
     Line,
+    TaskSample,
     TaskTrajectory,
     path_trajectory,
     quintic_time_scaling,
@@ -169,6 +170,22 @@ def test_task_trajectory_properties_and_immutability():
         traj.x[0, 0] = 1.0  # read-only copy
     source[0, 0] = 1.0
     assert traj.x[0, 0] == 0.0
+
+
+def test_sample_k_is_row_k_with_its_instant_and_step():
+    x = np.arange(8.0).reshape(4, 2)
+    traj = make([0.5, 0.6, 0.7, 0.8], x=x, xd=-x, xdd=2 * x)
+    sample = traj.sample(np.int64(2))
+    assert isinstance(sample, TaskSample) and type(sample.step) is int
+    assert (sample.step, sample.t, sample.dt) == (2, 0.7, traj.dt)
+    for got, row in ((sample.x, x[2]), (sample.xd, -x[2]), (sample.xdd, 2 * x[2])):
+        np.testing.assert_array_equal(got, row)
+        assert not got.flags.writeable  # a view of the trajectory's read-only arrays
+    with pytest.raises(AttributeError):
+        sample.t = 0.0  # frozen
+    for k in (-1, 4):
+        with pytest.raises(IndexError, match=f"sample {k} of 4"):
+            traj.sample(k)
 
 
 @pytest.mark.parametrize(

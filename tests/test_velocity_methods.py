@@ -17,8 +17,8 @@ from bench.manipulator import Manipulator
 from bench.method import METHODS
 from bench.model import Body, Joint, ManipulatorSpec, Segment
 from bench.objectives import OBJECTIVES
-from bench.problem import build_step
-from bench.trajectory import TRAJECTORIES
+from bench.problem import State, build_step
+from bench.trajectory import TRAJECTORIES, TaskSample
 from bench.velocity_tools import (
     cosine_buffer_weight,
     critical_points,
@@ -115,14 +115,8 @@ def _step_problem(model, q, rng, feedback_gain=0.0):
         model,
         "velocity",
         KINETIC,
-        0,
-        0.0,
-        0.01,
-        q,
-        np.zeros(model.n_joints),
-        target,
-        rate,
-        np.zeros_like(x),
+        TaskSample(0, 0.0, 0.01, target, rate, np.zeros_like(x)),
+        State(q),
         np.zeros(model.n_joints),
         feedback_gain=feedback_gain,
     )

@@ -14,7 +14,7 @@ import pytest
 
 from bench.manipulator import MANIPULATORS
 from bench.objectives import OBJECTIVES
-from bench.problem import build_step
+from bench.problem import State, build_step
 from bench.run import metrics, reference, runner
 from bench.run.config import parse_config
 from bench.run.executors import DaskExecutor, InlineExecutor, ProcessExecutor, SerialExecutor
@@ -116,20 +116,9 @@ def test_equation_residual_is_the_step_problems(level, rng):
     got = metrics.equation_residual(model, trajectory, level, q, qd, u, feedback_gain=7.0)
     exact = np.zeros_like(u)
     for i in range(k):
+        state = State(q[i], qd[i])
         problem = build_step(
-            model,
-            level,
-            objective,
-            i,
-            float(trajectory.t[i]),
-            trajectory.dt,
-            q[i],
-            qd[i],
-            trajectory.x[i],
-            trajectory.xd[i],
-            trajectory.xdd[i],
-            u[i],
-            feedback_gain=7.0,
+            model, level, objective, trajectory.sample(i), state, u[i], feedback_gain=7.0
         )
         want = np.max(np.abs(problem.A @ u[i] - problem.b)) / max(1.0, np.max(np.abs(problem.b)))
         assert got[i] == pytest.approx(want, rel=1e-12)

@@ -219,7 +219,7 @@ def local_optima(resolutions: dict[str, Any], count: int = 10, manifold_tol: flo
     from bench.manipulator import MANIPULATORS
     from bench.method import METHODS
     from bench.objectives import OBJECTIVES
-    from bench.problem import build_step
+    from bench.problem import State, build_step
     from bench.trajectory import TRAJECTORIES
 
     rows: list[dict[str, Any]] = []
@@ -251,20 +251,10 @@ def local_optima(resolutions: dict[str, Any], count: int = 10, manifold_tol: flo
                 u0 = model.initial_configuration()
             else:
                 u0 = np.zeros(model.n_joints)
+            gain = float(method.params.get("feedback_gain", 0.0))
+            state, warm = State(q[i], qd[i]), np.asarray(u0, dtype=float).copy()
             problem = build_step(
-                model,
-                level,
-                objective,
-                k,
-                float(trajectory.t[k]),
-                trajectory.dt,
-                q[i],
-                qd[i],
-                trajectory.x[k],
-                trajectory.xd[k],
-                trajectory.xdd[k],
-                np.asarray(u0, dtype=float).copy(),
-                feedback_gain=float(method.params.get("feedback_gain", 0.0)),
+                model, level, objective, trajectory.sample(k), state, warm, feedback_gain=gain
             )
             out = method.step(problem)
             optima = getattr(method, "last_optima", None)

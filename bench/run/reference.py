@@ -26,7 +26,7 @@ import numpy as np
 from bench.manipulator import Manipulator
 from bench.method import METHODS, Method
 from bench.objectives import Objective
-from bench.problem import build_step
+from bench.problem import State, build_step
 from bench.registry import source_hash
 from bench.trajectory import TaskTrajectory
 
@@ -104,22 +104,11 @@ def reference_values(
     values = np.full(steps, np.nan)
     u_prev = q[0].copy() if level == "position" else np.zeros(n)
     qd = np.zeros_like(q) if qd is None else qd
+    gain, scheme = feedback_gain, integrator if level == "acceleration" else "explicit"
     for k in range(steps):
+        sample, state, warm = trajectory.sample(k), State(q[k], qd[k]), u_prev.copy()
         problem = build_step(
-            model,
-            level,
-            objective,
-            k,
-            float(trajectory.t[k]),
-            trajectory.dt,
-            q[k],
-            qd[k],
-            trajectory.x[k],
-            trajectory.xd[k],
-            trajectory.xdd[k],
-            u_prev.copy(),
-            feedback_gain=feedback_gain,
-            integrator=integrator if level == "acceleration" else "explicit",
+            model, level, objective, sample, state, warm, feedback_gain=gain, integrator=scheme
         )
         try:
             out = ref.step(problem)

@@ -121,7 +121,7 @@ def _optimal_start(
     are unwrapped next to.
     """
     from bench.objectives import OBJECTIVES
-    from bench.problem import build_step
+    from bench.problem import State, build_step
     from bench.run.reference import reference_for
 
     if level != "position" or objective is None or "position" not in objective.levels:
@@ -134,18 +134,7 @@ def _optimal_start(
     zeros = np.zeros(model.n_joints)
     reference.prepare(model)
     problem = build_step(
-        model,
-        "position",
-        objective,
-        0,
-        float(trajectory.t[0]),
-        trajectory.dt,
-        guess,
-        zeros,
-        trajectory.x[0],
-        trajectory.xd[0],
-        trajectory.xdd[0],
-        guess.copy(),
+        model, "position", objective, trajectory.sample(0), State(guess, zeros), guess.copy()
     )
     try:
         out = reference.step(problem)

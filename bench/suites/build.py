@@ -111,7 +111,7 @@ def build_limits(rng: np.random.Generator, count: int = 6) -> list[dict[str, obj
     from bench.manipulator import MANIPULATORS
     from bench.method import METHODS
     from bench.objectives import OBJECTIVES
-    from bench.problem import build_step
+    from bench.problem import State, build_step
     from bench.trajectory import TRAJECTORIES
 
     model = MANIPULATORS.create(THESIS)
@@ -128,10 +128,7 @@ def build_limits(rng: np.random.Generator, count: int = 6) -> list[dict[str, obj
         on_limit: list[list[str]] = []
         q = model.initial_configuration()
         for k in np.linspace(0, traj.n_steps - 1, 6).astype(int):
-            problem = build_step(
-                model, "position", objective, int(k), float(traj.t[k]), traj.dt, q,
-                np.zeros(model.n_joints), traj.x[k], traj.xd[k], traj.xdd[k], q.copy(),
-            )  # fmt: skip
+            problem = build_step(model, "position", objective, traj.sample(k), State(q), q.copy())
             result = ref.step(problem)
             u = np.asarray(result.solution)
             active = [

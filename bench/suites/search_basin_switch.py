@@ -109,7 +109,7 @@ def screen(trajectory: str, threshold: float) -> float:
     from bench.manipulator import MANIPULATORS
     from bench.method import METHODS
     from bench.objectives import OBJECTIVES
-    from bench.problem import build_step
+    from bench.problem import State, build_step
     from bench.run.scenario import start_state
     from bench.trajectory import TRAJECTORIES
 
@@ -127,9 +127,8 @@ def screen(trajectory: str, threshold: float) -> float:
     zeros = np.zeros(model.n_joints)
     for k in np.linspace(0, traj.n_steps - 1, 11).astype(int):
         problem = build_step(
-            model, "position", objective, int(k), float(traj.t[k]), traj.dt, res.q[k], zeros,
-            traj.x[k], traj.xd[k], traj.xdd[k], res.q[k].copy(),
-        )  # fmt: skip
+            model, "position", objective, traj.sample(k), State(res.q[k], zeros), res.q[k].copy()
+        )
         out = ref.step(problem)
         if not out.converged:
             continue
