@@ -443,6 +443,21 @@ def verdict_warnings(summary: Any) -> list[str]:
     return lines
 
 
+def _record_report_time(out: Path, seconds: float) -> str:
+    """Record the report's time [s] in the run's environment.json (``report_time``)
+    and say it, with its ratio to the run's scenario time (``wall_time``)."""
+    path = out / "environment.json"
+    env = json.loads(path.read_text())
+    env["report_time"] = seconds
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(env, indent=2))
+    tmp.replace(path)
+    wall = env.get("wall_time")
+    if isinstance(wall, (int, float)) and wall > 0:
+        return f"{seconds:.1f} s, {seconds / wall:.2f} of the scenarios' {wall:.1f} s"
+    return f"{seconds:.1f} s"
+
+
 def _run(args: argparse.Namespace) -> int:
     from bench.run.config import DEFAULT_CONFIG, load_config
     from bench.run.executors import import_plugin_modules, make_executor
@@ -500,7 +515,11 @@ def _run(args: argparse.Namespace) -> int:
         from bench.report.build import write_report
 
         try:
-            print(f"report: {write_report(out)}")
+            import time
+
+            tic = time.perf_counter()
+            written = write_report(out)
+            print(f"report: {written} ({_record_report_time(out, time.perf_counter() - tic)})")
         except Exception as exc:  # a broken figure must not lose the run's tables
             print(f"rrbench: warning: no report ({type(exc).__name__}: {exc})", file=sys.stderr)
     if "thesis" in config.figures:

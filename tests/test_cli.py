@@ -37,6 +37,11 @@ def test_run_writes_a_run_directory_and_prints_the_summary(tmp_path, capsys):
     assert f"run directory: {out}" in text
     assert f"report: {out / 'report.html'}" in text
     assert (out / "report.html").stat().st_size > 10_000
+    # the report's time is recorded beside the scenarios' and said as a ratio to it
+    env = json.loads((out / "environment.json").read_text())
+    assert env["report_time"] > 0
+    ratio = env["report_time"] / env["wall_time"]
+    assert f"{ratio:.2f} of the scenarios' {env['wall_time']:.1f} s" in text
     assert (out / "summary.parquet").exists()
     assert main(["show", str(out)]) == 0
     assert capsys.readouterr().out.count("slsqp") >= 4

@@ -223,6 +223,13 @@ def test_every_figure_is_embedded(run_dir, html_text):
     page = parse(html_text)
     assert page.imgs, "no figure in the report"
     for src in page.imgs:
+        if src.startswith("data:image/svg+xml;base64,"):  # a light chart (the step times)
+            import xml.etree.ElementTree as ET
+
+            root = ET.fromstring(base64.b64decode(src.split(",", 1)[1], validate=True))
+            assert float(root.get("width")) > 150 and float(root.get("height")) > 150
+            assert len(list(root.iter("{http://www.w3.org/2000/svg}path"))) > 3
+            continue
         assert src.startswith("data:image/png;base64,")
         png = base64.b64decode(src.split(",", 1)[1], validate=True)
         assert png[:8] == b"\x89PNG\r\n\x1a\n"
@@ -247,7 +254,7 @@ def test_every_figure_is_embedded(run_dir, html_text):
 
 
 def test_no_external_resource_or_url(html_text):
-    without_data = re.sub(r"data:image/png;base64,[A-Za-z0-9+/=]+", "", html_text)
+    without_data = re.sub(r"data:image/(png|svg\+xml);base64,[A-Za-z0-9+/=]+", "", html_text)
     for pattern in (r"https?:", r"ftp:", r"//cdn", r"""(src|href)\s*=\s*["']//""", r"@import"):
         assert not re.search(pattern, without_data, re.I), pattern
     for attr in re.findall(r"""\b(?:src|href)\s*=\s*["']([^"']*)""", html_text):

@@ -20,14 +20,14 @@ HTML file that opens from disk in any browser without network access:
   animation of the whole motion, the joint trajectories with their limits shaded,
   objective, task error and loop-closure residual, and step time.
 
-Figures are embedded as base64 PNG (the animation as inline SVG); every text that
+Figures are embedded as base64 PNG (the step times, drawn anew in every run, as base64
+SVG, the animation as inline SVG); every text that
 comes from a config or a plugin is escaped with :func:`html.escape`.
 """
 
 from __future__ import annotations
 
 import argparse
-import base64
 import html
 import json
 import math
@@ -1025,9 +1025,7 @@ def _figure_body(figure: figs.ReportFigure) -> tuple[str, str]:
         )
         kind = "animation"
     else:
-        png = figs.render_png(figure.figure)
-        data = base64.b64encode(png).decode("ascii")
-        body = f'<img src="data:image/png;base64,{data}" alt="{esc(figure.title)}">'
+        body = figs.image_html(figure.figure, esc(figure.title))
         kind = "image"
     return body, kind
 

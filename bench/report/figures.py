@@ -2,7 +2,9 @@
 
 Every function takes the tidy tables of a run directory (see bench.run.runner) and
 returns a :class:`matplotlib.figure.Figure`, except :func:`animation_svg`, which
-returns an animated SVG document. Conventions, so that figures read alike:
+returns an animated SVG document, and :func:`step_time_figure`, drawn anew in every
+run, which returns a light :class:`bench.report.charts.Chart` (SVG text, no
+matplotlib). Conventions, so that figures read alike:
 
 - one colour per method identity, fixed for a whole report (:func:`method_colours`);
 - units on every axis: joint coordinates in rad or m by joint kind, task
@@ -29,6 +31,8 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+from bench.report import charts
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -298,13 +302,22 @@ def mark_clipped(
     return count
 
 
-def clip_note(ax: Axes, count: int, largest: float | None = None) -> None:
-    """Say on the axes that ``count`` values lie beyond them (marked by triangles)."""
+def clip_text(count: int, largest: float | None = None) -> str:
+    """The note of ``count`` values beyond an axis (marked by triangles), with the most
+    extreme of them; empty for none."""
     if count <= 0:
-        return
+        return ""
     text = f"{count} value{'s' if count != 1 else ''} beyond the axis (triangles)"
     if largest is not None and math.isfinite(largest):
         text += f", extreme {largest:.3g}"
+    return text
+
+
+def clip_note(ax: Axes, count: int, largest: float | None = None) -> None:
+    """Say on the axes that ``count`` values lie beyond them (marked by triangles)."""
+    text = clip_text(count, largest)
+    if not text:
+        return
     ax.text(
         0.99,
         0.01,
@@ -490,24 +503,50 @@ def time_series_figure(
     return fig
 
 
-def step_time_figure(steps: pd.DataFrame, colour: str) -> Figure:
-    """Wall time of each step [s] against the step index (log), not-converged steps
-    marked with red crosses."""
-    fig = _new_figure(4.6, 3.5, layout=None)
-    ax_time = fig.subplots(1, 1)
-    _grid_margins(fig, 1, 1, 0.8, 0.15, 0.5, 0.42, 0.0, 0.0)
-    step = steps["step"].to_numpy()
+def step_time_figure(steps: pd.DataFrame, colour: str) -> charts.Chart:
+    """Wall time of each step [s] against the step index, on a log axis: a thin line
+    through every step, dots where the step converged, red crosses where it did not.
+
+    The axis follows :func:`robust_limits` of the logarithms (a few very slow steps,
+    e.g. a first step that compiles, do not decide it); steps beyond it are triangles
+    on its edge, counted in a note. A light chart (bench.report.charts, no
+    matplotlib): the timings change in every run, so this figure is drawn every time.
+    """
+    step = steps["step"].to_numpy(dtype=float)
     wall = _log_values(steps["wall_time"])
-    ax_time.semilogy(step, wall, ".", color=colour, ms=3.5, label="converged")
     bad = ~steps["converged"].to_numpy(dtype=bool)
+    ylim = charts.robust_log_limits([wall])
+    finite = step[np.isfinite(step)]
+    first, last = (float(finite.min()), float(finite.max())) if finite.size else (0.0, 1.0)
+    margin = 0.05 * (last - first) if last > first else 1.0
+    series = [
+        charts.Series(step, wall, colour, line="-", width=0.6, opacity=0.45),
+        charts.Series(step[~bad], wall[~bad], colour, ".", size=3.5, label="converged"),
+    ]
     if bad.any():
-        ax_time.semilogy(step[bad], wall[bad], "x", color="#c0392b", ms=6, label="not converged")
-    _no_minor_ticks(ax_time)
-    ax_time.set_xlabel("step (index)")
-    ax_time.set_ylabel("step wall time [s]")
-    ax_time.grid(True, which="major", alpha=0.3)
-    _legend_above(ax_time, ncols=2)
-    return fig
+        series.append(
+            charts.Series(step[bad], wall[bad], CLIP_COLOUR, "x", size=6, label="not converged")
+        )
+    beyond = 0
+    for edge, where, marker in ((ylim[1], wall > ylim[1], "^"), (ylim[0], wall < ylim[0], "v")):
+        if where.any():
+            beyond += int(where.sum())
+            edges = np.full(int(where.sum()), edge)
+            series.append(
+                charts.Series(
+                    step[where], edges, colour, marker, size=7, edge=CLIP_COLOUR, clip=False
+                )
+            )
+    panel = charts.Panel(
+        "step (index)",
+        "step wall time [s]",
+        (first - margin, last + margin),
+        ylim,
+        ylog=True,
+        series=series,
+        note=clip_text(beyond, _extreme([wall], ylim)),
+    )
+    return charts.Chart(4.6, 3.5, [panel], title="Step time")
 
 
 def _projection_axes(points: np.ndarray) -> tuple[int, int]:
@@ -982,6 +1021,19 @@ def pareto_figure(
 
 
 # -- rendering -------------------------------------------------------------------------
+
+
+def image_html(fig: Figure | charts.Chart, alt: str) -> str:
+    """The ``<img>`` of a figure, its picture inline as a data URI: a PNG of a matplotlib
+    figure (:func:`render_png`), the SVG of a :class:`bench.report.charts.Chart`. ``alt``
+    is HTML-escaped text."""
+    import base64
+
+    if isinstance(fig, charts.Chart):
+        data = base64.b64encode(fig.svg().encode("utf-8")).decode("ascii")
+        return f'<img src="data:image/svg+xml;base64,{data}" alt="{alt}">'
+    data = base64.b64encode(render_png(fig)).decode("ascii")
+    return f'<img src="data:image/png;base64,{data}" alt="{alt}">'
 
 
 def render_png(fig: Figure, colours: int = 256) -> bytes:

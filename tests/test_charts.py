@@ -1,0 +1,121 @@
+"""The light SVG charts (bench.report.charts) and the step-time figure drawn with them:
+well-formed SVG that shows every step, marks what it clips, and the same chart drawn by
+matplotlib for files."""
+
+from __future__ import annotations
+
+import base64
+import re
+import xml.etree.ElementTree as ET
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from bench.report import charts
+from bench.report import figures as figs
+
+SVG = "{http://www.w3.org/2000/svg}"
+
+
+def _steps(wall: np.ndarray, converged: np.ndarray | None = None) -> pd.DataFrame:
+    n = len(wall)
+    return pd.DataFrame(
+        {
+            "step": np.arange(n),
+            "wall_time": wall,
+            "converged": np.ones(n, bool) if converged is None else converged,
+        }
+    )
+
+
+def _paths(root: ET.Element, **attrs: str) -> list[ET.Element]:
+    """The chart's paths with ``attrs``, those of its legend aside."""
+    legend = {id(p) for g in root.iter(f"{SVG}g") if g.get("class") == "rr-legend" for p in g}
+    return [
+        p
+        for p in root.iter(f"{SVG}path")
+        if id(p) not in legend and all(p.get(k) == v for k, v in attrs.items())
+    ]
+
+
+def _points(d: str) -> int:
+    return len(re.findall(r"[ML]", d))
+
+
+def test_step_time_svg_is_xml_with_one_point_per_step():
+    rng = np.random.default_rng(3)
+    wall = 10 ** rng.uniform(-4, -2, 150)
+    converged = np.ones(150, bool)
+    converged[[7, 70, 140]] = False
+    root = ET.fromstring(figs.step_time_figure(_steps(wall, converged), "#1f77b4").svg())
+    assert root.tag == f"{SVG}svg" and float(root.get("width")) == 460
+    (line,) = _paths(root, **{"class": "rr-line"})
+    assert _points(line.get("d")) == 150  # the polyline goes through every step
+    (dots,) = _paths(root, **{"class": "rr-marker", "data-marker": "."})
+    (crosses,) = _paths(root, **{"class": "rr-marker", "data-marker": "x"})
+    assert dots.get("d").count("M") == 147 and crosses.get("d").count("M") == 3
+    texts = [t.text for t in root.iter(f"{SVG}text")]
+    assert "step wall time [s]" in texts and "step (index)" in texts
+    assert "converged" in texts and "not converged" in texts
+    assert not any("beyond the axis" in (t or "") for t in texts)  # 2 decades: all shown
+    assert any(t and t.startswith("10⁻") for t in texts)  # decade tick labels
+
+
+def test_step_time_marks_the_steps_beyond_a_robust_axis():
+    wall = np.full(80, 1e-3) * np.linspace(1, 2, 80)
+    wall[5] = 50.0  # a step 5 decades slower: clipped, not deciding the axis
+    wall[9] = np.nan  # never timed: left out
+    chart = figs.step_time_figure(_steps(wall), "#2ca02c")
+    (panel,) = chart.panels
+    assert panel.ylim[1] < 1e-2
+    assert panel.note == "1 value beyond the axis (triangles), extreme 50"
+    root = ET.fromstring(chart.svg())
+    (up,) = _paths(root, **{"class": "rr-marker", "data-marker": "^"})
+    assert up.get("d").count("M") == 1 and up.get("stroke") == figs.CLIP_COLOUR
+    (line,) = _paths(root, **{"class": "rr-line"})
+    assert _points(line.get("d")) == 79
+    assert any(panel.note == t.text for t in root.iter(f"{SVG}text"))
+
+
+def test_chart_is_embedded_as_an_svg_image_and_written_as_files(tmp_path):
+    chart = figs.step_time_figure(_steps(np.linspace(1e-3, 4e-3, 30)), "#1f77b4")
+    tag = figs.image_html(chart, "Step time")
+    src = re.match(r'<img src="data:image/svg\+xml;base64,([^"]+)" alt="Step time">$', tag)
+    assert src and base64.b64decode(src.group(1)).decode() == chart.svg()
+    chart.savefig(tmp_path / "a.svg", format="svg")
+    assert ET.parse(tmp_path / "a.svg").getroot().tag == f"{SVG}svg"
+    chart.savefig(tmp_path / "a.png", format="png", dpi=100)
+    from matplotlib.image import imread
+
+    pixels = imread(tmp_path / "a.png")
+    assert pixels.shape[:2] == (350, 460) and pixels[..., :3].std() > 0.05
+    fig = chart.matplotlib()  # the same points, labels and scale as the SVG
+    (ax,) = fig.axes
+    assert ax.get_yscale() == "log" and ax.get_ylabel() == "step wall time [s]"
+    assert [len(line.get_xdata()) for line in ax.lines] == [30, 30]
+    assert ax.get_ylim() == pytest.approx(chart.panels[0].ylim)
+
+
+def test_ticks_are_round_and_inside_the_limits():
+    ticks = charts.nice_ticks(-0.3, 4.2)
+    assert list(ticks) == [0.0, 1.0, 2.0, 3.0, 4.0]
+    assert list(charts.nice_ticks(0, 400)) == [0, 100, 200, 300, 400]
+    assert list(charts.log_ticks(3e-4, 2e-2)) == pytest.approx([1e-3, 1e-2])
+    assert list(charts.log_ticks(3e-4, 5e-3)) == pytest.approx([5e-4, 1e-3, 2e-3, 5e-3])
+    assert list(charts.log_ticks(2.5e-3, 9e-3)) == pytest.approx(np.arange(3, 10) * 1e-3)
+    wide = charts.log_ticks(1e-12, 1e3)
+    assert 2 <= len(wide) <= 8 and all(1e-12 <= v <= 1e3 for v in wide)
+    assert charts.tick_label(1e-3, log=True) == "10⁻³"
+    assert charts.tick_label(5e-3, log=True) == "5×10⁻³"
+    assert charts.tick_label(2.5, log=False, step=2.5) == "2.5"
+    assert charts.tick_label(300.0, log=False, step=100.0) == "300"
+
+
+def test_robust_log_limits_show_four_decades_whole():
+    values = np.r_[np.full(50, 1e-3), 5.0]  # 3.7 decades: all shown
+    lo, hi = charts.robust_log_limits([values])
+    assert lo < 1e-3 and hi > 5.0
+    lo, hi = charts.robust_log_limits([np.r_[np.full(50, 1e-3), 1e3]])  # 6: clipped
+    assert hi < 1e-2
+    assert charts.robust_log_limits([np.array([0.0, np.nan])]) == (1e-3, 1.0)
