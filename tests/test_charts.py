@@ -119,3 +119,51 @@ def test_robust_log_limits_show_four_decades_whole():
     lo, hi = charts.robust_log_limits([np.r_[np.full(50, 1e-3), 1e3]])  # 6: clipped
     assert hi < 1e-2
     assert charts.robust_log_limits([np.array([0.0, np.nan])]) == (1e-3, 1.0)
+
+
+def _rows() -> pd.DataFrame:
+    return pd.DataFrame(
+        {
+            "status": ["ok", "ok", "diverged", "ok"],
+            "objective_integral": [3.0, 3.5, 1e13, 4.0],
+            "total_time": [0.2, 0.3, 0.1, 0.25],
+            "max_task_error": [1e-6, 1e-4, 3.0, 0.0],
+        }
+    )
+
+
+def test_totals_bars_one_per_scenario_with_the_stopped_hatched_and_the_wild_clipped():
+    rows = _rows()
+    labels = ["a", "b[k=2.0]", "c", "d"]
+    chart = figs.totals_bar_figure(rows, labels, figs.PALETTE[:4], "J")
+    integral, time = chart.panels
+    assert [b.value for b in time.bars] == list(rows["total_time"])
+    assert [b.hatched for b in integral.bars] == [False, False, True, False]
+    assert integral.bars[2].text == "1e+13 (diverged)"
+    assert integral.xlim[1] < 10 and integral.note == "1 bar beyond the axis (triangles)"
+    assert integral.xlabel == "objective integral [J s]" and time.xlabel == "total time [s]"
+    root = ET.fromstring(chart.svg())
+    (clip,) = _paths(root, **{"class": "rr-marker", "data-marker": ">"})
+    assert clip.get("d").count("M") == 1
+    texts = [t.text for t in root.iter(f"{SVG}text")]
+    assert all(lab in texts for lab in labels) and integral.note in texts
+    assert len([r for r in root.iter(f"{SVG}rect") if r.get("fill") in figs.PALETTE]) == 8
+    assert any(p.get("id", "").endswith("-hatch") for p in root.iter(f"{SVG}pattern"))
+
+
+def test_pareto_chart_draws_its_front_through_the_non_dominated_points():
+    rows = _rows().iloc[[0, 1, 3]].reset_index(drop=True)
+    chart = figs.pareto_figure(rows, ["a", "b", "d"], figs.PALETTE[:3], "J", task_unit="m")
+    quality, error = chart.panels
+    assert quality.ylabel == "objective integral [J s]" and error.ylabel == "max task error [m]"
+    front = [s for s in quality.series if s.label == "Pareto front"]
+    assert len(front) == 1 and list(front[0].x) == [0.2]  # a is faster and better than both
+    assert error.ylog  # 1e-16 (a zero, at the floor) to 1e-4
+    root = ET.fromstring(chart.svg())
+    legend = [g for g in root.iter(f"{SVG}g") if g.get("class") == "rr-legend"]
+    assert [t.text for t in legend[0].iter(f"{SVG}text")] == ["a", "b", "d", "Pareto front"]
+    rings = _paths(root, **{"class": "rr-marker", "data-marker": "ring"})
+    assert len(rings) == 2  # one per panel, on the front's points
+    fig = chart.matplotlib()
+    assert [ax.get_xlabel() for ax in fig.axes] == ["total time [s]"] * 2
+    assert fig.axes[1].get_yscale() == "log"

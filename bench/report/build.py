@@ -224,9 +224,10 @@ class Run:
 
 class FigureCache:
     """Embedded figures (the ``<img>`` or player of each) by a digest of what drew them:
-    the code (this module, bench.report.figures, bench.objectives, matplotlib's version and the
-    sources of the run's manipulator classes), the figure's name and its data. A file
-    per figure under ``DIRECTORY``, written atomically; an unreadable one is redrawn."""
+    the code (this module, bench.report.figures and .charts, bench.objectives, matplotlib's
+    version and the sources of the run's manipulator classes), the figure's name and its
+    data. A file per figure under ``DIRECTORY``, written atomically; an unreadable one is
+    redrawn."""
 
     def __init__(self, directory: Path) -> None:
         self.directory = Path(directory)
@@ -242,8 +243,10 @@ class FigureCache:
 
             digest = hashlib.sha256(matplotlib.__version__.encode())
             from bench import objectives
+            from bench.report import charts
 
-            files = {Path(__file__), Path(figs.__file__), Path(objectives.__file__)}
+            files = {Path(__file__), Path(figs.__file__), Path(charts.__file__)}
+            files.add(Path(objectives.__file__))
             for identity in run.summary["manipulator"].unique():
                 model = run.model(str(identity))
                 if model is not None:

@@ -36,7 +36,7 @@ FONT_PT, SMALL_PT, NOTE_PT = 10.0, 8.33, 6.94
 FONT_FAMILY = "DejaVu Sans, Verdana, Arial, sans-serif"
 GRID_COLOUR = "#b0b0b0"
 #: Marker kinds: filled dot and disc, cross, and the clip triangles (the way the value went).
-MARKERS = (".", "o", "x", "^", "v")
+MARKERS = (".", "o", "x", "^", "v", ">", "<")
 SUPERSCRIPT = str.maketrans("-0123456789", "⁻⁰¹²³⁴⁵⁶⁷⁸⁹")
 
 
@@ -58,6 +58,10 @@ class Series:
     label: str = ""
     opacity: float = 1.0
     clip: bool = True
+    #: The line as steps (each value held until the next x: matplotlib's ``where="post"``).
+    step: bool = False
+    #: Markers as outlines in ``edge`` (rings), not filled.
+    hollow: bool = False
 
     def points(self) -> np.ndarray:
         """The finite points, shape (n, 2)."""
@@ -66,9 +70,25 @@ class Series:
 
 
 @dataclass
+class Bar:
+    """A horizontal bar at ``y`` from the axis origin (0, or the left edge of a log axis)
+    to ``value``, in ``colour`` (hatched and faded when ``hatched``: a scenario stopped
+    early); ``text`` is written over it, at the left of the axes."""
+
+    y: float
+    value: float
+    colour: str
+    hatched: bool = False
+    text: str = ""
+
+
+@dataclass
 class Panel:
-    """One set of axes: limits, scales, labels [with units], its series and a note
-    written small in red in its lower right corner (the count of clipped values)."""
+    """One set of axes: limits, scales, labels [with units], its series and bars, and a
+    note written small in red (the count of clipped values) in its lower right corner,
+    or above it on the right with ``note_above``. ``yticks``: (value, label) pairs that
+    replace the numeric ticks of the y axis (the categories of a bar chart; labels may
+    hold line breaks); ``grid``: the axes whose ticks get grid lines."""
 
     xlabel: str
     ylabel: str
@@ -78,19 +98,24 @@ class Panel:
     ylog: bool = False
     series: list[Series] = field(default_factory=list)
     note: str = ""
+    bars: list[Bar] = field(default_factory=list)
+    yticks: list[tuple[float, str]] | None = None
+    grid: str = "xy"
+    note_above: bool = False
 
 
 @dataclass
 class Chart:
     """A figure of ``panels`` side by side, ``width`` x ``height`` [in], with margins
-    [in] (left, right, bottom, top, gap between panels) and a legend above the first
-    panel of every labelled series."""
+    [in] (left, right, bottom, top, gap between panels) and a legend of the first
+    panel's labelled series above it, or with ``legend="right"`` in the right margin."""
 
     width: float
     height: float
     panels: list[Panel]
     margins: tuple[float, float, float, float, float] = (0.8, 0.15, 0.5, 0.42, 0.8)
     title: str = ""
+    legend: str = "above"
 
     def boxes(self) -> list[tuple[float, float, float, float]]:
         """Each panel's axes box (x0, y0, x1, y1) [px], y downwards."""
@@ -115,7 +140,9 @@ class Chart:
         ]
         for i, (panel, box) in enumerate(zip(self.panels, self.boxes(), strict=True)):
             parts.append(_panel_svg(panel, box, f"rr-axes-{i}"))
-        if self.panels:
+        if self.panels and self.legend == "right":
+            parts.append(_legend_right_svg(self.panels[0], self.boxes()[-1]))
+        elif self.panels:
             parts.append(_legend_svg(self.panels[0], self.boxes()[0]))
         parts.append("</svg>")
         text = "".join(parts)
@@ -132,32 +159,20 @@ class Chart:
         left, right, bottom, top, gap = self.margins
         figs._grid_margins(fig, 1, len(self.panels), left, right, bottom, top, gap, 0.0)
         for ax, panel in zip(axes, self.panels, strict=True):
-            for s in panel.series:
-                xy = s.points()
-                style = {
-                    "color": s.colour,
-                    "marker": s.marker or None,
-                    "ls": s.line or "none",
-                    "ms": s.size,
-                    "lw": s.width,
-                    "alpha": s.opacity,
-                    "clip_on": s.clip,
-                    "label": s.label or None,
-                }
-                if s.edge:
-                    style.update(mec=s.edge, mew=1.0)
-                ax.plot(xy[:, 0], xy[:, 1], **style)
-            ax.set_xscale("log" if panel.xlog else "linear")
-            ax.set_yscale("log" if panel.ylog else "linear")
-            figs._no_minor_ticks(ax)
-            ax.set_xlim(*panel.xlim)
-            ax.set_ylim(*panel.ylim)
-            ax.set_xlabel(panel.xlabel)
-            ax.set_ylabel(panel.ylabel)
-            ax.grid(True, which="major", alpha=0.3)
-            if panel.note:
-                _mpl_note(ax, panel.note)
-        figs._legend_above(axes[0], ncols=2)
+            _mpl_panel(ax, panel)
+        if self.legend == "right":
+            handles, labels = axes[0].get_legend_handles_labels()
+            if handles:
+                fig.legend(
+                    handles,
+                    labels,
+                    loc="upper left",
+                    bbox_to_anchor=(1 - (right - 0.1) / self.width, 1 - top / self.height),
+                    frameon=False,
+                    fontsize="small",
+                )
+        else:
+            figs._legend_above(axes[0], ncols=2)
         return fig
 
     def savefig(self, path: str | Path, format: str = "svg", dpi: float = PX_PER_INCH) -> None:
@@ -175,7 +190,90 @@ class Chart:
         """Nothing to free (a chart holds its arrays only); as a matplotlib figure's."""
 
 
+def _mpl_panel(ax: object, panel: Panel) -> None:
+    """Draw ``panel`` on matplotlib axes ``ax``."""
+    from bench.report import figures as figs
+
+    ax.set_xscale("log" if panel.xlog else "linear")  # type: ignore[attr-defined]
+    ax.set_yscale("log" if panel.ylog else "linear")  # type: ignore[attr-defined]
+    for bar in panel.bars:
+        start = panel.xlim[0] if panel.xlog else 0.0
+        (patch,) = ax.barh(  # type: ignore[attr-defined]
+            [bar.y], [bar.value - start], left=start, color=bar.colour, edgecolor="#333333", lw=0.6
+        )
+        if bar.hatched:
+            patch.set_hatch("///")
+            patch.set_alpha(0.6)
+        if bar.text:
+            ax.annotate(  # type: ignore[attr-defined]
+                bar.text,
+                (0, bar.y),
+                xycoords=("axes fraction", "data"),
+                xytext=(4, 0),
+                textcoords="offset points",
+                va="center",
+                fontsize="small",
+                color="#111111",
+            )
+    for s in panel.series:
+        xy = s.points()
+        style = {
+            "color": s.colour,
+            "marker": s.marker or None,
+            "ls": s.line or "none",
+            "ms": s.size,
+            "lw": s.width,
+            "alpha": s.opacity,
+            "clip_on": s.clip,
+            "label": s.label or None,
+        }
+        if s.edge:
+            style.update(mec=s.edge, mew=1.0)
+        if s.hollow:
+            style.update(mfc="none")
+        if s.step:
+            ax.step(xy[:, 0], xy[:, 1], where="post", **style)  # type: ignore[attr-defined]
+        else:
+            ax.plot(xy[:, 0], xy[:, 1], **style)  # type: ignore[attr-defined]
+    figs._no_minor_ticks(ax)  # type: ignore[arg-type]
+    ax.set_xlim(*panel.xlim)  # type: ignore[attr-defined]
+    ax.set_ylim(*panel.ylim)  # type: ignore[attr-defined]
+    if panel.yticks is not None:
+        values = [v for v, _ in panel.yticks]
+        ax.set_yticks(values, [t for _, t in panel.yticks], fontsize="small")  # type: ignore[attr-defined]
+    for name, log in (("x", panel.xlog), ("y", panel.ylog)):
+        if not log and not (name == "y" and panel.yticks is not None):
+            ax.ticklabel_format(axis=name, useOffset=False)  # type: ignore[attr-defined]
+    ax.set_xlabel(panel.xlabel)  # type: ignore[attr-defined]
+    ax.set_ylabel(panel.ylabel)  # type: ignore[attr-defined]
+    if panel.grid:
+        axis = "both" if panel.grid == "xy" else panel.grid
+        ax.grid(True, which="major", axis=axis, alpha=0.3)  # type: ignore[attr-defined]
+    if panel.note and panel.note_above:
+        ax.set_title(panel.note, fontsize="small", color=figs.CLIP_COLOUR, loc="right")  # type: ignore[attr-defined]
+    elif panel.note:
+        _mpl_note(ax, panel.note)
+
+
 # -- axes ------------------------------------------------------------------------------
+
+
+def auto_limits(
+    values: Sequence[np.ndarray], log: bool = False, margin: float = 0.05
+) -> tuple[float, float]:
+    """The range of the finite ``values`` (positive ones on a log axis) widened by
+    ``margin`` of its span on each side (in log units on a log axis), as matplotlib's
+    autoscaling does; (0, 1), or (0.1, 10) on a log axis, without such a value."""
+    pooled = np.concatenate([np.asarray(v, dtype=float).ravel() for v in values] or [np.zeros(0)])
+    pooled = pooled[np.isfinite(pooled) & ((pooled > 0) if log else True)]
+    if not pooled.size:
+        return (0.1, 10.0) if log else (0.0, 1.0)
+    lo, hi = float(pooled.min()), float(pooled.max())
+    if log:
+        lo, hi = math.log10(lo), math.log10(hi)
+    span = hi - lo if hi > lo else 2.0 * (1.0 if log else max(abs(hi), 1.0))
+    lo, hi = lo - margin * span, hi + margin * span
+    return (10.0**lo, 10.0**hi) if log else (lo, hi)
 
 
 def nice_ticks(lo: float, hi: float, target: int = 6) -> np.ndarray:
@@ -183,7 +281,7 @@ def nice_ticks(lo: float, hi: float, target: int = 6) -> np.ndarray:
     within [lo, hi]."""
     if not (math.isfinite(lo) and math.isfinite(hi)) or hi <= lo:
         return np.array([lo]) if math.isfinite(lo) else np.zeros(0)
-    raw = (hi - lo) / max(target - 1, 1)
+    raw = (hi - lo) / max(target, 1)
     magnitude = 10.0 ** math.floor(math.log10(raw))
     step = next(m * magnitude for m in (1.0, 2.0, 2.5, 5.0, 10.0) if m * magnitude >= raw)
     first = math.ceil(lo / step - 1e-9)
@@ -252,6 +350,20 @@ def _esc(text: str) -> str:
     return html.escape(text, quote=True)
 
 
+def _text(x: float, y: float, text: str, attrs: str = "", size: float = FONT_PT * PT) -> str:
+    """A ``<text>`` at (x, y) [px], its lines (``text`` split at line breaks) centred
+    on ``y`` one above the other."""
+    lines = text.split("\n")
+    if len(lines) == 1:
+        return f'<text x="{_num(x)}" y="{_num(y)}"{attrs}>{_esc(text)}</text>'
+    first = y - (len(lines) - 1) * 0.6 * size
+    spans = "".join(
+        f'<tspan x="{_num(x)}" y="{_num(first + i * 1.2 * size)}">{_esc(line)}</tspan>'
+        for i, line in enumerate(lines)
+    )
+    return f"<text{attrs}>{spans}</text>"
+
+
 def _panel_svg(panel: Panel, box: tuple[float, float, float, float], clip_id: str) -> str:
     x0, y0, x1, y1 = box
     sx = _Scale(panel.xlim, panel.xlog, x0, x1)
@@ -265,29 +377,45 @@ def _panel_svg(panel: Panel, box: tuple[float, float, float, float], clip_id: st
         ("y", sy, panel.ylim, panel.ylog),
     ):
         lo, hi = min(lim), max(lim)
-        values = log_ticks(lo, hi) if log else nice_ticks(lo, hi)
-        step = float(np.min(np.diff(values))) if len(values) > 1 else 0.0
-        for v, p in zip(values, scale(values), strict=True):
-            text = _esc(tick_label(float(v), log, step))
+        if axis == "y" and panel.yticks is not None:
+            values = np.array([v for v, _ in panel.yticks], dtype=float)
+            texts = [t for _, t in panel.yticks]
+            size = SMALL_PT * PT
+        else:
+            values = log_ticks(lo, hi) if log else nice_ticks(lo, hi)
+            step = float(np.min(np.diff(values))) if len(values) > 1 else 0.0
+            texts = [tick_label(float(v), log, step) for v in values]
+            size = FONT_PT * PT
+        font = f' font-size="{size:.1f}"' if size != FONT_PT * PT else ""
+        for text, p in zip(texts, scale(values), strict=True):
+            on_grid = axis in panel.grid
             if axis == "x":
-                grid.append(f"M{_num(p)} {_num(y0)}V{_num(y1)}")
+                if on_grid:
+                    grid.append(f"M{_num(p)} {_num(y0)}V{_num(y1)}")
                 marks.append(f"M{_num(p)} {_num(y1)}v{_num(tick)}")
                 labels.append(
-                    f'<text x="{_num(p)}" y="{_num(y1 + tick + FONT_PT * PT)}" '
-                    f'text-anchor="middle">{text}</text>'
+                    _text(p, y1 + tick + FONT_PT * PT, text, ' text-anchor="middle"' + font, size)
                 )
             else:
-                widest = max(widest, 0.6 * FONT_PT * PT * len(tick_label(float(v), log, step)))
-                grid.append(f"M{_num(x0)} {_num(p)}H{_num(x1)}")
+                longest = max(len(line) for line in text.split("\n"))
+                widest = max(widest, 0.6 * size * longest)
+                if on_grid:
+                    grid.append(f"M{_num(x0)} {_num(p)}H{_num(x1)}")
                 marks.append(f"M{_num(x0)} {_num(p)}h{_num(-tick)}")
                 labels.append(
-                    f'<text x="{_num(x0 - tick - 2)}" y="{_num(p)}" text-anchor="end" '
-                    f'dominant-baseline="central">{text}</text>'
+                    _text(
+                        x0 - tick - 2,
+                        p,
+                        text,
+                        ' text-anchor="end" dominant-baseline="central"' + font,
+                        size,
+                    )
                 )
-    out.append(
-        f'<path d="{"".join(grid)}" stroke="{GRID_COLOUR}" stroke-opacity="0.3" '
-        f'stroke-width="{0.8 * PT:.2f}" fill="none"/>'
-    )
+    if grid:
+        out.append(
+            f'<path d="{"".join(grid)}" stroke="{GRID_COLOUR}" stroke-opacity="0.3" '
+            f'stroke-width="{0.8 * PT:.2f}" fill="none"/>'
+        )
     out.append(
         f'<clipPath id="{clip_id}"><rect x="{_num(x0)}" y="{_num(y0)}" '
         f'width="{_num(x1 - x0)}" height="{_num(y1 - y0)}"/></clipPath>'
@@ -295,8 +423,15 @@ def _panel_svg(panel: Panel, box: tuple[float, float, float, float], clip_id: st
     clipped = [s for s in panel.series if s.clip]
     free = [s for s in panel.series if not s.clip]
     out.append(f'<g clip-path="url(#{clip_id})">')
+    out.extend(_bar_svg(b, sx, sy, panel, f"{clip_id}-hatch") for b in panel.bars)
     out.extend(_series_svg(s, sx, sy) for s in clipped)
     out.append("</g>")
+    if any(b.hatched for b in panel.bars):
+        out.append(
+            f'<pattern id="{clip_id}-hatch" width="6" height="6" patternUnits="userSpaceOnUse" '
+            'patternTransform="rotate(45)"><path d="M0 0V6" stroke="#333333" '
+            'stroke-width="1"/></pattern>'
+        )
     out.append(
         f'<rect x="{_num(x0)}" y="{_num(y0)}" width="{_num(x1 - x0)}" '
         f'height="{_num(y1 - y0)}" fill="none" stroke="#000000" stroke-width="{0.8 * PT:.2f}"/>'
@@ -305,26 +440,63 @@ def _panel_svg(panel: Panel, box: tuple[float, float, float, float], clip_id: st
         f'<path d="{"".join(marks)}" stroke="#000000" stroke-width="{0.8 * PT:.2f}" fill="none"/>'
     )
     out.extend(_series_svg(s, sx, sy) for s in free)
+    for bar in panel.bars:
+        if bar.text:
+            out.append(
+                _text(
+                    x0 + 4 * PT,
+                    float(sy(np.array([bar.y]))[0]),
+                    bar.text,
+                    f' dominant-baseline="central" font-size="{SMALL_PT * PT:.1f}" fill="#111111"',
+                    SMALL_PT * PT,
+                )
+            )
     out.append("".join(labels))
     out.append(
         f'<text x="{_num((x0 + x1) / 2)}" y="{_num(y1 + tick + 2.4 * FONT_PT * PT)}" '
         f'text-anchor="middle">{_esc(panel.xlabel)}</text>'
     )
-    ylabel_x = x0 - tick - 2 - widest - 0.7 * FONT_PT * PT
-    out.append(
-        f'<text transform="translate({_num(ylabel_x)} {_num((y0 + y1) / 2)}) rotate(-90)" '
-        f'text-anchor="middle">{_esc(panel.ylabel)}</text>'
-    )
+    if panel.ylabel:
+        ylabel_x = x0 - tick - 2 - widest - 0.7 * FONT_PT * PT
+        out.append(
+            f'<text transform="translate({_num(ylabel_x)} {_num((y0 + y1) / 2)}) rotate(-90)" '
+            f'text-anchor="middle">{_esc(panel.ylabel)}</text>'
+        )
     if panel.note:
         from bench.report.figures import CLIP_COLOUR
 
+        where = f'y="{_num(y0 - 4)}"' if panel.note_above else f'y="{_num(y1 - 3)}"'
+        size = SMALL_PT if panel.note_above else NOTE_PT
         out.append(
-            f'<text x="{_num(x1 - 3)}" y="{_num(y1 - 3)}" text-anchor="end" '
-            f'font-size="{NOTE_PT * PT:.1f}" fill="{CLIP_COLOUR}" stroke="#ffffff" '
+            f'<text x="{_num(x1 - 3)}" {where} text-anchor="end" '
+            f'font-size="{size * PT:.1f}" fill="{CLIP_COLOUR}" stroke="#ffffff" '
             f'stroke-width="3" stroke-opacity="0.8" paint-order="stroke">'
             f"{_esc(panel.note)}</text>"
         )
     return "".join(out)
+
+
+def _bar_svg(bar: Bar, sx: _Scale, sy: _Scale, panel: Panel, hatch_id: str) -> str:
+    """A bar 0.8 high, from the origin (the left edge of a log axis) to its value."""
+    if not math.isfinite(bar.value):
+        return ""
+    start = float(sx(np.array([panel.xlim[0] if panel.xlog else 0.0]))[0])
+    end = float(sx(np.array([bar.value]))[0]) if not (panel.xlog and bar.value <= 0) else start
+    top, bottom = (float(v) for v in sy(np.array([bar.y - 0.4, bar.y + 0.4])))
+    x, w = min(start, end), abs(end - start)
+    y, h = min(top, bottom), abs(bottom - top)
+    rect = (
+        f'<rect x="{_num(x)}" y="{_num(y)}" width="{_num(w)}" height="{_num(h)}" '
+        f'fill="{bar.colour}" stroke="#333333" stroke-width="{0.6 * PT:.2f}"'
+    )
+    if not bar.hatched:
+        return rect + "/>"
+    return (
+        rect.replace("<rect ", '<rect opacity="0.6" ', 1)
+        + "/>"
+        + f'<rect x="{_num(x)}" y="{_num(y)}" width="{_num(w)}" height="{_num(h)}" '
+        f'fill="url(#{hatch_id})" opacity="0.6"/>'
+    )
 
 
 def _dash(line: str, width: float) -> str:
@@ -344,7 +516,12 @@ def _series_svg(s: Series, sx: _Scale, sy: _Scale) -> str:
     out = []
     opacity = f' opacity="{s.opacity:g}"' if s.opacity < 1 else ""
     if s.line and len(px) >= 2:
-        d = "M" + "L".join(f"{_num(a)} {_num(b)}" for a, b in zip(px, py, strict=True))
+        if s.step:  # hold each value until the next x
+            d = f"M{_num(px[0])} {_num(py[0])}" + "".join(
+                f"H{_num(a)}V{_num(b)}" for a, b in zip(px[1:], py[1:], strict=True)
+            )
+        else:
+            d = "M" + "L".join(f"{_num(a)} {_num(b)}" for a, b in zip(px, py, strict=True))
         out.append(
             f'<path class="rr-line" d="{d}" fill="none" stroke="{s.colour}" '
             f'stroke-width="{s.width * PT:.2f}" stroke-linejoin="round"'
@@ -361,6 +538,17 @@ def _markers_svg(s: Series, px: np.ndarray, py: np.ndarray, opacity: str) -> str
     r = s.size * PT / 2
     pts = zip(px, py, strict=True)
     cls = f'class="rr-marker" data-marker="{s.marker}"'
+    if s.marker == "o" and s.hollow:  # rings in the edge colour
+        d = "".join(
+            f"M{_num(a - r)} {_num(b)}a{_num(r)} {_num(r)} 0 1 0 {_num(2 * r)} 0"
+            f"a{_num(r)} {_num(r)} 0 1 0 {_num(-2 * r)} 0"
+            for a, b in pts
+        )
+        return (
+            f'<path class="rr-marker" data-marker="ring" d="{d}" fill="none" '
+            f'stroke="{s.edge or s.colour}" '
+            f'stroke-width="{PT:.2f}"{opacity}/>'
+        )
     if s.marker in (".", "o"):
         diameter = r + PT if s.marker == "." else 2 * r  # a point: half a disc, and its edge
         d = "".join(f"M{_num(a)} {_num(b)}h0" for a, b in pts)
@@ -384,10 +572,20 @@ def _markers_svg(s: Series, px: np.ndarray, py: np.ndarray, opacity: str) -> str
             f'<path {cls} d="{d}" stroke="{s.colour}" stroke-width="{max(1.0, s.width) * PT:.2f}" '
             f'fill="none"{opacity}/>'
         )
-    sign = -1.0 if s.marker == "^" else 1.0  # the tip points the way the value went
+    # a triangle whose tip points the way the value went: (tip, base corner) offsets
+    tip, corner = {
+        "^": ((0, -r), (r, r)),
+        "v": ((0, r), (r, -r)),
+        ">": ((r, 0), (-r, r)),
+        "<": ((-r, 0), (r, r)),
+    }[s.marker]
+    if s.marker in "<>":
+        first, second = (corner[0], -corner[1]), corner
+    else:
+        first, second = (-corner[0], corner[1]), corner
     d = "".join(
-        f"M{_num(a)} {_num(b + sign * r)}L{_num(a - r)} {_num(b - sign * r)}"
-        f"L{_num(a + r)} {_num(b - sign * r)}Z"
+        f"M{_num(a + tip[0])} {_num(b + tip[1])}L{_num(a + first[0])} {_num(b + first[1])}"
+        f"L{_num(a + second[0])} {_num(b + second[1])}Z"
         for a, b in pts
     )
     edge = f' stroke="{s.edge}" stroke-width="{PT:.2f}"' if s.edge else ""
@@ -424,6 +622,45 @@ def _legend_svg(panel: Panel, box: tuple[float, float, float, float]) -> str:
             f'<text x="{_num(x + 2.2 * size)}" y="{_num(y)}" font-size="{size:.1f}" '
             f'dominant-baseline="central">{_esc(s.label)}</text>'
         )
+    return '<g class="rr-legend">' + "".join(out) + "</g>"
+
+
+def _legend_right_svg(panel: Panel, box: tuple[float, float, float, float]) -> str:
+    """The labelled series of ``panel`` in a column right of ``box`` (the last axes)."""
+    entries = [s for s in panel.series if s.label]
+    if not entries:
+        return ""
+    _, y0, x1, _ = box
+    size = SMALL_PT * PT
+    x, y = x1 + 0.15 * PX_PER_INCH, y0 + 0.6 * size
+    out = []
+    for s in entries:
+        lines = s.label.count("\n") + 1
+        middle = y + (lines - 1) * 0.6 * size
+        swatch = Series(
+            np.array([x, x + 1.8 * size]) if s.line else np.array([x + 0.9 * size]),
+            np.full(2 if s.line else 1, middle),
+            s.colour,
+            s.marker if not s.line else "",
+            s.line,
+            s.size,
+            s.width,
+            s.edge,
+            opacity=s.opacity,
+            hollow=s.hollow,
+        )
+        ident = _Scale((0.0, 1.0), False, 0.0, 1.0)
+        out.append(_series_svg(swatch, ident, ident))
+        out.append(
+            _text(
+                x + 2.4 * size,
+                middle,
+                s.label,
+                f' font-size="{size:.1f}" dominant-baseline="central"',
+                size,
+            )
+        )
+        y += (lines * 1.2 + 0.5) * size
     return '<g class="rr-legend">' + "".join(out) + "</g>"
 
 

@@ -2,9 +2,10 @@
 
 Every function takes the tidy tables of a run directory (see bench.run.runner) and
 returns a :class:`matplotlib.figure.Figure`, except :func:`animation_svg`, which
-returns an animated SVG document, and :func:`step_time_figure`, drawn anew in every
-run, which returns a light :class:`bench.report.charts.Chart` (SVG text, no
-matplotlib). Conventions, so that figures read alike:
+returns an animated SVG document, and the figures of the run's timings, drawn anew in
+every run (:func:`step_time_figure`, :func:`totals_bar_figure`, :func:`pareto_figure`),
+which return a light :class:`bench.report.charts.Chart` (SVG text, no matplotlib).
+Conventions, so that figures read alike:
 
 - one colour per method identity, fixed for a whole report (:func:`method_colours`);
 - units on every axis: joint coordinates in rad or m by joint kind, task
@@ -834,64 +835,91 @@ def _outside_legend(fig: Figure, ax: Axes, labels: Sequence[str]) -> None:
         fig.legend(handles, labels, loc="outside right upper", frameon=False, fontsize="small")
 
 
+def _label_width(labels: Sequence[str], points: float = charts.SMALL_PT) -> float:
+    """Estimated width [in] of the widest line of ``labels`` set at ``points`` [pt]."""
+    longest = max((len(line) for text in labels for line in text.split("\n")), default=0)
+    return 0.6 * points / 72.0 * longest
+
+
 def totals_bar_figure(
     rows: pd.DataFrame, labels: Sequence[str], colours: Sequence[str], units: str
-) -> Figure:
+) -> charts.Chart:
     """Horizontal bars of the objective integral [units s] and the total time [s] of each
-    scenario; scenarios that stopped early are hatched and marked with their status."""
-    from matplotlib.ticker import LogLocator
+    scenario; scenarios that stopped early are hatched and marked with their status.
 
+    The time axis is logarithmic when the times span more than a factor 50; otherwise
+    each axis follows :func:`robust_limits` over the scenarios that ran to the end,
+    bars beyond it marked by triangles on its edge. A light chart (bench.report.charts):
+    the times change in every run, so this figure is drawn every time.
+    """
     count = len(rows)
-    fig = _new_figure(12.0, 1.0 + 0.42 * count + 0.6)
-    ax_int, ax_time = fig.subplots(1, 2, sharey=True)
-    y = np.arange(count)
     status = rows["status"].astype(str).to_numpy()
     stopped = np.isin(status, ("error", "diverged", "invalid", "timeout"))
-    for ax, column, xlabel in (
-        (ax_int, "objective_integral", f"objective integral [{integral_units(units)}]"),
-        (ax_time, "total_time", "total time [s]"),
+    wrapped = [wrap_label(lab, 40) for lab in labels]
+    y = np.arange(count, dtype=float)
+    panels = []
+    for column, xlabel in (
+        ("objective_integral", f"objective integral [{integral_units(units)}]"),
+        ("total_time", "total time [s]"),
     ):
         values = rows[column].to_numpy(dtype=float) if column in rows else np.full(count, np.nan)
         shown = np.where(np.isfinite(values), values, 0.0)
-        bars = ax.barh(y, shown, color=list(colours), edgecolor="#333333", lw=0.6)
-        for bar, stop in zip(bars, stopped, strict=True):
-            if stop:
-                bar.set_hatch("///")
-                bar.set_alpha(0.6)
-        if column == "total_time" and np.all(shown > 0) and shown.max() / shown.min() > 50:
-            ax.set_xscale("log")
-            ax.xaxis.set_major_locator(LogLocator())
+        log = bool(column == "total_time" and np.all(shown > 0) and shown.max() / shown.min() > 50)
+        series: list[charts.Series] = []
+        note = ""
+        if log:
+            xlim = charts.auto_limits([shown], log=True)
         elif np.isfinite(values).any():
             deciding = values[~stopped] if (~stopped & np.isfinite(values)).any() else values
-            limits = robust_limits([deciding], include=[0.0])
-            ax.set_xlim(*limits)
-            count = mark_clipped(ax, y, values, limits, "#ffffff", horizontal=True)
-            if count:
-                ax.set_title(
-                    f"{count} bar{'s' if count != 1 else ''} beyond the axis (triangles)",
-                    fontsize="small",
-                    color=CLIP_COLOUR,
-                    loc="right",
-                )
+            xlim = robust_limits([deciding], include=[0.0])
+            beyond = 0
+            for edge, where, marker in (
+                (xlim[1], values > xlim[1], ">"),
+                (xlim[0], values < xlim[0], "<"),
+            ):
+                if where.any():
+                    beyond += int(where.sum())
+                    series.append(
+                        charts.Series(
+                            np.full(int(where.sum()), edge),
+                            y[where],
+                            "#ffffff",
+                            marker,
+                            size=7,
+                            edge=CLIP_COLOUR,
+                            clip=False,
+                        )
+                    )
+            if beyond:
+                note = f"{beyond} bar{'s' if beyond != 1 else ''} beyond the axis (triangles)"
+        else:
+            xlim = (0.0, 1.0)
+        bars = []
         for i, v in enumerate(values):
             text = f"{v:.4g}" if np.isfinite(v) else "n/a"
             if stopped[i]:
                 text += f" ({status[i]})"
-            ax.annotate(
-                text,
-                (0, i),
-                xycoords=("axes fraction", "data"),
-                xytext=(4, 0),
-                textcoords="offset points",
-                va="center",
-                fontsize="small",
-                color="#111111",
+            value = float(np.clip(shown[i], *sorted(xlim))) if not log else float(shown[i])
+            bars.append(charts.Bar(float(i), value, colours[i], bool(stopped[i]), text))
+        panels.append(
+            charts.Panel(
+                xlabel,
+                "",
+                xlim,
+                (count - 0.4, -0.6),  # the first scenario on top
+                xlog=log,
+                series=series,
+                note=note,
+                bars=bars,
+                yticks=[(float(i), lab) for i, lab in enumerate(wrapped)] if not panels else [],
+                grid="x",
+                note_above=True,
             )
-        ax.set_xlabel(xlabel)
-        ax.grid(True, axis="x", alpha=0.3)
-    ax_int.set_yticks(y, [wrap_label(lab, 40) for lab in labels], fontsize="small")
-    ax_int.invert_yaxis()
-    return fig
+        )
+    left = _label_width(wrapped) + 0.3
+    return charts.Chart(
+        12.0, 1.0 + 0.42 * count + 0.6, panels, (left, 0.2, 0.6, 0.35, 0.3), "Totals"
+    )
 
 
 def gap_ecdf(gaps: np.ndarray, planned: int, targets: np.ndarray = GAP_ECDF_TARGETS) -> np.ndarray:
@@ -948,76 +976,99 @@ def pareto_front(cost: np.ndarray, quality: np.ndarray) -> np.ndarray:
     return np.array(front, dtype=int)
 
 
-def _log_if_wide(ax: Axes, axis: str, values: np.ndarray, ratio: float = 20.0) -> None:
-    """A log axis when the positive values span more than ``ratio``, else linear."""
-    v = np.asarray(values, dtype=float)
-    v = v[np.isfinite(v) & (v > 0)]
-    if v.size and v.max() / v.min() > ratio:
-        (ax.set_xscale if axis == "x" else ax.set_yscale)("log")
-
-
 def pareto_figure(
     rows: pd.DataFrame,
     labels: Sequence[str],
     colours: Sequence[str],
     units: str,
     task_unit: str = "m",
-) -> Figure:
+) -> charts.Chart:
     """Total time against quality (objective integral; max task error), with the Pareto
-    front of each panel: the scenarios no other scenario beats in both time and quality."""
-    fig = _new_figure(11.5, 4.0)
-    axes = fig.subplots(1, 2)
+    front of each panel: the scenarios no other scenario beats in both time and quality.
+
+    Axes are logarithmic where the values span more than a factor 20; the objective
+    integral's follows :func:`robust_limits`, points beyond it marked on its edge. A
+    light chart (bench.report.charts): the times change in every run.
+    """
     time = rows["total_time"].to_numpy(dtype=float)
-    panels = (
+    wrapped = [wrap_label(lab) for lab in labels]
+    xlog = _wide(time, 20.0)
+    xlim = charts.auto_limits([time], log=xlog)
+    panels = []
+    for column, ylabel, log_values in (
         ("objective_integral", f"objective integral [{integral_units(units)}]", False),
         ("max_task_error", f"max task error [{task_unit}]", True),
-    )
-    for ax, (column, ylabel, log) in zip(axes, panels, strict=True):
+    ):
         quality = rows[column].to_numpy(dtype=float)
-        if log:
+        if log_values:
             quality = _log_values(quality)
-        for i, (label, colour) in enumerate(zip(labels, colours, strict=True)):
-            ax.plot(time[i], quality[i], "o", color=colour, ms=8, mec="#222222", label=label)
+        ylog = log_values and _wide(quality, 20.0)
+        series = [
+            charts.Series(
+                time[i : i + 1], quality[i : i + 1], c, "o", size=8, edge="#222222", label=lab
+            )
+            for i, (lab, c) in enumerate(zip(wrapped, colours, strict=True))
+        ]
         front = pareto_front(time, quality)
         if len(front):
-            ax.step(
-                time[front],
-                quality[front],
-                where="post",
-                color="#222222",
-                ls="--",
-                lw=1.0,
-                label="Pareto front",
+            series.append(
+                charts.Series(
+                    time[front],
+                    quality[front],
+                    "#222222",
+                    line="--",
+                    width=1.0,
+                    label="Pareto front",
+                    step=True,
+                )
             )
-            ax.plot(time[front], quality[front], "o", ms=14, mfc="none", mec="#222222", mew=1.0)
-        _log_if_wide(ax, "x", time)
-        if log:
-            _log_if_wide(ax, "y", quality)
-        elif np.isfinite(quality).any():
-            limits = robust_limits([quality])
-            ax.set_ylim(*limits)
-            count = sum(
-                mark_clipped(ax, time[i : i + 1], quality[i : i + 1], limits, c)
-                for i, c in enumerate(colours)
+            series.append(
+                charts.Series(
+                    time[front],
+                    quality[front],
+                    "#222222",
+                    "o",
+                    size=14,
+                    edge="#222222",
+                    hollow=True,
+                )
             )
-            clip_note(ax, count, _extreme([quality], limits))
-        _no_minor_ticks(ax)
-        for name in ("x", "y"):
-            if (ax.get_xscale() if name == "x" else ax.get_yscale()) == "linear":
-                ax.ticklabel_format(axis=name, useOffset=False)
-        ax.set_xlabel("total time [s]")
-        ax.set_ylabel(ylabel)
-        ax.grid(True, which="major", alpha=0.3)
-    handles, names = axes[0].get_legend_handles_labels()
-    if handles:
-        fig.legend(
-            handles,
-            [wrap_label(n) for n in names],
-            loc="outside right upper",
-            frameon=False,
-            fontsize="small",
-        )
-    return fig
+        note = ""
+        if log_values or not np.isfinite(quality).any():
+            ylim = charts.auto_limits([quality], log=ylog)
+        else:
+            ylim = robust_limits([quality])
+            beyond = 0
+            for edge, where, marker in (
+                (ylim[1], quality > ylim[1], "^"),
+                (ylim[0], quality < ylim[0], "v"),
+            ):
+                for i in np.flatnonzero(where):
+                    beyond += 1
+                    series.append(
+                        charts.Series(
+                            time[i : i + 1],
+                            np.array([edge]),
+                            colours[i],
+                            marker,
+                            size=7,
+                            edge=CLIP_COLOUR,
+                            clip=False,
+                        )
+                    )
+            note = clip_text(beyond, _extreme([quality], ylim))
+        panels.append(charts.Panel("total time [s]", ylabel, xlim, ylim, xlog, ylog, series, note))
+    legend = _label_width([*wrapped, "Pareto front"]) + 0.6
+    return charts.Chart(
+        11.5, 4.0, panels, (0.9, legend + 0.2, 0.6, 0.2, 0.9), "Pareto", legend="right"
+    )
+
+
+def _wide(values: np.ndarray, ratio: float) -> bool:
+    """Whether the positive finite ``values`` span more than ``ratio`` (a log axis)."""
+    v = np.asarray(values, dtype=float)
+    v = v[np.isfinite(v) & (v > 0)]
+    return bool(v.size and v.max() / v.min() > ratio)
 
 
 # -- rendering -------------------------------------------------------------------------
