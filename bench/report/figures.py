@@ -33,6 +33,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from bench.core import STOPPED
 from bench.report import charts
 
 if TYPE_CHECKING:
@@ -854,7 +855,7 @@ def totals_bar_figure(
     """
     count = len(rows)
     status = rows["status"].astype(str).to_numpy()
-    stopped = np.isin(status, ("error", "diverged", "invalid", "timeout"))
+    stopped = np.isin(status, STOPPED)
     wrapped = [wrap_label(lab, 40) for lab in labels]
     y = np.arange(count, dtype=float)
     panels = []
