@@ -38,10 +38,8 @@ import numpy as np
 
 from bench.manipulator import Manipulator
 from bench.method import METHODS, Method, StepResult
-from bench.objectives import Objective
 from bench.params import TOLERANCE
 from bench.problem import StepProblem
-from bench.trajectory import TaskTrajectory
 from methods._convex import (
     BoxQP,
     Polished,
@@ -64,16 +62,9 @@ class LPAcceleration(Method):
     parameters = {"dual_tol": 1e-7}
     domains = {"dual_tol": TOLERANCE}
 
-    def setup(
-        self,
-        model: Manipulator,
-        level: str,
-        objective: Objective,
-        trajectory: TaskTrajectory,
-        rng: np.random.Generator,
-    ) -> None:
+    def setup(self, model: Manipulator) -> None:
         """Build the parametrised LP and the tie-break QP once."""
-        super().setup(model, level, objective, trajectory, rng)
+        super().setup(model)
         self.lp = BoxQP.for_model(model, quadratic=False, linear=True)
         self.tie_break = BoxQP.for_model(model, quadratic=True, linear=False)
         self.recession = BoxQP.for_model(model, quadratic=False, linear=True)

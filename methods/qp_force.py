@@ -33,9 +33,7 @@ import numpy as np
 
 from bench.manipulator import Manipulator
 from bench.method import METHODS, Method, StepResult
-from bench.objectives import Objective
 from bench.problem import StepProblem
-from bench.trajectory import TaskTrajectory
 from methods._convex import (
     BoxQP,
     active_set_polish,
@@ -57,16 +55,9 @@ class QPForce(Method):
     references = {"acceleration": ("force-norm", "inertia-force-norm")}
     parameters = {}
 
-    def setup(
-        self,
-        model: Manipulator,
-        level: str,
-        objective: Objective,
-        trajectory: TaskTrajectory,
-        rng: np.random.Generator,
-    ) -> None:
+    def setup(self, model: Manipulator) -> None:
         """The fallback QP, built once (canonicalised only if it is ever needed)."""
-        super().setup(model, level, objective, trajectory, rng)
+        super().setup(model)
         self.qp = BoxQP.for_model(model, quadratic=True, linear=True)
 
     def step(self, problem: StepProblem) -> StepResult:
