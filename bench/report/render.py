@@ -2,7 +2,8 @@
 each figure kept in a cache for the next report.
 
 :func:`render_sections` returns every section's figures as HTML fragments (figures embedded
-as base64 PNG, animations as inline SVG players). With many figures to draw, it runs
+as base64 PNG, the charts of the run's timings as base64 SVG, animations as inline SVG
+players). With many figures to draw, it runs
 ``python -m bench.report.render --worker RUN_DIR MODULES SECTION...`` processes
 (:func:`_worker_main`); :class:`FigureCache` keeps each embedded figure under a digest of the
 code and data that drew it.
@@ -10,7 +11,6 @@ code and data that drew it.
 
 from __future__ import annotations
 
-import base64
 import json
 import re
 from collections.abc import Sequence
@@ -26,9 +26,10 @@ class FigureCache:
     """Embedded figures (the ``<img>`` or player of each) by a digest of what drew them:
     the code (the modules that choose and draw figures: :mod:`bench.report.load`,
     :mod:`~bench.report.contents`, this one, :mod:`~bench.report.figures`,
-    :mod:`~bench.report.suites` and :mod:`bench.objectives`; matplotlib's version and the
-    sources of the run's manipulator classes), the figure's name and its data. A file
-    per figure under ``DIRECTORY``, written atomically; an unreadable one is redrawn."""
+    :mod:`~bench.report.charts`, :mod:`~bench.report.suites` and :mod:`bench.objectives`;
+    matplotlib's version and the sources of the run's manipulator classes), the figure's
+    name and its data. A file per figure under ``DIRECTORY``, written atomically; an
+    unreadable one is redrawn."""
 
     def __init__(self, directory: Path) -> None:
         self.directory = Path(directory)
@@ -44,9 +45,10 @@ class FigureCache:
 
             digest = hashlib.sha256(matplotlib.__version__.encode())
             from bench import objectives
-            from bench.report import contents, load, suites
+            from bench.report import charts, contents, load, suites
 
-            files = {Path(m.__file__ or "") for m in (load, contents, figs, suites, objectives)}
+            modules = (load, contents, figs, charts, suites, objectives)
+            files = {Path(m.__file__ or "") for m in modules}
             files.add(Path(__file__))
             for identity in run.summary["manipulator"].unique():
                 model = run.model(str(identity))
@@ -128,9 +130,7 @@ def _figure_body(figure: figs.ReportFigure) -> tuple[str, str]:
         )
         kind = "animation"
     else:
-        png = figs.render_png(figure.figure)
-        data = base64.b64encode(png).decode("ascii")
-        body = f'<img src="data:image/png;base64,{data}" alt="{esc(figure.title)}">'
+        body = figs.image_html(figure.figure, esc(figure.title))
         kind = "image"
     return body, kind
 
