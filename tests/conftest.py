@@ -46,8 +46,7 @@ def thesis_closed(thesis):
     return assembly.q
 
 
-@pytest.fixture(scope="session")
-def thesis_regular(thesis):
+def regular_configuration(thesis) -> np.ndarray:
     """A closed configuration at the published tip, far from direct-kinematic singularity.
 
     The published configuration itself lies close to one (the smallest singular
@@ -60,6 +59,12 @@ def thesis_regular(thesis):
     inside = np.all((q > thesis.lower + 0.2) & (q < thesis.upper - 0.2), axis=-1)
     sigma = np.linalg.svd(thesis.loop_closure_jacobian(q)[:, :, thesis.passive])[1][:, -1]
     return q[np.argmax(np.where(inside, sigma, 0.0))]
+
+
+@pytest.fixture(scope="session")
+def thesis_regular(thesis):
+    """:func:`regular_configuration` of the thesis model."""
+    return regular_configuration(thesis)
 
 
 @pytest.fixture

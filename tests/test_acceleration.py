@@ -14,8 +14,8 @@ from bench.problem import INTEGRATORS, acceleration_bounds, build_step, rate_bou
 from bench.run.config import Scenario
 from bench.run.reference import reference_for
 from bench.run.runner import run_scenario
+from bench.testing import energy_rate, manifold_motion
 from bench.trajectory import TRAJECTORIES
-from tests.dynamics_checks import energy_rate, sinusoidal_motion
 
 QUADRATIC = ("power", "force-norm", "inertia-force-norm")
 
@@ -73,7 +73,7 @@ def test_quadratic_form_reproduces_the_objective(thesis, state, rng, name):
 def test_inertia_force_norm_is_the_least_constraint_and_power_balance(thesis, thesis_regular):
     """On a manifold motion: tau^T M_a^-1 tau computed by hand, and tau . qd_a = d(KE+PE)/dt."""
     amp, freq, phase = np.array([0.05, 0.1, 0.08, 0.06]), np.array([1.0, 1.3, 0.7, 1.9]), 0.3
-    motion = sinusoidal_motion(thesis, thesis_regular, amp, freq, np.full(4, phase))
+    motion = manifold_motion(thesis, thesis_regular, amp, freq, np.full(4, phase))
     for t in (0.2, 0.9):
         q, qd, qdd = motion(t)
         tau = thesis.actuator_forces(q, qd, qdd)

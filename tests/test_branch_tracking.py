@@ -1,4 +1,6 @@
-"""branch-tracking: conformance, its pieces, and a basin switch that warm-started SLSQP misses.
+"""branch-tracking: its pieces, and a basin switch that warm-started SLSQP misses.
+
+The kit's checks run on it with every built-in method (tests/test_testing_kit.py).
 
 The path below is a straight line on ``thesis-planar-4dof`` found by a search with
 ``reference-global`` over the workspace: along it the global optimum of the potential
@@ -17,17 +19,16 @@ from bench.method import METHODS
 from bench.objectives import OBJECTIVES
 from bench.problem import build_step
 from bench.run import reference
-from bench.testing import check_method
 from bench.trajectory import path_trajectory
-from methods.branch_tracking import BranchTracking, ChartGrid, joint_distance, on_limit
+from methods.branch_tracking import ChartGrid, joint_distance, on_limit
 
 START, END = np.array([3.9456, 4.9464]), np.array([5.8224, 5.1915])  # tip points [m]
 STEPS = 16
 
 
 @pytest.fixture(scope="module")
-def model():
-    return MANIPULATORS.create("thesis-planar-4dof")
+def model(thesis):
+    return thesis
 
 
 @pytest.fixture(scope="module")
@@ -40,10 +41,6 @@ def _problem(model, objective, target, u0, step=0):
     return build_step(
         model, "position", objective, step, 0.0, 0.1, u0, np.zeros(8), target, zeros, zeros, u0
     )
-
-
-def test_conformance():
-    check_method(BranchTracking)
 
 
 def test_joint_distance_wraps_revolute_joints_only(model):

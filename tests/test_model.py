@@ -1,8 +1,8 @@
 """The derivation (bench/model.py) and the plugin maps (bench/manipulator.py) on small models.
 
 A planar 2R arm of thin uniform rods is checked against its textbook closed forms;
-a four-bar linkage (one loop) checks the closed-chain maps along its manifold.
-Neither class is registered in the global registry.
+a four-bar linkage (one loop) runs the kit's closed-chain checks along its manifold at
+five crank angles a turn apart. Neither class is registered in the global registry.
 """
 
 from __future__ import annotations
@@ -15,6 +15,7 @@ import sympy as sp
 
 from bench.manipulator import MANIPULATORS, Manipulator
 from bench.model import Body, Joint, ManipulatorSpec
+from bench.testing import check_params, iter_manipulator_checks, parametrize_with_checks
 
 
 class Arm2R(Manipulator):
@@ -130,13 +131,15 @@ def four_bar():
     return FourBar()
 
 
-@pytest.fixture(scope="module")
-def four_bar_closed(four_bar):
-    """Closed configurations of the four-bar at several crank angles."""
+CRANKS = (0.3, 1.0, 2.0, 3.5, 5.0)
+
+
+def closed_four_bar(four_bar):
+    """Closed configurations of the four-bar at the crank angles ``CRANKS``: the closed
+    form of one assembly branch, perturbed, then re-closed by ``assemble``."""
     p = four_bar.params
     out = []
-    for crank in (0.3, 1.0, 2.0, 3.5, 5.0):
-        # closed form (one assembly branch), then perturbed: assemble must re-close it
+    for crank in CRANKS:
         pa = p["a"] * np.array([math.cos(crank), math.sin(crank)])
         to_ground = np.array([p["d"], 0.0]) - pa
         r = np.hypot(*to_ground)
@@ -151,6 +154,39 @@ def four_bar_closed(four_bar):
         assert abs(assembly.q[1] - (alpha - crank)) < 1e-9
         out.append(assembly.q)
     return np.array(out)
+
+
+@pytest.fixture(scope="module")
+def four_bar_closed(four_bar):
+    return closed_four_bar(four_bar)
+
+
+@parametrize_with_checks(Arm2R, Arm2RX)
+def test_kit(check):
+    check()
+
+
+#: The four-bar is no plugin (a 2-D task on one degree of freedom, an initial
+#: configuration that does not close): every kit check but those two.
+FOUR_BAR_CHECKS = [
+    check
+    for check in iter_manipulator_checks(
+        FourBar,
+        base=closed_four_bar,
+        manifold_samples=len(CRANKS),
+        tolerances={
+            "velocity map": (1e-6, 1e-12),
+            "active task jacobian": (1e-6, 1e-8),
+            "static forces": (1e-6, 1e-7),
+        },
+    )
+    if check.name not in ("joints", "loop closure")
+]
+
+
+@pytest.mark.parametrize("check", check_params(FOUR_BAR_CHECKS))
+def test_kit_four_bar(check):
+    check()
 
 
 def _arm_states(rng, shape=(4,)):
@@ -326,6 +362,11 @@ def test_arm_assemble_unreachable_point_does_not_converge(arm):
 # -- ManipulatorSpec and Joint validation ----------------------------------------------
 
 
+def _joints(names=("q1", "q2", "q3"), actuated=(True, False, False)):
+    kinds = ("revolute", "revolute", "prismatic")
+    return tuple(Joint(*j) for j in zip(names, kinds, actuated, strict=True))
+
+
 def _spec(**overrides):
     q1, q2, q3 = sp.symbols("q1 q2 q3")
     args = dict(
@@ -351,23 +392,13 @@ def test_valid_spec():
 def test_spec_mobility_mismatch():
     with pytest.raises(ValueError, match="mobility"):
         _spec(loop_closure=(sp.Symbol("q2"),))
-    joints = (
-        Joint("q1", "revolute", True),
-        Joint("q2", "revolute", True),
-        Joint("q3", "prismatic", False),
-    )
     with pytest.raises(ValueError, match="mobility"):
-        _spec(joints=joints)
+        _spec(joints=_joints(actuated=(True, True, False)))
 
 
 def test_spec_duplicate_joint_names():
-    joints = (
-        Joint("q1", "revolute", True),
-        Joint("q2", "revolute", False),
-        Joint("q2", "prismatic", False),
-    )
     with pytest.raises(ValueError, match="unique"):
-        _spec(joints=joints)
+        _spec(joints=_joints(names=("q1", "q2", "q2")))
 
 
 def test_spec_symbol_count_and_body_dimension():
@@ -415,52 +446,7 @@ def test_four_bar_structure(four_bar):
 def test_four_bar_assembly_closes_the_loop(four_bar, four_bar_closed):
     np.testing.assert_allclose(four_bar.loop_closure(four_bar_closed), 0.0, atol=1e-12)
     # free=passive keeps the crank where it was put
-    np.testing.assert_array_equal(four_bar_closed[:, 0], [0.3, 1.0, 2.0, 3.5, 5.0])
-
-
-def test_four_bar_velocity_map(four_bar, four_bar_closed):
-    w = four_bar.velocity_map(four_bar_closed)
-    assert w.shape == (5, 3, 1)
-    np.testing.assert_array_equal(w[:, 0, 0], 1.0)
-    np.testing.assert_allclose(four_bar.loop_closure_jacobian(four_bar_closed) @ w, 0.0, atol=1e-12)
-
-
-def _reclosed(model, q, joint, h):
-    plus, minus = q.copy(), q.copy()
-    plus[joint] += h
-    minus[joint] -= h
-    plus = model.assemble(plus, free=model.passive, tol=1e-14)
-    minus = model.assemble(minus, free=model.passive, tol=1e-14)
-    assert plus.converged and minus.converged
-    return plus.q, minus.q
-
-
-def test_four_bar_active_task_jacobian_along_the_manifold(four_bar, four_bar_closed):
-    jac = four_bar.active_task_jacobian(four_bar_closed)
-    assert jac.shape == (5, 2, 1)
-    np.testing.assert_allclose(
-        jac, four_bar.task_jacobian(four_bar_closed) @ four_bar.velocity_map(four_bar_closed)
-    )
-    h = 1e-6
-    for b, q in enumerate(four_bar_closed):
-        plus, minus = _reclosed(four_bar, q, 0, h)
-        np.testing.assert_allclose(
-            (plus - minus) / (2 * h), four_bar.velocity_map(q)[:, 0], rtol=1e-6
-        )
-        fd = (four_bar.task(plus) - four_bar.task(minus)) / (2 * h)
-        np.testing.assert_allclose(jac[b, :, 0], fd, rtol=1e-6, atol=1e-8)
-
-
-def test_four_bar_static_force_is_the_energy_gradient(four_bar, four_bar_closed):
-    """At rest the crank torque is dU/dq1 along the manifold (virtual work)."""
-    zero = np.zeros_like(four_bar_closed)
-    tau = four_bar.actuator_forces(four_bar_closed, zero, zero)
-    assert tau.shape == (5, 1)
-    h = 1e-6
-    for b, q in enumerate(four_bar_closed):
-        plus, minus = _reclosed(four_bar, q, 0, h)
-        fd = (four_bar.potential_energy(plus) - four_bar.potential_energy(minus)) / (2 * h)
-        assert tau[b, 0] == pytest.approx(fd, rel=1e-6, abs=1e-7)
+    np.testing.assert_array_equal(four_bar_closed[:, 0], CRANKS)
 
 
 # -- known bug -------------------------------------------------------------------------

@@ -1,4 +1,4 @@
-"""Tests that would catch a wrong Panda model: the published DH chain, derivatives, dynamics."""
+"""The Panda: the kit's checks (both tasks), and the published DH chain and inertials."""
 
 from __future__ import annotations
 
@@ -9,10 +9,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from dynamics_checks import energy_rate, sinusoidal_motion
 
 from bench.errors import ConfigError
 from bench.manipulator import MANIPULATORS
+from bench.testing import BUILTIN_TOLERANCES, parametrize_with_checks
 from bench.trajectory import TRAJECTORIES
 from manipulators.panda_7dof import LINK_COMS
 
@@ -33,6 +33,22 @@ DH = (
     (0.088, 0.0, math.pi / 2),
     (0.0, 0.107, 0.0),
 )
+
+
+#: Configurations uniform 0.1 inside the limits; motions of up to 0.5 rad.
+KIT = dict(margin=0.1, samples=20, motion=(0.2, 0.5), motions=1, times=4)
+TOLERANCES = {
+    **BUILTIN_TOLERANCES,
+    "task bias": (1e-6, 1e-6),
+    "mass matrix": (0.0, 1e-14),
+    "coriolis": (1e-6, 1e-7),
+    "power": (1e-6, 1e-7),
+}
+
+
+@parametrize_with_checks("panda-7dof", "panda-7dof[task=pose]", tolerances=TOLERANCES, **KIT)
+def test_kit(check):
+    check()
 
 
 @pytest.fixture(scope="module")
@@ -76,15 +92,6 @@ def _zyx(rot):
             math.atan2(rot[2, 1], rot[2, 2]),
         ]
     )
-
-
-def _central(fun, q, h=1e-6):
-    cols = []
-    for i in range(q.shape[-1]):
-        dq = np.zeros(q.shape[-1])
-        dq[i] = h
-        cols.append((fun(q + dq) - fun(q - dq)) / (2 * h))
-    return np.stack(cols, axis=-1)
 
 
 def _inside(panda, rng, count):
@@ -147,33 +154,10 @@ def test_initial_configuration(panda, panda_pose):
         assert sigma[-1] > 0.15
 
 
-@pytest.mark.parametrize("variant", ["panda", "panda_pose"])
-def test_jacobians_match_finite_differences(variant, request, rng):
-    model = request.getfixturevalue(variant)
-    q = _inside(model, rng, 8)
-    np.testing.assert_allclose(
-        model.task_jacobian(q), _central(model.task, q), rtol=1e-7, atol=1e-8
-    )
-    qd = rng.normal(size=(8, 7))
-    h = 1e-6
-    jdot = (model.task_jacobian(q + h * qd) - model.task_jacobian(q - h * qd)) / (2 * h)
-    np.testing.assert_allclose(
-        model.task_bias(q, qd), np.einsum("...ij,...j->...i", jdot, qd), rtol=1e-6, atol=1e-6
-    )
-    seg_jac = model.segment_jacobians(q)
-    for i in range(7):
-        dq = np.zeros(7)
-        dq[i] = h
-        fd = (model.segment_points(q + dq) - model.segment_points(q - dq)) / (2 * h)
-        np.testing.assert_allclose(seg_jac[..., i], fd, rtol=1e-7, atol=1e-8)
-
-
 @needs_pinocchio
-def test_gravity_is_the_gradient_of_the_potential(panda, rng):
+def test_potential_energy_of_the_published_masses(panda, rng):
+    """U = sum m_i g z_ci with the Gaz et al. masses (16.06 kg without hand)."""
     q = _inside(panda, rng, 6)
-    grad = _central(lambda x: panda.potential_energy(x)[..., None], q)[..., 0, :]
-    np.testing.assert_allclose(panda.gravity(q), grad, rtol=1e-7, atol=1e-7)
-    # U = sum m_i g z_ci with the Gaz et al. masses (16.06 kg without hand)
     masses = np.array([b.mass for b in panda.spec.bodies])
     assert masses.sum() == pytest.approx(16.062132, abs=1e-6)
     np.testing.assert_allclose(
@@ -202,40 +186,10 @@ def test_kinetic_energy_from_body_velocities(panda, rng):
 
 
 @needs_pinocchio
-def test_mass_matrix_is_symmetric_positive_definite(panda, rng):
+def test_mass_matrix_is_well_conditioned(panda, rng):
+    """The kit sees M symmetric positive definite; the inertials keep it above 1e-4."""
     q = _inside(panda, rng, 20)
-    mm = panda.mass_matrix(q)
-    assert mm.shape == (20, 7, 7)
-    np.testing.assert_allclose(mm, np.swapaxes(mm, -1, -2), atol=1e-14)
-    assert np.all(np.linalg.eigvalsh(mm) > 1e-4)
-
-
-@needs_pinocchio
-def test_coriolis_from_the_mass_matrix(panda, rng):
-    """C qd = Mdot qd - 1/2 d(qd^T M qd)/dq (Lagrange), by finite differences of M."""
-    q = _inside(panda, rng, 5)
-    qd = rng.normal(size=(5, 7))
-    h = 1e-6
-    mdot = (panda.mass_matrix(q + h * qd) - panda.mass_matrix(q - h * qd)) / (2 * h)
-    dm = _central(panda.mass_matrix, q)
-    expected = np.einsum("...ij,...j->...i", mdot, qd) - 0.5 * np.einsum(
-        "...i,...ijk,...j->...k", qd, dm, qd
-    )
-    np.testing.assert_allclose(panda.coriolis(q, qd), expected, rtol=1e-6, atol=1e-7)
-    # batched and broadcast like the generated functions
-    assert panda.coriolis(q[0], qd).shape == (5, 7)
-    np.testing.assert_allclose(panda.coriolis(q[0], qd)[3], panda.coriolis(q[0], qd[3]))
-
-
-@needs_pinocchio
-def test_power_equals_rate_of_total_energy(panda, rng):
-    amp = rng.uniform(0.2, 0.5, size=7)
-    freq = rng.uniform(0.5, 1.5, size=7)
-    phase = rng.uniform(0, 2 * np.pi, size=7)
-    state = sinusoidal_motion(panda, panda.initial_configuration(), amp, freq, phase)
-    for t in rng.uniform(0, 5, size=4):
-        power = float(panda.power(*state(t)))
-        assert power == pytest.approx(energy_rate(panda, state, t), rel=1e-6, abs=1e-7)
+    assert np.all(np.linalg.eigvalsh(panda.mass_matrix(q)) > 1e-4)
 
 
 @pytest.mark.parametrize("variant", ["panda", "panda_pose"])

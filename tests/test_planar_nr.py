@@ -1,4 +1,4 @@
-"""Tests that would catch a wrong planar nR arm: kinematics, derivatives, dynamics, reach."""
+"""The planar nR arm: the kit's checks (n = 3 and 7), and its kinematics, rods and reach."""
 
 from __future__ import annotations
 
@@ -6,11 +6,19 @@ import math
 
 import numpy as np
 import pytest
-from dynamics_checks import energy_rate, sinusoidal_motion
 
 from bench.errors import ConfigError
 from bench.manipulator import MANIPULATORS
+from bench.testing import BUILTIN_TOLERANCES, parametrize_with_checks
 from bench.trajectory import TRAJECTORIES
+
+#: Configurations uniform inside the limits (|q| <= 2.5 rad); motions of up to 0.6 rad.
+KIT = dict(margin=0.1, samples=6, motion=(0.2, 0.6), motions=1, times=4)
+
+
+@parametrize_with_checks("planar-nr", "planar-nr[n=7]", tolerances=BUILTIN_TOLERANCES, **KIT)
+def test_kit(check):
+    check()
 
 
 @pytest.fixture(scope="module")
@@ -27,15 +35,6 @@ def _tip(q, length=1.0):
     """Independent forward kinematics: sum of l e(q_1 + ... + q_i)."""
     phi = np.cumsum(q, axis=-1)
     return length * np.stack([np.cos(phi).sum(-1), np.sin(phi).sum(-1)], axis=-1)
-
-
-def _central(fun, q, h=1e-6):
-    cols = []
-    for i in range(q.shape[-1]):
-        dq = np.zeros(q.shape[-1])
-        dq[i] = h
-        cols.append((fun(q + dq) - fun(q - dq)) / (2 * h))
-    return np.stack(cols, axis=-1)
 
 
 def test_structure_and_parameters(arm3, arm7):
@@ -89,29 +88,6 @@ def test_forward_kinematics_and_segments(arm3, arm7, rng):
     np.testing.assert_allclose(custom.task(q), _tip(q, 0.4), atol=1e-12)
 
 
-def test_jacobians_and_bias_match_finite_differences(arm3, arm7, rng):
-    for arm in (arm3, arm7):
-        n = arm.n_joints
-        q = rng.uniform(-2.5, 2.5, size=(6, n))
-        qd = rng.normal(size=(6, n))
-        np.testing.assert_allclose(
-            arm.task_jacobian(q), _central(arm.task, q), rtol=1e-7, atol=1e-8
-        )
-        grad = _central(lambda x, arm=arm: arm.potential_energy(x)[..., None], q)[..., 0, :]
-        np.testing.assert_allclose(arm.gravity(q), grad, rtol=1e-7, atol=1e-7)
-        h = 1e-6
-        jdot = (arm.task_jacobian(q + h * qd) - arm.task_jacobian(q - h * qd)) / (2 * h)
-        np.testing.assert_allclose(
-            arm.task_bias(q, qd), np.einsum("...ij,...j->...i", jdot, qd), rtol=1e-6, atol=1e-7
-        )
-        jac = arm.segment_jacobians(q)
-        for i in range(n):
-            dq = np.zeros(n)
-            dq[i] = h
-            fd = (arm.segment_points(q + dq) - arm.segment_points(q - dq)) / (2 * h)
-            np.testing.assert_allclose(jac[..., i], fd, rtol=1e-7, atol=1e-8)
-
-
 def test_potential_energy_of_uniform_rods(arm3, rng):
     """U = m g sum_i y_ci with the rod centres (p_{i-1} + p_i)/2."""
     q = rng.uniform(-2.5, 2.5, size=(5, 3))
@@ -132,33 +108,6 @@ def test_kinetic_energy_from_link_velocities(arm3, arm7, rng):
         omega = np.cumsum(qd, axis=-1)
         expected = 0.5 * np.sum(np.sum(v**2, axis=-1) + omega**2 / 12.0, axis=-1)
         np.testing.assert_allclose(arm.kinetic_energy(q, qd), expected, rtol=1e-8)
-        mm = arm.mass_matrix(q)
-        np.testing.assert_allclose(mm, np.swapaxes(mm, -1, -2), atol=1e-12)
-        assert np.all(np.linalg.eigvalsh(mm) > 0)
-
-
-def test_coriolis_from_the_mass_matrix(arm7, rng):
-    """C qd = Mdot qd - 1/2 d(qd^T M qd)/dq, both by finite differences of M."""
-    q = rng.uniform(-2.5, 2.5, size=(4, 7))
-    qd = rng.normal(size=(4, 7))
-    h = 1e-6
-    mdot = (arm7.mass_matrix(q + h * qd) - arm7.mass_matrix(q - h * qd)) / (2 * h)
-    dm = _central(arm7.mass_matrix, q)  # (..., n, n, n): dM_ij/dq_k
-    expected = np.einsum("...ij,...j->...i", mdot, qd) - 0.5 * np.einsum(
-        "...i,...ijk,...j->...k", qd, dm, qd
-    )
-    np.testing.assert_allclose(arm7.coriolis(q, qd), expected, rtol=1e-6, atol=1e-6)
-
-
-def test_power_equals_rate_of_total_energy(arm7, rng):
-    """tau . qd = d(KE + PE)/dt along a smooth joint motion; serial: tau = M qdd + C qd + G."""
-    amp = rng.uniform(0.2, 0.6, size=7)
-    freq = rng.uniform(0.5, 1.5, size=7)
-    phase = rng.uniform(0, 2 * np.pi, size=7)
-    state = sinusoidal_motion(arm7, arm7.initial_configuration(), amp, freq, phase)
-    for t in rng.uniform(0, 5, size=4):
-        power = float(arm7.power(*state(t)))
-        assert power == pytest.approx(energy_rate(arm7, state, t), rel=1e-6, abs=1e-8)
 
 
 @pytest.mark.parametrize("spec", ["planar-nr", "planar-nr[n=7]"])

@@ -1,38 +1,51 @@
-"""The plugin kit: every built-in plugin passes it, and each check catches what it is for."""
+"""The plugin kit: every built-in method passes it, and each check catches what it is for.
+
+The built-in models run the kit in their own test files, with their own configurations
+and tolerances (``test_every_registered_model_runs_the_kit`` sees to it).
+"""
 
 from __future__ import annotations
 
+import re
 from functools import cached_property
-from importlib import metadata
+from pathlib import Path
 
 import numpy as np
 import pytest
 
+from bench.errors import ConfigError
 from bench.manipulator import MANIPULATORS
 from bench.method import METHODS, Method, StepResult
-from bench.testing import check_manipulator, check_method
+from bench.testing import (
+    CheckSkipped,
+    central_difference,
+    check_manipulator,
+    check_method,
+    iter_manipulator_checks,
+    iter_method_checks,
+    parametrize_with_checks,
+)
 from manipulators.thesis_planar_4dof import ThesisPlanar4DOF
 
 
-def _skip_without_requirements(cls):
-    """Skip a plugin whose ``requirements`` (distributions of an optional extra) are missing."""
-    for dist in getattr(cls, "requirements", ()):
-        try:
-            metadata.distribution(dist)
-        except metadata.PackageNotFoundError:
-            pytest.skip(f"{cls.name} needs {dist} (an optional extra)")
+@parametrize_with_checks(*(METHODS.get(name) for name in METHODS.names()))
+def test_builtin_method_passes_the_kit(check):
+    check()
 
 
-@pytest.mark.parametrize("name", METHODS.names())
-def test_builtin_method_passes_the_kit(name):
-    _skip_without_requirements(METHODS.get(name))
-    check_method(METHODS.get(name))
+def test_every_registered_model_runs_the_kit():
+    """Each registered manipulator has a test file that parametrizes the kit with it."""
+    texts = [p.read_text() for p in Path(__file__).parent.glob("test_*.py")]
+    kit_files = [t for t in texts if "parametrize_with_checks(" in t and "def test_kit" in t]
+    for name in MANIPULATORS.names():
+        cls = MANIPULATORS.get(name)
+        pattern = re.compile(rf"[\"']{re.escape(name)}(\[|[\"'])|\b{cls.__name__}\b")
+        assert any(pattern.search(t) for t in kit_files), f"no test file runs the kit on {name}"
 
 
-@pytest.mark.parametrize("name", MANIPULATORS.names())
-def test_builtin_manipulator_passes_the_kit(name):
-    _skip_without_requirements(MANIPULATORS.get(name))
-    check_manipulator(MANIPULATORS.get(name))
+def _named(checks, name):
+    (check,) = [c for c in checks if c.name == name]
+    return check
 
 
 # -- methods that each break one rule ----------------------------------------------------------
@@ -166,10 +179,30 @@ class Seeded(Unseeded):
         return StepResult(u + 1e-3 * null @ self.rng.normal(size=problem.n), True)
 
 
+class Validated(LeastSquares):
+    """Refuses every gain but its default: the kit cannot name a changed one."""
+
+    name = "kit-validated"
+    parameters = {"gain": 1.0}
+
+    def __init__(self, **params):
+        super().__init__(**params)
+        if self.params["gain"] != 1.0:
+            raise ConfigError("kit-validated[gain]", "only the default gain")
+
+
 def test_valid_methods_pass():
-    check_method(LeastSquares)
+    assert check_method(LeastSquares) == {}
     check_method(Seeded)
     check_method(LeastSquares, level="velocity")
+
+
+def test_a_refused_value_is_reported_as_a_skip_with_its_reason():
+    skipped = check_method(Validated, level="velocity")
+    assert list(skipped) == ["identity[gain]"]
+    assert "refuses gain = 3.0, 0.5" in skipped["identity[gain]"]
+    with pytest.raises(CheckSkipped, match="only the default gain"):
+        _named(iter_method_checks(Validated), "identity[gain]")()
 
 
 @pytest.mark.parametrize(
@@ -179,23 +212,44 @@ def test_valid_methods_pass():
         (ListParameter, "declaration", "weights"),
         (BadReference, "declaration", "potential"),
         (NoStep, "declaration", "no `step`"),
-        (DriftingName, "identity", "kit-drifting-name"),
-        (BareTuple, "step", "returned tuple"),
-        (WrongShape, "step", "expected (8,)"),
-        (FloatIterations, "step", "iterations = 1.5"),
-        (Mutator, "no mutation", "problem."),
-        (ModelPatcher, "no mutation", "model.loop_closure"),
-        (ClassPatcher, "no mutation", "model class ThesisPlanar4DOF.loop_closure"),
-        (TrajectoryWriter, "no mutation", "trajectory.x"),
-        (Unseeded, "determinism", "differ"),
+        (DriftingName, "identity[gain]", "kit-drifting-name"),
+        (BareTuple, "step[velocity]", "returned tuple"),
+        (WrongShape, "step[velocity]", "expected (8,)"),
+        (FloatIterations, "step[velocity]", "iterations = 1.5"),
+        (Mutator, "no mutation[velocity]", "problem."),
+        (ModelPatcher, "no mutation[velocity]", "model.loop_closure"),
+        (ClassPatcher, "no mutation[velocity]", "model class ThesisPlanar4DOF.loop_closure"),
+        (TrajectoryWriter, "no mutation[velocity]", "trajectory.x"),
+        (Unseeded, "determinism[velocity]", "differ"),
     ],
 )
 def test_each_check_catches_its_defect(cls, check, detail):
+    """The named check fails on its own, and the loop reports it among all failures."""
+    family = check.split("[")[0]
     with pytest.raises(AssertionError) as err:
-        check_method(cls)
+        _named(iter_method_checks(cls), check)()
     message = str(err.value)
-    assert message.startswith(f"method '{cls.name}': {check}: "), message
+    assert message.startswith(f"method '{cls.name}': {family}: "), message
     assert detail in message
+    with pytest.raises(AssertionError) as every:
+        check_method(cls)
+    assert message in str(every.value).splitlines()
+
+
+def test_every_failure_is_reported_not_the_first():
+    """A method that mutates its problem and is unseeded fails both checks at both levels."""
+
+    class Both(Mutator):
+        name = "kit-both"
+
+        def step(self, problem):
+            out = super().step(problem)
+            return StepResult(out.solution + 1e-9 * np.random.default_rng().random(), True)
+
+    with pytest.raises(AssertionError) as err:
+        check_method(Both)
+    lines = str(err.value).splitlines()
+    assert [line.split(": ")[1] for line in lines] == ["no mutation", "determinism"] * 2, lines
 
 
 def test_mutation_names_the_array():
@@ -204,8 +258,6 @@ def test_mutation_names_the_array():
 
 
 def test_a_patched_class_is_restored_after_the_check():
-    from manipulators.thesis_planar_4dof import ThesisPlanar4DOF
-
     original = ThesisPlanar4DOF.__dict__.get("loop_closure")
     with pytest.raises(AssertionError, match="loop_closure"):
         check_method(ClassPatcher, level="velocity")
@@ -215,6 +267,35 @@ def test_a_patched_class_is_restored_after_the_check():
 def test_a_level_it_does_not_support_is_named():
     with pytest.raises(AssertionError, match="does not support the position level"):
         check_method(LeastSquares, level="position")
+
+
+def test_checks_have_one_pytest_id_each():
+    ids = [c.id for c in iter_manipulator_checks(ThesisPlanar4DOF)]
+    assert len(ids) == len(set(ids))
+    assert "thesis-planar-4dof:task-jacobian" in ids and "thesis-planar-4dof:identity[L1]" in ids
+    variant = [c.id for c in iter_manipulator_checks(ThesisPlanar4DOF, {"mu": 2.0})]
+    assert variant[0] == "thesis-planar-4dof[mu=2.0]:joints"  # the class's checks come once
+    methods = [c.id for c in iter_method_checks(LeastSquares)]
+    assert methods[-3:] == [
+        "kit-least-squares:step[acceleration]",
+        "kit-least-squares:no-mutation[acceleration]",
+        "kit-least-squares:determinism[acceleration]",
+    ]
+
+
+def test_options_are_checked_when_given():
+    with pytest.raises(TypeError, match="amplitud"):
+        list(iter_manipulator_checks(ThesisPlanar4DOF, amplitud=0.1))
+    with pytest.raises(ValueError, match="no manipulator check named"):
+        list(iter_manipulator_checks(ThesisPlanar4DOF, tolerances={"jacobian": (1e-7, 0.0)}))
+
+
+def test_central_difference_of_a_batch():
+    x = np.array([[0.3, -1.2], [2.0, 0.5]])
+    jac = central_difference(lambda v: np.stack([np.sin(v[..., 0]) * v[..., 1]], -1), x)
+    assert jac.shape == (2, 1, 2)
+    want = np.stack([np.cos(x[:, 0]) * x[:, 1], np.sin(x[:, 0])], -1)[:, None, :]
+    np.testing.assert_allclose(jac, want, rtol=1e-9, atol=1e-10)
 
 
 # -- models that each break one rule -------------------------------------------------------------
@@ -229,12 +310,41 @@ class _Thesis(ThesisPlanar4DOF):
 
 
 class WrongJacobian(_Thesis):
+    """The sign of the task Jacobian's s1 column flipped."""
+
     name = "kit-wrong-jacobian"
 
     def task_jacobian(self, q):
         jac = super().task_jacobian(q).copy()
-        jac[..., 1] *= 1.01
+        jac[..., 1] *= -1.0
         return jac
+
+
+class WrongLoopJacobian(_Thesis):
+    """The loop-closure Jacobian off by 1 % in its theta12 column."""
+
+    name = "kit-wrong-loop-jacobian"
+
+    def loop_closure_jacobian(self, q):
+        jac = super().loop_closure_jacobian(q).copy()
+        jac[..., 4] *= 1.01
+        return jac
+
+
+class WrongGravity(_Thesis):
+    """G of the other sign: U is right, its gradient is not."""
+
+    name = "kit-wrong-gravity"
+
+    def gravity(self, q):
+        return -super().gravity(q)
+
+
+class NoBias(_Thesis):
+    name = "kit-no-bias"
+
+    def task_bias(self, q, qd):
+        return np.zeros(np.broadcast_shapes(np.shape(q), np.shape(qd))[:-1] + (self.task_dim,))
 
 
 class NegativeMass(_Thesis):
@@ -253,6 +363,15 @@ class NoCoriolis(_Thesis):
 
     def coriolis(self, q, qd):
         return np.zeros(np.broadcast_shapes(np.shape(q), np.shape(qd)))
+
+
+class ForcesWithoutCoriolis(_Thesis):
+    """Its own inverse dynamics, which forget C qd: M, C and G right, tau_a wrong."""
+
+    name = "kit-forces-without-coriolis"
+
+    def actuator_forces(self, q, qd, qdd):
+        return super().actuator_forces(q, np.zeros_like(qd), qdd)
 
 
 class OpenChain(_Thesis):
@@ -282,24 +401,78 @@ class PointwiseOnly(_Thesis):
         )
 
 
+#: Each broken model, and every named check that must catch it (the others pass).
+BROKEN = {
+    WrongJacobian: {
+        "task jacobian": "task_jacobian",
+        "task bias": "task_bias",  # against the differences of the wrong Jacobian
+        "active task jacobian": "J = f_q W",
+    },
+    WrongLoopJacobian: {
+        "loop-closure jacobian": "loop_closure_jacobian",
+        "loop-closure bias": "loop_closure_bias",
+        "velocity map": "W differs",
+        "active task jacobian": "J = f_q W",
+        "static forces": "tau_a at rest",
+        "power": "d(KE+PE)/dt",
+    },
+    WrongGravity: {
+        "gravity": "gravity",
+        "static forces": "tau_a at rest",
+        "power": "d(KE+PE)/dt",
+    },
+    NoBias: {"task bias": "task_bias"},
+    NegativeMass: {
+        "mass matrix": "positive definite",
+        "coriolis": "C qd",
+        "power": "d(KE+PE)/dt",
+    },
+    NoCoriolis: {"coriolis": "C qd", "power": "d(KE+PE)/dt"},
+    ForcesWithoutCoriolis: {"actuator forces": "tau_a", "power": "d(KE+PE)/dt"},
+    OpenChain: {"loop closure": "moves a joint"},
+    # closing the displaced configuration lands near a singularity: the maps there fail too
+    OutsideLimits: {
+        "limits": "s1",
+        "loop closure": "moves a joint",
+        "velocity map": "W",
+        "active task jacobian": "J = f_q W",
+        "static forces": "tau_a at rest",
+    },
+    PointwiseOnly: {"batches": "potential_energy", "gravity": "gravity"},
+}
+
+
 def test_valid_model_passes():
-    check_manipulator(_Thesis)
+    assert check_manipulator(_Thesis) == {
+        name: reason
+        for name, reason in check_manipulator(_Thesis).items()
+        if name.startswith("identity[")  # s1_min=... refused: reported, not hidden
+    }
 
 
 @pytest.mark.parametrize(
     "cls, check, detail",
-    [
-        (WrongJacobian, "jacobians", "task_jacobian"),
-        (NegativeMass, "mass matrix", "positive definite"),
-        (NoCoriolis, "power", "d(KE+PE)/dt"),
-        (OpenChain, "loop closure", "moves a joint"),
-        (OutsideLimits, "limits", "s1"),
-        (PointwiseOnly, "batches", "potential_energy"),
-    ],
+    [(cls, check, detail) for cls, caught in BROKEN.items() for check, detail in caught.items()],
+    ids=lambda v: v.name if isinstance(v, type) else v.replace(" ", "-"),
 )
 def test_each_model_check_catches_its_defect(cls, check, detail):
     with pytest.raises(AssertionError) as err:
-        check_manipulator(cls)
+        _named(iter_manipulator_checks(cls), check)()
     message = str(err.value)
     assert message.startswith(f"manipulator '{cls.name}': {check}: "), message
     assert detail in message
+
+
+@pytest.mark.parametrize("cls", list(BROKEN), ids=lambda c: c.name)
+def test_the_loop_reports_every_check_a_model_fails(cls):
+    with pytest.raises(AssertionError) as err:
+        check_manipulator(cls)
+    failed = [line.split(": ")[1] for line in str(err.value).splitlines()]
+    assert set(failed) == set(BROKEN[cls]), failed
+
+
+def test_a_tighter_tolerance_can_fail():
+    """The options reach the checks: no finite difference agrees to 1e-15."""
+    checks = iter_manipulator_checks(_Thesis, tolerances={"task jacobian": (1e-15, 0.0)})
+    with pytest.raises(AssertionError, match="rtol 1e-15"):
+        _named(checks, "task jacobian")()

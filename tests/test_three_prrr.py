@@ -1,4 +1,4 @@
-"""Tests that would catch a wrong 3-PRRR (triangle) model: geometry, derivatives, energy, reach."""
+"""The 3-PRRR (triangle) model: the kit's checks, and its limb geometry, inertias and reach."""
 
 from __future__ import annotations
 
@@ -6,10 +6,10 @@ import math
 
 import numpy as np
 import pytest
-from dynamics_checks import energy_rate, manifold_task_jacobian, sinusoidal_motion
 
 from bench.errors import ConfigError
 from bench.manipulator import MANIPULATORS
+from bench.testing import BUILTIN_TOLERANCES, parametrize_with_checks
 from bench.trajectory import TRAJECTORIES
 
 
@@ -23,6 +23,11 @@ def regular(prrr):
     return prrr.initial_configuration()
 
 
+def _kit_bases(model):
+    q0 = model.initial_configuration()
+    return np.vstack([q0, _closed_configurations(model, np.random.default_rng(0), count=3)])
+
+
 def _closed_configurations(model, rng, count=8):
     """Closed configurations near the initial one: pose and sliders perturbed."""
     q0 = model.initial_configuration()
@@ -32,6 +37,16 @@ def _closed_configurations(model, rng, count=8):
     q = q[np.all(np.isfinite(q), axis=-1)][:count]  # every limb reaches its vertex
     assert len(q) == count
     return q
+
+
+#: The kit's manifold checks at the initial configuration (the power check moves it, as
+#: far as 0.15) and three closed configurations about it; the others 0.3 about it.
+KIT = dict(amplitude=0.3, samples=8, manifold_samples=4, motion=(0.05, 0.15), motions=1, times=4)
+
+
+@parametrize_with_checks("3-prrr", base=_kit_bases, tolerances=BUILTIN_TOLERANCES, **KIT)
+def test_kit(check):
+    check()
 
 
 def _limb_ends(q, side=4.0, l1=0.8, l2=0.8):
@@ -51,15 +66,6 @@ def _platform_vertices(pose, l3=0.5):
     gamma = np.array([-math.pi / 2, math.pi / 6, 5 * math.pi / 6])
     angle = pose[..., 2:3] + gamma
     return pose[..., None, :2] + l3 * np.stack([np.cos(angle), np.sin(angle)], axis=-1)
-
-
-def _central(fun, q, h=1e-6):
-    cols = []
-    for i in range(q.shape[-1]):
-        dq = np.zeros(q.shape[-1])
-        dq[i] = h
-        cols.append((fun(q + dq) - fun(q - dq)) / (2 * h))
-    return np.stack(cols, axis=-1)
 
 
 def test_structure(prrr):
@@ -110,37 +116,6 @@ def test_off_manifold_limb_kinematics(prrr, regular, rng):
     np.testing.assert_allclose(prrr.loop_closure(q), gap[:, 1:].reshape(6, 4), atol=1e-12)
 
 
-def test_jacobians_match_finite_differences(prrr, regular, rng):
-    q = regular + rng.normal(scale=0.3, size=(8, 10))
-    np.testing.assert_allclose(prrr.task_jacobian(q), _central(prrr.task, q), rtol=1e-7, atol=1e-8)
-    np.testing.assert_allclose(
-        prrr.loop_closure_jacobian(q), _central(prrr.loop_closure, q), rtol=1e-7, atol=1e-8
-    )
-    grad = _central(lambda x: prrr.potential_energy(x)[..., None], q)[..., 0, :]
-    np.testing.assert_allclose(prrr.gravity(q), grad, rtol=1e-7, atol=1e-7)
-    qd = rng.normal(size=(8, 10))
-    h = 1e-6
-    for jac, bias in (
-        (prrr.task_jacobian, prrr.task_bias),
-        (prrr.loop_closure_jacobian, prrr.loop_closure_bias),
-    ):
-        jdot = (jac(q + h * qd) - jac(q - h * qd)) / (2 * h)
-        expected = np.einsum("...ij,...j->...i", jdot, qd)
-        np.testing.assert_allclose(bias(q, qd), expected, rtol=1e-6, atol=1e-7)
-    seg_jac = prrr.segment_jacobians(q)
-    for i in range(10):
-        dq = np.zeros(10)
-        dq[i] = h
-        fd = (prrr.segment_points(q + dq) - prrr.segment_points(q - dq)) / (2 * h)
-        np.testing.assert_allclose(seg_jac[..., i], fd, rtol=1e-7, atol=1e-8)
-
-
-def test_closed_chain_jacobian_along_the_manifold(prrr, rng):
-    q = _closed_configurations(prrr, rng, count=3)
-    jac = prrr.active_task_jacobian(q)
-    np.testing.assert_allclose(jac, manifold_task_jacobian(prrr, q), rtol=1e-6, atol=1e-7)
-
-
 def test_kinetic_energy_from_link_velocities(prrr, regular, rng):
     q = regular + rng.normal(scale=0.2, size=(5, 10))
     qd = rng.normal(size=(5, 10))
@@ -167,19 +142,6 @@ def test_kinetic_energy_from_link_velocities(prrr, regular, rng):
     mass, inertia, omega = np.array(mass), np.array(inertia), np.stack(omega, axis=-1)
     expected = 0.5 * np.sum(mass * np.sum(v**2, axis=-1) + inertia * omega**2, axis=-1)
     np.testing.assert_allclose(prrr.kinetic_energy(q, qd), expected, rtol=1e-8)
-    mm = prrr.mass_matrix(q)
-    np.testing.assert_allclose(mm, np.swapaxes(mm, -1, -2), atol=1e-12)
-    assert np.all(np.linalg.eigvalsh(mm) > 0)
-
-
-def test_power_equals_rate_of_total_energy(prrr, regular, rng):
-    amp = rng.uniform(0.05, 0.15, size=6)
-    freq = rng.uniform(0.5, 1.5, size=6)
-    phase = rng.uniform(0, 2 * np.pi, size=6)
-    state = sinusoidal_motion(prrr, regular, amp, freq, phase)
-    for t in rng.uniform(0, 5, size=4):
-        power = float(prrr.power(*state(t)))
-        assert power == pytest.approx(energy_rate(prrr, state, t), rel=1e-6, abs=1e-8)
 
 
 @pytest.mark.parametrize("trajectory", ["line", "circle"])

@@ -1,4 +1,4 @@
-"""Tests that would catch a wrong 3-RPRR model: (5.12)-(5.15), singularities, dynamics."""
+"""The 3-RPRR model: the kit's checks, and (5.12)-(5.15), Appendix A and its singularities."""
 
 from __future__ import annotations
 
@@ -6,10 +6,10 @@ import math
 
 import numpy as np
 import pytest
-from dynamics_checks import energy_rate, manifold_task_jacobian, sinusoidal_motion
 
 from bench.errors import ConfigError
 from bench.manipulator import MANIPULATORS
+from bench.testing import BUILTIN_TOLERANCES, central_difference, parametrize_with_checks
 from bench.trajectory import TRAJECTORIES
 
 BETA = math.pi / 6
@@ -25,12 +25,27 @@ def regular(rprr):
     return rprr.initial_configuration()
 
 
+def _kit_bases(model):
+    q0 = model.initial_configuration()
+    return np.vstack([q0, _closed_configurations(model, np.random.default_rng(0), count=3)])
+
+
 def _closed_configurations(model, rng, count=8):
     """Closed configurations near the initial one: pose and link angles perturbed."""
     q0 = model.initial_configuration()
     pose = model.task(q0) + rng.normal(scale=[0.2, 0.2, 0.1], size=(count, 3))
     links = model.tangential_link_angles(pose) + rng.normal(scale=0.3, size=(count, 3))
     return model.from_chart(pose, links)
+
+
+#: The kit's manifold checks at the initial configuration (the power check moves it, as
+#: far as 0.15) and three closed configurations about it; the others 0.3 about it.
+KIT = dict(amplitude=0.3, samples=8, manifold_samples=4, motion=(0.05, 0.15), motions=1, times=4)
+
+
+@parametrize_with_checks("3-rprr", base=_kit_bases, tolerances=BUILTIN_TOLERANCES, **KIT)
+def test_kit(check):
+    check()
 
 
 def _thesis_leg_constraints(p, qa, side=4.0, l2=0.8, l3=0.5):
@@ -47,15 +62,6 @@ def _thesis_leg_constraints(p, qa, side=4.0, l2=0.8, l3=0.5):
         y - math.sqrt(3) * side / 2 - l31 * np.sin(t31) + l3 * np.sin(alpha + 3 * BETA)
     ) ** 2
     return (np.stack([f1, f2, f3], axis=-1) - l2**2) / 2
-
-
-def _central(fun, q, h=1e-6):
-    cols = []
-    for i in range(q.shape[-1]):
-        dq = np.zeros(q.shape[-1])
-        dq[i] = h
-        cols.append((fun(q + dq) - fun(q - dq)) / (2 * h))
-    return np.stack(cols, axis=-1)
 
 
 def test_structure(rprr):
@@ -119,10 +125,10 @@ def test_a_and_b_are_the_derivatives_of_the_leg_constraints(rprr, rng):
     a, b = rprr.singularity_matrices(q)
     assert a.shape == (8, 3, 3) and b.shape == (8, 3, 6)
     np.testing.assert_allclose(
-        a, _central(lambda pp: _thesis_leg_constraints(pp, qa), p), rtol=1e-7, atol=1e-8
+        a, central_difference(lambda pp: _thesis_leg_constraints(pp, qa), p), rtol=1e-7, atol=1e-8
     )
     np.testing.assert_allclose(
-        b, _central(lambda qq: _thesis_leg_constraints(p, qq), qa), rtol=1e-7, atol=1e-8
+        b, central_difference(lambda qq: _thesis_leg_constraints(p, qq), qa), rtol=1e-7, atol=1e-8
     )
 
 
@@ -195,32 +201,6 @@ def test_criterion_api(rprr, rng):
         rprr.criterion("manipulability", q)
 
 
-def test_jacobians_match_finite_differences(rprr, regular, rng):
-    q = regular + rng.normal(scale=0.3, size=(8, 10))  # off the manifold too
-    np.testing.assert_allclose(rprr.task_jacobian(q), _central(rprr.task, q), rtol=1e-7, atol=1e-8)
-    np.testing.assert_allclose(
-        rprr.loop_closure_jacobian(q), _central(rprr.loop_closure, q), rtol=1e-7, atol=1e-8
-    )
-    grad = _central(lambda x: rprr.potential_energy(x)[..., None], q)[..., 0, :]
-    np.testing.assert_allclose(rprr.gravity(q), grad, rtol=1e-7, atol=1e-7)
-    qd = rng.normal(size=(8, 10))
-    h = 1e-6
-    for jac, bias in (
-        (rprr.task_jacobian, rprr.task_bias),
-        (rprr.loop_closure_jacobian, rprr.loop_closure_bias),
-    ):
-        jdot = (jac(q + h * qd) - jac(q - h * qd)) / (2 * h)
-        expected = np.einsum("...ij,...j->...i", jdot, qd)
-        np.testing.assert_allclose(bias(q, qd), expected, rtol=1e-6, atol=1e-7)
-
-
-def test_closed_chain_jacobian_along_the_manifold(rprr, rng):
-    """J (5.26) against moving one actuator and re-closing the loops with the passive joints."""
-    q = _closed_configurations(rprr, rng, count=3)
-    jac = rprr.active_task_jacobian(q)
-    np.testing.assert_allclose(jac, manifold_task_jacobian(rprr, q), rtol=1e-6, atol=1e-7)
-
-
 def test_kinetic_energy_from_link_velocities(rprr, regular, rng):
     q = regular + rng.normal(scale=0.2, size=(5, 10))
     qd = rng.normal(size=(5, 10))
@@ -244,20 +224,6 @@ def test_kinetic_energy_from_link_velocities(rprr, regular, rng):
     mass, inertia, omega = np.array(mass), np.array(inertia), np.stack(omega, axis=-1)
     expected = 0.5 * np.sum(mass * np.sum(v**2, axis=-1) + inertia * omega**2, axis=-1)
     np.testing.assert_allclose(rprr.kinetic_energy(q, qd), expected, rtol=1e-8)
-    mm = rprr.mass_matrix(q)
-    np.testing.assert_allclose(mm, np.swapaxes(mm, -1, -2), atol=1e-12)
-    assert np.all(np.linalg.eigvalsh(mm) > 0)
-
-
-def test_power_equals_rate_of_total_energy(rprr, regular, rng):
-    """Along a smooth closed-chain motion, tau_a . qd_a = d(KE + PE)/dt (frictionless)."""
-    amp = rng.uniform(0.05, 0.15, size=6)
-    freq = rng.uniform(0.5, 1.5, size=6)
-    phase = rng.uniform(0, 2 * np.pi, size=6)
-    state = sinusoidal_motion(rprr, regular, amp, freq, phase)
-    for t in rng.uniform(0, 5, size=4):
-        power = float(rprr.power(*state(t)))
-        assert power == pytest.approx(energy_rate(rprr, state, t), rel=1e-6, abs=1e-8)
 
 
 def test_segments_draw_the_closed_mechanism(rprr, regular):

@@ -12,7 +12,7 @@ import pytest
 
 from bench.errors import ConfigError
 from bench.manipulator import MANIPULATORS
-from bench.testing import check_manipulator
+from bench.testing import check_manipulator, parametrize_with_checks
 
 pin = pytest.importorskip("pinocchio", reason="the robots extra is not installed")
 
@@ -29,11 +29,6 @@ from manipulators.urdf import (  # noqa: E402
 #: The Panda's hand, fingers and tool point: what example-robot-data's URDF adds to the arm
 #: of Gaz et al.'s identification, which ends at the flange (panda_link8).
 HAND = {"panda_hand", "panda_leftfinger", "panda_rightfinger", "panda_hand_tcp"}
-
-
-def _variant(**params):
-    """A subclass of Urdf with other defaults, so that the kit (which calls cls()) checks it."""
-    return type("UrdfVariant", (Urdf,), {"parameters": {**Urdf.parameters, **params}})
 
 
 def _panda_xml():
@@ -76,20 +71,20 @@ def _inside(model, rng, count):
 # -- the kit -----------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize(
-    "params",
-    [
-        {},
-        {"task": "pose"},
-        {"robot": "ur5", "task": "pose"},
-        {"robot": "kinova", "task": "pose"},  # continuous joints
-        {"robot": "tiago", "task": "pose"},  # a prismatic torso, a mobile base locked
-        {"robot": "baxter"},  # a tree: the other arm and the head locked
-    ],
-    ids=lambda p: ",".join(f"{k}={v}" for k, v in p.items()) or "default",
+#: The kit on the default Panda and a robot of each kind of chain.
+KIT_VARIANTS = (
+    "urdf",
+    "urdf[task=pose]",
+    "urdf[robot=ur5,task=pose]",
+    "urdf[robot=kinova,task=pose]",  # continuous joints
+    "urdf[robot=tiago,task=pose]",  # a prismatic torso, a mobile base locked
+    "urdf[robot=baxter]",  # a tree: the other arm and the head locked
 )
-def test_passes_the_manipulator_kit(params):
-    check_manipulator(_variant(**params))
+
+
+@parametrize_with_checks(*KIT_VARIANTS)
+def test_kit(check):
+    check()
 
 
 def test_every_listed_robot_loads_with_its_default_frame():
@@ -229,17 +224,6 @@ def test_task_transform_inverts_the_task(urdf_panda_pose, urdf_panda, rng):
         urdf_panda.task_transform(urdf_panda.task(q))
 
 
-def test_actuator_forces_are_inverse_dynamics(urdf_panda, rng):
-    q, qd, qdd = _inside(urdf_panda, rng, 4), rng.normal(size=(4, 7)), rng.normal(size=(4, 7))
-    expected = (
-        np.einsum("...ij,...j->...i", urdf_panda.mass_matrix(q), qdd)
-        + urdf_panda.coriolis(q, qd)
-        + urdf_panda.gravity(q)
-    )
-    np.testing.assert_allclose(urdf_panda.actuator_forces(q, qd, qdd), expected, atol=1e-10)
-    assert urdf_panda.actuator_forces(q[0], qd, qdd).shape == (4, 7)
-
-
 # -- what is loaded ----------------------------------------------------------------------------
 
 
@@ -360,7 +344,7 @@ def test_initial_configuration_can_be_given(rng):
     np.testing.assert_allclose(model.task(np.array(q0))[3:], 0.0, atol=1e-12)  # R_ref is its own
     again = MANIPULATORS.create(model.identity)
     assert again.params == model.params and again.identity == model.identity
-    check_manipulator(_variant(q0=q0, task="pose"))
+    check_manipulator(Urdf, {"q0": q0, "task": "pose"})
     for bad, match in (("(1,2)", "7 joints"), ("(9,0,0,-1,0,1,0)", "outside"), ("(a)", "joint")):
         with pytest.raises(ConfigError, match=match):
             MANIPULATORS.create(f"urdf[q0={bad}]").initial_configuration()
