@@ -17,12 +17,9 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from bench.core import FAILED, STOPPED, Status
 from bench.errors import ConfigError, RRBenchError
 from bench.run.executors import DEFAULT_EXECUTOR, EXECUTORS
-
-#: Scenario statuses after which ``rrbench run`` exits with status 1: the plugin
-#: broke or hung. A method that diverges or fails to converge is a result.
-FAILING = ("error", "invalid", "timeout")
 
 RUN_EPILOG = """\
 exit status:
@@ -147,7 +144,7 @@ def _parser() -> argparse.ArgumentParser:
             "optionally the same figures and the tables as files, for papers."
         ),
     )
-    from bench.report.build import add_arguments as report_arguments
+    from bench.report import add_arguments as report_arguments
 
     report_arguments(p)
 
@@ -250,8 +247,6 @@ def _list(kind: str | None) -> int:
 #: An "ok" scenario whose max task error exceeds this [task units] is marked in the summary:
 #: it ran to the end without tracking its task (configuration-control's 0.27 m, say).
 TASK_ERROR_MARK = 1e-2
-#: Statuses of scenarios that stopped before the end (their sums cover part of it).
-STOPPED = ("error", "diverged", "invalid", "timeout")
 #: Terminal summary columns, most important first: (column, heading). The last ones are
 #: dropped first when the terminal is too narrow.
 TERMINAL_COLUMNS = (
@@ -307,7 +302,7 @@ def terminal_summary(summary: Any, width: int | None = None, reasons: bool = Tru
         row["problem"] = f"{LEVEL_SHORT.get(level, level)}/{r.get('objective', '')}"
         status = str(r.get("status", ""))
         error = float(r["max_task_error"]) if "max_task_error" in r else math.nan
-        if status == "ok" and error > TASK_ERROR_MARK:
+        if status == Status.OK and error > TASK_ERROR_MARK:
             row["status"] = "ok*"
         if status in STOPPED:
             for c in PARTIAL:
@@ -370,7 +365,7 @@ def not_ok_summary(summary: Any, width: int | None = None) -> str:
     import textwrap
 
     width = max(int(width or shutil.get_terminal_size((100, 24)).columns), 40)
-    bad = [r for _, r in summary.iterrows() if str(r.get("status", "")) != "ok"]
+    bad = [r for _, r in summary.iterrows() if str(r.get("status", "")) != Status.OK]
     if not bad:
         return ""
     lines = ["", f"not ok ({len(bad)} of {len(summary)}):"]
@@ -425,8 +420,8 @@ def run_exit_status(summary: Any, strict: bool = False) -> int:
     ``strict``: 1 unless every scenario is ``ok``.
     """
     if strict:
-        return 0 if summary["status"].eq("ok").all() else 1
-    return 1 if summary["status"].isin(FAILING).any() else 0
+        return 0 if summary["status"].eq(Status.OK).all() else 1
+    return 1 if summary["status"].isin(FAILED).any() else 0
 
 
 def verdict_warnings(summary: Any) -> list[str]:
@@ -497,7 +492,7 @@ def _run(args: argparse.Namespace) -> int:
         print(f"rrbench: warning: {line}", file=sys.stderr)
     print(f"\nrun directory: {out}")
     if not args.no_report:
-        from bench.report.build import write_report
+        from bench.report import write_report
 
         try:
             print(f"report: {write_report(out)}")
@@ -676,7 +671,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     # One BLAS thread, as in every worker (unless the user chose): the thread count
     # changes the last bits of a result, and an inline run must match the others.
-    # Set before anything imports numpy (building the parser imports bench.report.build).
+    # Set before anything imports numpy (building the parser imports bench.report.export).
     if "numpy" not in sys.modules:
         for name in THREAD_VARIABLES:
             os.environ.setdefault(name, "1")
@@ -697,7 +692,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.command == "show":
             return _show(args)
         if args.command == "report":
-            from bench.report.build import main as report_main
+            from bench.report import main as report_main
 
             return report_main(args)
         if args.command == "compare":

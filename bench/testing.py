@@ -28,7 +28,7 @@ a distribution of an optional extra that is not installed. :func:`check_method` 
 Method checks (:func:`iter_method_checks`):
 
 - ``declaration``: a :class:`~bench.method.Method` subclass with a valid name, ``levels``
-  a non-empty subset of :data:`~bench.objectives.LEVELS`, ``parameters`` with identifier
+  a non-empty subset of :data:`~bench.core.LEVELS`, ``parameters`` with identifier
   keys and defaults of the supported types, ``references`` naming registered objectives
   at declared levels, and a ``step``;
 - ``identity`` and ``identity[key]``: the parametrized name of the default and of a
@@ -89,9 +89,9 @@ from typing import Any
 
 import numpy as np
 
+from bench.core import LEVELS, Status
 from bench.manipulator import Manipulator
 from bench.method import HANDED_ARRAYS, Method, StepResult
-from bench.objectives import LEVELS
 from bench.params import canonical_name, parse_name
 from bench.registry import Plugin, Registry
 
@@ -712,13 +712,13 @@ def _method_step(under: _MethodUnderTest, level: str) -> None:
     # right shape (checked above), and open-loop integration may still leave the
     # manifold (the thesis's power objective is linear in the accelerations).
     _require(
-        first.status in ("ok", "unconverged", "diverged"),
+        first.status in (Status.OK, Status.UNCONVERGED, Status.DIVERGED),
         label,
         "step",
         f"{level} level along {run.spec}: status {first.status} ({first.reason})",
     )
     _require(
-        first.steps_done == trajectory.n_steps or first.status == "diverged",
+        first.steps_done == trajectory.n_steps or first.status == Status.DIVERGED,
         label,
         "step",
         f"{level} level: {first.steps_done} of {trajectory.n_steps} steps done",

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from least_squares import LeastSquares
 
 from bench.errors import ConfigError
 from bench.manipulator import MANIPULATORS
@@ -49,17 +50,6 @@ def _named(checks, name):
 
 
 # -- methods that each break one rule ----------------------------------------------------------
-
-
-class LeastSquares(Method):
-    """A valid method: least-squares rates (the kit's positive control)."""
-
-    name = "kit-least-squares"
-    levels = ("velocity", "acceleration")
-
-    def step(self, problem):
-        u = np.linalg.lstsq(problem.A, problem.b, rcond=None)[0]
-        return StepResult(u, converged=True, iterations=1)
 
 
 class UnknownLevel(LeastSquares):
@@ -277,9 +267,9 @@ def test_checks_have_one_pytest_id_each():
     assert variant[0] == "thesis-planar-4dof[mu=2.0]:joints"  # the class's checks come once
     methods = [c.id for c in iter_method_checks(LeastSquares)]
     assert methods[-3:] == [
-        "kit-least-squares:step[acceleration]",
-        "kit-least-squares:no-mutation[acceleration]",
-        "kit-least-squares:determinism[acceleration]",
+        "test-least-squares-rates:step[acceleration]",
+        "test-least-squares-rates:no-mutation[acceleration]",
+        "test-least-squares-rates:determinism[acceleration]",
     ]
 
 
