@@ -466,15 +466,6 @@ def _identity_checks(
 # -- methods -----------------------------------------------------------------------------------
 
 
-def _start_state(
-    model: Manipulator, level: str, trajectory: Any
-) -> tuple[np.ndarray, np.ndarray | None]:
-    """The state a scenario starts from (bench.run.runner.start_state, relative trajectory)."""
-    from bench.run.runner import start_state
-
-    return start_state(model, level, trajectory)
-
-
 def _snapshot(problem: Any) -> dict[str, np.ndarray]:
     return {
         k: np.array(getattr(problem, k), copy=True)
@@ -523,12 +514,14 @@ class _Run:
 def _resolve(
     cls: type[Method], model: Manipulator, level: str, trajectory: Any, watch: bool
 ) -> tuple[Any, list[str], list[str]]:
-    """A fresh instance of ``cls`` along ``trajectory`` under seed 0.
+    """A fresh instance of ``cls`` along ``trajectory`` under seed 0, from the state a
+    scenario starts from (:func:`bench.run.scenario.start_state`).
 
     With ``watch``, every step's result and the problem's arrays are inspected; returns
     the resolution, the step failures and the mutations seen.
     """
     from bench.objectives import OBJECTIVES
+    from bench.run.scenario import start_state
 
     method = cls()
     step_failures: list[str] = []
@@ -561,7 +554,7 @@ def _resolve(
 
         method.step = step  # type: ignore[method-assign]
     objective = OBJECTIVES.create(KIT_OBJECTIVES[level])
-    q0, qd0 = _start_state(model, level, trajectory)
+    q0, qd0 = start_state(model, level, trajectory)
     sealed = _seal(model, objective, trajectory)
     try:
         res = method.resolve(model, trajectory, level, objective, q0, qd0, seed=0)
