@@ -26,14 +26,10 @@ the answer is certified; a status other than optimal / optimal_inaccurate is
 
 from __future__ import annotations
 
-import numpy as np
-
 from bench.manipulator import Manipulator
 from bench.method import METHODS, Method, StepResult
-from bench.objectives import Objective
 from bench.params import Flag
 from bench.problem import StepProblem
-from bench.trajectory import TaskTrajectory
 from methods._convex import BoxQP, mass_factor, solve_and_polish
 
 
@@ -48,16 +44,9 @@ class QPVelocity(Method):
     parameters = {"polish": True}
     domains = {"polish": Flag()}
 
-    def setup(
-        self,
-        model: Manipulator,
-        level: str,
-        objective: Objective,
-        trajectory: TaskTrajectory,
-        rng: np.random.Generator,
-    ) -> None:
+    def setup(self, model: Manipulator) -> None:
         """Build the parametrised QP once (its canonicalisation happens at the first solve)."""
-        super().setup(model, level, objective, trajectory, rng)
+        super().setup(model)
         self.qp = BoxQP.for_model(model, quadratic=True, linear=False)
 
     def step(self, problem: StepProblem) -> StepResult:

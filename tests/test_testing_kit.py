@@ -7,6 +7,7 @@ and tolerances (``test_every_registered_model_runs_the_kit`` sees to it).
 from __future__ import annotations
 
 import re
+import sys
 from functools import cached_property
 from pathlib import Path
 
@@ -26,6 +27,7 @@ from bench.testing import (
     iter_method_checks,
     parametrize_with_checks,
 )
+from bench.trajectory import TaskTrajectory
 from manipulators.thesis_planar_4dof import ThesisPlanar4DOF
 
 
@@ -137,12 +139,17 @@ class ClassPatcher(LeastSquares):
 
 
 class TrajectoryWriter(LeastSquares):
-    """Makes the trajectory's (read-only) targets writeable again, and moves them."""
+    """Finds the trajectory in its caller's frames (setup is not handed it), makes its
+    read-only targets writeable again, and moves them."""
 
     name = "kit-trajectory-writer"
 
-    def setup(self, model, level, objective, trajectory, rng):
-        super().setup(model, level, objective, trajectory, rng)
+    def setup(self, model):
+        super().setup(model)
+        frame = sys._getframe(1)
+        while not isinstance(frame.f_locals.get("trajectory"), TaskTrajectory):
+            frame = frame.f_back
+        trajectory = frame.f_locals["trajectory"]
         trajectory.x.setflags(write=True)
         trajectory.x[1:] = trajectory.x[0]
 
