@@ -440,8 +440,9 @@ def verdict_warnings(summary: Any) -> list[str]:
 
 def _run(args: argparse.Namespace) -> int:
     from bench.run.config import DEFAULT_CONFIG, load_config
-    from bench.run.executors import import_plugin_modules, make_executor
+    from bench.run.executors import make_executor
     from bench.run.runner import default_run_dir, run
+    from bench.run.worker import import_plugin_modules
 
     if args.timeout is not None and not (math.isfinite(args.timeout) and args.timeout > 0):
         raise ConfigError("--timeout", f"expected a positive number of seconds, got {args.timeout}")
@@ -667,7 +668,7 @@ def _join_negative_values(argv: Sequence[str]) -> list[str]:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``rrbench`` console script."""
-    from bench.run.executors import THREAD_VARIABLES
+    from bench.run.worker import THREAD_VARIABLES
 
     # One BLAS thread, as in every worker (unless the user chose): the thread count
     # changes the last bits of a result, and an inline run must match the others.

@@ -24,7 +24,7 @@ def warm_fork_server() -> None:
     import queue
     import sys
 
-    from bench.run.executors import WorkerProcess
+    from bench.run.local import WorkerProcess
 
     events: queue.Queue = queue.Queue()
     worker = WorkerProcess(events, sys.path)

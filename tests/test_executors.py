@@ -16,13 +16,9 @@ from bench.errors import ConfigError
 from bench.method import METHODS
 from bench.run import runner
 from bench.run.config import load_config, parse_config
-from bench.run.executors import (
-    DaskExecutor,
-    ProcessExecutor,
-    SerialExecutor,
-    kill_grace,
-    make_executor,
-)
+from bench.run.dask_backend import DaskExecutor
+from bench.run.executors import make_executor
+from bench.run.local import ProcessExecutor, SerialExecutor, kill_grace
 
 PLUGINS = Path(__file__).parent / "plugins"
 ROOT = Path(__file__).resolve().parents[1]
@@ -247,7 +243,7 @@ def test_kill_grace_grows_with_the_timeout():
 
 
 def test_a_broken_plugin_module_is_skipped_with_a_warning(monkeypatch, tmp_path):
-    from bench.run.executors import import_plugin_modules
+    from bench.run.worker import import_plugin_modules
 
     monkeypatch.setenv("RRBENCH_PLUGIN_MODULES", "no_such_module_xyz, json")
     with pytest.warns(RuntimeWarning, match="no_such_module_xyz"):

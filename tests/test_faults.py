@@ -21,7 +21,8 @@ import pytest
 
 from bench.run import runner
 from bench.run.config import parse_config
-from bench.run.executors import DaskExecutor, InlineExecutor, ProcessExecutor, SerialExecutor
+from bench.run.dask_backend import DaskExecutor
+from bench.run.local import InlineExecutor, ProcessExecutor, SerialExecutor
 
 PLUGINS = Path(__file__).parent / "plugins"
 ROOT = Path(__file__).resolve().parents[1]
@@ -521,9 +522,9 @@ def test_bad_solve_input_is_a_one_line_error(args, key, capsys):
 def test_a_bad_or_unreachable_dask_scheduler_is_a_one_line_error(address, tmp_path, capsys):
     pytest.importorskip("distributed")
     from bench.cli import main
-    from bench.run import executors
+    from bench.run import dask_backend
 
-    assert executors.SCHEDULER_TIMEOUT <= 5.0
+    assert dask_backend.SCHEDULER_TIMEOUT <= 5.0
     cfg = tmp_path / "c.toml"
     cfg.write_text(HANG_CONFIG.replace("fault-hang-child[megabytes=64]", "slsqp"))
     args = ["run", str(cfg), "--out", str(tmp_path / "o"), "--quiet", "--executor", "dask"]

@@ -16,7 +16,7 @@ from run_tables import untimed_tables
 
 from bench.run import runner
 from bench.run.config import load_config
-from bench.run.executors import ProcessExecutor, SerialExecutor
+from bench.run.local import ProcessExecutor, SerialExecutor
 
 PLUGINS = Path(__file__).parent / "plugins"
 ROOT = Path(__file__).resolve().parents[1]

@@ -17,7 +17,8 @@ from bench.objectives import OBJECTIVES
 from bench.problem import build_step
 from bench.run import metrics, reference, runner
 from bench.run.config import parse_config
-from bench.run.executors import DaskExecutor, InlineExecutor, ProcessExecutor, SerialExecutor
+from bench.run.dask_backend import DaskExecutor
+from bench.run.local import InlineExecutor, ProcessExecutor, SerialExecutor
 from bench.run.scenario import scenario_key
 from bench.trajectory import TRAJECTORIES
 

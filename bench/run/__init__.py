@@ -2,8 +2,8 @@
 
 The layers, each a module of this package:
 
-- :mod:`bench.run.config`: the TOML grid, parsed and checked into :class:`Scenario` records
-  (no numpy, no model layer).
+- :mod:`bench.run.config`: the TOML grid, parsed and checked into
+  :class:`~bench.run.config.Scenario` records (no numpy, no model layer).
 - :mod:`bench.run.scenario`: one scenario, from its description to its graded step table
   (its cache key, its start state, :func:`~bench.run.scenario.run_scenario`), the pipeline
   the runner, the executors' workers and the plugin kit share.
@@ -13,5 +13,8 @@ The layers, each a module of this package:
   computed from state the method never held, and the certified references it grades
   against.
 - :mod:`bench.run.executors`: where scenarios run (in this process, in worker processes,
-  on a Dask cluster).
+  on a Dask cluster), made of :mod:`bench.run.protocol` (tasks, outcomes, framed
+  messages), :mod:`bench.run.worker` (inside a worker process), :mod:`bench.run.isolation`
+  (nothing a run starts outlives it), :mod:`bench.run.local` (this machine's executors)
+  and :mod:`bench.run.dask_backend` (a Dask cluster). None of them imports the runner.
 """

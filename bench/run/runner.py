@@ -58,7 +58,7 @@ from bench.run.config import RunConfig, Scenario
 from bench.run.scenario import scenario_key
 
 if TYPE_CHECKING:
-    from bench.run.executors import Executor, ScenarioOutcome, ScenarioTask
+    from bench.run.protocol import Executor, ScenarioOutcome, ScenarioTask
 
 SCENARIO_COLUMNS = ("scenario", "method", "manipulator", "trajectory", "level", "objective", "seed")
 #: Columns measured in seconds of this machine: the only ones that differ between two
@@ -436,7 +436,7 @@ def run(
     """Run every scenario of ``config`` into the run directory ``out``; returns the summary.
 
     ``executor`` is a name of :data:`bench.run.executors.EXECUTORS` (with ``workers`` and
-    ``scheduler``) or an :class:`~bench.run.executors.Executor`; the Python API runs in
+    ``scheduler``) or an :class:`~bench.run.protocol.Executor`; the Python API runs in
     this process by default (``inline``), ``rrbench run`` in a pool of worker
     processes. ``timeout`` [s], when given, replaces every scenario's time limit
     (it is not part of the cache key). Scenarios finished in an earlier run into
@@ -448,7 +448,8 @@ def run(
     """
     import dataclasses
 
-    from bench.run.executors import Executor, make_executor
+    from bench.run.executors import make_executor
+    from bench.run.protocol import Executor
 
     runner_executor = (
         executor if isinstance(executor, Executor) else make_executor(executor, workers, scheduler)
@@ -474,7 +475,8 @@ def _run_locked(
     """:func:`run` once the run directory is checked and locked."""
     import pandas as pd
 
-    from bench.run.executors import ScenarioTask, plugin_modules
+    from bench.run.protocol import ScenarioTask
+    from bench.run.worker import plugin_modules
 
     scen_dir = out / "scenarios"
     scen_dir.mkdir(parents=True, exist_ok=True)

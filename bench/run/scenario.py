@@ -1,7 +1,7 @@
 """One scenario, from its description to its graded step table: the pipeline every caller shares.
 
 The runner (:mod:`bench.run.runner`), every executor's worker
-(:mod:`bench.run.executors`) and the plugin kit (:mod:`bench.testing`) run a
+(:mod:`bench.run.worker`) and the plugin kit (:mod:`bench.testing`) run a
 scenario through this module, so a scenario starts from the same state and is
 graded the same way wherever it runs:
 

@@ -1,0 +1,216 @@
+"""Nothing a run starts outlives it: process groups, reapers and the kill of a worker.
+
+A worker process leads a process group of its own, watched by a small forked reaper
+(:func:`isolate`) that kills the group once the run or the worker is gone; an inline run,
+which has no worker, is watched by a reaper process of its own
+(:func:`start_inline_reaper`, :func:`inline_reaper_main`). :func:`kill_group` is how the
+run kills a worker at its timeout. Linux is the platform these are written for (``/proc``,
+``PR_SET_PDEATHSIG``); elsewhere they do what the platform allows.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from typing import Any
+
+#: Seconds between two looks of a worker's reaper at the run and at its worker.
+REAPER_INTERVAL = 0.2
+
+
+_PR_SET_PDEATHSIG = 1
+
+
+def start_time(pid: int) -> str | None:
+    """The start time of process ``pid`` (Linux: field 22 of /proc/PID/stat), None if gone.
+
+    A zombie (a killed run not yet reaped by its shell) counts as gone. Where /proc
+    does not exist, "" for a live process (``os.kill(pid, 0)``).
+    """
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as stat:
+            fields = stat.read().rsplit(b")", 1)[1].split()
+    except FileNotFoundError:
+        return None
+    except OSError:
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return None
+        except PermissionError:
+            pass
+        return ""
+    if fields[0] in (b"Z", b"X"):
+        return None
+    return fields[19].decode()
+
+
+def _die_with_parent() -> None:
+    """Linux: have the kernel send SIGKILL to this process when its parent dies."""
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+    except (OSError, AttributeError):  # pragma: no cover - no prctl in this libc
+        pass
+
+
+def isolate(owner: int) -> None:
+    """Make this worker the leader of a process group of its own, watched by a reaper.
+
+    The worker's group holds the worker, every process a plugin starts (unless it
+    leaves the group on purpose) and the reaper: a small forked process that looks
+    every ``REAPER_INTERVAL`` s at ``owner`` (the run that started the worker, not
+    the fork server in between) and at the worker, and kills the whole group with
+    SIGKILL as soon as either is gone. It needs neither the worker's interpreter
+    (a plugin that hangs holding the GIL cannot stop it) nor the fork server, so
+    neither a SIGKILL of the run nor a worker that dies leaves a process behind;
+    the run kills the same group at a timeout. The worker also asks the kernel
+    for SIGKILL at its parent's death (``PR_SET_PDEATHSIG``).
+    Call before the process starts any thread.
+    """
+    if os.name != "posix":  # pragma: no cover - no process groups on Windows
+        return
+    if os.getpgid(0) != os.getpid():
+        os.setsid()
+    _die_with_parent()
+    owner_start = start_time(owner)
+    worker = os.getpid()
+    if os.fork() == 0:  # the reaper
+        try:
+            os.closerange(3, 4096)
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+            signal.signal(signal.SIGTERM, signal.SIG_DFL)
+            while (
+                owner_start is not None  # None: the run was gone before the worker started
+                and os.getppid() == worker
+                and start_time(owner) == owner_start
+            ):
+                time.sleep(REAPER_INTERVAL)
+            os.killpg(worker, signal.SIGKILL)
+        finally:
+            os._exit(0)
+
+
+def kill_group(proc: Any) -> None:
+    """SIGKILL the process group that worker ``proc`` leads (else ``proc`` alone)."""
+    pid = proc.pid
+    try:
+        if pid is not None and os.name == "posix" and os.getpgid(pid) == pid:
+            os.killpg(pid, signal.SIGKILL)
+            return
+    except (ProcessLookupError, PermissionError):
+        pass
+    try:
+        proc.kill()
+    except (OSError, ValueError, AttributeError):
+        pass  # already gone
+
+
+#: Environment variable marking the processes started during an inline run.
+INLINE_RUN_ENV = "RRBENCH_INLINE_RUN"
+
+
+def _children() -> dict[int, list[tuple[int, str]]]:
+    """Live processes by parent pid, as (pid, start time) (Linux /proc)."""
+    children: dict[int, list[tuple[int, str]]] = {}
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            with open(f"/proc/{entry}/stat", "rb") as stat:
+                fields = stat.read().rsplit(b")", 1)[1].split()
+        except OSError:
+            continue
+        if fields[0] not in (b"Z", b"X"):
+            children.setdefault(int(fields[1]), []).append((int(entry), fields[19].decode()))
+    return children
+
+
+def _tagged(token: str) -> list[tuple[int, str]]:
+    """Processes whose environment holds ``INLINE_RUN_ENV=token``, as (pid, start time)."""
+    mark = f"{INLINE_RUN_ENV}={token}".encode() + b"\0"
+    found = []
+    for entry in os.listdir("/proc"):
+        if entry.isdigit() and int(entry) != os.getpid():
+            try:
+                with open(f"/proc/{entry}/environ", "rb") as env:
+                    if mark in env.read() + b"\0":
+                        start = start_time(int(entry))
+                        if start is not None:
+                            found.append((int(entry), start))
+            except OSError:
+                continue
+    return found
+
+
+def inline_reaper_main(owner: int, token: str = "", interval: float = 0.5) -> None:
+    """Watch an inline run (process ``owner``); if it dies, SIGKILL what it had started.
+
+    An inline run has no worker whose process group could be killed: a plugin's
+    child process is the run's own child, which outlives a SIGKILL of the run.
+    This reaper, a process of its own started by :class:`bench.run.local.InlineExecutor`, notes
+    the run's descendants every ``interval`` s and, once the run is gone, kills
+    them (those still alive with the same start time) and every process whose
+    environment carries the run's ``token`` (what the run started since its last
+    look). It ends quietly when its standard input closes while the run is alive
+    (the run ended normally and wrote "done" first).
+    """
+    import select
+
+    owner_start = start_time(owner)
+    known: list[tuple[int, str]] = []
+    while owner_start is not None:  # None: the run was gone before its reaper started
+        ready, _, _ = select.select([sys.stdin], [], [], interval)
+        if ready:
+            if sys.stdin.buffer.read1(4096).endswith(b"done"):
+                return  # the run ended normally
+            break  # end of input without "done": the run died (its files are closed)
+        if start_time(owner) != owner_start:
+            break
+        tree, todo, found = _children(), [owner], []
+        while todo:
+            for pid, start in tree.get(todo.pop(), []):
+                if pid != os.getpid():
+                    found.append((pid, start))
+                    todo.append(pid)
+        known = found
+    if token:
+        known += _tagged(token)
+    for pid, start in known:
+        if start_time(pid) == start:
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except OSError:
+                pass
+
+
+def start_inline_reaper() -> subprocess.Popen | None:
+    """The reaper of an inline run in this process (Linux), or None where it cannot run.
+
+    Marks this process's environment (inherited by what a plugin starts) with a
+    token of the run; :meth:`bench.run.local.InlineExecutor.execute` removes it at the end.
+    """
+    if not os.path.isdir("/proc/self"):
+        return None
+    token = f"{os.getpid()}-{time.time_ns()}"
+    os.environ[INLINE_RUN_ENV] = token
+    code = (  # this process's sys.path: the reaper imports the same bench as the run
+        f"import sys; sys.path[:] = {list(sys.path)!r}; "
+        "from bench.run.isolation import inline_reaper_main; "
+        f"inline_reaper_main({os.getpid()}, {token!r})"
+    )
+    try:
+        return subprocess.Popen(
+            [sys.executable, "-c", code],
+            stdin=subprocess.PIPE,
+            start_new_session=True,  # a Ctrl-C of the run must not stop its reaper
+        )
+    except OSError:
+        return None

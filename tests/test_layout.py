@@ -1,0 +1,204 @@
+"""The package's layout: its import graph has no cycle, and the light modules stay light.
+
+The graph is read from the source with :mod:`ast` (nothing is imported): an edge for every
+``import`` and ``from ... import`` of a module of the package, at module level or inside a
+function, with ``from bench.x import y`` pointing at the submodule ``bench.x.y`` where one
+exists. Imports under ``if TYPE_CHECKING:`` never run and are not edges.
+"""
+
+from __future__ import annotations
+
+import ast
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def module_files(package_dir: Path) -> dict[str, Path]:
+    """Every module of the package in ``package_dir``, by dotted name."""
+    base = package_dir.parent
+    modules = {}
+    for path in sorted(package_dir.rglob("*.py")):
+        parts = list(path.relative_to(base).with_suffix("").parts)
+        if parts[-1] == "__init__":
+            parts.pop()
+        modules[".".join(parts)] = path
+    return modules
+
+
+def _is_type_checking(test: ast.expr) -> bool:
+    return (isinstance(test, ast.Name) and test.id == "TYPE_CHECKING") or (
+        isinstance(test, ast.Attribute) and test.attr == "TYPE_CHECKING"
+    )
+
+
+def _imports(tree: ast.AST) -> list[ast.Import | ast.ImportFrom]:
+    """Every import statement of ``tree`` at any depth, but those under ``if TYPE_CHECKING:``."""
+    found: list[ast.Import | ast.ImportFrom] = []
+    todo = [tree]
+    while todo:
+        node = todo.pop()
+        if isinstance(node, (ast.Import, ast.ImportFrom)):
+            found.append(node)
+        if isinstance(node, ast.If) and _is_type_checking(node.test):
+            todo.extend(node.orelse)
+            continue
+        todo.extend(ast.iter_child_nodes(node))
+    return found
+
+
+def import_graph(package_dir: Path) -> dict[str, set[str]]:
+    """Module name -> the modules of the same package it imports (module or function level)."""
+    modules = module_files(package_dir)
+    graph: dict[str, set[str]] = {name: set() for name in modules}
+    for name, path in modules.items():
+        is_package = path.name == "__init__.py"
+        for node in _imports(ast.parse(path.read_text(encoding="utf-8"), str(path))):
+            if isinstance(node, ast.Import):
+                targets = [alias.name for alias in node.names]
+            else:
+                if node.level:  # relative: from the module's own package, up level - 1
+                    package = name.split(".") if is_package else name.split(".")[:-1]
+                    package = package[: len(package) - (node.level - 1)]
+                    source = ".".join(package + ([node.module] if node.module else []))
+                else:
+                    source = node.module or ""
+                targets = []
+                for alias in node.names:
+                    sub = f"{source}.{alias.name}"
+                    targets.append(sub if sub in modules else source)
+            graph[name].update(t for t in targets if t in modules and t != name)
+    return graph
+
+
+def _components(graph: dict[str, set[str]]) -> list[set[str]]:
+    """The strongly connected components of ``graph`` (Tarjan), each a set of nodes."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    components: list[set[str]] = []
+
+    def visit(node: str) -> None:
+        index[node] = low[node] = len(index)
+        stack.append(node)
+        for nxt in sorted(graph.get(node, ())):
+            if nxt not in index:
+                visit(nxt)
+                low[node] = min(low[node], low[nxt])
+            elif nxt in stack:
+                low[node] = min(low[node], index[nxt])
+        if low[node] == index[node]:
+            component: set[str] = set()
+            while node not in component:
+                component.add(stack.pop())
+            components.append(component)
+
+    for node in sorted(graph):
+        if node not in index:
+            visit(node)
+    return components
+
+
+def find_cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """One shortest cycle ``[a, b, ..., a]`` through each group of mutually importing modules
+    (a strongly connected component of ``graph`` with more than one module), sorted."""
+    cycles = []
+    for component in _components(graph):
+        if len(component) < 2:
+            continue
+        start = min(component)
+        parents: dict[str, str] = {start: start}
+        frontier = [start]
+        while frontier:
+            node = frontier.pop(0)
+            if start in graph[node]:
+                path = [node]
+                while path[-1] != start:
+                    path.append(parents[path[-1]])
+                cycles.append(path[::-1] + [start])
+                break
+            for nxt in sorted(graph[node] & component):
+                if nxt not in parents:
+                    parents[nxt] = node
+                    frontier.append(nxt)
+    return sorted(cycles)
+
+
+def test_the_bench_package_has_no_import_cycle():
+    graph = import_graph(ROOT / "bench")
+    assert "bench.run.scenario" in graph["bench.run.runner"]  # the graph sees the pipeline
+    groups = [sorted(c) for c in _components(graph) if len(c) > 1]
+    cycles = find_cycles(graph)
+    assert not cycles, (
+        "import cycles:\n"
+        + "\n".join(" -> ".join(c) for c in cycles)
+        + "\nmodules that import each other: "
+        + "; ".join(", ".join(g) for g in sorted(groups))
+    )
+
+
+def test_the_executors_never_import_the_runner():
+    graph = import_graph(ROOT / "bench")
+    reached, todo = set(), ["bench.run.executors"]
+    while todo:
+        for nxt in graph[todo.pop()] - reached:
+            reached.add(nxt)
+            todo.append(nxt)
+    assert {"bench.run.local", "bench.run.worker", "bench.run.scenario"} <= reached
+    assert "bench.run.runner" not in reached
+
+
+def _toy(root: Path, files: dict[str, str]) -> Path:
+    for name, text in files.items():
+        path = root / name
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(text)
+    return root / "toy"
+
+
+def test_a_cycle_through_a_function_level_import_is_found(tmp_path):
+    package = _toy(
+        tmp_path,
+        {
+            "toy/__init__.py": "",
+            "toy/a.py": "from toy import b\n",  # b is a submodule: the edge goes to toy.b
+            "toy/b.py": "def late():\n    from toy.sub.c import thing\n    return thing\n",
+            "toy/sub/__init__.py": "",
+            "toy/sub/c.py": "from ..a import name\nthing = 1\n",  # relative, two levels up
+            "toy/d.py": "from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    import toy.a\n",
+        },
+    )
+    graph = import_graph(package)
+    assert graph["toy.a"] == {"toy.b"}
+    assert graph["toy.sub.c"] == {"toy.a"}
+    assert graph["toy.d"] == set()  # a TYPE_CHECKING import never runs
+    assert find_cycles(graph) == [["toy.a", "toy.b", "toy.sub.c", "toy.a"]]
+
+
+def test_an_acyclic_toy_package_passes(tmp_path):
+    package = _toy(
+        tmp_path,
+        {
+            "toy/__init__.py": "",
+            "toy/a.py": "import toy.b\nfrom toy import c\n",
+            "toy/b.py": "def f():\n    from toy.c import x\n",
+            "toy/c.py": "x = 1\n",
+        },
+    )
+    graph = import_graph(package)
+    assert graph == {"toy": set(), "toy.a": {"toy.b", "toy.c"}, "toy.b": {"toy.c"}, "toy.c": set()}
+    assert find_cycles(graph) == []
+
+
+@pytest.mark.parametrize("module", ["bench.run.config", "bench.run.executors", "bench.cli"])
+def test_parsing_a_config_and_choosing_an_executor_do_not_import_numpy(module):
+    # bench.cli sets one BLAS thread before numpy loads; configs parse without the model layer
+    code = f"import {module}, sys; assert 'numpy' not in sys.modules, 'numpy was imported'"
+    out = subprocess.run(
+        [sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120
+    )
+    assert out.returncode == 0, out.stderr
