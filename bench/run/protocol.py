@@ -89,12 +89,14 @@ _HEADER = struct.Struct(">Q")
 
 
 def send_message(stream: IO[bytes], message: object) -> None:
+    """Write ``message`` to ``stream``: its pickle's length (8 bytes, big-endian), then it."""
     data = pickle.dumps(message, protocol=pickle.HIGHEST_PROTOCOL)
     stream.write(_HEADER.pack(len(data)) + data)
     stream.flush()
 
 
 def _read_exact(stream: IO[bytes], size: int) -> bytes | None:
+    """The next ``size`` bytes of ``stream``, or None if it ends first."""
     chunks, left = [], size
     while left:
         chunk = stream.read(left)
