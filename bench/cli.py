@@ -17,7 +17,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from bench.core import FAILED, STOPPED, Status
+from bench.core import FAILED, LEVELS, STOPPED, Status
 from bench.errors import ConfigError, RRBenchError
 from bench.run.executors import DEFAULT_EXECUTOR, EXECUTORS
 
@@ -180,7 +180,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--level",
         default="position",
-        choices=("position", "velocity", "acceleration"),
+        choices=LEVELS,
         help="level (default: %(default)s)",
     )
     p.add_argument(
@@ -438,6 +438,21 @@ def verdict_warnings(summary: Any) -> list[str]:
     return lines
 
 
+def _record_report_time(out: Path, seconds: float) -> str:
+    """Record the report's time [s] in the run's environment.json (``report_time``)
+    and say it, with its ratio to the run's scenario time (``wall_time``)."""
+    path = out / "environment.json"
+    env = json.loads(path.read_text())
+    env["report_time"] = seconds
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(env, indent=2))
+    tmp.replace(path)
+    wall = env.get("wall_time")
+    if isinstance(wall, (int, float)) and wall > 0:
+        return f"{seconds:.1f} s, {seconds / wall:.2f} of the scenarios' {wall:.1f} s"
+    return f"{seconds:.1f} s"
+
+
 def _run(args: argparse.Namespace) -> int:
     from bench.run.config import DEFAULT_CONFIG, load_config
     from bench.run.executors import make_executor
@@ -496,7 +511,11 @@ def _run(args: argparse.Namespace) -> int:
         from bench.report import write_report
 
         try:
-            print(f"report: {write_report(out)}")
+            import time
+
+            tic = time.perf_counter()
+            written = write_report(out)
+            print(f"report: {written} ({_record_report_time(out, time.perf_counter() - tic)})")
         except Exception as exc:  # a broken figure must not lose the run's tables
             print(f"rrbench: warning: no report ({type(exc).__name__}: {exc})", file=sys.stderr)
     if "thesis" in config.figures:
@@ -548,7 +567,6 @@ def _solve(args: argparse.Namespace) -> int:
     from bench.method import METHODS
     from bench.objectives import OBJECTIVES
     from bench.problem import build_step
-    from bench.trajectory import TaskTrajectory
 
     model = MANIPULATORS.create(args.manipulator)
     method = METHODS.create(args.method)
@@ -582,16 +600,9 @@ def _solve(args: argparse.Namespace) -> int:
     point = {"position": (target, zeros, zeros), "velocity": (x0, target, zeros)}
     point["acceleration"] = (x0, zeros, target)
     x_d, xd_d, xdd_d = point[args.level]
-    trajectory = TaskTrajectory(
-        "solve",
-        np.array([0.0, args.dt]),
-        np.stack([x_d] * 2),
-        np.stack([xd_d] * 2),
-        np.stack([xdd_d] * 2),
-    )
     qd = np.zeros(model.n_joints)
     u0 = q.copy() if args.level == "position" else np.zeros(model.n_joints)
-    method.setup(model, args.level, objective, trajectory, np.random.default_rng(args.seed))
+    method.prepare(model, args.seed)
     problem = build_step(
         model,
         args.level,

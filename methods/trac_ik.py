@@ -53,10 +53,8 @@ import numpy as np
 from bench.errors import ConfigError
 from bench.manipulator import Manipulator
 from bench.method import METHODS, Method, StepResult
-from bench.objectives import Objective
 from bench.params import POSITIVE, Interval, Options
 from bench.problem import StepProblem
-from bench.trajectory import TaskTrajectory
 from methods._urdf_ik import has_orientation, missing_extra
 
 SOLVE_TYPES = ("Speed", "Distance", "Manip1", "Manip2")
@@ -175,15 +173,8 @@ class TracIK(Method):
         "orientation_tries": Interval(int, 0, None),
     }
 
-    def setup(
-        self,
-        model: Manipulator,
-        level: str,
-        objective: Objective,
-        trajectory: TaskTrajectory,
-        rng: np.random.Generator,
-    ) -> None:
-        super().setup(model, level, objective, trajectory, rng)
+    def setup(self, model: Manipulator) -> None:
+        super().setup(model)
         urdf = getattr(model, "urdf_text", None)
         tip = getattr(model, "frame_name", None)
         if not isinstance(urdf, str) or not isinstance(tip, str) or model.n_loops:

@@ -1,4 +1,6 @@
-"""branch-tracking: conformance, its pieces, and a basin switch that warm-started SLSQP misses.
+"""branch-tracking: its pieces, and a basin switch that warm-started SLSQP misses.
+
+The kit's checks run on it with every built-in method (tests/test_testing_kit.py).
 
 The path below is a straight line on ``thesis-planar-4dof`` found by a search with
 ``reference-global`` over the workspace: along it the global optimum of the potential
@@ -17,17 +19,16 @@ from bench.method import METHODS
 from bench.objectives import OBJECTIVES
 from bench.problem import build_step
 from bench.run import reference
-from bench.testing import check_method
 from bench.trajectory import path_trajectory
-from methods.branch_tracking import BranchTracking, ChartGrid, joint_distance, on_limit
+from methods.branch_tracking import ChartGrid, joint_distance, on_limit
 
 START, END = np.array([3.9456, 4.9464]), np.array([5.8224, 5.1915])  # tip points [m]
 STEPS = 16
 
 
 @pytest.fixture(scope="module")
-def model():
-    return MANIPULATORS.create("thesis-planar-4dof")
+def model(thesis):
+    return thesis
 
 
 @pytest.fixture(scope="module")
@@ -40,10 +41,6 @@ def _problem(model, objective, target, u0, step=0):
     return build_step(
         model, "position", objective, step, 0.0, 0.1, u0, np.zeros(8), target, zeros, zeros, u0
     )
-
-
-def test_conformance():
-    check_method(BranchTracking)
 
 
 def test_joint_distance_wraps_revolute_joints_only(model):
@@ -85,10 +82,10 @@ def test_first_step_finds_the_reference_optimum_and_keeps_the_other_branches(mod
     q0 = model.initial_configuration()
     target = model.task(q0)
     method = METHODS.create("branch-tracking")
-    method.setup(model, "position", potential, None, np.random.default_rng(0))
+    method.prepare(model)
     out = method.step(_problem(model, potential, target, q0))
     ref = METHODS.create("reference-global")
-    ref.setup(model, "position", potential, None, np.random.default_rng(0))
+    ref.prepare(model)
     best = ref.step(_problem(model, potential, target, q0))
     value = float(potential.value(model, "position", q0, None, out.solution))
     ref_value = float(potential.value(model, "position", q0, None, best.solution))
@@ -139,7 +136,7 @@ def test_prediction_keeps_a_limit_that_is_active(model, potential):
             break
     assert q is not None
     method = METHODS.create("branch-tracking")
-    method.setup(model, "position", potential, None, np.random.default_rng(0))
+    method.prepare(model)
     nearby = target + np.array([0.01, -0.01])
     start = method._predict(_problem(model, potential, nearby, q), q)
     assert start[1] == model.upper[1]
@@ -158,7 +155,7 @@ def basin_switch(model, potential):
         STEPS,
     )
     ref = METHODS.create("reference-global")
-    ref.setup(model, "position", potential, trajectory, np.random.default_rng(0))
+    ref.prepare(model)
     q_init = model.initial_configuration()
     q0 = ref.step(_problem(model, potential, START, q_init)).solution
     q_any = np.tile(q0, (STEPS, 1))  # position-level references depend on the task point only
@@ -332,7 +329,7 @@ def test_a_basin_opening_as_a_sliver_between_two_limits_is_found(model, potentia
         steps,
     )
     ref = METHODS.create("reference-global")
-    ref.setup(model, "position", potential, trajectory, np.random.default_rng(0))
+    ref.prepare(model)
     q_init = model.initial_configuration()
     q0 = ref.step(_problem(model, potential, start, q_init)).solution
     ref_values, _ = reference.reference_values(

@@ -37,6 +37,11 @@ def test_run_writes_a_run_directory_and_prints_the_summary(tmp_path, capsys):
     assert f"run directory: {out}" in text
     assert f"report: {out / 'report.html'}" in text
     assert (out / "report.html").stat().st_size > 10_000
+    # the report's time is recorded beside the scenarios' and said as a ratio to it
+    env = json.loads((out / "environment.json").read_text())
+    assert env["report_time"] > 0
+    ratio = env["report_time"] / env["wall_time"]
+    assert f"{ratio:.2f} of the scenarios' {env['wall_time']:.1f} s" in text
     assert (out / "summary.parquet").exists()
     assert main(["show", str(out)]) == 0
     assert capsys.readouterr().out.count("slsqp") >= 4
@@ -79,22 +84,13 @@ def test_show_on_a_non_run_directory_is_a_user_error(tmp_path, capsys):
     assert "not a run directory" in capsys.readouterr().err
 
 
-def test_solve_json(capsys):
+def test_solve_json(capsys, thesis):
     args = ["solve", "--manipulator", "thesis-planar-4dof", "--method", "slsqp"]
     args += ["--level", "position", "--objective", "potential", "--target", "4.5775,6.4999"]
     assert main([*args, "--json"]) == 0
     record = json.loads(capsys.readouterr().out)
     assert record["status"] == "converged"
-    assert set(record["joints"]) == {
-        "theta",
-        "s1",
-        "s2",
-        "s3",
-        "theta12",
-        "theta3p",
-        "theta06",
-        "theta08",
-    }
+    assert set(record["joints"]) == set(thesis.joint_names)  # (their names: test_thesis_*)
     assert record["task_residual"] < 1e-8
     assert record["loop_closure_residual"] < 1e-8
     assert record["joints"]["s1"] == pytest.approx(6.8, abs=1e-6)  # on its limit
