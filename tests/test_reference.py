@@ -106,3 +106,40 @@ def test_the_grading_reference_is_part_of_the_cache_key(monkeypatch):
     METHODS.names()
     monkeypatch.delitem(METHODS._classes, "qp-velocity")
     assert scenario_key(scenario) != graded
+
+
+def test_position_references_never_depend_on_the_graded_answers(thesis):
+    """The reference walks the trajectory from the framework's start, not from the graded
+    method's answers: a method whose revolute angles sit 1000 turns away (the same poses)
+    once shifted the reference's unwrapped angles and so the last bits of its values, and
+    the first method graded set the cached values for all. Now every answer gives the
+    same values, whichever is graded first."""
+    import math
+
+    from bench.objectives import OBJECTIVES
+    from bench.trajectory import TRAJECTORIES
+
+    trajectory = TRAJECTORIES.create("thesis-trajectory-1[steps=6,duration=1.5]").generate_for(
+        thesis
+    )
+    potential = OBJECTIVES.create("potential")
+    q0 = thesis.initial_configuration()
+    turns = np.array(
+        [
+            j.kind == "revolute" and math.isinf(j.lower) and math.isinf(j.upper)
+            for j in thesis.joints
+        ]
+    )
+    assert turns.any()  # else the shifted answers below would be the same answers
+    steps = trajectory.n_steps
+    sensible = np.tile(q0, (steps, 1))
+    shifted = sensible + np.where(turns, 2000 * np.pi, 0.0)
+    hostile = np.full((steps, thesis.n_joints), 1e6)
+    values = [
+        reference.reference_values(thesis, trajectory, "position", potential, q, None, start=q0)
+        for q in (sensible, shifted, hostile)
+    ]
+    assert values[0][1].startswith("reference-global")
+    assert np.all(np.isfinite(values[0][0]))
+    for other, _ in values[1:]:
+        np.testing.assert_array_equal(values[0][0], other)

@@ -332,8 +332,12 @@ def grade(
     n_steps: int,
     reference_cache: Any = None,
     model: Manipulator | None = None,
+    start: np.ndarray | None = None,
 ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
     """The framework's verdict on a resolution: step columns and summary.
+
+    ``start`` is the configuration the framework started the method from (q0), from
+    which the position-level reference walks the trajectory on its own.
 
     Every number is computed by instances of the scenario's objective, trajectory and
     reference made here from their registries, and of its model (``model``, the
@@ -381,6 +385,7 @@ def grade(
             sort_keys=True,
         ),
         integrator=integrator,
+        start=start,
     )
     gap = reference.optimality_gap(steps["objective_value"], ref_values)
     verdict = reference.gap_verdict(gap, steps["feasible"])

@@ -8,8 +8,9 @@ test was in (position level: at the same task point), and reports
 
     gap_k = (phi(u_k) - phi_ref,k) / max(1, |phi_ref,k|)
 
-so a method is never graded by its own claim. Position-level references do not
-depend on the method's states, so their values are cached per run directory
+so a method is never graded by its own claim. Position-level references walk the
+trajectory from the framework's start configuration on their own, never from the
+method's answers, so their values are the same for every method and are cached per run directory
 (``references/KEY.npz``, checked when read; ``rrbench run --force`` rebuilds them).
 """
 
@@ -64,13 +65,20 @@ def reference_values(
     cache_dir: Path | None = None,
     integrator: str = "explicit",
     cache_ident: str = "",
+    start: np.ndarray | None = None,
 ) -> tuple[np.ndarray, str]:
     """Reference objective value at every recorded step (NaN where the reference failed).
 
-    ``q`` and ``qd`` are the states the method under test was in; the step problem
-    is rebuilt there with the same feedback gain and integrator (the acceleration
-    bounds depend on it), so the reference solves the very problem the method was
-    given. Position-level values are cached in ``cache_dir`` (see
+    At the integrated levels ``q`` and ``qd`` are the states the method under test was
+    in; the step problem is rebuilt there with the same feedback gain and integrator
+    (the acceleration bounds depend on it), so the reference solves the very problem
+    the method was given. At the position level the problem at step k depends on the
+    task point x_k only, so the reference walks the trajectory on its own: from
+    ``start`` (the framework's start configuration q0; the model's initial
+    configuration if None), each step's state and warm start its own previous answer
+    (q0 again at every step of a trajectory of independent targets). Nothing of the
+    method's answers enters, so the values are the same for every method, whichever
+    is graded first. Position-level values are cached in ``cache_dir`` (see
     :func:`_load_cached`) under a key over the model, trajectory, objective,
     reference and their sources, and ``cache_ident`` (bench.run.metrics.grade passes the
     scenario's source identity and grading version).
@@ -81,6 +89,9 @@ def reference_values(
     ref = cls()
     steps = len(q)
     cache_path = None
+    if level == "position":
+        seed = model.initial_configuration() if start is None else start
+        seed = np.array(seed, dtype=float)
     if level == "position" and cache_dir is not None:
         ident = json.dumps(
             [
@@ -92,6 +103,7 @@ def reference_values(
                 source_hash(cls),
                 steps,
                 cache_ident,
+                hashlib.sha256(seed.tobytes()).hexdigest(),
             ]
         )
         key = hashlib.sha256(ident.encode()).hexdigest()[:20]
@@ -102,11 +114,17 @@ def reference_values(
     ref.prepare(model)
     n = model.n_joints
     values = np.full(steps, np.nan)
-    u_prev = q[0].copy() if level == "position" else np.zeros(n)
+    u_prev = seed.copy() if level == "position" else np.zeros(n)
     qd = np.zeros_like(q) if qd is None else qd
     gain, scheme = feedback_gain, integrator if level == "acceleration" else "explicit"
     for k in range(steps):
-        sample, state, warm = trajectory.sample(k), State(q[k], qd[k]), u_prev.copy()
+        if level == "position":  # the reference's own walk, never the method's answers
+            if trajectory.independent:
+                u_prev = seed.copy()
+            state = State(u_prev.copy(), np.zeros(n))
+        else:
+            state = State(q[k], qd[k])
+        sample, warm = trajectory.sample(k), u_prev.copy()
         problem = build_step(
             model, level, objective, sample, state, warm, feedback_gain=gain, integrator=scheme
         )

@@ -219,7 +219,7 @@ def run_scenario(
         # Graded by instances the method never held (bench.run.metrics.grade), ``model``
         # the framework's own.
         steps, summary = metrics.grade(
-            scenario, resolution, steps_total, reference_cache, model=model
+            scenario, resolution, steps_total, reference_cache, model=model, start=q0
         )
         if tampered:
             shown = ", ".join(tampered[:5]) + (" ..." if len(tampered) > 5 else "")
