@@ -297,6 +297,29 @@ def energy_rate(
     )
 
 
+def follow_path(
+    model: Manipulator, targets: np.ndarray, q0: np.ndarray | None = None, max_step: float = 0.1
+) -> np.ndarray:
+    """Configurations along the task points ``targets`` (k, m), by minimum-norm Newton
+    continuation (``assemble(target=x)`` from the previous one), shape (k, n).
+
+    Starts at ``q0`` (default: the initial configuration). Raises ``AssertionError`` when
+    a point is not reached or a joint jumps by more than ``max_step`` [rad or m].
+    """
+    q = np.asarray(model.initial_configuration() if q0 is None else q0, dtype=float)
+    out = []
+    for k, x in enumerate(np.asarray(targets, dtype=float)):
+        assembly = model.assemble(q, target=x)
+        if not assembly.converged:
+            raise AssertionError(f"point {k} not reached (residual {assembly.residual:.3g})")
+        jump = float(np.max(np.abs(assembly.q - q)))
+        if jump >= max_step:
+            raise AssertionError(f"point {k}: a joint jumps by {jump:.3g}")
+        q = assembly.q
+        out.append(q)
+    return np.array(out)
+
+
 # -- declarations shared by every plugin ------------------------------------------------------
 
 
@@ -1363,6 +1386,7 @@ __all__ = [
     "check_method",
     "check_params",
     "energy_rate",
+    "follow_path",
     "iter_manipulator_checks",
     "iter_method_checks",
     "manifold_difference",

@@ -30,6 +30,17 @@ def pytest_unconfigure(config: pytest.Config) -> None:
         os.environ.pop("RRBENCH_CACHE_DIR", None)
 
 
+def registered_model(spec: str, name: str):
+    """A module-scoped fixture ``name``: the registered model ``spec``, created once."""
+
+    def create():
+        from bench.manipulator import MANIPULATORS
+
+        return MANIPULATORS.create(spec)
+
+    return pytest.fixture(scope="module", name=name)(create)
+
+
 @pytest.fixture(scope="session")
 def thesis():
     from manipulators.thesis_planar_4dof import ThesisPlanar4DOF

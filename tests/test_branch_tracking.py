@@ -144,20 +144,29 @@ def test_prediction_keeps_a_limit_that_is_active(model, potential):
     np.testing.assert_allclose(model.loop_closure(start), 0.0, atol=1e-9)
 
 
+def _line(name, start, end, duration, steps):
+    """The straight path from ``start`` to ``end``, at constant rate, in ``steps`` steps."""
+    d = end - start
+    return path_trajectory(
+        name,
+        lambda s: (start + s[:, None] * d, np.tile(d, (s.size, 1)), np.zeros((s.size, 2))),
+        duration,
+        steps,
+    )
+
+
+def _global_optimum(model, potential, target):
+    """reference-global's configuration at ``target``, from the initial configuration."""
+    ref = METHODS.create("reference-global")
+    ref.prepare(model)
+    return ref.step(_problem(model, potential, target, model.initial_configuration())).solution
+
+
 @pytest.fixture(scope="module")
 def basin_switch(model, potential):
     """The path, the global optimum at its start, and the framework's reference values."""
-    d = END - START
-    trajectory = path_trajectory(
-        "basin-switch-test",
-        lambda s: (START + s[:, None] * d, np.tile(d, (s.size, 1)), np.zeros((s.size, 2))),
-        4.0,
-        STEPS,
-    )
-    ref = METHODS.create("reference-global")
-    ref.prepare(model)
-    q_init = model.initial_configuration()
-    q0 = ref.step(_problem(model, potential, START, q_init)).solution
+    trajectory = _line("basin-switch-test", START, END, 4.0, STEPS)
+    q0 = _global_optimum(model, potential, START)
     q_any = np.tile(q0, (STEPS, 1))  # position-level references depend on the task point only
     ref_values, name = reference.reference_values(
         model, trajectory, "position", potential, q_any, None
@@ -205,11 +214,7 @@ def test_model_without_a_chart_uses_random_starts():
     method = METHODS.create("branch-tracking[seeds=4]")
     q0 = model.initial_configuration()
     x0 = model.task(q0)
-    d = np.array([-0.05, 0.05])
-    trajectory = path_trajectory(
-        "short", lambda s: (x0 + s[:, None] * d, np.tile(d, (s.size, 1)), np.zeros((s.size, 2))),
-        1.0, 5,
-    )  # fmt: skip
+    trajectory = _line("short", x0, x0 + np.array([-0.05, 0.05]), 1.0, 5)
     resolution = method.resolve(model, trajectory, "position", objective, q0)
     assert resolution.status == "ok"
     np.testing.assert_allclose(model.task(resolution.q), trajectory.x, atol=1e-6)
@@ -321,17 +326,8 @@ def test_a_basin_opening_as_a_sliver_between_two_limits_is_found(model, potentia
     into a corner of the feasible set (s1 and s2 on their limits) too thin for the 48^2
     scan to hold a feasible cell; the l1-penalized scan sees it, the masked one does not."""
     start, end, steps = np.array([4.5542, 4.8828]), np.array([4.6232, 5.2784]), 6
-    d = end - start
-    trajectory = path_trajectory(
-        "sliver",
-        lambda s: (start + s[:, None] * d, np.tile(d, (s.size, 1)), np.zeros((s.size, 2))),
-        1.0,
-        steps,
-    )
-    ref = METHODS.create("reference-global")
-    ref.prepare(model)
-    q_init = model.initial_configuration()
-    q0 = ref.step(_problem(model, potential, start, q_init)).solution
+    trajectory = _line("sliver", start, end, 1.0, steps)
+    q0 = _global_optimum(model, potential, start)
     ref_values, _ = reference.reference_values(
         model, trajectory, "position", potential, np.tile(q0, (steps, 1)), None
     )

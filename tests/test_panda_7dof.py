@@ -9,10 +9,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import registered_model
 
 from bench.errors import ConfigError
 from bench.manipulator import MANIPULATORS
-from bench.testing import BUILTIN_TOLERANCES, parametrize_with_checks
+from bench.testing import BUILTIN_TOLERANCES, follow_path, parametrize_with_checks
 from bench.trajectory import TRAJECTORIES
 from manipulators.panda_7dof import LINK_COMS
 
@@ -51,14 +52,8 @@ def test_kit(check):
     check()
 
 
-@pytest.fixture(scope="module")
-def panda():
-    return MANIPULATORS.create("panda-7dof")
-
-
-@pytest.fixture(scope="module")
-def panda_pose():
-    return MANIPULATORS.create("panda-7dof[task=pose]")
+panda = registered_model("panda-7dof", "panda")
+panda_pose = registered_model("panda-7dof[task=pose]", "panda_pose")
 
 
 def _craig(a, d, alpha, theta):
@@ -196,15 +191,10 @@ def test_mass_matrix_is_well_conditioned(panda, rng):
 @pytest.mark.parametrize("trajectory", ["line[dx=-0.3,dy=-0.15]", "circle[radius=0.15]"])
 def test_suggested_trajectories_are_reachable(variant, trajectory, request):
     model = request.getfixturevalue(variant)
-    q = model.initial_configuration()
-    path = TRAJECTORIES.create(trajectory).generate(model.task(q))
-    for x in path.x:
-        assembly = model.assemble(q, target=x)
-        assert assembly.converged
-        assert np.max(np.abs(assembly.q - q)) < 0.1
-        q = assembly.q
-        assert np.all((q > model.lower + 0.1) & (q < model.upper - 0.1))
-        assert np.linalg.svd(model.task_jacobian(q), compute_uv=False)[-1] > 0.1
+    path = TRAJECTORIES.create(trajectory).generate(model.task(model.initial_configuration()))
+    q = follow_path(model, path.x)
+    assert np.all((q > model.lower + 0.1) & (q < model.upper - 0.1))
+    assert np.min(np.linalg.svd(model.task_jacobian(q), compute_uv=False)) > 0.1
 
 
 def test_pose_task_error_is_the_rotation_angle(panda_pose, rng):

@@ -6,10 +6,11 @@ import math
 
 import numpy as np
 import pytest
+from conftest import registered_model
 
 from bench.errors import ConfigError
 from bench.manipulator import MANIPULATORS
-from bench.testing import BUILTIN_TOLERANCES, parametrize_with_checks
+from bench.testing import BUILTIN_TOLERANCES, follow_path, parametrize_with_checks
 from bench.trajectory import TRAJECTORIES
 
 #: Configurations uniform inside the limits (|q| <= 2.5 rad); motions of up to 0.6 rad.
@@ -21,14 +22,8 @@ def test_kit(check):
     check()
 
 
-@pytest.fixture(scope="module")
-def arm3():
-    return MANIPULATORS.create("planar-nr")
-
-
-@pytest.fixture(scope="module")
-def arm7():
-    return MANIPULATORS.create("planar-nr[n=7]")
+arm3 = registered_model("planar-nr", "arm3")
+arm7 = registered_model("planar-nr[n=7]", "arm7")
 
 
 def _tip(q, length=1.0):
@@ -119,10 +114,6 @@ def test_default_trajectories_are_reachable(spec, trajectory):
     q = arm.initial_configuration()
     path = TRAJECTORIES.create(trajectory).generate(arm.task(q))
     np.testing.assert_allclose(path.x[0], arm.task(q), atol=1e-15)
-    for x in path.x:
-        assembly = arm.assemble(q, target=x)
-        assert assembly.converged
-        assert np.max(np.abs(assembly.q - q)) < 0.1
-        q = assembly.q
-        assert np.all((q > arm.lower + 0.5) & (q < arm.upper - 0.5))
-        assert np.linalg.svd(arm.task_jacobian(q), compute_uv=False)[-1] > 0.5
+    q = follow_path(arm, path.x)
+    assert np.all((q > arm.lower + 0.5) & (q < arm.upper - 0.5))
+    assert np.min(np.linalg.svd(arm.task_jacobian(q), compute_uv=False)) > 0.5

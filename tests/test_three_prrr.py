@@ -6,21 +6,14 @@ import math
 
 import numpy as np
 import pytest
+from conftest import registered_model
 
 from bench.errors import ConfigError
 from bench.manipulator import MANIPULATORS
-from bench.testing import BUILTIN_TOLERANCES, parametrize_with_checks
+from bench.testing import BUILTIN_TOLERANCES, follow_path, parametrize_with_checks
 from bench.trajectory import TRAJECTORIES
 
-
-@pytest.fixture(scope="module")
-def prrr():
-    return MANIPULATORS.create("3-prrr")
-
-
-@pytest.fixture(scope="module")
-def regular(prrr):
-    return prrr.initial_configuration()
+prrr = registered_model("3-prrr", "prrr")
 
 
 def _kit_bases(model):
@@ -49,6 +42,11 @@ def test_kit(check):
     check()
 
 
+@pytest.fixture(scope="module")
+def regular(prrr):
+    return prrr.initial_configuration()
+
+
 def _limb_ends(q, side=4.0, l1=0.8, l2=0.8):
     """Independent forward kinematics of every limb: B_i = A_i + l1 e(.) + l2 e(phi_i)."""
     vertices = np.array([[0.0, 0.0], [side, 0.0], [side / 2, math.sqrt(3) * side / 2]])
@@ -69,18 +67,7 @@ def _platform_vertices(pose, l3=0.5):
 
 
 def test_structure(prrr):
-    assert prrr.joint_names == (
-        "s1",
-        "theta1",
-        "s2",
-        "theta2",
-        "s3",
-        "theta3",
-        "phi1",
-        "phi2",
-        "phi3",
-        "alpha",
-    )
+    assert prrr.joint_names == tuple("s1 theta1 s2 theta2 s3 theta3 phi1 phi2 phi3 alpha".split())
     assert list(prrr.active) == [0, 1, 2, 3, 4, 5]
     assert prrr.task_names == ("x", "y", "alpha")
     assert prrr.n_loops == 4 and prrr.redundancy == 3
@@ -149,11 +136,6 @@ def test_default_trajectories_are_reachable(prrr, regular, trajectory):
     """Minimum-norm Newton continuation along the path stays closed, inside the limits,
     well conditioned and continuous."""
     path = TRAJECTORIES.create(trajectory).generate(prrr.task(regular))
-    q = regular
-    for x in path.x:
-        assembly = prrr.assemble(q, target=x)
-        assert assembly.converged
-        assert np.max(np.abs(assembly.q - q)) < 0.1
-        q = assembly.q
-        assert np.all((q >= prrr.lower + 0.1) & (q <= prrr.upper - 0.1))
-        assert np.linalg.svd(prrr.active_task_jacobian(q), compute_uv=False)[-1] > 0.5
+    q = follow_path(prrr, path.x, regular)
+    assert np.all((q >= prrr.lower + 0.1) & (q <= prrr.upper - 0.1))
+    assert np.min(np.linalg.svd(prrr.active_task_jacobian(q), compute_uv=False)) > 0.5

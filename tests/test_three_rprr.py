@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+from conftest import registered_model
 
 from bench.errors import ConfigError
 from bench.manipulator import MANIPULATORS
@@ -15,9 +16,7 @@ from bench.trajectory import TRAJECTORIES
 BETA = math.pi / 6
 
 
-@pytest.fixture(scope="module")
-def rprr():
-    return MANIPULATORS.create("3-rprr")
+rprr = registered_model("3-rprr", "rprr")
 
 
 @pytest.fixture(scope="module")
@@ -65,18 +64,8 @@ def _thesis_leg_constraints(p, qa, side=4.0, l2=0.8, l3=0.5):
 
 
 def test_structure(rprr):
-    assert rprr.joint_names == (
-        "l11",
-        "theta11",
-        "l21",
-        "theta21",
-        "l31",
-        "theta31",
-        "theta12",
-        "theta22",
-        "theta32",
-        "alpha",
-    )
+    names = "l11 theta11 l21 theta21 l31 theta31 theta12 theta22 theta32 alpha"
+    assert rprr.joint_names == tuple(names.split())
     assert list(rprr.active) == [0, 1, 2, 3, 4, 5]
     assert rprr.task_names == ("x", "y", "alpha")
     assert rprr.n_loops == 4 and rprr.redundancy == 3

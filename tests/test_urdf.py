@@ -9,6 +9,7 @@ import xml.etree.ElementTree as ET
 
 import numpy as np
 import pytest
+from conftest import registered_model
 
 from bench.errors import ConfigError
 from bench.manipulator import MANIPULATORS
@@ -40,14 +41,10 @@ def _write(root, path):
     return path
 
 
-@pytest.fixture(scope="module")
-def urdf_panda():
-    return MANIPULATORS.create("urdf[robot=panda,frame=panda_link8]")
-
-
-@pytest.fixture(scope="module")
-def urdf_panda_pose():
-    return MANIPULATORS.create("urdf[robot=panda,frame=panda_link8,task=pose]")
+urdf_panda = registered_model("urdf[robot=panda,frame=panda_link8]", "urdf_panda")
+urdf_panda_pose = registered_model(
+    "urdf[robot=panda,frame=panda_link8,task=pose]", "urdf_panda_pose"
+)
 
 
 @pytest.fixture(scope="module")
