@@ -455,8 +455,9 @@ def _record_report_time(out: Path, seconds: float) -> str:
 
 def _run(args: argparse.Namespace) -> int:
     from bench.run.config import DEFAULT_CONFIG, load_config
-    from bench.run.executors import import_plugin_modules, make_executor
+    from bench.run.executors import make_executor
     from bench.run.runner import default_run_dir, run
+    from bench.run.worker import import_plugin_modules
 
     if args.timeout is not None and not (math.isfinite(args.timeout) and args.timeout > 0):
         raise ConfigError("--timeout", f"expected a positive number of seconds, got {args.timeout}")
@@ -565,7 +566,8 @@ def _solve(args: argparse.Namespace) -> int:
     from bench.manipulator import MANIPULATORS
     from bench.method import METHODS
     from bench.objectives import OBJECTIVES
-    from bench.problem import build_step
+    from bench.problem import State, build_step
+    from bench.trajectory import TaskSample
 
     model = MANIPULATORS.create(args.manipulator)
     method = METHODS.create(args.method)
@@ -606,14 +608,8 @@ def _solve(args: argparse.Namespace) -> int:
         model,
         args.level,
         objective,
-        0,
-        0.0,
-        args.dt,
-        q,
-        qd,
-        x_d,
-        xd_d,
-        xdd_d,
+        TaskSample(0, 0.0, args.dt, x_d, xd_d, xdd_d),
+        State(q, qd),
         u0,
         feedback_gain=float(method.params.get("feedback_gain", 0.0)),
     )
@@ -678,7 +674,7 @@ def _join_negative_values(argv: Sequence[str]) -> list[str]:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``rrbench`` console script."""
-    from bench.run.executors import THREAD_VARIABLES
+    from bench.run.worker import THREAD_VARIABLES
 
     # One BLAS thread, as in every worker (unless the user chose): the thread count
     # changes the last bits of a result, and an inline run must match the others.
