@@ -66,9 +66,9 @@ import time
 
 import numpy as np
 
-from bench.errors import ConfigError
 from bench.manipulator import Manipulator
 from bench.method import METHODS, Method, StepResult
+from bench.params import NON_NEGATIVE, POSITIVE, Interval
 from bench.problem import StepProblem
 
 #: Initial lambda of a search (relative to max diag(J^T J)).
@@ -235,21 +235,16 @@ class LevenbergMarquardt(Method):
         "max_step": 1.0,
         "refine": 50,
     }
-
-    def __init__(self, **params: object) -> None:
-        super().__init__(**params)
-        p = self.params
-        for key in ("tolerance", "max_step"):
-            if not (isinstance(p[key], int | float) and math.isfinite(p[key]) and p[key] > 0):
-                raise ConfigError(f"{self.name}[{key}]", f"must be a number > 0, got {p[key]!r}")
-        for key in ("timeout", "damping"):
-            if not (isinstance(p[key], int | float) and 0 <= p[key] < math.inf):
-                raise ConfigError(f"{self.name}[{key}]", f"must be a number >= 0, got {p[key]!r}")
-        for key, least in (("max_searches", 1), ("iterations", 1), ("batch", 1), ("refine", 0)):
-            if not (isinstance(p[key], int) and not isinstance(p[key], bool) and p[key] >= least):
-                raise ConfigError(
-                    f"{self.name}[{key}]", f"must be an integer >= {least}, got {p[key]!r}"
-                )
+    domains = {
+        "tolerance": POSITIVE,
+        "timeout": NON_NEGATIVE,
+        "max_searches": Interval(int, 1, None),
+        "iterations": Interval(int, 1, None),
+        "batch": Interval(int, 1, None),
+        "damping": NON_NEGATIVE,
+        "max_step": POSITIVE,
+        "refine": Interval(int, 0, None),
+    }
 
     # -- the search ---------------------------------------------------------------------------
     def _search_settings(self) -> tuple[float, float, float, int]:
