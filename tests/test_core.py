@@ -1,19 +1,17 @@
-"""bench.core: the statuses and levels, their plain values, and that they load no numpy."""
+"""bench.core: the statuses, their groupings and the plain values the tables hold.
+
+That importing it (and bench.run.config) loads no numpy is checked in tests/test_layout.py.
+"""
 
 from __future__ import annotations
 
 import io
 import json
-import subprocess
-import sys
-from pathlib import Path
 
 import pandas as pd
 import pytest
 
 from bench.core import FAILED, LEVELS, STOPPED, Status
-
-ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.mark.parametrize("status", list(Status))
@@ -44,16 +42,3 @@ def test_the_groupings_partition_the_statuses():
     assert set(FAILED) == set(STOPPED) - {Status.DIVERGED}
     assert pd.Series(["ok", "timeout", "diverged"]).isin(FAILED).tolist() == [False, True, False]
     assert LEVELS == ("position", "velocity", "acceleration")
-
-
-def test_parsing_a_config_loads_neither_numpy_nor_the_model_layer():
-    code = (
-        "import sys, bench.core, bench.run.config\n"
-        "loaded = sorted(m for m in ('numpy', 'bench.manipulator', 'bench.model') "
-        "if m in sys.modules)\n"
-        "assert not loaded, loaded\n"
-    )
-    done = subprocess.run(
-        [sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=ROOT
-    )
-    assert done.returncode == 0, done.stderr

@@ -205,7 +205,9 @@ def test_an_acyclic_toy_package_passes(tmp_path):
     assert find_cycles(graph) == []
 
 
-@pytest.mark.parametrize("module", ["bench.run.config", "bench.run.executors", "bench.cli"])
+@pytest.mark.parametrize(
+    "module", ["bench.core", "bench.run.config", "bench.run.executors", "bench.cli"]
+)
 def test_parsing_a_config_and_choosing_an_executor_do_not_import_numpy(module):
     # bench.cli sets one BLAS thread before numpy loads; configs parse without the model layer
     code = f"import {module}, sys; assert 'numpy' not in sys.modules, 'numpy was imported'"
