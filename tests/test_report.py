@@ -681,28 +681,60 @@ def test_figure_cache_reuses_unchanged_figures_and_redraws_timings(run_dir, tmp_
             run.steps[label] = run.steps[label].assign(**change(run.steps[label]))
         return run
 
-    def reused(run):
+    def figures_of(run):
         figures = list(contents.section_figures(run, "scenario-1"))
         for f in figures:
             figs.close(f.figure)
-        return {f.name.rsplit("-", 1)[-1] for f in figures if f.embedded is not None}
+        return figures
+
+    def reused(run):
+        return {f.name.rsplit("-", 1)[-1] for f in figures_of(run) if f.embedded is not None}
 
     first = loaded()
     fresh = render.section_html(first, "scenario-1")
-    assert reused(loaded()) == {"path", "animation", "snapshots", "joints", "series", "steptime"}
+    # the step times, a light chart, are drawn every time and never kept
+    assert reused(loaded()) == {"path", "animation", "snapshots", "joints", "series"}
     assert render.section_html(loaded(), "scenario-1") == fresh  # the same page
     # another run of the same scenario: the same numbers, other timings
     slower = loaded(lambda s: {"wall_time": s["wall_time"] * 2})
     assert reused(slower) == {"path", "animation", "snapshots", "joints", "series"}
+    assert "steptime" in {f.name.rsplit("-", 1)[-1] for f in figures_of(slower) if f.light}
     # other numbers, other keys: a changed joint trajectory is drawn again
     moved = loaded(lambda s: {"q_s1": s["q_s1"] + 0.01})
     assert reused(moved) == set()
+    # a grading column that no drawing of the motion reads: only the series is redrawn
+    regraded = loaded(lambda s: {"optimality_gap": s["t"] * 1e-15})
+    assert reused(regraded) == {"path", "animation", "snapshots", "joints"}
+
+
+def test_the_motion_is_drawn_from_the_columns_its_key_covers(run_dir):
+    # Drawn from a table cut down to motion_columns: a drawing that read another column
+    # (one its cache key does not cover, so a stale drawing could be reused) fails here.
+    run = load.load_run(run_dir)
+    label = str(run.summary["scenario"].iloc[0])
+    steps = run.steps[label]
+    model = run.model(str(run.summary["manipulator"].iloc[0]))
+    kept = contents.motion_columns(steps, contents.scenario_task_names(steps, model))
+    assert "t" in kept and any(c.startswith("q_") for c in kept)
+    assert "objective_value" not in kept and "optimality_gap" not in kept
+    run.steps[label] = steps[kept]
+    drawn = []
+    figures = contents.scenario_figures(run, 0)
+    try:
+        for figure in figures:
+            drawn.append(figure.name.rsplit("-", 1)[-1])
+            figs.close(figure.figure)
+    except KeyError as exc:  # the series needs the objective: past the motion's figures
+        assert "objective_value" in str(exc)
+    assert drawn[:4] == ["path", "animation", "snapshots", "joints"]
 
 
 def test_missing_figures_are_counted_without_drawing(run_dir, tmp_path):
     run = load.load_run(run_dir)
     run.cache = render.FigureCache(tmp_path / "figures")
-    count = len(list(contents.section_figures(load.load_run(run_dir), "scenario-1")))
+    drawn = list(contents.section_figures(load.load_run(run_dir), "scenario-1"))
+    count = sum(not f.light for f in drawn)  # the light charts are no work to share out
+    assert 0 < count < len(drawn)
     assert render._missing_figures(run, "scenario-1") == count  # nothing cached yet
     assert not list((tmp_path / "figures").glob("*"))  # and nothing drawn
     render.section_html(run, "scenario-1")

@@ -96,6 +96,14 @@ def scenario_task_names(steps: pd.DataFrame, model: Manipulator | None) -> list[
     ]
 
 
+def motion_columns(steps: pd.DataFrame, task_names: Sequence[str]) -> list[str]:
+    """The columns of ``steps`` that the drawings of the motion read (tip path, animation,
+    snapshots, joint trajectories): the time, the joint coordinates, the task coordinates
+    and their desired values."""
+    wanted = {"t", *task_names, *(f"{n}_desired" for n in task_names)}
+    return [c for c in steps.columns if c in wanted or str(c).startswith("q_")]
+
+
 def partial_note(row: Any, steps: pd.DataFrame | None = None) -> str:
     """For a scenario that stopped early, the sentence that says what its figures and
     numbers cover ("" for one that ran to the end)."""
@@ -135,15 +143,21 @@ def _scenario_figures(run: Run, index: int) -> Iterator[figs.ReportFigure]:
         stem += f"-seed{row['seed']}"
     label = str(row["scenario"])
     # What the drawings depend on, apart from the code: the scenario's numbers without
-    # its timings, its colour and model, and the method's obstacles.
+    # its timings, its colour and model, and the method's obstacles; the drawings of the
+    # motion only the columns they draw (times, joints, task path), so that a change in
+    # the grading (e.g. a reference value) leaves them as they are.
     obstacles = method_obstacles(str(row["method"]))
     data = (run.data_hash(label), colour, str(row["manipulator"]), obstacles, task_names)
+    motion_data = (
+        run.data_hash(label, columns=motion_columns(steps, task_names)),
+        *data[1:],
+    )
     if task_names:
         yield run.figure(
             f"{stem}-path",
             "Tip path",
             f"Desired (dashed) and achieved task path of {label}.",
-            data,
+            motion_data,
             lambda: figs.tip_path_figure(steps, task_names, units, colour),
         )
     # Which rows have a configuration, read from the table; the model's geometry is
@@ -190,7 +204,7 @@ def _scenario_figures(run: Run, index: int) -> Iterator[figs.ReportFigure]:
                 f"{stem}-animation",
                 "Animation of the whole motion",
                 f"Real time, {t_ok[-1] - t_ok[0]:.3g} s; steps {len(t_ok)}.",
-                data,
+                motion_data,
                 lambda: along(figs.animation_svg, salt=stem),
                 svg=True,
             )
@@ -202,14 +216,14 @@ def _scenario_figures(run: Run, index: int) -> Iterator[figs.ReportFigure]:
                 "at evenly spaced steps; dashed: desired tip path"
                 + ("; grey discs: the obstacles' surfaces of influence" if obstacles else "")
                 + ".",
-                data,
+                motion_data,
                 lambda: along(figs.snapshots_figure),
             )
         yield run.figure(
             f"{stem}-joints",
             "Joint trajectories",
             "Joint coordinates against time; shaded: outside the joint limits.",
-            data,
+            motion_data,
             lambda: figs.joint_trajectories_figure(steps, model, colour),
         )
     objective = str(row["objective"])
@@ -236,9 +250,12 @@ def _scenario_figures(run: Run, index: int) -> Iterator[figs.ReportFigure]:
     yield run.figure(
         f"{stem}-steptime",
         "Step time",
-        "Wall time of each step (red crosses: not converged).",
-        (run.data_hash(label, timing=True), colour),
+        "Wall time of each step, log scale (dots: converged; red crosses: not converged). "
+        "Over more than four decades the axis follows the robust rule and the steps beyond "
+        "it are triangles on its edge.",
+        (),
         lambda: figs.step_time_figure(steps, colour),
+        light=True,
     )
 
 
@@ -274,13 +291,20 @@ def problem_figures(
             finished_curves.append(not stopped)
     members = [str(r["scenario"]) for _, r in table.iterrows()]
     data = (tuple(labels), tuple(colours), tuple(styles), tuple(map(run.data_hash, members)))
-    timed = (*data, tuple(run.data_hash(m, timing=True) for m in members))
+    # the overlay draws the objective against time only, with each curve's label
+    drawn = ["t", "objective_value"]
+    overlay = (
+        tuple((c[0], c[1], c[2]) for c in curves),
+        tuple(finished_curves),
+        tuple(run.data_hash(m, columns=drawn) for m in members if m in run.steps),
+        what,
+    )
     if curves:
         yield run.figure(
             f"{stem}-objective",
             "Objective against time",
             f"{objective} of every method, {what}. {AXIS_RULE}",
-            (*data, what),
+            overlay,
             lambda: figs.objective_overlay_figure(curves, objective, units, finished_curves),
         )
     yield run.figure(
@@ -289,8 +313,9 @@ def problem_figures(
         "Time integral of the objective (trapezoidal) and total wall time (setup and "
         "steps); hatched: stopped early (status in brackets), so its integral covers "
         f"part of the trajectory only. {AXIS_RULE}",
-        timed,
+        (),
         lambda: figs.totals_bar_figure(table, labels, colours, units),
+        light=True,
     )
     gaps = []
     for lab, col, sty, (_, r) in zip(labels, colours, styles, table.iterrows(), strict=True):
@@ -327,7 +352,7 @@ def problem_figures(
             + (
                 f" Not shown (stopped early or infeasible): {', '.join(left_out)}." * bool(left_out)
             ),
-            timed,
+            (),
             lambda: figs.pareto_figure(
                 table[finished],
                 [lab for lab, ok in zip(labels, finished, strict=True) if ok],
@@ -335,6 +360,7 @@ def problem_figures(
                 units,
                 task_unit=figs.task_units(model, ["x"])[0],
             ),
+            light=True,
         )
 
 

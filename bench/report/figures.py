@@ -96,6 +96,9 @@ class ReportFigure:
     embedded: str | None = None
     #: Its key in that cache (None: not cached).
     key: str | None = None
+    #: Drawn in milliseconds (a :class:`bench.report.charts.Chart` of the run's timings,
+    #: new in every run): neither kept in the cache nor counted as work to share out.
+    light: bool = False
 
 
 # -- conventions ---------------------------------------------------------------------

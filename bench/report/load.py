@@ -12,7 +12,7 @@ groups the scenarios that solved the same problem.
 from __future__ import annotations
 
 import json
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -56,13 +56,14 @@ class Run:
     cache: FigureCache | None = None
     #: While set, :meth:`figure` draws nothing (render_sections counts the misses).
     probe: bool = False
-    hashes: dict[tuple[str, bool], str] = field(default_factory=dict)
+    hashes: dict[tuple[str, tuple[str, ...] | None], str] = field(default_factory=dict)
 
-    def data_hash(self, scenario: str, timing: bool = False) -> str:
-        """A digest of one scenario's numbers: its steps and summary row, without the
-        timing columns unless ``timing`` (timings differ from run to run; the rest is
-        reproducible bit for bit, so an unchanged scenario's drawings can be reused)."""
-        key = (scenario, timing)
+    def data_hash(self, scenario: str, columns: Sequence[str] | None = None) -> str:
+        """A digest of one scenario's numbers: its steps and summary row without the
+        timing columns (timings differ from run to run and are drawn anew every time; the
+        rest is reproducible bit for bit, so an unchanged scenario's drawings can be
+        reused). With ``columns``, only those columns of its steps (those a figure draws)."""
+        key = (scenario, tuple(columns) if columns is not None else None)
         if key not in self.hashes:
             import hashlib
 
@@ -71,11 +72,13 @@ class Run:
             digest = hashlib.sha256()
             frame = self.steps.get(scenario)
             rows = self.summary[self.summary["scenario"].astype(str) == scenario]
+            if columns is not None:
+                frame = frame[[c for c in columns if c in frame]] if frame is not None else None
+                rows = None
             for table in (frame, rows):
                 if table is None:
                     continue
-                if not timing:
-                    table = table.drop(columns=[c for c in TIMING_COLUMNS if c in table])
+                table = table.drop(columns=[c for c in TIMING_COLUMNS if c in table])
                 table = table.reindex(sorted(map(str, table.columns)), axis=1)
                 numbers = table.select_dtypes(include="number")
                 others = table.drop(columns=list(numbers.columns))
@@ -96,10 +99,16 @@ class Run:
         data: object,
         draw: Callable[[], Any],
         svg: bool = False,
+        light: bool = False,
     ) -> figs.ReportFigure:
         """A report figure drawn by ``draw()`` (a matplotlib figure, or SVG text with
         ``svg``), or its embedded form from the figure cache when the same code drew it
-        from the same ``data`` before."""
+        from the same ``data`` before. A ``light`` figure (a chart drawn in milliseconds
+        from the run's timings) is drawn every time and never cached."""
+        if light:
+            if self.probe:
+                return figs.ReportFigure(name, title, caption, light=True)
+            return figs.ReportFigure(name, title, caption, draw(), light=True)
         key = self.cache.key(name, data, self) if self.cache is not None else None
         body = self.cache.get(key) if key is not None and self.cache is not None else None
         if body is not None:

@@ -151,10 +151,14 @@ IN_PROCESS_FIGURES = 48
 
 
 def _missing_figures(run: Run, section: str) -> int:
-    """How many figures of ``section`` the figure cache does not hold (none is drawn)."""
+    """How many figures of ``section`` the figure cache does not hold, light ones aside
+    (none is drawn)."""
     run.probe = True
     try:
-        return sum(f.embedded is None and f.svg is None for f in section_figures(run, section))
+        return sum(
+            f.embedded is None and f.svg is None and not f.light
+            for f in section_figures(run, section)
+        )
     finally:
         run.probe = False
 
