@@ -30,6 +30,17 @@ def pytest_unconfigure(config: pytest.Config) -> None:
         os.environ.pop("RRBENCH_CACHE_DIR", None)
 
 
+def registered_model(spec: str, name: str):
+    """A module-scoped fixture ``name``: the registered model ``spec``, created once."""
+
+    def create():
+        from bench.manipulator import MANIPULATORS
+
+        return MANIPULATORS.create(spec)
+
+    return pytest.fixture(scope="module", name=name)(create)
+
+
 @pytest.fixture(scope="session")
 def thesis():
     from manipulators.thesis_planar_4dof import ThesisPlanar4DOF
@@ -46,8 +57,7 @@ def thesis_closed(thesis):
     return assembly.q
 
 
-@pytest.fixture(scope="session")
-def thesis_regular(thesis):
+def regular_configuration(thesis) -> np.ndarray:
     """A closed configuration at the published tip, far from direct-kinematic singularity.
 
     The published configuration itself lies close to one (the smallest singular
@@ -60,6 +70,12 @@ def thesis_regular(thesis):
     inside = np.all((q > thesis.lower + 0.2) & (q < thesis.upper - 0.2), axis=-1)
     sigma = np.linalg.svd(thesis.loop_closure_jacobian(q)[:, :, thesis.passive])[1][:, -1]
     return q[np.argmax(np.where(inside, sigma, 0.0))]
+
+
+@pytest.fixture(scope="session")
+def thesis_regular(thesis):
+    """:func:`regular_configuration` of the thesis model."""
+    return regular_configuration(thesis)
 
 
 @pytest.fixture

@@ -1,4 +1,6 @@
-"""branch-tracking: conformance, its pieces, and a basin switch that warm-started SLSQP misses.
+"""branch-tracking: its pieces, and a basin switch that warm-started SLSQP misses.
+
+The kit's checks run on it with every built-in method (tests/test_testing_kit.py).
 
 The path below is a straight line on ``thesis-planar-4dof`` found by a search with
 ``reference-global`` over the workspace: along it the global optimum of the potential
@@ -15,19 +17,18 @@ import pytest
 from bench.manipulator import MANIPULATORS
 from bench.method import METHODS
 from bench.objectives import OBJECTIVES
-from bench.problem import build_step
+from bench.problem import State, build_step
 from bench.run import reference
-from bench.testing import check_method
-from bench.trajectory import path_trajectory
-from methods.branch_tracking import BranchTracking, ChartGrid, joint_distance, on_limit
+from bench.trajectory import TaskSample, path_trajectory
+from methods.branch_tracking import ChartGrid, joint_distance, on_limit
 
 START, END = np.array([3.9456, 4.9464]), np.array([5.8224, 5.1915])  # tip points [m]
 STEPS = 16
 
 
 @pytest.fixture(scope="module")
-def model():
-    return MANIPULATORS.create("thesis-planar-4dof")
+def model(thesis):
+    return thesis
 
 
 @pytest.fixture(scope="module")
@@ -38,12 +39,13 @@ def potential():
 def _problem(model, objective, target, u0, step=0):
     zeros = np.zeros(model.task_dim)
     return build_step(
-        model, "position", objective, step, 0.0, 0.1, u0, np.zeros(8), target, zeros, zeros, u0
+        model,
+        "position",
+        objective,
+        TaskSample(step, 0.0, 0.1, target, zeros, zeros),
+        State(u0),
+        u0,
     )
-
-
-def test_conformance():
-    check_method(BranchTracking)
 
 
 def test_joint_distance_wraps_revolute_joints_only(model):
@@ -147,20 +149,29 @@ def test_prediction_keeps_a_limit_that_is_active(model, potential):
     np.testing.assert_allclose(model.loop_closure(start), 0.0, atol=1e-9)
 
 
+def _line(name, start, end, duration, steps):
+    """The straight path from ``start`` to ``end``, at constant rate, in ``steps`` steps."""
+    d = end - start
+    return path_trajectory(
+        name,
+        lambda s: (start + s[:, None] * d, np.tile(d, (s.size, 1)), np.zeros((s.size, 2))),
+        duration,
+        steps,
+    )
+
+
+def _global_optimum(model, potential, target):
+    """reference-global's configuration at ``target``, from the initial configuration."""
+    ref = METHODS.create("reference-global")
+    ref.prepare(model)
+    return ref.step(_problem(model, potential, target, model.initial_configuration())).solution
+
+
 @pytest.fixture(scope="module")
 def basin_switch(model, potential):
     """The path, the global optimum at its start, and the framework's reference values."""
-    d = END - START
-    trajectory = path_trajectory(
-        "basin-switch-test",
-        lambda s: (START + s[:, None] * d, np.tile(d, (s.size, 1)), np.zeros((s.size, 2))),
-        4.0,
-        STEPS,
-    )
-    ref = METHODS.create("reference-global")
-    ref.prepare(model)
-    q_init = model.initial_configuration()
-    q0 = ref.step(_problem(model, potential, START, q_init)).solution
+    trajectory = _line("basin-switch-test", START, END, 4.0, STEPS)
+    q0 = _global_optimum(model, potential, START)
     q_any = np.tile(q0, (STEPS, 1))  # position-level references depend on the task point only
     ref_values, name = reference.reference_values(
         model, trajectory, "position", potential, q_any, None
@@ -208,11 +219,7 @@ def test_model_without_a_chart_uses_random_starts():
     method = METHODS.create("branch-tracking[seeds=4]")
     q0 = model.initial_configuration()
     x0 = model.task(q0)
-    d = np.array([-0.05, 0.05])
-    trajectory = path_trajectory(
-        "short", lambda s: (x0 + s[:, None] * d, np.tile(d, (s.size, 1)), np.zeros((s.size, 2))),
-        1.0, 5,
-    )  # fmt: skip
+    trajectory = _line("short", x0, x0 + np.array([-0.05, 0.05]), 1.0, 5)
     resolution = method.resolve(model, trajectory, "position", objective, q0)
     assert resolution.status == "ok"
     np.testing.assert_allclose(model.task(resolution.q), trajectory.x, atol=1e-6)
@@ -324,17 +331,8 @@ def test_a_basin_opening_as_a_sliver_between_two_limits_is_found(model, potentia
     into a corner of the feasible set (s1 and s2 on their limits) too thin for the 48^2
     scan to hold a feasible cell; the l1-penalized scan sees it, the masked one does not."""
     start, end, steps = np.array([4.5542, 4.8828]), np.array([4.6232, 5.2784]), 6
-    d = end - start
-    trajectory = path_trajectory(
-        "sliver",
-        lambda s: (start + s[:, None] * d, np.tile(d, (s.size, 1)), np.zeros((s.size, 2))),
-        1.0,
-        steps,
-    )
-    ref = METHODS.create("reference-global")
-    ref.prepare(model)
-    q_init = model.initial_configuration()
-    q0 = ref.step(_problem(model, potential, start, q_init)).solution
+    trajectory = _line("sliver", start, end, 1.0, steps)
+    q0 = _global_optimum(model, potential, start)
     ref_values, _ = reference.reference_values(
         model, trajectory, "position", potential, np.tile(q0, (steps, 1)), None
     )
