@@ -317,6 +317,40 @@ def test_an_edited_out_of_tree_objective_is_not_served_from_the_cache(
     assert second["objective_integral"] == pytest.approx(1000.0 * first["objective_integral"])
 
 
+def test_a_helper_module_a_plugin_imports_is_part_of_its_key(tmp_path, monkeypatch):
+    """Editing code a plugin calls from another module (``methods/_convex.py`` for the QP
+    references, ``bench/ga/`` for hybrid-ga) must not serve its old numbers."""
+    import importlib
+    import sys
+
+    package = tmp_path / "rrbench_helper_pkg"
+    package.mkdir()
+    (package / "__init__.py").write_text("")
+    (package / "_helper.py").write_text("GAIN = 1.0\n")
+    (package / "unrelated.py").write_text("X = 1\n")
+    (package / "plugin.py").write_text(
+        "def gain():\n    from rrbench_helper_pkg._helper import GAIN\n\n    return GAIN\n\n\n"
+        "class HelperMethod:\n    pass\n"
+    )
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.setattr(sys, "dont_write_bytecode", True)
+    try:
+        cls = importlib.import_module("rrbench_helper_pkg.plugin").HelperMethod
+        assert "rrbench_helper_pkg._helper" in metrics.source_closure(cls.__module__)
+        before = metrics.plugin_source(cls)
+        (package / "unrelated.py").write_text("X = 2\n")
+        assert metrics.plugin_source(cls) == before  # a module it does not import
+        (package / "_helper.py").write_text("GAIN = 2.0\n")
+        assert metrics.plugin_source(cls) != before
+    finally:
+        metrics.source_closure.cache_clear()
+        for name in [m for m in sys.modules if m.startswith("rrbench_helper_pkg")]:
+            sys.modules.pop(name)
+    # the built-ins: the QP references' shared module and the GA's package are covered
+    assert "methods._convex" in metrics.source_closure("methods.qp_velocity")
+    assert "bench.ga.operators" in metrics.source_closure("methods.hybrid_ga")
+
+
 def test_scenario_keys_cover_every_plugin_and_the_grading_code(monkeypatch):
     from bench.run.config import Scenario
 

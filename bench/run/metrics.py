@@ -434,15 +434,89 @@ def grading_version() -> str:
     return digest.hexdigest()[:16]
 
 
+#: Top-level packages of the project's own code: a plugin's imports of these (and of its
+#: own top-level package) are part of its source for the cache key; others (numpy, scipy,
+#: the standard library) are versioned packages, recorded in ``environment.json``.
+PROJECT_PACKAGES = ("bench", "methods", "manipulators")
+
+
+def _imported_modules(name: str) -> tuple[str, ...]:
+    """The modules ``name``'s source imports, anywhere in it (module level or inside a
+    function), as absolute names; ``from a import b`` gives ``a`` and, if it is a
+    module, ``a.b``. Read with :mod:`ast`, nothing is imported but the packages found."""
+    import ast
+    import importlib.util
+
+    spec = importlib.util.find_spec(name)
+    if spec is None or spec.origin is None or not spec.origin.endswith(".py"):
+        return ()
+    try:
+        with open(spec.origin, encoding="utf-8") as handle:
+            tree = ast.parse(handle.read())
+    except (OSError, SyntaxError, ValueError):
+        return ()
+    package = name if spec.submodule_search_locations else name.rpartition(".")[0]
+    found: list[str] = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            found.extend(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                parts = package.split(".")
+                parent = ".".join(parts[: len(parts) - node.level + 1])
+                base = f"{parent}.{base}" if base else parent
+            found.append(base)
+            found.extend(f"{base}.{alias.name}" for alias in node.names if alias.name != "*")
+    return tuple(dict.fromkeys(found))
+
+
+@functools.lru_cache(maxsize=256)
+def source_closure(module: str) -> tuple[str, ...]:
+    """``module`` and every module of the project it imports, directly or through
+    others (those under :data:`PROJECT_PACKAGES` or ``module``'s own top-level
+    package), sorted: the code a plugin's numbers can depend on."""
+    import importlib.util
+
+    roots = {*PROJECT_PACKAGES, module.partition(".")[0]}
+    seen: set[str] = set()
+    todo = [module]
+    while todo:
+        name = todo.pop()
+        if name in seen or name.partition(".")[0] not in roots:
+            continue
+        try:
+            if importlib.util.find_spec(name) is None:
+                continue
+        except (ImportError, ValueError):  # ``a.b`` where ``b`` is a name, not a module
+            continue
+        seen.add(name)
+        todo.extend(_imported_modules(name))
+    return tuple(sorted(seen))
+
+
 def plugin_source(cls: type) -> str:
-    """sha256 (16 hex digits) over the modules of ``cls`` and of its bases: a plugin that
-    subclasses another module's plugin changes its key when either file changes."""
+    """sha256 (16 hex digits) over the sources of the modules of ``cls`` and of its
+    bases, and of every project module they import (:func:`source_closure`): a plugin
+    changes its key when its file, a base class's file or a helper module it calls
+    (``methods/_convex.py``, ``bench/ga/``) changes."""
+    import importlib
+    import inspect
+
     from bench.registry import source_hash
 
+    modules: set[str] = set()
     digest = hashlib.sha256()
     for klass in cls.__mro__:
         if klass.__module__ != "builtins":
             digest.update(source_hash(klass).encode())
+            modules.update(source_closure(klass.__module__))
+    for name in sorted(modules):
+        try:
+            text = inspect.getsource(importlib.import_module(name))
+        except (ImportError, OSError, TypeError):
+            text = name
+        digest.update(name.encode() + b"\0" + hashlib.sha256(text.encode()).digest())
     return digest.hexdigest()[:16]
 
 
