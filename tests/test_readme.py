@@ -48,6 +48,66 @@ def test_the_tests_never_use_the_users_cache():
     assert cache_dir().resolve() != home.resolve()
 
 
+def layout(readme: str) -> dict[str, str]:
+    """README's layout section: each path it names, with its one-line description."""
+    section = readme.split("\n## Layout\n", 1)[1].split("\n## ", 1)[0]
+    block = re.search(r"```text\n(.*?)```", section, re.S)
+    assert block, "README's layout section has no ```text block of paths"
+    rows = [line.split(None, 1) for line in block.group(1).splitlines() if line.strip()]
+    assert all(len(row) == 2 for row in rows), "a layout line without its description"
+    paths = [path for path, _ in rows]
+    assert len(paths) == len(set(paths)), "a path named twice in the layout"
+    return dict(rows)
+
+
+def layout_errors(readme: str, root: Path) -> list[str]:
+    """Where README's layout and the tree at ``root`` disagree: a named path that is not
+    there (or a folder without its ``/``), and a module of ``bench/``, ``bench/run/`` or
+    ``bench/report/`` or a folder of ``bench/`` that the layout does not name."""
+    named = layout(readme)
+    errors = [f"names {path}, not in the tree" for path in named if not (root / path).exists()]
+    errors += [
+        f"{path}: a folder is written with /, a file without"
+        for path in named
+        if (root / path).exists() and (root / path).is_dir() != path.endswith("/")
+    ]
+    modules = [
+        path.relative_to(root).as_posix()
+        for folder in ("bench", "bench/run", "bench/report")
+        for path in sorted((root / folder).glob("*.py"))
+        if path.name != "__init__.py"
+    ]
+    folders = [
+        f"{path.relative_to(root).as_posix()}/"
+        for path in sorted((root / "bench").iterdir())
+        if path.is_dir() and not path.name.startswith(("_", "."))
+    ]
+    errors += [f"does not name {path}" for path in modules + folders if path not in named]
+    return errors
+
+
+def test_the_layout_section_is_the_tree():
+    errors = layout_errors(README, ROOT)
+    assert not errors, "README's layout section (one line per module):\n" + "\n".join(errors)
+
+
+def test_a_layout_out_of_date_is_caught(tmp_path):
+    for path in ("bench/cli.py", "bench/run/runner.py", "bench/run/scenario.py", "bench/ga/x.py"):
+        (tmp_path / path).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / path).write_text("")
+    readme = (
+        "\n## Layout\n\n```text\nbench/cli.py  the CLI\nbench/run/runner.py  the runner\n"
+        "bench/run/executors.py  gone\nbench/ga  no slash\n```\n\n## Next\n"
+    )
+    assert layout_errors(readme, tmp_path) == [
+        "names bench/run/executors.py, not in the tree",
+        "bench/ga: a folder is written with /, a file without",
+        "does not name bench/run/scenario.py",
+        "does not name bench/ga/",
+        "does not name bench/run/",
+    ]
+
+
 def stale_mentions(text: str) -> list[str]:
     """The repository paths (``bench/run/``) and dotted package names (``bench.run.metrics``)
     a Markdown text gives that do not exist in the tree; ``NAME``-style placeholders aside."""
