@@ -1,10 +1,11 @@
 """Plugin base class and name -> class registries with lazy discovery.
 
-A plugin is a `Plugin` subclass registered in a `Registry` with the `Registry.register`
-decorator. A registry finds its plugins lazily, once, on first use: it imports every public
-module of its `package` (modules register their classes on import) and then loads the entry points
-of its `entry_point_group`, so third-party packages can add plugins. A plugin that fails to import
-is recorded in `Registry.broken` and reported by one warning; it never breaks the registry.
+A plugin is a :class:`Plugin` subclass registered in a :class:`Registry` with the
+:meth:`Registry.register` decorator. A registry finds its plugins lazily, once, on first use: it
+imports every public module of its ``package`` (modules register their classes on import) and
+then loads the entry points of its ``entry_point_group``, so third-party packages can add
+plugins. A plugin that fails to import is recorded in ``Registry.broken`` and reported by one
+warning; it never breaks the registry.
 """
 
 from __future__ import annotations
@@ -32,7 +33,7 @@ class Plugin:
         raw strings are coerced;
     description: ClassVar[str] = "" -- one line, for listings.
 
-    An instance holds its full, resolved parameters in `self.params`.
+    An instance holds its full, resolved parameters in ``self.params``.
     """
 
     name: ClassVar[str]
@@ -46,7 +47,8 @@ class Plugin:
     description: ClassVar[str] = ""
 
     def __init__(self, **params: object) -> None:
-        """Store `parameters` updated with `params`; an undeclared key raises `ConfigError`."""
+        """Store ``parameters`` updated with ``params``; an undeclared key raises
+        :class:`ConfigError`."""
         for key in params:
             if key not in self.parameters:
                 raise ConfigError(
@@ -59,7 +61,7 @@ class Plugin:
 
     @property
     def identity(self) -> str:
-        """The canonical parametrized name, e.g. ``slsqp[ftol=1e-10]`` (see `canonical_name`)."""
+        """The canonical parametrized name, e.g. ``slsqp[ftol=1e-10]`` (:func:`canonical_name`)."""
         return canonical_name(self.name, self.params, self.parameters)
 
     def __repr__(self) -> str:
@@ -72,8 +74,8 @@ P = TypeVar("P", bound=Plugin)
 class Registry(Generic[P]):
     """Plugins of one kind (e.g. "method"), by name.
 
-    `package` (dotted name) is a package whose public modules are imported on discovery;
-    `entry_point_group` is an `importlib.metadata` entry-point group whose entry points name
+    ``package`` (dotted name) is a package whose public modules are imported on discovery;
+    ``entry_point_group`` is an ``importlib.metadata`` entry-point group whose entry points name
     plugin classes (registered if not already) or modules (importing them registers).
     Iterating yields the plugin classes sorted by name; ``x in registry`` accepts a name or a class.
     """
@@ -90,9 +92,9 @@ class Registry(Generic[P]):
         self._clash: PluginClashError | None = None
 
     def register(self, cls: type[P]) -> type[P]:
-        """Register `cls` under ``cls.name``; usable as a class decorator (returns `cls`).
+        """Register ``cls`` under ``cls.name``; usable as a class decorator (returns ``cls``).
 
-        A name already taken by a different class raises `ValueError`; re-registering the same
+        A name already taken by a different class raises ``ValueError``; re-registering the same
         class, or its new version after a module reload (same module and qualified name), is
         fine and keeps the newest class.
         """
@@ -129,7 +131,8 @@ class Registry(Generic[P]):
         return sorted(self._classes)
 
     def get(self, name: str) -> type[P]:
-        """The class registered as `name`; `UnknownPluginError` lists the registered names."""
+        """The class registered as ``name``; :class:`UnknownPluginError` lists the registered
+        names."""
         self._discover()
         try:
             return self._classes[name]
@@ -140,7 +143,7 @@ class Registry(Generic[P]):
         """The class that a parametrized name such as ``slsqp[ftol=1e-10]`` names (here, the
         class registered as ``slsqp``); its parameters are neither read nor checked. The one
         parser of identities, :func:`~bench.params.parse_name`, reads the name: malformed
-        text raises `ConfigError`, an unknown name `UnknownPluginError`."""
+        text raises :class:`ConfigError`, an unknown name :class:`UnknownPluginError`."""
         return self.get(parse_name(identity)[0])
 
     def create(self, spec: str) -> P:

@@ -8,8 +8,8 @@ Where a trajectory begins: by default relative to the manipulator's initial tip 
 ``circle`` start there, and the method starts from the model's initial configuration). Given
 absolute coordinates (``start=(x,y)`` of ``line`` and ``circle``, ``end=(x,y)`` of ``line``,
 ``waypoints[points=(x0,y0,x1,y1,...)]``) a trajectory begins anywhere in the workspace; then
-`TrajectoryGenerator.starts_anywhere` is true and the framework assembles the start state at
-the trajectory's first point (see `bench.run.scenario.start_state`).
+:attr:`TrajectoryGenerator.starts_anywhere` is true and the framework assembles the start state at
+the trajectory's first point (see :func:`bench.run.scenario.start_state`).
 
 A set of independent targets is a trajectory too (``random-targets``, the classical IK
 benchmark protocol): its ``independent`` flag makes the stepping loop solve every step from
@@ -54,7 +54,7 @@ class TaskTrajectory:
     """Desired task-space motion sampled at N instants: t (N,) [s], x (N, m), xd (N, m)
     [units/s], xdd (N, m) [units/s^2].
 
-    The arrays are copied to read-only float arrays. Raises `ValueError` unless N >= 2, m >= 1,
+    The arrays are copied to read-only float arrays. Raises ``ValueError`` unless N >= 2, m >= 1,
     the shapes agree, every value is finite and t is strictly increasing with a uniform step
     (each step within rtol 1e-9 of the mean step).
     """
@@ -129,7 +129,7 @@ def quintic_time_scaling(tau: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.nd
 
     ds/dtau = 30 tau^2 - 60 tau^3 + 30 tau^4 and d2s/dtau2 = 60 tau - 180 tau^2 + 120 tau^3, so
     s(0) = 0, s(1) = 1 and both derivatives vanish at tau = 0 and tau = 1. Returned as float
-    arrays of the shape of `tau` (the polynomial is evaluated as is outside [0, 1]).
+    arrays of the shape of ``tau`` (the polynomial is evaluated as is outside [0, 1]).
     """
     tau = np.asarray(tau, dtype=float)
     s = tau**3 * (10.0 + tau * (-15.0 + 6.0 * tau))
@@ -139,12 +139,12 @@ def quintic_time_scaling(tau: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.nd
 
 
 def path_trajectory(name: str, path: PathFunction, duration: float, steps: int) -> TaskTrajectory:
-    """Time the geometric path `path` with the rest-to-rest quintic over `duration` [s].
+    """Time the geometric path ``path`` with the rest-to-rest quintic over ``duration`` [s].
 
     path(s) returns p(s) (N,m), p'(s), p''(s) for s in [0,1]; samples t_k = k*duration/(steps-1),
     k=0..steps-1; s = quintic(t/duration); x = p(s); xd = p'(s) s_dot; xdd = p''(s) s_dot^2 +
     p'(s) s_ddot (chain rule, with s_dot = ds/dtau / duration, s_ddot = d2s/dtau2 / duration^2).
-    Raises `ValueError` unless duration > 0 and steps >= 2.
+    Raises ``ValueError`` unless duration > 0 and steps >= 2.
     """
     if not (duration > 0 and math.isfinite(duration)) or steps < 2:
         raise ValueError(f"need duration > 0 and steps >= 2, got {duration=}, {steps=}")
@@ -164,14 +164,14 @@ def path_trajectory(name: str, path: PathFunction, duration: float, steps: int) 
 
 class TrajectoryGenerator(Plugin):
     """A task-trajectory plugin. generate(start) builds the motion from the manipulator's initial
-    task point `start` (shape (m,))."""
+    task point ``start`` (shape (m,))."""
 
     def generate(self, start: np.ndarray) -> TaskTrajectory:
-        """The trajectory starting at `start`; subclasses implement it."""
+        """The trajectory starting at ``start``; subclasses implement it."""
         raise NotImplementedError
 
     def generate_for(self, model: Manipulator) -> TaskTrajectory:
-        """The trajectory for `model`: generate() from the task point of its initial
+        """The trajectory for ``model``: generate() from the task point of its initial
         configuration, unless the generator needs more of the model (random-targets)."""
         return self.generate(model.task(model.initial_configuration()))
 
@@ -181,10 +181,10 @@ class TrajectoryGenerator(Plugin):
         return bool(self.params.get("start", ()))
 
     def _point(self, key: str, minimum: int = 2) -> tuple[float, ...]:
-        """The absolute point parameter `key` as a float tuple (empty when not given).
+        """The absolute point parameter ``key`` as a float tuple (empty when not given).
 
         Stored back canonically (floats), so ``start=(4,6)`` and ``start=(4.0,6.0)`` have one
-        identity. At least `minimum` finite coordinates are required when given.
+        identity. At least ``minimum`` finite coordinates are required when given.
         """
         value = self.params.get(key, ())
         try:
@@ -199,7 +199,7 @@ class TrajectoryGenerator(Plugin):
         return point
 
     def _absolute(self, start: np.ndarray, point: tuple[float, ...]) -> np.ndarray:
-        """`start` (the model's initial tip) with its leading coordinates replaced by `point`."""
+        """``start`` (the model's initial tip), its leading coordinates replaced by ``point``."""
         if len(point) > start.size:
             raise ConfigError(
                 self.identity,
@@ -210,21 +210,21 @@ class TrajectoryGenerator(Plugin):
         return out
 
     def _check(self, key: str, ok: bool, requirement: str) -> None:
-        """Raise ``ConfigError("name[key]", ...)`` unless `ok`."""
+        """Raise ``ConfigError("name[key]", ...)`` unless ``ok``."""
         if not ok:
             raise ConfigError(
                 f"{self.name}[{key}]", f"must be {requirement}, got {self.params[key]!r}"
             )
 
     def _check_timing(self) -> None:
-        """Validate the common `duration` [s] (finite, > 0) and `steps` (int >= 2) parameters."""
+        """Check the common parameters ``duration`` [s] (finite, > 0) and ``steps`` (int >= 2)."""
         duration, steps = self.params["duration"], self.params["steps"]
         self._check("duration", _finite(duration) and duration > 0, "a finite number > 0 [s]")
         is_int = isinstance(steps, int) and not isinstance(steps, bool)
         self._check("steps", is_int and steps >= 2, "an integer >= 2")
 
     def _start(self, start: np.ndarray) -> np.ndarray:
-        """`start` as a finite float vector of dimension >= 2 (the plane of the first two)."""
+        """``start`` as a finite float vector of dimension >= 2 (the plane of the first two)."""
         start = np.asarray(start, dtype=float)
         if start.ndim != 1 or not np.all(np.isfinite(start)):
             raise ValueError(f"{self.identity}: start must be a finite vector, got {start!r}")
@@ -246,8 +246,9 @@ TRAJECTORIES: Registry[TrajectoryGenerator] = Registry(
 
 @TRAJECTORIES.register
 class Line(TrajectoryGenerator):
-    """Straight line from `start` to start + (dx, dy) in the first two task coordinates, the
-    others held at their start values; quintic rest-to-rest over `duration` [s], `steps` samples.
+    """Straight line from ``start`` to start + (dx, dy) in the first two task coordinates, the
+    others held at their start values; quintic rest-to-rest over ``duration`` [s], ``steps``
+    samples.
 
     p(s) = start + s d with d = (dx, dy, 0, ..., 0); p'(s) = d; p''(s) = 0.
 
@@ -277,7 +278,7 @@ class Line(TrajectoryGenerator):
         self._point("end")
 
     def generate(self, start: np.ndarray) -> TaskTrajectory:
-        """The line from `start` (shape (m,), m >= 2), or from the absolute ``start``."""
+        """The line from ``start`` (shape (m,), m >= 2), or from the absolute ``start``."""
         start = self._absolute(self._start(start), self.params["start"])
         d = np.zeros_like(start)
         if self.params["end"]:
@@ -296,16 +297,16 @@ class Line(TrajectoryGenerator):
 
 @TRAJECTORIES.register
 class Circle(TrajectoryGenerator):
-    """Circle of `radius` in the plane of the first two task coordinates through `start`, swept by
-    `sweep` [rad] (positive: counter-clockwise), the other coordinates held; quintic rest-to-rest
-    over `duration` [s], `steps` samples.
+    """Circle of ``radius`` in the plane of the first two task coordinates through ``start``,
+    swept by ``sweep`` [rad] (positive: counter-clockwise), the other coordinates held; quintic
+    rest-to-rest over ``duration`` [s], ``steps`` samples.
 
-    With a0 = start_angle [rad] (the angle of `start` seen from the centre), centre
+    With a0 = start_angle [rad] (the angle of ``start`` seen from the centre), centre
     c = start - r (cos a0, sin a0) and a(s) = a0 + sweep s:
     p(s) = c + r (cos a, sin a); p'(s) = r sweep (-sin a, cos a);
     p''(s) = -r sweep^2 (cos a, sin a).
 
-    ``start=(x,y)`` gives the first point in absolute coordinates (see `Line`).
+    ``start=(x,y)`` gives the first point in absolute coordinates (see :class:`Line`).
     """
 
     name = "circle"
@@ -338,7 +339,7 @@ class Circle(TrajectoryGenerator):
             self._point("start")
 
     def generate(self, start: np.ndarray) -> TaskTrajectory:
-        """The circle through `start` (shape (m,), m >= 2), or through the absolute ``start``."""
+        """The circle through ``start`` (shape (m,), m >= 2), or through the absolute ``start``."""
         start = self._absolute(self._start(start), self.params.get("start", ()))
         r, sweep, a0 = (float(self.params[k]) for k in ("radius", "sweep", "start_angle"))
         centre = start.copy()
@@ -405,7 +406,7 @@ class Waypoints(TrajectoryGenerator):
 
     so position, velocity and acceleration are continuous (velocity and acceleration vanish
     at every way point, and a corner costs no infinite acceleration). Zero-length segments
-    are refused. `steps` uniform samples over `duration` [s].
+    are refused. ``steps`` uniform samples over ``duration`` [s].
     """
 
     name = "waypoints"
@@ -430,7 +431,7 @@ class Waypoints(TrajectoryGenerator):
         return True
 
     def generate(self, start: np.ndarray) -> TaskTrajectory:
-        """The polyline; `start` (the model's initial tip) only supplies the held coordinates."""
+        """The polyline; ``start`` (the model's initial tip) only supplies the held coordinates."""
         start = self._start(start)
         corners = np.reshape(self.params["points"], (-1, 2))
         duration, steps = float(self.params["duration"]), int(self.params["steps"])

@@ -150,26 +150,33 @@ def resolves(target: str, root: Path) -> bool:
         node = bound.get(rest[0])
         if node is None:
             return False
-        if len(rest) == 1 or not isinstance(node, ast.ClassDef):
-            return True
-        members = {
-            name
-            for statement in node.body
-            for name in _all_names(ast.Module(body=[statement], type_ignores=[]))
-        }
-        # An inherited member is not in the class body: accept it when the class has bases.
-        return rest[1] in members or bool(node.bases)
+        return len(rest) == 1 or _has_member(node, rest[1])
     return False
+
+
+def _has_member(node: ast.AST, name: str) -> bool:
+    """Whether ``name`` can be an attribute of what ``node`` binds (checked for a class only)."""
+    if not isinstance(node, ast.ClassDef):
+        return True
+    members = {
+        bound
+        for statement in node.body
+        for bound in _all_names(ast.Module(body=[statement], type_ignores=[]))
+    }
+    # An inherited member is not in the class body: accept it when the class has bases.
+    return name in members or bool(node.bases)
 
 
 def reference_problems(text: str, tree: ast.Module, root: Path) -> list[tuple[int, str]]:
     """Roles whose target does not exist, as ``(line offset, message)``.
 
     A target qualified with one of :data:`PACKAGES` must name a module of the tree or a name
-    it binds; an unqualified one must be bound somewhere in its own module.
+    it binds; an unqualified one must be bound somewhere in its own module, and
+    ``Class.member`` of a class of the module must be a member of it.
     """
     problems: list[tuple[int, str]] = []
     local = None
+    top = _top_level(tree)
     for role in _ROLE.finditer(_LITERAL.sub(lambda m: " " * len(m.group(0)), text)):
         target = role.group(2).strip().lstrip("~.")
         target = target.split("<")[-1].rstrip(">").strip()  # :func:`title <target>`
@@ -177,7 +184,9 @@ def reference_problems(text: str, tree: ast.Module, root: Path) -> list[tuple[in
         if head in PACKAGES:
             ok = resolves(target, root)
         elif "." in target:
-            continue  # another library's name (``html.escape``), or Class.member below
+            if head not in top:
+                continue  # another library's name, ``html.escape``
+            ok = _has_member(top[head], target.split(".")[1])
         else:
             local = _all_names(tree) if local is None else local
             ok = head in local
@@ -217,24 +226,11 @@ def package_modules(root: Path = ROOT) -> list[Path]:
     return sorted(path for package in PACKAGES for path in (root / package).rglob("*.py"))
 
 
-#: Modules other engineers are rewriting this session: swept once their work has landed.
-NOT_YET_SWEPT = frozenset(
-    {
-        "bench/registry.py",
-        "bench/testing.py",
-        "bench/trajectory.py",
-        "bench/run/__init__.py",
-        "bench/run/executors.py",
-    }
-)
-
-
 def test_every_docstring_is_in_the_house_style():
     report = []
     for path in package_modules():
         label = path.relative_to(ROOT).as_posix()
-        if label not in NOT_YET_SWEPT:
-            report += check_source(path.read_text(encoding="utf-8"), label)
+        report += check_source(path.read_text(encoding="utf-8"), label)
     assert not report, f"{len(report)} docstring offences:\n" + "\n".join(report)
 
 
@@ -272,6 +268,11 @@ BAD = {
     "stale qualified": ('"""See :func:`bench.run.runner.no_such`."""\n', 1, "names nothing"),
     "stale member": (
         '"""See :meth:`bench.problem.StepProblem.no_such`."""\n',
+        1,
+        "names nothing",
+    ),
+    "stale local member": (
+        '"""See :meth:`Solver.no_such`."""\nclass Solver:\n    def step(self):\n        pass\n',
         1,
         "names nothing",
     ),
@@ -314,10 +315,10 @@ def test_the_house_style_passes(tree):
         '"""Solve one step: ``u = A^+ b`` [rad/s], see :func:`helper` and\n'
         ":class:`~bench.problem.StepProblem`, :meth:`bench.problem.StepProblem.active_form`,\n"
         ":data:`bench.run.config.DEFAULT_CONFIG`, :mod:`bench.run`, :func:`bench.run.runner.run`,\n"
-        ":func:`html.escape`.\n\n"
+        ":func:`html.escape`, :meth:`Solver.step`.\n\n"
         "A ``literal that spans\nlines``, a literal holding a backtick: ``a`b``, a link\n"
         "`Hollerbach and Suh <https://doi.org/10.1109/56.2083>`_, ``Returns:`` as a literal,\n"
         "a bound 0 <= q ** 2 <= 1, and a sentence with Parameters: ``n`` in it.\n"
-        '"""\n\n\ndef helper():\n    pass\n'
+        '"""\n\n\ndef helper():\n    pass\n\n\nclass Solver:\n    def step(self):\n        pass\n'
     )
     assert check_source(good, "good.py", tree) == []
