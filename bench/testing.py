@@ -196,6 +196,8 @@ def parametrize_with_checks(*plugins: type[Plugin] | str, **options: Any) -> Any
             plugin = type(made)
             params = {k: v for k, v in made.params.items() if v != plugin.parameters[k]}
         if issubclass(plugin, Method):
+            if params:
+                raise ValueError(f"the method checks run the default configuration: {params}")
             checks += iter_method_checks(plugin, **options)
         else:
             checks += iter_manipulator_checks(plugin, params, **options)  # type: ignore[arg-type]
@@ -403,7 +405,14 @@ def _changed(default: object, domain: Any = None) -> list[object]:
     if isinstance(default, str):
         return [default + "x" if default else "x"]
     if isinstance(default, tuple):
-        return [default[:-1] if default else ("x",)]
+        from bench.params import TupleOf, element_default
+
+        shaped = []  # a tuple of the declared element type and length
+        if isinstance(domain, TupleOf):
+            size = domain.length or domain.multiple_of or 1
+            element = element_default(domain, default)
+            shaped = [tuple([element if element != "" else "x"] * size)]
+        return [v for v in shaped if v != default] + [default[:-1] if default else ("x",)]
     return [1.5]  # None: "optional", a float is accepted
 
 
