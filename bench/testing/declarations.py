@@ -1,0 +1,185 @@
+"""The checks every plugin shares: its declaration (name, description, parameters) and
+its identity (a parametrized name round-trips through a registry)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator
+from typing import Any
+
+import numpy as np
+
+from bench.params import parse_name
+from bench.registry import Plugin, Registry
+from bench.testing.checks import Check, CheckSkipped, _fail, _require
+
+_SUPPORTED_DEFAULTS = (bool, int, float, str, tuple, type(None))
+
+
+def _label(cls: type, kind: str) -> str:
+    name = getattr(cls, "name", None)
+    return f"{kind} {name!r}" if isinstance(name, str) else f"{kind} {cls.__qualname__}"
+
+
+def _needs_requirements(cls: type) -> None:
+    """Skip, saying so, a plugin whose ``requirements`` (an optional extra) are missing."""
+    from importlib import metadata
+
+    for dist in getattr(cls, "requirements", ()):
+        try:
+            metadata.distribution(dist)
+        except metadata.PackageNotFoundError:
+            raise CheckSkipped(f"{cls.name} needs {dist} (an optional extra)") from None
+
+
+def _check_declaration(cls: type, base: type, label: str) -> None:
+    """Name, description and parameters."""
+    name = getattr(cls, "name", None)
+    _require(
+        isinstance(cls, type) and issubclass(cls, base),
+        label,
+        "declaration",
+        f"not a subclass of {base.__name__}",
+    )
+    _require(isinstance(name, str) and name, label, "declaration", "no string `name`")
+    try:
+        ok = parse_name(name) == (name, {})
+    except Exception:
+        ok = False
+    _require(ok, label, "declaration", f"{name!r} is not a valid plugin name")
+    _require(
+        isinstance(getattr(cls, "description", ""), str),
+        label,
+        "declaration",
+        "`description` is not a string",
+    )
+    params = getattr(cls, "parameters", None)
+    _require(isinstance(params, dict), label, "declaration", "`parameters` is not a dict")
+    for key, default in params.items():
+        _require(
+            isinstance(key, str) and key.isidentifier(),
+            label,
+            "declaration",
+            f"parameter name {key!r} is not an identifier",
+        )
+        _require(
+            isinstance(default, _SUPPORTED_DEFAULTS),
+            label,
+            "declaration",
+            f"parameter {key}={default!r}: the default must be a bool, int, float, str, tuple "
+            "or None",
+        )
+        if isinstance(default, tuple):
+            _require(
+                all(isinstance(e, _SUPPORTED_DEFAULTS[:4]) for e in default),
+                label,
+                "declaration",
+                f"parameter {key}={default!r}: tuple elements must be bool, int, float or str",
+            )
+
+
+def _changed(default: object, domain: Any = None) -> list[object]:
+    """Values of the same type as ``default`` that differ from it, the likeliest first
+    (the other declared options of ``domain``; halves and doubles of a number)."""
+    others = [v for v in getattr(domain, "values", ()) if v != default]
+    if others:
+        return others
+    if isinstance(default, bool):
+        return [not default]
+    if isinstance(default, int):
+        return [default + 1, default - 1]
+    if isinstance(default, float):
+        if not np.isfinite(default):
+            return [1.0]
+        values = [default * 2.0 + 1.0, default / 2.0, default + 0.5, default - 0.5]
+        return [v for v in dict.fromkeys(values) if v != default]
+    if isinstance(default, str):
+        return [default + "x" if default else "x"]
+    if isinstance(default, tuple):
+        from bench.params import TupleOf, element_default
+
+        shaped = []  # a tuple of the declared element type and length
+        if isinstance(domain, TupleOf):
+            size = domain.length or domain.multiple_of or 1
+            element = element_default(domain, default)
+            shaped = [tuple([element if element != "" else "x"] * size)]
+        return [v for v in shaped if v != default] + [default[:-1] if default else ("x",)]
+    return [1.5]  # None: "optional", a float is accepted
+
+
+def _registry_of(cls: type[Plugin], label: str) -> Registry[Any]:
+    registry: Registry[Any] = Registry("plugin")
+    try:
+        registry.register(cls)
+    except (TypeError, ValueError) as exc:
+        _fail(label, "identity", f"the registry refuses it: {exc}")
+    return registry
+
+
+def _check_default_identity(cls: type[Plugin], label: str) -> None:
+    _registry_of(cls, label)
+    default = cls()
+    _require(
+        default.identity == cls.name,
+        label,
+        "identity",
+        f"the default configuration is named {default.identity!r}, not {cls.name!r}",
+    )
+
+
+def _check_identity(cls: type[Plugin], label: str, key: str) -> None:
+    """``name[key=value]`` with a changed value parses back to the same parameters and name."""
+    from bench.errors import ConfigError
+
+    registry = _registry_of(cls, label)
+    default = cls.parameters[key]
+    candidates = _changed(default, getattr(cls, "domains", {}).get(key))
+    refused, reason = [], ""
+    for value in candidates:
+        try:
+            plugin = cls(**{key: value})
+            break
+        except (ConfigError, ValueError) as exc:
+            refused.append(repr(value))
+            reason = reason or f"{type(exc).__name__}: {exc}"
+            # a refusal that lists the accepted values (ConfigError.accepted) names one to try
+            accepted = getattr(exc, "accepted", None) or []
+            candidates += [
+                v for v in accepted if type(v) is type(default) and v not in (default, *candidates)
+            ]
+    else:
+        raise CheckSkipped(f"{label} refuses {key} = {', '.join(refused)} ({reason})")
+    name = plugin.identity
+    try:
+        again = registry.create(name)
+    except Exception as exc:
+        _fail(label, "identity", f"{name!r} does not parse back: {type(exc).__name__}: {exc}")
+    _require(
+        again.params == plugin.params,
+        label,
+        "identity",
+        f"{name!r} gives the parameters {again.params}, not {plugin.params}",
+    )
+    _require(
+        again.identity == name,
+        label,
+        "identity",
+        f"{name!r} is named {again.identity!r} once parsed",
+    )
+
+
+def _identity_checks(
+    cls: type[Plugin], label: str, plugin_name: str, guard: Callable[[], None]
+) -> Iterator[Check]:
+    def default() -> None:
+        guard()
+        _check_default_identity(cls, label)
+
+    yield Check(label, "identity", default, plugin_name)
+    params = getattr(cls, "parameters", None)
+    for key in params if isinstance(params, dict) else ():
+
+        def one(key: str = key) -> None:
+            guard()
+            _check_identity(cls, label, key)
+
+        yield Check(label, f"identity[{key}]", one, plugin_name)
