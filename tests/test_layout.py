@@ -131,7 +131,6 @@ def find_cycles(graph: dict[str, set[str]]) -> list[list[str]]:
 #: Groups of mutually importing modules being taken apart this session, each with whose
 #: work removes it. The test fails as soon as one is gone, so the list only ever shrinks.
 PENDING_CYCLES = {
-    frozenset({"bench.report.html", "bench.report.suites"}): "the report room's split",
     frozenset({"bench.report.charts", "bench.report.figures"}): "issue 15's light charts",
 }
 

@@ -21,6 +21,7 @@ import html
 import json
 import math
 import re
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -28,6 +29,7 @@ import numpy as np
 
 from bench.core import STOPPED, Status
 from bench.report import figures as figs
+from bench.report import suites as suite_report
 from bench.report.load import PROBLEM_KEYS, UNRANKED, Run, objective_units, problem_groups
 
 #: Summary columns shown in the report and the Markdown table: (column, heading, best).
@@ -409,9 +411,7 @@ def page(run: Run, sections: dict[str, list[str]]) -> str:
         '<li><a href="#summary">Summary</a></li>',
         '<li><a href="#failures">Not ok</a></li>',
     ]
-    from bench.report import suites as suite_report
-
-    suite_page = suite_report.suite_html(run, sections)
+    suite_page = suite_html(run, sections)
     if suite_page:
         toc.insert(1, '<li><a href="#suites">Suites</a></li>')
     groups = problem_groups(run)
@@ -488,14 +488,14 @@ Colours identify method configurations in every figure.</p>
 <h2 id="failures">Scenarios that did not end ok</h2>
 {_failures_html(run)}
 {
-        suite_report.collapsed(
+        collapsed(
             run,
             "comparisons",
             "Methods compared, problem by problem",
             [f'<p class="note">{esc(AXIS_RULE_LONG)}</p>', *comparison],
         )
     }
-{suite_report.collapsed(run, "scenarios", "Scenarios", scenarios)}
+{collapsed(run, "scenarios", "Scenarios", scenarios)}
 <footer>Written by rrbench from {esc(run.directory)}; every number is recomputed by the
 framework from the joint trajectories the methods returned.</footer>
 </main>
@@ -511,3 +511,82 @@ def cell_text(row: Any, column: str) -> str:
     if column == "objective_integral" and text != "-":
         text += " " + figs.integral_units(objective_units(str(row["objective"])))
     return text
+
+
+def suite_html(run: Run, sections: dict[str, list[str]]) -> str:
+    """The report's suite page: per suite group (:func:`bench.report.suites.suite_groups`)
+    its table and figures ('' without suites)."""
+    groups = suite_report.suite_groups(run.summary)
+    if not groups:
+        return ""
+    parts = ['<h2 id="suites">Suites</h2>']
+    parts.append(
+        '<p class="note">Statistics over every instance, step and seed of each named suite '
+        "(bench.suites). Within ε: fraction of all planned steps graded, feasible and with gap "
+        f"≤ ε; success: runs that reached the end with ≥ {suite_report.SUCCESS_FRACTION:.0%} of "
+        "their steps within 1e-6; times: median and interquartile range over the runs.</p>"
+    )
+    for k, group in enumerate(groups):
+        table = suite_report.suite_table(run, group)
+        head = (
+            "<tr><th>method</th><th>instances</th><th>seeds</th><th>≤ 1e-6</th><th>≤ 1e-4</th>"
+            "<th>≤ 1e-2</th><th>feasible</th><th>success</th><th>max task error</th>"
+            "<th>total time [s] median (IQR)</th>"
+            "<th>step time [ms] median (IQR)</th><th>≤ 1e-6 across seeds, 95 % CI</th></tr>"
+        )
+        body = []
+        for _, r in table.iterrows():
+            ci = (
+                f"{r['within_1e-06_seed_mean']:.3f} [{r['within_1e-06_ci_low']:.3f}, "
+                f"{r['within_1e-06_ci_high']:.3f}]"
+                if np.isfinite(r["within_1e-06_ci_low"])
+                else "–"
+            )
+            body.append(
+                f"<tr><td>{esc(r['method'])}</td><td>{r['instances']}</td><td>{r['seeds']}</td>"
+                + "".join(f"<td>{r[f'within_{t:g}']:.3f}</td>" for t in suite_report.GAP_TARGETS)
+                + f"<td>{r['feasible_fraction']:.3f}</td>"
+                + f"<td>{r['success_runs']} of {r['runs']}</td><td>{r['max_task_error']:.2g}</td>"
+                f"<td>{r['total_time_median']:.3g} ({r['total_time_q25']:.3g}–"
+                f"{r['total_time_q75']:.3g})</td>"
+                f"<td>{1e3 * r['step_time_median']:.3g} ({1e3 * r['step_time_q25']:.3g}–"
+                f"{1e3 * r['step_time_q75']:.3g})</td><td>{ci}</td></tr>"
+            )
+        figures = "".join(sections.get(f"suite-{k + 1}", []))
+        parts.append(
+            f'<section class="suite" id="suite-{k + 1}"><h3>{esc(group.title)}</h3>'
+            f'<div class="table-wrap"><table class="suite-table"><thead>{head}</thead>'
+            f"<tbody>{''.join(body)}</tbody></table></div>"
+            f'<div class="figs">{figures}</div></section>'
+        )
+    return "".join(parts)
+
+
+def collapsed(run: Run, anchor: str, title: str, parts: Sequence[str]) -> str:
+    """A report part under its heading. Above SCENARIO_FIGURE_LIMIT scenarios no
+    per-problem or per-scenario figures are drawn: the part becomes a note and, for the
+    scenarios, one collapsed list of one line each (label, status, steps, reason), so that
+    the page stays small and opens at its summary."""
+    if suite_report.report_scenarios(run):
+        return f'<h2 id="{anchor}">{title}</h2>\n{"".join(parts)}'
+    note = (
+        f'<p class="note">{len(run.summary)} scenarios: per-problem and per-scenario figures '
+        f"are drawn up to {suite_report.SCENARIO_FIGURE_LIMIT} scenarios; for them, report a "
+        "run of a subset (<code>rrbench run --filter</code>).</p>"
+    )
+    if anchor != "scenarios":
+        return f'<h2 id="{anchor}">{title}</h2>\n{note}'
+    lines = []
+    for i, row in run.summary.iterrows():
+        reason = row.get("reason", "")
+        reason = f" · {esc(reason)}" if isinstance(reason, str) and reason else ""
+        lines.append(
+            # the summary table's links land here (a browser opens the <details> for them)
+            f'<li id="scenario-{int(i) + 1}">{esc(row["scenario"])} · '
+            f"<b>{esc(row['status'])}</b> · steps "
+            f"{esc(row.get('steps_done', ''))} of {esc(row.get('steps', ''))}{reason}</li>"
+        )
+    return (
+        f'<h2 id="{anchor}">{title}</h2>\n{note}<details><summary>{len(lines)} scenarios'
+        f"</summary><ol>{''.join(lines)}</ol></details>"
+    )
