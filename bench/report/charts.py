@@ -140,10 +140,10 @@ class Chart:
         ]
         for i, (panel, box) in enumerate(zip(self.panels, self.boxes(), strict=True)):
             parts.append(_panel_svg(panel, box, f"rr-axes-{i}"))
-        if self.panels and self.legend == "right":
-            parts.append(_legend_right_svg(self.panels[0], self.boxes()[-1]))
-        elif self.panels:
-            parts.append(_legend_svg(self.panels[0], self.boxes()[0]))
+        if self.panels:
+            right = self.legend == "right"
+            box = self.boxes()[-1 if right else 0]
+            parts.append(_legend_svg(self.panels[0], box, right))
         parts.append("</svg>")
         text = "".join(parts)
         if standalone:
@@ -592,76 +592,47 @@ def _markers_svg(s: Series, px: np.ndarray, py: np.ndarray, opacity: str) -> str
     return f'<path {cls} d="{d}" fill="{s.colour}"{edge}{opacity}/>'
 
 
-def _legend_svg(panel: Panel, box: tuple[float, float, float, float]) -> str:
-    """The labelled series of ``panel`` in a row above its axes (two per line)."""
+def _legend_entry(s: Series, x: float, y: float, size: float) -> str:
+    """One legend entry at (x, y) [px]: a swatch of ``s`` (a short line, or its marker)
+    and its label, in font ``size`` [px]."""
+    swatch = Series(
+        np.array([x, x + 1.8 * size]) if s.line else np.array([x + 0.9 * size]),
+        np.full(2 if s.line else 1, y),
+        s.colour,
+        s.marker if not s.line else "",
+        s.line,
+        s.size,
+        s.width,
+        s.edge,
+        opacity=s.opacity,
+        hollow=s.hollow,
+    )
+    ident = _Scale((0.0, 1.0), False, 0.0, 1.0)
+    attrs = f' font-size="{size:.1f}" dominant-baseline="central"'
+    return _series_svg(swatch, ident, ident) + _text(x + 2.4 * size, y, s.label, attrs, size)
+
+
+def _legend_svg(panel: Panel, box: tuple[float, float, float, float], right: bool) -> str:
+    """The labelled series of ``panel``: in rows of two above ``box`` (its axes), or with
+    ``right`` in a column to the right of ``box`` (the last axes)."""
     entries = [s for s in panel.series if s.label]
-    if not entries:
-        return ""
+    size = SMALL_PT * PT
     x0, y0, x1, _ = box
-    size = SMALL_PT * PT
-    column = (x1 - x0) / 2
-    rows = math.ceil(len(entries) / 2)
     out = []
-    for i, s in enumerate(entries):
-        x = x0 + (i % 2) * column + size
-        y = y0 - 4 - (rows - 1 - i // 2) * 1.5 * size - 0.6 * size
-        swatch = Series(
-            np.array([x, x + 1.6 * size]) if s.line else np.array([x + 0.8 * size]),
-            np.full(2 if s.line else 1, y),
-            s.colour,
-            s.marker,
-            s.line,
-            s.size,
-            s.width,
-            s.edge,
-            opacity=s.opacity,
-        )
-        ident = _Scale((0.0, 1.0), False, 0.0, 1.0)
-        out.append(_series_svg(swatch, ident, ident))
-        out.append(
-            f'<text x="{_num(x + 2.2 * size)}" y="{_num(y)}" font-size="{size:.1f}" '
-            f'dominant-baseline="central">{_esc(s.label)}</text>'
-        )
-    return '<g class="rr-legend">' + "".join(out) + "</g>"
-
-
-def _legend_right_svg(panel: Panel, box: tuple[float, float, float, float]) -> str:
-    """The labelled series of ``panel`` in a column right of ``box`` (the last axes)."""
-    entries = [s for s in panel.series if s.label]
-    if not entries:
-        return ""
-    _, y0, x1, _ = box
-    size = SMALL_PT * PT
-    x, y = x1 + 0.15 * PX_PER_INCH, y0 + 0.6 * size
-    out = []
-    for s in entries:
-        lines = s.label.count("\n") + 1
-        middle = y + (lines - 1) * 0.6 * size
-        swatch = Series(
-            np.array([x, x + 1.8 * size]) if s.line else np.array([x + 0.9 * size]),
-            np.full(2 if s.line else 1, middle),
-            s.colour,
-            s.marker if not s.line else "",
-            s.line,
-            s.size,
-            s.width,
-            s.edge,
-            opacity=s.opacity,
-            hollow=s.hollow,
-        )
-        ident = _Scale((0.0, 1.0), False, 0.0, 1.0)
-        out.append(_series_svg(swatch, ident, ident))
-        out.append(
-            _text(
-                x + 2.4 * size,
-                middle,
-                s.label,
-                f' font-size="{size:.1f}" dominant-baseline="central"',
-                size,
+    if right:
+        y = y0 + 0.6 * size
+        for s in entries:
+            lines = s.label.count("\n") + 1
+            out.append(
+                _legend_entry(s, x1 + 0.15 * PX_PER_INCH, y + (lines - 1) * 0.6 * size, size)
             )
-        )
-        y += (lines * 1.2 + 0.5) * size
-    return '<g class="rr-legend">' + "".join(out) + "</g>"
+            y += (lines * 1.2 + 0.5) * size
+    else:
+        rows = math.ceil(len(entries) / 2)
+        for i, s in enumerate(entries):
+            x = x0 + (i % 2) * (x1 - x0) / 2 + size
+            out.append(_legend_entry(s, x, y0 - 4 - (rows - 1 - i // 2 + 0.4) * 1.5 * size, size))
+    return '<g class="rr-legend">' + "".join(out) + "</g>" if out else ""
 
 
 def _mpl_note(ax: object, text: str) -> None:
