@@ -130,9 +130,7 @@ def find_cycles(graph: dict[str, set[str]]) -> list[list[str]]:
 
 #: Groups of mutually importing modules being taken apart this session, each with whose
 #: work removes it. The test fails as soon as one is gone, so the list only ever shrinks.
-PENDING_CYCLES = {
-    frozenset({"bench.report.charts", "bench.report.figures"}): "issue 15's light charts",
-}
+PENDING_CYCLES = {}
 
 
 def test_the_bench_package_has_no_import_cycle():

@@ -642,7 +642,7 @@ def test_robust_limits_ignore_a_wild_series_and_hold_what_is_included():
 
 
 def test_clipped_values_are_marked_on_the_edge():
-    fig = figs._new_figure(4, 3)
+    fig = figs.new_figure(4, 3)
     ax = fig.add_subplot()
     x = np.arange(6.0)
     y = np.array([1.0, 2.0, 1e15, 1.5, -1e9, 1.0])

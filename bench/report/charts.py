@@ -152,12 +152,12 @@ class Chart:
 
     def matplotlib(self) -> Figure:
         """The same chart drawn by matplotlib (for PNG and PDF files)."""
-        from bench.report import figures as figs
+        from bench.report import style as look
 
-        fig = figs._new_figure(self.width, self.height, layout=None)
+        fig = look.new_figure(self.width, self.height, layout=None)
         axes = fig.subplots(1, len(self.panels), squeeze=False)[0]
         left, right, bottom, top, gap = self.margins
-        figs._grid_margins(fig, 1, len(self.panels), left, right, bottom, top, gap, 0.0)
+        look.grid_margins(fig, 1, len(self.panels), left, right, bottom, top, gap, 0.0)
         for ax, panel in zip(axes, self.panels, strict=True):
             _mpl_panel(ax, panel)
         if self.legend == "right":
@@ -172,7 +172,7 @@ class Chart:
                     fontsize="small",
                 )
         else:
-            figs._legend_above(axes[0], ncols=2)
+            look.legend_above(axes[0], ncols=2)
         return fig
 
     def savefig(self, path: str | Path, format: str = "svg", dpi: float = PX_PER_INCH) -> None:
@@ -192,7 +192,7 @@ class Chart:
 
 def _mpl_panel(ax: object, panel: Panel) -> None:
     """Draw ``panel`` on matplotlib axes ``ax``."""
-    from bench.report import figures as figs
+    from bench.report import style as look
 
     ax.set_xscale("log" if panel.xlog else "linear")  # type: ignore[attr-defined]
     ax.set_yscale("log" if panel.ylog else "linear")  # type: ignore[attr-defined]
@@ -235,7 +235,7 @@ def _mpl_panel(ax: object, panel: Panel) -> None:
             ax.step(xy[:, 0], xy[:, 1], where="post", **style)  # type: ignore[attr-defined]
         else:
             ax.plot(xy[:, 0], xy[:, 1], **style)  # type: ignore[attr-defined]
-    figs._no_minor_ticks(ax)  # type: ignore[arg-type]
+    look.no_minor_ticks(ax)  # type: ignore[arg-type]
     ax.set_xlim(*panel.xlim)  # type: ignore[attr-defined]
     ax.set_ylim(*panel.ylim)  # type: ignore[attr-defined]
     if panel.yticks is not None:
@@ -250,7 +250,7 @@ def _mpl_panel(ax: object, panel: Panel) -> None:
         axis = "both" if panel.grid == "xy" else panel.grid
         ax.grid(True, which="major", axis=axis, alpha=0.3)  # type: ignore[attr-defined]
     if panel.note and panel.note_above:
-        ax.set_title(panel.note, fontsize="small", color=figs.CLIP_COLOUR, loc="right")  # type: ignore[attr-defined]
+        ax.set_title(panel.note, fontsize="small", color=look.CLIP_COLOUR, loc="right")  # type: ignore[attr-defined]
     elif panel.note:
         _mpl_note(ax, panel.note)
 
@@ -463,7 +463,7 @@ def _panel_svg(panel: Panel, box: tuple[float, float, float, float], clip_id: st
             f'text-anchor="middle">{_esc(panel.ylabel)}</text>'
         )
     if panel.note:
-        from bench.report.figures import CLIP_COLOUR
+        from bench.report.style import CLIP_COLOUR
 
         where = f'y="{_num(y0 - 4)}"' if panel.note_above else f'y="{_num(y1 - 3)}"'
         size = SMALL_PT if panel.note_above else NOTE_PT
@@ -636,7 +636,7 @@ def _legend_svg(panel: Panel, box: tuple[float, float, float, float], right: boo
 
 
 def _mpl_note(ax: object, text: str) -> None:
-    from bench.report.figures import CLIP_COLOUR
+    from bench.report.style import CLIP_COLOUR
 
     ax.text(  # type: ignore[attr-defined]
         0.99,
@@ -659,7 +659,7 @@ def robust_log_limits(
     bench.report.figures.robust_limits of their logarithms, so that a few wild values
     do not decide the axis; padded by ``pad`` of the span in log units. (1e-3, 1) when
     there is no positive value."""
-    from bench.report.figures import robust_limits
+    from bench.report.style import robust_limits
 
     logs = []
     for v in values:

@@ -35,6 +35,14 @@ import numpy as np
 
 from bench.core import STOPPED
 from bench.report import charts
+from bench.report.style import (
+    CLIP_COLOUR,
+    grid_margins,
+    legend_above,
+    new_figure,
+    no_minor_ticks,
+    robust_limits,
+)
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -79,7 +87,6 @@ FORBIDDEN_COLOUR = "#f4c7c3"
 OBSTACLE_COLOUR = "#9e9e9e"
 #: Line styles that tell seeds of one method apart.
 SEED_STYLES = ("-", "--", ":", "-.")
-DPI = 100
 
 
 @dataclass
@@ -157,66 +164,9 @@ def wrap_label(text: str, width: int = 34) -> str:
     return "\n".join(lines)
 
 
-def _new_figure(width: float, height: float, layout: str | None = "constrained") -> Figure:
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=(width, height), dpi=DPI, layout=layout)
-    FigureCanvasAgg(fig)
-    return fig
-
-
-def _grid_margins(
-    fig: Figure,
-    nrows: int,
-    ncols: int,
-    left: float,
-    right: float,
-    bottom: float,
-    top: float,
-    wgap: float,
-    hgap: float,
-) -> None:
-    """Place a grid of subplots with margins and gaps given in inches (cheaper than a
-    layout engine for figures with many axes)."""
-    width, height = fig.get_size_inches()
-    axes_w = (width - left - right - (ncols - 1) * wgap) / ncols
-    axes_h = (height - top - bottom - (nrows - 1) * hgap) / nrows
-    fig.subplots_adjust(
-        left=left / width,
-        right=1 - right / width,
-        bottom=bottom / height,
-        top=1 - top / height,
-        wspace=wgap / axes_w,
-        hspace=hgap / axes_h,
-    )
-
-
 def _log_values(values: np.ndarray) -> np.ndarray:
     values = np.asarray(values, dtype=float)
     return np.where(np.isfinite(values), np.maximum(values, LOG_FLOOR), np.nan)
-
-
-def _no_minor_ticks(ax: Axes) -> None:
-    """Drop minor ticks: on log axes over many decades they cost more to draw than all
-    else in the figure, and the grid follows the major ticks anyway."""
-    from matplotlib.ticker import NullLocator
-
-    ax.xaxis.set_minor_locator(NullLocator())
-    ax.yaxis.set_minor_locator(NullLocator())
-
-
-def _legend_above(ax: Axes, ncols: int = 2) -> None:
-    handles, labels = ax.get_legend_handles_labels()
-    if handles:
-        ax.legend(
-            loc="lower left",
-            bbox_to_anchor=(0.0, 1.01),
-            ncols=ncols,
-            frameon=False,
-            fontsize="small",
-            borderaxespad=0.0,
-        )
 
 
 def _note(ax: Axes, text: str) -> None:
@@ -226,46 +176,6 @@ def _note(ax: Axes, text: str) -> None:
 
 
 # -- robust axes ---------------------------------------------------------------------------
-
-#: Tukey's fence factor of :func:`robust_limits`: values beyond k IQR of the quartiles are
-#: outliers (k = 3: Tukey's "far out").
-FENCE = 3.0
-#: Marker colour and note of values drawn clipped at an axis edge.
-CLIP_COLOUR = "#c0392b"
-
-
-def robust_limits(
-    values: Sequence[np.ndarray] | np.ndarray,
-    include: Sequence[float] = (),
-    pad: float = 0.05,
-) -> tuple[float, float]:
-    """Axis limits that a few wild values cannot decide: the range of the finite values,
-    cut at Tukey's fences [Q1 - k IQR, Q3 + k IQR] (k = :data:`FENCE`, quartiles of all
-    values pooled), widened to hold ``include`` (e.g. 0 for bars, joint limits) and
-    padded by ``pad`` of the span. The one rule of every comparison figure: pass only
-    the values of the scenarios that ran to the end (a diverged one must not decide
-    the axes of the others) and mark what falls outside with :func:`mark_clipped`.
-    """
-    if isinstance(values, np.ndarray):
-        values = [values]
-    pooled = [np.asarray(v, dtype=float).ravel() for v in values]
-    data = np.concatenate(pooled) if pooled else np.zeros(0)
-    data = data[np.isfinite(data)]
-    extra = [float(v) for v in include if math.isfinite(float(v))]
-    if data.size == 0 and not extra:
-        return (0.0, 1.0)
-    if data.size:
-        q1, q3 = np.percentile(data, [25.0, 75.0])
-        iqr = q3 - q1
-        lo = max(float(data.min()), q1 - FENCE * iqr)
-        hi = min(float(data.max()), q3 + FENCE * iqr)
-    else:
-        lo = hi = extra[0]
-    lo, hi = min([lo, *extra]), max([hi, *extra])
-    span = hi - lo
-    if not span > 0:
-        span = max(abs(hi), 1.0) * 0.1
-    return (lo - pad * span, hi + pad * span)
 
 
 def mark_clipped(
@@ -377,9 +287,9 @@ def tip_path_figure(
     """
     names = list(task_names)
     extra = names[2:]
-    fig = _new_figure(4.6 + 3.4 * bool(extra), 4.4, layout=None)
+    fig = new_figure(4.6 + 3.4 * bool(extra), 4.4, layout=None)
     axes = fig.subplots(1, 1 + bool(extra), squeeze=False)[0]
-    _grid_margins(fig, 1, 1 + bool(extra), 0.8, 0.15, 0.5, 0.42, 0.9, 0.0)
+    grid_margins(fig, 1, 1 + bool(extra), 0.8, 0.15, 0.5, 0.42, 0.9, 0.0)
     ax = axes[0]
     t = steps["t"].to_numpy()
     if len(names) >= 2:
@@ -405,7 +315,7 @@ def tip_path_figure(
         ax.set_xlabel("t [s]")
         ax.set_ylabel(f"{a} [{ua}]")
     ax.grid(True, alpha=0.3)
-    _legend_above(ax, ncols=4)
+    legend_above(ax, ncols=4)
     if extra:
         ax2 = axes[1]
         for j, name in enumerate(extra):
@@ -415,7 +325,7 @@ def tip_path_figure(
         ax2.set_xlabel("t [s]")
         ax2.set_ylabel("task coordinate [" + ", ".join(sorted(set(units[2:]))) + "]")
         ax2.grid(True, alpha=0.3)
-        _legend_above(ax2, ncols=2)
+        legend_above(ax2, ncols=2)
     return fig
 
 
@@ -426,9 +336,9 @@ def joint_trajectories_figure(
     n = model.n_joints
     ncols = min(ncols, n)
     nrows = math.ceil(n / ncols)
-    fig = _new_figure(3.25 * ncols, 2.0 * nrows + 0.55, layout=None)
+    fig = new_figure(3.25 * ncols, 2.0 * nrows + 0.55, layout=None)
     axes = fig.subplots(nrows, ncols, squeeze=False, sharex=True)
-    _grid_margins(fig, nrows, ncols, 0.75, 0.15, 0.5, 0.3, 0.78, 0.42)
+    grid_margins(fig, nrows, ncols, 0.75, 0.15, 0.5, 0.3, 0.78, 0.42)
     t = steps["t"].to_numpy()
     for i, name in enumerate(model.joint_names):
         ax = axes[i // ncols][i % ncols]
@@ -473,9 +383,9 @@ def time_series_figure(
     """Two panels: objective against time (with the reference where graded; robust y
     axis, :func:`robust_limits`); task error and loop-closure residual against time (log).
     The wall time of each step is :func:`step_time_figure` (it changes from run to run)."""
-    fig = _new_figure(9.0, 3.5, layout=None)
+    fig = new_figure(9.0, 3.5, layout=None)
     ax_obj, ax_err = fig.subplots(1, 2)
-    _grid_margins(fig, 1, 2, 0.8, 0.15, 0.5, 0.42, 0.95, 0.0)
+    grid_margins(fig, 1, 2, 0.8, 0.15, 0.5, 0.42, 0.95, 0.0)
     t = steps["t"].to_numpy()
     ax_obj.plot(t, steps["objective_value"], color=colour, lw=1.8, label=objective)
     ref = steps["reference_value"] if "reference_value" in steps else None
@@ -488,7 +398,7 @@ def time_series_figure(
     ax_obj.set_xlabel("t [s]")
     ax_obj.set_ylabel(f"{objective} [{units or '1'}]")
     ax_obj.grid(True, alpha=0.3)
-    _legend_above(ax_obj, ncols=2)
+    legend_above(ax_obj, ncols=2)
 
     ax_err.semilogy(t, _log_values(steps["task_error"]), color=colour, lw=1.6, label="task error")
     if has_loops:
@@ -500,11 +410,11 @@ def time_series_figure(
             ls=":",
             label="loop-closure residual",
         )
-    _no_minor_ticks(ax_err)
+    no_minor_ticks(ax_err)
     ax_err.set_xlabel("t [s]")
     ax_err.set_ylabel(f"error [{task_unit}]")
     ax_err.grid(True, which="major", alpha=0.3)
-    _legend_above(ax_err, ncols=2)
+    legend_above(ax_err, ncols=2)
     return fig
 
 
@@ -656,9 +566,9 @@ def snapshots_figure(
     xlim, ylim = _workspace_limits(points, (a, b), obstacles)
     fixed = _fixed_points(points)
     joints = _joint_groups(points[0])
-    fig = _new_figure(2.75 * len(picks) + 0.6, 3.4, layout=None)
+    fig = new_figure(2.75 * len(picks) + 0.6, 3.4, layout=None)
     axes = fig.subplots(1, len(picks), squeeze=False, sharex=True, sharey=True)[0]
-    _grid_margins(fig, 1, len(picks), 0.62, 0.1, 0.5, 0.3, 0.16, 0.0)
+    grid_margins(fig, 1, len(picks), 0.62, 0.1, 0.5, 0.3, 0.16, 0.0)
     for ax, k in zip(axes, picks, strict=True):
         _draw_obstacles(ax, obstacles, (a, b))
         if desired is not None:
@@ -708,7 +618,7 @@ def animation_svg(
     a, b = _projection_axes(points)
     obstacles = obstacle_array(obstacles, dim)
     xlim, ylim = _workspace_limits(points, (a, b), obstacles)
-    fig = _new_figure(5.6, 5.0)
+    fig = new_figure(5.6, 5.0)
     fig.set_dpi(72)  # the SVG backend works in points: display pixels at 72 dpi are SVG units
     ax = fig.add_subplot()
     _draw_obstacles(ax, obstacles, (a, b))
@@ -807,7 +717,7 @@ def objective_overlay_figure(
     each ran to the end (default all). The y axis follows :func:`robust_limits` over the
     finished scenarios; values beyond it are marked on its edge.
     """
-    fig = _new_figure(9.0, 3.9, layout="constrained")
+    fig = new_figure(9.0, 3.9, layout="constrained")
     ax = fig.add_subplot()
     for i, (label, colour, style, steps) in enumerate(curves):
         # widest first, so that curves that coincide stay visible under one another
@@ -948,14 +858,14 @@ def gap_ecdf_figure(
 
     ``entries``: (label, colour, line style, per-step gaps, planned steps) per scenario.
     """
-    fig = _new_figure(9.0, 3.9)
+    fig = new_figure(9.0, 3.9)
     ax = fig.add_subplot()
     for label, colour, style, gaps, planned in entries:
         frac = gap_ecdf(gaps, planned, targets)
         ax.step(targets, frac, where="post", color=colour, ls=style, lw=1.8, label=label)
         ax.plot(targets[::5], frac[::5], "o", color=colour, ms=3.5)
     ax.set_xscale("log")
-    _no_minor_ticks(ax)
+    no_minor_ticks(ax)
     ax.set_xlim(targets[0], targets[-1])
     ax.set_ylim(-0.02, 1.02)
     ax.set_xlabel("target optimality gap ε [relative, 1]")

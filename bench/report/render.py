@@ -45,9 +45,9 @@ class FigureCache:
 
             digest = hashlib.sha256(matplotlib.__version__.encode())
             from bench import objectives
-            from bench.report import charts, contents, load, suites
+            from bench.report import charts, contents, load, style, suites
 
-            modules = (load, contents, figs, charts, suites, objectives)
+            modules = (load, contents, figs, charts, style, suites, objectives)
             files = {Path(m.__file__ or "") for m in modules}
             files.add(Path(__file__))
             for identity in run.summary["manipulator"].unique():

@@ -324,9 +324,9 @@ def _profile_times(runs: list[MethodRuns]) -> tuple[np.ndarray, list[str]]:
 
 
 def _new(width: float = 9.0, height: float = 3.9) -> Figure:
-    from bench.report.figures import _new_figure
+    from bench.report.style import new_figure
 
-    return _new_figure(width, height)
+    return new_figure(width, height)
 
 
 def _legend(fig: Figure, ax: Any) -> None:
