@@ -63,7 +63,8 @@ def layout(readme: str) -> dict[str, str]:
 def layout_errors(readme: str, root: Path) -> list[str]:
     """Where README's layout and the tree at ``root`` disagree: a named path that is not
     there (or a folder without its ``/``), and a module of ``bench/``, ``bench/run/`` or
-    ``bench/report/`` or a folder of ``bench/`` that the layout does not name."""
+    ``bench/report/`` (or of any folder one of whose modules it lists) or a folder of
+    ``bench/`` that the layout does not name."""
     named = layout(readme)
     errors = [f"names {path}, not in the tree" for path in named if not (root / path).exists()]
     errors += [
@@ -71,9 +72,13 @@ def layout_errors(readme: str, root: Path) -> list[str]:
         for path in named
         if (root / path).exists() and (root / path).is_dir() != path.endswith("/")
     ]
+    # bench/ and every folder of which the layout lists a module (bench/run/, bench/report/)
+    listed = {"bench", "bench/run", "bench/report"} | {
+        path.rsplit("/", 1)[0] for path in named if path.endswith(".py") and "/" in path
+    }
     modules = [
         path.relative_to(root).as_posix()
-        for folder in ("bench", "bench/run", "bench/report")
+        for folder in sorted(listed)
         for path in sorted((root / folder).glob("*.py"))
         if path.name != "__init__.py"
     ]
@@ -92,16 +97,25 @@ def test_the_layout_section_is_the_tree():
 
 
 def test_a_layout_out_of_date_is_caught(tmp_path):
-    for path in ("bench/cli.py", "bench/run/runner.py", "bench/run/scenario.py", "bench/ga/x.py"):
+    for path in (
+        "bench/cli.py",
+        "bench/run/runner.py",
+        "bench/run/scenario.py",
+        "bench/ga/x.py",
+        "bench/kit/a.py",
+        "bench/kit/b.py",
+    ):
         (tmp_path / path).parent.mkdir(parents=True, exist_ok=True)
         (tmp_path / path).write_text("")
     readme = (
         "\n## Layout\n\n```text\nbench/cli.py  the CLI\nbench/run/runner.py  the runner\n"
-        "bench/run/executors.py  gone\nbench/ga  no slash\n```\n\n## Next\n"
+        "bench/run/executors.py  gone\nbench/ga  no slash\nbench/kit/  the kit\n"
+        "bench/kit/a.py  one of two\n```\n\n## Next\n"
     )
     assert layout_errors(readme, tmp_path) == [
         "names bench/run/executors.py, not in the tree",
         "bench/ga: a folder is written with /, a file without",
+        "does not name bench/kit/b.py",
         "does not name bench/run/scenario.py",
         "does not name bench/ga/",
         "does not name bench/run/",
