@@ -33,15 +33,12 @@ from pathlib import Path
 from typing import IO, TYPE_CHECKING, Any
 
 from bench.core import Status
+from bench.registry import PLUGIN_MODULES_ENV
 from bench.run.isolation import isolate
 from bench.run.protocol import ScenarioOutcome, ScenarioTask, receive_message, send_message
 
 if TYPE_CHECKING:
     from bench.run.config import Scenario
-
-
-#: Environment variable naming extra plugin modules (comma-separated) for every process.
-PLUGIN_MODULES_ENV = "RRBENCH_PLUGIN_MODULES"
 
 
 #: BLAS and OpenMP thread pools of a worker: one thread each, unless the user set them.
