@@ -44,19 +44,36 @@ have passed (0: no time budget), or ``max_searches`` starts were tried. Like TRA
 outcome of a time budget depends on the machine's speed; without one (the default) the work is
 bounded by ``max_searches`` and ``iterations`` and the answer is reproducible from the seed.
 
-Self-motion: from the converged configuration, at most ``refine`` iterations of projected
-gradient descent of the scenario's objective phi on the solution manifold::
+Self-motion: from the converged configuration, projected quasi-Newton descent of the
+scenario's objective phi on the solution manifold and the joint limits, until its optimality
+test holds::
 
-    d = -N grad phi,   N = I - A^+ A,   A = [J; rows e_i of the joints held at a limit],
-    q' = clip(q + alpha d / ||d||_inf) corrected back onto e = 0 by at most three Gauss-Newton
-    steps q' <- clip(q' + J_free^+ e),
+    r = N g = g - A^T nu,  N = I - A^+ A,  nu = (A^+)^T g,  g = grad phi,
+    A = [J; rows e_i, i in W],
 
-where a joint at a limit that the descent pushes further out is held there (an active set, grown
-until no free joint is pushed out; its column is zeroed in the corrections, J_free). A step
-is kept if ||e(q')|| <= ``tolerance`` and phi(q') < phi(q) (then alpha doubles, up to
-max_step), else alpha is quartered; it ends when alpha < 1e-9 rad or ||d||_inf <= 1e-9 phi
-units per joint unit (a stationary point of phi on the manifold and the active limits).
-``refine=0`` returns the first solution found, like TRAC-IK's Speed mode.
+    converged when ||r||_inf <= ``optimality`` max(1, ||g||_inf)   [phi units per rad or m]
+
+(r is the gradient projected on the tangent space of the manifold with the joints of W held,
+nu the least-squares multipliers). The active set W starts as the joints on a limit (within
+1e-9 rad or m of it) and drops, one at a time, the one whose multiplier has the wrong sign by
+most (at a lower limit nu_i >= 0, at an upper one nu_i <= 0: the KKT conditions) while that is
+by more than the same tolerance; so a configuration that passed the test is a KKT point of phi
+on the manifold and the box to that tolerance. A descent step::
+
+    q' = clip(q + t d),  d = -N H r,  t = 1, 1/4, 1/16, ... (||t d||_inf <= max_step),
+
+is corrected back onto e = 0 by at most three Gauss-Newton steps q' <- clip(q' + J_W^+ e) (J_W:
+J with the columns of the joints on a limit zeroed, so that they stay there) and kept if
+||e(q')|| <= ``tolerance`` and the merit phi + lambda^T e decreases (lambda = the first m
+entries of nu, the multipliers of J's m rows: to first order the merit is phi at the nearest
+point of the manifold, so an offset of up to ``tolerance`` off it does not decide the
+comparison). H is a BFGS estimate of the inverse Hessian on the tangent space, updated from
+the kept steps and the change of r (:func:`_bfgs_update`) and reset to a gradient step of
+0.1 ``max_step`` whenever W changes. The descent ends converged when the test holds; after
+``refine`` steps, at the time budget, or once no decrease is found down to a step of 1e-9 rad,
+the step is returned unconverged (``converged=False``: a valid IK solution, with the reason and
+||r||_inf in its message). ``refine=0`` returns the first solution found, like TRAC-IK's Speed
+mode, with no optimality claim.
 """
 
 from __future__ import annotations
@@ -77,6 +94,8 @@ LAMBDA0 = 1e-2
 MAX_LAMBDA = 1e8
 #: Gauss-Newton corrections back onto the solution manifold per self-motion step.
 CORRECTIONS = 3
+#: A joint this close to a limit counts as on it in the self-motion's active set [rad or m].
+ON_LIMIT = 1e-9
 
 
 def rotation_log(rot: np.ndarray) -> np.ndarray:
@@ -218,6 +237,58 @@ def uniform_starts(
     return np.where(limited, box, np.asarray(near, dtype=float) + free)
 
 
+def active_set_kkt(
+    jac: np.ndarray,
+    gradient: np.ndarray,
+    q: np.ndarray,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    slack: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Projected gradient r, active set W, multipliers lambda of J's rows and projector N at q
+    (module docstring).
+
+    r = N g = g - A^T nu with nu = (A^+)^T g the least-squares multipliers of A = [J; e_i, i in
+    W] and N = I - A^+ A [phi units per joint unit]; W starts as the joints on a limit (within
+    ON_LIMIT of it) and drops the one whose multiplier has the wrong sign by most (nu_i < 0 at a
+    lower limit, nu_i > 0 at an upper one) while that is by more than ``slack``. Returns r (n,),
+    W as a boolean mask (n,), lambda (m,) and N (n, n).
+    """
+    n, m = q.shape[-1], jac.shape[0]
+    side = np.where(q <= lower + ON_LIMIT, 1.0, np.where(q >= upper - ON_LIMIT, -1.0, 0.0))
+    held = side != 0.0
+    eye = np.eye(n)
+    while True:
+        rows = np.concatenate([jac, eye[held]], axis=0)
+        inverse = np.linalg.pinv(rows)
+        nu = inverse.T @ gradient
+        if not held.any():
+            break
+        signed = np.full(n, np.inf)
+        signed[held] = side[held] * nu[m:]
+        worst = int(np.argmin(signed))
+        if signed[worst] >= -slack:
+            break
+        held[worst] = False
+    projector = eye - inverse @ rows
+    return projector @ gradient, held, nu[:m], projector
+
+
+def _bfgs_update(metric: np.ndarray, step: np.ndarray, change: np.ndarray) -> np.ndarray:
+    """BFGS update of an inverse-Hessian estimate H by a step s and gradient change y.
+
+    H' = (I - rho s y^T) H (I - rho y s^T) + rho s s^T, rho = 1 / (y^T s); the first update
+    rescales H to (y^T s / y^T y) I (Nocedal and Wright 2006, (6.17), (6.20)); where y^T s <=
+    1e-12 ||s|| ||y|| (no positive curvature seen) H is kept.
+    """
+    curvature = float(change @ step)
+    if curvature <= 1e-12 * float(np.linalg.norm(step) * np.linalg.norm(change)):
+        return metric
+    rho = 1.0 / curvature
+    left = np.eye(len(step)) - rho * np.outer(step, change)
+    return left @ metric @ left.T + rho * np.outer(step, step)
+
+
 @METHODS.register
 class LevenbergMarquardt(Method):
     """Damped Gauss-Newton on the SE(3) error with random restarts, then self-motion descent."""
@@ -234,6 +305,7 @@ class LevenbergMarquardt(Method):
         "damping": 1e-9,
         "max_step": 1.0,
         "refine": 50,
+        "optimality": 1e-6,
     }
     domains = {
         "tolerance": POSITIVE,
@@ -244,6 +316,7 @@ class LevenbergMarquardt(Method):
         "damping": NON_NEGATIVE,
         "max_step": POSITIVE,
         "refine": Interval(int, 0, None),
+        "optimality": POSITIVE,
     }
 
     # -- the search ---------------------------------------------------------------------------
@@ -352,59 +425,78 @@ class LevenbergMarquardt(Method):
 
     def _refine(
         self, problem: StepProblem, residual: Residual, q: np.ndarray, deadline: float
-    ) -> tuple[np.ndarray, int, str]:
-        """Projected gradient descent of phi on the solution manifold (module docstring)."""
+    ) -> tuple[np.ndarray, bool, str]:
+        """Projected quasi-Newton descent of phi on the solution manifold (module docstring).
+
+        Returns (q, whether the optimality test holds at q, what the descent did and why it
+        stopped); every q returned is a solution, ||e(q)|| <= ``tolerance``.
+        """
         model = problem.model
         lower, upper = model.lower, model.upper
-        n = model.n_joints
         tol = float(self.params["tolerance"])
+        optimality = float(self.params["optimality"])
         max_step = float(self.params["max_step"])
-        alpha = 0.1 * max_step
+        budget = int(self.params["refine"])
+        e, jac = residual.error(q), residual.jacobian(q)
         value = float(problem.cost(q))
-        jac = residual.jacobian(q)
         kept = 0
-        reason = "iteration budget"
-        for _ in range(int(self.params["refine"])):
-            if time.perf_counter() > deadline:
-                reason = "time budget"
-                break
+        metric = None  # the inverse-Hessian estimate H, reset when the active set changes
+        previous = None  # (step s, r, W) of the last kept step
+        for done in range(budget + 1):
             gradient = problem.cost_gradient(q)
-            at_limit = np.zeros(n, dtype=bool)
-            for _ in range(n + 1):  # grow the active set until no free joint is pushed out
-                rows = np.concatenate([jac, np.eye(n)[at_limit]], axis=0)
-                direction = -(gradient - np.linalg.pinv(rows) @ (rows @ gradient))
-                pushed = ((q <= lower) & (direction < -1e-15)) | (
-                    (q >= upper) & (direction > 1e-15)
-                )
-                if not (pushed & ~at_limit).any():
-                    break
-                at_limit |= pushed
-            size = float(np.max(np.abs(direction)))
-            if size <= 1e-9:
-                reason = "stationary on the manifold" + (" at a limit" if at_limit.any() else "")
+            bound = optimality * max(1.0, float(np.max(np.abs(gradient))))
+            r, held, lam, projector = active_set_kkt(jac, gradient, q, lower, upper, bound)
+            size = float(np.max(np.abs(r)))
+            if size <= bound:
+                limits = f", {int(held.sum())} joints held at a limit" if held.any() else ""
+                return q, True, f"{kept} descent steps kept, KKT test held{limits}"
+            if done == budget:
+                reason = f"the budget of {budget} steps"
                 break
-            trial = np.clip(q + alpha * direction / size, lower, upper)
-            free = ~at_limit
-            e_t = residual.error(trial)
-            for _ in range(CORRECTIONS):
-                if float(np.linalg.norm(e_t)) <= tol:
-                    break
-                jac_t = residual.jacobian(trial) * free  # the joints at a limit stay there
-                correction = np.linalg.lstsq(jac_t, e_t, rcond=None)[0]
-                trial = np.clip(trial + correction, lower, upper)
+            if time.perf_counter() > deadline:
+                reason = "the time budget"
+                break
+            if previous is not None and np.array_equal(previous[2], held):
+                metric = _bfgs_update(metric, previous[0], r - previous[1])
+            else:  # the first step, or a new active set: a gradient step of 0.1 max_step
+                metric = np.eye(len(q)) * (0.1 * max_step / size)
+            direction = -projector @ (metric @ r)
+            largest = float(np.max(np.abs(direction)))
+            t = min(1.0, max_step / largest)
+            merit = value + float(lam @ e)
+            while True:
+                trial = np.clip(q + t * direction, lower, upper)
+                # the held joints, and those the step took onto a limit, stay there
+                free = (trial > lower) & (trial < upper)
                 e_t = residual.error(trial)
-            trial_value = float(problem.cost(trial))
-            if float(np.linalg.norm(e_t)) <= tol and trial_value < value:
-                q, value = trial, trial_value
-                jac = residual.jacobian(q)
-                alpha = min(2.0 * alpha, max_step)
-                kept += 1
-            else:
-                alpha *= 0.25
-                if alpha < 1e-9:
-                    reason = "step below 1e-9"
+                for _ in range(CORRECTIONS):
+                    if float(np.linalg.norm(e_t)) <= tol:
+                        break
+                    correction = np.linalg.lstsq(residual.jacobian(trial) * free, e_t, rcond=None)
+                    trial = np.clip(trial + correction[0], lower, upper)
+                    e_t = residual.error(trial)
+                if float(np.linalg.norm(e_t)) <= tol:
+                    trial_value = float(problem.cost(trial))
+                    if trial_value + float(lam @ e_t) < merit:
+                        break
+                t *= 0.25
+                if t * largest < 1e-9:
                     break
-        return q, kept, reason
+            if t * largest < 1e-9:
+                reason = "no decrease down to a step of 1e-9"
+                break
+            previous = (trial - q, r, held)
+            q, e, value = trial, e_t, trial_value
+            jac = residual.jacobian(q)
+            kept += 1
+        return (
+            q,
+            False,
+            (
+                f"{kept} descent steps kept, stopped by {reason} before its KKT test held "
+                f"(||r||_inf {size:.3g} > {bound:.3g})"
+            ),
+        )
 
     def step(self, problem: StepProblem) -> StepResult:
         model = problem.model
@@ -437,6 +529,6 @@ class LevenbergMarquardt(Method):
             )
         message = f"solved in search {searches}"
         if int(self.params["refine"]) > 0:
-            q, kept, reason = self._refine(problem, residual, q, deadline)
-            message += f"; self-motion: {kept} descent steps kept, stopped by {reason}"
-        return StepResult(q, converged=True, iterations=evaluations, message=message)
+            q, converged, descent = self._refine(problem, residual, q, deadline)
+            message += f"; self-motion: {descent}"
+        return StepResult(q, converged=converged, iterations=evaluations, message=message)

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy.optimize import lsq_linear
 
 from bench.errors import ConfigError
 from bench.manipulator import MANIPULATORS, Manipulator
@@ -15,6 +16,7 @@ from bench.method import METHODS
 from bench.objectives import OBJECTIVES
 from bench.problem import State, build_step
 from bench.run.config import Scenario
+from bench.run.reference import BELOW_REFERENCE_TOL, GAP_TARGETS
 from bench.run.scenario import run_scenario
 from bench.testing import check_method
 from bench.trajectory import TaskSample
@@ -57,6 +59,32 @@ def _rotation_angle(a: np.ndarray, b: np.ndarray) -> float:
     r = a.T @ b
     vee = np.array([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]])
     return float(np.arctan2(0.5 * np.linalg.norm(vee), 0.5 * (np.trace(r) - 1.0)))
+
+
+def _kkt_residual(model: Manipulator, objective, q: np.ndarray) -> tuple[float, float]:
+    """(||g - J^T lambda - mu||_2 minimised over the KKT multipliers, its bound) at q.
+
+    Independent of the method's code: J = [f_q; g_q] from the model, the joints within 1e-9
+    of a limit on it, and the multipliers by bounded least squares (scipy's lsq_linear), mu_i
+    >= 0 at a lower limit and <= 0 at an upper one, each sign relaxed by the method's tolerance
+    eps = optimality max(1, ||g||_inf). The method's own multipliers are among those, with
+    ||r||_inf <= eps, so the minimum is at most sqrt(n) eps: the bound returned.
+    """
+    n = model.n_joints
+    grad = objective.gradient(model, "position", q, 0 * q, q)
+    jac = model.task_jacobian(q)
+    if model.n_loops:
+        jac = np.concatenate([jac, model.loop_closure_jacobian(q)], axis=0)
+    eps = LevenbergMarquardt.parameters["optimality"] * max(1.0, float(np.abs(grad).max()))
+    at_lower, at_upper = q <= model.lower + 1e-9, q >= model.upper - 1e-9
+    rows = np.concatenate([jac, np.eye(n)[at_lower | at_upper]], axis=0)
+    m = jac.shape[0]
+    low = np.full(rows.shape[0], -np.inf)
+    high = np.full(rows.shape[0], np.inf)
+    low[m:] = np.where(at_lower, -eps, -np.inf)[at_lower | at_upper]
+    high[m:] = np.where(at_upper, eps, np.inf)[at_lower | at_upper]
+    fit = lsq_linear(rows.T, grad, bounds=(low, high), method="bvls", tol=1e-14)
+    return float(np.linalg.norm(rows.T @ fit.x - grad)), float(np.sqrt(n) * eps)
 
 
 def test_rotation_log_inverts_rodrigues_up_to_pi():
@@ -175,13 +203,12 @@ def test_self_motion_descent_lowers_the_objective_and_stays_on_the_target():
     assert phi(better.solution) < phi(first.solution) - 1e-3
     assert np.linalg.norm(model.task(better.solution) - target) <= 1e-9
     assert np.all(better.solution >= model.lower) and np.all(better.solution <= model.upper)
-    # at the end, the objective's gradient has no component along the self-motion
-    # (or the descent stopped at a limit)
-    jac = model.task_jacobian(better.solution)
-    grad = objective.gradient(model, "position", seed, 0 * seed, better.solution)
-    free = (better.solution > model.lower + 1e-6) & (better.solution < model.upper - 1e-6)
-    projected = grad - np.linalg.pinv(jac) @ (jac @ grad)
-    assert "stationary" in better.message or not free.all() or np.abs(projected).max() < 1e-3
+    # converged means its KKT test held: checked here independently of its code
+    assert "KKT test held" in better.message
+    residual, bound = _kkt_residual(model, objective, better.solution)
+    assert residual <= bound, (residual, bound)
+    # and the first solution, with no descent, is not such a point (the test can fail)
+    assert _kkt_residual(model, objective, first.solution)[0] > bound
 
 
 def test_an_unreachable_target_is_an_unconverged_step_inside_the_limits():
@@ -261,7 +288,7 @@ def test_lockstep_batches_solve_like_single_searches():
 
 def test_self_motion_descent_reaches_the_certified_optimum_on_the_thesis_model():
     # The potential-energy optimum of the thesis model has s1 on its limit (README): the
-    # descent holds it there (the active set) and reaches the global reference's value.
+    # descent holds it there (the active set) until its KKT test holds, at every step.
     scenario = Scenario(
         "thesis-planar-4dof",
         "thesis-trajectory-1[steps=8]",
@@ -271,6 +298,28 @@ def test_self_motion_descent_reaches_the_certified_optimum_on_the_thesis_model()
         0,
     )
     steps, summary = run_scenario(scenario)
+    # the framework's verdict: every step converged (= its KKT test held) and feasible
     assert summary["status"] == "ok", summary["reason"]
     assert summary["reference"]
-    assert np.max(np.abs(steps["optimality_gap"])) < 1e-5
+    model = MANIPULATORS.create("thesis-planar-4dof")
+    objective = OBJECTIVES.create("potential")
+    names = [f"q_{joint.name}" for joint in model.joints]
+    for k in range(len(steps["step"])):
+        q = np.array([steps[name][k] for name in names])
+        residual, bound = _kkt_residual(model, objective, q)
+        assert residual <= bound, (k, residual, bound)
+        assert q[names.index("q_s1")] >= model.upper[names.index("q_s1")] - 1e-9
+        # the scales the gap bound below uses
+        assert np.abs(objective.gradient(model, "position", q, 0 * q, q)).max() < 300
+        assert steps["objective_value"][k] > 700
+    # Graded against the certified reference: never below it (that would be a failed
+    # certificate), and within the framework's tightest gap target. A KKT point to eps =
+    # 1e-6 max(1, ||g||_inf) lies, near a minimum of reduced curvature c, at most
+    # ||r||^2 / (2 c) <= (sqrt(n) eps)^2 / (2 c) above it: with ||g||_inf < 300 J per rad
+    # or m and phi > 700 J here (asserted above), below 1e-6 relative for any c above
+    # 5e-4 J per rad^2; the rest of the gap is this answer's and the reference's offsets
+    # from the manifold (<= 1e-9 m), worth ||lambda|| 1e-9, also far below.
+    gap = np.asarray(steps["optimality_gap"])
+    assert np.all(gap >= -BELOW_REFERENCE_TOL), gap
+    assert np.all(gap <= GAP_TARGETS[0]), gap
+    assert summary[f"gap_within_{GAP_TARGETS[0]:g}"] == 1.0
