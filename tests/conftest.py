@@ -20,6 +20,26 @@ def pytest_configure(config: pytest.Config) -> None:
         config._rrbench_cache = directory  # type: ignore[attr-defined]
 
 
+def pytest_report_header(config: pytest.Config) -> str:
+    """Which BLAS kernel and thread count this run's linear algebra used (the last bits of a
+    result depend on them: OPENBLAS_CORETYPE, OPENBLAS_NUM_THREADS), from threadpoolctl."""
+    import scipy.linalg  # noqa: F401  (loads scipy's own BLAS beside numpy's)
+
+    try:
+        from threadpoolctl import threadpool_info
+    except ImportError:
+        return "blas: threadpoolctl not installed, kernel unknown"
+    found = sorted(
+        {
+            f"{info.get('internal_api')} {info.get('version')} {info.get('architecture')}, "
+            f"{info.get('num_threads')} threads"
+            for info in threadpool_info()
+            if info.get("user_api") == "blas"
+        }
+    )
+    return "blas: " + ("; ".join(found) or "none found")
+
+
 def pytest_unconfigure(config: pytest.Config) -> None:
     import os
     import shutil

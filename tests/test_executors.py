@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import json
 import os
+import platform
 import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
 from run_tables import untimed_tables
@@ -19,6 +21,7 @@ from bench.run.config import load_config, parse_config
 from bench.run.dask_backend import DaskExecutor
 from bench.run.executors import make_executor
 from bench.run.local import ProcessExecutor, SerialExecutor, kill_grace
+from bench.run.reference import GAP_TARGETS
 
 PLUGINS = Path(__file__).parent / "plugins"
 ROOT = Path(__file__).resolve().parents[1]
@@ -116,6 +119,115 @@ def test_inline_run_of_the_cli_gives_identical_tables(identity_config, serial_ta
     )
     assert done.returncode == 0, done.stderr
     _assert_same_tables(tmp_path, serial_tables)
+
+
+_KERNEL = """import numpy, scipy.linalg, threadpoolctl
+print(",".join(sorted({i["architecture"] for i in threadpoolctl.threadpool_info()
+                       if i.get("internal_api") == "openblas"})))"""
+
+
+def _kernel(coretype: str | None) -> str:
+    """The OpenBLAS kernels numpy and scipy run with OPENBLAS_CORETYPE=coretype, by name."""
+    env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_CORETYPE"}
+    if coretype is not None:
+        env["OPENBLAS_CORETYPE"] = coretype
+    done = subprocess.run(
+        [sys.executable, "-c", _KERNEL], env=env, capture_output=True, text=True, timeout=120
+    )
+    return done.stdout.strip() if done.returncode == 0 else ""
+
+
+def _other_kernel() -> tuple[str, str] | None:
+    """(OPENBLAS_CORETYPE, kernel name) of a kernel this CPU runs other than this process's."""
+    pytest.importorskip("threadpoolctl")
+    if platform.machine().lower() not in ("x86_64", "amd64"):
+        return None
+    try:
+        flags = set(Path("/proc/cpuinfo").read_text().split())
+    except OSError:
+        flags = set()
+    here = _kernel(os.environ.get("OPENBLAS_CORETYPE"))
+    # Prescott (SSE3) runs on every x86-64 CPU; Haswell needs AVX2 and FMA
+    candidates = ["Prescott"] + (["Haswell"] if {"avx2", "fma"} <= flags else [])
+    for coretype in candidates:
+        name = _kernel(coretype)
+        if name and name != here:
+            return coretype, name
+    return None
+
+
+#: Summary and step columns the verdict tests, and the declared tolerance each is held to
+#: across BLAS kernels (a column of tolerances, or the tightest gap target).
+_WITHIN = {
+    "max_task_error": "tolerance_task",
+    "rms_task_error": "tolerance_task",
+    "max_loop_residual": "tolerance_loop",
+    "worst_limit_violation": "tolerance_limit",
+    "max_equation_residual": "tolerance_equation",
+    "median_gap": GAP_TARGETS[0],
+    "max_gap": GAP_TARGETS[0],
+    "task_error": "tolerance_task",
+    "loop_residual": "tolerance_loop",
+    "limit_violation": "tolerance_limit",
+    "equation_residual": "tolerance_equation",
+    "optimality_gap": GAP_TARGETS[0],
+}
+#: The verdicts themselves, which must agree exactly.
+_VERDICTS = (
+    "status",
+    "steps_done",
+    "limit_violations",
+    "infeasible_steps",
+    "below_reference_steps",
+    "feasible_fraction",
+    "converged_fraction",
+    "graded_fraction",
+    *(f"gap_within_{target:g}" for target in GAP_TARGETS),
+    "converged",
+    "feasible",
+    "infeasible_test",
+    "below_reference",
+)
+
+
+def test_another_blas_kernel_gives_the_same_verdicts_within_the_tolerances(
+    identity_config, serial_tables, tmp_path
+):
+    """Bit for bit holds on one kernel; across kernels (OPENBLAS_CORETYPE) the last bits of
+    every linear solve move, so the verdicts must agree and the numbers they test be within
+    the declared tolerances, objective values within the tightest gap target."""
+    other = _other_kernel()
+    if other is None:
+        pytest.skip("no second OpenBLAS kernel runs on this machine")
+    coretype, name = other
+    done = subprocess.run(
+        [sys.executable, "-m", "bench.cli", "run", str(identity_config), "--out", str(tmp_path)]
+        + ["--no-report", "--executor", "inline", "--quiet"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=ROOT,
+        env={**os.environ, "OPENBLAS_CORETYPE": coretype},
+    )
+    assert done.returncode == 0, done.stderr
+    for got, want in zip(untimed_tables(tmp_path), serial_tables, strict=True):
+        assert list(got.columns) == list(want.columns)
+        for column in [c for c in _VERDICTS if c in want]:
+            assert got[column].tolist() == want[column].tolist(), (name, column)
+        for column, tolerance in _WITHIN.items():
+            if column not in want:
+                continue
+            if isinstance(tolerance, str):  # the run's declared tolerance
+                tolerance = float(serial_tables[0][tolerance].max())
+            a, b = got[column].to_numpy(float), want[column].to_numpy(float)
+            assert np.array_equal(np.isnan(a), np.isnan(b)), (name, column)
+            diff = np.abs(a - b)[~np.isnan(b)]
+            assert np.all(diff <= tolerance), (name, column, diff.max(), tolerance)
+        for column in ("objective_value", "reference_value", "objective_final"):
+            if column in want:
+                a, b = got[column].to_numpy(float), want[column].to_numpy(float)
+                scale = np.maximum(1.0, np.abs(b))
+                assert np.all(np.abs(a - b) <= GAP_TARGETS[0] * scale), (name, column)
 
 
 def test_dask_cluster_gives_identical_tables(identity_config, serial_tables, tmp_path):

@@ -27,8 +27,11 @@ A worker that dies (a crash in compiled code, ``os._exit``) records its
 scenario as ``error``. The run goes on either way.
 
 Results are the same, bit for bit except the timing columns, whichever executor
-ran them: a scenario is a pure function of its description and seed
-(:func:`bench.run.scenario.run_scenario`), and the parent writes every file.
+ran them, on one machine with the same BLAS kernel and thread count: a scenario is a
+pure function of its description and seed (:func:`bench.run.scenario.run_scenario`),
+and the parent writes every file. Another BLAS kernel (``OPENBLAS_CORETYPE``) moves
+the last bits of the linear algebra; the verdicts agree and the numbers they test
+stay within the declared tolerances.
 
 The parts, each a module of this package, none of which imports the runner:
 

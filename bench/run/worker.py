@@ -12,7 +12,8 @@ change is put back (:class:`ProcessState`). BLAS thread pools are limited to one
 per worker (``OMP_NUM_THREADS`` and friends, unless set, :func:`worker_environment`): the
 workers do not oversubscribe the cores, and since the thread count changes the last bits
 of a linear solve, every executor computes the same numbers (``rrbench run`` sets the
-same for an inline run).
+same for an inline run), given the same BLAS kernel: the workers inherit
+``OPENBLAS_CORETYPE``, which also changes the last bits.
 
 The entry points are :func:`subprocess_worker_main` (a fresh interpreter started with
 :data:`BOOTSTRAP`) and :func:`forked_worker_main` (a fork of the fork server of
