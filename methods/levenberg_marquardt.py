@@ -274,16 +274,20 @@ def active_set_kkt(
     return projector @ gradient, held, nu[:m], projector
 
 
-def _bfgs_update(metric: np.ndarray, step: np.ndarray, change: np.ndarray) -> np.ndarray:
+def _bfgs_update(
+    metric: np.ndarray, step: np.ndarray, change: np.ndarray, first: bool
+) -> np.ndarray:
     """BFGS update of an inverse-Hessian estimate H by a step s and gradient change y.
 
-    H' = (I - rho s y^T) H (I - rho y s^T) + rho s s^T, rho = 1 / (y^T s); the first update
-    rescales H to (y^T s / y^T y) I (Nocedal and Wright 2006, (6.17), (6.20)); where y^T s <=
-    1e-12 ||s|| ||y|| (no positive curvature seen) H is kept.
+    H' = (I - rho s y^T) H (I - rho y s^T) + rho s s^T, rho = 1 / (y^T s); the ``first``
+    update after a reset starts from H = (y^T s / y^T y) I instead (Nocedal and Wright 2006,
+    (6.17), (6.20)); where y^T s <= 1e-12 ||s|| ||y|| (no positive curvature seen) H is kept.
     """
     curvature = float(change @ step)
     if curvature <= 1e-12 * float(np.linalg.norm(step) * np.linalg.norm(change)):
         return metric
+    if first:
+        metric = np.eye(len(step)) * (curvature / float(change @ change))
     rho = 1.0 / curvature
     left = np.eye(len(step)) - rho * np.outer(step, change)
     return left @ metric @ left.T + rho * np.outer(step, step)
@@ -441,6 +445,7 @@ class LevenbergMarquardt(Method):
         value = float(problem.cost(q))
         kept = 0
         metric = None  # the inverse-Hessian estimate H, reset when the active set changes
+        updates = 0  # BFGS updates of H since its reset
         previous = None  # (step s, r, W) of the last kept step
         for done in range(budget + 1):
             gradient = problem.cost_gradient(q)
@@ -457,9 +462,11 @@ class LevenbergMarquardt(Method):
                 reason = "the time budget"
                 break
             if previous is not None and np.array_equal(previous[2], held):
-                metric = _bfgs_update(metric, previous[0], r - previous[1])
+                metric = _bfgs_update(metric, previous[0], r - previous[1], updates == 0)
+                updates += 1
             else:  # the first step, or a new active set: a gradient step of 0.1 max_step
                 metric = np.eye(len(q)) * (0.1 * max_step / size)
+                updates = 0
             direction = -projector @ (metric @ r)
             largest = float(np.max(np.abs(direction)))
             t = min(1.0, max_step / largest)
