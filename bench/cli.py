@@ -456,7 +456,7 @@ def _record_report_time(out: Path, seconds: float) -> str:
 def _run(args: argparse.Namespace) -> int:
     from bench.run.config import DEFAULT_CONFIG, load_config
     from bench.run.executors import make_executor
-    from bench.run.runner import default_run_dir, run
+    from bench.run.runner import default_run_dir, load_warning, run
     from bench.run.worker import import_plugin_modules
 
     if args.timeout is not None and not (math.isfinite(args.timeout) and args.timeout > 0):
@@ -506,6 +506,9 @@ def _run(args: argparse.Namespace) -> int:
     print(not_ok_summary(summary), end="")
     for line in verdict_warnings(summary):
         print(f"rrbench: warning: {line}", file=sys.stderr)
+    loaded = load_warning(json.loads(summary.attrs.get("environment", "{}")))
+    if loaded:
+        print(f"rrbench: warning: {loaded}", file=sys.stderr)
     print(f"\nrun directory: {out}")
     if not args.no_report:
         from bench.report import write_report

@@ -98,6 +98,8 @@ class Resolution:
     evaluations: np.ndarray
     wall_time: np.ndarray
     messages: list[str]
+    #: CPU time of each step [s]: this process's, all its threads (``time.process_time``).
+    cpu_time: np.ndarray = field(default_factory=lambda: np.zeros(0))
     #: How the run ended (a :class:`~bench.core.Status`).
     status: str = Status.OK
     reason: str = ""
@@ -125,6 +127,22 @@ class Method(Plugin):
     #: budget, racing threads: TRAC-IK); the conformance kit then checks that two runs
     #: under one seed reach the same statuses rather than the same states.
     deterministic: ClassVar[bool] = True
+
+    #: The parameter that holds a wall-clock budget [s] (TRAC-IK's ``timeout``), or "" for
+    #: none: where it is > 0 (:meth:`wall_clock_budgeted`) the answers depend on how much of
+    #: the CPU the method gets, and the runner runs its scenarios with no other scenario
+    #: beside them (:func:`bench.run.runner.runs_alone`).
+    wall_clock_budget: ClassVar[str] = ""
+
+    def wall_clock_budgeted(self) -> bool:
+        """Whether this instance's answers are bounded by a wall-clock budget > 0."""
+        key = self.wall_clock_budget
+        if not key:
+            return False
+        try:
+            return float(self.params.get(key, 0.0)) > 0  # type: ignore[arg-type]
+        except (TypeError, ValueError):
+            return False
 
     #: Parameters of the shared integrator, added to every method that supports a
     #: velocity or acceleration level: task-space feedback gain K [1/s] (closed-loop
@@ -231,6 +249,7 @@ class Method(Plugin):
             evaluations=np.zeros(steps, dtype=int),
             wall_time=np.full(steps, np.nan),
             messages=[""] * steps,
+            cpu_time=np.full(steps, np.nan),
         )
         if trajectory.independent and level != "position":
             res.status = Status.ERROR
@@ -277,13 +296,14 @@ class Method(Plugin):
                 integrator=integrator if level == "acceleration" else "explicit",
             )
             problem = handed_problem(problem, handed)
-            tic = time.perf_counter()
+            cpu, tic = time.process_time(), time.perf_counter()
             try:
                 out = self.step(problem)
             except (Exception, SystemExit) as exc:
                 res.status, res.reason = Status.ERROR, f"step {k}: {_exception_text(exc)}"
                 break
             res.wall_time[k] = time.perf_counter() - tic
+            res.cpu_time[k] = time.process_time() - cpu
             checked = _check_result(out, n)  # u is a copy: the method keeps no handle
             if isinstance(checked, str):
                 res.status, res.reason = Status.INVALID, f"step {k}: {checked}"

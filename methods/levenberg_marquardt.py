@@ -80,6 +80,7 @@ from __future__ import annotations
 
 import math
 import time
+from typing import ClassVar
 
 import numpy as np
 
@@ -300,6 +301,8 @@ class LevenbergMarquardt(Method):
     name = "levenberg-marquardt"
     description = "Levenberg-Marquardt IK on the SE(3) error, random restarts, self-motion descent"
     levels = ("position",)
+    #: Its ``timeout``, when > 0, is a wall-clock budget [s]: its scenarios then run alone.
+    wall_clock_budget: ClassVar[str] = "timeout"
     parameters = {
         "tolerance": 1e-9,
         "timeout": 0.0,

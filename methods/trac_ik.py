@@ -160,6 +160,8 @@ class TracIK(Method):
     deterministic: ClassVar[bool] = False
     #: Distributions of the robots extra it needs (a urdf model runs on Pinocchio).
     requirements: ClassVar[tuple[str, ...]] = ("pytracik", "pin")
+    #: Its ``timeout`` is a wall-clock budget [s]: its scenarios run alone (bench.run.runner).
+    wall_clock_budget: ClassVar[str] = "timeout"
     parameters = {
         "solve_type": "Speed",
         "timeout": 0.005,

@@ -120,6 +120,7 @@ def test_slower_beyond_the_noise_band_is_a_regression(runs, tmp_path):
     slow = _copy(runs / "a", tmp_path / "slow")
     steps = pd.read_parquet(slow / "steps.parquet")
     steps["wall_time"] *= 100.0
+    steps["cpu_time"] *= 100.0
     steps.to_parquet(slow / "steps.parquet", index=False)
     comparison = compare_runs(runs / "a", slow)
     for c in comparison.common:
@@ -129,12 +130,22 @@ def test_slower_beyond_the_noise_band_is_a_regression(runs, tmp_path):
         assert slower or c.noise_band > 49  # eight steps may spread that much, not more
     ignored = compare_runs(runs / "a", slow, Thresholds(time_factor=float("inf")))
     assert ignored.regressed == []
-    # the band: the per-step spread (IQR / median) of each run, combined
+    # the band: the per-step spread (IQR / median) of each run, combined, of the steadier
+    # clock (wall or CPU time, the smaller band)
     a = pd.read_parquet(runs / "a" / "steps.parquet")
-    wall = a[a["method"] == "slsqp"]["wall_time"].to_numpy()
-    q1, med, q3 = np.percentile(wall, [25, 50, 75])
+    bands = {}
+    for clock in ("wall_time", "cpu_time"):
+        q1, med, q3 = np.percentile(a[a["method"] == "slsqp"][clock].to_numpy(), [25, 50, 75])
+        bands[clock] = max(0.05, np.hypot(1, 1) * (q3 - q1) / med)
     c = {c.identity["method"]: c for c in comparison.common}["slsqp"]
-    assert c.noise_band == pytest.approx(max(0.05, np.hypot(1, 1) * (q3 - q1) / med))
+    assert c.noise_band == pytest.approx(bands[c.clock]) == pytest.approx(min(bands.values()))
+    # wall time alone slower (waiting for a core): CPU time, if steadier, says it is not
+    waited = _copy(runs / "a", tmp_path / "waited")
+    steps = pd.read_parquet(waited / "steps.parquet")
+    steps["wall_time"] *= 100.0
+    steps.to_parquet(waited / "steps.parquet", index=False)
+    for c in compare_runs(runs / "a", waited).common:
+        assert c.time_ratio == pytest.approx(1.0 if c.clock == "cpu_time" else 100.0)
 
 
 def test_changed_code_and_lost_feasibility_are_reported(runs, tmp_path):

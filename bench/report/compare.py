@@ -20,7 +20,11 @@ scenario:
   recorded feasibility;
 - ``time_ratio`` = median step time B / median step time A, with its noise band
   ``band = max(MIN_BAND, hypot(s_A, s_B))``, where s = IQR / median of the
-  scenario's per-step wall times in that run: the spread of repeated steps.
+  scenario's per-step times in that run: the spread of repeated steps. The clock
+  (``clock``) is the steadier of the two each step records, wall time or CPU time
+  (``cpu_time``: the process's, all threads), the one of the smaller band: on a
+  loaded machine a step's wall time includes waiting for a core, its CPU time does
+  not (runs made before CPU time was recorded: wall time).
 
 With ``--fail-on-regression`` the command exits 1 when some common scenario
 regressed beyond the thresholds of :class:`Thresholds` (see there), else 0; the
@@ -54,6 +58,8 @@ STATUS_RANK = {
 }
 #: Gap targets compared (the summary's ``gap_within_T`` columns, see bench.run.reference).
 GAP_COLUMNS = ("gap_within_1e-06", "gap_within_0.0001", "gap_within_0.01")
+#: The per-step time columns a time ratio may compare: wall time, then CPU time [s].
+CLOCKS = ("wall_time", "cpu_time")
 #: Smallest relative noise band of a time ratio: the two-core machine's timer jitter.
 MIN_BAND = 0.05
 
@@ -91,6 +97,8 @@ class ScenarioComparison:
     median_step_time: tuple[float, float]
     time_ratio: float
     noise_band: float
+    #: The step-time column the time ratio compares (:data:`CLOCKS`): the steadier.
+    clock: str = "wall_time"
     regressions: list[str] = field(default_factory=list)
 
     @property
@@ -153,7 +161,8 @@ class RunTables:
 
     path: Path
     summary: Any  # pandas.DataFrame, indexed by the scenario label
-    step_spread: dict[str, tuple[float, float]]  # label -> (median, IQR) of step times [s]
+    #: label -> {clock: (median, IQR) of its step times [s]}, for each clock of CLOCKS recorded
+    step_spread: dict[str, dict[str, tuple[float, float]]]
     step_feasible: dict[str, float]  # label -> fraction of feasible steps (if recorded)
 
 
@@ -184,7 +193,7 @@ def load_run(run_dir: Path) -> RunTables:
                 import pyarrow.parquet as pq
 
                 present = set(pq.read_schema(path).names)
-                wanted = [c for c in ("scenario", "wall_time", "feasible") if c in present]
+                wanted = [c for c in ("scenario", *CLOCKS, "feasible") if c in present]
                 tables[name] = pd.read_parquet(path, columns=wanted)
             else:
                 tables[name] = pd.read_parquet(path)
@@ -199,15 +208,19 @@ def load_run(run_dir: Path) -> RunTables:
         raise _damaged(run_dir / "steps.parquet", "no column scenario or wall_time")
     if summary["scenario"].duplicated().any():
         raise _damaged(run_dir / "summary.parquet", "a scenario appears twice")
-    spread: dict[str, tuple[float, float]] = {}
+    spread: dict[str, dict[str, tuple[float, float]]] = {}
     feasible: dict[str, float] = {}
     if len(steps):
         for label, group in steps.groupby("scenario", sort=False):
-            wall = group["wall_time"].to_numpy(dtype=float)
-            wall = wall[np.isfinite(wall)]
-            if wall.size:
-                q1, med, q3 = np.percentile(wall, [25, 50, 75])
-                spread[str(label)] = (float(med), float(q3 - q1))
+            clocks = spread.setdefault(str(label), {})
+            for clock in CLOCKS:
+                if clock not in group:
+                    continue
+                times = group[clock].to_numpy(dtype=float)
+                times = times[np.isfinite(times)]
+                if times.size:
+                    q1, med, q3 = np.percentile(times, [25, 50, 75])
+                    clocks[clock] = (float(med), float(q3 - q1))
             if "feasible" in group:
                 feasible[str(label)] = float(np.mean(group["feasible"].to_numpy(dtype=bool)))
     return RunTables(run_dir, summary.set_index("scenario", drop=False), spread, feasible)
@@ -233,6 +246,29 @@ def _feasible(run: RunTables, label: str, row: Any) -> float:
     return _number(row, "feasible_fraction")
 
 
+def _steadier_ratio(
+    a: dict[str, tuple[float, float]], b: dict[str, tuple[float, float]]
+) -> tuple[str, tuple[float, float], float, float]:
+    """(clock, (median A, median B), ratio B / A, noise band) of the clock of :data:`CLOCKS`
+    that both runs recorded with the smaller band (wall time where neither has a band)."""
+    best: tuple[str, tuple[float, float], float, float] = (
+        "wall_time",
+        (a.get("wall_time", (math.nan,))[0], b.get("wall_time", (math.nan,))[0]),
+        math.nan,
+        math.nan,
+    )
+    for clock in CLOCKS:
+        if clock not in a or clock not in b:
+            continue
+        (med_a, iqr_a), (med_b, iqr_b) = a[clock], b[clock]
+        if not (med_a > 0 and med_b > 0):
+            continue
+        band = max(MIN_BAND, math.hypot(iqr_a / med_a, iqr_b / med_b))
+        if not band >= best[3]:  # smaller, or the first with a band (NaN compares False)
+            best = (clock, (med_a, med_b), med_b / med_a, band)
+    return best
+
+
 def compare_scenario(
     a: RunTables, b: RunTables, label_a: str, label_b: str, thresholds: Thresholds
 ) -> ScenarioComparison:
@@ -247,12 +283,9 @@ def compare_scenario(
         if col in row_a.index or col in row_b.index
     }
     feasible = (_feasible(a, label_a, row_a), _feasible(b, label_b, row_b))
-    med_a, iqr_a = a.step_spread.get(label_a, (math.nan, math.nan))
-    med_b, iqr_b = b.step_spread.get(label_b, (math.nan, math.nan))
-    ratio = med_b / med_a if med_a > 0 else math.nan
-    spread_a = iqr_a / med_a if med_a > 0 else math.nan
-    spread_b = iqr_b / med_b if med_b > 0 else math.nan
-    band = max(MIN_BAND, math.hypot(spread_a, spread_b)) if med_a > 0 and med_b > 0 else math.nan
+    clock, (med_a, med_b), ratio, band = _steadier_ratio(
+        a.step_spread.get(label_a, {}), b.step_spread.get(label_b, {})
+    )
 
     found = []
     if _rank(status[1]) > _rank(status[0]):
@@ -282,6 +315,7 @@ def compare_scenario(
         time_ratio=ratio,
         noise_band=band,
         regressions=found,
+        clock=clock,
     )
 
 
@@ -352,6 +386,7 @@ def format_comparison(comparison: Comparison, width: int | None = None) -> str:
         name = " | ".join(str(c.identity[k]) for k in varying) or c.identity["method"]
         gap = c.gaps.get("gap_within_1e-06", (math.nan, math.nan))
         time = "-" if math.isnan(c.time_ratio) else f"{c.time_ratio:.2f}±{c.noise_band:.2f}"
+        time += " cpu" if c.clock == "cpu_time" and time != "-" else ""
         verdict = "REGRESSED" if c.regressions else "ok"
         if c.key_changed:
             verdict += " (code changed)"
@@ -406,7 +441,8 @@ regression thresholds (with --fail-on-regression, exit 1 if any common scenario)
   objective rise      (I_B - I_A) / max(1, |I_A|) > --max-objective-rise (default 1e-4),
                       I the objective integral
   slower              median step time B / A > 1 + --time-factor (default 2) x band,
-                      band = max(0.05, hypot(IQR/median of A's step times, of B's))
+                      band = max(0.05, hypot(IQR/median of A's step times, of B's)),
+                      of wall or CPU time, whichever has the smaller band ("cpu")
 
 Scenarios are matched on method, manipulator, trajectory, level, objective and
 seed; "code changed" marks a scenario whose cache key differs (a plugin's source

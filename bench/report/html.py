@@ -311,6 +311,23 @@ def _failures_html(run: Run) -> str:
     )
 
 
+def _load_text(env: dict, summary: Any) -> str:
+    """The run's 1-minute load averages (start, end, and around the scenarios run alone),
+    the warning of :func:`bench.run.runner.load_warning`, and how many scenarios ran alone."""
+    from bench.run.runner import load_warning
+
+    load = env.get("load_average") or {}
+    names = {"start": "start", "alone_start": "alone from", "alone_end": "to", "end": "end"}
+    parts = [f"{label} {load[k][0]:.2f}" for k, label in names.items() if load.get(k)]
+    text = ", ".join(parts) or "-"
+    if "ran_alone" in summary:
+        alone = int(summary["ran_alone"].fillna(False).astype(bool).sum())
+        if alone:
+            text += f"; {alone} scenario(s) under a wall-clock budget ran alone"
+    warning = load_warning(env)
+    return f"{text}. Warning: {warning}" if warning else text
+
+
 def _metadata_html(run: Run) -> str:
     env = run.environment
     versions = env.get("versions") or {}
@@ -344,6 +361,7 @@ def _metadata_html(run: Run) -> str:
                 if v
             ),
         ),
+        ("load average", _load_text(env, run.summary)),
         ("run directory", str(run.directory)),
     ]
     grid = "".join(f"<dt>{esc(k)}</dt><dd>{esc(v)}</dd>" for k, v in items)

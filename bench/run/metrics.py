@@ -157,6 +157,8 @@ def step_table(
     for i, joint in enumerate(model.active):
         cols[f"tau_{model.joint_names[joint]}"] = tau[:, i]
     cols["wall_time"] = resolution.wall_time[:k]
+    cpu = resolution.cpu_time
+    cols["cpu_time"] = cpu[:k] if len(cpu) >= k else np.full(k, np.nan)
     cols["iterations"] = resolution.iterations[:k]
     cols["evaluations"] = resolution.evaluations[:k]
     cols["converged"] = resolution.converged[:k]
@@ -293,6 +295,7 @@ def summarize(
     k = resolution.steps_done
     err = steps["task_error"]
     wall = steps["wall_time"]
+    cpu = steps["cpu_time"]
     out: dict[str, Any] = {
         "status": resolution.status,
         "reason": resolution.reason,
@@ -309,6 +312,7 @@ def summarize(
         "objective_final": float(steps["objective_value"][-1]) if k else np.nan,
         "median_step_time": float(np.median(wall)) if k else np.nan,
         "p95_step_time": float(np.percentile(wall, 95)) if k else np.nan,
+        "median_step_cpu_time": float(np.median(cpu)) if k else np.nan,
         "total_time": float(np.sum(wall) + resolution.setup_time),
         "setup_time": float(resolution.setup_time),
         "converged_fraction": float(np.mean(steps["converged"])) if k else 0.0,

@@ -4,7 +4,9 @@ Layout of a run directory::
 
     config.toml          the config as given
     resolved.json        the expanded scenarios, each with its cache key
-    environment.json     versions, git commit, platform, date, wall time
+    environment.json     versions, git commit, platform, date, wall time, and the
+                         load averages at the start and the end of the run (and of
+                         the scenarios run alone)
     scenarios/KEY.parquet, scenarios/KEY.json
                          one finished scenario's steps and summary, written
                          atomically as soon as it ends
@@ -31,7 +33,9 @@ Scenarios run through an executor (:mod:`bench.run.executors`: in this process, 
 a pool of worker processes killed at their timeout, or on a Dask cluster); this
 process alone writes the run directory, one scenario at a time as each ends,
 so a run killed at any moment and started again loses no finished scenario and
-duplicates none.
+duplicates none. A scenario whose method answers within a wall-clock budget (TRAC-IK's
+``timeout``: :func:`runs_alone`) runs after the others, one at a time, with no other
+scenario of the run beside it; its record says ``ran_alone``.
 """
 
 from __future__ import annotations
@@ -63,7 +67,15 @@ if TYPE_CHECKING:
 SCENARIO_COLUMNS = ("scenario", "method", "manipulator", "trajectory", "level", "objective", "seed")
 #: Columns measured in seconds of this machine: the only ones that differ between two
 #: runs of the same scenarios (whichever executor ran them).
-TIMING_COLUMNS = ("wall_time", "median_step_time", "p95_step_time", "total_time", "setup_time")
+TIMING_COLUMNS = (
+    "wall_time",
+    "cpu_time",
+    "median_step_time",
+    "p95_step_time",
+    "median_step_cpu_time",
+    "total_time",
+    "setup_time",
+)
 
 
 def _git_commit(directory: Path) -> str | None:
@@ -138,6 +150,43 @@ def environment(config: RunConfig | None = None) -> dict[str, Any]:
         "cpu_count": os.cpu_count(),
         "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
     }
+
+
+def runs_alone(scenario: Scenario) -> bool:
+    """Whether ``scenario``'s method answers within a wall-clock budget
+    (:meth:`bench.method.Method.wall_clock_budgeted`): the runner runs such scenarios one at a
+    time, after the others, with no other scenario of the run beside them."""
+    from bench.method import METHODS
+
+    try:
+        return METHODS.create(scenario.method).wall_clock_budgeted()
+    except RRBenchError:
+        return False
+
+
+def _load_average() -> list[float] | None:
+    """The 1, 5 and 15-minute load averages (``os.getloadavg``); None where there are none."""
+    try:
+        return list(os.getloadavg())
+    except (AttributeError, OSError):
+        return None
+
+
+def load_warning(env: dict[str, Any]) -> str:
+    """A warning when the 1-minute load average of the run's ``environment.json`` exceeded the
+    cores while its timed scenarios ran (its start and end samples; those of the scenarios run
+    alone where there were any), else "": the timings then include waiting for a core."""
+    load = env.get("load_average") or {}
+    cores = env.get("cpu_count") or 0
+    keys = ("alone_start", "alone_end") if "alone_start" in load else ("start", "end")
+    samples = [float(load[k][0]) for k in keys if load.get(k)]
+    if not cores or not samples or max(samples) <= cores:
+        return ""
+    shown = ", ".join(f"{v:.2f}" for v in samples)
+    return (
+        f"the load average ({shown}) exceeded the {cores} cores while timed scenarios ran: "
+        "step times include waiting for a core (compare CPU times, or rerun on a quieter machine)"
+    )
 
 
 def _file_mode() -> int:
@@ -387,10 +436,12 @@ class RunLock:
 class _Recorder:
     """Writes each finished scenario atomically, as it ends; feeds the progress display."""
 
-    def __init__(self, scen_dir: Path, bar: Progress) -> None:
+    def __init__(self, scen_dir: Path, bar: Progress, alone: frozenset[str] = frozenset()) -> None:
         self.scen_dir = scen_dir
         self.bar = bar
         self.frames: dict[str, Any] = {}
+        #: Keys of the scenarios run with no other scenario beside them (:func:`runs_alone`).
+        self.alone = alone
 
     def started(self, task: ScenarioTask) -> None:
         self.bar.start(task.scenario.label)
@@ -413,6 +464,7 @@ class _Recorder:
         # The step table first, the summary last: a summary on disk means a finished scenario.
         _atomic_write(self.scen_dir / f"{key}.parquet", lambda p: frame.to_parquet(p, index=False))
         record = dict(ident, key=key, **{k: _cap_text(v) for k, v in outcome.summary.items()})
+        record["ran_alone"] = key in self.alone
         _atomic_write(
             self.scen_dir / f"{key}.json",
             lambda p: p.write_text(json.dumps(record, default=_json_default)),
@@ -524,8 +576,16 @@ def _run_locked(
                 plugin_modules=plugin_modules(scenario),
             )
         )
-    recorder = _Recorder(scen_dir, bar)
-    runner_executor.execute(tasks, recorder)
+    alone = [t for t in tasks if runs_alone(t.scenario)]
+    recorder = _Recorder(scen_dir, bar, frozenset(t.key for t in alone))
+    load = {"start": _load_average()}
+    runner_executor.execute([t for t in tasks if t.key not in recorder.alone], recorder)
+    if alone:
+        load["alone_start"] = _load_average()
+        for task in alone:  # one at a time: nothing of this run beside a wall-clock budget
+            runner_executor.execute([task], recorder)
+        load["alone_end"] = _load_average()
+    load["end"] = _load_average()
     bar.close()
 
     summaries, frames = [], []
@@ -549,6 +609,7 @@ def _run_locked(
     env["executed"] = len(tasks)
     env["damaged_records"] = damaged
     env["executor"] = runner_executor.describe()
+    env["load_average"] = load
     _atomic_write(out / "environment.json", lambda p: p.write_text(json.dumps(env, indent=2)))
     summary.attrs["environment"] = json.dumps(env)
     _atomic_write(out / "summary.parquet", lambda p: summary.to_parquet(p, index=False))

@@ -67,7 +67,27 @@ class Sleepy(Method):
         return StepResult(problem.u0.copy(), converged=True, iterations=1)
 
 
-PLUGINS = (Hang, Fault, Sleepy)
+class Budgeted(Method):
+    """Spins ``seconds`` of CPU time per step; ``budget`` > 0 declares a wall-clock budget
+    (its ``wall_clock_budget``). With ``log``, appends "budget start end" (``time.time()``)
+    of each step to that file, so that a test can see what ran beside what."""
+
+    name = "test-budgeted"
+    levels = ("position",)
+    wall_clock_budget = "budget"
+    parameters = {"seconds": 0.02, "budget": 0.0, "log": ""}
+
+    def step(self, problem: StepProblem) -> StepResult:
+        start, cpu = time.time(), time.process_time()
+        while time.process_time() - cpu < self.params["seconds"]:
+            pass
+        if self.params["log"]:
+            with open(str(self.params["log"]), "a") as log:
+                log.write(f"{self.params['budget']} {start} {time.time()}\n")
+        return StepResult(problem.u0.copy(), converged=True, iterations=1)
+
+
+PLUGINS = (Hang, Fault, Sleepy, Budgeted)
 for _cls in PLUGINS:
     METHODS.register(_cls)
 
