@@ -137,6 +137,14 @@ class Manipulator(Plugin):
         angular = np.einsum("...ik,...ij->...kj", rate_map, jac[..., 3:, :])
         return np.concatenate([jac[..., :3, :], angular], axis=-2)
 
+    def frame_state(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(frame_transform(q) (4, 4), frame_jacobian(q) (6, n)) of one configuration q (n,).
+
+        What an iterative solver needs per iterate; a model that computes both in one pass
+        (``urdf``: one Pinocchio call) overrides it.
+        """
+        return self.frame_transform(q), self.frame_jacobian(q)
+
     # -- structure -----------------------------------------------------------------
     @cached_property
     def spec(self) -> ManipulatorSpec:

@@ -135,6 +135,15 @@ def zyx_angles(rot: np.ndarray) -> np.ndarray:
 def zyx_rotation(angles: np.ndarray) -> np.ndarray:
     """R = Rot_z(yaw) Rot_y(pitch) Rot_x(roll) of (yaw, pitch, roll) [rad], shape (..., 3, 3)."""
     angles = np.asarray(angles, dtype=float)
+    if angles.shape == (3,):  # one rotation (a step's target): floats, not array stacking
+        (cy, sy), (cp, sp), (cr, sr) = ((math.cos(a), math.sin(a)) for a in angles.tolist())
+        return np.array(
+            [
+                [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+                [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+                [-sp, cp * sr, cp * cr],
+            ]
+        )
     cy, cp, cr = (np.cos(angles[..., i]) for i in range(3))
     sy, sp, sr = (np.sin(angles[..., i]) for i in range(3))
     rows = [
@@ -280,6 +289,17 @@ class PinocchioChain:
 
     def _jacobian(self, q: np.ndarray) -> np.ndarray:
         return self.pin.computeFrameJacobian(self.model, self.data, q, self.frame, self.world)
+
+    def frame_state(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(transform (4, 4), Jacobian (6, n)) of the frame at one q: one Pinocchio call.
+
+        ``computeFrameJacobian`` runs the forward kinematics and sets the frame's placement
+        on its way to the Jacobian (world-aligned axes at the frame origin); both arrays
+        returned are new.
+        """
+        pin = self.pin
+        jac = pin.computeFrameJacobian(self.model, self.data, q, self.frame, self.world)
+        return self.data.oMf[self.frame].homogeneous, jac
 
     def _bias(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
         """Classical acceleration (6) at qdd = 0, angular velocity (3), rotation (9)."""
@@ -640,6 +660,15 @@ class Urdf(PinocchioDynamics, Manipulator):
     def frame_jacobian(self, q: np.ndarray) -> np.ndarray:
         """[v; omega] = J qd of the task frame, world-aligned axes at its origin, (..., 6, n)."""
         return self.chain.frame_jacobian(q)
+
+    def frame_state(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(frame_transform(q), frame_jacobian(q)) of one configuration, in one Pinocchio call."""
+        q = np.asarray(q, dtype=float)
+        if q.shape != (self.n_joints,):
+            raise ValueError(
+                f"frame_state takes one configuration ({self.n_joints},), got {q.shape}"
+            )
+        return self.chain.frame_state(q)
 
     def task_transform(self, x: np.ndarray) -> np.ndarray:
         """The frame transform that the pose-task coordinates ``x`` stand for, (..., 4, 4)."""

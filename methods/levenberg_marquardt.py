@@ -31,7 +31,9 @@ out is frozen (its column of J zeroed, the step solved again: an active set, whi
 starts converges half again as often as clipping alone, measured on the Panda). The step is
 scaled down so that its largest joint component is at most ``max_step`` [rad or m] and projected
 onto the limits (clipped): every iterate is inside them. A step is kept if ||e|| decreases
-(lambda <- lambda / 3; the Jacobian is evaluated only at kept steps), else lambda <- lambda nu,
+(lambda <- lambda / 3; the Jacobian is evaluated only at kept steps, except where the model gives
+e and J in one call, ``frame_state``: a serial pose task, one Pinocchio call an iterate on
+``urdf`` models), else lambda <- lambda nu,
 nu <- 2 nu. A search has converged when ||e||_2 <= ``tolerance``; it gives up after
 ``iterations`` evaluations, or once lambda exceeds 1e8 (stalled at a limit or a singularity).
 
@@ -83,6 +85,7 @@ import time
 from typing import ClassVar
 
 import numpy as np
+from scipy.linalg.lapack import dposv as _DPOSV
 
 from bench.manipulator import Manipulator
 from bench.method import METHODS, Method, StepResult
@@ -154,10 +157,10 @@ class Residual:
     ``task_jacobian``. ``evaluations`` counts configurations at which e was evaluated.
     """
 
-    def __init__(self, model: Manipulator, target: np.ndarray) -> None:
+    def __init__(self, model: Manipulator, target: np.ndarray, pose: bool | None = None) -> None:
         self.model = model
         self.target = np.asarray(target, dtype=float)
-        self.pose = has_orientation(model)
+        self.pose = has_orientation(model) if pose is None else pose
         self.loops = model.n_loops > 0
         if self.pose:
             self.target_rotation = model.task_transform(self.target)[:3, :3]
@@ -187,7 +190,7 @@ class Residual:
         The formulas of :func:`rotation_log`; numpy's per-call overhead on 3 x 3 arrays would
         otherwise be most of an iteration's time.
         """
-        rel = (self.target_rotation @ frame[:3, :3].T).tolist()
+        rel = self.target_rotation.dot(frame[:3, :3].T).tolist()  # dot: @ is slower on 3 x 3
         cos = min(1.0, max(-1.0, 0.5 * (rel[0][0] + rel[1][1] + rel[2][2] - 1.0)))
         theta = math.acos(cos)
         vee = (rel[2][1] - rel[1][2], rel[0][2] - rel[2][0], rel[1][0] - rel[0][1])
@@ -209,6 +212,16 @@ class Residual:
         t = self.target_position
         return np.array([t[0] - p[0], t[1] - p[1], t[2] - p[2], *rot])
 
+    def evaluate(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """(e(q), J(q)) of one configuration q (n,) where one model call gives both (a pose task
+        of a serial model: :meth:`~bench.manipulator.Manipulator.frame_state`), else
+        (e(q), None): the Jacobian is then evaluated only where a step is kept."""
+        if self.pose and not self.loops:
+            self.evaluations += 1
+            frame, jac = self.model.frame_state(q)
+            return self._pose_error_one(frame), jac
+        return self.error(q), None
+
     def jacobian(self, q: np.ndarray) -> np.ndarray:
         """J(q) ~ -de/dq, shape (..., r, n)."""
         model = self.model
@@ -216,6 +229,30 @@ class Residual:
         if self.loops:
             jac = np.concatenate([jac, model.loop_closure_jacobian(q)], axis=-2)
         return jac
+
+
+def _clip(values: list[float], low: list[float], high: list[float]) -> tuple[np.ndarray, bool]:
+    """(the joint values clipped into [low, high], whether any is on a limit), with floats:
+    numpy's per-call overhead on n = 7 values would cost more than the arithmetic."""
+    out, on_limit = [], False
+    for v, lo, hi in zip(values, low, high, strict=True):
+        if v <= lo:
+            v, on_limit = lo, True
+        elif v >= hi:
+            v, on_limit = hi, True
+        out.append(v)
+    return np.array(out), on_limit
+
+
+def _solve_spd(normal: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    """x with normal x = rhs, ``normal`` symmetric positive definite (J^T J + mu I, mu > 0).
+
+    LAPACK's Cholesky solver ``dposv`` called directly: ``numpy.linalg.solve`` costs several
+    times more on an n = 7 system, most of an iteration. Falls back to ``numpy.linalg.solve``
+    where the factorisation fails (``info`` != 0: not positive definite in floating point).
+    """
+    _, x, info = _DPOSV(normal, rhs)
+    return x if info == 0 else np.linalg.solve(normal, rhs)
 
 
 def uniform_starts(
@@ -395,36 +432,50 @@ class LevenbergMarquardt(Method):
         """
         model = residual.model
         lower, upper = model.lower, model.upper
+        low, high = lower.tolist(), upper.tolist()
         tol2, damping, max_step, iterations = self._search_settings()
-        q = np.clip(q, lower, upper)
-        e, jac = residual.error(q), residual.jacobian(q)
-        cost = float(e @ e)
+        timed = deadline < math.inf
+        n = model.n_joints
+        diagonal = slice(None, None, n + 1)  # of a flattened n x n matrix
+        q, on_limit = _clip(q.tolist(), low, high)
+        e, jac = residual.evaluate(q)
+        if jac is None:
+            jac = residual.jacobian(q)
+        cost = float(e.dot(e))
         lam, nu = LAMBDA0, 2.0
         evaluations = 1
-        diagonal = np.diag_indices(model.n_joints)
         while cost > tol2 and lam < MAX_LAMBDA:
-            if evaluations >= iterations or time.perf_counter() > deadline:
+            if evaluations >= iterations or (timed and time.perf_counter() > deadline):
                 break
-            normal = jac.T @ jac
-            scale = lam * float(normal[diagonal].max()) + damping
-            normal[diagonal] += scale
-            step = np.linalg.solve(normal, jac.T @ e)
-            free = ~(((q <= lower) & (step < 0)) | ((q >= upper) & (step > 0)))
-            if not free.all():  # again without the joints that the step pushes into a limit
-                masked = jac * free
-                normal = masked.T @ masked
-                normal[diagonal] += scale
-                step = np.linalg.solve(normal, masked.T @ e)
-            largest = float(np.abs(step).max())
+            normal = jac.T.dot(jac)
+            scale = lam * max(normal.diagonal().tolist()) + damping
+            normal.ravel()[diagonal] += scale
+            step = _solve_spd(normal, jac.T.dot(e))
+            move = step.tolist()
+            if on_limit:  # the joints on a limit that the step pushes further out
+                at = q.tolist()
+                pushed = [
+                    i
+                    for i in range(n)
+                    if (move[i] < 0 and at[i] <= low[i]) or (move[i] > 0 and at[i] >= high[i])
+                ]
+                if pushed:  # again without them
+                    masked = jac.copy()
+                    masked[:, pushed] = 0.0
+                    normal = masked.T.dot(masked)
+                    normal.ravel()[diagonal] += scale
+                    step = _solve_spd(normal, masked.T.dot(e))
+                    move = step.tolist()
+            largest = max(map(abs, move))
             if largest > max_step:
                 step *= max_step / largest
-            trial = np.clip(q + step, lower, upper)
-            e_new = residual.error(trial)
+            trial, clipped = _clip((q + step).tolist(), low, high)
+            e_new, jac_new = residual.evaluate(trial)
             evaluations += 1
-            cost_new = float(e_new @ e_new)
+            cost_new = float(e_new.dot(e_new))
             if cost_new < cost:
-                q, e, cost = trial, e_new, cost_new
-                jac = residual.jacobian(q)
+                q, e, cost, on_limit = trial, e_new, cost_new, clipped
+                jac = residual.jacobian(q) if jac_new is None else jac_new
                 lam, nu = max(lam / 3.0, 1e-12), 2.0
             else:
                 lam, nu = lam * nu, nu * 2.0
@@ -508,12 +559,17 @@ class LevenbergMarquardt(Method):
             ),
         )
 
+    def setup(self, model: Manipulator) -> None:
+        super().setup(model)
+        #: Whether the model's task is a pose (decided once, not at every step).
+        self._pose = has_orientation(model)
+
     def step(self, problem: StepProblem) -> StepResult:
         model = problem.model
         start = time.perf_counter()
         budget = float(self.params["timeout"])
         deadline = start + budget if budget > 0 else math.inf
-        residual = Residual(model, problem.target)
+        residual = Residual(model, problem.target, getattr(self, "_pose", None))
         q, converged, evaluations = self._search_one(residual, problem.u0.copy(), deadline)
         searches = 1
         batch = int(self.params["batch"])

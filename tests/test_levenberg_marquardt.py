@@ -6,6 +6,8 @@ samples uniform within the limits, seed = mid-range), as in the IK benchmark pro
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 from scipy.optimize import lsq_linear
@@ -323,3 +325,17 @@ def test_self_motion_descent_reaches_the_certified_optimum_on_the_thesis_model()
     assert np.all(gap >= -BELOW_REFERENCE_TOL), gap
     assert np.all(gap <= GAP_TARGETS[0]), gap
     assert summary[f"gap_within_{GAP_TARGETS[0]:g}"] == 1.0
+
+
+def test_the_float_clip_and_the_spd_solve():
+    from methods.levenberg_marquardt import _clip, _solve_spd
+
+    q, on_limit = _clip([-2.0, 0.5, 3.0], [-1.0, 0.0, -math.inf], [1.0, 1.0, math.inf])
+    np.testing.assert_array_equal(q, [-1.0, 0.5, 3.0])
+    assert on_limit
+    assert not _clip([0.5], [0.0], [1.0])[1]
+    rng = np.random.default_rng(0)
+    jac = rng.normal(size=(6, 7))
+    normal = jac.T @ jac + 1e-3 * np.eye(7)
+    rhs = rng.normal(size=7)
+    np.testing.assert_allclose(normal @ _solve_spd(normal.copy(), rhs), rhs, atol=1e-9)

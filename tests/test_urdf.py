@@ -210,6 +210,30 @@ def test_rotation_helpers():
         assert float(rotation_angle(rot)) == pytest.approx(theta, abs=1e-12)
 
 
+def test_one_rotation_is_the_batch_formula():
+    angles = np.random.default_rng(5).uniform([-3, -1.5, -3], [3, 1.5, 3], size=(6, 3))
+    batch = zyx_rotation(angles)
+    for row, rot in zip(angles, batch, strict=True):
+        np.testing.assert_allclose(zyx_rotation(row), rot, atol=1e-15)
+
+
+def test_frame_state_is_the_transform_and_jacobian_in_one_call(urdf_panda_pose, rng):
+    for q in _inside(urdf_panda_pose, rng, 4):
+        frame, jac = urdf_panda_pose.frame_state(q)
+        np.testing.assert_allclose(frame, urdf_panda_pose.frame_transform(q), atol=1e-14)
+        np.testing.assert_allclose(jac, urdf_panda_pose.frame_jacobian(q), atol=1e-14)
+        again, jac_again = urdf_panda_pose.frame_state(q + 0.1)
+        assert not np.shares_memory(frame, again) and not np.shares_memory(jac, jac_again)
+    # the base class's default: the same two functions
+    base = MANIPULATORS.create("panda-7dof[task=pose]")
+    q = base.initial_configuration() + 0.1
+    frame, jac = base.frame_state(q)
+    np.testing.assert_array_equal(frame, base.frame_transform(q))
+    np.testing.assert_array_equal(jac, base.frame_jacobian(q))
+    with pytest.raises(ValueError, match="one configuration"):
+        urdf_panda_pose.frame_state(np.zeros((2, 7)))
+
+
 def test_task_transform_inverts_the_task(urdf_panda_pose, urdf_panda, rng):
     q = _inside(urdf_panda_pose, rng, 5)
     np.testing.assert_allclose(
