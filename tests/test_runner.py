@@ -126,8 +126,8 @@ def test_resume_skips_finished_and_reruns_aborted(tmp_path, monkeypatch):
     second = runner.run(config, tmp_path, progress=False)
     assert calls == [config.scenarios[1].label]
     pd.testing.assert_frame_equal(
-        first.drop(columns=["total_time", "median_step_time", "p95_step_time", "setup_time"]),
-        second.drop(columns=["total_time", "median_step_time", "p95_step_time", "setup_time"]),
+        first.drop(columns=list(runner.TIMING_COLUMNS), errors="ignore"),
+        second.drop(columns=list(runner.TIMING_COLUMNS), errors="ignore"),
     )
     calls.clear()
     runner.run(config, tmp_path, progress=False, force=True)
