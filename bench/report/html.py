@@ -59,6 +59,8 @@ SUMMARY_COLUMNS: tuple[tuple[str, str, str | None], ...] = (
     ("converged_fraction", "converged steps [1]", "max"),
     ("median_step_time", "median step time [s]", "min"),
     ("p95_step_time", "p95 step time [s]", "min"),
+    ("median_step_cpu_time", "median step CPU time [s]", "min"),
+    ("ran_alone", "ran alone (wall-clock budget)", None),
     ("total_time", "total time [s]", "min"),
     ("evaluations", "evaluations", "min"),
 )
