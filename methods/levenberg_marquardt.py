@@ -528,7 +528,7 @@ class LevenbergMarquardt(Method):
             while True:
                 trial = np.clip(q + t * direction, lower, upper)
                 # the held joints, and those the step took onto a limit, stay there
-                free = (trial > lower) & (trial < upper)
+                free = ~held & (trial > lower) & (trial < upper)
                 e_t = residual.error(trial)
                 for _ in range(CORRECTIONS):
                     if float(np.linalg.norm(e_t)) <= tol:
