@@ -203,6 +203,18 @@ class Method(Plugin):
         level, objective and targets of each step come with its :class:`StepProblem`.
         """
 
+    def plan(
+        self, trajectory: TaskTrajectory, level: str, objective: Objective, state: State
+    ) -> None:
+        """Optional: see the whole task before the first step (a whole-path method).
+
+        Called once per scenario after :meth:`setup`, with the trajectory, the level, the
+        objective and the start state (q0, qd0); its time counts in the scenario's
+        ``setup_time`` (and so in ``total_time``). The default does nothing: a local
+        method sees one step at a time. The framework still integrates every step's
+        answer, so a plan is graded like any other resolution.
+        """
+
     def step(self, problem: StepProblem) -> StepResult:
         """Solve one step; see :class:`~bench.problem.StepProblem`."""
         raise NotImplementedError
@@ -269,6 +281,8 @@ class Method(Plugin):
         try:
             handed = model if method_model is None else method_model
             self.prepare(handed, seed)
+            start_qd = None if level == "position" else (np.zeros(n) if qd0 is None else qd0)
+            self.plan(trajectory, level, objective, State(np.array(q0, dtype=float), start_qd))
         except (Exception, SystemExit) as exc:  # a plugin bug is recorded, not raised
             res.status, res.reason = Status.ERROR, f"setup: {_exception_text(exc)}"
             return res

@@ -399,6 +399,9 @@ def grade(
     summary["reference"] = ref_name
     summary["below_reference_steps"] = int(np.sum(verdict["below_reference"]))
     summary.update(reference.gap_summary(gap, verdict["graded"]) if ref_name else {})
+    summary.update(
+        path_summary(scenario, model, trajectory, objective, summary, reference_cache, start)
+    )
     if summary["status"] in (Status.OK, Status.UNCONVERGED) and summary["infeasible_steps"]:
         reason = (
             f"{summary['infeasible_steps']} of {done} steps infeasible "
@@ -408,6 +411,49 @@ def grade(
             reason += f"; {summary['reason']}"
         summary["status"], summary["reason"] = Status.INFEASIBLE, reason
     return steps, summary
+
+
+def path_summary(
+    scenario: Any,
+    model: Manipulator,
+    trajectory: TaskTrajectory,
+    objective: Objective,
+    summary: Mapping[str, Any],
+    reference_cache: Any = None,
+    start: np.ndarray | None = None,
+) -> dict[str, Any]:
+    """The path gap of a scenario: (I - I_path) / max(1, |I_path|) [1], with I its
+    ``objective_integral`` and I_path the whole-path reference's from the same start
+    (bench.run.reference.path_reference_integral); ``path_reference`` names it.
+
+    Only a scenario that ran to the end with every step feasible has a path gap; the others,
+    and scenarios without a whole-path reference, have none (no columns, or NaN).
+    """
+    from bench.run import reference
+
+    if reference.path_reference_for(scenario.level, objective.name, model) is None:
+        return {}
+    origin = model.initial_configuration() if start is None else start
+    ident = json.dumps(
+        {k: v for k, v in source_identity(scenario).items() if k != "method_source"},
+        sort_keys=True,
+    )
+    level, tolerances = scenario.level, Tolerances.of(model)
+
+    def integral(run: Resolution) -> float:
+        if run.status != Status.OK or run.steps_done != trajectory.n_steps:
+            return np.nan
+        steps = step_table(model, trajectory, level, objective, run)
+        if not np.all(feasibility(steps, level, tolerances)["feasible"]):
+            return np.nan
+        return summarize(model, steps, run, trajectory.n_steps)["objective_integral"]
+
+    value, name = reference.path_reference_integral(
+        model, trajectory, level, objective, origin, integral, reference_cache, ident
+    )
+    complete = summary["steps_done"] == summary["steps"] and not summary["infeasible_steps"]
+    gap = reference.path_gap(summary["objective_integral"], value) if complete else np.nan
+    return {"path_reference": name, "path_integral": value, "path_gap": gap}
 
 
 #: Framework modules whose code makes a scenario's numbers (the single-scenario pipeline,

@@ -20,12 +20,13 @@ import hashlib
 import json
 import os
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
 from bench.manipulator import Manipulator
-from bench.method import METHODS, Method
+from bench.method import METHODS, Method, Resolution
 from bench.objectives import Objective
 from bench.problem import State, build_step
 from bench.registry import source_hash
@@ -138,16 +139,21 @@ def reference_values(
             values[k] = float(objective.value(model, level, state_q, qd[k], u))
             u_prev = u
     if cache_path is not None:
-        cache_path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=cache_path.parent, suffix=".npz.tmp")
-        os.close(fd)
-        mask = os.umask(0o022)
-        os.umask(mask)
-        os.chmod(tmp, 0o666 & ~mask)  # the mode of the run's other files, not mkstemp's 0600
-        with open(tmp, "wb") as handle:
-            np.savez(handle, values=values, key=np.array(key), digest=np.array(_digest(values)))
-        os.replace(tmp, cache_path)
+        _store(cache_path, key, values)
     return values, ref.identity
+
+
+def _store(cache_path: Path, key: str, values: np.ndarray) -> None:
+    """Write a cache entry (values, key, digest; see :func:`_load_cached`) atomically."""
+    cache_path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=cache_path.parent, suffix=".npz.tmp")
+    os.close(fd)
+    mask = os.umask(0o022)
+    os.umask(mask)
+    os.chmod(tmp, 0o666 & ~mask)  # the mode of the run's other files, not mkstemp's 0600
+    with open(tmp, "wb") as handle:
+        np.savez(handle, values=values, key=np.array(key), digest=np.array(_digest(values)))
+    os.replace(tmp, cache_path)
 
 
 def _digest(values: np.ndarray) -> str:
@@ -215,3 +221,78 @@ def gap_summary(gap: np.ndarray, graded: np.ndarray | None = None) -> dict[str, 
     out["median_gap"] = float(np.median(values)) if values.size else np.nan
     out["max_gap"] = float(np.max(values)) if values.size else np.nan
     return out
+
+
+def path_reference_for(
+    level: str, objective: str, model: Manipulator | None = None
+) -> type[Method] | None:
+    """The registered whole-path reference for (level, objective name) on ``model``, or None.
+
+    A plugin declares the problems whose whole-path optimum it plans in
+    ``path_references`` (``{"position": ("potential",)}``: the least integral of the
+    objective along the trajectory, :meth:`~bench.method.Method.plan`); the first by name
+    that holds on the model (``certifies``) is used.
+    """
+    for cls in METHODS:
+        if objective in getattr(cls, "path_references", {}).get(level, ()):
+            if model is None or cls.certifies(model):
+                return cls
+    return None
+
+
+def path_reference_integral(
+    model: Manipulator,
+    trajectory: TaskTrajectory,
+    level: str,
+    objective: Objective,
+    start: np.ndarray,
+    integral: Callable[[Resolution], float],
+    cache_dir: Path | None = None,
+    cache_ident: str = "",
+) -> tuple[float, str]:
+    """The whole-path reference's integral from the start configuration ``start``, and its name.
+
+    The reference (:func:`path_reference_for`) runs through the framework's own loop
+    (:meth:`~bench.method.Method.resolve`); ``integral`` turns its resolution into the
+    number (bench.run.metrics.path_summary: the framework's ``objective_integral``, NaN
+    unless every step is feasible). NaN and "" where there is no reference. Cached in
+    ``cache_dir`` like the position-level values: it depends on the model, trajectory,
+    objective, start and sources, never on a method.
+    """
+    cls = path_reference_for(level, objective.name, model)
+    if cls is None or trajectory.independent:
+        return np.nan, ""
+    ref = cls()
+    start = np.array(start, dtype=float)
+    cache_path, key = None, ""
+    if cache_dir is not None:
+        ident = json.dumps(
+            [
+                "path",
+                model.identity,
+                source_hash(type(model)),
+                trajectory.name,
+                objective.identity,
+                level,
+                ref.identity,
+                source_hash(cls),
+                trajectory.n_steps,
+                cache_ident,
+                hashlib.sha256(start.tobytes()).hexdigest(),
+            ]
+        )
+        key = hashlib.sha256(ident.encode()).hexdigest()[:20]
+        cache_path = Path(cache_dir) / f"{key}.npz"
+        cached = _load_cached(cache_path, key, 1)
+        if cached is not None:
+            return float(cached[0]), ref.identity
+    resolution = Method.resolve(ref, model, trajectory, level, objective, start)
+    value = float(integral(resolution))
+    if cache_path is not None:
+        _store(cache_path, key, np.array([value], dtype=float))
+    return value, ref.identity
+
+
+def path_gap(integral: float, reference: float) -> float:
+    """(I - I_path) / max(1, |I_path|): a scenario's integral against the whole-path optimum [1]."""
+    return float((integral - reference) / max(1.0, abs(reference)))

@@ -1,0 +1,168 @@
+"""The whole-path reference ``path-global`` and the path gap it grades."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from bench.manipulator import MANIPULATORS
+from bench.objectives import OBJECTIVES
+from bench.problem import State, build_step
+from bench.run import metrics, reference
+from bench.run.config import parse_config
+from bench.trajectory import TRAJECTORIES
+from methods.path_global import (
+    FEASIBILITY,
+    PathGlobal,
+    PathProblem,
+    plan_position,
+    trapezoid_weights,
+)
+from methods.reference_global import ReferenceGlobal
+from methods.slsqp import SLSQP
+
+STEPS = 8
+
+
+@pytest.fixture(scope="module")
+def potential():
+    return OBJECTIVES.create("potential")
+
+
+def _setup(drive: bool, steps: int = STEPS):
+    model = MANIPULATORS.create(f"thesis-planar-4dof[drive_limits={str(drive).lower()}]")
+    trajectory = TRAJECTORIES.create(f"thesis-trajectory-1[steps={steps}]").generate_for(model)
+    return model, trajectory
+
+
+def _drive_excess(model, path: np.ndarray, start: np.ndarray, dt: float) -> float:
+    """Largest |q_k - q_{k-1}|_i - v_i dt over the driven joints, q_{-1} = start (wrapped)."""
+    previous = np.vstack([start[None], path[:-1]])
+    revolute = np.array([j.kind == "revolute" for j in model.joints])
+    delta = path - previous
+    delta = np.where(revolute, np.mod(delta + np.pi, 2 * np.pi) - np.pi, delta)
+    driven = np.isfinite(model.rate_limit)
+    return float(np.max(np.abs(delta[:, driven]) - model.rate_limit[driven] * dt))
+
+
+def _integral(model, objective, trajectory, path: np.ndarray) -> float:
+    values = objective.value(model, "position", path, np.zeros_like(path), path)
+    return float(trapezoid_weights(trajectory.t) @ values)
+
+
+def test_trapezoid_weights_are_the_summary_integral():
+    t = np.array([0.0, 0.5, 1.5, 1.75])
+    y = np.array([2.0, -1.0, 4.0, 3.0])
+    assert trapezoid_weights(t) @ y == pytest.approx(np.trapezoid(y, t), rel=1e-14)
+
+
+def test_without_drive_limits_it_is_the_sum_of_the_per_step_optima(potential):
+    """Separable problem: the whole-path optimum is the weighted sum of per-step optima,
+    here those of the grid reference at four times the planner's resolution."""
+    model, trajectory = _setup(drive=False)
+    start = model.initial_configuration()
+    plan = plan_position(model, trajectory, potential, start)
+    ref = ReferenceGlobal()
+    ref.prepare(model)
+    per_step = []
+    for k in range(trajectory.n_steps):
+        problem = build_step(
+            model, "position", potential, trajectory.sample(k), State(start), start.copy()
+        )
+        out = ref.step(problem)
+        assert out.converged
+        per_step.append(float(problem.cost(out.solution)))
+    expected = float(trapezoid_weights(trajectory.t) @ np.array(per_step))
+    assert plan.integral == pytest.approx(expected, rel=1e-8)
+    assert plan.certified
+    assert np.max(model.task_error(plan.solution, trajectory.x)) < 1e-9
+    assert np.max(np.abs(model.loop_closure(plan.solution))) < 1e-9
+
+
+def test_with_drive_limits_no_feasible_path_is_below_it(potential):
+    """The plan keeps the drive limits; a per-step-optimal path (the hostile one: it jumps)
+    is lower only by breaking them; warm-started local paths that keep them, and feasible
+    perturbations of the plan itself, are not lower."""
+    model, trajectory = _setup(drive=True)
+    start = model.initial_configuration()
+    plan = plan_position(model, trajectory, potential, start)
+    dt = trajectory.dt
+    assert _drive_excess(model, plan.solution, start, dt) <= FEASIBILITY
+    assert not plan.certified and "best known" in plan.message
+    best = plan.integral
+    tol = 1e-9 * abs(best)
+
+    # hostile: every step at its own optimum, whatever the drives can do
+    free_model, _ = _setup(drive=False)
+    jumping = plan_position(free_model, trajectory, potential, start).solution
+    assert _integral(model, potential, trajectory, jumping) < best - tol
+    assert _drive_excess(model, jumping, start, dt) > 0
+
+    # a local method inside the step box q_{k-1} +- v dt, as every drive-limited method is
+    solver = SLSQP()
+    solver.prepare(model)
+    q, path = start.copy(), []
+    driven = np.isfinite(model.rate_limit)
+    for k in range(trajectory.n_steps):
+        problem = build_step(model, "position", potential, trajectory.sample(k), State(q), q.copy())
+        lower, upper = problem.lower.copy(), problem.upper.copy()
+        lower[driven] = np.maximum(lower[driven], q[driven] - model.rate_limit[driven] * dt)
+        upper[driven] = np.minimum(upper[driven], q[driven] + model.rate_limit[driven] * dt)
+        problem.lower, problem.upper = lower, upper
+        out = solver.step(problem)
+        q = np.clip(out.solution, lower, upper)
+        path.append(q)
+    path = np.array(path)
+    assert _drive_excess(model, path, start, dt) <= 1e-9
+    assert np.max(model.task_error(path, trajectory.x)) < 1e-6
+    assert _integral(model, potential, trajectory, path) >= best - tol
+
+    # feasible perturbations of the plan in chart coordinates are never lower
+    problem = PathProblem(
+        model, potential, trajectory.x, trapezoid_weights(trajectory.t), start, dt
+    )
+    coords = np.stack([plan.solution[:, 0], model.platform_angle(plan.solution)], axis=-1)
+    rng = np.random.default_rng(0)
+    tried = 0
+    for _ in range(300):  # one step at a time: at most steps some limit is active
+        moved = coords.copy()
+        moved[rng.integers(len(coords))] += rng.normal(scale=1e-4, size=coords.shape[1])
+        q = problem.configurations(moved)
+        if np.max(problem.constraints(q)) <= 0:
+            tried += 1
+            assert _integral(model, potential, trajectory, q) >= best - tol
+    assert tried > 0
+
+
+def test_the_path_gap_column(potential):
+    """The framework's path gap: zero for path-global itself, the reference found and cached."""
+    model, trajectory = _setup(drive=False, steps=4)
+    start = model.initial_configuration()
+    assert reference.path_reference_for("position", "potential", model) is PathGlobal
+    assert reference.path_reference_for("velocity", "power", model) is None
+    value, name = reference.path_reference_integral(
+        model, trajectory, "position", potential, start, lambda run: float(run.steps_done)
+    )
+    assert name == "path-global"
+    assert value == trajectory.n_steps  # it ran to the end, through the framework's loop
+    grid = {
+        "manipulators": ["thesis-planar-4dof"],
+        "trajectories": ["thesis-trajectory-1[steps=4]"],
+        "levels": ["position"],
+        "objectives": ["potential"],
+        "methods": ["slsqp"],
+    }
+    scenario = parse_config({"grid": [grid]}).scenarios[0]
+    plan = plan_position(model, trajectory, potential, start)
+    summary = {"steps_done": 4, "steps": 4, "infeasible_steps": 0}
+    summary["objective_integral"] = plan.integral
+    out = metrics.path_summary(scenario, model, trajectory, potential, summary, start=start)
+    assert out["path_reference"] == "path-global"
+    assert out["path_integral"] == pytest.approx(plan.integral, rel=1e-12)
+    assert out["path_gap"] == pytest.approx(0.0, abs=1e-12)
+    summary["infeasible_steps"] = 1  # an infeasible resolution has no path gap
+    assert np.isnan(
+        metrics.path_summary(scenario, model, trajectory, potential, summary)["path_gap"]
+    )
+    value = out["path_integral"]
+    assert reference.path_gap(value + 2 * abs(value), value) == pytest.approx(2.0)
