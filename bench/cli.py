@@ -258,6 +258,7 @@ TERMINAL_COLUMNS = (
     ("max_loop_residual", "loop res"),
     ("objective_integral", "obj integral"),
     ("gap_within_1e-06", "gap<=1e-6"),
+    ("path_gap", "path gap"),
     ("total_time", "time [s]"),
     ("manipulator", "manipulator"),
     ("trajectory", "trajectory"),

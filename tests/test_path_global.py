@@ -166,3 +166,80 @@ def test_the_path_gap_column(potential):
     )
     value = out["path_integral"]
     assert reference.path_gap(value + 2 * abs(value), value) == pytest.approx(2.0)
+
+
+def _velocity_integral(model, trajectory, q, qd) -> float:
+    return float(trapezoid_weights(trajectory.t) @ model.kinetic_energy(q, qd))
+
+
+def test_the_velocity_level_beats_qp_velocity_and_matches_an_independent_solve():
+    """On a short path: no worse than the greedy exact per-step QP (qp-velocity, through the
+    framework's loop), and equal to SciPy SLSQP on the whole path (all rates at once, the
+    states by the explicit scheme, every step's equations as constraints)."""
+    from scipy.optimize import minimize
+
+    from methods.path_global import plan_velocity
+    from methods.qp_velocity import QPVelocity
+
+    model, trajectory = _setup(drive=False, steps=6)
+    kinetic = OBJECTIVES.create("kinetic")
+    start = model.assemble(model.initial_configuration(), target=trajectory.x[0], tol=1e-12).q
+    plan = plan_velocity(model, trajectory, start)
+    greedy = QPVelocity().resolve(model, trajectory, "velocity", kinetic, start)
+    assert greedy.steps_done == trajectory.n_steps
+    greedy_value = _velocity_integral(model, trajectory, greedy.q, greedy.qd)
+    assert plan.integral <= greedy_value + 1e-12 * greedy_value
+
+    ours = PathGlobal().resolve(model, trajectory, "velocity", kinetic, start)
+    assert ours.status == "ok"
+    assert _velocity_integral(model, trajectory, ours.q, ours.qd) == pytest.approx(
+        plan.integral, rel=1e-12
+    )
+
+    n, dt = model.n_joints, trajectory.dt
+
+    def states(flat):
+        qd = flat.reshape(-1, n)
+        return start + dt * np.vstack([np.zeros(n), np.cumsum(qd, axis=0)[:-1]]), qd
+
+    def objective(flat):
+        return _velocity_integral(model, trajectory, *states(flat))
+
+    def equations(flat):
+        q, qd = states(flat)
+        rows = np.einsum("kij,kj->ki", model.constraint_jacobian(q), qd)
+        rhs = np.concatenate([trajectory.xd, np.zeros((len(q), model.n_loops))], axis=1)
+        return (rows - rhs).ravel()
+
+    out = minimize(
+        objective,
+        greedy.qd.ravel(),
+        method="SLSQP",
+        constraints=[{"type": "eq", "fun": equations}],
+        options={"ftol": 1e-14, "maxiter": 500},
+    )
+    assert out.success
+    assert np.max(np.abs(equations(out.x))) < 1e-8
+    assert plan.integral == pytest.approx(out.fun, rel=1e-6)
+    assert plan.integral < greedy_value  # the whole path gains: the problem is not separable
+
+
+def test_the_cumulative_figure_and_the_suite_path_gaps():
+    """The report's running-integral difference ends at the integrals' difference; the suite
+    table's path gaps are the median and max of the runs that have one."""
+    import pandas as pd
+
+    from bench.report import figures as figs
+    from bench.report.suites import _path_gaps
+
+    t = np.linspace(0.0, 2.0, 5)
+    base = pd.DataFrame({"t": t, "objective_value": np.full(5, 3.0)})
+    other = pd.DataFrame({"t": t, "objective_value": 3.0 + t})
+    running = figs.cumulative_integral(t, other["objective_value"].to_numpy())
+    assert running[-1] == pytest.approx(np.trapezoid(3.0 + t, t))
+    chart = figs.path_excess_figure([("slsqp", "#123456", other)], base, "J")
+    ends = chart.panels[0].series[0].y
+    assert ends[0] == 0.0 and ends[-1] == pytest.approx(np.trapezoid(t, t))
+    assert "slsqp" in chart.svg()
+    rows = pd.DataFrame({"path_gap": [0.1, np.nan, 0.3, 0.0]})
+    assert _path_gaps(rows) == {"path_gap_runs": 3, "path_gap_median": 0.1, "path_gap_max": 0.3}

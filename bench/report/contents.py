@@ -307,6 +307,27 @@ def problem_figures(
             overlay,
             lambda: figs.objective_overlay_figure(curves, objective, units, finished_curves),
         )
+    optimum = [
+        run.steps[str(r["scenario"])]
+        for _, r in table.iterrows()
+        if str(r.get("method", "")).startswith("path-global")
+        and str(r["status"]) == "ok"
+        and str(r["scenario"]) in run.steps
+    ]
+    others = [(c[0], c[1], c[3]) for c, ok in zip(curves, finished_curves, strict=True) if ok]
+    if optimum and len(others) > 1:
+        yield run.figure(
+            f"{stem}-path",
+            "Cumulative objective against the whole-path optimum",
+            "Running integral of each method's objective less that of path-global, the "
+            "whole-path optimum (0 on its own line): rising where a method pays more than "
+            "the whole path, falling where it pays less for a while; its end is the "
+            "difference of the integrals (the path gap's numerator). Scenarios that ran "
+            "to the end only.",
+            (),
+            lambda: figs.path_excess_figure(others, optimum[0], units),
+            light=True,
+        )
     yield run.figure(
         f"{stem}-totals",
         "Objective integral and total time",

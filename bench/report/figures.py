@@ -755,6 +755,45 @@ def _label_width(labels: Sequence[str], points: float = charts.SMALL_PT) -> floa
     return 0.6 * points / 72.0 * longest
 
 
+def cumulative_integral(t: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """The running trapezoidal integral of y dt from t_0, shape (len(t),) [y units x s]:
+    its last value is the summary's ``objective_integral``."""
+    t, y = np.asarray(t, dtype=float), np.asarray(y, dtype=float)
+    return np.concatenate([[0.0], np.cumsum(0.5 * (y[1:] + y[:-1]) * np.diff(t))])
+
+
+def path_excess_figure(
+    curves: Sequence[tuple[str, str, Any]], optimum: Any, units: str
+) -> charts.Chart:
+    """Each method's cumulative objective less the whole-path optimum's, against time.
+
+    ``curves``: (label, colour, step table) per scenario; ``optimum``: the step table of
+    the whole-path optimal resolution (``path-global``). y = C(t) - C*(t) with C the
+    running trapezoidal integral of the objective [units s] (:func:`cumulative_integral`,
+    C* interpolated at each curve's times): where it rises, the method pays more than the
+    whole-path optimum; where it falls, less (a per-step optimum can be below the path's
+    for a while, then pay for it later, e.g. under drive limits); its end is the integral's
+    difference, the path gap's numerator. A light chart (bench.report.charts).
+    """
+    t0 = optimum["t"].to_numpy(dtype=float)
+    c0 = cumulative_integral(t0, optimum["objective_value"].to_numpy(dtype=float))
+    series, spans = [], []
+    for label, colour, frame in curves:
+        t = frame["t"].to_numpy(dtype=float)
+        excess = cumulative_integral(t, frame["objective_value"].to_numpy(dtype=float))
+        excess = excess - np.interp(t, t0, c0)
+        series.append(charts.Series(t, excess, colour, line="-", label=wrap_label(label, 40)))
+        spans.append(excess)
+    panel = charts.Panel(
+        xlabel="time [s]",
+        ylabel=f"C(t) - C*(t) [{integral_units(units)}]",
+        xlim=charts.auto_limits([t0], margin=0.0),
+        ylim=charts.auto_limits([*spans, np.zeros(1)]),
+        series=series,
+    )
+    return charts.Chart(8.0, 4.2, [panel], margins=(0.9, 2.6, 0.5, 0.2, 0.8), legend="right")
+
+
 def totals_bar_figure(
     rows: pd.DataFrame, labels: Sequence[str], colours: Sequence[str], units: str
 ) -> charts.Chart:

@@ -56,6 +56,7 @@ SUMMARY_COLUMNS: tuple[tuple[str, str, str | None], ...] = (
     ("gap_within_1e-06", "steps with gap ≤ 1e-6 [1]", "max"),
     ("gap_within_0.0001", "steps with gap ≤ 1e-4 [1]", "max"),
     ("gap_within_0.01", "steps with gap ≤ 1e-2 [1]", "max"),
+    ("path_gap", "path gap to the whole-path optimum [1]", "min"),
     ("converged_fraction", "converged steps [1]", "max"),
     ("median_step_time", "median step time [s]", "min"),
     ("p95_step_time", "p95 step time [s]", "min"),
@@ -79,6 +80,7 @@ MAIN_COLUMNS = (
     "max_loop_residual",
     "objective_integral",
     "gap_within_1e-06",
+    "path_gap",
     "total_time",
 )
 #: Columns whose value sums or averages over the steps done: partial for a scenario that

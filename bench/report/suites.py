@@ -256,8 +256,27 @@ def suite_table(run: Run, group: SuiteGroup) -> pd.DataFrame:
                 ),
             }
         )
+        row.update(_path_gaps(table_of(run, group, m.method)))
         rows.append(row)
     return pd.DataFrame(rows)
+
+
+def table_of(run: Run, group: SuiteGroup, method: str) -> pd.DataFrame:
+    """The summary rows of ``method`` in ``group``."""
+    table = run.summary.iloc[list(group.rows)]
+    return table[table["method"].astype(str) == method]
+
+
+def _path_gaps(rows: pd.DataFrame) -> dict[str, float]:
+    """Median and largest path gap over a method's runs (bench.run.metrics.path_summary:
+    (I - I_path) / max(1, |I_path|)), and how many runs have one."""
+    gaps = rows["path_gap"].to_numpy(dtype=float) if "path_gap" in rows else np.zeros(0)
+    gaps = gaps[np.isfinite(gaps)]
+    return {
+        "path_gap_runs": int(gaps.size),
+        "path_gap_median": float(np.median(gaps)) if gaps.size else math.nan,
+        "path_gap_max": float(np.max(gaps)) if gaps.size else math.nan,
+    }
 
 
 def format_table(table: pd.DataFrame) -> str:
@@ -281,6 +300,14 @@ def format_table(table: pd.DataFrame) -> str:
         ],
         "step [ms] median": (1e3 * out["step_time_median"]).map("{:.3g}".format),
         "suite [s]": out["suite_time"].map("{:.3g}".format),
+        "path gap median (max)": [
+            "-" if not np.isfinite(m) else f"{m:.3g} ({x:.3g})"
+            for m, x in zip(
+                table.get("path_gap_median", np.full(len(out), np.nan)),
+                table.get("path_gap_max", np.full(len(out), np.nan)),
+                strict=True,
+            )
+        ],
         "≤1e-6 seeds 95% CI": [
             "-" if not np.isfinite(lo) else f"{m:.3f} [{lo:.3f}, {hi:.3f}]"
             for m, lo, hi in zip(

@@ -400,7 +400,9 @@ def grade(
     summary["below_reference_steps"] = int(np.sum(verdict["below_reference"]))
     summary.update(reference.gap_summary(gap, verdict["graded"]) if ref_name else {})
     summary.update(
-        path_summary(scenario, model, trajectory, objective, summary, reference_cache, start)
+        path_summary(
+            scenario, model, trajectory, objective, summary, reference_cache, start, resolution
+        )
     )
     if summary["status"] in (Status.OK, Status.UNCONVERGED) and summary["infeasible_steps"]:
         reason = (
@@ -421,14 +423,20 @@ def path_summary(
     summary: Mapping[str, Any],
     reference_cache: Any = None,
     start: np.ndarray | None = None,
+    resolution: Resolution | None = None,
 ) -> dict[str, Any]:
     """The path gap of a scenario: (I - I_path) / max(1, |I_path|) [1], with I its
     ``objective_integral`` and I_path the whole-path reference's from the same start
     (bench.run.reference.path_reference_integral); ``path_reference`` names it.
 
-    Only a scenario that ran to the end with every step feasible has a path gap; the others,
-    and scenarios without a whole-path reference, have none (no columns, or NaN).
+    Only a scenario that ran to the end with every step feasible, and within the model's
+    drive limits (:func:`drive_excess` of ``resolution`` <= the limit tolerance, as the
+    reference is), has a path gap; the others,
+    and scenarios without a whole-path reference, have none (no columns, or NaN). At the
+    integrated levels the reference solves the scenario's own problem (its feedback gain);
+    a method that projects onto the loop closure integrates another one: no path gap.
     """
+    from bench.method import METHODS
     from bench.run import reference
 
     if reference.path_reference_for(scenario.level, objective.name, model) is None:
@@ -438,22 +446,49 @@ def path_summary(
         {k: v for k, v in source_identity(scenario).items() if k != "method_source"},
         sort_keys=True,
     )
-    level, tolerances = scenario.level, Tolerances.of(model)
+    level = scenario.level
+    tolerances = Tolerances.of(model, dict(getattr(scenario, "tolerances", None) or {}))
+    params = METHODS.create(scenario.method).params
+    if level != "position" and params.get("project"):
+        return {"path_reference": "", "path_integral": np.nan, "path_gap": np.nan}
+    gain = float(params.get("feedback_gain", 0.0)) if level != "position" else 0.0
+    options = {"feedback_gain": gain} if level != "position" else {}
 
     def integral(run: Resolution) -> float:
         if run.status != Status.OK or run.steps_done != trajectory.n_steps:
             return np.nan
-        steps = step_table(model, trajectory, level, objective, run)
+        steps = step_table(model, trajectory, level, objective, run, feedback_gain=gain)
         if not np.all(feasibility(steps, level, tolerances)["feasible"]):
             return np.nan
         return summarize(model, steps, run, trajectory.n_steps)["objective_integral"]
 
     value, name = reference.path_reference_integral(
-        model, trajectory, level, objective, origin, integral, reference_cache, ident
+        model, trajectory, level, objective, origin, integral, reference_cache, ident, options
     )
     complete = summary["steps_done"] == summary["steps"] and not summary["infeasible_steps"]
+    if complete and resolution is not None:
+        complete = drive_excess(model, level, resolution, origin, trajectory.dt) <= tolerances.limit
     gap = reference.path_gap(summary["objective_integral"], value) if complete else np.nan
     return {"path_reference": name, "path_integral": value, "path_gap": gap}
+
+
+def drive_excess(
+    model: Manipulator, level: str, resolution: Resolution, start: np.ndarray, dt: float
+) -> float:
+    """How far a resolution exceeds the model's rate limits v, at most [m or rad (per s)].
+
+    Position level: max_k,i |q_k,i - q_k-1,i| - v_i dt with q_-1 = ``start``; the integrated
+    levels: max_k,i |qd_k,i| - v_i. -inf without drive limits.
+    """
+    driven = np.isfinite(model.rate_limit)
+    k = resolution.steps_done
+    if not driven.any() or k == 0:
+        return -math.inf
+    v = model.rate_limit[driven]
+    if level == "position":
+        q = np.vstack([np.asarray(start, dtype=float)[None], resolution.q[:k]])
+        return float(np.max(np.abs(np.diff(q, axis=0))[:, driven] - v * dt))
+    return float(np.max(np.abs(resolution.qd[:k][:, driven]) - v))
 
 
 #: Framework modules whose code makes a scenario's numbers (the single-scenario pipeline,

@@ -249,6 +249,7 @@ def path_reference_integral(
     integral: Callable[[Resolution], float],
     cache_dir: Path | None = None,
     cache_ident: str = "",
+    options: dict[str, object] | None = None,
 ) -> tuple[float, str]:
     """The whole-path reference's integral from the start configuration ``start``, and its name.
 
@@ -257,12 +258,13 @@ def path_reference_integral(
     number (bench.run.metrics.path_summary: the framework's ``objective_integral``, NaN
     unless every step is feasible). NaN and "" where there is no reference. Cached in
     ``cache_dir`` like the position-level values: it depends on the model, trajectory,
-    objective, start and sources, never on a method.
+    objective, start, sources and ``options`` (the reference's parameters: the scenario's
+    feedback gain at the integrated levels), never on a method.
     """
     cls = path_reference_for(level, objective.name, model)
     if cls is None or trajectory.independent:
         return np.nan, ""
-    ref = cls()
+    ref = cls(**(options or {}))
     start = np.array(start, dtype=float)
     cache_path, key = None, ""
     if cache_dir is not None:

@@ -728,6 +728,7 @@ DISPLAY_COLUMNS = {
     "objective_integral": "obj integral",
     "converged_fraction": "converged",
     "gap_within_1e-06": "gap<=1e-6",
+    "path_gap": "path gap",
     "median_step_time": "median step [s]",
     "total_time": "total [s]",
 }
