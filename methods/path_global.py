@@ -460,24 +460,33 @@ def dp_route(
     return np.array(route)
 
 
-def per_step_candidates(values: np.ndarray, periodic: list[bool], count: int) -> np.ndarray:
-    """The ``count`` best local minima (3^r neighbourhoods) of each sample's grid, (count, N, r);
-    a sample with fewer repeats its best."""
-    from scipy.ndimage import minimum_filter
+def per_step_candidates(
+    values: np.ndarray, periodic: list[bool], count: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """The ``count`` best local minima (3^r neighbourhoods) of each sample's grid, (count, N, r),
+    and their floors (count, N): the cell's value less twice its largest rise to a feasible
+    neighbour (a first-order estimate of the basin's least value, as reference-global's
+    pruning bound); a sample with fewer minima gets +inf floors for the missing ones."""
+    from scipy.ndimage import maximum_filter, minimum_filter
 
     n_steps, r = len(values), values.ndim - 1
     modes = ["wrap" if wraps else "nearest" for wraps in periodic]
     out = np.zeros((count, n_steps, r), dtype=int)
+    floors = np.full((count, n_steps), np.inf)
     for k in range(n_steps):
         grid = values[k]
-        local = np.isfinite(grid) & (grid <= minimum_filter(grid, size=3, mode=modes))
+        feasible = np.isfinite(grid)
+        local = feasible & (grid <= minimum_filter(grid, size=3, mode=modes))
         cells = np.argwhere(local)
         if not len(cells):
             cells = np.argwhere(grid == np.min(grid))[:1]
         order = np.argsort(grid[tuple(cells.T)], kind="stable")[:count]
         cells = cells[order]
+        highest = maximum_filter(np.where(feasible, grid, -np.inf), size=3, mode=modes)
+        at = tuple(cells.T)
+        floors[: len(cells), k] = grid[at] - 2.0 * (highest[at] - grid[at])
         out[:, k] = cells[np.minimum(np.arange(count), len(cells) - 1)]
-    return out
+    return out, floors
 
 
 @dataclass(frozen=True)
@@ -516,22 +525,29 @@ def plan_position(
 
     n_steps = len(targets)
     if not problem.driven.size:
-        found = per_step_candidates(values, periodic, candidates)
-        best_c, best_v = None, np.full(n_steps, np.inf)
-        reports = []
-        for cells in found:
-            c, report = polish_path(problem, coords(cells), spacing, iterations)
-            q = problem.configurations(c)
-            ok = np.max(problem.constraints(q), axis=1) <= FEASIBILITY
+        found, floors = per_step_candidates(values, periodic, candidates)
+        best_c, best_v = coords(found[0]), np.full(n_steps, np.inf)
+        reports, polished = [], 0
+        for j, cells in enumerate(found):
+            # a basin whose floor is above the best polished value cannot win: skip it
+            need = np.flatnonzero(floors[j] < best_v)
+            if not need.size:
+                continue
+            polished += need.size
+            sub = PathProblem(model, objective, targets[need], weights[need], problem.start, 0.0)
+            c, report = polish_path(sub, coords(cells[need]), spacing, iterations)
+            q = sub.configurations(c)
+            ok = np.max(sub.constraints(q), axis=1) <= FEASIBILITY
             phi = np.where(ok, _value(model, objective, q), np.inf)
-            take = phi < best_v
-            best_c = c if best_c is None else np.where(take[:, None], c, best_c)
-            best_v = np.where(take, phi, best_v)
+            take = phi < best_v[need]
+            best_c[need[take]] = c[take]
+            best_v[need[take]] = phi[take]
             reports.append(report)
         c = best_c
         how = (
             f"per-step grid {grid}^{len(axes)} (spacing {spacing:.3g} rad), "
-            f"{candidates} basins a step polished by the whole-path SQP "
+            f"up to {candidates} basins a step ({polished} polished, the others pruned by "
+            f"their floor) by the whole-path SQP "
             f"(last predicted decrease {max(r.predicted for r in reports):.2g})"
         )
         certified = True
