@@ -729,6 +729,8 @@ def plan_velocity(
     optimum and never above the greedy start (qp-velocity, where no bound is active).
     Not exact: a local optimum (the problem is not convex: M and A depend on q), to the
     SQP's last predicted decrease, which the message states; no lower bound ("best known").
+    A start whose least-kinetic-energy rollout already leaves a bound is not handled: the
+    plan raises (RuntimeError), and such a scenario has no path gap.
     """
     import clarabel
 

@@ -376,7 +376,8 @@ def test_scenario_keys_cover_every_plugin_and_the_grading_code(monkeypatch):
 def test_force_rebuilds_a_forged_reference_cache(tmp_path, executor):
     first = _run(tmp_path, ["slsqp"], executor).iloc[0]
     assert first["gap_within_1e-06"] == 1.0
-    (cached,) = (tmp_path / "references").glob("*.npz")
+    # the per-step reference's entry (the whole-path reference's are named path-KEY)
+    (cached,) = [p for p in (tmp_path / "references").glob("*.npz") if "path" not in p.stem]
     with np.load(cached) as data:
         values, key = data["values"], str(data["key"])
     halved = values / 2  # a well-formed entry with wrong values: only --force can tell

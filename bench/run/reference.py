@@ -40,16 +40,18 @@ BELOW_REFERENCE_TOL = 1e-6
 
 
 def reference_for(
-    level: str, objective: str, model: Manipulator | None = None
+    level: str, objective: str, model: Manipulator | None = None, declared: str = "references"
 ) -> type[Method] | None:
     """The registered reference method for (level, objective name) on ``model``, or None.
 
     A reference counts only where it certifies its answer on the model (e.g. a
     global search needs the model's chart); where several plugins declare the same
     problem, the one first by name is used, so that the choice is reproducible.
+    ``declared`` is the class attribute read: ``references`` (per step) or
+    ``path_references`` (the whole path, :func:`path_reference_for`).
     """
     for cls in METHODS:
-        if objective in getattr(cls, "references", {}).get(level, ()):
+        if objective in getattr(cls, declared, {}).get(level, ()):
             if model is None or cls.certifies(model):
                 return cls
     return None
@@ -233,11 +235,7 @@ def path_reference_for(
     objective along the trajectory, :meth:`~bench.method.Method.plan`); the first by name
     that holds on the model (``certifies``) is used.
     """
-    for cls in METHODS:
-        if objective in getattr(cls, "path_references", {}).get(level, ()):
-            if model is None or cls.certifies(model):
-                return cls
-    return None
+    return reference_for(level, objective, model, declared="path_references")
 
 
 def path_reference_integral(
@@ -283,7 +281,7 @@ def path_reference_integral(
                 hashlib.sha256(start.tobytes()).hexdigest(),
             ]
         )
-        key = hashlib.sha256(ident.encode()).hexdigest()[:20]
+        key = "path-" + hashlib.sha256(ident.encode()).hexdigest()[:20]
         cache_path = Path(cache_dir) / f"{key}.npz"
         cached = _load_cached(cache_path, key, 1)
         if cached is not None:
