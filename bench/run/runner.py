@@ -160,7 +160,7 @@ def runs_alone(scenario: Scenario) -> bool:
 
     try:
         return METHODS.create(scenario.method).wall_clock_budgeted()
-    except RRBenchError:
+    except Exception:  # a plugin this process cannot build: its worker will say why
         return False
 
 
