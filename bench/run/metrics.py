@@ -337,11 +337,14 @@ def grade(
     reference_cache: Any = None,
     model: Manipulator | None = None,
     start: np.ndarray | None = None,
+    sources: dict[str, str] | None = None,
 ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
     """The framework's verdict on a resolution: step columns and summary.
 
     ``start`` is the configuration the framework started the method from (q0), from
-    which the position-level reference walks the trajectory on its own.
+    which the position-level reference walks the trajectory on its own. ``sources``:
+    the scenario's :func:`source_identity` as the runner hashed it for its cache key
+    (computed here when not given), which keys the reference values' cache.
 
     Every number is computed by instances of the scenario's objective, trajectory and
     reference made here from their registries, and of its model (``model``, the
@@ -385,7 +388,11 @@ def grade(
         feedback_gain=gain,
         cache_dir=reference_cache,
         cache_ident=json.dumps(
-            {k: v for k, v in source_identity(scenario).items() if k != "method_source"},
+            {
+                k: v
+                for k, v in (sources or source_identity(scenario)).items()
+                if k != "method_source"
+            },
             sort_keys=True,
         ),
         integrator=integrator,
@@ -580,16 +587,22 @@ def source_closure(module: str) -> tuple[str, ...]:
     return tuple(sorted(seen))
 
 
-def plugin_source(cls: type) -> str:
+def plugin_source(cls: type, memo: dict[Any, str] | None = None) -> str:
     """sha256 (16 hex digits) over the sources of the modules of ``cls`` and of its
     bases, and of every project module they import (:func:`source_closure`): a plugin
     changes its key when its file, a base class's file or a helper module it calls
-    (``methods/_convex.py``, ``bench/ga/``) changes."""
+    (``methods/_convex.py``, ``bench/ga/``) changes.
+
+    ``memo`` (a dict the caller keeps for one run) holds each class's and each module's
+    digest once computed, so that a run reads and hashes every source once, not once
+    per scenario; without it every call reads the files again (an edit shows at once)."""
     import importlib
     import inspect
 
     from bench.registry import source_hash
 
+    if memo is not None and ("class", cls) in memo:
+        return memo["class", cls]
     modules: set[str] = set()
     digest = hashlib.sha256()
     for klass in cls.__mro__:
@@ -597,35 +610,56 @@ def plugin_source(cls: type) -> str:
             digest.update(source_hash(klass).encode())
             modules.update(source_closure(klass.__module__))
     for name in sorted(modules):
-        try:
-            text = inspect.getsource(importlib.import_module(name))
-        except (ImportError, OSError, TypeError):
-            text = name
-        digest.update(name.encode() + b"\0" + hashlib.sha256(text.encode()).digest())
-    return digest.hexdigest()[:16]
+        text_digest = memo.get(("module", name)) if memo is not None else None
+        if text_digest is None:
+            try:
+                text = inspect.getsource(importlib.import_module(name))
+            except (ImportError, OSError, TypeError):
+                text = name
+            text_digest = hashlib.sha256(text.encode()).hexdigest()
+            if memo is not None:
+                memo["module", name] = text_digest
+        digest.update(name.encode() + b"\0" + bytes.fromhex(text_digest))
+    out = digest.hexdigest()[:16]
+    if memo is not None:
+        memo["class", cls] = out
+    return out
 
 
-def source_identity(scenario: Any) -> dict[str, str]:
+def source_identity(scenario: Any, memo: dict[Any, Any] | None = None) -> dict[str, str]:
     """The sources that make a scenario's numbers, hashed: its method, manipulator,
     objective, trajectory and reference (if any) plugins, the data its model reads
-    (``data_hash``, where a model has one) and the grading version."""
+    (``data_hash``, where a model has one) and the grading version.
+
+    ``memo``: as :func:`plugin_source`'s, one per run (it also keeps each manipulator
+    configuration's model data and reference class)."""
     from bench.manipulator import MANIPULATORS
     from bench.method import METHODS
     from bench.objectives import OBJECTIVES
     from bench.run.reference import reference_for
     from bench.trajectory import TRAJECTORIES
 
-    model = MANIPULATORS.create(scenario.manipulator)
     objective = OBJECTIVES.class_of(scenario.objective)
-    ref_cls = reference_for(scenario.level, objective.name, model)
+    found = (
+        memo.get(("model", scenario.manipulator, scenario.level, objective.name))
+        if memo is not None
+        else None
+    )
+    if found is None:
+        model = MANIPULATORS.create(scenario.manipulator)
+        ref_cls = reference_for(scenario.level, objective.name, model)
+        found = (type(model), str(getattr(model, "data_hash", "")), ref_cls)
+        if memo is not None:
+            memo["model", scenario.manipulator, scenario.level, objective.name] = found
+    model_cls, data, ref_cls = found
     return {
-        "method_source": plugin_source(METHODS.class_of(scenario.method)),
-        "manipulator_source": plugin_source(type(model)),
+        "method_source": plugin_source(METHODS.class_of(scenario.method), memo),
+        "manipulator_source": plugin_source(model_cls, memo),
         # data a model reads besides its source (a URDF file: urdf's data_hash)
-        "manipulator_data": str(getattr(model, "data_hash", "")),
-        "objective_source": plugin_source(objective),
-        "trajectory_source": plugin_source(TRAJECTORIES.class_of(scenario.trajectory)),
-        "reference_source": plugin_source(ref_cls) if ref_cls is not None else "",
+        "manipulator_data": data,
+        "objective_source": plugin_source(objective, memo),
+        "trajectory_source": plugin_source(TRAJECTORIES.class_of(scenario.trajectory), memo),
+        "reference_source": plugin_source(ref_cls, memo) if ref_cls is not None else "",
         "grading_version": grading_version(),
     }
 

@@ -38,6 +38,8 @@ class ScenarioTask:
 
     ``plugin_modules`` are the modules that define the scenario's method and
     manipulator classes; a worker imports them before it looks the names up.
+    ``sources`` are the source hashes the key was made of
+    (:func:`bench.run.metrics.source_identity`), so that the worker does not hash them again.
     """
 
     index: int
@@ -45,6 +47,7 @@ class ScenarioTask:
     scenario: Scenario
     reference_cache: str | None = None
     plugin_modules: tuple[str, ...] = ()
+    sources: dict[str, str] | None = None
 
 
 @dataclass
@@ -56,6 +59,9 @@ class ScenarioOutcome:
     summary: dict[str, Any]
     seconds: float
     worker: str = ""
+    #: The mechanism's recorded motion, JSON values (:func:`bench.report.mechanism.motion_record`),
+    #: which the report draws without building the model; None when there is none.
+    motion: dict[str, Any] | None = None
 
 
 class Listener(Protocol):

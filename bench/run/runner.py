@@ -10,6 +10,9 @@ Layout of a run directory::
     scenarios/KEY.parquet, scenarios/KEY.json
                          one finished scenario's steps and summary, written
                          atomically as soon as it ends
+    scenarios/KEY.motion.json
+                         the mechanism's motion as the report draws it
+                         (bench.report.mechanism), recorded where the model was built
     references/KEY.npz   position-level reference values, keyed like the scenarios
                          and rebuilt by ``force`` (bench.run.reference)
     steps.parquet / steps.csv       every step of every scenario (tidy: one row a step)
@@ -93,6 +96,26 @@ def _git_commit(directory: Path) -> str | None:
         return None
 
 
+#: Top-level packages of this distribution (pyproject.toml's packages): their plugins'
+#: distribution is known without asking importlib.metadata to map every installed one.
+OWN_PACKAGES = {"bench": "rrbench", "methods": "rrbench", "manipulators": "rrbench"}
+
+
+def _distributions_of(packages: set[str]) -> list[str]:
+    """The distributions that provide the top-level ``packages``: rrbench for its own
+    (:data:`OWN_PACKAGES`); for any other, :func:`importlib.metadata.packages_distributions`,
+    which reads every installed distribution's file list (0.5 to 3 s), so only then."""
+    found = [OWN_PACKAGES[p] for p in sorted(packages) if p in OWN_PACKAGES]
+    foreign = sorted(packages - OWN_PACKAGES.keys())
+    if foreign:
+        from importlib import metadata
+
+        owners = metadata.packages_distributions()
+        for top in foreign:
+            found += owners.get(top, [])
+    return found
+
+
 def environment(config: RunConfig | None = None) -> dict[str, Any]:
     """Versions, git commit, platform and date: what a reader needs to reproduce a run.
 
@@ -123,10 +146,7 @@ def environment(config: RunConfig | None = None) -> dict[str, Any]:
                 except RRBenchError:
                     continue
         files = plugin_files(dict.fromkeys(classes))
-        owners = metadata.packages_distributions()
-        for qualified in files:
-            top = qualified.split(".")[0]
-            dists += owners.get(top, [])
+        dists += _distributions_of({qualified.split(".")[0] for qualified in files})
         if config.source and config.source != "<config>" and Path(config.source).exists():
             config_file = str(Path(config.source).resolve())
     versions = {}
@@ -463,6 +483,12 @@ class _Recorder:
             frame.insert(0, col, value)
         # The step table first, the summary last: a summary on disk means a finished scenario.
         _atomic_write(self.scen_dir / f"{key}.parquet", lambda p: frame.to_parquet(p, index=False))
+        motion = self.scen_dir / f"{key}.motion.json"
+        if outcome.motion:
+            text = json.dumps(outcome.motion, default=_json_default)
+            _atomic_write(motion, lambda p: p.write_text(text))
+        else:
+            motion.unlink(missing_ok=True)  # an earlier run's drawing of another result
         record = dict(ident, key=key, **{k: _cap_text(v) for k, v in outcome.summary.items()})
         record["ran_alone"] = key in self.alone
         _atomic_write(
@@ -539,7 +565,11 @@ def _run_locked(
     started = time.perf_counter()
     if config_text is not None:
         (out / "config.toml").write_text(config_text)
-    keys = [scenario_key(s) for s in scenarios]
+    from bench.run.metrics import source_identity
+
+    memo: dict[Any, Any] = {}  # each plugin's sources read and hashed once in the run
+    sources = [source_identity(s, memo) for s in scenarios]
+    keys = [scenario_key(s, ident) for s, ident in zip(scenarios, sources, strict=True)]
     resolved = [
         dict(s.as_dict(), key=k, label=s.label) for s, k in zip(scenarios, keys, strict=True)
     ]
@@ -574,6 +604,7 @@ def _run_locked(
                 scenario,
                 reference_cache=str(out / "references"),
                 plugin_modules=plugin_modules(scenario),
+                sources=sources[index],
             )
         )
     alone = [t for t in tasks if runs_alone(t.scenario)]

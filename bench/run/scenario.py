@@ -34,18 +34,18 @@ if TYPE_CHECKING:
     from bench.run.config import Scenario
 
 
-def scenario_key(scenario: Scenario) -> str:
+def scenario_key(scenario: Scenario, sources: dict[str, str] | None = None) -> str:
     """Cache key: the scenario's identity plus the hashes of every source that made it.
 
     Those are the method, manipulator, objective, trajectory and reference (if any)
     plugins' modules (and their bases') and the framework's grading version
-    (:func:`bench.run.metrics.source_identity`), so that editing any of them invalidates
-    the cached result.
+    (:func:`bench.run.metrics.source_identity`, hashed here unless ``sources`` gives
+    them), so that editing any of them invalidates the cached result.
     """
     from bench.run.metrics import source_identity
 
     ident = {k: v for k, v in scenario.as_dict().items() if k != "timeout"}
-    ident.update(source_identity(scenario))
+    ident.update(source_identity(scenario) if sources is None else sources)
     text = json.dumps(ident, sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()[:20]
 
@@ -151,6 +151,8 @@ def run_scenario(
     on_step: Callable[[int, int], None] | None = None,
     reference_cache: Path | None = None,
     on_phase: Callable[[str], None] | None = None,
+    sources: dict[str, str] | None = None,
+    motion: dict[str, Any] | None = None,
 ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
     """Run one scenario in this process; never raises for a failing method or model.
 
@@ -160,7 +162,11 @@ def run_scenario(
     ``on_phase`` is called with "method" when the method's loop begins (after the
     model, trajectory and start state are set up) and with "grading" when it is
     done and the framework's grading begins: a worker's time limit starts again at
-    each.
+    each. ``sources``: the scenario's source hashes as its cache key holds them
+    (:func:`bench.run.metrics.source_identity`; hashed here when not given). ``motion``,
+    if given, receives the mechanism's motion as the report draws it
+    (:func:`bench.report.mechanism.motion_record`, from the framework's model, here
+    where it is built; left empty when it cannot be drawn).
     """
     from bench.manipulator import MANIPULATORS
     from bench.method import METHODS, Method, Resolution
@@ -219,7 +225,13 @@ def run_scenario(
         # Graded by instances the method never held (bench.run.metrics.grade), ``model``
         # the framework's own.
         steps, summary = metrics.grade(
-            scenario, resolution, steps_total, reference_cache, model=model, start=q0
+            scenario,
+            resolution,
+            steps_total,
+            reference_cache,
+            model=model,
+            start=q0,
+            sources=sources,
         )
         if tampered:
             shown = ", ".join(tampered[:5]) + (" ..." if len(tampered) > 5 else "")
@@ -234,4 +246,18 @@ def run_scenario(
             "reason": f"metrics: {type(exc).__name__}: {exc}",
             "total_time": time.perf_counter() - tic,
         }
+    if motion is not None:
+        motion.update(_motion(model, resolution, steps))
     return steps, summary
+
+
+def _motion(model: Any, resolution: Any, steps: dict[str, np.ndarray]) -> dict[str, Any]:
+    """The motion record of a graded resolution (JSON values); empty if it cannot be made
+    (a drawing never costs a result)."""
+    from bench.report.mechanism import motion_record
+
+    try:
+        done = resolution.steps_done
+        return motion_record(model, resolution.q[:done], steps["t"][:done]).to_json()
+    except Exception:
+        return {}

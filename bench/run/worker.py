@@ -225,15 +225,19 @@ def execute_task(
     reset_process_state()
     tic = time.perf_counter()
     cache = Path(task.reference_cache) if task.reference_cache else None
-    extra = {} if on_phase is None else {"on_phase": on_phase}
+    extra: dict[str, Any] = {} if on_phase is None else {"on_phase": on_phase}
+    if task.sources is not None:
+        extra["sources"] = task.sources
+    motion: dict[str, Any] = {}
     try:
         steps, summary = scenario.run_scenario(
-            task.scenario, on_step, reference_cache=cache, **extra
+            task.scenario, on_step, reference_cache=cache, motion=motion, **extra
         )
     finally:
         if _STATE is not None:
             _STATE.restore()  # the caller of an inline run gets its own state back
-    return ScenarioOutcome(task.index, steps, summary, time.perf_counter() - tic)
+    seconds = time.perf_counter() - tic
+    return ScenarioOutcome(task.index, steps, summary, seconds, motion=motion or None)
 
 
 def _worker_loop(receive: Callable[[], object | None], send: Callable[[object], None]) -> None:

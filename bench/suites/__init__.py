@@ -35,6 +35,7 @@ suite's trajectories on it (a grid whose manipulators have none is an error).
 from __future__ import annotations
 
 import json
+from collections.abc import Iterable
 from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
@@ -153,10 +154,27 @@ def expand(trajectory: str, manipulator: str, key: str) -> list[str]:
     return found
 
 
-def membership() -> dict[tuple[str, str], list[str]]:
-    """(manipulator, trajectory) -> the names of the suites that contain it."""
+@cache
+def _trajectory_identities(name: str) -> frozenset[str]:
+    """The canonical identities of suite ``name``'s trajectories, read without making its
+    manipulators (a model costs up to a second to make; a trajectory microseconds)."""
+    from bench.trajectory import TRAJECTORIES
+
+    data = json.loads((DATA / f"{name}.json").read_text())
+    return frozenset(TRAJECTORIES.create(str(i["trajectory"])).identity for i in data["instances"])
+
+
+def membership(trajectories: Iterable[str] | None = None) -> dict[tuple[str, str], list[str]]:
+    """(manipulator, trajectory) -> the names of the suites that contain it.
+
+    With ``trajectories`` (canonical identities, e.g. a run's), only the suites that have
+    one of them are read whole: a run without suite scenarios makes no suite's models.
+    """
+    wanted = None if trajectories is None else set(trajectories)
     out: dict[tuple[str, str], list[str]] = {}
     for name in names():
+        if wanted is not None and not wanted & _trajectory_identities(name):
+            continue
         for inst in get(name).instances:
             out.setdefault((inst.manipulator, inst.trajectory), []).append(name)
     return out
