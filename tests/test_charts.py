@@ -12,7 +12,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from bench.report import charts
+from bench.report import charts, comparison, encoding, series
 from bench.report import figures as figs
 
 SVG = "{http://www.w3.org/2000/svg}"
@@ -48,7 +48,7 @@ def test_step_time_svg_is_xml_with_one_point_per_step():
     wall = 10 ** rng.uniform(-4, -2, 150)
     converged = np.ones(150, bool)
     converged[[7, 70, 140]] = False
-    root = ET.fromstring(figs.step_time_figure(_steps(wall, converged), "#1f77b4").svg())
+    root = ET.fromstring(series.step_time_figure(_steps(wall, converged), "#1f77b4").svg())
     assert root.tag == f"{SVG}svg" and float(root.get("width")) == 460
     (line,) = _paths(root, **{"class": "rr-line"})
     assert _points(line.get("d")) == 150  # the polyline goes through every step
@@ -66,7 +66,7 @@ def test_step_time_marks_the_steps_beyond_a_robust_axis():
     wall = np.full(80, 1e-3) * np.linspace(1, 2, 80)
     wall[5] = 50.0  # a step 5 decades slower: clipped, not deciding the axis
     wall[9] = np.nan  # never timed: left out
-    chart = figs.step_time_figure(_steps(wall), "#2ca02c")
+    chart = series.step_time_figure(_steps(wall), "#2ca02c")
     (panel,) = chart.panels
     assert panel.ylim[1] < 1e-2
     assert panel.note == "1 value beyond the axis (triangles), extreme 50"
@@ -79,8 +79,8 @@ def test_step_time_marks_the_steps_beyond_a_robust_axis():
 
 
 def test_chart_is_embedded_as_an_svg_image_and_written_as_files(tmp_path):
-    chart = figs.step_time_figure(_steps(np.linspace(1e-3, 4e-3, 30)), "#1f77b4")
-    tag = figs.image_html(chart, "Step time")
+    chart = series.step_time_figure(_steps(np.linspace(1e-3, 4e-3, 30)), "#1f77b4")
+    tag = encoding.image_html(chart, "Step time")
     src = re.match(r'<img src="data:image/svg\+xml;base64,([^"]+)" alt="Step time">$', tag)
     assert src and base64.b64decode(src.group(1)).decode() == chart.svg()
     chart.savefig(tmp_path / "a.svg", format="svg")
@@ -135,7 +135,7 @@ def _rows() -> pd.DataFrame:
 def test_totals_bars_one_per_scenario_with_the_stopped_hatched_and_the_wild_clipped():
     rows = _rows()
     labels = ["a", "b[k=2.0]", "c", "d"]
-    chart = figs.totals_bar_figure(rows, labels, figs.PALETTE[:4], "J")
+    chart = comparison.totals_bar_figure(rows, labels, figs.PALETTE[:4], "J")
     integral, time = chart.panels
     assert [b.value for b in time.bars] == list(rows["total_time"])
     assert [b.hatched for b in integral.bars] == [False, False, True, False]
@@ -153,7 +153,7 @@ def test_totals_bars_one_per_scenario_with_the_stopped_hatched_and_the_wild_clip
 
 def test_pareto_chart_draws_its_front_through_the_non_dominated_points():
     rows = _rows().iloc[[0, 1, 3]].reset_index(drop=True)
-    chart = figs.pareto_figure(rows, ["a", "b", "d"], figs.PALETTE[:3], "J", task_unit="m")
+    chart = comparison.pareto_figure(rows, ["a", "b", "d"], figs.PALETTE[:3], "J", task_unit="m")
     quality, error = chart.panels
     assert quality.ylabel == "objective integral [J s]" and error.ylabel == "max task error [m]"
     front = [s for s in quality.series if s.label == "Pareto front"]

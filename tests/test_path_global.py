@@ -229,15 +229,15 @@ def test_the_cumulative_figure_and_the_suite_path_gaps():
     table's path gaps are the median and max of the runs that have one."""
     import pandas as pd
 
-    from bench.report import figures as figs
+    from bench.report import comparison, statistics
     from bench.report.suites import _path_gaps
 
     t = np.linspace(0.0, 2.0, 5)
     base = pd.DataFrame({"t": t, "objective_value": np.full(5, 3.0)})
     other = pd.DataFrame({"t": t, "objective_value": 3.0 + t})
-    running = figs.cumulative_integral(t, other["objective_value"].to_numpy())
+    running = statistics.cumulative_integral(t, other["objective_value"].to_numpy())
     assert running[-1] == pytest.approx(np.trapezoid(3.0 + t, t))
-    chart = figs.path_excess_figure([("slsqp", "#123456", other)], base, "J")
+    chart = comparison.path_excess_figure([("slsqp", "#123456", other)], base, "J")
     ends = chart.panels[0].series[0].y
     assert ends[0] == 0.0 and ends[-1] == pytest.approx(np.trapezoid(t, t))
     assert "slsqp" in chart.svg()

@@ -25,7 +25,7 @@ import pytest
 import bench.report as report
 from bench.errors import ConfigError
 from bench.method import METHODS, Method, StepResult
-from bench.report import contents, export, load, render
+from bench.report import comparison, contents, encoding, export, load, render, statistics, style
 from bench.report import figures as figs
 from bench.report import html as report_html
 
@@ -85,7 +85,7 @@ def run_dir(tmp_path_factory):
         run(config, out, progress=False, config_text=json.dumps(data))
     finally:  # keep the registry as the other tests expect it
         METHODS._classes.pop(FlakyRates.name, None)
-    report.write_report(out, workers=2)  # drawn by worker processes
+    report.write_report(out)
     return out
 
 
@@ -287,21 +287,20 @@ def test_obstacles_of_the_method_are_drawn(run_dir):
         snapshots = next(f for f in contents.scenario_figures(run, i) if "snapshots" in f.name)
     finally:
         METHODS._classes.pop(FlakyRates.name, None)
-    from matplotlib.patches import Circle
-
-    for ax in snapshots.figure.axes:
-        circles = [p for p in ax.patches if isinstance(p, Circle)]
-        assert len(circles) == 1 and circles[0].radius == OBSTACLES[2]
+    for panel in snapshots.figure.panels:
+        assert [(c.x, c.y, c.r) for c in panel.circles] == [OBSTACLES]
+    svg = snapshots.figure.svg()
+    assert svg.count("<ellipse ") == len(snapshots.figure.panels)
     assert "surfaces of influence" in snapshots.caption
-    figs.close(snapshots.figure)
 
 
-def test_pool_and_single_process_draw_the_same(run_dir, html_text):
+def test_drawing_again_draws_the_same(run_dir, html_text):
     run = load.load_run(run_dir)
-    fragments = render.section_html(run, "problem-1")  # the report was drawn by workers
-    assert len(fragments) >= 3  # objective, totals, pareto (and the gap ECDF if graded)
-    for fragment in fragments:
-        assert fragment in html_text
+    for section in ("problem-1", "scenario-1"):
+        fragments = render.section_html(run, section)
+        assert len(fragments) >= 3  # objective, totals, pareto; path, animation, snapshots...
+        for fragment in fragments:
+            assert fragment in html_text
 
 
 def test_animation_keys_cover_the_motion(html_text):
@@ -456,7 +455,7 @@ def test_best_cells_skip_stopped_scenarios_and_rank_objectives_per_problem(run_d
 def test_pareto_front_matches_brute_force(rng):
     cost, quality = rng.random(40), rng.random(40)
     cost[3] = np.nan
-    front = set(figs.pareto_front(cost, quality).tolist())
+    front = set(statistics.pareto_front(cost, quality).tolist())
     for i in range(40):
         if not np.isfinite(cost[i]):
             assert i not in front
@@ -474,16 +473,18 @@ def test_pareto_front_matches_brute_force(rng):
 def test_gap_ecdf_counts_censored_steps_as_unsolved():
     gaps = np.array([-1e-9, 1e-7, 1e-3, np.nan, 5.0])
     targets = np.array([1e-8, 1e-6, 1e-2, 10.0])
-    frac = figs.gap_ecdf(gaps, planned=10, targets=targets)
+    frac = statistics.gap_ecdf(gaps, planned=10, targets=targets)
     expected = [np.sum(gaps[np.isfinite(gaps)] <= t) / 10 for t in targets]
     assert np.allclose(frac, expected)
-    assert np.all(np.diff(figs.gap_ecdf(gaps, 10)) >= 0)
-    fig = figs.gap_ecdf_figure([("m", "#1f77b4", "-", gaps, 10)], targets)
-    ax = fig.axes[0]
+    assert np.all(np.diff(statistics.gap_ecdf(gaps, 10)) >= 0)
+    chart = comparison.gap_ecdf_figure([("m", "#1f77b4", "-", gaps, 10)], targets)
+    (panel,) = chart.panels
+    assert panel.xlog
+    assert np.allclose(panel.series[0].y, frac) and panel.series[0].step
+    assert "[" in panel.xlabel and "[" in panel.ylabel
+    ax = chart.matplotlib().axes[0]  # the file export draws the same
     assert ax.get_xscale() == "log"
     assert np.allclose(ax.lines[0].get_ydata(), frac)
-    assert "[" in ax.get_xlabel() and "[" in ax.get_ylabel()
-    figs.close(fig)
 
 
 def test_method_colours_are_stable_and_distinct():
@@ -626,30 +627,30 @@ def test_chromium_renders_without_errors(run_dir, html_text, tmp_path):
     assert np.mean(area.mean(axis=-1) < 0.9) > 0.01  # lines, labels, bars: not blank
 
 
-# -- robust axes and the figure cache -------------------------------------------------------
+# -- robust axes and the recorded motion -------------------------------------------------------
 
 
 def test_robust_limits_ignore_a_wild_series_and_hold_what_is_included():
     calm = [np.sin(np.linspace(0, 6, 400)) * 5 + 5 for _ in range(12)]
     wild = np.r_[np.full(390, 5.0), np.full(10, 700.0)]
-    lo, hi = figs.robust_limits([*calm, wild])
+    lo, hi = style.robust_limits([*calm, wild])
     # the data's range below, Q3 + 3 IQR above (8.5 + 3 * 7): the 700 spikes do not count
     assert -2 < lo < 0 and 10 < hi < 35
-    assert figs.robust_limits([np.array([1.0, 2.0])], include=[0.0, 10.0])[1] >= 10.0
-    assert figs.robust_limits([np.array([np.nan, np.inf])]) == (0.0, 1.0)
-    lo, hi = figs.robust_limits([np.full(5, 3.0)])  # constant: a span around it
+    assert style.robust_limits([np.array([1.0, 2.0])], include=[0.0, 10.0])[1] >= 10.0
+    assert style.robust_limits([np.array([np.nan, np.inf])]) == (0.0, 1.0)
+    lo, hi = style.robust_limits([np.full(5, 3.0)])  # constant: a span around it
     assert lo < 3.0 < hi
 
 
 def test_clipped_values_are_marked_on_the_edge():
-    fig = figs.new_figure(4, 3)
+    fig = style.new_figure(4, 3)
     ax = fig.add_subplot()
     x = np.arange(6.0)
     y = np.array([1.0, 2.0, 1e15, 1.5, -1e9, 1.0])
     assert figs.mark_clipped(ax, x, y, (0.0, 3.0), "#123456") == 2
     ups = [line for line in ax.lines if line.get_marker() == "^"]
     assert len(ups) == 1 and list(ups[0].get_ydata()) == [3.0]
-    figs.close(fig)
+    encoding.close(fig)
 
 
 def test_a_diverged_scenario_does_not_decide_the_overlay_axis():
@@ -658,85 +659,53 @@ def test_a_diverged_scenario_does_not_decide_the_overlay_axis():
     t = np.linspace(0, 1, 50)
     calm = pd.DataFrame({"t": t, "objective_value": 1 + t})
     diverged = pd.DataFrame({"t": t[:5], "objective_value": [1, 1e3, 1e8, 1e12, 1e15]})
-    fig = figs.objective_overlay_figure(
+    fig = comparison.objective_overlay_figure(
         [("a", "#1f77b4", "-", calm), ("b", "#ff7f0e", "-", diverged)],
         "power",
         "W",
         finished=[True, False],
     )
-    lo, hi = fig.axes[0].get_ylim()
+    lo, hi = fig.panels[0].ylim
     assert hi < 3 and lo > 0.5
-    assert any("beyond the axis" in text.get_text() for text in fig.axes[0].texts)
-    figs.close(fig)
+    assert "beyond the axis" in fig.panels[0].note and "beyond the axis" in fig.svg()
 
 
-def test_figure_cache_reuses_unchanged_figures_and_redraws_timings(run_dir, tmp_path):
-    cache = render.FigureCache(tmp_path / "figures")
+def test_the_mechanism_is_drawn_from_the_recorded_motion_without_a_model(run_dir, monkeypatch):
+    """The worker records each scenario's motion (scenarios/KEY.motion.json); the report
+    draws the snapshots, animation and joints from it and never builds a model."""
+    from bench.manipulator import MANIPULATORS
+    from bench.report import mechanism
 
-    def loaded(change=None):
-        run = load.load_run(run_dir)
-        run.cache = cache
-        if change:
-            label = str(run.summary["scenario"].iloc[0])
-            run.steps[label] = run.steps[label].assign(**change(run.steps[label]))
-        return run
-
-    def figures_of(run):
-        figures = list(contents.section_figures(run, "scenario-1"))
-        for f in figures:
-            figs.close(f.figure)
-        return figures
-
-    def reused(run):
-        return {f.name.rsplit("-", 1)[-1] for f in figures_of(run) if f.embedded is not None}
-
-    first = loaded()
-    fresh = render.section_html(first, "scenario-1")
-    # the step times, a light chart, are drawn every time and never kept
-    assert reused(loaded()) == {"path", "animation", "snapshots", "joints", "series"}
-    assert render.section_html(loaded(), "scenario-1") == fresh  # the same page
-    # another run of the same scenario: the same numbers, other timings
-    slower = loaded(lambda s: {"wall_time": s["wall_time"] * 2})
-    assert reused(slower) == {"path", "animation", "snapshots", "joints", "series"}
-    assert "steptime" in {f.name.rsplit("-", 1)[-1] for f in figures_of(slower) if f.light}
-    # other numbers, other keys: a changed joint trajectory is drawn again
-    moved = loaded(lambda s: {"q_s1": s["q_s1"] + 0.01})
-    assert reused(moved) == set()
-    # a grading column that no drawing of the motion reads: only the series is redrawn
-    regraded = loaded(lambda s: {"optimality_gap": s["t"] * 1e-15})
-    assert reused(regraded) == {"path", "animation", "snapshots", "joints"}
-
-
-def test_the_motion_is_drawn_from_the_columns_its_key_covers(run_dir):
-    # Drawn from a table cut down to motion_columns: a drawing that read another column
-    # (one its cache key does not cover, so a stale drawing could be reused) fails here.
     run = load.load_run(run_dir)
-    label = str(run.summary["scenario"].iloc[0])
-    steps = run.steps[label]
-    model = run.model(str(run.summary["manipulator"].iloc[0]))
-    kept = contents.motion_columns(steps, contents.scenario_task_names(steps, model))
-    assert "t" in kept and any(c.startswith("q_") for c in kept)
-    assert "objective_value" not in kept and "optimality_gap" not in kept
-    run.steps[label] = steps[kept]
-    drawn = []
-    figures = contents.scenario_figures(run, 0)
-    try:
-        for figure in figures:
-            drawn.append(figure.name.rsplit("-", 1)[-1])
-            figs.close(figure.figure)
-    except KeyError as exc:  # the series needs the objective: past the motion's figures
-        assert "objective_value" in str(exc)
-    assert drawn[:4] == ["path", "animation", "snapshots", "joints"]
+    row = run.summary.iloc[0]
+    record = json.loads((run_dir / "scenarios" / f"{row['key']}.motion.json").read_text())
+    motion = mechanism.Motion.from_json(record)
+    assert motion is not None and len(motion.points) == STEPS
+    model = MANIPULATORS.create(str(row["manipulator"]))
+    steps = run.steps[str(row["scenario"])]
+    q = steps[[f"q_{n}" for n in model.joint_names]].to_numpy(dtype=float)
+    assert np.allclose(motion.points, model.segment_points(q[motion.steps]), atol=1e-8)
+    assert [j.name for j in motion.joints] == list(model.joint_names)
+    assert motion.loops == model.n_loops
+
+    def no_model(*args, **kwargs):
+        raise AssertionError("the report built a model")
+
+    monkeypatch.setattr(MANIPULATORS, "create", no_model)
+    names = [f.name.rsplit("-", 1)[-1] for f in contents.scenario_figures(run, 0)]
+    assert names == ["path", "animation", "snapshots", "joints", "series", "steptime"]
+    assert run.model_errors == {}
 
 
-def test_missing_figures_are_counted_without_drawing(run_dir, tmp_path):
-    run = load.load_run(run_dir)
-    run.cache = render.FigureCache(tmp_path / "figures")
-    drawn = list(contents.section_figures(load.load_run(run_dir), "scenario-1"))
-    count = sum(not f.light for f in drawn)  # the light charts are no work to share out
-    assert 0 < count < len(drawn)
-    assert render._missing_figures(run, "scenario-1") == count  # nothing cached yet
-    assert not list((tmp_path / "figures").glob("*"))  # and nothing drawn
-    render.section_html(run, "scenario-1")
-    assert render._missing_figures(run, "scenario-1") == 0
-    assert not run.probe
+def test_a_run_without_motion_records_is_drawn_from_its_model(run_dir, tmp_path):
+    """A run directory written before motions were recorded: the report builds the model
+    and draws the same mechanism."""
+    copy = tmp_path / "old"
+    shutil.copytree(run_dir, copy)
+    for path in (copy / "scenarios").glob("*.motion.json"):
+        path.unlink()
+    old, new = load.load_run(copy), load.load_run(run_dir)
+    a, b = old.motion(0), new.motion(0)
+    assert a is not None and b is not None
+    assert np.allclose(a.points, b.points, atol=1e-8) and np.array_equal(a.steps, b.steps)
+    assert render.section_html(old, "scenario-1") == render.section_html(new, "scenario-1")

@@ -9,7 +9,7 @@ import json
 import numpy as np
 import pytest
 
-from bench.report import contents, load
+from bench.report import contents, encoding, load
 from bench.report import figures as figs
 
 
@@ -46,7 +46,7 @@ def _path_figure(run, index):
     for figure in contents.scenario_figures(run, index):
         if figure.name.endswith("-path"):
             return figure
-        figs.close(figure.figure)
+        encoding.close(figure.figure)
     raise AssertionError("no tip-path figure")
 
 
@@ -58,18 +58,18 @@ def test_each_scenario_draws_its_own_task(mixed_run):
         names = contents.scenario_task_names(steps, model)
         assert tuple(names) == expected[str(row["manipulator"])]
         figure = _path_figure(mixed_run, int(index))
-        axes = [ax for ax in figure.figure.axes if ax.get_visible()]
-        assert len(axes) == (2 if len(names) > 2 else 1)
-        for ax in axes:  # every panel holds finite data: none is empty
-            assert any(np.isfinite(np.asarray(line.get_ydata(), float)).any() for line in ax.lines)
-        labels = [ax.get_xlabel() for ax in axes] + [ax.get_ylabel() for ax in axes]
+        panels = figure.figure.panels
+        assert len(panels) == (2 if len(names) > 2 else 1)
+        for panel in panels:  # every panel holds finite data: none is empty
+            assert any(np.isfinite(s.points()).any() for s in panel.series)
+        labels = [p.xlabel for p in panels] + [p.ylabel for p in panels]
         if len(names) > 2:
-            assert axes[0].get_xlabel() == "x [m]" and axes[0].get_ylabel() == "y [m]"
-            assert "rad" in axes[1].get_ylabel()
-            assert [t.get_text() for t in axes[1].get_legend().get_texts()] == ["alpha [rad]"]
+            assert panels[0].xlabel == "x [m]" and panels[0].ylabel == "y [m]"
+            assert "rad" in panels[1].ylabel
+            assert [s.label for s in panels[1].series if s.label] == ["alpha [rad]"]
         else:
             assert labels[:1] == ["x_c [m]"] and not any("alpha" in lab for lab in labels)
-        figs.close(figure.figure)
+        encoding.close(figure.figure)
 
 
 def test_task_units_of_an_undeclared_orientation_are_rad():

@@ -152,10 +152,9 @@ def test_time_to_target_counts_solved_steps_only():
     run = make_run([[0.0, 1.0]], times=[[0.01, 0.001]])
     (m,) = sr.method_runs(run, sr.suite_groups(run.summary)[0])
     fig = sr.time_to_target_figure([m], {"m": "#000000"})
-    (line,) = fig.axes[0].get_lines()
-    x, y = line.get_xdata(), line.get_ydata()
+    (line,) = fig.panels[0].series
+    x, y = line.x, line.y
     assert y[x < 0.01].max() == 0.0 and y.max() == pytest.approx(0.5)
-    figs.close(fig)
 
 
 def test_report_gets_a_suite_page_before_the_scenarios():
@@ -164,7 +163,7 @@ def test_report_gets_a_suite_page_before_the_scenarios():
         methods=["a", "b", "a", "b"],
         seeds=[0, 0, 1, 1],
     )
-    html = render_html(run, workers=1)
+    html = render_html(run)
     assert html.index('id="suites"') < html.index('id="summary"') < html.index('id="scenarios"')
     assert 'id="suite-1-fig-1"' in html and "Performance profile" in html
     assert 'id="scenario-1"' in html  # small run: per-scenario sections drawn
@@ -173,7 +172,7 @@ def test_report_gets_a_suite_page_before_the_scenarios():
 def test_large_runs_collapse_their_scenarios(monkeypatch):
     monkeypatch.setattr(sr, "SCENARIO_FIGURE_LIMIT", 2)
     run = make_run([[0.0] * 3] * 3)
-    html = render_html(run, workers=1)
+    html = render_html(run)
     assert 'id="suites"' in html and 'id="suite-1-fig-1"' in html
     assert 'class="scenario"' not in html and "<details><summary>3 scenarios" in html
     assert '<li id="scenario-1">' in html  # where the summary table's links land

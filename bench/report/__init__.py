@@ -8,12 +8,14 @@ The report is built by:
 - :mod:`bench.report.load`: reads a run directory (also a partial one) into a
   :class:`~bench.report.load.Run`, with the models and objectives its figures ask about.
 - :mod:`bench.report.contents`: the report's sections and the figures each shows.
-- :mod:`bench.report.render`: draws them, in this process or in worker processes, and
-  keeps each one in the figure cache.
+- :mod:`bench.report.render`: draws them into HTML fragments, in milliseconds each.
 - :mod:`bench.report.html`: the page (metadata, summary table, what did not end ok, the
   sections), every text escaped; its style sheet and scripts are package data in ``assets/``.
 - :mod:`bench.report.export`: the figures and tables as files (``--figures``, ``--tables``).
-- :mod:`bench.report.figures`: the matplotlib figures of one run.
+- :mod:`bench.report.figures`: the figures' visual vocabulary; they are drawn by
+  :mod:`~bench.report.series`, :mod:`~bench.report.mechanism` and
+  :mod:`~bench.report.comparison` (with :mod:`~bench.report.statistics`) as light charts
+  (:mod:`~bench.report.charts`), embedded by :mod:`~bench.report.encoding`.
 
 Beside it: :mod:`bench.report.thesis_figures`, :mod:`bench.report.accel_figures` (the
 stand-ins for the thesis's figures and the acceleration study), :mod:`bench.report.suites`
@@ -37,32 +39,24 @@ if TYPE_CHECKING:
     from bench.report.load import Run
 
 
-def render_html(run: Run, workers: int | None = None) -> str:
-    """The whole report of ``run`` as one HTML document, its figures drawn by ``workers``
-    processes (see :func:`bench.report.render.render_sections`)."""
+def render_html(run: Run) -> str:
+    """The whole report of ``run`` as one HTML document (its figures drawn by
+    :func:`bench.report.render.render_sections`)."""
     from bench.report.html import page
     from bench.report.render import render_sections
 
-    for identity in run.summary["manipulator"].unique():
-        run.model(str(identity))  # here, so that the metadata lists models that fail to load
-    return page(run, render_sections(run, workers))
+    return page(run, render_sections(run))
 
 
-def write_report(run_dir: Path, out: Path | None = None, workers: int | None = None) -> Path:
-    """Write the HTML report of ``run_dir`` (default ``run_dir/report.html``); its path.
-
-    ``workers``: processes that draw the figures (see
-    :func:`bench.report.render.render_sections`).
-    """
+def write_report(run_dir: Path, out: Path | None = None) -> Path:
+    """Write the HTML report of ``run_dir`` (default ``run_dir/report.html``); its path."""
     path = Path(out) if out is not None else Path(run_dir) / "report.html"
     if path.is_dir():
         raise ConfigError("--out", f"{path} is a directory; give the report's file name")
     from bench.report.load import load_run
-    from bench.report.render import default_figure_cache
 
     run = load_run(run_dir)
-    run.cache = default_figure_cache()
-    text = render_html(run, workers)
+    text = render_html(run)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp")
     try:

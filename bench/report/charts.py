@@ -1,12 +1,12 @@
 """Light charts written as SVG text with numpy and string formatting (no matplotlib).
 
-The figures drawn from the run's timings (the wall time of every step) change in every
-run, so the figure cache cannot keep them: drawn with matplotlib they cost a tenth of a
-second each, most of the report's time. A :class:`Chart` is a plain description of
-panels of points and lines; :meth:`Chart.svg` writes it in about a millisecond and
-:meth:`Chart.savefig` draws the same description with matplotlib for file export (PNG,
-PDF). Conventions are those of bench.report.figures: units on every axis, a legend
-above the axes, values beyond a robust axis drawn as triangles on its edge, edged in
+Every figure of the report is one: drawn with matplotlib a figure costs a tenth of a
+second or more, and a report of many scenarios minutes. A :class:`Chart` is a plain
+description of panels (in a row or a grid) of points and lines, bars, bands and discs;
+:meth:`Chart.svg` writes it in milliseconds and :meth:`Chart.savefig` draws the same
+description with matplotlib for file export (PNG, PDF). Conventions are those of
+bench.report.figures: units on every axis, a legend above the axes, values beyond a
+robust axis drawn as triangles on its edge, edged in
 :data:`bench.report.figures.CLIP_COLOUR`, with a note that counts them.
 
 Geometry: :data:`PX_PER_INCH` SVG units per inch (the report's PNG resolution, so an
@@ -36,14 +36,15 @@ FONT_PT, SMALL_PT, NOTE_PT = 10.0, 8.33, 6.94
 FONT_FAMILY = "DejaVu Sans, Verdana, Arial, sans-serif"
 GRID_COLOUR = "#b0b0b0"
 #: Marker kinds: filled dot and disc, cross, and the clip triangles (the way the value went).
-MARKERS = (".", "o", "x", "^", "v", ">", "<")
+MARKERS = (".", "o", "s", "x", "^", "v", ">", "<")
 SUPERSCRIPT = str.maketrans("-0123456789", "⁻⁰¹²³⁴⁵⁶⁷⁸⁹")
 
 
 @dataclass
 class Series:
     """Points (x, y) of one series: markers, a line through them, or both; NaN and
-    infinite points are left out. ``size`` is the marker size [pt] (matplotlib's ``ms``),
+    infinite points are left out, and break the line (as in matplotlib: one series can
+    draw many segments). ``size`` is the marker size [pt] (matplotlib's ``ms``),
     ``width`` the line width [pt]; ``edge`` the marker's edge colour (default: none);
     ``clip`` False draws it outside the axes too (the clip triangles on the edge)."""
 
@@ -62,11 +63,17 @@ class Series:
     step: bool = False
     #: Markers as outlines in ``edge`` (rings), not filled.
     hollow: bool = False
+    #: Round line ends (a link of a mechanism), not butt ones.
+    round_caps: bool = False
 
     def points(self) -> np.ndarray:
         """The finite points, shape (n, 2)."""
-        xy = np.column_stack([np.asarray(self.x, dtype=float), np.asarray(self.y, dtype=float)])
+        xy = self.all_points()
         return xy[np.all(np.isfinite(xy), axis=1)]
+
+    def all_points(self) -> np.ndarray:
+        """Every point, finite or not (a line breaks at the others), shape (n, 2)."""
+        return np.column_stack([np.asarray(self.x, dtype=float), np.asarray(self.y, dtype=float)])
 
 
 @dataclass
@@ -83,12 +90,38 @@ class Bar:
 
 
 @dataclass
+class Band:
+    """A horizontal band of the axes from y = ``lo`` to ``hi`` (e.g. a range beyond a
+    joint limit), filled in ``colour`` under everything else."""
+
+    lo: float
+    hi: float
+    colour: str
+
+
+@dataclass
+class Circle:
+    """A disc of radius ``r`` about (x, y) in data units (an obstacle's surface of
+    influence), filled in ``colour`` at ``opacity``, edged dashed in ``edge``."""
+
+    x: float
+    y: float
+    r: float
+    colour: str
+    edge: str = "#555555"
+    opacity: float = 0.35
+
+
+@dataclass
 class Panel:
     """One set of axes: limits, scales, labels [with units], its series and bars, and a
     note written small in red (the count of clipped values) in its lower right corner,
     or above it on the right with ``note_above``. ``yticks``: (value, label) pairs that
     replace the numeric ticks of the y axis (the categories of a bar chart; labels may
-    hold line breaks); ``grid``: the axes whose ticks get grid lines."""
+    hold line breaks); ``grid``: the axes whose ticks get grid lines. ``title`` is written
+    above the axes; ``equal`` gives both axes one scale (a length in the plane), the
+    limits widened about their centres to fill the box; ``bands`` and ``circles`` are
+    drawn under the series; ``legend_columns``: entries a row of the legend above."""
 
     xlabel: str
     ylabel: str
@@ -102,13 +135,22 @@ class Panel:
     yticks: list[tuple[float, str]] | None = None
     grid: str = "xy"
     note_above: bool = False
+    title: str = ""
+    equal: bool = False
+    bands: list[Band] = field(default_factory=list)
+    circles: list[Circle] = field(default_factory=list)
+    legend_columns: int = 2
+    #: Tick labels on each axis (False where a neighbour's shared axis labels it).
+    xticklabels: bool = True
+    yticklabels: bool = True
 
 
 @dataclass
 class Chart:
-    """A figure of ``panels`` side by side, ``width`` x ``height`` [in], with margins
-    [in] (left, right, bottom, top, gap between panels) and a legend of the first
-    panel's labelled series above it, or with ``legend="right"`` in the right margin."""
+    """A figure of ``panels`` side by side (or in rows of ``columns``, ``row_gap`` [in]
+    apart), ``width`` x ``height`` [in], with margins [in] (left, right, bottom, top, gap
+    between panels) and above each panel a legend of its labelled series, or with
+    ``legend="right"`` the first panel's in the right margin."""
 
     width: float
     height: float
@@ -116,20 +158,57 @@ class Chart:
     margins: tuple[float, float, float, float, float] = (0.8, 0.15, 0.5, 0.42, 0.8)
     title: str = ""
     legend: str = "above"
+    columns: int = 0
+    row_gap: float = 0.5
+
+    @property
+    def grid_shape(self) -> tuple[int, int]:
+        """(rows, columns) of the panels."""
+        n = max(len(self.panels), 1)
+        cols = min(self.columns, n) if self.columns > 0 else n
+        return math.ceil(n / cols), cols
 
     def boxes(self) -> list[tuple[float, float, float, float]]:
         """Each panel's axes box (x0, y0, x1, y1) [px], y downwards."""
         left, right, bottom, top, gap = (m * PX_PER_INCH for m in self.margins)
         w, h = self.width * PX_PER_INCH, self.height * PX_PER_INCH
-        n = len(self.panels)
-        each = (w - left - right - (n - 1) * gap) / max(n, 1)
-        return [
-            (left + i * (each + gap), top, left + i * (each + gap) + each, h - bottom)
-            for i in range(n)
-        ]
+        rows, cols = self.grid_shape
+        vgap = self.row_gap * PX_PER_INCH
+        each = (w - left - right - (cols - 1) * gap) / cols
+        tall = (h - top - bottom - (rows - 1) * vgap) / rows
+        out = []
+        for i in range(len(self.panels)):
+            r, c = divmod(i, cols)
+            x0, y0 = left + c * (each + gap), top + r * (tall + vgap)
+            out.append((x0, y0, x0 + each, y0 + tall))
+        return out
 
-    def svg(self, standalone: bool = False) -> str:
-        """The chart as an SVG document (an XML prologue first with ``standalone``)."""
+    def limits(self, index: int) -> tuple[tuple[float, float], tuple[float, float]]:
+        """The x and y limits panel ``index`` is drawn with: its own, or for an
+        ``equal`` panel widened about their centres until one unit is as long on both
+        axes (matplotlib's ``adjustable="datalim"``)."""
+        panel = self.panels[index]
+        if not panel.equal or panel.xlog or panel.ylog:
+            return panel.xlim, panel.ylim
+        x0, y0, x1, y1 = self.boxes()[index]
+        (a, b), (c, d) = panel.xlim, panel.ylim
+        per = max(abs(b - a) / max(x1 - x0, 1e-9), abs(d - c) / max(y1 - y0, 1e-9))
+        half_x, half_y = per * (x1 - x0) / 2, per * (y1 - y0) / 2
+        mx, my = (a + b) / 2, (c + d) / 2
+        return (mx - half_x, mx + half_x), (my - half_y, my + half_y)
+
+    def transform(self, index: int) -> tuple[_Scale, _Scale]:
+        """The maps from data to pixels of panel ``index``'s x and y axes."""
+        x0, y0, x1, y1 = self.boxes()[index]
+        xlim, ylim = self.limits(index)
+        panel = self.panels[index]
+        return _Scale(xlim, panel.xlog, x0, x1), _Scale(ylim, panel.ylog, y1, y0)
+
+    def svg(self, standalone: bool = False, extra: str = "", salt: str = "") -> str:
+        """The chart as an SVG document (an XML prologue first with ``standalone``);
+        ``extra`` (SVG elements, e.g. an animated group drawn with :meth:`transform`) is
+        drawn over everything; ``salt`` prefixes the ids of clip paths and patterns, so
+        that several charts on one page keep theirs apart."""
         w, h = self.width * PX_PER_INCH, self.height * PX_PER_INCH
         parts = [
             f'<svg xmlns="http://www.w3.org/2000/svg" width="{w:.0f}" height="{h:.0f}" '
@@ -138,12 +217,19 @@ class Chart:
             f"<title>{_esc(self.title)}</title>" if self.title else "",
             f'<rect width="{w:.0f}" height="{h:.0f}" fill="#ffffff"/>',
         ]
-        for i, (panel, box) in enumerate(zip(self.panels, self.boxes(), strict=True)):
-            parts.append(_panel_svg(panel, box, f"rr-axes-{i}"))
+        prefix = f"rr-{_ident(salt)}-axes" if salt else "rr-axes"
+        boxes = self.boxes()
+        for i, (panel, box) in enumerate(zip(self.panels, boxes, strict=True)):
+            parts.append(_panel_svg(panel, box, f"{prefix}-{i}", *self.transform(i)))
         if self.panels:
-            right = self.legend == "right"
-            box = self.boxes()[-1 if right else 0]
-            parts.append(_legend_svg(self.panels[0], box, right))
+            if self.legend == "right":
+                parts.append(_legend_svg(self.panels[0], boxes[-1], True))
+            else:
+                parts.extend(
+                    _legend_svg(panel, box, False)
+                    for panel, box in zip(self.panels, boxes, strict=True)
+                )
+        parts.append(extra)
         parts.append("</svg>")
         text = "".join(parts)
         if standalone:
@@ -155,11 +241,17 @@ class Chart:
         from bench.report import style as look
 
         fig = look.new_figure(self.width, self.height, layout=None)
-        axes = fig.subplots(1, len(self.panels), squeeze=False)[0]
+        rows, cols = self.grid_shape
+        grid = fig.subplots(rows, cols, squeeze=False)
+        axes = [grid[i // cols][i % cols] for i in range(rows * cols)]
         left, right, bottom, top, gap = self.margins
-        look.grid_margins(fig, 1, len(self.panels), left, right, bottom, top, gap, 0.0)
-        for ax, panel in zip(axes, self.panels, strict=True):
+        look.grid_margins(fig, rows, cols, left, right, bottom, top, gap, self.row_gap)
+        for ax in axes[len(self.panels) :]:
+            ax.set_visible(False)
+        for i, (ax, panel) in enumerate(zip(axes, self.panels, strict=False)):
             _mpl_panel(ax, panel)
+            if self.legend != "right" and i > 0:
+                look.legend_above(ax, ncols=panel.legend_columns)
         if self.legend == "right":
             handles, labels = axes[0].get_legend_handles_labels()
             if handles:
@@ -172,7 +264,7 @@ class Chart:
                     fontsize="small",
                 )
         else:
-            look.legend_above(axes[0], ncols=2)
+            look.legend_above(axes[0], ncols=self.panels[0].legend_columns)
         return fig
 
     def savefig(self, path: str | Path, format: str = "svg", dpi: float = PX_PER_INCH) -> None:
@@ -196,6 +288,23 @@ def _mpl_panel(ax: object, panel: Panel) -> None:
 
     ax.set_xscale("log" if panel.xlog else "linear")  # type: ignore[attr-defined]
     ax.set_yscale("log" if panel.ylog else "linear")  # type: ignore[attr-defined]
+    for band in panel.bands:
+        ax.axhspan(band.lo, band.hi, color=band.colour, lw=0)  # type: ignore[attr-defined]
+    if panel.circles:
+        from matplotlib.patches import Circle as Disc
+
+        for c in panel.circles:
+            ax.add_patch(  # type: ignore[attr-defined]
+                Disc(
+                    (c.x, c.y),
+                    c.r,
+                    facecolor=c.colour,
+                    alpha=c.opacity,
+                    edgecolor=c.edge,
+                    ls="--",
+                    lw=1.0,
+                )
+            )
     for bar in panel.bars:
         start = panel.xlim[0] if panel.xlog else 0.0
         (patch,) = ax.barh(  # type: ignore[attr-defined]
@@ -216,7 +325,7 @@ def _mpl_panel(ax: object, panel: Panel) -> None:
                 color="#111111",
             )
     for s in panel.series:
-        xy = s.points()
+        xy = s.points() if s.step else s.all_points()
         style = {
             "color": s.colour,
             "marker": s.marker or None,
@@ -231,6 +340,8 @@ def _mpl_panel(ax: object, panel: Panel) -> None:
             style.update(mec=s.edge, mew=1.0)
         if s.hollow:
             style.update(mfc="none")
+        if s.round_caps:
+            style.update(solid_capstyle="round")
         if s.step:
             ax.step(xy[:, 0], xy[:, 1], where="post", **style)  # type: ignore[attr-defined]
         else:
@@ -244,6 +355,14 @@ def _mpl_panel(ax: object, panel: Panel) -> None:
     for name, log in (("x", panel.xlog), ("y", panel.ylog)):
         if not log and not (name == "y" and panel.yticks is not None):
             ax.ticklabel_format(axis=name, useOffset=False)  # type: ignore[attr-defined]
+    if panel.equal:
+        ax.set_aspect("equal", adjustable="datalim")  # type: ignore[attr-defined]
+    if not panel.xticklabels:
+        ax.xaxis.set_tick_params(labelbottom=False)  # type: ignore[attr-defined]
+    if not panel.yticklabels:
+        ax.yaxis.set_tick_params(labelleft=False)  # type: ignore[attr-defined]
+    if panel.title:
+        ax.set_title(panel.title, fontsize="medium")  # type: ignore[attr-defined]
     ax.set_xlabel(panel.xlabel)  # type: ignore[attr-defined]
     ax.set_ylabel(panel.ylabel)  # type: ignore[attr-defined]
     if panel.grid:
@@ -329,6 +448,7 @@ class _Scale:
     """Data to pixels along one axis (linear or log), ``lim`` onto [p0, p1]."""
 
     def __init__(self, lim: tuple[float, float], log: bool, p0: float, p1: float) -> None:
+        self.limits = lim
         lo, hi = (math.log10(v) for v in lim) if log else lim
         self.lo, self.span, self.log, self.p0, self.p1 = lo, (hi - lo) or 1.0, log, p0, p1
 
@@ -342,6 +462,13 @@ class _Scale:
 
 def _num(value: float) -> str:
     return f"{value:.1f}".rstrip("0").rstrip(".")
+
+
+def _ident(text: str) -> str:
+    """``text`` made safe as part of an XML id (letters, digits and hyphens)."""
+    import re
+
+    return re.sub(r"[^A-Za-z0-9-]", "-", text)
 
 
 def _esc(text: str) -> str:
@@ -364,17 +491,18 @@ def _text(x: float, y: float, text: str, attrs: str = "", size: float = FONT_PT 
     return f"<text{attrs}>{spans}</text>"
 
 
-def _panel_svg(panel: Panel, box: tuple[float, float, float, float], clip_id: str) -> str:
+def _panel_svg(
+    panel: Panel, box: tuple[float, float, float, float], clip_id: str, sx: _Scale, sy: _Scale
+) -> str:
     x0, y0, x1, y1 = box
-    sx = _Scale(panel.xlim, panel.xlog, x0, x1)
-    sy = _Scale(panel.ylim, panel.ylog, y1, y0)
+    xlim, ylim = sx.limits, sy.limits
     out = []
     tick = 3.5 * PT
     grid, marks, labels = [], [], []
     widest = 0.0  # of the y tick labels [px], estimated at 0.6 em a character
     for axis, scale, lim, log in (
-        ("x", sx, panel.xlim, panel.xlog),
-        ("y", sy, panel.ylim, panel.ylog),
+        ("x", sx, xlim, panel.xlog),
+        ("y", sy, ylim, panel.ylog),
     ):
         lo, hi = min(lim), max(lim)
         if axis == "y" and panel.yticks is not None:
@@ -393,15 +521,20 @@ def _panel_svg(panel: Panel, box: tuple[float, float, float, float], clip_id: st
                 if on_grid:
                     grid.append(f"M{_num(p)} {_num(y0)}V{_num(y1)}")
                 marks.append(f"M{_num(p)} {_num(y1)}v{_num(tick)}")
-                labels.append(
-                    _text(p, y1 + tick + FONT_PT * PT, text, ' text-anchor="middle"' + font, size)
-                )
+                if panel.xticklabels:
+                    labels.append(
+                        _text(
+                            p, y1 + tick + FONT_PT * PT, text, ' text-anchor="middle"' + font, size
+                        )
+                    )
             else:
-                longest = max(len(line) for line in text.split("\n"))
-                widest = max(widest, 0.6 * size * longest)
                 if on_grid:
                     grid.append(f"M{_num(x0)} {_num(p)}H{_num(x1)}")
                 marks.append(f"M{_num(x0)} {_num(p)}h{_num(-tick)}")
+                if not panel.yticklabels:
+                    continue
+                longest = max(len(line) for line in text.split("\n"))
+                widest = max(widest, 0.6 * size * longest)
                 labels.append(
                     _text(
                         x0 - tick - 2,
@@ -423,6 +556,21 @@ def _panel_svg(panel: Panel, box: tuple[float, float, float, float], clip_id: st
     clipped = [s for s in panel.series if s.clip]
     free = [s for s in panel.series if not s.clip]
     out.append(f'<g clip-path="url(#{clip_id})">')
+    for band in panel.bands:
+        top, bottom = sorted(float(v) for v in sy(np.array([band.hi, band.lo])))
+        out.append(
+            f'<rect x="{_num(x0)}" y="{_num(top)}" width="{_num(x1 - x0)}" '
+            f'height="{_num(bottom - top)}" fill="{band.colour}"/>'
+        )
+    for c in panel.circles:
+        cx, cy = float(sx(np.array([c.x]))[0]), float(sy(np.array([c.y]))[0])
+        rx = abs(float(sx(np.array([c.x + c.r]))[0]) - cx)
+        ry = abs(float(sy(np.array([c.y + c.r]))[0]) - cy)
+        out.append(
+            f'<ellipse cx="{_num(cx)}" cy="{_num(cy)}" rx="{_num(rx)}" ry="{_num(ry)}" '
+            f'fill="{c.colour}" fill-opacity="{c.opacity:g}" stroke="{c.edge}" '
+            f'stroke-width="{PT:.2f}"{_dash("--", 1.0)}/>'
+        )
     out.extend(_bar_svg(b, sx, sy, panel, f"{clip_id}-hatch") for b in panel.bars)
     out.extend(_series_svg(s, sx, sy) for s in clipped)
     out.append("</g>")
@@ -456,6 +604,11 @@ def _panel_svg(panel: Panel, box: tuple[float, float, float, float], clip_id: st
         f'<text x="{_num((x0 + x1) / 2)}" y="{_num(y1 + tick + 2.4 * FONT_PT * PT)}" '
         f'text-anchor="middle">{_esc(panel.xlabel)}</text>'
     )
+    if panel.title:
+        out.append(
+            f'<text x="{_num((x0 + x1) / 2)}" y="{_num(y0 - 0.5 * FONT_PT * PT)}" '
+            f'text-anchor="middle">{_esc(panel.title)}</text>'
+        )
     if panel.ylabel:
         ylabel_x = x0 - tick - 2 - widest - 0.7 * FONT_PT * PT
         out.append(
@@ -507,26 +660,35 @@ def _dash(line: str, width: float) -> str:
 
 
 def _series_svg(s: Series, sx: _Scale, sy: _Scale) -> str:
-    xy = s.points()
+    xy = s.all_points()
     if not len(xy):
         return ""
-    px, py = sx(xy[:, 0]), sy(xy[:, 1])
+    with np.errstate(invalid="ignore"):
+        px, py = sx(xy[:, 0]), sy(xy[:, 1])
     keep = np.isfinite(px) & np.isfinite(py)
-    px, py = px[keep], py[keep]
     out = []
     opacity = f' opacity="{s.opacity:g}"' if s.opacity < 1 else ""
-    if s.line and len(px) >= 2:
+    if s.line and keep.sum() >= 2:
         if s.step:  # hold each value until the next x
-            d = f"M{_num(px[0])} {_num(py[0])}" + "".join(
-                f"H{_num(a)}V{_num(b)}" for a, b in zip(px[1:], py[1:], strict=True)
+            qx, qy = px[keep], py[keep]
+            d = f"M{_num(qx[0])} {_num(qy[0])}" + "".join(
+                f"H{_num(a)}V{_num(b)}" for a, b in zip(qx[1:], qy[1:], strict=True)
             )
-        else:
-            d = "M" + "L".join(f"{_num(a)} {_num(b)}" for a, b in zip(px, py, strict=True))
+        else:  # one sub-path per run of finite points
+            edges = np.flatnonzero(np.diff(np.concatenate([[False], keep, [False]]).astype(int)))
+            d = "".join(
+                "M"
+                + "L".join(f"{_num(a)} {_num(b)}" for a, b in zip(px[i:j], py[i:j], strict=True))
+                for i, j in zip(edges[::2], edges[1::2], strict=True)
+                if j - i >= 2
+            )
+        caps = ' stroke-linecap="round"' if s.round_caps else ""
         out.append(
             f'<path class="rr-line" d="{d}" fill="none" stroke="{s.colour}" '
-            f'stroke-width="{s.width * PT:.2f}" stroke-linejoin="round"'
+            f'stroke-width="{s.width * PT:.2f}" stroke-linejoin="round"{caps}'
             f"{_dash(s.line, s.width)}{opacity}/>"
         )
+    px, py = px[keep], py[keep]
     if s.marker:
         out.append(_markers_svg(s, px, py, opacity))
     return "".join(out)
@@ -562,6 +724,13 @@ def _markers_svg(s: Series, px: np.ndarray, py: np.ndarray, opacity: str) -> str
             f'<path {cls} d="{d}" stroke="{s.colour}" stroke-width="{diameter:.2f}" '
             f'stroke-linecap="round" fill="none"{opacity}/>'
         )
+    if s.marker == "s":  # squares, edged in ``edge`` if given
+        d = "".join(
+            f"M{_num(a - r)} {_num(b - r)}h{_num(2 * r)}v{_num(2 * r)}h{_num(-2 * r)}Z"
+            for a, b in pts
+        )
+        edge = f' stroke="{s.edge}" stroke-width="{PT:.2f}"' if s.edge else ""
+        return f'<path {cls} d="{d}" fill="{s.colour}"{edge}{opacity}/>'
     if s.marker == "x":
         d = "".join(
             f"M{_num(a - r)} {_num(b - r)}l{_num(2 * r)} {_num(2 * r)}m0 -{_num(2 * r)}"
@@ -613,8 +782,8 @@ def _legend_entry(s: Series, x: float, y: float, size: float) -> str:
 
 
 def _legend_svg(panel: Panel, box: tuple[float, float, float, float], right: bool) -> str:
-    """The labelled series of ``panel``: in rows of two above ``box`` (its axes), or with
-    ``right`` in a column to the right of ``box`` (the last axes)."""
+    """The labelled series of ``panel``: in rows of ``panel.legend_columns`` above ``box``
+    (its axes), or with ``right`` in a column to the right of ``box`` (the last axes)."""
     entries = [s for s in panel.series if s.label]
     size = SMALL_PT * PT
     x0, y0, x1, _ = box
@@ -628,10 +797,12 @@ def _legend_svg(panel: Panel, box: tuple[float, float, float, float], right: boo
             )
             y += (lines * 1.2 + 0.5) * size
     else:
-        rows = math.ceil(len(entries) / 2)
+        per_row = max(1, panel.legend_columns)
+        rows = math.ceil(len(entries) / per_row)
         for i, s in enumerate(entries):
-            x = x0 + (i % 2) * (x1 - x0) / 2 + size
-            out.append(_legend_entry(s, x, y0 - 4 - (rows - 1 - i // 2 + 0.4) * 1.5 * size, size))
+            x = x0 + (i % per_row) * (x1 - x0) / per_row + size
+            y = y0 - 4 - (rows - 1 - i // per_row + 0.4) * 1.5 * size
+            out.append(_legend_entry(s, x, y, size))
     return '<g class="rr-legend">' + "".join(out) + "</g>" if out else ""
 
 
@@ -673,3 +844,30 @@ def robust_log_limits(
         lo, hi = robust_limits(logs, pad=0.0)
     span = hi - lo if hi > lo else 1.0
     return (10.0 ** (lo - pad * span), 10.0 ** (hi + pad * span))
+
+
+def edge_markers(
+    x: np.ndarray, y: np.ndarray, limits: tuple[float, float], colour: str, size: float = 7.0
+) -> tuple[list[Series], int]:
+    """Triangles on the edge of a y axis with ``limits`` for the points of (x, y) beyond
+    it, pointing the way they went, in ``colour`` edged in
+    :data:`bench.report.style.CLIP_COLOUR`; and how many there are."""
+    from bench.report.style import CLIP_COLOUR
+
+    x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+    out, count = [], 0
+    for edge, where, marker in ((limits[1], y > limits[1], "^"), (limits[0], y < limits[0], "v")):
+        if where.any():
+            count += int(where.sum())
+            out.append(
+                Series(
+                    x[where],
+                    np.full(int(where.sum()), edge),
+                    colour,
+                    marker,
+                    size=size,
+                    edge=CLIP_COLOUR,
+                    clip=False,
+                )
+            )
+    return out, count

@@ -13,13 +13,14 @@ loop-closure residual, and step time). Each figure is made through
 from __future__ import annotations
 
 import re
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Iterator, Sequence
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from bench.core import STOPPED
 from bench.errors import RRBenchError
+from bench.report import comparison, mechanism, series
 from bench.report import figures as figs
 from bench.report.html import format_value, problem_id, scenario_id
 from bench.report.load import UNRANKED, Run, objective_units, problem_groups
@@ -134,97 +135,77 @@ def _scenario_figures(run: Run, index: int) -> Iterator[figs.ReportFigure]:
     if steps is None or len(steps) == 0:
         return
     colour = run.colours[str(row["method"])]
-    model = run.model(str(row["manipulator"]))
-    task_names = scenario_task_names(steps, model)
-    units = figs.task_units(model, task_names)
+    # What the figures say of the model (joints, loops, task units) and the mechanism's
+    # drawing come from the motion the worker recorded: no model is built here.
+    motion = run.motion(index)
+    task_names = scenario_task_names(steps, None)
+    units = figs.task_units(motion, task_names)
     method, objective = _slug(str(row["method"])), _slug(str(row["objective"]))
     stem = f"s{index + 1:02d}-{method}-{row['level']}-{objective}"
     if len(run.summary["seed"].unique()) > 1:
         stem += f"-seed{row['seed']}"
     label = str(row["scenario"])
-    # What the drawings depend on, apart from the code: the scenario's numbers without
-    # its timings, its colour and model, and the method's obstacles; the drawings of the
-    # motion only the columns they draw (times, joints, task path), so that a change in
-    # the grading (e.g. a reference value) leaves them as they are.
     obstacles = method_obstacles(str(row["method"]))
-    data = (run.data_hash(label), colour, str(row["manipulator"]), obstacles, task_names)
-    motion_data = (
-        run.data_hash(label, columns=motion_columns(steps, task_names)),
-        *data[1:],
-    )
     if task_names:
         yield run.figure(
             f"{stem}-path",
             "Tip path",
             f"Desired (dashed) and achieved task path of {label}.",
-            motion_data,
-            lambda: figs.tip_path_figure(steps, task_names, units, colour),
+            (),
+            lambda: series.tip_path_figure(steps, task_names, units, colour),
+            light=True,
         )
-    # Which rows have a configuration, read from the table; the model's geometry is
-    # evaluated only when a figure that needs it is drawn (not when it comes from the cache).
-    qcols = [
-        c
-        for c in steps.columns
-        if c.startswith("q_") and np.isfinite(steps[c].to_numpy(float)).any()
-    ]
-    if model is not None and qcols:
-        rows_ok = np.all(np.isfinite(steps[qcols].to_numpy(dtype=float)), axis=1)
-        t_ok = steps["t"].to_numpy(dtype=float)[rows_ok]
-        memo: dict[str, Any] = {}
-
-        def motion() -> dict[str, Any]:
-            """Segment points of the finite rows, the tip and desired paths in the plane
-            the motion is drawn in (computed once, on first use)."""
-            if not memo:
-                q = _joint_matrix(steps, model)
-                if q is None:
-                    raise ValueError(f"the joint columns of {label} do not match {model.name}")
-                points = model.segment_points(q)
-                dim = points.shape[-1]
-                finite = np.all(np.isfinite(points.reshape(len(points), -1)), axis=1)
-                memo.update(points=points[finite], t=steps["t"].to_numpy(dtype=float)[finite])
-                memo["tip"] = memo["desired"] = None
-                a, b = figs._projection_axes(memo["points"]) if finite.any() else (0, 1)
-                pos = [i for i, u in enumerate(units) if u == "m"]
-                if len(pos) >= dim:
-                    cols = [task_names[pos[a]], task_names[pos[b]]]
-                    memo["tip"] = steps.loc[finite, cols].to_numpy(dtype=float)
-                    memo["desired"] = steps.loc[finite, [f"{c}_desired" for c in cols]].to_numpy(
-                        dtype=float
-                    )
-            return memo
-
-        def along(draw: Callable[..., Any], **options: Any) -> Any:
-            """``draw`` of the motion: its segment points, times, tip and desired paths."""
-            m = motion()
-            return draw(m["points"], m["t"], m["tip"], m["desired"], colour, obstacles, **options)
-
-        if len(t_ok) >= 2 and t_ok[-1] > t_ok[0]:
+    if motion is not None and len(motion.points):
+        points, t_key = motion.points, motion.t
+        axes = mechanism.projection_axes(points)
+        pos = [i for i, u in enumerate(units) if u == "m"]
+        tip = desired = None
+        if len(pos) >= points.shape[-1]:
+            cols = [task_names[pos[axes[0]]], task_names[pos[axes[1]]]]
+            tip = steps[cols].to_numpy(dtype=float)
+            desired = steps[[f"{c}_desired" for c in cols]].to_numpy(dtype=float)
+        rows = np.clip(motion.steps, 0, len(steps) - 1)
+        if len(t_key) >= 2 and t_key[-1] > t_key[0]:
             yield run.figure(
                 f"{stem}-animation",
                 "Animation of the whole motion",
-                f"Real time, {t_ok[-1] - t_ok[0]:.3g} s; steps {len(t_ok)}.",
-                motion_data,
-                lambda: along(figs.animation_svg, salt=stem),
+                f"Real time, {t_key[-1] - t_key[0]:.3g} s; {len(t_key)} key frames of "
+                f"{len(steps)} steps.",
+                (),
+                lambda: mechanism.animation_svg(
+                    points,
+                    t_key,
+                    tip[rows] if tip is not None else None,
+                    desired,
+                    colour,
+                    obstacles,
+                    salt=stem,
+                    path=tip,
+                ),
                 svg=True,
+                light=True,
             )
-        if len(t_ok):
-            yield run.figure(
-                f"{stem}-snapshots",
-                "The manipulator along its path",
-                "Links (segments of the model), joints (circles) and ground pivots (squares) "
-                "at evenly spaced steps; dashed: desired tip path"
-                + ("; grey discs: the obstacles' surfaces of influence" if obstacles else "")
-                + ".",
-                motion_data,
-                lambda: along(figs.snapshots_figure),
-            )
+        yield run.figure(
+            f"{stem}-snapshots",
+            "The manipulator along its path",
+            "Links (segments of the model), joints (circles) and ground pivots (squares) "
+            "at evenly spaced steps; dashed: desired tip path"
+            + ("; grey discs: the obstacles' surfaces of influence" if obstacles else "")
+            + ".",
+            (),
+            lambda: mechanism.snapshots_figure(
+                points, t_key, motion.steps, tip, desired, colour, obstacles
+            ),
+            light=True,
+        )
+    if motion is not None and all(f"q_{j.name}" in steps for j in motion.joints):
         yield run.figure(
             f"{stem}-joints",
             "Joint trajectories",
             "Joint coordinates against time; shaded: outside the joint limits.",
-            motion_data,
-            lambda: figs.joint_trajectories_figure(steps, model, colour),
+            (),
+            lambda: series.joint_trajectories_figure(steps, motion.joints, colour),
+            light=True,
         )
     objective = str(row["objective"])
     reference = row.get("reference", "")
@@ -236,16 +217,17 @@ def _scenario_figures(run: Run, index: int) -> Iterator[figs.ReportFigure]:
         + (f" (dashed: the reference {reference})" if reference else "")
         + "; task error and loop-closure residual (log scale; exact zeros drawn at "
         f"{figs.LOG_FLOOR:g}). {AXIS_RULE}",
-        (*data, reference),
-        lambda: figs.time_series_figure(
+        (),
+        lambda: series.time_series_figure(
             steps,
             objective,
             objective_units(objective),
             colour,
             task_unit=units[0] if units else "m",
-            has_loops=model is None or model.n_loops > 0,
+            has_loops=motion is None or motion.loops > 0,
             reference=reference,
         ),
+        light=True,
     )
     yield run.figure(
         f"{stem}-steptime",
@@ -254,7 +236,7 @@ def _scenario_figures(run: Run, index: int) -> Iterator[figs.ReportFigure]:
         "Over more than four decades the axis follows the robust rule and the steps beyond "
         "it are triangles on its edge.",
         (),
-        lambda: figs.step_time_figure(steps, colour),
+        lambda: series.step_time_figure(steps, colour),
         light=True,
     )
 
@@ -271,7 +253,6 @@ def problem_figures(
     styles = [figs.SEED_STYLES[seeds.index(s) % len(figs.SEED_STYLES)] for s in table["seed"]]
     objective = problem["objective"]
     units = objective_units(objective)
-    model = run.model(problem["manipulator"])
     stem = f"p{index + 1:02d}-{problem['level']}-{_slug(objective)}"
     what = (
         f"{problem['level']}/{objective} on {problem['manipulator']} along {problem['trajectory']}"
@@ -289,23 +270,14 @@ def problem_figures(
                 )
             )
             finished_curves.append(not stopped)
-    members = [str(r["scenario"]) for _, r in table.iterrows()]
-    data = (tuple(labels), tuple(colours), tuple(styles), tuple(map(run.data_hash, members)))
-    # the overlay draws the objective against time only, with each curve's label
-    drawn = ["t", "objective_value"]
-    overlay = (
-        tuple((c[0], c[1], c[2]) for c in curves),
-        tuple(finished_curves),
-        tuple(run.data_hash(m, columns=drawn) for m in members if m in run.steps),
-        what,
-    )
     if curves:
         yield run.figure(
             f"{stem}-objective",
             "Objective against time",
             f"{objective} of every method, {what}. {AXIS_RULE}",
-            overlay,
-            lambda: figs.objective_overlay_figure(curves, objective, units, finished_curves),
+            (),
+            lambda: comparison.objective_overlay_figure(curves, objective, units, finished_curves),
+            light=True,
         )
     optimum = [
         run.steps[str(r["scenario"])]
@@ -325,7 +297,7 @@ def problem_figures(
             "difference of the integrals (the path gap's numerator). Scenarios that ran "
             "to the end only.",
             (),
-            lambda: figs.path_excess_figure(others, optimum[0], units),
+            lambda: comparison.path_excess_figure(others, optimum[0], units),
             light=True,
         )
     yield run.figure(
@@ -335,7 +307,7 @@ def problem_figures(
         "steps); hatched: stopped early (status in brackets), so its integral covers "
         f"part of the trajectory only. {AXIS_RULE}",
         (),
-        lambda: figs.totals_bar_figure(table, labels, colours, units),
+        lambda: comparison.totals_bar_figure(table, labels, colours, units),
         light=True,
     )
     gaps = []
@@ -358,8 +330,9 @@ def problem_figures(
             "Fraction of all planned steps whose gap (phi - phi_ref) / max(1, |phi_ref|) "
             f"against {reference or 'the reference'} is at most each target (COCO style); "
             "steps not run or not graded never count as reached.",
-            data,
-            lambda: figs.gap_ecdf_figure(gaps),
+            (),
+            lambda: comparison.gap_ecdf_figure(gaps),
+            light=True,
         )
     finished = ~table["status"].isin(UNRANKED).to_numpy()
     if finished.any():
@@ -374,15 +347,22 @@ def problem_figures(
                 f" Not shown (stopped early or infeasible): {', '.join(left_out)}." * bool(left_out)
             ),
             (),
-            lambda: figs.pareto_figure(
+            lambda: comparison.pareto_figure(
                 table[finished],
                 [lab for lab, ok in zip(labels, finished, strict=True) if ok],
                 [c for c, ok in zip(colours, finished, strict=True) if ok],
                 units,
-                task_unit=figs.task_units(model, ["x"])[0],
+                task_unit=_task_unit(run, rows[0]),
             ),
             light=True,
         )
+
+
+def _task_unit(run: Run, index: int) -> str:
+    """The unit of the first task coordinate of summary row ``index`` (m if unknown)."""
+    steps = run.steps.get(str(run.summary.iloc[index]["scenario"]))
+    names = scenario_task_names(steps, None) if steps is not None else []
+    return figs.task_units(run.motion(index), names)[0] if names else "m"
 
 
 def section_ids(run: Run) -> list[str]:

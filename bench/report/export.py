@@ -10,7 +10,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from bench.errors import ConfigError
-from bench.report import figures as figs
+from bench.report import encoding
 from bench.report.contents import iter_figures
 from bench.report.html import cell_text, shown_columns, task_unit_heading
 from bench.report.load import Run, load_run
@@ -47,13 +47,15 @@ def save_figures(run_dir: Path, directory: Path, fmt: str = "png") -> list[Path]
         try:
             figure.figure.savefig(path, format=fmt, dpi=FILE_DPI)
         finally:
-            figs.close(figure.figure)
+            encoding.close(figure.figure)
         written.append(path)
     return written
 
 
 def _standalone_svg(inline: str) -> str:
-    text = inline.replace("<svg ", '<svg xmlns="http://www.w3.org/2000/svg" ', 1)
+    text = inline
+    if 'xmlns="http://www.w3.org/2000/svg"' not in text.split(">", 1)[0]:
+        text = text.replace("<svg ", '<svg xmlns="http://www.w3.org/2000/svg" ', 1)
     return '<?xml version="1.0" encoding="utf-8" standalone="no"?>\n' + text + "\n"
 
 

@@ -177,10 +177,12 @@ def _as_float(value: object) -> float:
 
 
 def task_unit_heading(run: Run) -> str:
+    """The unit of the task-error columns' heading: the one every model's task has, else
+    "task units" (read from the recorded motions, which say what a model declares)."""
     units = set()
-    for identity in run.summary["manipulator"].unique():
-        model = run.model(str(identity))
-        units.add(figs.task_units(model, ["x"])[0])
+    first = run.summary.reset_index(drop=True).groupby("manipulator", sort=False).head(1)
+    for index in first.index:
+        units.add(figs.task_units(run.motion(int(index)), ["x"])[0])
     return units.pop() if len(units) == 1 else "task units"
 
 

@@ -4,20 +4,19 @@
 resolved.json, environment.json, summary.parquet, steps.parquet; or, for a run that was
 interrupted, the per-scenario files under ``scenarios/``, the scenarios without a result
 listed in :attr:`Run.missing`) into a :class:`Run`: the summary, each scenario's steps,
-the metadata, and the plugins the figures ask about (:meth:`Run.model`, which keeps the
-reason of a model that no longer loads; :func:`objective_units`). :func:`problem_groups`
+the metadata, each scenario's recorded motion (:meth:`Run.motion`), and the plugins the
+figures ask about (:meth:`Run.model`, for runs recorded before motions were, which keeps
+the reason of a model that no longer loads; :func:`objective_units`). :func:`problem_groups`
 groups the scenarios that solved the same problem.
 """
 
 from __future__ import annotations
 
 import json
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
-
-import numpy as np
 
 from bench.core import STOPPED, Status
 from bench.report import figures as figs
@@ -26,7 +25,7 @@ if TYPE_CHECKING:
     import pandas as pd
 
     from bench.manipulator import Manipulator
-    from bench.report.render import FigureCache
+    from bench.report.mechanism import Motion
 
 
 #: Statuses never starred nor put on a Pareto front: stopped early, or with an infeasible
@@ -52,44 +51,38 @@ class Run:
     models: dict[str, Manipulator | None] = field(default_factory=dict)
     model_errors: dict[str, str] = field(default_factory=dict)
 
-    #: Where drawn figures are kept for reuse (None: draw every figure).
-    cache: FigureCache | None = None
-    #: While set, :meth:`figure` draws nothing (render_sections counts the misses).
-    probe: bool = False
-    hashes: dict[tuple[str, tuple[str, ...] | None], str] = field(default_factory=dict)
+    motions: dict[str, Motion | None] = field(default_factory=dict)
 
-    def data_hash(self, scenario: str, columns: Sequence[str] | None = None) -> str:
-        """A digest of one scenario's numbers: its steps and summary row without the
-        timing columns (timings differ from run to run and are drawn anew every time; the
-        rest is reproducible bit for bit, so an unchanged scenario's drawings can be
-        reused). With ``columns``, only those columns of its steps (those a figure draws)."""
-        key = (scenario, tuple(columns) if columns is not None else None)
-        if key not in self.hashes:
-            import hashlib
+    def motion(self, index: int) -> Motion | None:
+        """The recorded motion of summary row ``index`` (``scenarios/KEY.motion.json``,
+        :mod:`bench.report.mechanism`); for a record written before motions were, made
+        from its model here (seconds: the model's symbolic description); None when
+        there is neither."""
+        row = self.summary.iloc[index]
+        label = str(row["scenario"])
+        if label not in self.motions:
+            from bench.report.mechanism import Motion, motion_record
 
-            from bench.run.runner import TIMING_COLUMNS
-
-            digest = hashlib.sha256()
-            frame = self.steps.get(scenario)
-            rows = self.summary[self.summary["scenario"].astype(str) == scenario]
-            if columns is not None:
-                frame = frame[[c for c in columns if c in frame]] if frame is not None else None
-                rows = None
-            for table in (frame, rows):
-                if table is None:
-                    continue
-                table = table.drop(columns=[c for c in TIMING_COLUMNS if c in table])
-                table = table.reindex(sorted(map(str, table.columns)), axis=1)
-                numbers = table.select_dtypes(include="number")
-                others = table.drop(columns=list(numbers.columns))
-                # numbers by their bytes, in one block; text and the rest by printed form
-                digest.update("\x1f".join(numbers.columns).encode() + b"\0")
-                digest.update(np.ascontiguousarray(numbers.to_numpy(dtype=float)).tobytes())
-                digest.update("\x1f".join(others.columns).encode() + b"\0")
-                for column in others.columns:  # (object arrays' bytes would be addresses)
-                    digest.update("\x1f".join(map(str, others[column].tolist())).encode())
-            self.hashes[key] = digest.hexdigest()
-        return self.hashes[key]
+            found = None
+            key = row.get("key")
+            if isinstance(key, str) and key:
+                path = self.directory / "scenarios" / f"{key}.motion.json"
+                try:
+                    found = Motion.from_json(json.loads(path.read_text(encoding="utf-8")))
+                except (OSError, ValueError):
+                    found = None
+            steps = self.steps.get(label)
+            if found is None and steps is not None and len(steps):
+                model = self.model(str(row["manipulator"]))
+                cols = [f"q_{n}" for n in model.joint_names] if model is not None else []
+                if model is not None and all(c in steps for c in cols):
+                    try:
+                        q = steps[cols].to_numpy(dtype=float)
+                        found = motion_record(model, q, steps["t"].to_numpy(dtype=float))
+                    except Exception:  # a model that cannot draw this motion: none
+                        found = None
+            self.motions[label] = found
+        return self.motions[label]
 
     def figure(
         self,
@@ -99,26 +92,15 @@ class Run:
         data: object,
         draw: Callable[[], Any],
         svg: bool = False,
-        light: bool = False,
+        light: bool = True,
     ) -> figs.ReportFigure:
-        """A report figure drawn by ``draw()`` (a matplotlib figure, or SVG text with
-        ``svg``), or its embedded form from the figure cache when the same code drew it
-        from the same ``data`` before. A ``light`` figure (a chart drawn in milliseconds
-        from the run's timings) is drawn every time and never cached."""
-        if light:
-            if self.probe:
-                return figs.ReportFigure(name, title, caption, light=True)
-            return figs.ReportFigure(name, title, caption, draw(), light=True)
-        key = self.cache.key(name, data, self) if self.cache is not None else None
-        body = self.cache.get(key) if key is not None and self.cache is not None else None
-        if body is not None:
-            return figs.ReportFigure(name, title, caption, embedded=body, key=key)
-        if self.probe:  # counting what is not cached: draw nothing
-            return figs.ReportFigure(name, title, caption, key=key)
+        """A report figure drawn by ``draw()`` (a :class:`bench.report.charts.Chart`, or
+        animated SVG text with ``svg``). ``data`` and ``light`` are kept for the callers
+        that still name what a figure is drawn from; every figure is drawn anew."""
         drawn = draw()
         if svg:
-            return figs.ReportFigure(name, title, caption, svg=drawn, key=key)
-        return figs.ReportFigure(name, title, caption, drawn, key=key)
+            return figs.ReportFigure(name, title, caption, svg=drawn, light=light)
+        return figs.ReportFigure(name, title, caption, drawn, light=light)
 
     def model(self, identity: str) -> Manipulator | None:
         """The manipulator of a scenario (None, with the reason kept, if it cannot load)."""

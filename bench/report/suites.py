@@ -39,11 +39,12 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from bench.core import STOPPED
+from bench.report.statistics import performance_profile
 
 if TYPE_CHECKING:
     import pandas as pd
-    from matplotlib.figure import Figure
 
+    from bench.report.charts import Chart
     from bench.report.figures import ReportFigure
     from bench.report.load import Run
 
@@ -76,7 +77,8 @@ def suite_groups(summary: pd.DataFrame) -> list[SuiteGroup]:
     """
     from bench import suites
 
-    member = suites.membership()
+    trajectories = summary["trajectory"].astype(str).unique() if "trajectory" in summary else ()
+    member = suites.membership(trajectories)
     groups: dict[tuple[str, str, str], list[int]] = {}
     for i, row in summary.iterrows():
         for name in member.get((str(row["manipulator"]), str(row["trajectory"])), []):
@@ -324,18 +326,6 @@ def format_table(table: pd.DataFrame) -> str:
 
 
 # -- figures ------------------------------------------------------------------------------
-def performance_profile(times: np.ndarray, taus: np.ndarray) -> np.ndarray:
-    """Dolan-More profile: rho_s(tau) = fraction of instances p with t_ps / min_s t_ps <= tau.
-
-    ``times`` has shape (instances, methods), +inf where a method failed; instances
-    that no method solved count against every method. Returns (methods, len(taus)).
-    """
-    best = np.min(times, axis=1, keepdims=True)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        ratio = np.where(np.isfinite(best), times / best, np.inf)
-    return np.array([[np.mean(ratio[:, s] <= tau) for tau in taus] for s in range(times.shape[1])])
-
-
 def _profile_times(runs: list[MethodRuns]) -> tuple[np.ndarray, list[str]]:
     """(instances, methods) total times, median over seeds of the successful runs; +inf
     where a method succeeded at no seed of the instance."""
@@ -350,16 +340,6 @@ def _profile_times(runs: list[MethodRuns]) -> tuple[np.ndarray, list[str]]:
     return times, instances
 
 
-def _new(width: float = 9.0, height: float = 3.9) -> Figure:
-    from bench.report.style import new_figure
-
-    return new_figure(width, height)
-
-
-def _legend(fig: Figure, ax: Any) -> None:
-    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, frameon=False)
-
-
 def _fraction_figure(
     runs: list[MethodRuns],
     colours: dict[str, str],
@@ -367,24 +347,33 @@ def _fraction_figure(
     fractions: Sequence[Sequence[float]],
     xlabel: str,
     ylabel: str,
-    base: float = 10,
-) -> Figure:
-    """One step curve per method of a fraction in [0, 1] [1] over ``x`` on a log axis of
-    ``base``: the shared frame of the ECDF and performance-profile figures."""
-    fig = _new()
-    ax = fig.add_subplot()
-    for m, fraction in zip(runs, fractions, strict=True):
-        ax.step(x, fraction, where="post", color=colours.get(m.method), lw=1.8, label=m.method)
-    ax.set_xscale("log", base=base)
-    ax.set_ylim(-0.02, 1.02)
-    ax.set_xlabel(xlabel)
-    ax.set_ylabel(ylabel)
-    ax.grid(True, alpha=0.3)
-    _legend(fig, ax)
-    return fig
+    title: str = "",
+) -> Chart:
+    """One step curve per method of a fraction in [0, 1] [1] over ``x`` on a log axis: the
+    shared frame of the ECDF and performance-profile figures (a light chart)."""
+    from bench.report import charts
+    from bench.report.figures import label_width
+
+    x = np.asarray(x, dtype=float)
+    series = [
+        charts.Series(
+            x,
+            np.asarray(f, dtype=float),
+            colours.get(m.method, "#333333"),
+            line="-",
+            width=1.8,
+            label=m.method,
+            step=True,
+        )
+        for m, f in zip(runs, fractions, strict=True)
+    ]
+    xlim = (float(x[0]), float(x[-1])) if len(x) else (0.1, 10.0)
+    panel = charts.Panel(xlabel, ylabel, xlim, (-0.02, 1.02), xlog=True, series=series)
+    margin = label_width([m.method for m in runs]) + 0.7
+    return charts.Chart(9.0, 3.9, [panel], (1.0, margin, 0.55, 0.2, 0.0), title, legend="right")
 
 
-def time_to_target_figure(runs: list[MethodRuns], colours: dict[str, str]) -> Figure:
+def time_to_target_figure(runs: list[MethodRuns], colours: dict[str, str]) -> Chart:
     """ECDF over all (instance, seed, step) triples of the step time of the steps solved to
     1e-6: the fraction solved within each time budget (unsolved steps never count)."""
     pooled = np.concatenate([t for m in runs for t in m.times]) if runs else np.zeros(0)
@@ -403,11 +392,12 @@ def time_to_target_figure(runs: list[MethodRuns], colours: dict[str, str]) -> Fi
         budgets,
         fractions,
         "time budget per step [s]",
-        "fraction of (instance, step) pairs\nsolved to gap ≤ 1e-6 [1]",
+        "fraction of pairs solved to gap ≤ 1e-6 [1]",
+        "Time to target",
     )
 
 
-def profile_figure(runs: list[MethodRuns], colours: dict[str, str]) -> Figure:
+def profile_figure(runs: list[MethodRuns], colours: dict[str, str]) -> Chart:
     """Dolan-More performance profile of total time over the instances."""
     times, _ = _profile_times(runs)
     finite = times[np.isfinite(times)]
@@ -424,32 +414,60 @@ def profile_figure(runs: list[MethodRuns], colours: dict[str, str]) -> Figure:
         rho,
         "τ: total time within τ × the fastest successful method [1]",
         "fraction of instances ρ(τ) [1]",
-        base=2,
+        "Performance profile",
     )
 
 
-def seeds_figure(runs: list[MethodRuns], colours: dict[str, str]) -> Figure:
-    """Fraction within 1e-6 per method: each seed (dots) and the 95 % CI of the mean."""
-    fig = _new(9.0, 0.5 + 0.45 * max(len(runs), 2))
-    ax = fig.add_subplot()
+def seeds_figure(runs: list[MethodRuns], colours: dict[str, str]) -> Chart:
+    """Fraction within 1e-6 per method [1]: each seed (dots) and the Student-t 95 %
+    confidence interval of the mean (a bar with caps, the mean a tick), a light chart."""
+    from bench.report import charts
+    from bench.report.figures import label_width
+
+    series = []
     for y, m in enumerate(runs):
-        seeds = m.per_seed_within()
-        values = list(seeds.values())
-        colour = colours.get(m.method)
-        ax.plot(values, [y] * len(values), "o", color=colour, ms=5, alpha=0.7)
+        values = np.asarray(list(m.per_seed_within().values()), dtype=float)
+        colour = colours.get(m.method, "#333333")
+        series.append(
+            charts.Series(values, np.full(len(values), float(y)), colour, "o", size=5, opacity=0.7)
+        )
         mean, lo, hi = _t_interval(values)
         if np.isfinite(lo):
-            ax.errorbar(mean, y, xerr=[[mean - lo], [hi - mean]], fmt="|", color=colour, capsize=4)
-    ax.set_yticks(range(len(runs)), [m.method for m in runs], fontsize=8)
-    ax.set_xlim(-0.02, 1.02)
-    ax.invert_yaxis()
-    ax.set_xlabel("fraction of the suite's steps with gap ≤ 1e-6 [1]")
-    ax.grid(True, axis="x", alpha=0.3)
-    return fig
+            xs = [lo, hi, np.nan, lo, lo, np.nan, hi, hi, np.nan, mean, mean]
+            ys = [
+                y,
+                y,
+                np.nan,
+                y - 0.15,
+                y + 0.15,
+                np.nan,
+                y - 0.15,
+                y + 0.15,
+                np.nan,
+                y - 0.25,
+                y + 0.25,
+            ]
+            series.append(
+                charts.Series(np.array(xs), np.array(ys, dtype=float), colour, line="-", width=1.2)
+            )
+    panel = charts.Panel(
+        "fraction of the suite's steps with gap ≤ 1e-6 [1]",
+        "",
+        (-0.02, 1.02),
+        (len(runs) - 0.5, -0.5),
+        series=series,
+        yticks=[(float(y), m.method) for y, m in enumerate(runs)],
+        grid="x",
+    )
+    left = label_width([m.method for m in runs]) + 0.3
+    return charts.Chart(
+        9.0, 0.9 + 0.45 * max(len(runs), 2), [panel], (left, 0.2, 0.55, 0.2, 0.0), "Seeds"
+    )
 
 
 def group_figures(run: Run, index: int, group: SuiteGroup) -> Iterator[ReportFigure]:
     """The figures of one suite group, made one at a time."""
+    from bench.report import comparison
     from bench.report import figures as figs
 
     runs = method_runs(run, group)
@@ -464,7 +482,7 @@ def group_figures(run: Run, index: int, group: SuiteGroup) -> Iterator[ReportFig
             "ECDF of the gap over all (instance, step) pairs",
             f"Fraction of all planned steps of the suite ({rule}) whose gap is at most each "
             "target, every instance and seed pooled (COCO style).",
-            figs.gap_ecdf_figure(entries),
+            comparison.gap_ecdf_figure(entries),
         )
         yield figs.ReportFigure(
             f"{stem}-time-to-target",
