@@ -14,6 +14,14 @@ that verified text; otherwise it is rebuilt. The expression hash is checked only
 when asked (``RRBENCH_CODEGEN_VERIFY=1``, or ``verify=True``): that costs the
 derivation a cache exists to avoid, and the key already hashes every source the
 expressions come from.
+
+Shipped entries: the package carries the entries of the models of the default
+benchmark (:data:`SHIPPED`, package data written by ``python -m bench.shipped``),
+so that a first run does not derive them with sympy (seconds to tens of seconds a
+model). A miss in the cache directory is looked up there, under the same key and with
+the same checks (the key names the sources, the integrity line the text; the
+expressions again under ``RRBENCH_CODEGEN_VERIFY=1``); an entry whose sources changed
+has another key and is simply not found.
 """
 
 from __future__ import annotations
@@ -35,6 +43,12 @@ CODEGEN_VERSION = "1"
 HEADER_PREFIX = "# rrbench-codegen"
 #: Environment variable that makes every cache hit re-derive and compare its expressions.
 VERIFY_ENV = "RRBENCH_CODEGEN_VERIFY"
+#: The entries shipped with the package (package data), looked up after the cache.
+SHIPPED = Path(__file__).parent / "generated"
+#: The text of every entry this process loaded or built, by file name.
+_TEXTS: dict[str, str] = {}
+#: While :func:`bench.shipped.model_entries` runs: the entries asked for (file name: text).
+RECORDING: list[dict[str, str]] = []
 
 
 @dataclass(frozen=True)
@@ -209,26 +223,33 @@ def load_or_build(
     expressions differ from those ``build`` derives now.
     """
     directory = cache_dir()
-    path = directory / f"{prefix}_{key}.py"
+    name = f"{prefix}_{key}.py"
+    path = directory / name
     module_name = f"rrbench_generated_{prefix.replace('-', '_')}_{key}"
     if module_name in sys.modules:
+        for asked in RECORDING:
+            asked[name] = _TEXTS.get(name, "")
         return sys.modules[module_name]
     if verify is None:
         verify = os.environ.get(VERIFY_ENV, "") == "1"
     functions = build() if verify else None
-    try:
-        text = path.read_text()
-        entry = _verified(text, key)
-    except (OSError, UnicodeDecodeError):
-        entry = None
-    if entry is not None and (functions is None or entry[0] == expression_hash(functions)):
+    expected = expression_hash(functions) if functions is not None else None
+    for place in (path, SHIPPED / name):  # the cache, then the package's own entries
         try:
-            module = _import_text(text, path, module_name)
-            if all(callable(getattr(module, name, None)) for name in required):
-                sys.modules[module_name] = module
-                return module
-        except Exception:  # a damaged entry: fall through and rebuild it
-            pass
+            text = place.read_text()
+            entry = _verified(text, key)
+        except (OSError, UnicodeDecodeError):
+            continue
+        if entry is None or (expected is not None and entry[0] != expected):
+            continue
+        try:
+            module = _import_text(text, place, module_name)
+        except Exception:  # a damaged entry: try the next, else rebuild it
+            continue
+        if all(callable(getattr(module, f, None)) for f in required):
+            sys.modules[module_name] = module
+            _remember(name, text)
+            return module
     functions = build() if functions is None else functions
     source = generate_source(functions, header=f"key {key}")
     text = _with_header(key, expression_hash(functions), source)
@@ -239,4 +260,11 @@ def load_or_build(
     os.replace(tmp, path)
     module = _import_text(text, path, module_name)
     sys.modules[module_name] = module
+    _remember(name, text)
     return module
+
+
+def _remember(name: str, text: str) -> None:
+    _TEXTS[name] = text
+    for asked in RECORDING:
+        asked[name] = text

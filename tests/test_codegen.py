@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import sys
 import uuid
+from pathlib import Path
 
 import numpy as np
 import pytest
 import sympy as sp
 
-from bench import codegen
+from bench import codegen, shipped
 from bench.codegen import FunctionDef, generate_source, load_or_build, source_key
 
 # A joint may be called anything: a Python keyword and a dotted name must not leak
@@ -350,3 +351,53 @@ def test_verify_rebuilds_an_entry_whose_expressions_changed(cache, monkeypatch):
     assert load_or_build(key, "cgtest", other).f([2.0, 3.0])[1] == 17.0
     assert codegen.expression_hash(other()) in path.read_text().partition("\n")[0]
     del sys.modules[module_name]
+
+
+def _fresh_models(monkeypatch, tmp_path):
+    """Forget every generated model module (a new process), with an empty cache."""
+    monkeypatch.setenv("RRBENCH_CACHE_DIR", str(tmp_path / "empty-cache"))
+    for name in [m for m in sys.modules if m.startswith("rrbench_generated_")]:
+        monkeypatch.delitem(sys.modules, name)
+
+
+def test_the_shipped_entries_are_those_of_the_default_models_and_verify():
+    """bench/generated/ holds exactly the entries the default benchmark's models load,
+    each one whose integrity line holds; regenerate with ``python -m bench.shipped``
+    after a change to a model, bench/model.py or bench/codegen.py."""
+    wanted = shipped.model_entries(shipped.default_models())
+    files = {p.name: p.read_text() for p in codegen.SHIPPED.glob("*.py")}
+    assert sorted(files) == sorted(wanted), "stale: run python -m bench.shipped"
+    for name, text in files.items():
+        key = name.rsplit("_", 1)[1].removesuffix(".py")
+        assert codegen._verified(text, key) is not None, name
+
+
+def test_a_first_run_loads_the_shipped_models_without_sympy(tmp_path, monkeypatch):
+    import bench.model
+    from bench.manipulator import MANIPULATORS
+
+    _fresh_models(monkeypatch, tmp_path)
+
+    def no_derivation(spec):
+        raise AssertionError("derived with sympy although the entry is shipped")
+
+    monkeypatch.setattr(bench.model, "derive", no_derivation)
+    for identity in shipped.default_models():
+        model = MANIPULATORS.create(identity)
+        q = model.initial_configuration()
+        assert np.all(np.isfinite(model.task(q)))
+        assert Path(model._generated.__file__).parent == codegen.SHIPPED
+    assert not (tmp_path / "empty-cache").exists()  # nothing derived, nothing written
+
+
+def test_verify_rederives_a_shipped_entry_and_accepts_it(tmp_path, monkeypatch):
+    from bench.manipulator import MANIPULATORS
+
+    _fresh_models(monkeypatch, tmp_path)
+    monkeypatch.setenv(codegen.VERIFY_ENV, "1")
+    identity = next(m for m in shipped.default_models() if m.startswith("planar-nr"))
+    model = MANIPULATORS.create(identity)
+    model.task(model.initial_configuration())
+    # re-derived, the same expressions: the shipped entry is used, none is written
+    assert Path(model._generated.__file__).parent == codegen.SHIPPED
+    assert not (tmp_path / "empty-cache").exists()

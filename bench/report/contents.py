@@ -6,8 +6,10 @@ objective integral and total time, the ECDF of the optimality gap where a refere
 it, total time against quality with the Pareto front), then one per scenario
 (``scenario-K``: the tip path, an animation of the whole motion, the manipulator at evenly
 spaced steps, the joint trajectories with their limits shaded, objective, task error and
-loop-closure residual, and step time). Each figure is made through
-:meth:`~bench.report.load.Run.figure`, with the data it is drawn from as its cache key.
+loop-closure residual, and step time). Each figure is a light chart made through
+:meth:`~bench.report.load.Run.figure` from the columns it shows; the mechanism's from the
+motion the worker recorded (:meth:`~bench.report.load.Run.motion`), so that no model is
+built to draw a report.
 """
 
 from __future__ import annotations
@@ -75,13 +77,6 @@ def _row_label(row: Any, several_seeds: bool) -> str:
     return f"{row['method']} (seed {row['seed']})" if several_seeds else str(row["method"])
 
 
-def _joint_matrix(steps: pd.DataFrame, model: Manipulator) -> np.ndarray | None:
-    cols = [f"q_{name}" for name in model.joint_names]
-    if not all(c in steps for c in cols):
-        return None
-    return steps[cols].to_numpy(dtype=float)
-
-
 def scenario_task_names(steps: pd.DataFrame, model: Manipulator | None) -> list[str]:
     """The task coordinates of one scenario: the ``NAME_desired`` columns with a value in
     this scenario (a run's step table is the union of every manipulator's columns, NaN
@@ -95,14 +90,6 @@ def scenario_task_names(steps: pd.DataFrame, model: Manipulator | None) -> list[
         and c[: -len("_desired")] in steps
         and np.isfinite(steps[c].to_numpy(dtype=float)).any()
     ]
-
-
-def motion_columns(steps: pd.DataFrame, task_names: Sequence[str]) -> list[str]:
-    """The columns of ``steps`` that the drawings of the motion read (tip path, animation,
-    snapshots, joint trajectories): the time, the joint coordinates, the task coordinates
-    and their desired values."""
-    wanted = {"t", *task_names, *(f"{n}_desired" for n in task_names)}
-    return [c for c in steps.columns if c in wanted or str(c).startswith("q_")]
 
 
 def partial_note(row: Any, steps: pd.DataFrame | None = None) -> str:
@@ -151,9 +138,7 @@ def _scenario_figures(run: Run, index: int) -> Iterator[figs.ReportFigure]:
             f"{stem}-path",
             "Tip path",
             f"Desired (dashed) and achieved task path of {label}.",
-            (),
             lambda: series.tip_path_figure(steps, task_names, units, colour),
-            light=True,
         )
     if motion is not None and len(motion.points):
         points, t_key = motion.points, motion.t
@@ -171,7 +156,6 @@ def _scenario_figures(run: Run, index: int) -> Iterator[figs.ReportFigure]:
                 "Animation of the whole motion",
                 f"Real time, {t_key[-1] - t_key[0]:.3g} s; {len(t_key)} key frames of "
                 f"{len(steps)} steps.",
-                (),
                 lambda: mechanism.animation_svg(
                     points,
                     t_key,
@@ -183,7 +167,6 @@ def _scenario_figures(run: Run, index: int) -> Iterator[figs.ReportFigure]:
                     path=tip,
                 ),
                 svg=True,
-                light=True,
             )
         yield run.figure(
             f"{stem}-snapshots",
@@ -192,20 +175,16 @@ def _scenario_figures(run: Run, index: int) -> Iterator[figs.ReportFigure]:
             "at evenly spaced steps; dashed: desired tip path"
             + ("; grey discs: the obstacles' surfaces of influence" if obstacles else "")
             + ".",
-            (),
             lambda: mechanism.snapshots_figure(
                 points, t_key, motion.steps, tip, desired, colour, obstacles
             ),
-            light=True,
         )
     if motion is not None and all(f"q_{j.name}" in steps for j in motion.joints):
         yield run.figure(
             f"{stem}-joints",
             "Joint trajectories",
             "Joint coordinates against time; shaded: outside the joint limits.",
-            (),
             lambda: series.joint_trajectories_figure(steps, motion.joints, colour),
-            light=True,
         )
     objective = str(row["objective"])
     reference = row.get("reference", "")
@@ -217,7 +196,6 @@ def _scenario_figures(run: Run, index: int) -> Iterator[figs.ReportFigure]:
         + (f" (dashed: the reference {reference})" if reference else "")
         + "; task error and loop-closure residual (log scale; exact zeros drawn at "
         f"{figs.LOG_FLOOR:g}). {AXIS_RULE}",
-        (),
         lambda: series.time_series_figure(
             steps,
             objective,
@@ -227,7 +205,6 @@ def _scenario_figures(run: Run, index: int) -> Iterator[figs.ReportFigure]:
             has_loops=motion is None or motion.loops > 0,
             reference=reference,
         ),
-        light=True,
     )
     yield run.figure(
         f"{stem}-steptime",
@@ -235,9 +212,7 @@ def _scenario_figures(run: Run, index: int) -> Iterator[figs.ReportFigure]:
         "Wall time of each step, log scale (dots: converged; red crosses: not converged). "
         "Over more than four decades the axis follows the robust rule and the steps beyond "
         "it are triangles on its edge.",
-        (),
         lambda: series.step_time_figure(steps, colour),
-        light=True,
     )
 
 
@@ -275,9 +250,7 @@ def problem_figures(
             f"{stem}-objective",
             "Objective against time",
             f"{objective} of every method, {what}. {AXIS_RULE}",
-            (),
             lambda: comparison.objective_overlay_figure(curves, objective, units, finished_curves),
-            light=True,
         )
     optimum = [
         run.steps[str(r["scenario"])]
@@ -306,9 +279,7 @@ def problem_figures(
         "Time integral of the objective (trapezoidal) and total wall time (setup and "
         "steps); hatched: stopped early (status in brackets), so its integral covers "
         f"part of the trajectory only. {AXIS_RULE}",
-        (),
         lambda: comparison.totals_bar_figure(table, labels, colours, units),
-        light=True,
     )
     gaps = []
     for lab, col, sty, (_, r) in zip(labels, colours, styles, table.iterrows(), strict=True):
@@ -330,9 +301,7 @@ def problem_figures(
             "Fraction of all planned steps whose gap (phi - phi_ref) / max(1, |phi_ref|) "
             f"against {reference or 'the reference'} is at most each target (COCO style); "
             "steps not run or not graded never count as reached.",
-            (),
             lambda: comparison.gap_ecdf_figure(gaps),
-            light=True,
         )
     finished = ~table["status"].isin(UNRANKED).to_numpy()
     if finished.any():
@@ -346,7 +315,6 @@ def problem_figures(
             + (
                 f" Not shown (stopped early or infeasible): {', '.join(left_out)}." * bool(left_out)
             ),
-            (),
             lambda: comparison.pareto_figure(
                 table[finished],
                 [lab for lab, ok in zip(labels, finished, strict=True) if ok],
@@ -354,7 +322,6 @@ def problem_figures(
                 units,
                 task_unit=_task_unit(run, rows[0]),
             ),
-            light=True,
         )
 
 

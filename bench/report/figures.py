@@ -87,9 +87,6 @@ class ReportFigure:
     figure: Any = None
     #: An animated SVG document instead of a chart.
     svg: str | None = None
-    #: Drawn in milliseconds (a :class:`bench.report.charts.Chart`): every figure of a
-    #: scenario or a problem is.
-    light: bool = False
 
 
 # -- conventions ---------------------------------------------------------------------

@@ -85,22 +85,14 @@ class Run:
         return self.motions[label]
 
     def figure(
-        self,
-        name: str,
-        title: str,
-        caption: str,
-        data: object,
-        draw: Callable[[], Any],
-        svg: bool = False,
-        light: bool = True,
+        self, name: str, title: str, caption: str, draw: Callable[[], Any], svg: bool = False
     ) -> figs.ReportFigure:
-        """A report figure drawn by ``draw()`` (a :class:`bench.report.charts.Chart`, or
-        animated SVG text with ``svg``). ``data`` and ``light`` are kept for the callers
-        that still name what a figure is drawn from; every figure is drawn anew."""
+        """A report figure drawn by ``draw()``: a :class:`bench.report.charts.Chart`, or
+        animated SVG text with ``svg`` (every figure is drawn anew, in milliseconds)."""
         drawn = draw()
         if svg:
-            return figs.ReportFigure(name, title, caption, svg=drawn, light=light)
-        return figs.ReportFigure(name, title, caption, drawn, light=light)
+            return figs.ReportFigure(name, title, caption, svg=drawn)
+        return figs.ReportFigure(name, title, caption, drawn)
 
     def model(self, identity: str) -> Manipulator | None:
         """The manipulator of a scenario (None, with the reason kept, if it cannot load)."""

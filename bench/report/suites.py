@@ -530,8 +530,19 @@ def report_scenarios(run: Run) -> bool:
 
 def terminal_tables(run_dir: Any) -> str:
     """The suite tables of a run directory as text for the terminal ('' without suites)."""
+    from pathlib import Path
+
     from bench.report.load import load_run
 
+    summary_path = Path(run_dir) / "summary.parquet"
+    if summary_path.is_file():  # a finished run: its steps are read only for a suite
+        import pandas as pd
+
+        try:
+            if not suite_groups(pd.read_parquet(summary_path)):
+                return ""
+        except Exception:  # unreadable: load_run names the file in a one-line error
+            pass
     run = load_run(run_dir)
     out = []
     for group in suite_groups(run.summary):

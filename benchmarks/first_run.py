@@ -1,0 +1,249 @@
+"""What a new user waits for: the first ``rrbench run``, its report, a re-run, a small report.
+
+A benchmark script (not a timed test): it runs ``rrbench`` in child processes of this one
+and measures CPU seconds of the whole process tree (``getrusage(RUSAGE_CHILDREN)``: the
+command, its scenario workers and anything they start, once waited for), which the load of
+a shared machine moves much less than wall time; it gives wall time and the load average
+(1 min, before and after) beside them. From the repository root::
+
+    python benchmarks/first_run.py [--config CONFIG] [--out DIR] [--rounds N] [--json FILE]
+                                   [--checkout DIR]
+
+measures, in this order, with model, reference and figure caches empty at the start
+(``RRBENCH_CACHE_DIR`` is a new directory under DIR):
+
+1. ``first run``: ``rrbench run CONFIG --out DIR/run`` (default config: the default
+   benchmark), and the time of its report as the run prints it (``report: ... (S s, R of
+   the scenarios' W s)``);
+2. ``re-run``: the same command again, every scenario cached (median of N);
+3. ``fixed cost``: in this process, what every run pays besides its scenarios and report:
+   the run's environment (:func:`bench.run.runner.environment`), the source hashes of its
+   scenarios' cache keys, and the suite tables of its summary (median of N);
+4. ``report of 10``: ``rrbench report`` of a run directory holding the first 10 scenarios
+   of the first run, every figure drawn (``RRBENCH_REPORT_CACHE=0``: a checkout that has a
+   figure cache does not use it) (median of N).
+
+``--checkout DIR`` measures another checkout of rrbench (e.g. an older commit, for a
+before-and-after comparison on one machine) with this script.
+
+The goals of issue 22: first run <= 30 CPU s with its report <= 10 % of the scenarios'
+time; re-run <= 3 CPU s; fixed cost <= 0.5 s; report of 10 <= 2 s. The script prints each
+with its goal and exits 0 whatever they are: it measures, it does not judge the machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import resource
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[1]
+#: (what, goal, unit) of each measurement, in the order they are printed.
+GOALS = (
+    ("first run", 30.0, "CPU s"),
+    ("first run's report / scenarios", 0.10, "ratio"),
+    ("re-run", 3.0, "CPU s"),
+    ("fixed cost", 0.5, "s"),
+    ("report of 10", 2.0, "s"),
+)
+
+
+def _children_cpu() -> float:
+    """CPU seconds (user + system) of every waited-for descendant so far."""
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
+
+
+def timed(cmd: list[str], env: dict[str, str]) -> dict[str, Any]:
+    """Run ``cmd``; its CPU seconds (process tree), wall seconds, load and output."""
+    load = os.getloadavg()[0]
+    cpu, tic = _children_cpu(), time.perf_counter()
+    done = subprocess.run(cmd, env=env, capture_output=True, text=True, check=False)
+    wall = time.perf_counter() - tic
+    if done.returncode not in (0, 1):  # 1: a scenario failed, still a run
+        raise RuntimeError(f"{' '.join(cmd)} exited {done.returncode}: {done.stderr[-2000:]}")
+    return {
+        "cpu": _children_cpu() - cpu,
+        "wall": wall,
+        "load": [load, os.getloadavg()[0]],
+        "stdout": done.stdout,
+        "stderr": done.stderr,
+    }
+
+
+def rrbench(*args: str) -> list[str]:
+    """The ``rrbench`` command of this checkout (``python -c`` on its CLI)."""
+    return [sys.executable, "-c", "import sys; from bench.cli import main; sys.exit(main())", *args]
+
+
+def report_seconds(stdout: str) -> tuple[float, float] | None:
+    """(report seconds, scenarios' seconds) as ``rrbench run`` prints them."""
+    found = re.search(
+        r"^report: .*\(([\d.]+) s, [\d.]+ of the scenarios' ([\d.]+) s\)", stdout, re.M
+    )
+    return (float(found.group(1)), float(found.group(2))) if found else None
+
+
+def subset_run(source: Path, target: Path, count: int) -> Path:
+    """A run directory holding the first ``count`` scenarios of the run ``source``."""
+    import pandas as pd
+
+    target.mkdir(parents=True)
+    summary = pd.read_parquet(source / "summary.parquet").iloc[:count]
+    steps = pd.read_parquet(source / "steps.parquet")
+    steps = steps[steps["scenario"].isin(summary["scenario"])]
+    summary.to_parquet(target / "summary.parquet", index=False)
+    steps.to_parquet(target / "steps.parquet", index=False)
+    resolved = json.loads((source / "resolved.json").read_text())
+    keys = set(summary["key"])
+    resolved["scenarios"] = [s for s in resolved["scenarios"] if s.get("key") in keys]
+    (target / "resolved.json").write_text(json.dumps(resolved))
+    for name in ("config.toml", "environment.json", ".rrbench-run"):
+        if (source / name).exists():
+            shutil.copy(source / name, target / name)
+    (target / "scenarios").mkdir()
+    for path in (source / "scenarios").iterdir():
+        if path.name.split(".")[0] in keys:
+            shutil.copy(path, target / "scenarios" / path.name)
+    return target
+
+
+def fixed_cost(config_path: Path, run_dir: Path) -> dict[str, float]:
+    """Seconds of what every run pays in this process, besides scenarios and report."""
+    from bench.report.suites import terminal_tables
+    from bench.run import metrics
+    from bench.run.config import load_config
+    from bench.run.runner import environment
+    from bench.run.worker import import_plugin_modules
+
+    import_plugin_modules()
+    config = load_config(config_path)
+    out = {}
+    tic = time.perf_counter()
+    environment(config)
+    out["environment"] = time.perf_counter() - tic
+    tic = time.perf_counter()
+    memo: dict[Any, Any] = {}
+    try:
+        for scenario in config.scenarios:
+            metrics.source_identity(scenario, memo)
+    except TypeError:  # a checkout before the per-run memo
+        for scenario in config.scenarios:
+            metrics.source_identity(scenario)
+    out["source hashes"] = time.perf_counter() - tic
+    tic = time.perf_counter()
+    terminal_tables(run_dir)
+    out["suite tables"] = time.perf_counter() - tic
+    out["total"] = sum(out.values())
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
+    parser.add_argument("--config", type=Path, default=None, help="default: the default benchmark")
+    parser.add_argument(
+        "--out", type=Path, default=None, help="work directory (default: a new one)"
+    )
+    parser.add_argument("--rounds", type=int, default=3, help="repeats of the warm measurements")
+    parser.add_argument("--json", type=Path, default=None, help="also write the results here")
+    parser.add_argument("--checkout", type=Path, default=ROOT, help="the rrbench tree measured")
+    args = parser.parse_args(argv)
+    root = args.checkout.resolve()
+    sys.path.insert(0, str(root))  # the fixed cost is measured in this process
+    args.config = args.config or root / "bench" / "configs" / "default.toml"
+    work = args.out or Path(tempfile.mkdtemp(prefix="rrbench-first-run-"))
+    work.mkdir(parents=True, exist_ok=True)
+    cache = work / "cache"
+    shutil.rmtree(cache, ignore_errors=True)
+    run_dir = work / "run"
+    shutil.rmtree(run_dir, ignore_errors=True)
+    env = dict(os.environ, RRBENCH_CACHE_DIR=str(cache))
+    env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(root), env.get("PYTHONPATH", "")]))
+    results: dict[str, Any] = {"commit": _commit(root), "cpus": os.cpu_count()}
+
+    first = timed(rrbench("run", str(args.config), "--out", str(run_dir)), env)
+    seconds = report_seconds(first["stdout"])
+    results["first run"] = {k: first[k] for k in ("cpu", "wall", "load")}
+    if seconds:
+        results["first run"].update(report=seconds[0], scenarios=seconds[1])
+    reruns = [
+        timed(rrbench("run", str(args.config), "--out", str(run_dir)), env)
+        for _ in range(args.rounds)
+    ]
+    results["re-run"] = _median(reruns)
+    os.environ["RRBENCH_CACHE_DIR"] = str(cache)
+    costs = [fixed_cost(args.config, run_dir) for _ in range(args.rounds)]
+    results["fixed cost"] = {k: statistics.median(c[k] for c in costs) for k in costs[0]}
+    small = subset_run(run_dir, work / "run-10", 10)
+    every = dict(env, RRBENCH_REPORT_CACHE="0")
+    reports = [
+        timed(rrbench("report", str(small), "--out", str(work / "report-10.html")), every)
+        for _ in range(args.rounds)
+    ]
+    results["report of 10"] = _median(reports)
+
+    print(f"commit {results['commit']}, {results['cpus']} CPUs; work directory {work}")
+    f = results["first run"]
+    print(
+        f"first run      {f['cpu']:7.1f} CPU s  {f['wall']:7.1f} s wall  load {_load(f)}"
+        + (
+            f"; report {f['report']:.1f} s of scenarios' {f['scenarios']:.1f} s "
+            f"({f['report'] / f['scenarios']:.3f})"
+            if "report" in f
+            else ""
+        )
+    )
+    for name in ("re-run", "report of 10"):
+        r = results[name]
+        print(f"{name:<14} {r['cpu']:7.2f} CPU s  {r['wall']:7.2f} s wall  load {_load(r)}")
+    c = results["fixed cost"]
+    print("fixed cost     " + ", ".join(f"{k} {v:.3f} s" for k, v in c.items()))
+    measured = {
+        "first run": f["cpu"],
+        "first run's report / scenarios": f["report"] / f["scenarios"] if "report" in f else None,
+        "re-run": results["re-run"]["cpu"],
+        "fixed cost": c["total"],
+        "report of 10": results["report of 10"]["cpu"],
+    }
+    for what, goal, unit in GOALS:
+        value = measured[what]
+        verdict = "n/a" if value is None else ("met" if value <= goal else "NOT met")
+        shown = "n/a" if value is None else f"{value:.3g}"
+        print(f"  goal {what}: {shown} (goal <= {goal:g} {unit}): {verdict}")
+    if args.json:
+        args.json.write_text(json.dumps(results, indent=2, default=str))
+    return 0
+
+
+def _median(samples: list[dict[str, Any]]) -> dict[str, Any]:
+    return {
+        "cpu": statistics.median(s["cpu"] for s in samples),
+        "wall": statistics.median(s["wall"] for s in samples),
+        "load": [min(s["load"][0] for s in samples), max(s["load"][1] for s in samples)],
+        "rounds": len(samples),
+    }
+
+
+def _load(sample: dict[str, Any]) -> str:
+    return f"{sample['load'][0]:.1f}-{sample['load'][1]:.1f}"
+
+
+def _commit(root: Path) -> str:
+    done = subprocess.run(
+        ["git", "rev-parse", "--short", "HEAD"], cwd=root, capture_output=True, text=True
+    )
+    return done.stdout.strip() or "unknown"
+
+
+if __name__ == "__main__":
+    sys.exit(main())
