@@ -463,7 +463,9 @@ def _run(args: argparse.Namespace) -> int:
     if args.timeout is not None and not (math.isfinite(args.timeout) and args.timeout > 0):
         raise ConfigError("--timeout", f"expected a positive number of seconds, got {args.timeout}")
     executor = make_executor(args.executor, args.workers, args.scheduler)
-    executor.prepare()
+    finished = args.out is not None and (Path(args.out) / "summary.parquet").is_file()
+    if args.force or not finished:  # a re-run of a finished run may have nothing to run
+        executor.prepare()  # the fork server loads the framework while the config is read
     import_plugin_modules()
     path = Path(args.config) if args.config else DEFAULT_CONFIG
     if args.suite is not None:

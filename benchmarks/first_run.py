@@ -4,7 +4,11 @@ A benchmark script (not a timed test): it runs ``rrbench`` in child processes of
 and measures CPU seconds of the whole process tree (``getrusage(RUSAGE_CHILDREN)``: the
 command, its scenario workers and anything they start, once waited for), which the load of
 a shared machine moves much less than wall time; it gives wall time and the load average
-(1 min, before and after) beside them. From the repository root::
+(1 min, before and after) beside them. The scenario workers are forks of a fork server
+that outlives the command by a moment and is never waited for by it: this process makes
+itself the subreaper of its descendants (Linux ``PR_SET_CHILD_SUBREAPER``), so that such
+orphans are reparented to it and waited for here, their CPU time counted (elsewhere the
+script says that it could not, and counts less). From the repository root::
 
     python benchmarks/first_run.py [--config CONFIG] [--out DIR] [--rounds N] [--json FILE]
                                    [--checkout DIR]
@@ -58,6 +62,30 @@ GOALS = (
 )
 
 
+def become_subreaper() -> bool:
+    """Make this process the reaper of its orphaned descendants (Linux); whether it is."""
+    import ctypes
+    import ctypes.util
+
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or None, use_errno=True)
+        return libc.prctl(36, 1, 0, 0, 0) == 0  # PR_SET_CHILD_SUBREAPER
+    except (OSError, AttributeError):
+        return False
+
+
+def reap(timeout: float = 30.0) -> None:
+    """Wait for every descendant reparented to this process (see :func:`become_subreaper`)."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        try:
+            pid, _ = os.waitpid(-1, os.WNOHANG)
+        except ChildProcessError:
+            return
+        if pid == 0:
+            time.sleep(0.05)
+
+
 def _children_cpu() -> float:
     """CPU seconds (user + system) of every waited-for descendant so far."""
     usage = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -70,6 +98,7 @@ def timed(cmd: list[str], env: dict[str, str]) -> dict[str, Any]:
     cpu, tic = _children_cpu(), time.perf_counter()
     done = subprocess.run(cmd, env=env, capture_output=True, text=True, check=False)
     wall = time.perf_counter() - tic
+    reap()
     if done.returncode not in (0, 1):  # 1: a scenario failed, still a run
         raise RuntimeError(f"{' '.join(cmd)} exited {done.returncode}: {done.stderr[-2000:]}")
     return {
@@ -170,6 +199,7 @@ def main(argv: list[str] | None = None) -> int:
     env = dict(os.environ, RRBENCH_CACHE_DIR=str(cache))
     env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(root), env.get("PYTHONPATH", "")]))
     results: dict[str, Any] = {"commit": _commit(root), "cpus": os.cpu_count()}
+    results["whole tree"] = become_subreaper()
 
     first = timed(rrbench("run", str(args.config), "--out", str(run_dir)), env)
     seconds = report_seconds(first["stdout"])
@@ -193,6 +223,8 @@ def main(argv: list[str] | None = None) -> int:
     results["report of 10"] = _median(reports)
 
     print(f"commit {results['commit']}, {results['cpus']} CPUs; work directory {work}")
+    if not results["whole tree"]:
+        print("not a subreaper here: the fork server's workers are not counted")
     f = results["first run"]
     print(
         f"first run      {f['cpu']:7.1f} CPU s  {f['wall']:7.1f} s wall  load {_load(f)}"

@@ -137,16 +137,23 @@ class PlanarNR(Manipulator):
         A uniform arc with relative angle kappa has the chord
         |sum_k e(k kappa)| l = l sin(n kappa / 2) / sin(kappa / 2); kappa solves
         chord = REACH_FRACTION n l on (0, 2 pi / n), where the chord decreases
-        monotonically from n l to 0.
+        monotonically from n l to 0, so bisection finds it (to the last bit: a model is
+        made at every config check, and scipy.optimize would cost its import).
         """
-        from scipy.optimize import brentq
-
         n = int(self.params["n"])
 
         def excess(kappa: float) -> float:
             return math.sin(n * kappa / 2) / (n * math.sin(kappa / 2)) - REACH_FRACTION
 
-        return float(brentq(excess, 1e-9, 2 * math.pi / n - 1e-9, xtol=1e-15))
+        lo, hi = 1e-9, 2 * math.pi / n - 1e-9  # excess(lo) > 0 > excess(hi)
+        while True:
+            mid = 0.5 * (lo + hi)
+            if not lo < mid < hi:
+                return mid
+            if excess(mid) > 0:
+                lo = mid
+            else:
+                hi = mid
 
     def initial_configuration(self) -> np.ndarray:
         """The arm bent into a uniform arc: q_1 = psi - (n - 1) kappa / 2, q_i = kappa.

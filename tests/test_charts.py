@@ -40,7 +40,9 @@ def _paths(root: ET.Element, **attrs: str) -> list[ET.Element]:
 
 
 def _points(d: str) -> int:
-    return len(re.findall(r"[ML]", d))
+    """The vertices of a polyline path (``M x y x y ...`` or with explicit ``L``s)."""
+    assert not re.search(r"[HVhvCcSsQqTtAaZz]", d), d[:80]
+    return len(re.findall(r"-?\d+(?:\.\d+)?", d)) // 2
 
 
 def test_step_time_svg_is_xml_with_one_point_per_step():

@@ -659,6 +659,19 @@ def _dash(line: str, width: float) -> str:
     return f' stroke-dasharray="{",".join(_num(v * width * PT) for v in pattern)}"'
 
 
+def _coords(values: np.ndarray) -> list[str]:
+    """Pixel coordinates as text, to 0.1 px: the floats rounded, then printed by ``str``
+    (C speed; a chart of many points writes hundreds of thousands of them)."""
+    return list(map(str, np.round(np.asarray(values, dtype=float), 1).tolist()))
+
+
+def _polyline(px: np.ndarray, py: np.ndarray) -> str:
+    """``M x0 y0 x1 y1 ...``: after a moveto, further pairs are linetos (SVG path syntax)."""
+    flat = np.empty(2 * len(px))
+    flat[0::2], flat[1::2] = px, py
+    return "M" + " ".join(_coords(flat))
+
+
 def _series_svg(s: Series, sx: _Scale, sy: _Scale) -> str:
     xy = s.all_points()
     if not len(xy):
@@ -670,15 +683,12 @@ def _series_svg(s: Series, sx: _Scale, sy: _Scale) -> str:
     opacity = f' opacity="{s.opacity:g}"' if s.opacity < 1 else ""
     if s.line and keep.sum() >= 2:
         if s.step:  # hold each value until the next x
-            qx, qy = px[keep], py[keep]
-            d = f"M{_num(qx[0])} {_num(qy[0])}" + "".join(
-                f"H{_num(a)}V{_num(b)}" for a, b in zip(qx[1:], qy[1:], strict=True)
-            )
+            qx, qy = _coords(px[keep]), _coords(py[keep])
+            d = f"M{qx[0]} {qy[0]}" + "".join(map("H{}V{}".format, qx[1:], qy[1:]))
         else:  # one sub-path per run of finite points
             edges = np.flatnonzero(np.diff(np.concatenate([[False], keep, [False]]).astype(int)))
             d = "".join(
-                "M"
-                + "L".join(f"{_num(a)} {_num(b)}" for a, b in zip(px[i:j], py[i:j], strict=True))
+                _polyline(px[i:j], py[i:j])
                 for i, j in zip(edges[::2], edges[1::2], strict=True)
                 if j - i >= 2
             )
@@ -694,18 +704,23 @@ def _series_svg(s: Series, sx: _Scale, sy: _Scale) -> str:
     return "".join(out)
 
 
+def _at(px: np.ndarray, py: np.ndarray, dx: float, dy: float, then: str) -> str:
+    """``M x y`` at each point offset by (dx, dy) [px], each followed by ``then``
+    (relative commands: the same shape at every point)."""
+    template = "M{} {}" + then.replace("{", "{{").replace("}", "}}")
+    return "".join(map(template.format, _coords(px + dx), _coords(py + dy)))
+
+
 def _markers_svg(s: Series, px: np.ndarray, py: np.ndarray, opacity: str) -> str:
     """Markers as one path: dots and discs as round-capped zero-length strokes, crosses
     as two strokes, triangles as filled outlines."""
     r = s.size * PT / 2
-    pts = zip(px, py, strict=True)
     cls = f'class="rr-marker" data-marker="{s.marker}"'
     if s.marker == "o" and s.hollow:  # rings in the edge colour
-        d = "".join(
-            f"M{_num(a - r)} {_num(b)}a{_num(r)} {_num(r)} 0 1 0 {_num(2 * r)} 0"
-            f"a{_num(r)} {_num(r)} 0 1 0 {_num(-2 * r)} 0"
-            for a, b in pts
+        arc = (
+            f"a{_num(r)} {_num(r)} 0 1 0 {_num(2 * r)} 0a{_num(r)} {_num(r)} 0 1 0 {_num(-2 * r)} 0"
         )
+        d = _at(px, py, -r, 0.0, arc)
         return (
             f'<path class="rr-marker" data-marker="ring" d="{d}" fill="none" '
             f'stroke="{s.edge or s.colour}" '
@@ -713,7 +728,7 @@ def _markers_svg(s: Series, px: np.ndarray, py: np.ndarray, opacity: str) -> str
         )
     if s.marker in (".", "o"):
         diameter = r + PT if s.marker == "." else 2 * r  # a point: half a disc, and its edge
-        d = "".join(f"M{_num(a)} {_num(b)}h0" for a, b in pts)
+        d = _at(px, py, 0.0, 0.0, "h0")
         edge = ""
         if s.edge:  # an edged disc: the edge colour underneath, one point wider
             edge = (
@@ -724,19 +739,13 @@ def _markers_svg(s: Series, px: np.ndarray, py: np.ndarray, opacity: str) -> str
             f'<path {cls} d="{d}" stroke="{s.colour}" stroke-width="{diameter:.2f}" '
             f'stroke-linecap="round" fill="none"{opacity}/>'
         )
+    side = _num(2 * r)
     if s.marker == "s":  # squares, edged in ``edge`` if given
-        d = "".join(
-            f"M{_num(a - r)} {_num(b - r)}h{_num(2 * r)}v{_num(2 * r)}h{_num(-2 * r)}Z"
-            for a, b in pts
-        )
+        d = _at(px, py, -r, -r, f"h{side}v{side}h-{side}Z")
         edge = f' stroke="{s.edge}" stroke-width="{PT:.2f}"' if s.edge else ""
         return f'<path {cls} d="{d}" fill="{s.colour}"{edge}{opacity}/>'
     if s.marker == "x":
-        d = "".join(
-            f"M{_num(a - r)} {_num(b - r)}l{_num(2 * r)} {_num(2 * r)}m0 -{_num(2 * r)}"
-            f"l-{_num(2 * r)} {_num(2 * r)}"
-            for a, b in pts
-        )
+        d = _at(px, py, -r, -r, f"l{side} {side}m0 -{side}l-{side} {side}")
         return (
             f'<path {cls} d="{d}" stroke="{s.colour}" stroke-width="{max(1.0, s.width) * PT:.2f}" '
             f'fill="none"{opacity}/>'
@@ -752,11 +761,11 @@ def _markers_svg(s: Series, px: np.ndarray, py: np.ndarray, opacity: str) -> str
         first, second = (corner[0], -corner[1]), corner
     else:
         first, second = (-corner[0], corner[1]), corner
-    d = "".join(
-        f"M{_num(a + tip[0])} {_num(b + tip[1])}L{_num(a + first[0])} {_num(b + first[1])}"
-        f"L{_num(a + second[0])} {_num(b + second[1])}Z"
-        for a, b in pts
+    legs = (
+        f"l{_num(first[0] - tip[0])} {_num(first[1] - tip[1])}"
+        f"l{_num(second[0] - first[0])} {_num(second[1] - first[1])}Z"
     )
+    d = _at(px, py, tip[0], tip[1], legs)
     edge = f' stroke="{s.edge}" stroke-width="{PT:.2f}"' if s.edge else ""
     return f'<path {cls} d="{d}" fill="{s.colour}"{edge}{opacity}/>'
 

@@ -373,16 +373,23 @@ def animation_svg(
     duration = float(t[-1] - t[0]) if n else 0.0
     key_times = (t - t[0]) / duration if duration > 0 else np.linspace(0, 1, max(n, 2))[:n]
 
-    def fmt(v: float) -> str:
-        return f"{v:.1f}".rstrip("0").rstrip(".")
-
-    def links_d(frame: np.ndarray) -> str:
-        return " ".join(
-            f"M{fmt(s[0, 0])} {fmt(s[0, 1])}L{fmt(s[1, 0])} {fmt(s[1, 1])}" for s in frame
+    def links_d(frames: np.ndarray) -> list[str]:
+        """The ``d`` of every frame's links, (frames, segments, 2, 2) [px]."""
+        if not frames.size:
+            return [""] * len(frames)
+        text = np.array(charts._coords(frames.reshape(-1)), dtype=object).reshape(
+            len(frames), -1, 4
         )
+        return [" ".join(map("M{} {}L{} {}".format, *f.T)) for f in text]
 
-    def dots_d(frame: np.ndarray) -> str:
-        return " ".join(f"M{fmt(p[0])} {fmt(p[1])}h0" for p in frame)
+    def dots_d(frames: np.ndarray) -> list[str]:
+        """The ``d`` of every frame's dots, (frames, points, 2) [px]."""
+        if not frames.size:
+            return [""] * len(frames)
+        text = np.array(charts._coords(frames.reshape(-1)), dtype=object).reshape(
+            len(frames), -1, 2
+        )
+        return [" ".join(map("M{} {}h0".format, *f.T)) for f in text]
 
     timing = (
         f'dur="{max(duration, 1e-3):.4g}s" repeatCount="indefinite" calcMode="linear" '
@@ -398,11 +405,11 @@ def animation_svg(
     # The joints: one animated path drawn twice (a dark disc under a white one) by <use>,
     # which inherits the stroke it sets, so that the key frames are stored once.
     dots_id = f"rr-joints-{charts._ident(salt)}"
-    joints_path = animated([dots_d(f) for f in ends], "fill:none;stroke-linecap:round")
+    joints_path = animated(dots_d(ends), "fill:none;stroke-linecap:round")
     joints_path = joints_path.replace("<path ", f'<path id="{dots_id}" ', 1)
     layers = [
         animated(
-            [links_d(f) for f in seg],
+            links_d(seg),
             f"fill:none;stroke:{colour};stroke-width:3.2;stroke-linecap:round",
         ),
         f"<defs>{joints_path}</defs>",
@@ -412,7 +419,7 @@ def animation_svg(
     if tip is not None:
         layers.append(
             animated(
-                [dots_d(p[None]) for p in to_px(tip)],
+                dots_d(to_px(tip)[:, None, :]),
                 "fill:none;stroke:#000000;stroke-width:6;stroke-linecap:round",
             )
         )

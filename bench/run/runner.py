@@ -15,7 +15,9 @@ Layout of a run directory::
                          (bench.report.mechanism), recorded where the model was built
     references/KEY.npz   position-level reference values, keyed like the scenarios
                          and rebuilt by ``force`` (bench.run.reference)
-    steps.parquet / steps.csv       every step of every scenario (tidy: one row a step)
+    steps.parquet / steps.csv       every step of every scenario (tidy: one row a step);
+                         not rewritten by a run that ran nothing and holds the same
+                         scenarios (steps.parquet's attribute step_keys says which)
     summary.parquet / summary.csv   one row per scenario
     .rrbench-run         marks the directory as a run directory: a run refuses a
                          directory with other files and no marker
@@ -645,10 +647,34 @@ def _run_locked(
     summary.attrs["environment"] = json.dumps(env)
     _atomic_write(out / "summary.parquet", lambda p: summary.to_parquet(p, index=False))
     _atomic_write(out / "summary.csv", lambda p: summary.to_csv(p, index=False))
-    steps_all.attrs["environment"] = json.dumps(env)
-    _atomic_write(out / "steps.parquet", lambda p: steps_all.to_parquet(p, index=False))
-    _atomic_write(out / "steps.csv", lambda p: steps_all.to_csv(p, index=False))
+    if tasks or damaged or not _same_step_tables(out, keys):
+        steps_all.attrs["environment"] = json.dumps(env)
+        steps_all.attrs[STEP_KEYS] = keys
+        # the CSV first: a steps.parquet that names these keys means both are written
+        _atomic_write(out / "steps.csv", lambda p: steps_all.to_csv(p, index=False))
+        _atomic_write(out / "steps.parquet", lambda p: steps_all.to_parquet(p, index=False))
     return summary
+
+
+#: The attribute of steps.parquet that lists the keys of the scenarios it holds, in order.
+STEP_KEYS = "step_keys"
+
+
+def _same_step_tables(out: Path, keys: list[str]) -> bool:
+    """Whether ``out`` already holds the step tables of the scenarios ``keys``, in that
+    order (a re-run that ran nothing rewrites neither: steps.csv costs seconds to write),
+    as the attribute :data:`STEP_KEYS` of its ``steps.parquet`` says; its environment
+    attribute is then the run's that wrote them."""
+    import pyarrow.parquet as pq
+
+    if not (out / "steps.csv").is_file():
+        return False
+    try:
+        meta = pq.read_schema(out / "steps.parquet").metadata or {}
+        attrs = json.loads(meta.get(b"PANDAS_ATTRS", b"{}"))
+    except Exception:  # missing, unreadable or foreign: write it again
+        return False
+    return isinstance(attrs, dict) and attrs.get(STEP_KEYS) == keys
 
 
 @dataclass
