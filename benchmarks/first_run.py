@@ -20,7 +20,8 @@ measures, in this order, with model, reference and figure caches empty at the st
    benchmark), and the time of its report as the run prints it (``report: ... (S s, R of
    the scenarios' W s)``);
 2. ``re-run``: the same command again, every scenario cached (median of N);
-3. ``fixed cost``: in this process, what every run pays besides its scenarios and report:
+3. ``fixed cost``: CPU seconds, in this process, of what every run pays besides its
+   scenarios and report (the libraries it loads anyway loaded first):
    the run's environment (:func:`bench.run.runner.environment`), the source hashes of its
    scenarios' cache keys, and the suite tables of its summary (median of N);
 4. ``report of 10``: ``rrbench report`` of a run directory holding the first 10 scenarios
@@ -86,6 +87,11 @@ def reap(timeout: float = 30.0) -> None:
             time.sleep(0.05)
 
 
+def _cpu_now() -> float:
+    """CPU seconds of this process and of its waited-for children so far."""
+    return time.process_time() + _children_cpu()
+
+
 def _children_cpu() -> float:
     """CPU seconds (user + system) of every waited-for descendant so far."""
     usage = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -140,15 +146,22 @@ def subset_run(source: Path, target: Path, count: int) -> Path:
     for name in ("config.toml", "environment.json", ".rrbench-run"):
         if (source / name).exists():
             shutil.copy(source / name, target / name)
-    (target / "scenarios").mkdir()
-    for path in (source / "scenarios").iterdir():
-        if path.name.split(".")[0] in keys:
-            shutil.copy(path, target / "scenarios" / path.name)
+    for folder in ("scenarios", "motions"):  # the records, and the motions drawn from
+        (target / folder).mkdir()
+        for path in (source / folder).glob("*") if (source / folder).is_dir() else ():
+            if path.name.split(".")[0] in keys:
+                shutil.copy(path, target / folder / path.name)
     return target
 
 
 def fixed_cost(config_path: Path, run_dir: Path) -> dict[str, float]:
-    """Seconds of what every run pays in this process, besides scenarios and report."""
+    """CPU seconds of what every run pays in this process (and the git it runs), besides
+    scenarios and report, once
+    the libraries it imports anyway are loaded (pandas, pyarrow, the plugins) and with
+    this process's caches of source closures emptied: what a new process would pay."""
+    import pandas  # noqa: F401  (loaded before anything is timed)
+    import pyarrow.parquet  # noqa: F401
+
     from bench.report.suites import terminal_tables
     from bench.run import metrics
     from bench.run.config import load_config
@@ -157,11 +170,13 @@ def fixed_cost(config_path: Path, run_dir: Path) -> dict[str, float]:
 
     import_plugin_modules()
     config = load_config(config_path)
+    metrics.source_closure.cache_clear()
+    metrics.grading_version.cache_clear()
     out = {}
-    tic = time.perf_counter()
+    tic = _cpu_now()
     environment(config)
-    out["environment"] = time.perf_counter() - tic
-    tic = time.perf_counter()
+    out["environment"] = _cpu_now() - tic
+    tic = _cpu_now()
     memo: dict[Any, Any] = {}
     try:
         for scenario in config.scenarios:
@@ -169,10 +184,10 @@ def fixed_cost(config_path: Path, run_dir: Path) -> dict[str, float]:
     except TypeError:  # a checkout before the per-run memo
         for scenario in config.scenarios:
             metrics.source_identity(scenario)
-    out["source hashes"] = time.perf_counter() - tic
-    tic = time.perf_counter()
+    out["source hashes"] = _cpu_now() - tic
+    tic = _cpu_now()
     terminal_tables(run_dir)
-    out["suite tables"] = time.perf_counter() - tic
+    out["suite tables"] = _cpu_now() - tic
     out["total"] = sum(out.values())
     return out
 
@@ -186,15 +201,23 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--rounds", type=int, default=3, help="repeats of the warm measurements")
     parser.add_argument("--json", type=Path, default=None, help="also write the results here")
     parser.add_argument("--checkout", type=Path, default=ROOT, help="the rrbench tree measured")
+    parser.add_argument(
+        "--fixed-only", action="store_true", help="only the fixed cost, on the run in --out"
+    )
     args = parser.parse_args(argv)
     root = args.checkout.resolve()
     sys.path.insert(0, str(root))  # the fixed cost is measured in this process
     args.config = args.config or root / "bench" / "configs" / "default.toml"
     work = args.out or Path(tempfile.mkdtemp(prefix="rrbench-first-run-"))
     work.mkdir(parents=True, exist_ok=True)
-    cache = work / "cache"
+    cache, run_dir = work / "cache", work / "run"
+    if args.fixed_only:  # on the run a whole measurement left in --out
+        os.environ["RRBENCH_CACHE_DIR"] = str(cache)
+        costs = [fixed_cost(args.config, run_dir) for _ in range(args.rounds)]
+        for k in costs[0]:
+            print(f"fixed cost {k}: " + ", ".join(f"{c[k]:.3f}" for c in costs) + " s")
+        return 0
     shutil.rmtree(cache, ignore_errors=True)
-    run_dir = work / "run"
     shutil.rmtree(run_dir, ignore_errors=True)
     env = dict(os.environ, RRBENCH_CACHE_DIR=str(cache))
     env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(root), env.get("PYTHONPATH", "")]))

@@ -671,14 +671,14 @@ def test_a_diverged_scenario_does_not_decide_the_overlay_axis():
 
 
 def test_the_mechanism_is_drawn_from_the_recorded_motion_without_a_model(run_dir, monkeypatch):
-    """The worker records each scenario's motion (scenarios/KEY.motion.json); the report
+    """The worker records each scenario's motion (motions/KEY.json); the report
     draws the snapshots, animation and joints from it and never builds a model."""
     from bench.manipulator import MANIPULATORS
     from bench.report import mechanism
 
     run = load.load_run(run_dir)
     row = run.summary.iloc[0]
-    record = json.loads((run_dir / "scenarios" / f"{row['key']}.motion.json").read_text())
+    record = json.loads((run_dir / "motions" / f"{row['key']}.json").read_text())
     motion = mechanism.Motion.from_json(record)
     assert motion is not None and len(motion.points) == STEPS
     model = MANIPULATORS.create(str(row["manipulator"]))
@@ -702,7 +702,7 @@ def test_a_run_without_motion_records_is_drawn_from_its_model(run_dir, tmp_path)
     and draws the same mechanism."""
     copy = tmp_path / "old"
     shutil.copytree(run_dir, copy)
-    for path in (copy / "scenarios").glob("*.motion.json"):
+    for path in (copy / "motions").glob("*.json"):
         path.unlink()
     old, new = load.load_run(copy), load.load_run(run_dir)
     a, b = old.motion(0), new.motion(0)

@@ -54,7 +54,7 @@ class Run:
     motions: dict[str, Motion | None] = field(default_factory=dict)
 
     def motion(self, index: int) -> Motion | None:
-        """The recorded motion of summary row ``index`` (``scenarios/KEY.motion.json``,
+        """The recorded motion of summary row ``index`` (``motions/KEY.json``,
         :mod:`bench.report.mechanism`); for a record written before motions were, made
         from its model here (seconds: the model's symbolic description); None when
         there is neither."""
@@ -66,7 +66,7 @@ class Run:
             found = None
             key = row.get("key")
             if isinstance(key, str) and key:
-                path = self.directory / "scenarios" / f"{key}.motion.json"
+                path = self.directory / "motions" / f"{key}.json"
                 try:
                     found = Motion.from_json(json.loads(path.read_text(encoding="utf-8")))
                 except (OSError, ValueError):

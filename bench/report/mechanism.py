@@ -3,7 +3,7 @@ its animation, as light charts (:mod:`bench.report.charts`, no matplotlib).
 
 Drawing a link needs the model's geometry (its segment end points at each configuration),
 which only a built model gives: the worker that ran the scenario, which holds the model,
-records :func:`motion_record` as the scenario ends (``scenarios/KEY.motion.json`` of the
+records :func:`motion_record` as the scenario ends (``motions/KEY.json`` of the
 run directory), and the report draws from that record alone. The record holds:
 
 - the segment end points p [m] at up to :data:`KEY_FRAMES` evenly spaced steps with a

@@ -10,8 +10,7 @@ Layout of a run directory::
     scenarios/KEY.parquet, scenarios/KEY.json
                          one finished scenario's steps and summary, written
                          atomically as soon as it ends
-    scenarios/KEY.motion.json
-                         the mechanism's motion as the report draws it
+    motions/KEY.json     the mechanism's motion as the report draws it
                          (bench.report.mechanism), recorded where the model was built
     references/KEY.npz   position-level reference values, keyed like the scenarios
                          and rebuilt by ``force`` (bench.run.reference)
@@ -485,8 +484,9 @@ class _Recorder:
             frame.insert(0, col, value)
         # The step table first, the summary last: a summary on disk means a finished scenario.
         _atomic_write(self.scen_dir / f"{key}.parquet", lambda p: frame.to_parquet(p, index=False))
-        motion = self.scen_dir / f"{key}.motion.json"
+        motion = self.scen_dir.parent / "motions" / f"{key}.json"
         if outcome.motion:
+            motion.parent.mkdir(exist_ok=True)
             text = json.dumps(outcome.motion, default=_json_default)
             _atomic_write(motion, lambda p: p.write_text(text))
         else:
@@ -560,7 +560,8 @@ def _run_locked(
 
     scen_dir = out / "scenarios"
     scen_dir.mkdir(parents=True, exist_ok=True)
-    for stale in [*scen_dir.glob(".*.tmp"), *out.glob(".*.tmp")]:  # a run killed mid-write
+    stale_files = [*scen_dir.glob(".*.tmp"), *out.glob(".*.tmp"), *out.glob("motions/.*.tmp")]
+    for stale in stale_files:  # a run killed mid-write
         stale.unlink(missing_ok=True)
     if force:  # the references graded with are rebuilt too, not only the scenarios
         shutil.rmtree(out / "references", ignore_errors=True)
