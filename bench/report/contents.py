@@ -269,9 +269,7 @@ def problem_figures(
             "the whole path, falling where it pays less for a while; its end is the "
             "difference of the integrals (the path gap's numerator). Scenarios that ran "
             "to the end only.",
-            (),
             lambda: comparison.path_excess_figure(others, optimum[0], units),
-            light=True,
         )
     yield run.figure(
         f"{stem}-totals",
