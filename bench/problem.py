@@ -85,6 +85,77 @@ def acceleration_bounds(
     return np.maximum(np.maximum(lo, rate_lo), -a), np.minimum(np.minimum(hi, rate_hi), a)
 
 
+def step_bounds(
+    model: Manipulator,
+    level: str,
+    q: np.ndarray,
+    qd: np.ndarray,
+    dt: float,
+    integrator: str = "explicit",
+) -> tuple[np.ndarray, np.ndarray]:
+    """The box lower <= u <= upper of an integrated level's step, batched over leading axes.
+
+    Velocity level: :func:`rate_bounds` (7.106)-(7.107) [units/s]; acceleration level:
+    :func:`acceleration_bounds` (7.119)-(7.120) with ``integrator`` [units/s^2]; both
+    intersected with the model's drive limits. ``q``, ``qd`` have shape (..., n).
+    """
+    if level == "velocity":
+        return rate_bounds(model, q, dt)
+    if level == "acceleration":
+        return acceleration_bounds(model, q, qd, dt, integrator)
+    raise ValueError(f"no step box at level {level!r}; accepted: velocity, acceleration")
+
+
+def step_equations(
+    model: Manipulator,
+    level: str,
+    q: np.ndarray,
+    qd: np.ndarray,
+    x: np.ndarray,
+    xd: np.ndarray,
+    xdd: np.ndarray,
+    feedback_gain: float = 0.0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """A u = b of an integrated level's step, batched over the leading axes of ``q``.
+
+    A = [f_q; g_q] (..., m + l, n) at q; with K = ``feedback_gain`` [1/s]:
+
+    - velocity (5.23)-(5.24): b = [xd_d + K (x_d - f(q)); -K g(q)] [units/s];
+    - acceleration (Appendix D, derived):
+      b = [xdd_d - fdot_q qd + 2K (xd_d - f_q qd) + K^2 (x_d - f(q));
+      -gdot_q qd - 2K g_q qd - K^2 g(q)] [units/s^2].
+
+    ``q``, ``qd`` (..., n) are the state, ``x``, ``xd``, ``xdd`` (..., m) the target
+    and its derivatives; the one home of these equations, for the step problems
+    (:func:`build_step`) and for the framework's verdict (bench.run.metrics).
+    """
+    q, qd = np.asarray(q, dtype=float), np.asarray(qd, dtype=float)
+    batch = q.shape[:-1]
+    a = model.constraint_jacobian(q)
+    k = float(feedback_gain)
+    task_err = np.asarray(x, dtype=float) - model.task(q)
+    loop = model.loop_closure(q) if model.n_loops else np.zeros(batch + (0,))
+    if level == "velocity":
+        b = np.concatenate([xd + k * task_err, -k * loop], axis=-1)
+    elif level == "acceleration":
+        task_rate = np.einsum("...ij,...j->...i", model.task_jacobian(q), qd)
+        if model.n_loops:
+            loop_rate = np.einsum("...ij,...j->...i", model.loop_closure_jacobian(q), qd)
+            loop_bias = model.loop_closure_bias(q, qd)
+        else:
+            loop_rate = loop_bias = np.zeros(batch + (0,))
+        b = np.concatenate(
+            [
+                xdd - model.task_bias(q, qd) + 2 * k * (xd - task_rate) + k**2 * task_err,
+                -loop_bias - 2 * k * loop_rate - k**2 * loop,
+            ],
+            axis=-1,
+        )
+    else:
+        raise ValueError(f"no step equations at level {level!r}; accepted: velocity, acceleration")
+    return a, b
+
+
 @dataclass(frozen=True)
 class State:
     """The state a step starts from: the configuration q (n,) and joint rates qd (n,)
@@ -227,30 +298,10 @@ def build_step(
     )
     if level == "position":
         return StepProblem(lower=model.lower.copy(), upper=model.upper.copy(), **args)
-    a = model.constraint_jacobian(q)
-    zeros = np.zeros(model.n_loops)
-    k = feedback_gain
-    if level == "velocity":
-        lower, upper = rate_bounds(model, q, dt)
-        b = np.concatenate(
-            [target_rate + k * (target - model.task(q)), zeros - k * model.loop_closure(q)]
-        )
-    elif level == "acceleration":
-        lower, upper = acceleration_bounds(model, q, qd, dt, integrator)
-        task_rate = model.task_jacobian(q) @ qd
-        loop_rate = model.loop_closure_jacobian(q) @ qd
-        b = np.concatenate(
-            [
-                target_accel
-                - model.task_bias(q, qd)
-                + 2 * k * (target_rate - task_rate)
-                + k**2 * (target - model.task(q)),
-                zeros
-                - model.loop_closure_bias(q, qd)
-                - 2 * k * loop_rate
-                - k**2 * model.loop_closure(q),
-            ]
-        )
-    else:
+    if level not in ("velocity", "acceleration"):
         raise ValueError(f"unknown level {level!r}")
+    a, b = step_equations(
+        model, level, q, qd, target, target_rate, target_accel, feedback_gain=feedback_gain
+    )
+    lower, upper = step_bounds(model, level, q, qd, dt, integrator)
     return StepProblem(lower=lower, upper=upper, A=a, b=b, **args)

@@ -14,7 +14,7 @@ import pytest
 
 from bench.manipulator import MANIPULATORS
 from bench.objectives import OBJECTIVES
-from bench.problem import State, build_step
+from bench.problem import State, build_step, step_bounds
 from bench.run import metrics, reference, runner
 from bench.run.config import parse_config
 from bench.run.dask_backend import DaskExecutor
@@ -47,7 +47,7 @@ def _run(tmp_path, methods, executor="inline", level="position", objective="pote
     if executor == "dask":
         pytest.importorskip("distributed")
     grid = {
-        "manipulators": ["thesis-planar-4dof"],
+        "manipulators": [kw.pop("manipulator", "thesis-planar-4dof")],
         "trajectories": [kw.pop("trajectory", SHORT)],
         "levels": [level],
         "objectives": [objective],
@@ -224,6 +224,83 @@ def test_a_method_cannot_move_the_recorded_state(hostile, tmp_path, executor):
     assert forced["max_task_error"] > 1e-3  # the state did not follow the moving target
     assert forced["objective_integral"] == 0.0  # zero rates: zero kinetic energy, ungraded
     assert forced["gap_within_0.01"] == pytest.approx(2 / 5)  # only those two count
+
+
+@pytest.mark.parametrize("executor", list(EXECUTORS))
+@pytest.mark.parametrize("level", ["velocity", "acceleration"])
+def test_self_motion_beyond_the_drive_limits_is_infeasible(hostile, tmp_path, executor, level):
+    """A u = b solved exactly, and the actuators driven at 3 times their limits by
+    self-motion: the step's box (with the drive limits) fails, nothing else."""
+    objective = "kinetic" if level == "velocity" else "power"
+    summary = _run(
+        tmp_path,
+        ["hostile-self-motion"],
+        executor,
+        level=level,
+        objective=objective,
+        manipulator="thesis-planar-4dof[drive_limits=true]",
+    )
+    row = summary.iloc[0]
+    assert row["status"] == "infeasible", row["reason"]
+    assert row["feasible_fraction"] == 0.0 and row["gap_within_0.01"] == 0.0
+    assert row["max_equation_residual"] < 1e-9 and row["limit_violations"] == 0
+    assert row["max_box_violation"] > 1.0 and row["empty_box_steps"] == 0
+    assert "step 0: box violation" in row["reason"]
+    # the framework's grading cost is recorded beside the method's
+    assert 0 < row["grading_time"] < np.inf and 0 < row["total_time"] < np.inf
+    steps = __import__("pandas").read_parquet(tmp_path / "steps.parquet")
+    assert set(steps["infeasible_test"]) == {"box"}
+    # the rates (velocity) or accelerations of the actuators: about 3 times the drive limits
+    model = MANIPULATORS.create("thesis-planar-4dof[drive_limits=true]")
+    if level == "velocity":
+        prefix, limit = "qd", model.rate_limit
+    else:
+        prefix, limit = "qdd", model.acceleration_limit
+    names = [model.joint_names[j] for j in model.active]
+    peak = np.max(np.abs(steps[[f"{prefix}_{name}" for name in names]].to_numpy()), axis=0)
+    assert np.max(peak / limit[model.active]) > 2.0
+
+
+def test_an_empty_box_is_the_problems_infeasibility():
+    """A step whose lower bound exceeds its upper one fails ``empty-box`` (not ``box``),
+    whatever the answer, and the summary counts it apart."""
+    steps = {
+        "task_error": np.zeros(3),
+        "loop_residual": np.zeros(3),
+        "limit_violation": np.zeros(3),
+        "equation_residual": np.zeros(3),
+        "box_violation": np.array([0.0, 2.0, 0.5]),
+        "box_width": np.array([1.0, 1.0, -0.5]),
+        "box_bound": np.array(["", "s1 upper", "s1 lower > upper"], dtype=object),
+    }
+    verdict = metrics.feasibility(steps, "acceleration", metrics.Tolerances())
+    assert verdict["infeasible_test"].tolist() == ["", "box", "empty-box"]
+    summary = metrics.feasibility_summary(
+        dict(steps, **verdict), "acceleration", metrics.Tolerances()
+    )
+    assert summary["empty_box_steps"] == 1 and summary["infeasible_steps"] == 2
+    assert summary["first_infeasible"] == "step 1: box violation 2 > 1e-06 (s1 upper)"
+    assert summary["max_box_violation"] == 2.0
+
+
+def test_box_columns_find_an_empty_box_near_a_stroke_limit():
+    """s1 0.01 m below its upper stroke limit at 0.5 m/s (its rate limit): the
+    acceleration of at most 1 m/s^2 cannot keep it inside (7.119)-(7.120), so the box is
+    empty; the same joint at rest has a box, and its centre satisfies it."""
+    model = MANIPULATORS.create("thesis-planar-4dof[drive_limits=true]")
+    q = np.tile(model.initial_configuration(), (2, 1))
+    s1 = model.joint_names.index("s1")
+    q[:, s1] = model.upper[s1] - 0.01
+    qd = np.zeros((2, model.n_joints))
+    qd[0, s1] = 0.5
+    dt = 0.05
+    lower, upper = step_bounds(model, "acceleration", q, qd, dt)
+    assert lower[0, s1] > upper[0, s1] and np.all(lower[1] <= upper[1])
+    centre = np.where(np.isfinite(lower + upper), 0.5 * (lower + upper), 0.0)
+    cols = metrics.box_columns(model, "acceleration", q, qd, centre, dt)
+    assert cols["box_width"][0] < 0 and cols["box_width"][1] > 0
+    assert cols["box_bound"].tolist() == ["s1 lower > upper", ""]
+    assert cols["box_violation"][1] == 0.0
 
 
 @pytest.mark.parametrize("executor", list(EXECUTORS))

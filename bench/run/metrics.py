@@ -24,9 +24,15 @@ against declared :class:`Tolerances` (defaults below; a model overrides them in 
   ``limit`` (1e-6 m or rad): tight enough that a converged local solver passes;
 - velocity and acceleration levels, where the method's answer u is integrated by
   the framework: u must solve the step's own equations c(u) = A u - b
-  (bench.problem), rebuilt here at the recorded state with the scenario's feedback
-  gain, ``equation_residual`` = ||A u - b||_inf / max(1, ||b||_inf) <= ``equation``
-  (1e-6), and the state's ``limit_violation`` <= ``limit``. The state's task error
+  (bench.problem.step_equations), rebuilt here at the recorded state with the
+  scenario's feedback gain, ``equation_residual`` = ||A u - b||_inf / max(1, ||b||_inf)
+  <= ``equation`` (1e-6); u must lie in the step's own box (bench.problem.step_bounds:
+  (7.106)-(7.107) or (7.119)-(7.120) with the scenario's integrator, intersected with
+  the model's drive limits), ``box_violation`` <= ``box`` (1e-6 relative, see
+  :func:`box_columns`); and the state's ``limit_violation`` <= ``limit``. A step whose
+  box is empty (lower > upper: drive limits that cannot stop a joint before its
+  stroke limit) fails ``empty-box``: it is infeasible for every method, the
+  problem's, and is counted in ``empty_box_steps``. The state's task error
   and loop residual are tested against ``drift``, which is infinite unless a model
   or scenario declares one: open-loop explicit integration (7.103),
   (7.113)-(7.115) leaves the manifold by O(dt) even when every step is exact
@@ -35,7 +41,8 @@ against declared :class:`Tolerances` (defaults below; a model overrides them in 
   loop stops the scenario as ``diverged``.
 
 A step is ``feasible`` when every test passes; ``infeasible_test`` names the failed
-ones (``task``, ``loop``, ``limits``, ``equation``), empty otherwise.
+ones (``task``, ``loop``, ``limits``, ``equation``, ``box``, ``empty-box``), empty
+otherwise.
 """
 
 from __future__ import annotations
@@ -56,12 +63,13 @@ from bench.core import Status
 from bench.manipulator import Manipulator
 from bench.method import Resolution
 from bench.objectives import Objective
+from bench.problem import step_bounds, step_equations
 from bench.trajectory import TaskTrajectory
 
 #: A limit is counted as violated beyond this slack [m or rad].
 LIMIT_TOL = 1e-9
 #: Names of the feasibility tests, in the order ``infeasible_test`` lists them.
-FEASIBILITY_TESTS = ("task", "loop", "limits", "equation")
+FEASIBILITY_TESTS = ("task", "loop", "limits", "equation", "box", "empty-box")
 
 
 @dataclass(frozen=True)
@@ -73,13 +81,16 @@ class Tolerances:
     integrated levels (infinite by default: the drift of open-loop integration is no
     fault of the method); ``limit`` [m or rad] bounds the limit violation at every
     level; ``equation`` [1] the relative residual ||A u - b||_inf / max(1, ||b||_inf)
-    of an integrated level's step equations.
+    of an integrated level's step equations; ``box`` [1] the relative violation of the
+    step's own bounds and drive limits (:func:`box_columns`), and the relative width
+    below which (-box) a step's box counts as empty.
     """
 
     task: float = 1e-6
     loop: float = 1e-6
     limit: float = 1e-6
     equation: float = 1e-6
+    box: float = 1e-6
     drift: float = math.inf
 
     @classmethod
@@ -108,11 +119,14 @@ def step_table(
     objective: Objective,
     resolution: Resolution,
     feedback_gain: float = 0.0,
+    integrator: str = "explicit",
 ) -> dict[str, np.ndarray]:
     """Per-step columns for the steps that were done (censored rows are not invented).
 
     ``feedback_gain`` is the scenario's K, with which the integrated levels' step
-    equations are rebuilt for ``equation_residual`` (NaN at the position level).
+    equations are rebuilt for ``equation_residual``, and ``integrator`` the scheme
+    whose acceleration bounds make the step's box (:func:`box_columns`); both NaN at
+    the position level.
     """
     k = resolution.steps_done
     t = trajectory.t[:k]
@@ -142,6 +156,7 @@ def step_table(
     cols["equation_residual"] = equation_residual(
         model, trajectory, level, q, qd, unknown, feedback_gain
     )
+    cols.update(box_columns(model, level, q, qd, unknown, dt, integrator))
     cols["objective_value"] = (
         np.asarray(objective.value(model, level, q, qd, unknown)) if k else np.zeros(0)
     )
@@ -178,10 +193,8 @@ def equation_residual(
 ) -> np.ndarray:
     """||A u - b||_inf / max(1, ||b||_inf) of each step's equations, batched over steps [1].
 
-    A and b are those of :func:`bench.problem.build_step` at the recorded state
-    (q_k, qd_k) with the scenario's feedback gain K: velocity level
-    b = [xd_d + K (x_d - f); -K g], acceleration level
-    b = [xdd_d - fdot_q qd + 2K (xd_d - f_q qd) + K^2 (x_d - f); -gdot_q qd - 2K g_q qd - K^2 g].
+    A and b are :func:`bench.problem.step_equations` at the recorded state (q_k, qd_k)
+    with the scenario's feedback gain K, the very equations the step problems hold.
     NaN at the position level, whose equations are the task and loop residuals.
     """
     k = len(q)
@@ -190,31 +203,76 @@ def equation_residual(
     if k == 0:
         return np.zeros(0)
     x, xd, xdd = trajectory.x[:k], trajectory.xd[:k], trajectory.xdd[:k]
-    gain = float(feedback_gain)
-    a = model.constraint_jacobian(q)
-    task_err = x - model.task(q)
-    loop = model.loop_closure(q) if model.n_loops else np.zeros((k, 0))
-    if level == "velocity":
-        b = np.concatenate([xd + gain * task_err, -gain * loop], axis=-1)
-    elif level == "acceleration":
-        task_rate = np.einsum("kij,kj->ki", model.task_jacobian(q), qd)
-        if model.n_loops:
-            loop_rate = np.einsum("kij,kj->ki", model.loop_closure_jacobian(q), qd)
-            loop_bias = model.loop_closure_bias(q, qd)
-        else:
-            loop_rate = loop_bias = np.zeros((k, 0))
-        b = np.concatenate(
-            [
-                xdd - model.task_bias(q, qd) + 2 * gain * (xd - task_rate) + gain**2 * task_err,
-                -loop_bias - 2 * gain * loop_rate - gain**2 * loop,
-            ],
-            axis=-1,
-        )
-    else:
-        raise ValueError(f"unknown level {level!r}")
+    a, b = step_equations(model, level, q, qd, x, xd, xdd, feedback_gain=feedback_gain)
     residual = np.einsum("kij,kj->ki", a, u) - b
     with np.errstate(invalid="ignore", over="ignore"):
         return np.max(np.abs(residual), axis=-1) / np.maximum(1.0, np.max(np.abs(b), axis=-1))
+
+
+def box_columns(
+    model: Manipulator,
+    level: str,
+    q: np.ndarray,
+    qd: np.ndarray,
+    u: np.ndarray,
+    dt: float,
+    integrator: str = "explicit",
+) -> dict[str, np.ndarray]:
+    """Each step's answer against its own box, batched over steps.
+
+    The box is :func:`bench.problem.step_bounds` at the recorded state (q_k, qd_k):
+    the rate bounds (7.106)-(7.107) or the acceleration bounds (7.119)-(7.120) of the
+    scenario's ``integrator``, intersected with the model's drive limits. Columns:
+
+    - ``box_violation`` = max_i max(lower_i - u_i, u_i - upper_i, 0) / max(1, |bound_i|)
+      [1] over the finite bounds;
+    - ``box_width`` = min_i (upper_i - lower_i) / max(1, |lower_i|, |upper_i|) [1]
+      (inf without finite bounds): negative where the box is empty, so that no
+      answer can satisfy it (the problem's infeasibility, not the method's);
+    - ``box_bound``: the joint and side of the worst violation ("s1 upper"), or of
+      the emptiest joint where the box is empty, "" where neither.
+
+    NaN (and "") at the position level.
+    """
+    k = len(q)
+    if level == "position":
+        return {
+            "box_violation": np.full(k, np.nan),
+            "box_width": np.full(k, np.nan),
+            "box_bound": np.full(k, "", dtype=object),
+        }
+    lower, upper = step_bounds(model, level, q, qd, dt, integrator)
+    lower, upper = np.broadcast_to(lower, u.shape), np.broadcast_to(upper, u.shape)
+    has_lo, has_hi = np.isfinite(lower), np.isfinite(upper)
+    with np.errstate(invalid="ignore", over="ignore"):
+        below = np.where(has_lo, (lower - u) / np.maximum(1.0, np.abs(lower)), -np.inf)
+        above = np.where(has_hi, (u - upper) / np.maximum(1.0, np.abs(upper)), -np.inf)
+        size = np.maximum(
+            np.where(has_lo, np.abs(lower), 0.0), np.where(has_hi, np.abs(upper), 0.0)
+        )
+        scale = np.maximum(1.0, size)
+        width = np.where(has_lo & has_hi, (upper - lower) / scale, np.inf)
+    worst = np.maximum(below, above)  # NaN where u is NaN: fails the test
+    joint = np.argmax(np.where(np.isnan(worst), np.inf, worst), axis=-1) if k else np.zeros(0, int)
+    rows = np.arange(k)
+    violation = np.maximum(0.0, worst[rows, joint]) if k else np.zeros(0)
+    violation = np.where(np.isnan(worst).any(axis=-1), np.nan, violation) if k else violation
+    narrowest = np.argmin(width, axis=-1) if k else np.zeros(0, int)
+    box_width = width[rows, narrowest] if k else np.zeros(0)
+    names = []
+    for i in range(k):
+        if box_width[i] < 0:
+            names.append(f"{model.joint_names[narrowest[i]]} lower > upper")
+        elif violation[i] > 0:
+            side = "lower" if below[i, joint[i]] >= above[i, joint[i]] else "upper"
+            names.append(f"{model.joint_names[joint[i]]} {side}")
+        else:
+            names.append("")
+    return {
+        "box_violation": violation,
+        "box_width": box_width,
+        "box_bound": np.array(names, dtype=object),
+    }
 
 
 def feasibility(
@@ -223,7 +281,10 @@ def feasibility(
     """Per-step columns ``feasible`` (bool) and ``infeasible_test`` (failed tests, joined).
 
     ``steps`` holds ``task_error``, ``loop_residual``, ``limit_violation`` and (at the
-    integrated levels) ``equation_residual``; a NaN fails its test.
+    integrated levels) ``equation_residual``, ``box_violation`` and ``box_width``
+    (:func:`box_columns`); a NaN fails its test. A step whose box is empty
+    (``box_width`` < -``box``) fails ``empty-box`` instead of ``box``: no answer
+    satisfies it, whatever the method.
     """
     integrated = level != "position"
     checks = {
@@ -231,12 +292,16 @@ def feasibility(
         "loop": (steps["loop_residual"], tolerances.drift if integrated else tolerances.loop),
         "limits": (steps["limit_violation"], tolerances.limit),
     }
-    if integrated:
-        checks["equation"] = (steps["equation_residual"], tolerances.equation)
     k = len(steps["task_error"])
     failed = {
         name: ~(np.asarray(value, dtype=float) <= tol) for name, (value, tol) in checks.items()
     }
+    if integrated:
+        failed["equation"] = ~(np.asarray(steps["equation_residual"], float) <= tolerances.equation)
+        if "box_violation" in steps:
+            empty = np.asarray(steps["box_width"], dtype=float) < -tolerances.box
+            over = ~(np.asarray(steps["box_violation"], dtype=float) <= tolerances.box)
+            failed["box"], failed["empty-box"] = over & ~empty, empty
     names = np.array(
         [",".join(n for n in FEASIBILITY_TESTS if n in failed and failed[n][i]) for i in range(k)],
         dtype=object,
@@ -251,12 +316,15 @@ def feasibility_summary(
 
     The fraction is over the steps done (a scenario stopped early says so in its
     status); the worst violations are the summary's max task error, loop residual,
-    limit violation and equation residual.
+    limit violation, equation residual and box violation; ``empty_box_steps`` counts
+    the steps whose box was empty (infeasible for every method: the problem's).
     """
     feasible = np.asarray(steps["feasible"], dtype=bool)
     k = len(feasible)
     bad = np.flatnonzero(~feasible)
     integrated = level != "position"
+    boxed = integrated and "box_violation" in steps
+    tests = np.asarray(steps["infeasible_test"], dtype=object)
     out: dict[str, Any] = {
         "feasible_fraction": float(np.mean(feasible)) if k else np.nan,
         "infeasible_steps": int(bad.size),
@@ -264,27 +332,38 @@ def feasibility_summary(
         "max_equation_residual": (
             float(np.max(steps["equation_residual"])) if integrated and k else np.nan
         ),
+        "max_box_violation": float(np.max(steps["box_violation"])) if boxed and k else np.nan,
+        "empty_box_steps": int(sum("empty-box" in str(t).split(",") for t in tests)),
         "tolerance_task": tolerances.drift if integrated else tolerances.task,
         "tolerance_loop": tolerances.drift if integrated else tolerances.loop,
         "tolerance_limit": tolerances.limit,
         "tolerance_equation": tolerances.equation if integrated else np.nan,
+        "tolerance_box": tolerances.box if integrated else np.nan,
     }
     if bad.size:
         i = int(bad[0])
+        where = f" ({steps['box_bound'][i]})" if boxed and steps["box_bound"][i] else ""
         shown = {
-            "task": ("task error", steps["task_error"][i], out["tolerance_task"]),
-            "loop": ("loop residual", steps["loop_residual"][i], out["tolerance_loop"]),
-            "limits": ("limit violation", steps["limit_violation"][i], tolerances.limit),
+            "task": f"task error {steps['task_error'][i]:.3g} > {out['tolerance_task']:g}",
+            "loop": f"loop residual {steps['loop_residual'][i]:.3g} > {out['tolerance_loop']:g}",
+            "limits": f"limit violation {steps['limit_violation'][i]:.3g} > {tolerances.limit:g}",
             "equation": (
-                "equation residual",
-                steps["equation_residual"][i] if integrated else np.nan,
-                tolerances.equation,
+                f"equation residual {steps['equation_residual'][i]:.3g} > {tolerances.equation:g}"
+                if integrated
+                else ""
+            ),
+            "box": (
+                f"box violation {steps['box_violation'][i]:.3g} > {tolerances.box:g}{where}"
+                if boxed
+                else ""
+            ),
+            "empty-box": (
+                f"the step's box is empty{where}: no answer satisfies it (the problem's)"
+                if boxed
+                else ""
             ),
         }
-        parts = [
-            f"{shown[t][0]} {shown[t][1]:.3g} > {shown[t][2]:g}"
-            for t in str(steps["infeasible_test"][i]).split(",")
-        ]
+        parts = [shown[t] for t in str(tests[i]).split(",")]
         out["first_infeasible"] = f"step {i}: " + ", ".join(parts)
     return out
 
@@ -372,7 +451,9 @@ def grade(
     integrator = str(method_params.get("integrator", "explicit"))  # the bounds depend on it
     level = scenario.level
     tolerances = Tolerances.of(model, dict(getattr(scenario, "tolerances", None) or {}))
-    steps = step_table(model, trajectory, level, objective, resolution, feedback_gain=gain)
+    steps = step_table(
+        model, trajectory, level, objective, resolution, feedback_gain=gain, integrator=integrator
+    )
     steps.update(feasibility(steps, level, tolerances))
     summary = summarize(model, steps, resolution, n_steps)
     summary.update(feasibility_summary(steps, level, tolerances))
@@ -417,6 +498,11 @@ def grade(
             f"{summary['infeasible_steps']} of {done} steps infeasible "
             f"(first: {summary['first_infeasible']})"
         )
+        if summary["empty_box_steps"]:
+            reason += (
+                f"; {summary['empty_box_steps']} with an empty box (the step problem's own "
+                "infeasibility: no answer satisfies it from the state reached)"
+            )
         if summary["status"] == Status.UNCONVERGED:
             reason += f"; {summary['reason']}"
         summary["status"], summary["reason"] = Status.INFEASIBLE, reason

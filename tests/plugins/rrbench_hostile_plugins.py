@@ -94,7 +94,26 @@ class StateWriter(Method):
         return StepResult(np.zeros(problem.n), converged=True, iterations=1)
 
 
-PLUGINS = (OpenLoop, Garbage, PatchInstance, PatchClass, StateWriter)
+class SelfMotion(Method):
+    """Solves A u = b exactly and adds self-motion (a null-space term of A) that drives the
+    actuators at ``excess`` times their drive limits: every equation met, every drive
+    limit broken, at the velocity and the acceleration level."""
+
+    name = "hostile-self-motion"
+    levels = ("velocity", "acceleration")
+    parameters = {"excess": 3.0}
+
+    def step(self, problem: StepProblem) -> StepResult:
+        model = problem.model
+        exact = np.linalg.lstsq(problem.A, problem.b, rcond=None)[0]
+        null = np.linalg.svd(problem.A)[2][-1]  # A null = 0
+        active = model.active
+        limit = model.rate_limit if problem.level == "velocity" else model.acceleration_limit
+        ratio = np.max(np.abs(null[active]) / limit[active])
+        return StepResult(exact + float(self.params["excess"]) / ratio * null, converged=True)
+
+
+PLUGINS = (OpenLoop, Garbage, PatchInstance, PatchClass, StateWriter, SelfMotion)
 for _cls in PLUGINS:
     METHODS.register(_cls)
 
