@@ -1,5 +1,5 @@
 """The convex machinery of the exact references ``qp-velocity``, ``qp-acceleration``,
-``qp-force`` and ``lp-acceleration``: one parametrised cvxpy problem and one KKT polish.
+``qp-force`` and ``lp-acceleration``: an exact active-set solve, a cvxpy fallback, a KKT polish.
 
 Each of them solves, at a step, a problem of the form
 
@@ -7,7 +7,10 @@ Each of them solves, at a step, a problem of the form
     subject to  A u = b,  lower <= u <= upper  (inf = no bound)
 
 with A u = b the step's equality rows (the task and the loop closure, with feedback if
-any) and the bounds those of its level. :class:`BoxQP` holds the problem, built once per
+any) and the bounds those of its level. :func:`solve_box_qp` solves it exactly in
+numpy (active sets or vertices, batched, in the null space of A) and certifies the
+answer by its KKT residuals (:class:`KKTResiduals`); :func:`solve_exact` falls back to
+Clarabel where it cannot. :class:`BoxQP` holds the Clarabel problem, built once per
 scenario (per pattern of finite bounds) as DPP, so that each step only refreshes the
 parameter values; Clarabel solves it to 1e-10 gap and feasibility tolerances (once more,
 cold, at its default tolerances if that ends without a verdict). Then
@@ -200,6 +203,8 @@ class Polished:
     certified: bool
     active: tuple[tuple[int, str], ...]
     multipliers: np.ndarray
+    residuals: KKTResiduals | None = None
+    note: str = ""
 
 
 def active_set_polish(
@@ -220,12 +225,17 @@ def active_set_polish(
     the multipliers have the right signs (lower: nu <= 0, upper: nu >= 0, with a
     1e-9 relative slack) -- then it satisfies the KKT conditions of the convex
     problem, a certificate of optimality. Otherwise add the most violated bound
-    or release the worst-signed one and retry (at most 2n + 2 times). Returns a
-    :class:`Polished`; its point is the given ``u`` when uncertified.
+    or release the worst-signed one and retry (at most 2n + 2 times). Every bound
+    is checked, the other bound of a joint held at one included; an empty box (some
+    lower > upper) is never certified. Returns a :class:`Polished`; its point is the
+    given ``u`` when uncertified.
     """
     n = len(u)
     lower, upper = np.asarray(lower, float), np.asarray(upper, float)
     has_lower, has_upper = np.isfinite(lower), np.isfinite(upper)
+    empty = empty_box(lower, upper)
+    if empty:  # no point satisfies the bounds: nothing to certify
+        return Polished(np.asarray(u, float), False, (), np.zeros(0), note=empty)
     fixed = has_lower & has_upper & (lower == upper)
     lower_scale = np.where(has_lower, 1.0 + np.abs(lower), 1.0)
     upper_scale = np.where(has_upper, 1.0 + np.abs(upper), 1.0)
@@ -246,13 +256,13 @@ def active_set_polish(
         if not np.all(np.isfinite(sol)):
             break
         x, nu = sol[:n], sol[n:]
-        # primal violation of the inactive bounds, relative to the bound's size
-        free = ~(at_lower | at_upper)
+        # primal violation of every bound but the one a joint is held at (a joint held at
+        # one bound must still satisfy the other), relative to the bound's size
         below = np.where(
-            has_lower & free, (np.where(has_lower, lower, 0.0) - x) / lower_scale, -np.inf
+            has_lower & ~at_lower, (np.where(has_lower, lower, 0.0) - x) / lower_scale, -np.inf
         )
         above = np.where(
-            has_upper & free, (x - np.where(has_upper, upper, 0.0)) / upper_scale, -np.inf
+            has_upper & ~at_upper, (x - np.where(has_upper, upper, 0.0)) / upper_scale, -np.inf
         )
         violation = np.maximum(below, above)
         # wrong-signed multipliers of the active bounds (a fixed joint's may have either sign)
@@ -267,11 +277,283 @@ def active_set_polish(
             return Polished(x, True, tuple(active[i] for i in order), mu[order])
         if np.max(violation) > 1e-10:
             j = int(np.argmax(violation))
+            if at_lower[j] or at_upper[j]:  # held at one bound, beyond the other: no exchange
+                break
             at_lower[j], at_upper[j] = bool(below[j] >= above[j]), bool(below[j] < above[j])
         else:
             j = int(np.argmax(sign_error))
             at_lower[j] = at_upper[j] = False
     return Polished(np.asarray(u, float), False, (), np.zeros(0))
+
+
+#: Tolerances of the KKT certificate (:class:`KKTResiduals`), each relative: primal to
+#: max(1, |b|) and 1 + |bound|, the dual ones to g = max(1, |H u|_inf, |c|_inf).
+KKT_TOLERANCES = {"primal": 1e-10, "stationarity": 1e-9, "dual": 1e-9, "complementarity": 1e-9}
+#: Most active sets :func:`solve_box_qp` enumerates before it gives up (exchanges instead).
+ENUMERATION_LIMIT = 4096
+
+
+def empty_box(lower: np.ndarray, upper: np.ndarray) -> str:
+    """The empty string when lower <= upper on every joint, else which joint's box is
+    empty (by index) and its bounds."""
+    with np.errstate(invalid="ignore"):
+        bad = np.flatnonzero(np.asarray(lower, float) > np.asarray(upper, float))
+    if not bad.size:
+        return ""
+    j = int(bad[0])
+    return f"empty box: joint {j} lower {float(lower[j]):.6g} > upper {float(upper[j]):.6g}"
+
+
+@dataclass(frozen=True)
+class KKTResiduals:
+    """The KKT conditions of min 1/2 u^T H u + c^T u, A u = b, lower <= u <= upper at a point.
+
+    With multipliers lam (equations) and mu >= 0 (the active bounds, signed +e_j for
+    an upper bound and -e_j for a lower one) fitted by least squares to
+    H u + c + A^T lam + E^T mu = 0:
+
+    - ``primal`` = max(||A u - b||_inf / max(1, ||b||_inf), max_j violation_j / (1 + |bound_j|));
+    - ``stationarity`` = ||H u + c + A^T lam + E^T mu||_inf / g;
+    - ``dual`` = max(0, -min mu) / g (a joint fixed by lower = upper: either sign);
+    - ``complementarity`` = max_j mu_j |u_j - bound_j| / (g (1 + |bound_j|)),
+
+    g = max(1, ||H u||_inf, ||c||_inf) [objective units per unit of u]. Together, within
+    :data:`KKT_TOLERANCES`, they certify a global optimum of the convex problem.
+    """
+
+    primal: float
+    stationarity: float
+    dual: float
+    complementarity: float
+
+    def certifies(self) -> bool:
+        """Every residual within its tolerance of :data:`KKT_TOLERANCES` (NaN fails)."""
+        return all(getattr(self, k) <= tol for k, tol in KKT_TOLERANCES.items())
+
+
+def kkt_residuals(
+    H: np.ndarray,
+    c: np.ndarray,
+    A: np.ndarray,
+    b: np.ndarray,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    u: np.ndarray,
+    active: tuple[tuple[int, str], ...],
+) -> tuple[KKTResiduals, np.ndarray]:
+    """The :class:`KKTResiduals` of ``u`` with the bounds ``active`` ((joint, side)) held,
+    and those bounds' multipliers mu (same order), fitted by least squares."""
+    n = len(u)
+    gradient = H @ u + c
+    g = max(1.0, float(np.max(np.abs(H @ u), initial=0.0)), float(np.max(np.abs(c), initial=0.0)))
+    joints = np.array([j for j, _ in active], dtype=int)
+    signs = np.array([1.0 if side == "upper" else -1.0 for _, side in active])
+    bound = np.array([upper[j] if side == "upper" else lower[j] for j, side in active])
+    rows = A.shape[0]
+    e_mat = np.zeros((len(active), n))
+    e_mat[np.arange(len(active)), joints] = signs
+    system = np.concatenate([A, e_mat]).T
+    sol = np.linalg.lstsq(system, -gradient, rcond=None)[0]
+    mu = sol[rows:]
+    station = float(np.max(np.abs(system @ sol + gradient), initial=0.0)) / g
+    fixed = np.array([lower[j] == upper[j] for j in joints], dtype=bool)
+    dual = float(np.max(np.where(fixed, 0.0, -mu), initial=0.0)) / g
+    comp = float(
+        np.max(np.abs(mu) * np.abs(u[joints] - bound) / (1.0 + np.abs(bound)), initial=0.0)
+    )
+    with np.errstate(invalid="ignore"):
+        below = np.where(np.isfinite(lower), (lower - u) / (1.0 + np.abs(lower)), 0.0)
+        above = np.where(np.isfinite(upper), (u - upper) / (1.0 + np.abs(upper)), 0.0)
+    equations = float(np.max(np.abs(A @ u - b), initial=0.0)) / max(
+        1.0, float(np.max(np.abs(b), initial=0.0))
+    )
+    primal = max(equations, float(np.max(below, initial=0.0)), float(np.max(above, initial=0.0)))
+    return KKTResiduals(primal, station, dual, comp / g), mu
+
+
+def _null_space(A: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """(u_p, Z): a solution of A u = b and an orthonormal basis of null(A) (by SVD), or
+    None when the equations have no solution (1e-10 relative)."""
+    n = A.shape[1]
+    if A.shape[0] == 0:
+        return np.zeros(n), np.eye(n)
+    left, sv, vt = np.linalg.svd(A)
+    rank = int(np.sum(sv > max(A.shape) * _EPS * sv[0])) if sv.size else 0
+    u_p = vt[:rank].T @ ((left[:, :rank].T @ b) / sv[:rank])
+    if np.max(np.abs(A @ u_p - b)) > 1e-10 * max(1.0, float(np.max(np.abs(b)))):
+        return None
+    return u_p, vt[rank:].T
+
+
+_EPS = float(np.finfo(float).eps)
+
+
+def _candidate_sets(
+    bounded: np.ndarray, finite_lower: np.ndarray, finite_upper: np.ndarray, size: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Every set of ``size`` bounds on distinct joints of ``bounded``: joints (N, size) and
+    sides (N, size, True = upper)."""
+    from itertools import combinations, product
+
+    if size == 0:
+        return np.zeros((1, 0), dtype=int), np.zeros((1, 0), dtype=bool)
+    joints, sides = [], []
+    for combo in combinations(bounded.tolist(), size):
+        options = [
+            [s for s, ok in ((False, finite_lower[j]), (True, finite_upper[j])) if ok]
+            for j in combo
+        ]
+        for chosen in product(*options):
+            joints.append(combo)
+            sides.append(chosen)
+    return (
+        np.array(joints, dtype=int).reshape(-1, size),
+        np.array(sides, dtype=bool).reshape(-1, size),
+    )
+
+
+def _feasible(x: np.ndarray, lower: np.ndarray, upper: np.ndarray, tol: float) -> np.ndarray:
+    """Which rows of x (N, n) satisfy every bound within ``tol`` (1 + |bound|)."""
+    slack_lower = tol * (1.0 + np.abs(lower))  # inf where unbounded: always satisfied
+    slack_upper = tol * (1.0 + np.abs(upper))
+    return np.all((lower - x <= slack_lower) & (x - upper <= slack_upper), axis=-1)
+
+
+def solve_box_qp(
+    H: np.ndarray,
+    c: np.ndarray,
+    A: np.ndarray,
+    b: np.ndarray,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    limit: int = ENUMERATION_LIMIT,
+) -> Polished:
+    """Exact min 1/2 u^T H u + c^T u, A u = b, lower <= u <= upper, by active sets, in numpy.
+
+    The joints with lower = upper join the equations; u = u_p + Z y with Z an
+    orthonormal basis of the null space of the equations (dimension r), and the
+    reduced Hessian H_r = Z^T H Z:
+
+    - H_r positive definite (a strictly convex problem): with u_f the optimum of the
+      equations alone and P = Z H_r^-1 Z^T, holding the bounds S at their values gives
+      u = u_f - P[:, S] nu with P_SS nu = u_f,S - bound_S; the sets of at most r bounds
+      on distinct joints are solved as one batch per size, smallest first, and the
+      first whose point satisfies every bound and whose multipliers have the right
+      signs is the unique optimum;
+    - H_r = 0 (a linear program): every vertex (r bounds on distinct joints with Z_S
+      invertible) is solved as one batch; the feasible vertex of least cost whose
+      multipliers have the right signs is an optimum.
+
+    Either way the answer is certified only by its :class:`KKTResiduals` in the full
+    space (:func:`kkt_residuals`). Uncertified (``note`` says why): an empty box,
+    equations with no solution, an indefinite or singular nonzero H_r, more than
+    ``limit`` sets to try, no vertex, or an unbounded or infeasible problem; the
+    point is then NaN.
+    """
+    n = len(c)
+    lower, upper = np.asarray(lower, float), np.asarray(upper, float)
+    nothing = np.full(n, np.nan)
+
+    def failed(note: str) -> Polished:
+        return Polished(nothing, False, (), np.zeros(0), note=note)
+
+    empty = empty_box(lower, upper)
+    if empty:
+        return failed(empty)
+    fixed = np.isfinite(lower) & (lower == upper)
+    eye = np.eye(n)
+    a_all = np.concatenate([A, eye[fixed]])
+    b_all = np.concatenate([b, lower[fixed]])
+    basis = _null_space(a_all, b_all)
+    if basis is None:
+        return failed("the step's equations have no solution")
+    u_p, z = basis
+    r = z.shape[1]
+    finite_lower, finite_upper = np.isfinite(lower) & ~fixed, np.isfinite(upper) & ~fixed
+    bounded = np.flatnonzero(finite_lower | finite_upper)
+    h_r = z.T @ H @ z
+    scale = max(1.0, float(np.max(np.abs(H), initial=0.0)))
+    eigen = np.linalg.eigvalsh(h_r) if r else np.zeros(0)
+    linear_program = r > 0 and float(np.max(np.abs(eigen))) <= 1e-13 * scale
+    if r and not linear_program and float(np.min(eigen)) <= 1e-12 * scale:
+        return failed("reduced Hessian not positive definite")
+    sizes = [r] if linear_program else range(min(r, bounded.size) + 1)
+    tried = 0
+    if not linear_program:
+        gradient = z.T @ (H @ u_p + c)  # of the reduced objective at y = 0
+        free = u_p - z @ np.linalg.solve(h_r, gradient) if r else u_p
+        g = max(1.0, float(np.max(np.abs(c), initial=0.0)), float(np.max(np.abs(H @ free))))
+    for size in sizes:
+        if size and tried + _count_sets(finite_lower, finite_upper, bounded, size) > limit:
+            return failed(f"more than {limit} active sets")
+        joints, sides = _candidate_sets(bounded, finite_lower, finite_upper, size)
+        tried += len(joints)
+        if not len(joints):
+            continue
+        bound = np.where(sides, upper[joints], lower[joints])  # (N, size)
+        if linear_program:
+            zs = z[joints]  # (N, r, r)
+            ok = np.abs(np.linalg.det(zs)) > 1e-12
+            if not np.any(ok):
+                continue
+            joints, sides, bound, zs = joints[ok], sides[ok], bound[ok], zs[ok]
+            y = np.linalg.solve(zs, (bound - u_p[joints])[..., None])[..., 0]
+            x = u_p + y @ z.T
+            cost = x @ c
+            order = np.argsort(cost, kind="stable")
+        else:
+            if size:
+                # the reduced KKT system [H_r Z_S^T; Z_S 0] [y; nu] = [-g_r; bound_S - u_p,S]
+                zs = z[joints]  # (N, size, r)
+                ok = np.abs(np.linalg.det(zs @ zs.transpose(0, 2, 1))) > 1e-12
+                joints, sides, bound, zs = joints[ok], sides[ok], bound[ok], zs[ok]
+                if not len(joints):
+                    continue
+                kkt = np.zeros((len(joints), r + size, r + size))
+                kkt[:, :r, :r] = h_r
+                kkt[:, :r, r:] = zs.transpose(0, 2, 1)
+                kkt[:, r:, :r] = zs
+                rhs = np.concatenate(
+                    [np.broadcast_to(-gradient, (len(joints), r)), bound - u_p[joints]], axis=1
+                )
+                sol = np.linalg.solve(kkt, rhs[..., None])[..., 0]
+                x, nu = u_p + sol[:, :r] @ z.T, sol[:, r:]
+                # upper bounds: nu >= 0; lower bounds: nu <= 0 (1e-9 relative slack)
+                right = np.all(np.where(sides, nu, -nu) >= -1e-9 * g, axis=-1)
+            else:
+                x, right = free[None], np.ones(1, dtype=bool)
+            order = np.flatnonzero(right)
+        feasible = _feasible(x[order], lower, upper, KKT_TOLERANCES["primal"])
+        for i in order[feasible]:
+            if linear_program and x[i] @ c > x[order[feasible][0]] @ c + 1e-9 * max(
+                1.0, abs(float(x[order[feasible][0]] @ c))
+            ):
+                break  # past the least-cost vertices: no certificate among them
+            active = tuple(
+                sorted(
+                    (int(j), "upper" if side else "lower")
+                    for j, side in zip(joints[i], sides[i], strict=True)
+                )
+            )
+            residuals, mu = kkt_residuals(H, c, a_all, b_all, lower, upper, x[i], active)
+            if residuals.certifies():
+                note = f"active-set KKT solve ({tried} sets)"
+                return Polished(x[i].copy(), True, active, mu, residuals, note)
+    kind = "vertices" if linear_program else "active sets"
+    return failed(f"no certified point among {tried} {kind} (infeasible, unbounded or degenerate)")
+
+
+def _count_sets(
+    finite_lower: np.ndarray, finite_upper: np.ndarray, bounded: np.ndarray, size: int
+) -> int:
+    """How many sets :func:`_candidate_sets` gives: the sum over joint subsets of the
+    product of each joint's number of finite sides (elementary symmetric polynomial)."""
+    sides = (finite_lower.astype(int) + finite_upper.astype(int))[bounded]
+    poly = np.zeros(size + 1)
+    poly[0] = 1.0
+    for m in sides:
+        poly[1:] = poly[1:] + m * poly[:-1]
+    return int(poly[size])
 
 
 def describe_active(model: Manipulator, active: tuple[tuple[int, str], ...]) -> str:
@@ -322,3 +604,58 @@ def solve_and_polish(
         else:
             note += "; active-set polishing failed, solver's point kept"
     return StepResult(u, converged=True, iterations=answer.iterations, message=note)
+
+
+def empty_box_result(problem: StepProblem) -> StepResult | None:
+    """``converged=False``, "infeasible: the step's box is empty (s1 lower .. > upper ..)",
+    where some lower bound of the step exceeds its upper bound; None otherwise."""
+    lower, upper = problem.lower, problem.upper
+    bad = np.flatnonzero(lower > upper)
+    if not bad.size:
+        return None
+    j = int(bad[0])
+    return StepResult(
+        np.asarray(problem.u0, float),
+        converged=False,
+        message=(
+            f"infeasible: the step's box is empty ({problem.model.joint_names[j]} lower "
+            f"{lower[j]:.6g} > upper {upper[j]:.6g})"
+        ),
+    )
+
+
+#: How the exact references solve a step (their ``solver`` parameter): the numpy
+#: active-set solve with Clarabel where it cannot certify, or Clarabel (then polished).
+SOLVERS = ("active-set", "clarabel")
+
+
+def solve_exact(
+    qp: BoxQP,
+    problem: StepProblem,
+    hessian: np.ndarray,
+    c: np.ndarray | None = None,
+    solver: str = "active-set",
+    polish: bool = True,
+) -> StepResult:
+    """The step's QP min 1/2 u^T H u + c^T u, A u = b, lower <= u <= upper, exactly.
+
+    ``solver="active-set"``: :func:`solve_box_qp`, KKT-certified; an empty box is
+    ``converged=False`` (infeasible for every answer: the problem's); where the
+    active-set solve cannot certify a point, Clarabel (:func:`solve_and_polish`), and
+    the message says so. ``solver="clarabel"``: Clarabel only, polished if ``polish``.
+    """
+    linear = np.zeros(problem.n) if c is None else c
+    if solver == "active-set":
+        lower, upper = problem.lower, problem.upper
+        exact = solve_box_qp(hessian, linear, problem.A, problem.b, lower, upper)
+        if exact.certified:
+            active = describe_active(problem.model, exact.active)
+            note = f"{exact.note}; KKT-certified ({active})"
+            return StepResult(exact.u, converged=True, iterations=1, message=note)
+        refused = empty_box_result(problem)
+        if refused is not None:
+            return refused
+        out = solve_and_polish(qp, problem, hessian, mass_factor(hessian), c, polish)
+        message = f"active-set solve uncertified ({exact.note}), Clarabel fallback: {out.message}"
+        return StepResult(out.solution, out.converged, iterations=out.iterations, message=message)
+    return solve_and_polish(qp, problem, hessian, mass_factor(hessian), c, polish)

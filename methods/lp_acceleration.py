@@ -11,8 +11,13 @@ derivative of the kinematics, with feedback if any) and the bounds (7.119)-(7.12
     (q_min - q_k - 2 qd_k dt)/dt^2 <= qdd <= (q_max - q_k - 2 qd_k dt)/dt^2
 
 are linear: minimising P is a linear program, whose optimum sits on a vertex of
-the bounds (bang-bang accelerations). It is solved by cvxpy with Clarabel, the
-problem built once per scenario with Parameters (DPP) and re-solved each step.
+the bounds (bang-bang accelerations). Its vertices (r = n - rank(A) bounds held)
+are solved as one numpy batch and the least-cost one whose KKT residuals certify
+it is the optimum (:func:`~methods._convex.solve_box_qp`); the tie-break below is
+solved the same way. Where either cannot certify a point (an unbounded or
+degenerate LP), cvxpy with Clarabel solves the step, the problem built once per
+scenario with Parameters (DPP), and the message says so (``solver=clarabel``:
+Clarabel only). A step whose box is empty is ``converged=False``, "infeasible".
 A step whose LP is unbounded (too few finite bounds) or infeasible is reported
 with that status and ``converged=False``.
 
@@ -38,15 +43,18 @@ import numpy as np
 
 from bench.manipulator import Manipulator
 from bench.method import METHODS, Method, StepResult
-from bench.params import TOLERANCE
+from bench.params import TOLERANCE, Options
 from bench.problem import StepProblem
 from methods._convex import (
+    SOLVERS,
     BoxQP,
     Polished,
     active_set_polish,
     clarabel_failure,
     describe_active,
+    empty_box_result,
     mass_factor,
+    solve_box_qp,
     solved,
 )
 
@@ -59,8 +67,8 @@ class LPAcceleration(Method):
     description = "total-power LP (7.108), (7.119)-(7.120) by cvxpy/Clarabel: exact reference"
     levels = ("acceleration",)
     references = {"acceleration": ("power",)}
-    parameters = {"dual_tol": 1e-7}
-    domains = {"dual_tol": TOLERANCE}
+    parameters = {"dual_tol": 1e-7, "solver": "active-set"}
+    domains = {"dual_tol": TOLERANCE, "solver": Options(SOLVERS)}
 
     def setup(self, model: Manipulator) -> None:
         """Build the parametrised LP and the tie-break QP once."""
@@ -70,6 +78,52 @@ class LPAcceleration(Method):
         self.recession = BoxQP.for_model(model, quadratic=False, linear=True)
 
     def step(self, problem: StepProblem) -> StepResult:
+        refused = empty_box_result(problem)
+        if refused is not None:
+            return refused
+        if self.params["solver"] == "clarabel":
+            return self._clarabel_step(problem)
+        model, n = problem.model, problem.n
+        c = problem.cost_gradient(problem.u0)
+        size = float(np.max(np.abs(c)))
+        lower, upper = problem.lower.copy(), problem.upper.copy()
+        vertex, note = None, "at rest (c = 0): every feasible qdd is optimal"
+        if size > 0:
+            lp = solve_box_qp(np.zeros((n, n)), c / size, problem.A, problem.b, lower, upper)
+            if not lp.certified:
+                out = self._clarabel_step(problem)
+                message = f"active-set LP uncertified ({lp.note}), Clarabel fallback: "
+                return StepResult(
+                    out.solution, out.converged, out.iterations, 0, message + out.message
+                )
+            vertex = lp.u
+            note = f"LP vertex {describe_active(model, lp.active)} (KKT-certified, {lp.note})"
+            lower, upper = self._optimal_face(lp, lower, upper)
+        mass = model.mass_matrix(problem.q)
+        least = solve_box_qp(mass, np.zeros(n), problem.A, problem.b, lower, upper)
+        if not least.certified:
+            out = self._clarabel_step(problem)
+            message = f"active-set tie-break uncertified ({least.note}), Clarabel fallback: "
+            return StepResult(out.solution, out.converged, out.iterations, 0, message + out.message)
+        return self._tie_broken(problem, c, vertex, least, note, 1)
+
+    def _optimal_face(
+        self, polished: Polished, lower: np.ndarray, upper: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The bounds with a multiplier above ``dual_tol`` held at their values (copies)."""
+        n, tol = len(lower), float(self.params["dual_tol"])
+        binding = [
+            i for i, mu in zip(polished.active, polished.multipliers, strict=True) if mu > tol
+        ]
+        at_lower = np.isin(np.arange(n), [i for i, side in binding if side == "lower"])
+        at_upper = np.isin(np.arange(n), [i for i, side in binding if side == "upper"])
+        lower, upper = lower.copy(), upper.copy()
+        upper[at_lower] = lower[at_lower]
+        lower[at_upper] = upper[at_upper]
+        return lower, upper
+
+    def _clarabel_step(self, problem: StepProblem) -> StepResult:
+        """The step by Clarabel (``solver=clarabel``, and the fallback): LP, polish, tie-break."""
         model, n = problem.model, problem.n
         c = problem.cost_gradient(problem.u0)
         size = float(np.max(np.abs(c)))
@@ -90,20 +144,14 @@ class LPAcceleration(Method):
             if polished.certified:
                 note = f"LP vertex {describe_active(model, polished.active)} (KKT-certified)"
                 # the optimal face: the bounds with a positive multiplier stay at their bounds
-                binding = [
-                    i
-                    for i, mu in zip(polished.active, polished.multipliers, strict=True)
-                    if mu > tol
-                ]
-                at_lower = np.isin(np.arange(n), [i for i, side in binding if side == "lower"])
-                at_upper = np.isin(np.arange(n), [i for i, side in binding if side == "upper"])
+                lower, upper = self._optimal_face(polished, lower, upper)
             else:
                 note = f"LP {lp.status} in {lp.iterations} iterations (uncertified)"
                 # an interior-point solution is strictly complementary: its multipliers do
                 at_lower, at_upper = lp.lower_dual > tol, lp.upper_dual > tol
                 at_upper &= ~at_lower
-            upper[at_lower] = lower[at_lower]
-            lower[at_upper] = upper[at_upper]
+                upper[at_lower] = lower[at_lower]
+                lower[at_upper] = upper[at_upper]
         mass = model.mass_matrix(problem.q)
         zeros = np.zeros(n)
         if polished is not None and polished.certified:

@@ -14,10 +14,10 @@ LP optimum of least Euclidean norm (``lp-acceleration`` breaks ties by the
 M-norm instead). The default epsilon = 1 keeps ``thesis-trajectory-1``
 bounded (peak |qdd| about 0.2); at epsilon = 0.01 the accelerations grow
 towards the bounds of (7.119)-(7.120) and the open-loop integration diverges
-within a dozen steps, as the LP's does. cvxpy with Clarabel, built once per
-scenario with Parameters (DPP), re-solved each step and polished to its exact
-KKT point (see ``qp-velocity``); a status other than optimal is
-``converged=False``.
+within a dozen steps, as the LP's does. Solved exactly by the numpy active-set
+solve of ``qp-velocity`` (:func:`~methods._convex.solve_box_qp`, KKT-certified),
+else by cvxpy with Clarabel, polished (``solver=clarabel``: Clarabel only); a
+status other than optimal is ``converged=False``.
 
 It declares no reference: its objective is not a registered objective (the
 power it reaches is graded against ``lp-acceleration``).
@@ -25,15 +25,13 @@ power it reaches is graded against ``lp-acceleration``).
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from bench.manipulator import Manipulator
 from bench.method import METHODS, Method, StepResult
-from bench.params import Interval
+from bench.params import Interval, Options
 from bench.problem import StepProblem
-from methods._convex import BoxQP, solve_and_polish
+from methods._convex import SOLVERS, BoxQP, solve_exact
 
 
 @METHODS.register
@@ -43,8 +41,8 @@ class QPAcceleration(Method):
     name = "qp-acceleration"
     description = "total power + epsilon ||qdd||^2 (7.108), (7.119)-(7.120): cvxpy/Clarabel QP"
     levels = ("acceleration",)
-    parameters = {"epsilon": 1.0}
-    domains = {"epsilon": Interval(float, 0.0, 1e6, closed="right")}
+    parameters = {"epsilon": 1.0, "solver": "active-set"}
+    domains = {"epsilon": Interval(float, 0.0, 1e6, closed="right"), "solver": Options(SOLVERS)}
 
     def setup(self, model: Manipulator) -> None:
         """Build the parametrised QP once (epsilon's domain is checked by the framework)."""
@@ -55,5 +53,4 @@ class QPAcceleration(Method):
         epsilon = float(self.params["epsilon"])
         c = problem.cost_gradient(problem.u0)
         hessian = 2.0 * epsilon * np.eye(problem.n)
-        root = math.sqrt(2.0 * epsilon) * np.eye(problem.n)  # R^T R = H
-        return solve_and_polish(self.qp, problem, hessian, root, c)
+        return solve_exact(self.qp, problem, hessian, c, solver=str(self.params["solver"]))

@@ -1,4 +1,4 @@
-"""Velocity-level reference: the kinetic-energy problem as the convex QP it is (cvxpy + Clarabel).
+"""Velocity-level reference: the kinetic-energy problem as the convex QP it is, solved exactly.
 
 At step k, at the configuration q_k:
 
@@ -7,18 +7,17 @@ At step k, at the configuration q_k:
                 (q_min - q_k)/dt <= qd <= (q_max - q_k)/dt  (7.106)-(7.107)
 
 M is positive definite, the constraints linear: one optimum, whatever the
-search. The cvxpy problem is built once per scenario (per pattern of finite
-bounds) with Parameters and is DPP, so each step only refreshes the parameter
-values: the objective is 1/2 ||R qd||^2 with R the transposed Cholesky factor
-of M (R^T R = M; an eigenvalue square root should M be only semidefinite), the
-bounds are imposed on the joints where they are finite (inf = no bound).
-Clarabel solves it to 1e-10 gap and feasibility tolerances (once more, cold, at
-its default tolerances if that ends without a verdict); then the active set
-it found (the bounds within 1e-6 relative of the answer) is solved exactly as an
-equality-constrained KKT system and the result is accepted when it is feasible
-and its bound multipliers have the right signs (a KKT certificate of optimality;
-a few active-set exchanges are tried first if not). The message says whether
-the answer is certified; a status other than optimal / optimal_inaccurate is
+search. It is solved exactly in numpy (:func:`~methods._convex.solve_box_qp`): the
+active sets of at most r = n - rank(A) bounds, batched in the null space of A,
+the first whose point is feasible with multipliers of the right signs, accepted
+only when its KKT residuals (stationarity, primal feasibility, dual sign,
+complementarity; :data:`~methods._convex.KKT_TOLERANCES`) certify it. A step
+whose box is empty (lower > upper) is ``converged=False``, "infeasible". Where the
+active-set solve cannot certify a point, the message says so and cvxpy + Clarabel
+solve the step (the problem built once per scenario, DPP, objective 1/2 ||R qd||^2
+with R^T R = M, to 1e-10 tolerances), its active set polished to the exact KKT
+point (``solver=clarabel``: this path only; ``polish=false``: Clarabel's point
+as it is). A status other than optimal / optimal_inaccurate is
 ``converged=False`` with the status ("infeasible", "unbounded", ...).
 
 (The machinery is :mod:`methods._convex`'s, shared with the other convex references.)
@@ -28,21 +27,21 @@ from __future__ import annotations
 
 from bench.manipulator import Manipulator
 from bench.method import METHODS, Method, StepResult
-from bench.params import Flag
+from bench.params import Flag, Options
 from bench.problem import StepProblem
-from methods._convex import BoxQP, mass_factor, solve_and_polish
+from methods._convex import SOLVERS, BoxQP, solve_exact
 
 
 @METHODS.register
 class QPVelocity(Method):
-    """min 1/2 qd^T M qd s.t. A qd = b and the rate bounds, by Clarabel, KKT-polished."""
+    """min 1/2 qd^T M qd s.t. A qd = b and the rate bounds: active-set KKT solve (numpy)."""
 
     name = "qp-velocity"
-    description = "kinetic-energy QP (7.66), (7.106)-(7.107) by cvxpy/Clarabel: exact reference"
+    description = "kinetic-energy QP (7.66), (7.106)-(7.107), KKT-certified: exact reference"
     levels = ("velocity",)
     references = {"velocity": ("kinetic",)}
-    parameters = {"polish": True}
-    domains = {"polish": Flag()}
+    parameters = {"solver": "active-set", "polish": True}
+    domains = {"solver": Options(SOLVERS), "polish": Flag()}
 
     def setup(self, model: Manipulator) -> None:
         """Build the parametrised QP once (its canonicalisation happens at the first solve)."""
@@ -51,5 +50,5 @@ class QPVelocity(Method):
 
     def step(self, problem: StepProblem) -> StepResult:
         mass = problem.model.mass_matrix(problem.q)
-        polish = bool(self.params["polish"])
-        return solve_and_polish(self.qp, problem, mass, mass_factor(mass), polish=polish)
+        polish, solver = bool(self.params["polish"]), str(self.params["solver"])
+        return solve_exact(self.qp, problem, mass, solver=solver, polish=polish)

@@ -363,8 +363,7 @@ def test_projection_keeps_the_joint_limits(thesis_closed):
 def test_active_set_enumeration_matches_clarabel(rng):
     """Random strictly convex QPs on the null space of A with tight boxes (several bounds
     active): the enumerated KKT point is Clarabel's optimum."""
-    from methods._convex import BoxQP, mass_factor, solved
-    from methods.qp_force import enumerate_active_sets
+    from methods._convex import BoxQP, mass_factor, solve_box_qp, solved
 
     n, rows = 8, 5
     qp = BoxQP(n, rows, quadratic=True, linear=True)
@@ -376,13 +375,14 @@ def test_active_set_enumeration_matches_clarabel(rng):
         linear = rng.normal(scale=3.0, size=n)
         b = rng.normal(size=rows)
         lower, upper = np.full(n, -0.5), np.full(n, 0.5)
-        found, tried = enumerate_active_sets(hessian, linear, a, b, lower, upper)
+        exact = solve_box_qp(hessian, linear, a, b, lower, upper)
+        found = exact.u if exact.certified else None
         answer = qp.solve(a, b, lower, upper, R=mass_factor(hessian), c=linear)
         if not solved(answer.status):
             assert found is None  # infeasible box
             continue
         hits += 1
-        assert found is not None and tried >= 1
+        assert found is not None
         np.testing.assert_allclose(found, answer.u, atol=1e-6)
         value = 0.5 * found @ hessian @ found + linear @ found
         ref = 0.5 * answer.u @ hessian @ answer.u + linear @ answer.u
