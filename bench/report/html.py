@@ -63,6 +63,7 @@ SUMMARY_COLUMNS: tuple[tuple[str, str, str | None], ...] = (
     ("median_step_cpu_time", "median step CPU time [s]", "min"),
     ("ran_alone", "ran alone (wall-clock budget)", None),
     ("total_time", "total time [s]", "min"),
+    ("grading_time", "grading time [s] (the framework's)", None),
     ("evaluations", "evaluations", "min"),
 )
 #: The columns that decide, shown at first; the others appear with "all columns".

@@ -79,6 +79,7 @@ TIMING_COLUMNS = (
     "median_step_cpu_time",
     "total_time",
     "setup_time",
+    "grading_time",
 )
 
 
@@ -789,6 +790,7 @@ DISPLAY_COLUMNS = {
     "path_gap": "path gap",
     "median_step_time": "median step [s]",
     "total_time": "total [s]",
+    "grading_time": "grading [s]",
 }
 
 

@@ -159,6 +159,9 @@ def run_scenario(
     Where the scenario's level and objective have a registered reference
     (bench.run.reference), each step is also graded against it: columns
     ``reference_value`` and ``optimality_gap``, and the gap summary.
+    The summary's ``grading_time`` [s] is the wall time of that grading (the
+    feasibility tests and the reference's re-solve of every step), to compare with
+    the method's ``total_time``.
     ``on_phase`` is called with "method" when the method's loop begins (after the
     model, trajectory and start state are set up) and with "grading" when it is
     done and the framework's grading begins: a worker's time limit starts again at
@@ -224,6 +227,7 @@ def run_scenario(
     try:
         # Graded by instances the method never held (bench.run.metrics.grade), ``model``
         # the framework's own.
+        graded = time.perf_counter()
         steps, summary = metrics.grade(
             scenario,
             resolution,
@@ -233,6 +237,9 @@ def run_scenario(
             start=q0,
             sources=sources,
         )
+        # the framework's cost of the verdict (feasibility and the reference's re-solves),
+        # beside the method's own total_time
+        summary["grading_time"] = time.perf_counter() - graded
         if tampered:
             shown = ", ".join(tampered[:5]) + (" ..." if len(tampered) > 5 else "")
             summary["status"] = Status.INVALID
