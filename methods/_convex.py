@@ -274,7 +274,12 @@ def active_set_polish(
             active = [(int(i), "lower") for i in lo_idx] + [(int(i), "upper") for i in hi_idx]
             mu = np.concatenate([-nu[rows : rows + len(lo_idx)], nu[rows + len(lo_idx) :]])
             order = sorted(range(len(active)), key=lambda i: active[i])
-            return Polished(x, True, tuple(active[i] for i in order), mu[order])
+            held = tuple(active[i] for i in order)
+            # the certificate is the KKT residuals', as for solve_box_qp
+            residuals, mu = kkt_residuals(H, c, A, b, lower, upper, x, held)
+            if not residuals.certifies():
+                break
+            return Polished(x, True, held, mu, residuals, "active-set polish")
         if np.max(violation) > 1e-10:
             j = int(np.argmax(violation))
             if at_lower[j] or at_upper[j]:  # held at one bound, beyond the other: no exchange
