@@ -23,6 +23,7 @@ multipliers have the right signs: a KKT certificate of optimality.
 
 from __future__ import annotations
 
+import functools
 import warnings
 from dataclasses import dataclass
 from typing import Any
@@ -301,8 +302,7 @@ ENUMERATION_LIMIT = 4096
 def empty_box(lower: np.ndarray, upper: np.ndarray) -> str:
     """The empty string when lower <= upper on every joint, else which joint's box is
     empty (by index) and its bounds."""
-    with np.errstate(invalid="ignore"):
-        bad = np.flatnonzero(np.asarray(lower, float) > np.asarray(upper, float))
+    bad = np.flatnonzero(np.asarray(lower, float) > np.asarray(upper, float))  # NaN: False
     if not bad.size:
         return ""
     j = int(bad[0])
@@ -349,31 +349,32 @@ def kkt_residuals(
     """The :class:`KKTResiduals` of ``u`` with the bounds ``active`` ((joint, side)) held,
     and those bounds' multipliers mu (same order), fitted by least squares."""
     n = len(u)
-    gradient = H @ u + c
-    g = max(1.0, float(np.max(np.abs(H @ u), initial=0.0)), float(np.max(np.abs(c), initial=0.0)))
-    joints = np.array([j for j, _ in active], dtype=int)
-    signs = np.array([1.0 if side == "upper" else -1.0 for _, side in active])
-    bound = np.array([upper[j] if side == "upper" else lower[j] for j, side in active])
-    rows = A.shape[0]
-    e_mat = np.zeros((len(active), n))
-    e_mat[np.arange(len(active)), joints] = signs
-    system = np.concatenate([A, e_mat]).T
-    sol = np.linalg.lstsq(system, -gradient, rcond=None)[0]
+    hu = H @ u
+    gradient = hu + c
+    g = max(1.0, np.abs(hu).max(initial=0.0), np.abs(c).max(initial=0.0))
+    k, rows = len(active), A.shape[0]
+    joints = np.fromiter((j for j, _ in active), dtype=int, count=k)
+    upper_side = np.fromiter((side == "upper" for _, side in active), dtype=bool, count=k)
+    bound = np.where(upper_side, upper[joints], lower[joints])
+    system = np.zeros((n, rows + k))
+    system[:, :rows] = A.T
+    system[joints, rows + np.arange(k)] = np.where(upper_side, 1.0, -1.0)
+    try:  # least squares by the normal equations (a certificate: the residual is checked)
+        sol = np.linalg.solve(system.T @ system, -(system.T @ gradient))
+    except np.linalg.LinAlgError:
+        sol = np.linalg.lstsq(system, -gradient, rcond=None)[0]
     mu = sol[rows:]
-    station = float(np.max(np.abs(system @ sol + gradient), initial=0.0)) / g
-    fixed = np.array([lower[j] == upper[j] for j in joints], dtype=bool)
-    dual = float(np.max(np.where(fixed, 0.0, -mu), initial=0.0)) / g
-    comp = float(
-        np.max(np.abs(mu) * np.abs(u[joints] - bound) / (1.0 + np.abs(bound)), initial=0.0)
-    )
+    station = np.abs(system @ sol + gradient).max() / g
+    fixed = lower[joints] == upper[joints]
+    dual = np.where(fixed, 0.0, -mu).max(initial=0.0) / g
+    comp = (np.abs(mu) * np.abs(u[joints] - bound) / (1.0 + np.abs(bound))).max(initial=0.0)
     with np.errstate(invalid="ignore"):
         below = np.where(np.isfinite(lower), (lower - u) / (1.0 + np.abs(lower)), 0.0)
         above = np.where(np.isfinite(upper), (u - upper) / (1.0 + np.abs(upper)), 0.0)
-    equations = float(np.max(np.abs(A @ u - b), initial=0.0)) / max(
-        1.0, float(np.max(np.abs(b), initial=0.0))
-    )
-    primal = max(equations, float(np.max(below, initial=0.0)), float(np.max(above, initial=0.0)))
-    return KKTResiduals(primal, station, dual, comp / g), mu
+    equations = np.abs(A @ u - b).max(initial=0.0) / max(1.0, np.abs(b).max(initial=0.0))
+    primal = max(equations, below.max(initial=0.0), above.max(initial=0.0))
+    residuals = KKTResiduals(float(primal), float(station), float(dual), float(comp / g))
+    return residuals, mu
 
 
 def _null_space(A: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
@@ -397,13 +398,26 @@ def _candidate_sets(
     bounded: np.ndarray, finite_lower: np.ndarray, finite_upper: np.ndarray, size: int
 ) -> tuple[np.ndarray, np.ndarray]:
     """Every set of ``size`` bounds on distinct joints of ``bounded``: joints (N, size) and
-    sides (N, size, True = upper)."""
+    sides (N, size, True = upper); read-only arrays, made once per pattern of bounds."""
+    sides = tuple(
+        (bool(finite_lower[j]), bool(finite_upper[j])) for j in np.asarray(bounded).tolist()
+    )
+    return _sets(tuple(np.asarray(bounded).tolist()), sides, size)
+
+
+@functools.lru_cache(maxsize=256)
+def _sets(
+    bounded: tuple[int, ...], finite: tuple[tuple[bool, bool], ...], size: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_candidate_sets` for one pattern (cached)."""
     from itertools import combinations, product
 
+    finite_lower = dict(zip(bounded, (lo for lo, _ in finite), strict=True))
+    finite_upper = dict(zip(bounded, (hi for _, hi in finite), strict=True))
     if size == 0:
         return np.zeros((1, 0), dtype=int), np.zeros((1, 0), dtype=bool)
     joints, sides = [], []
-    for combo in combinations(bounded.tolist(), size):
+    for combo in combinations(bounded, size):
         options = [
             [s for s, ok in ((False, finite_lower[j]), (True, finite_upper[j])) if ok]
             for j in combo
@@ -411,10 +425,13 @@ def _candidate_sets(
         for chosen in product(*options):
             joints.append(combo)
             sides.append(chosen)
-    return (
+    out = (
         np.array(joints, dtype=int).reshape(-1, size),
         np.array(sides, dtype=bool).reshape(-1, size),
     )
+    for array in out:
+        array.setflags(write=False)
+    return out
 
 
 def _feasible(x: np.ndarray, lower: np.ndarray, upper: np.ndarray, tol: float) -> np.ndarray:
@@ -466,9 +483,10 @@ def solve_box_qp(
     if empty:
         return failed(empty)
     fixed = np.isfinite(lower) & (lower == upper)
-    eye = np.eye(n)
-    a_all = np.concatenate([A, eye[fixed]])
-    b_all = np.concatenate([b, lower[fixed]])
+    a_all, b_all = A, b
+    if fixed.any():
+        a_all = np.concatenate([A, np.eye(n)[fixed]])
+        b_all = np.concatenate([b, lower[fixed]])
     basis = _null_space(a_all, b_all)
     if basis is None:
         return failed("the step's equations have no solution")
