@@ -164,12 +164,14 @@ _WITHIN = {
     "max_loop_residual": "tolerance_loop",
     "worst_limit_violation": "tolerance_limit",
     "max_equation_residual": "tolerance_equation",
+    "max_box_violation": "tolerance_box",
     "median_gap": GAP_TARGETS[0],
     "max_gap": GAP_TARGETS[0],
     "task_error": "tolerance_task",
     "loop_residual": "tolerance_loop",
     "limit_violation": "tolerance_limit",
     "equation_residual": "tolerance_equation",
+    "box_violation": "tolerance_box",
     "optimality_gap": GAP_TARGETS[0],
 }
 #: The verdicts themselves, which must agree exactly.
@@ -179,6 +181,7 @@ _VERDICTS = (
     "limit_violations",
     "infeasible_steps",
     "below_reference_steps",
+    "empty_box_steps",
     "feasible_fraction",
     "converged_fraction",
     "graded_fraction",
