@@ -643,6 +643,9 @@ def _solve(args: argparse.Namespace) -> int:
         "evaluations": problem.evaluations,
         "message": result.message,
     }
+    for key in ("lower_bound", "certified_gap"):  # a certified reference's proof
+        if key in (result.diagnostics or {}):
+            record[key] = float(result.diagnostics[key])  # type: ignore[arg-type]
     if args.json:
         print(json.dumps(record, indent=2))
     else:
@@ -654,6 +657,9 @@ def _solve(args: argparse.Namespace) -> int:
             print(f"  {name:>12} = {value: .6f}")
         for key in ("objective_value", "task_residual", "loop_closure_residual", "bound_violation"):
             print(f"{key.replace('_', ' ')}: {record[key]:.6g}")
+        for key in ("lower_bound", "certified_gap"):
+            if key in record:
+                print(f"{key.replace('_', ' ')}: {record[key]:.12g}")
     return 0 if result.converged else 1
 
 

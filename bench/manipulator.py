@@ -20,10 +20,11 @@ the loop closure g(q) = 0 gives qd_p = -g_p^-1 g_a qd_a, hence
 from __future__ import annotations
 
 import inspect
+from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
 from types import ModuleType
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -88,6 +89,25 @@ class Manipulator(Plugin):
 
         ``coords`` has shape (..., len(chart_names)); batched over the broadcast of
         the leading shapes. Only models with a non-empty ``chart_names`` implement it.
+        """
+        raise NotImplementedError(f"{self.name} has no chart of its self-motion manifold")
+
+    def chart_expressions(self, target: Sequence[Any], coords: Sequence[Any]) -> tuple[Any, ...]:
+        """The chart as sympy expressions: q_i(x_d, c) for the symbols ``target``, ``coords``.
+
+        The same map as :meth:`chart` (revolute joints equal modulo 2 pi), written with
+        Add, Mul, rational powers, sin, cos and atan2, so that interval enclosures of an
+        objective over a box of chart coordinates can be compiled from it
+        (``reference-certified``; the kit checks that it agrees with ``chart``). A model
+        that does not give one has no certified position-level reference: NotImplementedError.
+        """
+        raise NotImplementedError(f"{self.name} gives no symbolic chart")
+
+    def chart_coordinates(self, q: np.ndarray) -> np.ndarray:
+        """The chart coordinates of configurations ``q`` (..., n) on the manifold, (..., r).
+
+        The inverse of :meth:`chart` at the task point f(q), wrapped into ``chart_bounds``;
+        only models with a non-empty ``chart_names`` implement it.
         """
         raise NotImplementedError(f"{self.name} has no chart of its self-motion manifold")
 

@@ -119,9 +119,16 @@ class Method(Plugin):
     references: ClassVar[dict[str, tuple[str, ...]]] = {}
 
     @classmethod
-    def certifies(cls, model: Manipulator) -> bool:
-        """Whether this method's ``references`` hold on ``model`` (e.g. it needs a chart)."""
+    def certifies(cls, model: Manipulator, objective: str | None = None) -> bool:
+        """Whether this method's ``references`` are certified on ``model`` (for ``objective``,
+        one of them; None: any): its answer is the optimum, or carries a proven bound."""
         return True
+
+    @classmethod
+    def best_known(cls, model: Manipulator, objective: str | None = None) -> bool:
+        """Whether, where it does not certify, its ``references`` still give a best-known
+        value worth grading against on ``model`` (gaps then read "gap to best known")."""
+        return False
 
     #: False for a method whose answer depends on more than its seed (a wall-clock
     #: budget, racing threads: TRAC-IK); the conformance kit then checks that two runs

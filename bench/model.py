@@ -125,6 +125,17 @@ def _angular_jacobian(body: Body, q: Any) -> Any:
     return sympy.Matrix.hstack(*cols)
 
 
+def potential_expression(spec: ManipulatorSpec) -> Any:
+    """U(q) = -sum_i m_i gvec . r_ci [J] (7.1), a sympy expression in ``spec.symbols``."""
+    import sympy
+
+    gvec = sympy.Matrix(list(spec.gravity))
+    potential = sympy.Integer(0)
+    for body in spec.bodies:
+        potential += -body.mass * (gvec.T * sympy.Matrix(list(body.com)))[0, 0]
+    return potential
+
+
 def derive(spec: ManipulatorSpec) -> dict[str, FunctionDef]:
     """Every function the model layer evaluates numerically, derived with sympy.
 
@@ -162,9 +173,8 @@ def derive(spec: ManipulatorSpec) -> dict[str, FunctionDef]:
             return sympy.zeros(0, 1)
         return (jac * qd_vec).jacobian(q) * qd_vec
 
-    gvec = sympy.Matrix(list(spec.gravity))
     mass_matrix = sympy.zeros(n, n)
-    potential = sympy.Integer(0)
+    potential = potential_expression(spec)
     for body in spec.bodies:
         com = sympy.Matrix(list(body.com))
         jv = com.jacobian(q)
@@ -175,7 +185,6 @@ def derive(spec: ManipulatorSpec) -> dict[str, FunctionDef]:
             rot = sympy.Matrix(body.rotation)
             inertia = rot * sympy.Matrix(body.inertia) * rot.T
         mass_matrix += body.mass * (jv.T * jv) + jw.T * inertia * jw
-        potential += -body.mass * (gvec.T * com)[0, 0]
     gravity = sympy.Matrix([sympy.diff(potential, qi) for qi in q])
     m_qd = mass_matrix * qd_vec
     two_t = (qd_vec.T * m_qd)[0, 0]

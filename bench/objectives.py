@@ -9,7 +9,7 @@ numpy batches over the leading axes of ``u``.
 
 from __future__ import annotations
 
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -56,6 +56,15 @@ class Objective(Plugin):
         """
         return None
 
+    def expression(self, model: Manipulator, level: str) -> Any:
+        """phi as a sympy expression in the model's joint symbols (``model.spec.symbols``),
+        or None (the default: not known in closed form).
+
+        Position level only: from it (and the model's symbolic chart) the certified
+        reference compiles interval enclosures of phi over boxes of chart coordinates.
+        """
+        return None
+
     def check(self, level: str) -> None:
         if level not in self.levels:
             raise ConfigError(
@@ -96,6 +105,12 @@ class PotentialEnergy(Objective):
         self, model: Manipulator, level: str, q: np.ndarray, qd: np.ndarray, u: np.ndarray
     ) -> np.ndarray:
         return model.gravity(u)
+
+    def expression(self, model: Manipulator, level: str) -> Any:
+        """U(q) of the model's bodies (bench.model.potential_expression)."""
+        from bench.model import potential_expression
+
+        return potential_expression(model.spec)
 
 
 @OBJECTIVES.register
@@ -193,6 +208,24 @@ class JointLimitDistance(Objective):
         with np.errstate(divide="ignore", invalid="ignore"):
             dz = np.where(norm > 0, np.sign(z) * (np.abs(z) / norm) ** (p - 1), 0.0)
         return dz / width
+
+    def expression(self, model: Manipulator, level: str) -> Any:
+        """(sum_i z_i^p)^(1/p), z_i = (q_i - q_c,i) / dq_i, for an even integer p; else None
+        (|z|^p is not a polynomial then)."""
+        import sympy as sp
+
+        p = float(self.params["p"])
+        if not (p.is_integer() and int(p) % 2 == 0):
+            return None
+        finite = np.isfinite(model.lower) & np.isfinite(model.upper)
+        terms = [
+            ((qi - (lo + hi) / 2) / (hi - lo)) ** int(p)
+            for qi, lo, hi, ok in zip(
+                model.spec.symbols, model.lower, model.upper, finite, strict=True
+            )
+            if ok
+        ]
+        return sp.Add(*terms) ** sp.Rational(1, int(p)) if terms else None
 
 
 @OBJECTIVES.register

@@ -4,7 +4,8 @@ At step k the unknown u of the level must satisfy equality constraints c(u) = 0
 and bounds lower <= u <= upper, and should minimise the objective:
 
 - position:      u = q_k;   c(u) = [f(u) - x_d(t_k); g(u)] (7.49)-(7.54);
-                 bounds: the joint limits (7.55)-(7.60).
+                 bounds: the joint limits (7.55)-(7.60), with drive limits
+                 intersected with q_{k-1} - v dt <= q_k <= q_{k-1} + v dt.
 - velocity:      u = qd_k at q_k;  c(u) = A u - b with A = [f_q; g_q] (5.23)-(5.24),
                  b = [xd_d + K (x_d - f(q_k)); -K g(q_k)];
                  bounds (7.106)-(7.107): (q_min - q_k)/dt <= qd <= (q_max - q_k)/dt.
@@ -48,6 +49,17 @@ from bench.trajectory import TaskSample
 #: Integration schemes of the acceleration level (bench.method): the thesis's explicit
 #: Euler (7.113)-(7.115), the semi-implicit (symplectic) Euler and the trapezoidal step.
 INTEGRATORS: tuple[str, ...] = ("explicit", "semi-implicit", "trapezoidal")
+
+
+def position_bounds(model: Manipulator, q: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """The position step's box [m or rad]: the joint limits (7.55)-(7.60), intersected
+    with q_k +- v dt for the model's rate limits v (drive limits), so that a position-level
+    resolution can move no joint faster than its drive from one step to the next."""
+    reach = model.rate_limit * dt
+    with np.errstate(invalid="ignore"):
+        lo = np.where(np.isfinite(reach), q - reach, -np.inf)
+        hi = np.where(np.isfinite(reach), q + reach, np.inf)
+    return np.maximum(model.lower, lo), np.minimum(model.upper, hi)
 
 
 def rate_bounds(model: Manipulator, q: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
@@ -297,7 +309,8 @@ def build_step(
         u0=u0,
     )
     if level == "position":
-        return StepProblem(lower=model.lower.copy(), upper=model.upper.copy(), **args)
+        lower, upper = position_bounds(model, q, dt)
+        return StepProblem(lower=lower, upper=upper, **args)
     if level not in ("velocity", "acceleration"):
         raise ValueError(f"unknown level {level!r}")
     a, b = step_equations(

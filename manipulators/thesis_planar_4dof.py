@@ -35,6 +35,8 @@ degree of redundancy is 2.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
@@ -283,3 +285,31 @@ class ThesisPlanar4DOF(Manipulator):
         """The (theta, phi) chart of the 2-torus over ``target``; see :meth:`from_chart`."""
         coords = np.asarray(coords, dtype=float)
         return self.from_chart(target, coords[..., 0], coords[..., 1])
+
+    def chart_expressions(self, target: Sequence[Any], coords: Sequence[Any]) -> tuple[Any, ...]:
+        """:meth:`from_chart` in sympy: the legs' strokes as square roots, angles by atan2."""
+        import sympy as sp
+
+        p = self.params
+        px, py = target
+        theta, phi = coords
+        arm = p["Lp"] / sp.sqrt(3)
+        b1x = px - arm * sp.cos(phi + sp.pi / 6)
+        b1y = py - arm * sp.sin(phi + sp.pi / 6)
+        legs = (
+            (b1x - p["L1"] * sp.cos(theta), b1y - p["L1"] * sp.sin(theta)),
+            (b1x + p["Lp"] * sp.cos(phi) - p["a"], b1y + p["Lp"] * sp.sin(phi) - p["b"]),
+            (
+                b1x + p["Lp"] * sp.cos(phi + sp.pi / 3) - p["c"],
+                b1y + p["Lp"] * sp.sin(phi + sp.pi / 3) - p["d"],
+            ),
+        )
+        strokes = [sp.sqrt(x**2 + y**2) for x, y in legs]
+        alpha1 = sp.atan2(legs[0][1], legs[0][0])
+        angles = [sp.atan2(y, x) for x, y in legs[1:]]
+        return (theta, *strokes, alpha1 - theta, phi - alpha1, *angles)
+
+    def chart_coordinates(self, q: np.ndarray) -> np.ndarray:
+        """(theta, phi) of ``q``, phi = theta + theta12 + theta3p (6.1), wrapped to [0, 2 pi)."""
+        q = np.asarray(q, dtype=float)
+        return np.mod(np.stack([q[..., 0], self.platform_angle(q)], axis=-1), 2 * math.pi)

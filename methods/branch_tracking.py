@@ -73,6 +73,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from bench.chart import ChartGrid, revolute_mask
 from bench.errors import ConfigError
 from bench.manipulator import Manipulator
 from bench.method import METHODS, Method, StepResult
@@ -94,10 +95,6 @@ LIMIT_SLACK = 1e-7
 CLAIM_STEPS = 20
 
 
-def _revolute_mask(model: Manipulator) -> np.ndarray:
-    return np.array([j.kind == "revolute" for j in model.joints])
-
-
 def joint_distance(model: Manipulator, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """max_i |a_i - b_i| over the joints, revolute differences wrapped into [-pi, pi) [m or rad].
 
@@ -105,7 +102,7 @@ def joint_distance(model: Manipulator, a: np.ndarray, b: np.ndarray) -> np.ndarr
     joint and a limited one cannot wrap, so wrapping every revolute joint is safe.
     """
     d = np.asarray(a, dtype=float) - np.asarray(b, dtype=float)
-    revolute = _revolute_mask(model)
+    revolute = revolute_mask(model)
     d = np.where(revolute, np.mod(d + np.pi, 2 * np.pi) - np.pi, d)
     return np.max(np.abs(d), axis=-1)
 
@@ -228,107 +225,6 @@ def on_limit(model: Manipulator, q: np.ndarray, tol: float = LIMIT_SLACK) -> boo
     """True when some joint of ``q`` is within ``tol`` of one of its (finite) limits."""
     q = np.asarray(q, dtype=float)
     return bool(np.any((q - model.lower <= tol) | (model.upper - q <= tol)))
-
-
-def embed(model: Manipulator, q: np.ndarray) -> np.ndarray:
-    """Configurations (..., n) as points of R^d: (cos q_i, sin q_i) for a revolute joint,
-    q_i for a prismatic one; Euclidean distance there is a wrap-aware joint distance."""
-    q = np.asarray(q, dtype=float)
-    revolute = _revolute_mask(model)
-    parts = [np.cos(q[..., revolute]), np.sin(q[..., revolute]), q[..., ~revolute]]
-    return np.concatenate(parts, axis=-1)
-
-
-class ChartGrid:
-    """A regular grid over a model's chart at one task point.
-
-    ``values``: phi per cell, +inf where a joint is outside its limits (or phi is not
-    finite). ``search``: the landscape whose local minima are searched, phi + M v with
-    v = sum_i max(0, q_min,i - q_i, q_i - q_max,i) the cell's limit violation [m or rad]
-    and M = ``penalty`` [objective units per m or rad]; with M = inf, ``values``. An
-    exact l1 penalty (M above the bound multipliers) has the constrained minima as its
-    own, and keeps a basin that opens as a sliver of the feasible set between two
-    limits, narrower than a cell, visible to a coarse grid.
-    """
-
-    def __init__(self, problem: StepProblem, points: int, penalty: float = math.inf) -> None:
-        model = problem.model
-        axes, periodic = [], []
-        for lo, hi in np.asarray(model.chart_bounds, dtype=float):
-            wraps = math.isclose(hi - lo, 2 * math.pi, rel_tol=1e-12)
-            axes.append(np.linspace(lo, hi, points, endpoint=not wraps))
-            periodic.append(wraps)
-        self.axes, self.periodic = axes, periodic
-        self.shape = tuple(len(a) for a in axes)
-        coords = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, len(axes))
-        self.q = model.chart(problem.target, coords)
-        with np.errstate(invalid="ignore"):
-            over = np.maximum(model.lower - self.q, self.q - model.upper)
-        violation = np.sum(np.maximum(over, 0.0), axis=-1)
-        violation = np.where(np.all(np.isfinite(self.q), axis=-1), violation, np.inf)
-        feasible = violation == 0.0
-        scored = feasible if math.isinf(penalty) else np.isfinite(violation)
-        phi = np.full(len(coords), np.inf)
-        if scored.any():
-            with np.errstate(all="ignore"):
-                found = np.asarray(problem.cost(self.q[scored]), dtype=float)
-            phi[scored] = np.where(np.isfinite(found), found, np.inf)
-        self.values = np.where(feasible, phi, np.inf).reshape(self.shape)
-        if math.isinf(penalty):
-            self.search = self.values
-        else:
-            with np.errstate(invalid="ignore"):
-                self.search = np.where(scored, phi + penalty * violation, np.inf).reshape(
-                    self.shape
-                )
-
-    def minima(self, penalized: bool = False) -> tuple[np.ndarray, np.ndarray]:
-        """Local minima of ``values`` (or ``search``), best first: cells (c, r), lower bounds (c,).
-
-        Lower bound of a cell: s_c - 2 max |s_c - s_j| over its finite 3^r neighbours j,
-        the first-order bound of ``reference-global`` (meaningful on ``values`` only).
-        """
-        from scipy.ndimage import maximum_filter, minimum_filter
-
-        values = self.search if penalized else self.values
-        feasible = np.isfinite(values)
-        modes = ["wrap" if w else "nearest" for w in self.periodic]
-        local = feasible & (values <= minimum_filter(values, size=3, mode=modes))
-        cells = np.argwhere(local)
-        order = np.argsort(values[tuple(cells.T)], kind="stable")
-        cells = cells[order]
-        finite = np.where(feasible, values, -np.inf)
-        highest = maximum_filter(finite, size=3, mode=modes)  # largest feasible neighbour
-        at = tuple(cells.T)
-        floors = values[at] - 2.0 * (highest[at] - values[at])
-        return cells, floors
-
-    def configuration(self, cell: np.ndarray) -> np.ndarray:
-        return self.q[np.ravel_multi_index(tuple(cell), self.shape)]
-
-    def cells_of(self, model: Manipulator, qs: list[np.ndarray]) -> list[np.ndarray]:
-        """For each of ``qs``, the cell of the nearest feasible grid configuration.
-
-        Nearest in the embedding of :func:`embed` (Euclidean), by one matrix product.
-        """
-        feasible = np.flatnonzero(np.isfinite(self.values.ravel()))
-        if not qs or not feasible.size:
-            return [np.zeros(len(self.shape), dtype=int) for _ in qs]
-        grid = embed(model, self.q[feasible])
-        points = embed(model, np.asarray(qs))
-        d2 = np.sum(grid**2, axis=1)[:, None] - 2.0 * grid @ points.T
-        nearest = feasible[np.argmin(d2, axis=0)]
-        return [np.array(np.unravel_index(int(i), self.shape)) for i in nearest]
-
-    def near(self, cell: np.ndarray, others: list[np.ndarray]) -> bool:
-        """True when ``cell`` is within KNOWN_CELLS of one of ``others`` on every axis."""
-        shape = np.array(self.shape)
-        for other in others:
-            d = np.abs(np.asarray(cell) - other)
-            d = np.where(self.periodic, np.minimum(d, shape - d), d)
-            if np.all(d <= KNOWN_CELLS):
-                return True
-        return False
 
 
 @dataclass
@@ -597,7 +493,7 @@ class BranchTracking(Method):
             if len(picked) >= limit:
                 break
             beaten = grid.values[tuple(cell)] < below
-            if grid.near(cell, known) and not beaten:
+            if grid.near(cell, known, KNOWN_CELLS) and not beaten:
                 continue
             if reseed or floor < best:
                 picked.append((cell, grid.configuration(cell)))

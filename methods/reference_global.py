@@ -1,4 +1,9 @@
-"""Global position-level reference: a dense grid over the self-motion chart, then polishing.
+"""Best-known position-level reference: a dense grid over the self-motion chart, then polishing.
+
+Not a certificate (a basin narrower than a grid cell is missed, and its variation bound
+is a first-order estimate): the framework grades against ``reference-certified`` where
+that proves a lower bound, and against this one, as "best known", where it does not
+(the ``force-norm`` criterion, which has no closed form).
 
 For a model with a closed-form chart of its self-motion manifold over a task
 point (``chart_names``, ``chart(target, coords)``; for ``thesis-planar-4dof`` the
@@ -46,24 +51,20 @@ the message then says "uncertified", since no resolution can be stated.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
+from bench.chart import ChartGrid
 from bench.manipulator import Manipulator
 from bench.method import METHODS, Method, StepResult
 from bench.params import ITERATIONS, TOLERANCE, Interval
 from bench.problem import StepProblem
 from methods.slsqp_multistart import (
-    inside_limits,
     local_solves,
     random_feasible_starts,
     unwrap_revolute,
 )
-
-#: Grid points evaluated per numpy batch (bounds memory for charts of dimension > 2).
-BATCH = 1 << 16
 
 
 @dataclass(frozen=True)
@@ -81,19 +82,6 @@ class GridResolution:
     value: float
 
 
-def _neighbour_variation(values: np.ndarray, cell: np.ndarray, periodic: list[bool]) -> float:
-    """max |phi(cell) - phi(neighbour)| over the feasible cells of the 3^r block around ``cell``."""
-    shape = np.array(values.shape)
-    offsets = np.stack(np.meshgrid(*[[-1, 0, 1]] * values.ndim, indexing="ij"), -1)
-    index = cell + offsets.reshape(-1, values.ndim)
-    wraps = np.array(periodic)
-    index = np.where(wraps, np.mod(index, shape), index)
-    valid = np.all((index >= 0) & (index < shape), axis=-1)
-    around = values[tuple(index[valid].T)]
-    around = around[np.isfinite(around)]
-    return float(np.max(np.abs(around - values[tuple(cell)]))) if around.size else 0.0
-
-
 @METHODS.register
 class ReferenceGlobal(Method):
     """Chart grid plus SLSQP polishing (charted models); high-effort multistart otherwise."""
@@ -104,8 +92,14 @@ class ReferenceGlobal(Method):
     references = {"position": ("potential", "joint-limit", "force-norm")}
 
     @classmethod
-    def certifies(cls, model: Manipulator) -> bool:
-        """Certified only on a model with a chart: without one it is a plain multistart."""
+    def certifies(cls, model: Manipulator, objective: str | None = None) -> bool:
+        """Never: the grid misses a basin narrower than a cell, and its variation bound is a
+        first-order estimate, not a proven one (``reference-certified`` proves its bound)."""
+        return False
+
+    @classmethod
+    def best_known(cls, model: Manipulator, objective: str | None = None) -> bool:
+        """On a model with a chart: the grid's best polished optimum is the best known."""
         return bool(model.chart_names)
 
     parameters = {
@@ -140,54 +134,24 @@ class ReferenceGlobal(Method):
         return self._multistart_step(problem, "no chart")
 
     # -- charted models ------------------------------------------------------------
-    def _axes(self, problem: StepProblem) -> tuple[list[np.ndarray], list[bool]]:
-        count = int(self.params["grid"])
-        axes, periodic = [], []
-        for lo, hi in np.asarray(problem.model.chart_bounds, dtype=float):
-            wraps = math.isclose(hi - lo, 2 * math.pi, rel_tol=1e-12)
-            axes.append(np.linspace(lo, hi, count, endpoint=not wraps))
-            periodic.append(wraps)
-        return axes, periodic
-
-    def _grid_values(self, problem: StepProblem, axes: list[np.ndarray]) -> np.ndarray:
-        """phi on the grid (indexing "ij"), +inf where masked."""
-        model = problem.model
-        shape = tuple(len(a) for a in axes)
-        flat = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, len(axes))
-        values = np.full(len(flat), np.inf)
-        for start in range(0, len(flat), BATCH):
-            q = model.chart(problem.target, flat[start : start + BATCH])
-            feasible = np.flatnonzero(inside_limits(model, q))
-            if feasible.size:
-                with np.errstate(all="ignore"):
-                    phi = np.asarray(problem.cost(q[feasible]), dtype=float)
-                values[start + feasible] = np.where(np.isfinite(phi), phi, np.inf)
-        return values.reshape(shape)
-
     def _grid_step(self, problem: StepProblem) -> StepResult:
-        from scipy.ndimage import minimum_filter
-
         model = problem.model
-        axes, periodic = self._axes(problem)
-        values = self._grid_values(problem, axes)
+        grid = ChartGrid(problem, int(self.params["grid"]))
+        axes, values = grid.axes, grid.values
         feasible = np.isfinite(values)
         if not feasible.any():
             return self._multistart_step(problem, "no feasible grid cell")
 
-        modes = ["wrap" if wraps else "nearest" for wraps in periodic]
-        local = feasible & (values <= minimum_filter(values, size=3, mode=modes))
-        cells = np.argwhere(local)
-        order = np.argsort(values[tuple(cells.T)], kind="stable")
-        cells = cells[order[: max(1, int(self.params["polish"]))]]
-        coords = np.stack([axes[d][cells[:, d]] for d in range(len(axes))], axis=-1)
-        starts = model.chart(problem.target, coords)
+        cells, floors = grid.minima()
+        keep = max(1, int(self.params["polish"]))
+        cells, floors = cells[:keep], floors[:keep]
+        starts = np.array([grid.configuration(cell) for cell in cells])
         best_cell_value = float(values[tuple(cells[0])])
-        bound = 2.0 * _neighbour_variation(values, cells[0], periodic)
+        bound = best_cell_value - float(floors[0])
 
         results, found, pruned, best_found = [], [], 0, np.inf
-        for cell, start in zip(cells, starts, strict=True):
+        for start, floor in zip(starts, floors, strict=True):
             # a basin whose cell, less its own bound, is above the best optimum cannot beat it
-            floor = values[tuple(cell)] - 2.0 * _neighbour_variation(values, cell, periodic)
             if results and floor > best_found:
                 pruned += 1
                 continue

@@ -14,13 +14,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from bench.chart import ChartGrid
 from bench.manipulator import MANIPULATORS
 from bench.method import METHODS
 from bench.objectives import OBJECTIVES
 from bench.problem import State, build_step
 from bench.run import reference
 from bench.trajectory import TaskSample, path_trajectory
-from methods.branch_tracking import ChartGrid, joint_distance, on_limit
+from methods.branch_tracking import joint_distance, on_limit
 
 START, END = np.array([3.9456, 4.9464]), np.array([5.8224, 5.1915])  # tip points [m]
 STEPS = 16
@@ -58,29 +59,6 @@ def test_joint_distance_wraps_revolute_joints_only(model):
     assert joint_distance(model, q, moved) == pytest.approx(0.25)
     batch = joint_distance(model, np.stack([q, moved]), q)
     np.testing.assert_allclose(batch, [0.0, 0.25], atol=1e-12)
-
-
-def test_chart_grid_minima_are_feasible_local_minima_best_first(model, potential):
-    q0 = model.initial_configuration()
-    problem = _problem(model, potential, model.task(q0), q0)
-    grid = ChartGrid(problem, 48)
-    cells, floors = grid.minima()
-    assert len(cells) >= 2  # the published tip point has several local minima
-    values = grid.values[tuple(cells.T)]
-    assert np.all(np.isfinite(values)) and np.all(np.diff(values) >= 0)
-    assert np.all(floors <= values)
-    for cell in cells:
-        i, j = cell
-        around = grid.values[
-            np.ix_([(i - 1) % 48, i, (i + 1) % 48], [(j - 1) % 48, j, (j + 1) % 48])
-        ]
-        assert grid.values[i, j] <= around.min()
-        q = grid.configuration(cell)
-        assert np.all((q >= model.lower) & (q <= model.upper))
-        np.testing.assert_allclose(model.task(q), model.task(q0), atol=1e-12)
-        np.testing.assert_allclose(model.loop_closure(q), 0.0, atol=1e-12)
-    # the cell found for a grid configuration is that cell
-    assert np.array_equal(grid.cells_of(model, [grid.configuration(cells[1])])[0], cells[1])
 
 
 def test_first_step_finds_the_reference_optimum_and_keeps_the_other_branches(model, potential):
@@ -173,10 +151,9 @@ def basin_switch(model, potential):
     trajectory = _line("basin-switch-test", START, END, 4.0, STEPS)
     q0 = _global_optimum(model, potential, START)
     q_any = np.tile(q0, (STEPS, 1))  # position-level references depend on the task point only
-    ref_values, name = reference.reference_values(
-        model, trajectory, "position", potential, q_any, None
-    )
-    assert name.startswith("reference-global") and np.all(np.isfinite(ref_values))
+    table, name = reference.reference_table(model, trajectory, "position", potential, q_any, None)
+    ref_values = table["value"]
+    assert name.startswith("reference-certified") and np.all(np.isfinite(ref_values))
     return trajectory, q0, ref_values
 
 
@@ -333,9 +310,10 @@ def test_a_basin_opening_as_a_sliver_between_two_limits_is_found(model, potentia
     start, end, steps = np.array([4.5542, 4.8828]), np.array([4.6232, 5.2784]), 6
     trajectory = _line("sliver", start, end, 1.0, steps)
     q0 = _global_optimum(model, potential, start)
-    ref_values, _ = reference.reference_values(
+    table, _ = reference.reference_table(
         model, trajectory, "position", potential, np.tile(q0, (steps, 1)), None
     )
+    ref_values = table["value"]
     gaps = {}
     for name in ("branch-tracking", "branch-tracking[penalty=0]"):
         q = METHODS.create(name).resolve(model, trajectory, "position", potential, q0).q

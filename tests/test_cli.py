@@ -126,3 +126,11 @@ def test_console_script_is_installed():
     )
     assert out.returncode == 0
     assert "rrbench" in out.stdout
+
+
+def test_solve_json_carries_the_certified_lower_bound(capsys):
+    args = ["solve", "--manipulator", "thesis-planar-4dof", "--method", "reference-certified"]
+    assert main([*args, "--target", "4.1014,5.3679", "--json"]) == 0
+    record = json.loads(capsys.readouterr().out)
+    assert record["lower_bound"] <= record["objective_value"]
+    assert 0 <= record["certified_gap"] <= 1e-8

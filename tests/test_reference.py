@@ -89,7 +89,8 @@ def test_runner_grades_methods_against_the_reference(tmp_path, registered):
 def test_a_reference_grades_only_where_it_certifies(thesis):
     from bench.manipulator import MANIPULATORS
 
-    assert reference.reference_for("position", "potential", thesis).name == "reference-global"
+    assert reference.reference_for("position", "potential", thesis).name == "reference-certified"
+    assert reference.reference_for("position", "force-norm", thesis).name == "reference-global"
     rprr = MANIPULATORS.create("3-rprr")
     assert not rprr.chart_names
     # without a chart the global search is an uncertified multistart: no grade
@@ -135,11 +136,12 @@ def test_position_references_never_depend_on_the_graded_answers(thesis):
     sensible = np.tile(q0, (steps, 1))
     shifted = sensible + np.where(turns, 2000 * np.pi, 0.0)
     hostile = np.full((steps, thesis.n_joints), 1e6)
-    values = [
-        reference.reference_values(thesis, trajectory, "position", potential, q, None, start=q0)
+    tables = [
+        reference.reference_table(thesis, trajectory, "position", potential, q, None, start=q0)
         for q in (sensible, shifted, hostile)
     ]
-    assert values[0][1].startswith("reference-global")
+    values = [(table["value"], name) for table, name in tables]
+    assert values[0][1].startswith("reference-certified")
     assert np.all(np.isfinite(values[0][0]))
     for other, _ in values[1:]:
         np.testing.assert_array_equal(values[0][0], other)

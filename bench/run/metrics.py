@@ -69,7 +69,11 @@ from bench.trajectory import TaskTrajectory
 #: A limit is counted as violated beyond this slack [m or rad].
 LIMIT_TOL = 1e-9
 #: Names of the feasibility tests, in the order ``infeasible_test`` lists them.
-FEASIBILITY_TESTS = ("task", "loop", "limits", "equation", "box", "empty-box")
+FEASIBILITY_TESTS = ("task", "loop", "limits", "equation", "box", "empty-box", "drive")
+#: A position step is a jump (a change of basin) when its largest joint change is more
+#: than JUMP_FACTOR times the scenario's median one and above JUMP_MIN [m or rad].
+JUMP_FACTOR = 10.0
+JUMP_MIN = 0.05
 
 
 @dataclass(frozen=True)
@@ -182,6 +186,48 @@ def step_table(
     return cols
 
 
+def position_steps(
+    model: Manipulator, trajectory: TaskTrajectory, q: np.ndarray, start: np.ndarray | None
+) -> dict[str, np.ndarray]:
+    """Continuity of a position-level resolution, per step (NaN where undefined):
+
+    - ``joint_step`` = max_i |q_k,i - q_k-1,i| [m or rad] (revolute joints wrapped into
+      [-pi, pi)), from ``start`` (q0) at step 0;
+    - ``drive_violation`` = max_i max(0, |q_k,i - q_k-1,i| - v_i dt) [m or rad], with the
+      model's rate limits v (0 without): the step's box q_k-1 +- v dt
+      (bench.problem.position_bounds), a feasibility test where the model declares them;
+    - ``basin_jump``: the step's joint change is more than JUMP_FACTOR times the
+      scenario's median and above JUMP_MIN, a discontinuity of the resolution, which is
+      where it changes basin of the self-motion manifold.
+
+    Along independent targets every step starts from q0: no continuity (all NaN, False).
+    """
+    from bench.chart import revolute_mask
+
+    k = len(q)
+    if trajectory.independent or k == 0:
+        return {
+            "joint_step": np.full(k, np.nan),
+            "basin_jump": np.zeros(k, dtype=bool),
+        }
+    first = np.full((1, model.n_joints), np.nan) if start is None else np.asarray(start)[None]
+    prev = np.concatenate([first, q[:-1]], axis=0)
+    delta = q - prev
+    delta = np.where(revolute_mask(model), np.mod(delta + np.pi, 2 * np.pi) - np.pi, delta)
+    size = np.abs(delta)
+    with np.errstate(invalid="ignore"):
+        joint_step = np.max(size, axis=-1)
+        median = float(np.nanmedian(joint_step)) if np.isfinite(joint_step).any() else np.nan
+        jump = (joint_step > JUMP_FACTOR * median) & (joint_step > JUMP_MIN)
+    out = {"joint_step": joint_step, "basin_jump": jump}
+    reach = model.rate_limit * trajectory.dt
+    if np.any(np.isfinite(reach)):
+        with np.errstate(invalid="ignore"):
+            over = np.where(np.isfinite(reach), size - reach, 0.0)
+        out["drive_violation"] = np.maximum(0.0, np.max(over, axis=-1))
+    return out
+
+
 def equation_residual(
     model: Manipulator,
     trajectory: TaskTrajectory,
@@ -292,6 +338,8 @@ def feasibility(
         "loop": (steps["loop_residual"], tolerances.drift if integrated else tolerances.loop),
         "limits": (steps["limit_violation"], tolerances.limit),
     }
+    if "drive_violation" in steps:  # a position step's box q_{k-1} +- v dt (drive limits)
+        checks["drive"] = (steps["drive_violation"], tolerances.limit)
     k = len(steps["task_error"])
     failed = {
         name: ~(np.asarray(value, dtype=float) <= tol) for name, (value, tol) in checks.items()
@@ -347,6 +395,11 @@ def feasibility_summary(
             "task": f"task error {steps['task_error'][i]:.3g} > {out['tolerance_task']:g}",
             "loop": f"loop residual {steps['loop_residual'][i]:.3g} > {out['tolerance_loop']:g}",
             "limits": f"limit violation {steps['limit_violation'][i]:.3g} > {tolerances.limit:g}",
+            "drive": (
+                f"drive-limit violation {steps['drive_violation'][i]:.3g} > {tolerances.limit:g}"
+                if "drive_violation" in steps
+                else ""
+            ),
             "equation": (
                 f"equation residual {steps['equation_residual'][i]:.3g} > {tolerances.equation:g}"
                 if integrated
@@ -454,13 +507,24 @@ def grade(
     steps = step_table(
         model, trajectory, level, objective, resolution, feedback_gain=gain, integrator=integrator
     )
+    if level == "position":
+        steps.update(
+            position_steps(model, trajectory, resolution.q[: resolution.steps_done], start)
+        )
     steps.update(feasibility(steps, level, tolerances))
     summary = summarize(model, steps, resolution, n_steps)
     summary.update(feasibility_summary(steps, level, tolerances))
+    if level == "position":
+        summary["max_joint_step"] = (
+            float(np.nanmax(steps["joint_step"]))
+            if np.isfinite(steps["joint_step"]).any()
+            else np.nan
+        )
+        summary["basin_jumps"] = int(np.sum(steps["basin_jump"]))
     if trajectory.independent:
         summary.update(independent_summary(steps, n_steps))
     done = resolution.steps_done
-    ref_values, ref_name = reference.reference_values(
+    ref_table, ref_name = reference.reference_table(
         model,
         trajectory,
         level,
@@ -480,12 +544,22 @@ def grade(
         integrator=integrator,
         start=start,
     )
+    ref_values = ref_table["value"]
     gap = reference.optimality_gap(steps["objective_value"], ref_values)
     verdict = reference.gap_verdict(gap, steps["feasible"])
     steps["reference_value"] = ref_values
+    steps["reference_lower_bound"] = ref_table["lower_bound"]
+    steps["reference_certified_gap"] = ref_table["certified_gap"]
     steps["optimality_gap"] = gap
     steps["below_reference"] = verdict["below_reference"]
     summary["reference"] = ref_name
+    summary["reference_kind"] = reference.reference_kind(
+        reference.reference_for(level, objective.name, model), model, objective.name
+    )
+    certified = ref_table["certified_gap"]
+    summary["max_certified_gap"] = (
+        float(np.nanmax(certified)) if np.isfinite(certified).any() else np.nan
+    )
     summary["below_reference_steps"] = int(np.sum(verdict["below_reference"]))
     summary.update(reference.gap_summary(gap, verdict["graded"]) if ref_name else {})
     summary.update(

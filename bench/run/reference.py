@@ -8,10 +8,14 @@ test was in (position level: at the same task point), and reports
 
     gap_k = (phi(u_k) - phi_ref,k) / max(1, |phi_ref,k|)
 
-so a method is never graded by its own claim. Position-level references walk the
-trajectory from the framework's start configuration on their own, never from the
-method's answers, so their values are the same for every method and are cached per run directory
-(``references/KEY.npz``, checked when read; ``rrbench run --force`` rebuilds them).
+so a method is never graded by its own claim. A reference either certifies its
+answer (the optimum, or a value with a proven lower bound: the gap is to the optimum)
+or gives the best value known (``reference_kind``: the gap is "to best known").
+Position-level references walk the trajectory from the framework's start configuration
+on their own, never from the method's answers (unless the model's drive limits make
+each step's box depend on the method's state), so their values are the same for every
+method and are cached per run directory (``references/KEY.npz``, checked when read;
+``rrbench run --force`` rebuilds them).
 """
 
 from __future__ import annotations
@@ -44,20 +48,47 @@ def reference_for(
 ) -> type[Method] | None:
     """The registered reference method for (level, objective name) on ``model``, or None.
 
-    A reference counts only where it certifies its answer on the model (e.g. a
-    global search needs the model's chart); where several plugins declare the same
-    problem, the one first by name is used, so that the choice is reproducible.
+    A reference that certifies its answer on the model for the objective comes first
+    (``reference-certified`` needs the model's symbolic chart and the objective's closed
+    form); where none does, one that gives a best-known value there
+    (``reference-global``'s chart grid; see :func:`reference_kind`). Where several plugins
+    qualify, the one first by name is used, so that the choice is reproducible.
     ``declared`` is the class attribute read: ``references`` (per step) or
     ``path_references`` (the whole path, :func:`path_reference_for`).
     """
+    best_known = None
     for cls in METHODS:
         if objective in getattr(cls, declared, {}).get(level, ()):
-            if model is None or cls.certifies(model):
+            if model is None or cls.certifies(model, objective):
                 return cls
-    return None
+            if best_known is None and cls.best_known(model, objective):
+                best_known = cls
+    return best_known
 
 
-def reference_values(
+def reference_kind(cls: type[Method] | None, model: Manipulator, objective: str) -> str:
+    """ "certified" (the gap is to the optimum), "best known" (to the best value known), or ""."""
+    if cls is None:
+        return ""
+    return "certified" if cls.certifies(model, objective) else "best known"
+
+
+#: The columns of a reference table, in the order they are cached.
+COLUMNS = ("value", "lower_bound", "certified_gap")
+
+
+def follows_method(model: Manipulator, level: str, trajectory: TaskTrajectory) -> bool:
+    """Whether a position-level reference must solve from the method's states: with drive
+    limits each step's box is q_k +- v dt (bench.problem.position_bounds), which depends on
+    where the method was (not along independent targets, each solved from q0)."""
+    return (
+        level == "position"
+        and not trajectory.independent
+        and bool(np.any(np.isfinite(model.rate_limit)))
+    )
+
+
+def reference_table(
     model: Manipulator,
     trajectory: TaskTrajectory,
     level: str,
@@ -69,33 +100,40 @@ def reference_values(
     integrator: str = "explicit",
     cache_ident: str = "",
     start: np.ndarray | None = None,
-) -> tuple[np.ndarray, str]:
-    """Reference objective value at every recorded step (NaN where the reference failed).
+) -> tuple[dict[str, np.ndarray], str]:
+    """The reference at every recorded step: columns of :data:`COLUMNS` and its identity.
 
-    At the integrated levels ``q`` and ``qd`` are the states the method under test was
-    in; the step problem is rebuilt there with the same feedback gain and integrator
-    (the acceleration bounds depend on it), so the reference solves the very problem
-    the method was given. At the position level the problem at step k depends on the
-    task point x_k only, so the reference walks the trajectory on its own: from
-    ``start`` (the framework's start configuration q0; the model's initial
-    configuration if None), each step's state and warm start its own previous answer
-    (q0 again at every step of a trajectory of independent targets). Nothing of the
-    method's answers enters, so the values are the same for every method, whichever
-    is graded first. Position-level values are cached in ``cache_dir`` (see
-    :func:`_load_cached`) under a key over the model, trajectory, objective,
-    reference and their sources, and ``cache_ident`` (bench.run.metrics.grade passes the
-    scenario's source identity and grading version).
+    ``value`` is the reference's objective value (NaN where it failed); ``lower_bound``
+    and ``certified_gap`` the proven lower bound and (value - bound) / max(1, |value|)
+    where the reference states them (``reference-certified``'s step diagnostics), NaN
+    elsewhere. At the integrated levels ``q`` and ``qd`` are the states the method under
+    test was in; the step problem is rebuilt there with the same feedback gain and
+    integrator (the acceleration bounds depend on it), so the reference solves the very
+    problem the method was given. At the position level the problem at step k depends
+    on the task point x_k only, unless the model has drive limits
+    (:func:`follows_method`): then, as at the velocity level, step k is solved from the
+    method's state q_{k-1} (``start`` at step 0), in the box q_{k-1} +- v dt the method
+    had. Otherwise the reference walks the trajectory on its own: from ``start`` (the
+    framework's start configuration q0; the model's initial configuration if None), each
+    step's state and warm start its own previous answer (q0 again at every step of a
+    trajectory of independent targets). Nothing of the method's answers enters, so the
+    values are the same for every method, whichever is graded first, and are cached in
+    ``cache_dir`` (see :func:`_load_cached`) under a key over the model, trajectory,
+    objective, reference and their sources, and ``cache_ident``
+    (bench.run.metrics.grade passes the scenario's source identity and grading version).
     """
     cls = reference_for(level, objective.name, model)
-    if cls is None:
-        return np.full(len(q), np.nan), ""
-    ref = cls()
     steps = len(q)
+    empty = {c: np.full(steps, np.nan) for c in COLUMNS}
+    if cls is None:
+        return empty, ""
+    ref = cls()
     cache_path = None
+    own_walk = level == "position" and not follows_method(model, level, trajectory)
     if level == "position":
         seed = model.initial_configuration() if start is None else start
         seed = np.array(seed, dtype=float)
-    if level == "position" and cache_dir is not None:
+    if own_walk and cache_dir is not None:
         ident = json.dumps(
             [
                 model.identity,
@@ -113,18 +151,21 @@ def reference_values(
         cache_path = Path(cache_dir) / f"{key}.npz"
         cached = _load_cached(cache_path, key, steps)
         if cached is not None:
-            return cached, ref.identity
+            return dict(zip(COLUMNS, cached, strict=True)), ref.identity
     ref.prepare(model)
     n = model.n_joints
-    values = np.full(steps, np.nan)
+    table = empty
     u_prev = seed.copy() if level == "position" else np.zeros(n)
     qd = np.zeros_like(q) if qd is None else qd
     gain, scheme = feedback_gain, integrator if level == "acceleration" else "explicit"
     for k in range(steps):
-        if level == "position":  # the reference's own walk, never the method's answers
+        if own_walk:  # the reference's own walk, never the method's answers
             if trajectory.independent:
                 u_prev = seed.copy()
             state = State(u_prev.copy(), np.zeros(n))
+        elif level == "position":  # from where the method was: its box
+            state = State((seed if k == 0 else q[k - 1]).copy(), np.zeros(n))
+            u_prev = state.q.copy() if k == 0 else u_prev
         else:
             state = State(q[k], qd[k])
         sample, warm = trajectory.sample(k), u_prev.copy()
@@ -138,11 +179,14 @@ def reference_values(
         u = np.asarray(out.solution, dtype=float)
         if out.converged and u.shape == (n,) and np.all(np.isfinite(u)):
             state_q = u if level == "position" else q[k]
-            values[k] = float(objective.value(model, level, state_q, qd[k], u))
+            table["value"][k] = float(objective.value(model, level, state_q, qd[k], u))
+            diagnostics = out.diagnostics or {}
+            for column in COLUMNS[1:]:
+                table[column][k] = float(diagnostics.get(column, np.nan))
             u_prev = u
     if cache_path is not None:
-        _store(cache_path, key, values)
-    return values, ref.identity
+        _store(cache_path, key, np.stack([table[c] for c in COLUMNS]))
+    return table, ref.identity
 
 
 def _store(cache_path: Path, key: str, values: np.ndarray) -> None:
@@ -163,12 +207,16 @@ def _digest(values: np.ndarray) -> str:
     return hashlib.sha256(np.ascontiguousarray(values, dtype=float).tobytes()).hexdigest()
 
 
-def _load_cached(path: Path, key: str, steps: int) -> np.ndarray | None:
-    """The cached reference values at ``path``, or None to recompute them.
+def _load_cached(
+    path: Path, key: str, steps: int, rows: int | None = len(COLUMNS)
+) -> np.ndarray | None:
+    """The cached reference table at ``path``, shape (rows, steps) (a step reference's
+    COLUMNS; ``rows`` None: shape (steps,), a path reference's value), or None to
+    recompute it.
 
-    A cache file holds the values, its key and the sha256 of the values: one whose
-    key is not the file's name, whose values do not match their digest (edited by
-    hand, half written) or have the wrong length is not used (and is overwritten).
+    A cache file holds the table, its key and the sha256 of the table: one whose key is
+    not the file's name, whose table does not match its digest (edited by hand, half
+    written) or has the wrong shape is not used (and is overwritten).
     """
     if not path.exists():
         return None
@@ -181,7 +229,8 @@ def _load_cached(path: Path, key: str, steps: int) -> np.ndarray | None:
             ok = str(data["key"]) == key == path.stem and str(data["digest"]) == _digest(values)
     except (OSError, ValueError, KeyError, EOFError):
         return None
-    return values if ok and values.shape == (steps,) else None
+    shape = (steps,) if rows is None else (rows, steps)
+    return values if ok and values.shape == shape else None
 
 
 def optimality_gap(values: np.ndarray, reference: np.ndarray) -> np.ndarray:
@@ -283,7 +332,7 @@ def path_reference_integral(
         )
         key = "path-" + hashlib.sha256(ident.encode()).hexdigest()[:20]
         cache_path = Path(cache_dir) / f"{key}.npz"
-        cached = _load_cached(cache_path, key, 1)
+        cached = _load_cached(cache_path, key, 1, rows=None)
         if cached is not None:
             return float(cached[0]), ref.identity
     resolution = Method.resolve(ref, model, trajectory, level, objective, start)

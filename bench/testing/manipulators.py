@@ -25,7 +25,13 @@ Manipulator checks (:func:`iter_manipulator_checks`; the options of
   energy along the manifold, tau_a = dU/dq_a (virtual work);
 - ``power``: along smooth motions on the loop-closure manifold
   (:func:`manifold_motion`), the actuator power tau_a . qd_a (7.108) equals
-  d(KE + PE)/dt (:func:`energy_rate`), which checks M, C, G and W together.
+  d(KE + PE)/dt (:func:`energy_rate`), which checks M, C, G and W together;
+- ``chart enclosures`` (a model with a symbolic chart, ``chart_expressions``): the
+  symbolic chart agrees with ``chart`` at random points, and the interval enclosures
+  compiled from it (bench.chart.Enclosure, for every position-level objective with a
+  closed form) contain the objective, the bounded joints and their chart derivatives
+  (central differences) at random points of random chart boxes: the bounds that
+  ``reference-certified`` proves its lower bound with are never exceeded.
 """
 
 from __future__ import annotations
@@ -39,7 +45,7 @@ import numpy as np
 
 from bench.manipulator import Manipulator
 from bench.params import canonical_name
-from bench.testing.checks import Check, _fail, _require, run_checks
+from bench.testing.checks import Check, CheckSkipped, _fail, _require, run_checks
 from bench.testing.declarations import (
     _check_declaration,
     _identity_checks,
@@ -72,6 +78,7 @@ DEFAULT_TOLERANCES: dict[str, tuple[float, float | None]] = {
     "active task jacobian": (1e-6, 1e-7),
     "static forces": (1e-6, 1e-6),
     "power": (1e-6, None),
+    "chart enclosures": (1e-12, 1e-9),
 }
 #: The tolerances the built-in models' tests hold them to (``tolerances=BUILTIN_TOLERANCES``):
 #: an order of magnitude tighter than the defaults, which leave room for a plugin's own
@@ -532,6 +539,84 @@ def _power(under: _ModelUnderTest) -> None:
 
 
 #: The manipulator checks after the identity ones, in order: (name, check).
+def _chart_enclosures(under: _ModelUnderTest) -> None:
+    import sympy as sp
+
+    from bench.chart import enclosure_of
+    from bench.objectives import OBJECTIVES
+
+    model, label = under.model, under.label
+    if not model.chart_names:
+        raise CheckSkipped("the model has no chart")
+    r = len(model.chart_names)
+    target_symbols = sp.symbols(f"_x0:{model.task_dim}", real=True)
+    coord_symbols = sp.symbols(f"_c0:{r}", real=True)
+    try:
+        exprs = model.chart_expressions(target_symbols, coord_symbols)
+    except NotImplementedError:
+        raise CheckSkipped("the model gives no symbolic chart") from None
+    rtol, atol = under.options.tolerance("chart enclosures")
+    rng = np.random.default_rng(under.options.seed)
+    target = model.task(under.closed)
+    bounds = np.asarray(model.chart_bounds, dtype=float)
+    coords = bounds[:, 0] + rng.random((16, r)) * (bounds[:, 1] - bounds[:, 0])
+    expected = model.chart(target, coords)
+    chart = sp.lambdify([*target_symbols, *coord_symbols], list(exprs), "numpy")
+    got = np.stack([np.broadcast_to(v, len(coords)) for v in chart(*target, *coords.T)], -1)
+    revolute = np.array([j.kind == "revolute" for j in model.joints])
+    diff = np.where(revolute, np.angle(np.exp(1j * (got - expected))), got - expected)
+    _require(
+        np.all(np.abs(diff) <= 1e-9 * (1 + np.abs(expected))),
+        label,
+        "chart enclosures",
+        f"chart_expressions differ from chart by {float(np.max(np.abs(diff))):.3g}",
+    )
+    names = [n for n in OBJECTIVES.names() if "position" in OBJECTIVES.get(n).levels]
+    objectives = [OBJECTIVES.create(n) for n in names]
+    objectives = [o for o in objectives if o.expression(model, "position") is not None]
+    if not objectives:
+        raise CheckSkipped("no position-level objective has a closed form")
+    boxes, points, h = 12, 24, 1e-6
+    centre = bounds[:, 0] + rng.random((boxes, r)) * (bounds[:, 1] - bounds[:, 0])
+    half = 10.0 ** rng.uniform(-4, -0.5, size=(boxes, r))
+    lo, hi = centre - half, centre + half
+    inside = lo[:, None, :] + rng.random((boxes, points, r)) * (hi - lo)[:, None, :]
+    steps = h * np.eye(r)
+    for objective in objectives:
+        enc = enclosure_of(model, objective)
+        out = enc(target, lo, hi)
+
+        def values(c: np.ndarray, objective: Any = objective) -> np.ndarray:
+            q = model.chart(target, c)
+            return np.asarray(objective.value(model, "position", q, None, q), dtype=float)
+
+        def joints(c: np.ndarray, enc: Any = enc) -> np.ndarray:
+            return model.chart(target, c)[..., enc.limited]
+
+        def central(fun: Callable[[np.ndarray], np.ndarray]) -> np.ndarray:
+            return np.stack([(fun(inside + e) - fun(inside - e)) / (2 * h) for e in steps], -1)
+
+        samples = {
+            "f": values(inside),
+            "q": joints(inside),
+            "df": central(values),
+            "dq": central(joints),
+        }
+        for key, sample in samples.items():
+            enclosed = out[key][:, :, None]  # (2, boxes, 1, ...) against (boxes, points, ...)
+            slack = rtol * np.abs(sample) + atol
+            if key in ("df", "dq"):  # central differences: truncation h^2 and rounding / h
+                slack = 1e-5 * (1 + np.abs(sample))
+            outside = (sample < enclosed[0] - slack) | (sample > enclosed[1] + slack)
+            _require(
+                not outside.any(),
+                label,
+                "chart enclosures",
+                f"{objective.identity}: {int(outside.sum())} sampled values of {key} lie "
+                "outside their interval enclosure",
+            )
+
+
 _MANIPULATOR_CHECKS: tuple[tuple[str, Callable[[_ModelUnderTest], None]], ...] = (
     ("joints", _joints),
     ("limits", _limits),
@@ -559,6 +644,7 @@ _MANIPULATOR_CHECKS: tuple[tuple[str, Callable[[_ModelUnderTest], None]], ...] =
     ("active task jacobian", _active_task_jacobian),
     ("static forces", _static_forces),
     ("power", _power),
+    ("chart enclosures", _chart_enclosures),
 )
 
 
