@@ -17,7 +17,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from bench.core import FAILED, LEVELS, STOPPED, Status
+from bench.core import FAILED, LEVELS, STOPPED, Status, inert
 from bench.errors import ConfigError, RRBenchError
 from bench.run.executors import DEFAULT_EXECUTOR, EXECUTORS
 
@@ -130,6 +130,14 @@ def _parser() -> argparse.ArgumentParser:
         "--wait",
         action="store_true",
         help="if another run is writing into --out, wait for it to end instead of refusing",
+    )
+    p.add_argument(
+        "--sandbox",
+        action="store_true",
+        help=(
+            "workers may write only their scratch directory and open no network connection "
+            "(Linux: Landlock, and seccomp where available; refused where the kernel cannot)"
+        ),
     )
 
     p = sub.add_parser("show", help="print the summary table of a run directory")
@@ -277,7 +285,7 @@ def _cell(value: object) -> str:
         return f"{float(value):.3g}" if math.isfinite(float(value)) else "-"
     if isinstance(value, (int, np.integer)) and not isinstance(value, bool):
         return str(int(value))
-    text = str(value)
+    text = inert(value)  # a plugin's text: no control character reaches the terminal
     return "-" if text in ("nan", "None", "") else text
 
 
@@ -372,9 +380,9 @@ def not_ok_summary(summary: Any, width: int | None = None) -> str:
     lines = ["", f"not ok ({len(bad)} of {len(summary)}):"]
     several = "manipulator" in summary and summary["manipulator"].nunique() > 1
     for r in bad:
-        head = f"  {r['status']}: {r['method']} {r['level']}/{r['objective']}"
+        head = inert(f"  {r['status']}: {r['method']} {r['level']}/{r['objective']}")
         if several:
-            head += f" on {r['manipulator']}"
+            head += inert(f" on {r['manipulator']}")
         text = f"{head}: {_cell(r.get('reason', ''))}"
         lines += textwrap.wrap(text, width, subsequent_indent="      ", break_on_hyphens=False)
     return "\n".join(lines) + "\n"
@@ -442,12 +450,12 @@ def verdict_warnings(summary: Any) -> list[str]:
 def _record_report_time(out: Path, seconds: float) -> str:
     """Record the report's time [s] in the run's environment.json (``report_time``)
     and say it, with its ratio to the run's scenario time (``wall_time``)."""
+    from bench.files import atomic_write
+
     path = out / "environment.json"
     env = json.loads(path.read_text())
     env["report_time"] = seconds
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(env, indent=2))
-    tmp.replace(path)
+    atomic_write(path, json.dumps(env, indent=2))
     wall = env.get("wall_time")
     if isinstance(wall, (int, float)) and wall > 0:
         return f"{seconds:.1f} s, {seconds / wall:.2f} of the scenarios' {wall:.1f} s"
@@ -501,6 +509,7 @@ def _run(args: argparse.Namespace) -> int:
         executor=executor,
         timeout=args.timeout,
         wait=args.wait,
+        sandbox=args.sandbox,
     )
     from bench.report.suites import terminal_tables
 
@@ -508,7 +517,7 @@ def _run(args: argparse.Namespace) -> int:
     print(terminal_tables(out), end="")
     print(not_ok_summary(summary), end="")
     for line in verdict_warnings(summary):
-        print(f"rrbench: warning: {line}", file=sys.stderr)
+        print(f"rrbench: warning: {inert(line)}", file=sys.stderr)
     loaded = load_warning(json.loads(summary.attrs.get("environment", "{}")))
     if loaded:
         print(f"rrbench: warning: {loaded}", file=sys.stderr)
@@ -548,7 +557,8 @@ def _show(args: argparse.Namespace) -> int:
         import shutil
 
         width = shutil.get_terminal_size((100, 24)).columns
-        print(summary.to_string(index=False, line_width=width, max_colwidth=width // 3))
+        text = summary.to_string(index=False, line_width=width, max_colwidth=width // 3)
+        print(inert(text))
     else:
         from bench.report.suites import terminal_tables
 
@@ -720,7 +730,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             return compare_main(args)
         return _solve(args)
     except RRBenchError as exc:
-        print(f"rrbench: error: {exc}", file=sys.stderr)
+        print(f"rrbench: error: {inert(exc)}", file=sys.stderr)
         return 2
     except BrokenPipeError:  # output piped into a pager or `head` that closed early
         sys.stderr.close()

@@ -7,10 +7,14 @@ The generated source is plain numpy, written to a cache directory as a Python
 module, so that a warm start imports it without touching sympy.
 
 Integrity: the first line of a cache entry records its key, the sha256 of the
-expressions it was generated from (:func:`expression_hash`) and the sha256 of the
-rest of its text. An entry is used only if its key is the one asked for and its
-text matches its hash (one edited constant does not), and it is executed from
-that verified text; otherwise it is rebuilt. The expression hash is checked only
+expressions it was generated from (:func:`expression_hash`), the sha256 of the
+rest of its text and a keyed digest of the three (HMAC-SHA256 under the user's key,
+:func:`bench.files.keyed_digest`). An entry is used only if its key is the one asked
+for, its text matches its hash (one edited constant does not) and its keyed digest
+holds (an entry rewritten with its plain hashes recomputed, by a process without the
+user's key, does not), and it is executed from that verified text; otherwise it is
+rebuilt. A process without the key (a worker under ``--sandbox``, which can write no
+cache either) checks the plain hashes only. The expression hash is checked only
 when asked (``RRBENCH_CODEGEN_VERIFY=1``, or ``verify=True``): that costs the
 derivation a cache exists to avoid, and the key already hashes every source the
 expressions come from.
@@ -30,12 +34,13 @@ import hashlib
 import importlib.util
 import os
 import sys
-import tempfile
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import ModuleType
 from typing import Any
+
+from bench.files import atomic_write, keyed_digest, read_no_link, secret, verify_digest
 
 #: Bump when the generated code changes shape, so that old caches are not reused.
 CODEGEN_VERSION = "1"
@@ -180,17 +185,34 @@ def _text_hash(text: str) -> str:
 
 def _with_header(key: str, expressions: str, source: str) -> str:
     """``source`` preceded by its integrity line (see the module docstring)."""
-    line = f"{HEADER_PREFIX} key={key} expressions={expressions} text={_text_hash(source)}"
+    text = _text_hash(source)
+    mac = keyed_digest("codegen", key, expressions, text) or "-"
+    line = f"{HEADER_PREFIX} key={key} expressions={expressions} text={text} mac={mac}"
     return f"{line}\n{source}"
 
 
-def _verified(text: str, key: str) -> tuple[str, str] | None:
-    """(expression hash, body) of a cache entry whose header holds, else None."""
+def _verified(text: str, key: str, keyed: bool = True) -> tuple[str, str] | None:
+    """(expression hash, body) of a cache entry whose header holds, else None.
+
+    The header holds when its key is ``key``, the body's sha256 is its ``text`` and,
+    where this process has the user's key (:func:`bench.files.secret`) and ``keyed`` (an
+    entry of the cache, not one shipped with the package), its ``mac`` is the keyed
+    digest of key, expression hash and text hash: an entry rewritten with its plain
+    hashes recomputed, by a process without the user's key, does not hold.
+    """
     head, _, body = text.partition("\n")
     fields = dict(f.split("=", 1) for f in head.split()[2:] if "=" in f)
     if not head.startswith(HEADER_PREFIX + " ") or fields.get("key") != key:
         return None
     if fields.get("text") != _text_hash(body) or "expressions" not in fields:
+        return None
+    if (
+        keyed
+        and secret() is not None
+        and not verify_digest(
+            fields.get("mac"), "codegen", key, fields["expressions"], fields["text"]
+        )
+    ):
         return None
     return fields["expressions"], body
 
@@ -236,8 +258,10 @@ def load_or_build(
     expected = expression_hash(functions) if functions is not None else None
     for place in (path, SHIPPED / name):  # the cache, then the package's own entries
         try:
-            text = place.read_text()
-            entry = _verified(text, key)
+            text = read_no_link(place).decode("utf-8")  # a link is not read
+            # the cache's entries carry the user's keyed digest; the package's own are
+            # installed code, trusted as the rest of the package
+            entry = _verified(text, key, keyed=place == path)
         except (OSError, UnicodeDecodeError):
             continue
         if entry is None or (expected is not None and entry[0] != expected):
@@ -253,11 +277,13 @@ def load_or_build(
     functions = build() if functions is None else functions
     source = generate_source(functions, header=f"key {key}")
     text = _with_header(key, expression_hash(functions), source)
-    directory.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=directory, suffix=".tmp")
-    with os.fdopen(fd, "w") as handle:
-        handle.write(text)
-    os.replace(tmp, path)
+    try:
+        directory.mkdir(parents=True, exist_ok=True)  # the user's cache may be a link
+        if os.path.islink(path):  # a link where the entry goes: removed, never written through
+            os.unlink(path)
+        atomic_write(path, text)
+    except OSError:  # a read-only cache (a sandboxed worker): used from memory, not kept
+        pass
     module = _import_text(text, path, module_name)
     sys.modules[module_name] = module
     _remember(name, text)

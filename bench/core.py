@@ -1,4 +1,5 @@
-"""The benchmark's vocabulary: scenario statuses and resolution levels (no numpy).
+"""The benchmark's vocabulary: scenario statuses and resolution levels, and the one rule
+for printing a plugin's text on a terminal (:func:`inert`) (no numpy).
 
 Modules that only need these names (parsing a config, reading a run's tables,
 the CLI's summary) import them from here, without loading the model layer.
@@ -11,6 +12,7 @@ whichever side wrote them.
 from __future__ import annotations
 
 import enum
+import re
 
 #: The resolution levels, in order: the level's unknown is the configuration q
 #: (position), the joint rates qd (velocity) or the joint accelerations qdd
@@ -51,3 +53,19 @@ STOPPED: tuple[Status, ...] = (Status.ERROR, Status.DIVERGED, Status.INVALID, St
 #: broke or hung. They are not cached (running again may give another answer) and
 #: make ``rrbench run`` exit with status 1. ``diverged`` is a result.
 FAILED: tuple[Status, ...] = (Status.ERROR, Status.INVALID, Status.TIMEOUT)
+
+
+#: Characters a terminal would act on rather than show: the C0 controls but newline and
+#: tab, DEL, the C1 controls (CSI among them) and the bidirectional overrides and
+#: isolates (which reorder what is shown).
+_ACTIVE = re.compile("[\x00-\x08\x0b-\x1f\x7f-\x9f\u202a-\u202e\u2066-\u2069]")
+
+
+def inert(text: object) -> str:
+    """``text`` (any value, as ``str``) safe to print on a terminal: every character of
+    :data:`_ACTIVE` written as its Python escape (ESC as ``\\x1b``, U+202E as
+    ``\\u202e``), so that a name or reason cannot move the cursor, recolour, retitle or
+    clear the terminal, or reorder the line; newline and tab stay."""
+    return _ACTIVE.sub(
+        lambda m: repr(m.group())[1:-1], str.__str__(text) if isinstance(text, str) else str(text)
+    )

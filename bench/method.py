@@ -436,12 +436,17 @@ def _exception_text(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {text[:MESSAGE_LIMIT]}"
 
 
+#: Largest iteration or evaluation count a step may report (the int64 columns hold it).
+COUNT_LIMIT = 2**53
+
+
 def _check_result(out: object, n: int) -> tuple[np.ndarray, str] | str:
     """The solution (real, shape (n,)) and message of a step's answer, or why it is invalid.
 
     ``solution`` must be real numbers (a complex or string array is refused, not
-    cast), ``converged`` a bool, ``iterations`` and ``evaluations`` integers, and
-    ``message`` a string (cut to :data:`MESSAGE_LIMIT` characters).
+    cast), ``converged`` a bool, ``iterations`` and ``evaluations`` integers in
+    [0, :data:`COUNT_LIMIT`], and ``message`` a string (a subclass is copied to a plain
+    ``str``; cut to :data:`MESSAGE_LIMIT` characters).
     """
     import numbers
 
@@ -463,9 +468,12 @@ def _check_result(out: object, n: int) -> tuple[np.ndarray, str] | str:
         value = getattr(out, name)
         if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral):
             return f"{name} must be an integer, got {type(value).__name__}"
+        if not 0 <= int(value) <= COUNT_LIMIT:
+            shown = f"{int(value)}" if abs(int(value)) < 10**12 else f"{float(value):.3g}"
+            return f"{name} must be a count in [0, {COUNT_LIMIT}], got {shown}"
     if not isinstance(out.message, str):
         return f"message must be a string, got {type(out.message).__name__}"
-    message = out.message
+    message = str.__str__(out.message)  # a plain str: a subclass's methods never run again
     if len(message) > MESSAGE_LIMIT:
         message = message[:MESSAGE_LIMIT] + f"... [{len(message) - MESSAGE_LIMIT} more characters]"
     return raw.astype(float), message

@@ -54,7 +54,8 @@ def model_entries(identities: Sequence[str]) -> dict[str, str]:
 def ship(identities: Sequence[str] | None = None, directory: Path = codegen.SHIPPED) -> list[Path]:
     """Write the entries of ``identities`` (default: :func:`default_models`) into
     ``directory`` (default: the package's :data:`bench.codegen.SHIPPED`), removing any other entry
-    there; the paths written."""
+    there; the paths written. Their keyed digest is left out (``mac=-``): shipped
+    entries are installed code, checked by their plain hashes only."""
     entries = model_entries(default_models() if identities is None else identities)
     directory.mkdir(parents=True, exist_ok=True)
     for old in directory.glob("*.py"):
@@ -63,7 +64,9 @@ def ship(identities: Sequence[str] | None = None, directory: Path = codegen.SHIP
     written = []
     for name, text in sorted(entries.items()):
         path = directory / name
-        path.write_text(text)
+        head, _, body = text.partition("\n")  # no digest under this machine's user key
+        head = " ".join("mac=-" if f.startswith("mac=") else f for f in head.split())
+        path.write_text(f"{head}\n{body}")
         written.append(path)
     return written
 

@@ -369,7 +369,7 @@ def test_the_shipped_entries_are_those_of_the_default_models_and_verify():
     assert sorted(files) == sorted(wanted), "stale: run python -m bench.shipped"
     for name, text in files.items():
         key = name.rsplit("_", 1)[1].removesuffix(".py")
-        assert codegen._verified(text, key) is not None, name
+        assert codegen._verified(text, key, keyed=False) is not None, name
 
 
 def test_a_first_run_loads_the_shipped_models_without_sympy(tmp_path, monkeypatch):
@@ -401,3 +401,50 @@ def test_verify_rederives_a_shipped_entry_and_accepts_it(tmp_path, monkeypatch):
     # re-derived, the same expressions: the shipped entry is used, none is written
     assert Path(model._generated.__file__).parent == codegen.SHIPPED
     assert not (tmp_path / "empty-cache").exists()
+
+
+def _forged(good: str, key: str) -> str:
+    """``good`` with one constant changed and its plain hashes recomputed, as a plugin
+    without the user's key can: the expression hash kept, the text hash redone."""
+    head, _, body = good.partition("\n")
+    body = body.replace("2 * q_1", "3 * q_1").replace("2*q_1", "3*q_1")
+    fields = dict(f.split("=", 1) for f in head.split()[2:])
+    text = codegen._text_hash(body)
+    line = f"{codegen.HEADER_PREFIX} key={key} expressions={fields['expressions']} text={text}"
+    return f"{line} mac={fields['mac']}\n{body}"
+
+
+@pytest.mark.parametrize("verify", ["0", "1"])
+def test_an_entry_rewritten_with_its_plain_hashes_recomputed_is_rebuilt(cache, monkeypatch, verify):
+    monkeypatch.setenv(codegen.VERIFY_ENV, verify)
+    key, path, build, good = _built_once(cache)
+    assert " mac=" in good.partition("\n")[0] and " mac=-" not in good
+    path.write_text(_forged(good, key))
+    assert codegen._verified(_forged(good, key), key) is None  # the keyed digest fails
+    module = load_or_build(key, "cgtest", build)
+    np.testing.assert_allclose(module.f([2.0, 3.0]), [6.0, 8.0])  # not the forged 3 * q_1
+    assert path.read_text() == good
+
+
+def test_a_linked_entry_is_not_read_nor_written_through(cache, tmp_path):
+    key, path, build, good = _built_once(cache)
+    victim = tmp_path / "victim.py"
+    victim.write_text(good)  # a valid entry, elsewhere
+    path.unlink()
+    path.symlink_to(victim)
+    module = load_or_build(key, "cgtest", build)
+    assert build.calls == 2  # the link is not read as a cache hit
+    np.testing.assert_allclose(module.f([2.0, 3.0]), [6.0, 8.0])
+    assert not path.is_symlink() and victim.read_text() == good
+
+
+def test_a_cache_directory_that_is_a_link_is_used(tmp_path, monkeypatch):
+    real = tmp_path / "real-cache"
+    real.mkdir()
+    (tmp_path / "cache").symlink_to(real)  # ~/.cache on another disk, say
+    monkeypatch.setenv("RRBENCH_CACHE_DIR", str(tmp_path / "cache"))
+    key = source_key("test_codegen", uuid.uuid4().hex)
+    module = load_or_build(key, "cgtest", _Build())
+    np.testing.assert_allclose(module.f([2.0, 3.0]), [6.0, 8.0])
+    assert list(real.glob(f"cgtest_{key}.py"))
+    del sys.modules[module.__name__]

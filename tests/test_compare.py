@@ -211,3 +211,41 @@ def test_damaged_or_missing_run_file_is_one_line_and_exit_2(runs, tmp_path, caps
 def test_bad_threshold_is_a_user_error(runs, capsys):
     assert main(["compare", str(runs / "a"), str(runs / "b"), "--max-gap-drop", "nan"]) == 2
     assert "--max-gap-drop" in capsys.readouterr().err
+
+
+def _fails(a, b, capsys) -> str:
+    code = main(["compare", str(a), str(b), "--fail-on-regression", "--time-factor", "inf"])
+    out = capsys.readouterr().out
+    assert code == 1, out
+    return out
+
+
+def test_fail_on_regression_fails_closed_on_a_dropped_scenario(runs, capsys):
+    out = _fails(runs / "c", runs / "a", capsys)  # A's slsqp[ftol=1e-12] is not in B
+    assert "dropped (only in A): slsqp[ftol=1e-12]" in out
+    assert compare_runs(runs / "c", runs / "a").failed
+
+
+def test_fail_on_regression_fails_closed_on_a_metric_lost_to_nan(runs, tmp_path, capsys):
+    lost = _copy(runs / "a", tmp_path / "lost")
+    summary = pd.read_parquet(lost / "summary.parquet")
+    summary["gap_within_1e-06"] = np.nan
+    summary["objective_integral"] = np.nan
+    summary.to_parquet(lost / "summary.parquet", index=False)
+    out = _fails(runs / "a", lost, capsys)
+    assert "no value in B for objective integral, gap_within_1e-06" in out
+    # the other way round (measured only in the new run) is not a regression
+    assert main(["compare", str(lost), str(runs / "a"), "--fail-on-regression",
+                 "--time-factor", "inf"]) == 0  # fmt: skip
+
+
+def test_fail_on_regression_fails_closed_when_no_scenario_is_shared(runs, tmp_path, capsys):
+    other = _copy(runs / "a", tmp_path / "other")
+    summary = pd.read_parquet(other / "summary.parquet")
+    summary["seed"] = 7
+    summary.to_parquet(other / "summary.parquet", index=False)
+    steps = pd.read_parquet(other / "steps.parquet")
+    steps["seed"] = 7
+    steps.to_parquet(other / "steps.parquet", index=False)
+    out = _fails(runs / "a", other, capsys)
+    assert "no scenario in common" in out

@@ -709,3 +709,36 @@ def test_a_run_without_motion_records_is_drawn_from_its_model(run_dir, tmp_path)
     assert a is not None and b is not None
     assert np.allclose(a.points, b.points, atol=1e-8) and np.array_equal(a.steps, b.steps)
     assert render.section_html(old, "scenario-1") == render.section_html(new, "scenario-1")
+
+
+def test_no_star_is_won_on_a_difference_the_tolerance_allows(run_dir):
+    run = load.load_run(run_dir)
+    summary = run.summary.iloc[[0, 0, 0]].reset_index(drop=True)  # one problem, three rows
+    summary.loc[:, "status"] = "ok"
+    # an answer moved 9.99e-7 along the descent direction gains 1.5e-7 on 735.1 J s
+    summary.loc[:, "objective_integral"] = [735.1, 735.1 - 1.5e-7, 735.2]
+    summary.loc[:, "max_task_error"] = [3e-12, 9.99e-7, 2e-6]
+    run.summary = summary
+    best = report_html.best_cells(run)
+    assert best["objective_integral"] == {0, 1}  # tied within the tolerance; not the third
+    assert best["max_task_error"] == {0, 1}  # both meet 1e-6: neither wins on the other
+    summary.loc[1, "objective_integral"] = 735.1 * (1 - 1e-5)  # beyond the tolerance
+    assert report_html.best_cells(run)["objective_integral"] == {1}
+
+
+def test_a_hostile_figure_fragment_runs_nothing_in_the_page(run_dir):
+    from bench.report.sanitize import sanitize_figure
+
+    run = load.load_run(run_dir)
+    sections = render.render_sections(run)
+    drawn = [f for parts in sections.values() for f in parts]
+    assert drawn and all(sanitize_figure(f) == f for f in drawn)  # ours pass unchanged
+    clean = report_html.page(run, sections)
+    hostile = '<script>alert("cached")</script><svg onload="alert(2)"><foreignObject>'
+    hostile += '<img src=x onerror="alert(3)"></foreignObject></svg>'
+    poisoned = report_html.page(
+        run, {sid: [f + hostile for f in parts] for sid, parts in sections.items()}
+    )
+    assert not any(m in poisoned for m in ('alert("cached")', "alert(2)", "alert(3)"))
+    assert poisoned.count("<script") == clean.count("<script")
+    assert "foreignObject" not in poisoned and "onload=" not in poisoned

@@ -468,7 +468,10 @@ def test_force_rebuilds_a_forged_reference_cache(tmp_path, executor):
 def test_a_reference_cache_entry_is_checked_when_read(tmp_path):
     values = np.array([[1.0, 2.0, 3.0], [0.9, 1.9, 2.9], [0.1, 0.05, 0.03]])
     path = tmp_path / "abc.npz"
+    # the plain digest alone, as a plugin without the user's key can write it: not used
     np.savez(path, values=values, key=np.array("abc"), digest=np.array(reference._digest(values)))
+    assert reference._load_cached(path, "abc", 3) is None
+    reference._store(path, "abc", values)  # signed with the user's key
     np.testing.assert_array_equal(reference._load_cached(path, "abc", 3), values)
     assert reference._load_cached(path, "abc", 4) is None  # another length
     assert reference._load_cached(path, "xyz", 3) is None  # another key

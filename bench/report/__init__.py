@@ -50,7 +50,12 @@ def render_html(run: Run) -> str:
 
 def write_report(run_dir: Path, out: Path | None = None) -> Path:
     """Write the HTML report of ``run_dir`` (default ``run_dir/report.html``); its path."""
+    from bench.files import refuse_link
+
     path = Path(out) if out is not None else Path(run_dir) / "report.html"
+    refuse_link(path)  # a link is refused (one line), never written through
+    for stale in path.parent.glob(f".{path.name}.*tmp"):
+        refuse_link(stale)
     if path.is_dir():
         raise ConfigError("--out", f"{path} is a directory; give the report's file name")
     from bench.report.load import load_run
@@ -58,12 +63,9 @@ def write_report(run_dir: Path, out: Path | None = None) -> Path:
     run = load_run(run_dir)
     text = render_html(run)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    try:
-        tmp.write_text(text, encoding="utf-8")
-        tmp.replace(path)
-    finally:
-        tmp.unlink(missing_ok=True)  # no temporary file left behind if the rename failed
+    from bench.files import atomic_write
+
+    atomic_write(path, text)  # a new temporary file, renamed: nothing written through a link
     return path
 
 

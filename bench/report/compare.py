@@ -27,8 +27,10 @@ scenario:
   not (runs made before CPU time was recorded: wall time).
 
 With ``--fail-on-regression`` the command exits 1 when some common scenario
-regressed beyond the thresholds of :class:`Thresholds` (see there), else 0; the
-scenarios found in only one of the runs are listed and never count as a
+regressed beyond the thresholds of :class:`Thresholds` (see there), and it fails
+closed: also when a scenario of A is missing from B (dropped), when a metric finite
+in A is NaN in B (not measured is not better) and when the runs share no scenario
+(nothing was compared); else 0. A scenario found only in B is listed, never a
 regression. A run directory whose tables are missing or unreadable is a user
 error (exit 2, one line naming the file).
 """
@@ -44,7 +46,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from bench.core import STOPPED, Status
+from bench.core import STOPPED, Status, inert
 from bench.errors import RRBenchError
 
 #: Scenario columns that together are a scenario's identity (its label is derived from them).
@@ -122,6 +124,12 @@ class Comparison:
     def regressed(self) -> list[ScenarioComparison]:
         return [c for c in self.common if c.regressions]
 
+    @property
+    def failed(self) -> bool:
+        """What ``--fail-on-regression`` exits 1 on: a regression, a scenario of A that B
+        dropped, or no scenario in common."""
+        return bool(self.regressed or self.only_in_a or not self.common)
+
     def as_dict(self) -> dict[str, Any]:
         """A JSON-ready dict (NaN written as null)."""
         return _nan_to_none(
@@ -140,6 +148,7 @@ class Comparison:
                 "only_in_a": self.only_in_a,
                 "only_in_b": self.only_in_b,
                 "regressions": len(self.regressed),
+                "failed": self.failed,
             }
         )
 
@@ -288,6 +297,17 @@ def compare_scenario(
     )
 
     found = []
+    lost = [
+        name
+        for name, (va, vb) in (
+            ("objective integral", integral),
+            ("feasible fraction", feasible),
+            *gaps.items(),
+        )
+        if math.isfinite(va) and not math.isfinite(vb)
+    ]
+    if lost:  # measured in A, not in B: fail closed
+        found.append("no value in B for " + ", ".join(lost))
     if _rank(status[1]) > _rank(status[0]):
         found.append(f"status {status[0]} -> {status[1]}")
     if feasible[1] < feasible[0]:  # NaN on either side compares False: not judged
@@ -416,7 +436,10 @@ def format_comparison(comparison: Comparison, width: int | None = None) -> str:
         lines.append("no scenario in common")
     for c in comparison.regressed:
         lines.extend(prose(f"regressed: {c.label}: " + "; ".join(c.regressions)))
-    for title, labels in (("only in A", comparison.only_in_a), ("only in B", comparison.only_in_b)):
+    for title, labels in (
+        ("dropped (only in A)", comparison.only_in_a),
+        ("only in B", comparison.only_in_b),
+    ):
         for label in labels:
             lines.extend(prose(f"{title}: {label}"))
     changed = sum(c.key_changed for c in common)
@@ -429,7 +452,7 @@ def format_comparison(comparison: Comparison, width: int | None = None) -> str:
         f"objective rise > {t.objective_rise:g} relative, time ratio > 1 + "
         f"{t.time_factor:g} x noise band"
     )
-    return "\n".join(lines)
+    return inert("\n".join(lines))  # labels and statuses are plugin text
 
 
 COMPARE_EPILOG = """\
@@ -446,10 +469,13 @@ regression thresholds (with --fail-on-regression, exit 1 if any common scenario)
 
 Scenarios are matched on method, manipulator, trajectory, level, objective and
 seed; "code changed" marks a scenario whose cache key differs (a plugin's source
-changed). Scenarios in only one run are listed, never a regression.
+changed). It fails closed: a scenario of A missing from B (dropped), a metric
+finite in A and NaN in B, and two runs with no scenario in common also exit 1.
+A scenario only in B is listed, never a regression.
 
-exit status: 0 no regression (or no --fail-on-regression); 1 a regression;
-2 a missing or damaged run file, named in one line
+exit status: 0 no regression (or no --fail-on-regression); 1 a regression, a
+dropped scenario, a lost metric or nothing in common; 2 a missing or damaged run
+file, named in one line
 """
 
 
@@ -484,7 +510,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--fail-on-regression",
         action="store_true",
-        help="exit 1 if some common scenario regressed beyond the thresholds",
+        help=(
+            "exit 1 if some common scenario regressed beyond the thresholds, a scenario of "
+            "RUN_A is missing from RUN_B, or the runs share no scenario"
+        ),
     )
     for flag, name, metavar, text in THRESHOLD_OPTIONS:
         default = getattr(Thresholds, name)
@@ -506,4 +535,4 @@ def main(args: argparse.Namespace) -> int:
         print(json.dumps(comparison.as_dict(), indent=2))
     else:
         print(format_comparison(comparison))
-    return 1 if args.fail_on_regression and comparison.regressed else 0
+    return 1 if args.fail_on_regression and comparison.failed else 0

@@ -105,11 +105,35 @@ def partial_note(row: Any, steps: pd.DataFrame | None = None) -> str:
     return text + ": this covers that part of the trajectory only."
 
 
+#: Most steps of one scenario a figure draws: a longer record (a million steps) is drawn
+#: from this many evenly spaced steps, its first and last among them, and the caption
+#: says so; more points than a figure has pixels only cost memory.
+MAX_DRAWN_STEPS = 5000
+
+
+def drawn_steps(frame: pd.DataFrame | None) -> pd.DataFrame | None:
+    """``frame``, or at most :data:`MAX_DRAWN_STEPS` of its rows, evenly spaced (the first
+    and the last kept), for drawing."""
+    if frame is None or len(frame) <= MAX_DRAWN_STEPS:
+        return frame
+    rows = np.unique(np.linspace(0, len(frame) - 1, MAX_DRAWN_STEPS).round().astype(int))
+    return frame.iloc[rows].reset_index(drop=True)
+
+
+def thinned_note(frame: pd.DataFrame | None) -> str:
+    """The sentence of a caption drawn from :func:`drawn_steps` of a longer record."""
+    if frame is None or len(frame) <= MAX_DRAWN_STEPS:
+        return ""
+    return f"Drawn from {MAX_DRAWN_STEPS} of its {len(frame)} steps, evenly spaced."
+
+
 def scenario_figures(run: Run, index: int) -> Iterator[figs.ReportFigure]:
     """The figures of one scenario (summary row ``index``), made one at a time; those of a
-    scenario that stopped early say in their caption that they cover part of it."""
+    scenario that stopped early say in their caption that they cover part of it, those
+    of a record longer than :data:`MAX_DRAWN_STEPS` that they are drawn from a part."""
     row = run.summary.iloc[index]
     note = partial_note(row, run.steps.get(str(row["scenario"])))
+    note = " ".join(filter(None, (note, thinned_note(run.steps.get(str(row["scenario"]))))))
     for figure in _scenario_figures(run, index):
         if note:
             figure.caption = f"{note} {figure.caption}"
@@ -118,7 +142,7 @@ def scenario_figures(run: Run, index: int) -> Iterator[figs.ReportFigure]:
 
 def _scenario_figures(run: Run, index: int) -> Iterator[figs.ReportFigure]:
     row = run.summary.iloc[index]
-    steps = run.steps.get(str(row["scenario"]))
+    steps = drawn_steps(run.steps.get(str(row["scenario"])))
     if steps is None or len(steps) == 0:
         return
     colour = run.colours[str(row["method"])]
@@ -241,7 +265,7 @@ def problem_figures(
                     lab + (f" ({r['status']})" if stopped else ""),
                     col,
                     sty,
-                    run.steps[str(r["scenario"])],
+                    drawn_steps(run.steps[str(r["scenario"])]),
                 )
             )
             finished_curves.append(not stopped)

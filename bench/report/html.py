@@ -31,6 +31,7 @@ from bench.core import STOPPED, Status
 from bench.report import figures as figs
 from bench.report import suites as suite_report
 from bench.report.load import PROBLEM_KEYS, UNRANKED, Run, objective_units, problem_groups
+from bench.report.sanitize import sanitize_figure
 
 #: Summary columns shown in the report and the Markdown table: (column, heading, best).
 #: best: "min" or "max" over the scenarios that ran to the end, "min-problem" among the
@@ -145,11 +146,19 @@ def format_value(value: object) -> str:
     return str(value)
 
 
+#: Values of a ranked column within TIE_TOLERANCE x max(1, |best|) of the best tie with it:
+#: the resolution of the verdict (a step within 1e-6 of its reference counts as optimal,
+#: and a feasible answer may sit 1e-6 off the manifold, moving its objective by as much
+#: along the descent direction), so no star is won on a difference the tolerance allows.
+TIE_TOLERANCE = 1e-6
+
+
 def best_cells(run: Run) -> dict[str, set[int]]:
     """Rows holding the best value of each ranked summary column (ties all marked).
 
     Only scenarios that ran to the end with every step feasible compete; ``min-problem``
     columns are ranked within each problem, since objectives do not compare across them.
+    A value within ``TIE_TOLERANCE x max(1, |best|)`` of the best ties with it.
     """
     summary = run.summary
     eligible = ~summary["status"].isin(UNRANKED).to_numpy()
@@ -172,7 +181,8 @@ def best_cells(run: Run) -> dict[str, set[int]]:
                 continue
             pick = min if rule in ("min", "min-problem") else max
             target = pick(values[i] for i in candidates)
-            marked.update(i for i in candidates if values[i] == target)
+            band = TIE_TOLERANCE * max(1.0, abs(target))
+            marked.update(i for i in candidates if abs(values[i] - target) <= band)
         best[column] = marked
     return best
 
@@ -433,7 +443,10 @@ def asset(name: str) -> str:
 def page(run: Run, sections: dict[str, list[str]]) -> str:
     """The whole report as one HTML document, with the figures of each section drawn
     (``sections``: section id to its figures' HTML fragments, as
-    :func:`bench.report.render.render_sections` returns them)."""
+    :func:`bench.report.render.render_sections` returns them). Every fragment enters the
+    page through :func:`bench.report.sanitize.sanitize_figure`: a figure is data, whoever
+    drew or cached it."""
+    sections = {sid: [sanitize_figure(f) for f in parts] for sid, parts in sections.items()}
     name = run.resolved.get("name", run.directory.name)
     toc = [
         '<li><a href="#run">Run</a></li>',

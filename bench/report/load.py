@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from bench.core import STOPPED, Status
+from bench.errors import ConfigError
 from bench.report import figures as figs
 
 if TYPE_CHECKING:
@@ -108,10 +109,33 @@ class Run:
 
 
 def _read_json(path: Path) -> dict[str, Any]:
+    """The JSON object in ``path`` ({} if there is none); ConfigError("RUN_DIR", ...) naming
+    a file that is not UTF-8 JSON text or holds another value than an object."""
     try:
-        return json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError):
+        value = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
         return {}
+    except UnicodeDecodeError as exc:
+        raise ConfigError("RUN_DIR", f"{path}: not UTF-8 text (byte {exc.start})") from None
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ConfigError("RUN_DIR", f"{path}: not readable JSON ({exc})") from None
+    if not isinstance(value, dict):
+        raise ConfigError(
+            "RUN_DIR", f"{path}: expected a JSON object, got a {type(value).__name__}"
+        )
+    return value
+
+
+def _read_text(path: Path) -> str:
+    """The UTF-8 text of ``path`` ("" if there is none); ConfigError naming a binary one."""
+    try:
+        return path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        return ""
+    except UnicodeDecodeError as exc:
+        raise ConfigError(
+            "RUN_DIR", f"{path}: not UTF-8 text (byte {exc.start}); a config is a TOML text file"
+        ) from None
 
 
 def load_run(run_dir: Path) -> Run:
@@ -139,7 +163,7 @@ def load_run(run_dir: Path) -> Run:
         steps=steps,
         environment=_read_json(run_dir / "environment.json"),
         resolved=resolved,
-        config_text=config_path.read_text() if config_path.exists() else "",
+        config_text=_read_text(config_path),
         missing=missing,
     )
     run.colours = figs.method_colours([str(m) for m in summary.get("method", [])])

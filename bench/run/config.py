@@ -316,6 +316,11 @@ def load_config(path: str | Path | None = None) -> RunConfig:
         raise RRBenchError(f"cannot read config {path}: {exc.strerror}") from None
     try:
         data = tomllib.loads(text)
+        return parse_config(data, source=str(path))
     except tomllib.TOMLDecodeError as exc:
         raise RRBenchError(f"{path}: invalid TOML: {exc}") from None
-    return parse_config(data, source=str(path))
+    except RecursionError:
+        raise RRBenchError(
+            f"{path}: nested too deeply to read (arrays or tables inside one another beyond "
+            "Python's recursion limit); a config is a few levels of tables and lists"
+        ) from None

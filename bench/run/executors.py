@@ -63,6 +63,48 @@ EXECUTORS = ("processes", "serial", "dask", "inline")
 
 DEFAULT_EXECUTOR = "processes"
 
+#: Resident memory of one worker process [bytes]: the framework, numpy, scipy, cvxpy and a
+#: model loaded (issue 21 measured 20 workers holding 3.9 GB, about 195 MB each).
+WORKER_MEMORY = 200 * 2**20
+#: Workers per core at most: a scenario is one CPU-bound thread (one BLAS thread), so more
+#: workers than cores only share them; a few per core still overlap the waits.
+WORKERS_PER_CORE = 4
+
+
+def _available_memory() -> int | None:
+    """Bytes of memory available to new processes (Linux ``MemAvailable``), else None."""
+    try:
+        with open("/proc/meminfo") as meminfo:
+            for line in meminfo:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
+
+
+def max_workers() -> int:
+    """The most ``--workers`` accepted: :data:`WORKERS_PER_CORE` per core, and no more
+    than the available memory holds at :data:`WORKER_MEMORY` each (at least 1)."""
+    cap = WORKERS_PER_CORE * (os.cpu_count() or 1)
+    memory = _available_memory()
+    if memory is not None:
+        cap = min(cap, memory // WORKER_MEMORY)
+    return max(1, int(cap))
+
+
+def max_workers_reason() -> str:
+    """Why :func:`max_workers` is what it is, for the one-line error."""
+    cores = os.cpu_count() or 1
+    memory = _available_memory()
+    text = f"at most {max_workers()} here ({WORKERS_PER_CORE} per core on {cores} cores"
+    if memory is not None:
+        text += (
+            f", and {WORKER_MEMORY // 2**20} MB each of the {memory / 2**30:.1f} GB of memory "
+            "available"
+        )
+    return text + "); more would only share the cores or run out of memory"
+
 
 def make_executor(
     name: str | None = None, workers: int | None = None, scheduler: str | None = None
@@ -75,6 +117,8 @@ def make_executor(
         isinstance(workers, bool) or not isinstance(workers, int) or workers < 1
     ):
         raise ConfigError("--workers", f"expected a positive number of workers, got {workers!r}")
+    if workers is not None and workers > max_workers():
+        raise ConfigError("--workers", f"{workers} workers: {max_workers_reason()}")
     if scheduler is not None and name != "dask":
         raise ConfigError("--scheduler", "a scheduler address is for --executor dask only")
     if name == "inline":

@@ -871,9 +871,9 @@ class Seal:
     Identity snapshots of the attribute dicts of every registered plugin class but
     the method's own (models, objectives, trajectories, the other methods: the
     references among them) and of their bases, of the framework's modules
-    (SEALED_MODULES, the plugins' modules, every generated-code module) and their
-    entries in ``sys.modules``, and of the registries' name tables. A fresh instance
-    made after the run would inherit a patched class or module, so the grading
+    (SEALED_MODULES, the plugins' modules but the method's own, every generated-code
+    module) and their entries in ``sys.modules``, and of the registries' name tables.
+    A fresh instance made after the run would inherit a patched class or module, so the grading
     would be fooled; :meth:`check` finds each replaced, removed or (in a class)
     added attribute, restores it, and names it. A module may gain names (a lazy
     import adds a submodule); a class may not.
@@ -895,7 +895,11 @@ class Seal:
                     continue
                 for klass in cls.__mro__[:-1]:  # not object
                     classes.setdefault(klass, None)
-        names = set(SEALED_MODULES) | {c.__module__ for c in classes}
+        # The method's own module is its own code: a global it sets lazily (a cache, a
+        # solver built on first use) is not tampering, even when that module also
+        # registers other plugins, whose classes stay sealed below.
+        own = {cls.__module__ for cls in exclude} - set(SEALED_MODULES)
+        names = set(SEALED_MODULES) | ({c.__module__ for c in classes} - own)
         names |= {n for n in sys.modules if n.startswith(GENERATED_PREFIX)}
         self._modules = {n: sys.modules[n] for n in sorted(names) if n in sys.modules}
         self._module_dicts = {n: dict(vars(m)) for n, m in self._modules.items()}

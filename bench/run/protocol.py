@@ -48,6 +48,9 @@ class ScenarioTask:
     reference_cache: str | None = None
     plugin_modules: tuple[str, ...] = ()
     sources: dict[str, str] | None = None
+    #: Under ``--sandbox``: the scratch root beneath which the worker makes its own
+    #: directory, the only place it may write (:func:`bench.run.sandbox.enter`); "" none.
+    sandbox: str = ""
 
 
 @dataclass

@@ -21,14 +21,21 @@ method and are cached per run directory (``references/KEY.npz``, checked when re
 from __future__ import annotations
 
 import hashlib
+import io
 import json
-import os
-import tempfile
 from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
+from bench.files import (
+    atomic_write,
+    keyed_digest,
+    read_no_link,
+    real_directory,
+    secret,
+    verify_digest,
+)
 from bench.manipulator import Manipulator
 from bench.method import METHODS, Method, Resolution
 from bench.objectives import Objective
@@ -190,16 +197,21 @@ def reference_table(
 
 
 def _store(cache_path: Path, key: str, values: np.ndarray) -> None:
-    """Write a cache entry (values, key, digest; see :func:`_load_cached`) atomically."""
-    cache_path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=cache_path.parent, suffix=".npz.tmp")
-    os.close(fd)
-    mask = os.umask(0o022)
-    os.umask(mask)
-    os.chmod(tmp, 0o666 & ~mask)  # the mode of the run's other files, not mkstemp's 0600
-    with open(tmp, "wb") as handle:
-        np.savez(handle, values=values, key=np.array(key), digest=np.array(_digest(values)))
-    os.replace(tmp, cache_path)
+    """Write a cache entry (values, key, digest and keyed digest; see :func:`_load_cached`)
+    atomically, through no link (:func:`bench.files.atomic_write`)."""
+    buffer = io.BytesIO()
+    mac = keyed_digest("reference-values", key, _digest(values)) or ""
+    np.savez(
+        buffer,
+        values=values,
+        key=np.array(key),
+        digest=np.array(_digest(values)),
+        mac=np.array(mac),
+    )
+    try:
+        atomic_write(real_directory(cache_path.parent) / cache_path.name, buffer.getvalue())
+    except OSError:  # a read-only run directory (a sandboxed worker): not kept
+        pass
 
 
 def _digest(values: np.ndarray) -> str:
@@ -214,20 +226,29 @@ def _load_cached(
     COLUMNS; ``rows`` None: shape (steps,), a path reference's value), or None to
     recompute it.
 
-    A cache file holds the table, its key and the sha256 of the table: one whose key is
-    not the file's name, whose table does not match its digest (edited by hand, half
-    written) or has the wrong shape is not used (and is overwritten).
+    A cache file holds the table, its key, the sha256 of the table and their keyed
+    digest (:func:`bench.files.keyed_digest` of the key and that sha256, under the
+    user's key, which its writer holds): one whose key is not the file's name, whose
+    table does not match its digests (edited by hand, half written, or rewritten by a
+    plugin that recomputed the plain sha256), that is read through a symbolic link, or
+    has the wrong shape is not used (and is overwritten).
     """
-    if not path.exists():
+    try:
+        raw = read_no_link(path)
+    except OSError:  # missing, or a link
         return None
     try:
-        data = np.load(path, allow_pickle=False)
+        data = np.load(io.BytesIO(raw), allow_pickle=False)
         if not hasattr(data, "files"):  # a bare array (.npy), not a cache entry
             return None
         with data:
             values = np.array(data["values"], dtype=float)
-            ok = str(data["key"]) == key == path.stem and str(data["digest"]) == _digest(values)
+            digest = _digest(values)
+            ok = str(data["key"]) == key == path.stem and str(data["digest"]) == digest
+            mac = str(data["mac"]) if "mac" in data.files else ""
     except (OSError, ValueError, KeyError, EOFError):
+        return None
+    if secret() is not None and not verify_digest(mac, "reference-values", key, digest):
         return None
     shape = (steps,) if rows is None else (rows, steps)
     return values if ok and values.shape == shape else None

@@ -45,6 +45,8 @@ scenario of the run beside it; its record says ``ran_alone``.
 from __future__ import annotations
 
 import datetime as _dt
+import hashlib
+import io
 import json
 import os
 import platform
@@ -53,15 +55,25 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from bench.core import FAILED
+from bench.core import FAILED, inert
 from bench.errors import ConfigError, RRBenchError
+from bench.files import (
+    atomic_write,
+    keyed_digest,
+    open_lock,
+    read_no_link,
+    real_directory,
+    refuse_link,
+    secret,
+    text_path,
+    verify_digest,
+)
 from bench.run.config import RunConfig, Scenario
 from bench.run.scenario import scenario_key
 
@@ -211,28 +223,18 @@ def load_warning(env: dict[str, Any]) -> str:
     )
 
 
-def _file_mode() -> int:
-    """The mode a new file gets here (0666 less the umask), e.g. 0644."""
-    mask = os.umask(0o022)
-    os.umask(mask)
-    return 0o666 & ~mask
+def _parquet_bytes(frame: Any) -> bytes:
+    """``frame`` as the bytes of a Parquet file (no index)."""
+    import io
+
+    buffer = io.BytesIO()
+    frame.to_parquet(buffer, index=False)
+    return buffer.getvalue()
 
 
-def _atomic_write(path: Path, write: Callable[[Path], None]) -> None:
-    """Write through a temporary file in the same directory, then rename over ``path``.
-
-    The file gets the mode of any other new file (not mkstemp's 0600), so that
-    every file of a run directory has one mode.
-    """
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    os.chmod(tmp, _file_mode())
-    try:
-        write(Path(tmp))
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+def _csv_bytes(frame: Any) -> bytes:
+    """``frame`` as CSV text (no index), UTF-8."""
+    return frame.to_csv(index=False).encode("utf-8")
 
 
 def _json_default(value: object) -> object:
@@ -262,10 +264,12 @@ class Progress:
         self._start = time.perf_counter()
 
     def start(self, label: str) -> None:
+        label = inert(label)
         self._running[label] = (0, 0)
         self._draw(force=True)
 
     def step(self, label: str, k: int, n: int) -> None:
+        label = inert(label)
         self._running[label] = (k, n)
         self._draw(force=k == n)
 
@@ -292,6 +296,7 @@ class Progress:
 
     def finish(self, label: str, status: str, seconds: float, cached: bool = False) -> None:
         self.done += 1
+        label, status = inert(label), inert(status)
         self._running.pop(label, None)
         if not self.enabled:
             return
@@ -329,6 +334,23 @@ class DamagedRecord(Exception):
     """A scenario record on disk that cannot be used (it is run again)."""
 
 
+#: The field of a scenario record that holds its keyed digest (:func:`record_digest`).
+RECORD_DIGEST = "record_digest"
+
+
+def record_digest(record: dict[str, Any], table: bytes) -> str | None:
+    """The keyed digest (:func:`bench.files.keyed_digest`) of a scenario record: its
+    summary (every field but this digest, as canonical JSON) and the bytes of its step
+    table. The runner writes it into the record; a record or table changed since (by a
+    plugin's worker, by hand) no longer matches it, and is run again."""
+    return keyed_digest("scenario-record", *_digest_parts(record, table))
+
+
+def _digest_parts(record: dict[str, Any], table: bytes) -> tuple[str, bytes]:
+    fields = {k: v for k, v in record.items() if k != RECORD_DIGEST}
+    return json.dumps(fields, sort_keys=True, default=_json_default), hashlib.sha256(table).digest()
+
+
 def _finished_record(scen_dir: Path, key: str) -> tuple[dict[str, Any], Any] | None:
     """The summary and step table of a scenario finished in an earlier run, or None.
 
@@ -336,13 +358,15 @@ def _finished_record(scen_dir: Path, key: str) -> tuple[dict[str, Any], Any] | N
     (:data:`bench.core.FAILED`); :class:`DamagedRecord`, saying what is wrong, for a record
     that does not read back whole: its summary is not a JSON object with a status,
     the key stored in it is not its file name (a record copied over another), its
-    step table is missing or unreadable, or holds another number of steps.
+    keyed digest (:func:`record_digest`) does not match its summary and step table, its
+    step table is missing or unreadable, or holds another number of steps. The summary
+    returned has no digest field.
     """
     import pandas as pd
 
     path = scen_dir / f"{key}.json"
     try:
-        text = path.read_text()
+        text = read_no_link(path).decode("utf-8")
     except FileNotFoundError:
         return None  # never finished (a run killed between its two files, or never run)
     except (OSError, UnicodeDecodeError) as exc:
@@ -359,11 +383,23 @@ def _finished_record(scen_dir: Path, key: str) -> tuple[dict[str, Any], Any] | N
         return None
     table = scen_dir / f"{key}.parquet"
     try:
-        frame = pd.read_parquet(table)
+        data = read_no_link(table)
     except FileNotFoundError:
         raise DamagedRecord(f"{table.name}: missing") from None
+    except OSError as exc:
+        raise DamagedRecord(f"{table.name}: unreadable ({exc.strerror or exc})") from None
+    try:
+        frame = pd.read_parquet(io.BytesIO(data))
     except Exception as exc:  # pyarrow raises many kinds for a damaged file
         raise DamagedRecord(f"{table.name}: unreadable ({type(exc).__name__})") from None
+    if secret() is not None and not verify_digest(
+        record.get(RECORD_DIGEST), "scenario-record", *_digest_parts(record, data)
+    ):
+        raise DamagedRecord(
+            f"{path.name}: does not match the digest this run directory's runner wrote "
+            "(changed since, or not written by rrbench under this user's key)"
+        )
+    record.pop(RECORD_DIGEST, None)  # the file's seal, not a column of the summary
     done = record.get("steps_done")
     if isinstance(done, int) and len(frame) != done:
         raise DamagedRecord(f"{table.name}: {len(frame)} steps, its summary says {done}")
@@ -388,14 +424,54 @@ def _is_run_dir(path: Path) -> bool:
     )
 
 
+#: The entries a run or its report writes in a run directory, besides scenarios/ and
+#: references/ and what those hold: none may be a symbolic link (:func:`check_entries`).
+WRITTEN_ENTRIES = (
+    ".rrbench-run",
+    ".rrbench-lock",
+    "config.toml",
+    "resolved.json",
+    "environment.json",
+    "summary.parquet",
+    "summary.csv",
+    "steps.parquet",
+    "steps.csv",
+    "report.html",
+    "scenarios",
+    "references",
+    "thesis-figures",
+)
+
+
+def check_entries(out: Path) -> None:
+    """Refuse a run directory in which something rrbench writes is a symbolic link:
+    :data:`WRITTEN_ENTRIES`, a temporary file (``.*.tmp``), an entry of ``scenarios/``,
+    ``references/`` or ``thesis-figures/`` (:class:`bench.files.LinkedEntryError`, one
+    line naming it). A shared or downloaded run directory with
+    ``config.toml -> ~/.bashrc`` is never written through."""
+    out = Path(out)
+    if not out.is_dir():
+        return
+    for name in WRITTEN_ENTRIES:
+        refuse_link(out / name)
+    for entry in out.glob(".*.tmp"):
+        refuse_link(entry)
+    for sub in ("scenarios", "references", "thesis-figures"):
+        if (out / sub).is_dir():
+            for entry in (out / sub).iterdir():
+                refuse_link(entry)
+
+
 def prepare_run_dir(out: Path) -> None:
     """Create the run directory ``out``, or check that an existing one is a run directory.
 
     A directory that holds files but is not a run directory (no marker file) is
     refused with :class:`RunDirectoryError`: a run never replaces a user's files.
     """
+    text_path(out, "--out")
     if out.exists() and not out.is_dir():
         raise RunDirectoryError(f"--out {out}: exists and is not a directory")
+    check_entries(out)
     if out.is_dir() and any(out.iterdir()) and not _is_run_dir(out):
         raise RunDirectoryError(
             f"--out {out}: the directory holds files and is not an rrbench run directory "
@@ -403,10 +479,7 @@ def prepare_run_dir(out: Path) -> None:
         )
     out.mkdir(parents=True, exist_ok=True)
     if not (out / MARKER).is_file():
-        _atomic_write(
-            out / MARKER,
-            lambda p: p.write_text(json.dumps({"rrbench": "run directory", "format": 1}) + "\n"),
-        )
+        atomic_write(out / MARKER, json.dumps({"rrbench": "run directory", "format": 1}) + "\n")
 
 
 class RunLock:
@@ -428,7 +501,7 @@ class RunLock:
             import fcntl
         except ImportError:  # pragma: no cover - Windows: no lock
             return self
-        handle = open(self.path, "a+")  # noqa: SIM115 - held for the life of the run
+        handle = open_lock(self.path)  # held for the life of the run; a link is refused
         try:
             fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
@@ -484,20 +557,18 @@ class _Recorder:
         for col, value in reversed(list(ident.items())):
             frame.insert(0, col, value)
         # The step table first, the summary last: a summary on disk means a finished scenario.
-        _atomic_write(self.scen_dir / f"{key}.parquet", lambda p: frame.to_parquet(p, index=False))
+        table = _parquet_bytes(frame)
+        atomic_write(self.scen_dir / f"{key}.parquet", table)
         motion = self.scen_dir.parent / "motions" / f"{key}.json"
         if outcome.motion:
-            motion.parent.mkdir(exist_ok=True)
-            text = json.dumps(outcome.motion, default=_json_default)
-            _atomic_write(motion, lambda p: p.write_text(text))
+            real_directory(motion.parent)
+            atomic_write(motion, json.dumps(outcome.motion, default=_json_default))
         else:
             motion.unlink(missing_ok=True)  # an earlier run's drawing of another result
         record = dict(ident, key=key, **{k: _cap_text(v) for k, v in outcome.summary.items()})
         record["ran_alone"] = key in self.alone
-        _atomic_write(
-            self.scen_dir / f"{key}.json",
-            lambda p: p.write_text(json.dumps(record, default=_json_default)),
-        )
+        signed = dict(record, **{RECORD_DIGEST: record_digest(record, table)})
+        atomic_write(self.scen_dir / f"{key}.json", json.dumps(signed, default=_json_default))
         self.bar.finish(scenario.label, str(outcome.summary.get("status")), outcome.seconds)
         self.frames[key] = frame
 
@@ -513,6 +584,7 @@ def run(
     scheduler: str | None = None,
     timeout: float | None = None,
     wait: bool = False,
+    sandbox: bool = False,
 ) -> Any:
     """Run every scenario of ``config`` into the run directory ``out``; returns the summary.
 
@@ -526,6 +598,10 @@ def run(
 
     ``out`` must be new, empty or a run directory (:func:`prepare_run_dir`), and is
     locked for the run (:class:`RunLock`; ``wait`` waits for a run that holds it).
+    ``sandbox``: every worker enters :func:`bench.run.sandbox.enter` before the
+    scenario's plugin code runs, writing only beneath a scratch directory of the run
+    (removed at its end); a ConfigError naming ``--sandbox`` where the kernel cannot, or
+    with the ``inline`` executor (which has no worker to restrict).
     """
     import dataclasses
 
@@ -538,10 +614,31 @@ def run(
     scenarios = list(config.scenarios)
     if timeout is not None:
         scenarios = [dataclasses.replace(s, timeout=float(timeout)) for s in scenarios]
+    scratch = ""
+    if sandbox:
+        from bench.run import sandbox as sandboxing
+
+        reason = sandboxing.unsupported()
+        if reason is not None:
+            raise ConfigError("--sandbox", reason)
+        if runner_executor.name == "inline":
+            raise ConfigError(
+                "--sandbox",
+                "needs worker processes: not with --executor inline, which runs "
+                "the plugins in this process",
+            )
     out = Path(out)
     prepare_run_dir(out)
     with RunLock(out, wait=wait):
-        return _run_locked(config, out, force, progress, config_text, runner_executor, scenarios)
+        if sandbox:
+            scratch = tempfile.mkdtemp(prefix="rrbench-scratch-")
+        try:
+            return _run_locked(
+                config, out, force, progress, config_text, runner_executor, scenarios, scratch
+            )
+        finally:
+            if scratch:
+                shutil.rmtree(scratch, ignore_errors=True)
 
 
 def _run_locked(
@@ -552,15 +649,17 @@ def _run_locked(
     config_text: str | None,
     runner_executor: Executor,
     scenarios: list[Scenario],
+    scratch: str = "",
 ) -> Any:
-    """:func:`run` once the run directory is checked and locked."""
+    """:func:`run` once the run directory is checked and locked (``scratch``: the sandbox's
+    scratch root, "" without a sandbox)."""
     import pandas as pd
 
     from bench.run.protocol import ScenarioTask
     from bench.run.worker import plugin_modules
 
     scen_dir = out / "scenarios"
-    scen_dir.mkdir(parents=True, exist_ok=True)
+    real_directory(scen_dir)
     stale_files = [*scen_dir.glob(".*.tmp"), *out.glob(".*.tmp"), *out.glob("motions/.*.tmp")]
     for stale in stale_files:  # a run killed mid-write
         stale.unlink(missing_ok=True)
@@ -568,7 +667,7 @@ def _run_locked(
         shutil.rmtree(out / "references", ignore_errors=True)
     started = time.perf_counter()
     if config_text is not None:
-        (out / "config.toml").write_text(config_text)
+        atomic_write(out / "config.toml", config_text)
     from bench.run.metrics import source_identity
 
     memo: dict[Any, Any] = {}  # each plugin's sources read and hashed once in the run
@@ -577,13 +676,9 @@ def _run_locked(
     resolved = [
         dict(s.as_dict(), key=k, label=s.label) for s, k in zip(scenarios, keys, strict=True)
     ]
-    _atomic_write(
+    atomic_write(
         out / "resolved.json",
-        lambda p: p.write_text(
-            json.dumps(
-                {"name": config.name, "source": config.source, "scenarios": resolved}, indent=2
-            )
-        ),
+        json.dumps({"name": config.name, "source": config.source, "scenarios": resolved}, indent=2),
     )
 
     bar = Progress(len(scenarios), enabled=progress)
@@ -609,6 +704,7 @@ def _run_locked(
                 reference_cache=str(out / "references"),
                 plugin_modules=plugin_modules(scenario),
                 sources=sources[index],
+                sandbox=scratch,
             )
         )
     alone = [t for t in tasks if runs_alone(t.scenario)]
@@ -629,14 +725,16 @@ def _run_locked(
             summaries.append(kept[key][0])
             frames.append(kept[key][1])
         else:
-            summaries.append(json.loads((scen_dir / f"{key}.json").read_text()))
+            record = json.loads((scen_dir / f"{key}.json").read_text())
+            record.pop(RECORD_DIGEST, None)  # the file's seal, not a column of the summary
+            summaries.append(record)
             frames.append(recorder.frames[key])
     summary = pd.DataFrame(summaries)
     nonempty = [f for f in frames if len(f)]
     steps_all = (
         pd.concat(nonempty, ignore_index=True)
         if nonempty
-        else pd.DataFrame(columns=list(SCENARIO_COLUMNS))
+        else pd.DataFrame(columns=[*SCENARIO_COLUMNS, "step"])  # no scenario did a step
     )
     env = environment(config)
     env["wall_time"] = time.perf_counter() - started
@@ -645,16 +743,16 @@ def _run_locked(
     env["damaged_records"] = damaged
     env["executor"] = runner_executor.describe()
     env["load_average"] = load
-    _atomic_write(out / "environment.json", lambda p: p.write_text(json.dumps(env, indent=2)))
+    atomic_write(out / "environment.json", json.dumps(env, indent=2))
     summary.attrs["environment"] = json.dumps(env)
-    _atomic_write(out / "summary.parquet", lambda p: summary.to_parquet(p, index=False))
-    _atomic_write(out / "summary.csv", lambda p: summary.to_csv(p, index=False))
+    atomic_write(out / "summary.parquet", _parquet_bytes(summary))
+    atomic_write(out / "summary.csv", _csv_bytes(summary))
     if tasks or damaged or not _same_step_tables(out, keys):
         steps_all.attrs["environment"] = json.dumps(env)
         steps_all.attrs[STEP_KEYS] = keys
         # the CSV first: a steps.parquet that names these keys means both are written
-        _atomic_write(out / "steps.csv", lambda p: steps_all.to_csv(p, index=False))
-        _atomic_write(out / "steps.parquet", lambda p: steps_all.to_parquet(p, index=False))
+        atomic_write(out / "steps.csv", _csv_bytes(steps_all))
+        atomic_write(out / "steps.parquet", _parquet_bytes(steps_all))
     return summary
 
 
@@ -713,7 +811,7 @@ def _read_table(path: Path, columns: tuple[str, ...], what: str) -> Any:
             "truncated? Run the config again into the same directory to rebuild it",
         ) from None
     absent = [c for c in columns if c not in frame.columns]
-    if absent and len(frame.columns):
+    if absent and len(frame.columns) and len(frame):  # an empty table: no step was done
         raise ConfigError("RUN_DIR", f"{path}: not an rrbench {what} (no column {absent[0]!r})")
     return frame
 
@@ -729,7 +827,7 @@ def read_run(run_dir: Path) -> RunTables:
     """
     import pandas as pd
 
-    run_dir = Path(run_dir)
+    run_dir = text_path(run_dir, "RUN_DIR")
     resolved_path = run_dir / "resolved.json"
     resolved: Any = {}
     if resolved_path.exists():
@@ -746,6 +844,11 @@ def read_run(run_dir: Path) -> RunTables:
     expected = [e for e in resolved.get("scenarios", []) if isinstance(e, dict)]
     if (run_dir / "summary.parquet").exists():
         summary = _read_table(run_dir / "summary.parquet", SUMMARY_COLUMNS, "summary table")
+        if not len(summary.columns):
+            raise ConfigError(
+                "RUN_DIR",
+                f"{run_dir / 'summary.parquet'}: not an rrbench summary table (no column)",
+            )
         steps = _read_table(run_dir / "steps.parquet", ("scenario", "step"), "step table")
         return RunTables(summary, steps, resolved)
     if not ((run_dir / "scenarios").is_dir() and expected):
@@ -759,6 +862,8 @@ def read_run(run_dir: Path) -> RunTables:
             found = _finished_record(run_dir / "scenarios", key)
             if found is None:  # not finished, or failed: its summary alone, if any
                 record = json.loads((run_dir / "scenarios" / f"{key}.json").read_text())
+                if isinstance(record, dict):
+                    record.pop(RECORD_DIGEST, None)
                 found = (record, pd.DataFrame()) if isinstance(record, dict) else None
         except (DamagedRecord, OSError, ValueError):
             found = None

@@ -213,6 +213,18 @@ def reset_process_state() -> None:
     _STATE.restore()
 
 
+def enter_sandbox(task: ScenarioTask) -> None:
+    """Enter the sandbox of ``task`` (:func:`bench.run.sandbox.enter`): the model cache and
+    the run's reference cache stay readable; the user's key does not."""
+    from bench import files
+    from bench.codegen import cache_dir
+    from bench.run import sandbox
+
+    readable = (str(cache_dir()), str(Path(task.reference_cache or ".").parent))
+    sandbox.enter(task.sandbox, readable)
+    files._SECRETS.clear()  # read again, and refused: this process can sign nothing now
+
+
 def execute_task(
     task: ScenarioTask,
     on_step: Callable[[int, int], None] | None = None,
@@ -222,6 +234,8 @@ def execute_task(
     failing plugin)."""
     from bench.run import scenario
 
+    if task.sandbox:  # before any of the scenario's plugin code runs; never undone
+        enter_sandbox(task)
     reset_process_state()
     tic = time.perf_counter()
     cache = Path(task.reference_cache) if task.reference_cache else None
