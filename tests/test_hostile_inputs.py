@@ -175,8 +175,12 @@ def test_crafted_run_files_are_one_line_errors(case, command, finished, tmp_path
     craft(run_dir)
     code = cli.main([command, str(run_dir)])
     err = capsys.readouterr().err
+    assert "Traceback" not in err
+    if command == "show" and named != "summary.parquet":
+        assert code == 0, err  # show reads the tables only: the file is the report's
+        return
     assert code == 2 and err.count("\n") == 1, err
-    assert f"{run_dir / named}:" in err and "Traceback" not in err
+    assert f"{run_dir / named}:" in err
 
 
 def test_a_deeply_nested_config_is_a_one_line_error(tmp_path, capsys):
@@ -218,7 +222,6 @@ def test_a_huge_record_is_drawn_from_evenly_spaced_steps(finished):
     import numpy as np
 
     from bench.report import contents, load
-    from bench.report import figures as figs
 
     run = load.load_run(finished)
     label = str(run.summary["scenario"].iloc[0])
@@ -232,10 +235,7 @@ def test_a_huge_record_is_drawn_from_evenly_spaced_steps(finished):
     assert drawn["step"].iloc[0] == 0 and drawn["step"].iloc[-1] == n - 1
     assert np.all(np.diff(drawn["step"]) > 0)
     assert contents.drawn_steps(steps) is steps  # a short record is drawn whole
-    captions = []
-    for figure in contents.scenario_figures(run, 0):
-        captions.append(figure.caption)
-        figs.close(figure.figure)
+    captions = [figure.caption for figure in contents.scenario_figures(run, 0)]
     assert captions and all(
         f"Drawn from {contents.MAX_DRAWN_STEPS} of its {n} steps" in c for c in captions
     )
