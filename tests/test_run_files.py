@@ -81,16 +81,18 @@ def test_a_plugin_that_forges_records_references_and_code_is_found_out(
     assert any("return out * 0.0" in p.read_text() for p in entries)
     assert forger.forge_references(out) >= 1  # zeroed again, after the run's own rewrite
     for path in (out / "references").glob("*.npz"):  # per step, or one whole-path value
-        length = 1 if path.stem.startswith("path-") else 3
-        assert reference._load_cached(path, path.stem, length) is None  # not used: recomputed
+        whole = path.stem.startswith("path-")
+        loaded = reference._load_cached(path, path.stem, *((1, None) if whole else (3,)))
+        assert loaded is None  # not used: recomputed
 
     capsys.readouterr()
     resumed = runner.run(_config(["slsqp", hostile]), out, progress=False, executor=make())
     assert "does not match the digest" in capsys.readouterr().err
     assert _row(resumed, "slsqp") == _row(honest, "slsqp")  # its record and gaps, honest
     for path in (out / "references").glob("*.npz"):
-        length = 1 if path.stem.startswith("path-") else 3
-        assert reference._load_cached(path, path.stem, length) is not None  # rewritten
+        whole = path.stem.startswith("path-")
+        loaded = reference._load_cached(path, path.stem, *((1, None) if whole else (3,)))
+        assert loaded is not None  # rewritten, verified
 
 
 def test_a_record_edited_by_hand_runs_again(tmp_path, capsys):
