@@ -61,8 +61,8 @@ def test_a_plugin_that_forges_records_references_and_code_is_found_out(
     MANIPULATORS.create("thesis-planar-4dof")  # its generated code in the session cache
     cache = tmp_path / "cache"
     cache.mkdir()
-    for entry in codegen.cache_dir().glob("*.py"):
-        shutil.copy(entry, cache)
+    for entry in [*codegen.SHIPPED.glob("*.py"), *codegen.cache_dir().glob("*.py")]:
+        shutil.copy(entry, cache)  # the model code a plugin could find in the user's cache
     monkeypatch.setenv("RRBENCH_CACHE_DIR", str(cache))
     make = {"inline": InlineExecutor, "processes": lambda: ProcessExecutor(workers=1)}[executor]
     honest = runner.run(_config(["slsqp"]), tmp_path / "honest", progress=False, executor=make())
@@ -173,6 +173,7 @@ def _escape_run(tmp_path, sandbox: bool) -> dict[str, str]:
     server.listen()
     out = tmp_path / ("boxed" if sandbox else "open")
     cache = codegen.cache_dir()
+    cache.mkdir(parents=True, exist_ok=True)  # the default models may all be shipped
     name = (
         f"files-escape[run_dir={out},cache={cache},key={files.key_path()},"
         f"port={server.getsockname()[1]}]"
