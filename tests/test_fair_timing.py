@@ -65,8 +65,11 @@ def test_every_step_records_cpu_time_beside_wall_time(test_plugins, tmp_path):
     steps = pd.read_parquet(tmp_path / "run" / "steps.parquet")
     spin = steps[steps["method"].str.startswith("test-budgeted")]
     sleep = steps[steps["method"].str.startswith("test-sleepy")]
-    # the spinner waits for 0.02 s of its own CPU time; the sleeper uses less than it waits
-    assert (spin["cpu_time"] >= 0.02).all() and (spin["wall_time"] >= spin["cpu_time"]).all()
+    # the spinner waits for 0.02 s of its own CPU time; the sleeper uses less than it waits.
+    # (Not wall >= cpu for the spinner: process_time counts every thread of the worker and is
+    # read just outside the wall clock's interval, so a busy step's CPU may exceed its wall
+    # time by a few microseconds.)
+    assert (spin["cpu_time"] >= 0.02).all()
     assert (sleep["cpu_time"] < sleep["wall_time"]).all() and (sleep["wall_time"] >= 0.02).all()
     summary = pd.read_parquet(tmp_path / "run" / "summary.parquet")
     assert summary["median_step_cpu_time"].notna().all()
