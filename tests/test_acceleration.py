@@ -304,7 +304,9 @@ def test_hollerbach_suh_instability_and_its_fixes_on_the_planar_3r():
     arm, path = "planar-nr[g=0.0]", "circle[sweep=18.85,duration=20.0,steps=800]"
     plain = "qp-force[feedback_gain=10.0,integrator=trapezoidal]"
     torque, torque_peak = _run(plain, arm, "force-norm", path)
-    assert torque["status"] == "diverged" and torque_peak > 20.0
+    # the rates blow up and the task error passes 0.1 m; whether the run then leaves the path
+    # by the 1 m that stops it as diverged depends on rounding (README, the BLAS kernel)
+    assert torque_peak > 20.0 and torque["max_task_error"] > 0.1
     weighted, weighted_peak = _run(plain, arm, "inertia-force-norm", path)
     damped, damped_peak = _run(
         "qp-force[feedback_gain=10.0,integrator=trapezoidal,null_damping=10.0]",
