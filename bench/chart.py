@@ -20,11 +20,11 @@ from typing import Any
 
 import numpy as np
 
-from bench.interval import compile_intervals, finite_or_whole, interval, point
-from bench.manipulator import Manipulator
-from bench.objectives import Objective
-from bench.problem import StepProblem
-from bench.registry import source_hash
+from rrbench.interval import compile_intervals, finite_or_whole, interval, point
+from rrbench.manipulator import Manipulator
+from rrbench.objectives import Objective
+from rrbench.problem import StepProblem
+from rrbench.registry import source_hash
 
 
 def periodic_axes(model: Manipulator) -> list[bool]:

@@ -17,9 +17,9 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from bench.core import FAILED, LEVELS, STOPPED, Status, inert
-from bench.errors import ConfigError, RRBenchError
-from bench.run.executors import DEFAULT_EXECUTOR, EXECUTORS
+from rrbench.core import FAILED, LEVELS, STOPPED, Status, inert
+from rrbench.errors import ConfigError, RRBenchError
+from rrbench.run.executors import DEFAULT_EXECUTOR, EXECUTORS
 
 RUN_EPILOG = """\
 exit status:
@@ -152,12 +152,12 @@ def _parser() -> argparse.ArgumentParser:
             "optionally the same figures and the tables as files, for papers."
         ),
     )
-    from bench.report import add_arguments as report_arguments
+    from rrbench.report import add_arguments as report_arguments
 
     report_arguments(p)
 
-    from bench.report.compare import COMPARE_EPILOG
-    from bench.report.compare import add_arguments as compare_arguments
+    from rrbench.report.compare import COMPARE_EPILOG
+    from rrbench.report.compare import add_arguments as compare_arguments
 
     p = sub.add_parser(
         "compare",
@@ -210,11 +210,11 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _list(kind: str | None) -> int:
-    from bench.manipulator import MANIPULATORS
-    from bench.method import METHODS
-    from bench.objectives import OBJECTIVES
-    from bench.params import format_value
-    from bench.trajectory import TRAJECTORIES
+    from rrbench.manipulator import MANIPULATORS
+    from rrbench.method import METHODS
+    from rrbench.objectives import OBJECTIVES
+    from rrbench.params import format_value
+    from rrbench.trajectory import TRAJECTORIES
 
     sections = {
         "methods": METHODS,
@@ -241,7 +241,7 @@ def _list(kind: str | None) -> int:
             print(f"  {name}  (failed to load: {reason})")
         print()
     if kind in (None, "suites"):
-        from bench import suites
+        from rrbench import suites
 
         print("suites:")
         for name in suites.names():
@@ -392,11 +392,11 @@ def canonical_filter(text: str) -> str | None:
     """The canonical name of a ``--filter`` that names a plugin configuration (e.g.
     ``pseudoinverse[k=2]`` gives ``pseudoinverse[k=2.0]``, as scenario labels write it),
     or None if it names none."""
-    from bench.manipulator import MANIPULATORS
-    from bench.method import METHODS
-    from bench.objectives import OBJECTIVES
-    from bench.params import canonical_name, parse_name, resolve_params
-    from bench.trajectory import TRAJECTORIES
+    from rrbench.manipulator import MANIPULATORS
+    from rrbench.method import METHODS
+    from rrbench.objectives import OBJECTIVES
+    from rrbench.params import canonical_name, parse_name, resolve_params
+    from rrbench.trajectory import TRAJECTORIES
 
     try:
         name, raw = parse_name(text.strip())
@@ -450,7 +450,7 @@ def verdict_warnings(summary: Any) -> list[str]:
 def _record_report_time(out: Path, seconds: float) -> str:
     """Record the report's time [s] in the run's environment.json (``report_time``)
     and say it, with its ratio to the run's scenario time (``wall_time``)."""
-    from bench.files import atomic_write
+    from rrbench.files import atomic_write
 
     path = out / "environment.json"
     env = json.loads(path.read_text())
@@ -463,10 +463,10 @@ def _record_report_time(out: Path, seconds: float) -> str:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from bench.run.config import DEFAULT_CONFIG, load_config
-    from bench.run.executors import make_executor
-    from bench.run.runner import default_run_dir, load_warning, run
-    from bench.run.worker import import_plugin_modules
+    from rrbench.run.config import DEFAULT_CONFIG, load_config
+    from rrbench.run.executors import make_executor
+    from rrbench.run.runner import default_run_dir, load_warning, run
+    from rrbench.run.worker import import_plugin_modules
 
     if args.timeout is not None and not (math.isfinite(args.timeout) and args.timeout > 0):
         raise ConfigError("--timeout", f"expected a positive number of seconds, got {args.timeout}")
@@ -477,8 +477,8 @@ def _run(args: argparse.Namespace) -> int:
     import_plugin_modules()
     path = Path(args.config) if args.config else DEFAULT_CONFIG
     if args.suite is not None:
-        from bench import suites
-        from bench.run.config import parse_config
+        from rrbench import suites
+        from rrbench.run.config import parse_config
 
         if args.config:
             raise ConfigError("--suite", "give either a config file or --suite, not both")
@@ -511,7 +511,7 @@ def _run(args: argparse.Namespace) -> int:
         wait=args.wait,
         sandbox=args.sandbox,
     )
-    from bench.report.suites import terminal_tables
+    from rrbench.report.suites import terminal_tables
 
     print(terminal_summary(summary, reasons=False))
     print(terminal_tables(out), end="")
@@ -523,7 +523,7 @@ def _run(args: argparse.Namespace) -> int:
         print(f"rrbench: warning: {loaded}", file=sys.stderr)
     print(f"\nrun directory: {out}")
     if not args.no_report:
-        from bench.report import write_report
+        from rrbench.report import write_report
 
         try:
             import time
@@ -534,7 +534,7 @@ def _run(args: argparse.Namespace) -> int:
         except Exception as exc:  # a broken figure must not lose the run's tables
             print(f"rrbench: warning: no report ({type(exc).__name__}: {exc})", file=sys.stderr)
     if "thesis" in config.figures:
-        from bench.report.thesis_figures import write_thesis_figures
+        from rrbench.report.thesis_figures import write_thesis_figures
 
         try:
             paths = write_thesis_figures(out, out / "thesis-figures")
@@ -549,7 +549,7 @@ def _run(args: argparse.Namespace) -> int:
 
 def _show(args: argparse.Namespace) -> int:
 
-    from bench.run.runner import read_run
+    from rrbench.run.runner import read_run
 
     tables = read_run(args.run_dir)  # one line naming a damaged or missing file
     summary = tables.summary
@@ -560,7 +560,7 @@ def _show(args: argparse.Namespace) -> int:
         text = summary.to_string(index=False, line_width=width, max_colwidth=width // 3)
         print(inert(text))
     else:
-        from bench.report.suites import terminal_tables
+        from rrbench.report.suites import terminal_tables
 
         print(terminal_summary(summary, reasons=False))
         print(terminal_tables(args.run_dir), end="")
@@ -579,11 +579,11 @@ DEFAULT_OBJECTIVE = {"position": "potential", "velocity": "kinetic", "accelerati
 def _solve(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from bench.manipulator import MANIPULATORS
-    from bench.method import METHODS
-    from bench.objectives import OBJECTIVES
-    from bench.problem import State, build_step
-    from bench.trajectory import TaskSample
+    from rrbench.manipulator import MANIPULATORS
+    from rrbench.method import METHODS
+    from rrbench.objectives import OBJECTIVES
+    from rrbench.problem import State, build_step
+    from rrbench.trajectory import TaskSample
 
     model = MANIPULATORS.create(args.manipulator)
     method = METHODS.create(args.method)
@@ -696,11 +696,11 @@ def _join_negative_values(argv: Sequence[str]) -> list[str]:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``rrbench`` console script."""
-    from bench.run.worker import THREAD_VARIABLES
+    from rrbench.run.worker import THREAD_VARIABLES
 
     # One BLAS thread, as in every worker (unless the user chose): the thread count
     # changes the last bits of a result, and an inline run must match the others.
-    # Set before anything imports numpy (building the parser imports bench.report.export).
+    # Set before anything imports numpy (building the parser imports rrbench.report.export).
     if "numpy" not in sys.modules:
         for name in THREAD_VARIABLES:
             os.environ.setdefault(name, "1")
@@ -711,7 +711,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     try:
         if args.command in ("list", "run", "solve"):
-            from bench.registry import load_plugin_modules
+            from rrbench.registry import load_plugin_modules
 
             load_plugin_modules()  # RRBENCH_PLUGIN_MODULES, the same way in every command
         if args.command == "list":
@@ -721,11 +721,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.command == "show":
             return _show(args)
         if args.command == "report":
-            from bench.report import main as report_main
+            from rrbench.report import main as report_main
 
             return report_main(args)
         if args.command == "compare":
-            from bench.report.compare import main as compare_main
+            from rrbench.report.compare import main as compare_main
 
             return compare_main(args)
         return _solve(args)

@@ -9,7 +9,7 @@ module, so that a warm start imports it without touching sympy.
 Integrity: the first line of a cache entry records its key, the sha256 of the
 expressions it was generated from (:func:`expression_hash`), the sha256 of the
 rest of its text and a keyed digest of the three (HMAC-SHA256 under the user's key,
-:func:`bench.files.keyed_digest`). An entry is used only if its key is the one asked
+:func:`rrbench.files.keyed_digest`). An entry is used only if its key is the one asked
 for, its text matches its hash (one edited constant does not) and its keyed digest
 holds (an entry rewritten with its plain hashes recomputed, by a process without the
 user's key, does not), and it is executed from that verified text; otherwise it is
@@ -20,7 +20,7 @@ derivation a cache exists to avoid, and the key already hashes every source the
 expressions come from.
 
 Shipped entries: the package carries the entries of the models of the default
-benchmark (:data:`SHIPPED`, package data written by ``python -m bench.shipped``),
+benchmark (:data:`SHIPPED`, package data written by ``python -m rrbench.shipped``),
 so that a first run does not derive them with sympy (seconds to tens of seconds a
 model). A miss in the cache directory is looked up there, under the same key and with
 the same checks (the key names the sources, the integrity line the text; the
@@ -40,7 +40,7 @@ from pathlib import Path
 from types import ModuleType
 from typing import Any
 
-from bench.files import atomic_write, keyed_digest, read_no_link, secret, verify_digest
+from rrbench.files import atomic_write, keyed_digest, read_no_link, secret, verify_digest
 
 #: Bump when the generated code changes shape, so that old caches are not reused.
 CODEGEN_VERSION = "1"
@@ -52,7 +52,7 @@ VERIFY_ENV = "RRBENCH_CODEGEN_VERIFY"
 SHIPPED = Path(__file__).parent / "generated"
 #: The text of every entry this process loaded or built, by file name.
 _TEXTS: dict[str, str] = {}
-#: While :func:`bench.shipped.model_entries` runs: the entries asked for (file name: text).
+#: While :func:`rrbench.shipped.model_entries` runs: the entries asked for (file name: text).
 RECORDING: list[dict[str, str]] = []
 
 
@@ -195,7 +195,7 @@ def _verified(text: str, key: str, keyed: bool = True) -> tuple[str, str] | None
     """(expression hash, body) of a cache entry whose header holds, else None.
 
     The header holds when its key is ``key``, the body's sha256 is its ``text`` and,
-    where this process has the user's key (:func:`bench.files.secret`) and ``keyed`` (an
+    where this process has the user's key (:func:`rrbench.files.secret`) and ``keyed`` (an
     entry of the cache, not one shipped with the package), its ``mac`` is the keyed
     digest of key, expression hash and text hash: an entry rewritten with its plain
     hashes recomputed, by a process without the user's key, does not hold.

@@ -25,7 +25,7 @@ class Status(str, enum.Enum):
 
     ``ok`` every step converged; ``unconverged`` some step did not converge (the
     run went on, and the step is in the data); ``infeasible`` (set by the
-    framework's grading, :func:`bench.run.metrics.grade`) the scenario ran to the
+    framework's grading, :func:`rrbench.run.metrics.grade`) the scenario ran to the
     end but some recorded step failed a feasibility test. The others stopped the
     scenario at the step named in its reason (:data:`STOPPED`): ``error`` the
     plugin raised (or its worker died), ``diverged`` a non-finite or runaway

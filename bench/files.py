@@ -15,7 +15,7 @@ Two guarantees for every file the framework writes, in a run directory or a cach
   first use). The framework signs what it writes (scenario records, reference values,
   generated model code) and checks the signature when it reads them: a file rewritten by
   a process without the key, its plain hash recomputed, no longer verifies. A worker
-  under ``--sandbox`` cannot read the key (:mod:`bench.run.sandbox`); an unsandboxed
+  under ``--sandbox`` cannot read the key (:mod:`rrbench.run.sandbox`); an unsandboxed
   plugin runs as the same user and could read it, which is why the sandbox exists.
 """
 
@@ -30,7 +30,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import IO
 
-from bench.errors import RRBenchError
+from rrbench.errors import RRBenchError
 
 #: Environment variable naming the per-user key file (default: see :func:`key_path`).
 KEY_ENV = "RRBENCH_KEY_FILE"
@@ -50,7 +50,7 @@ class LinkedEntryError(RRBenchError):
 
 
 def text_path(path: Path | str, what: str) -> Path:
-    """``path``, refused (:class:`~bench.errors.RRBenchError` naming ``what``, one line)
+    """``path``, refused (:class:`~rrbench.errors.RRBenchError` naming ``what``, one line)
     unless its name is valid text: a name with bytes that are not UTF-8 (which Python
     holds as surrogates) cannot be handed to the table library nor printed."""
     try:

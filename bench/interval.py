@@ -15,7 +15,7 @@ of the models are made of) into one Python function of interval arguments, throu
 their common subexpressions (``sympy.cse``) so that each is evaluated once; anything
 else raises ValueError naming it. The natural interval extension of an expression
 encloses its range over a box; its width shrinks linearly with the box's
-(:mod:`methods.reference_certified` combines it with mean-value forms).
+(:mod:`rrbench.methods.reference_certified` combines it with mean-value forms).
 """
 
 from __future__ import annotations
@@ -264,11 +264,11 @@ def compile_intervals(
     """The interval function of the expressions ``build`` returns, cached on disk by ``key``.
 
     ``build()`` gives (arguments, outputs): sympy symbols and expressions. Its source is
-    written once to the code cache (bench.codegen.cache_dir, file ``interval_KEY.py``,
+    written once to the code cache (rrbench.codegen.cache_dir, file ``interval_KEY.py``,
     atomically) and read back by later processes, which then need no sympy; ``key``
     must name everything the expressions depend on.
     """
-    from bench.codegen import cache_dir
+    from rrbench.codegen import cache_dir
 
     digest = hashlib.sha256((key + _SELF_HASH).encode()).hexdigest()[:24]
     path = cache_dir() / f"interval_{digest}.py"

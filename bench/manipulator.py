@@ -1,9 +1,9 @@
 """The manipulator plugin: a model described once, evaluated in numpy batches.
 
 A subclass writes :meth:`Manipulator.describe` (geometry and inertia as a
-:class:`~bench.model.ManipulatorSpec`) and :meth:`Manipulator.initial_configuration`.
+:class:`~rrbench.model.ManipulatorSpec`) and :meth:`Manipulator.initial_configuration`.
 Everything else is derived: on first use the sympy derivation of
-:func:`bench.model.derive` is generated into numpy code and cached on disk, keyed
+:func:`rrbench.model.derive` is generated into numpy code and cached on disk, keyed
 by the plugin's source, its parameters and the framework's own derivation code,
 so later processes import it without sympy.
 
@@ -28,9 +28,9 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from bench.codegen import load_or_build, source_key
-from bench.model import Joint, ManipulatorSpec
-from bench.registry import Plugin, Registry
+from rrbench.codegen import load_or_build, source_key
+from rrbench.model import Joint, ManipulatorSpec
+from rrbench.registry import Plugin, Registry
 
 
 @dataclass(frozen=True)
@@ -43,7 +43,7 @@ class Assembly:
     converged: bool
 
 
-#: The functions every generated model module defines (see bench.model.derive).
+#: The functions every generated model module defines (see rrbench.model.derive).
 GENERATED = (
     "task",
     "task_jacobian",
@@ -71,7 +71,7 @@ class Manipulator(Plugin):
     #: Scalar criteria the model provides for criterion-driven methods (e.g. the
     #: determinant of a direct-kinematics matrix, for singularity avoidance).
     criteria: ClassVar[tuple[str, ...]] = ()
-    #: Feasibility tolerances that differ from bench.run.metrics.Tolerances' defaults, by
+    #: Feasibility tolerances that differ from rrbench.run.metrics.Tolerances' defaults, by
     #: name (task, loop, limit, equation, drift), e.g. {"task": 1e-5} for a model whose
     #: task is only met to that by its solvers.
     tolerances: ClassVar[dict[str, float]] = {}
@@ -118,7 +118,7 @@ class Manipulator(Plugin):
 
     def criterion(self, name: str, q: np.ndarray) -> np.ndarray:
         """Value of the scalar criterion ``name`` (one of ``criteria``), shape (...)."""
-        from bench.errors import ConfigError
+        from rrbench.errors import ConfigError
 
         raise ConfigError("criterion", f"{self.name} has no criterion {name!r}", self.criteria)
 
@@ -220,7 +220,7 @@ class Manipulator(Plugin):
 
         |qd_i| <= v_i [rad/s or m/s] and |qdd_i| <= a_i [rad/s^2 or m/s^2]: what the
         drives can do, imposed at the velocity and acceleration levels alongside the
-        position-limit bounds (bench.problem). The default is none; a model that
+        position-limit bounds (rrbench.problem). The default is none; a model that
         declares them documents its values.
         """
         none = np.full(self.n_joints, np.inf)
@@ -239,19 +239,19 @@ class Manipulator(Plugin):
     # -- generated functions -------------------------------------------------------
     @cached_property
     def _generated(self) -> ModuleType:
-        import bench.codegen
-        import bench.model
+        import rrbench.codegen
+        import rrbench.model
 
         parts = [
             type(self).__module__,
             type(self).__qualname__,
             repr(sorted(self.params.items())),
-            # the model's module and those of its model bases (e.g. manipulators._platform)
+            # the model's module and those of its model bases (e.g. rrbench.manipulators._platform)
             *(_module_source(k) for k in type(self).__mro__ if _is_model_base(k)),
-            inspect.getsource(bench.model),
-            inspect.getsource(bench.codegen),
+            inspect.getsource(rrbench.model),
+            inspect.getsource(rrbench.codegen),
         ]
-        from bench.model import derive
+        from rrbench.model import derive
 
         return load_or_build(
             source_key(*parts), self.name, lambda: derive(self.spec), required=GENERATED
@@ -417,7 +417,7 @@ class Manipulator(Plugin):
 def _is_model_base(cls: type) -> bool:
     """Whether ``cls``, of a model's MRO, is a model class whose module's source is part of
     the generated code's key: a subclass of Manipulator (the model's own class and a shared
-    base such as ``manipulators._platform.PlanarPlatform``), not Manipulator itself."""
+    base such as ``rrbench.manipulators._platform.PlanarPlatform``), not Manipulator itself."""
     return issubclass(cls, Manipulator) and cls is not Manipulator
 
 
@@ -430,5 +430,5 @@ def _module_source(cls: type) -> str:
 
 
 MANIPULATORS: Registry[Manipulator] = Registry(
-    "manipulator", package="manipulators", entry_point_group="rrbench.manipulators"
+    "manipulator", package="rrbench.manipulators", entry_point_group="rrbench.manipulators"
 )

@@ -2,7 +2,7 @@
 
 A method declares ``name``, the ``levels`` it supports and its ``parameters``
 with defaults, and writes :meth:`Method.step`: given the
-:class:`~bench.problem.StepProblem` of one step it returns a :class:`StepResult`.
+:class:`~rrbench.problem.StepProblem` of one step it returns a :class:`StepResult`.
 Everything else lives here, once: building each step's problem, timing the step
 (only ``step`` is timed; ``setup`` is not), integrating velocity- and
 acceleration-level solutions forward with the thesis's explicit scheme
@@ -31,7 +31,7 @@ open loop every scheme drifts at first order in dt, the semi-implicit one by hal
 as much as the explicit; with K = 10 the two Euler schemes are alike and the
 trapezoidal step leaves about a thirtieth of their task error.
 
-The step's acceleration bounds follow the scheme (bench.problem.acceleration_bounds).
+The step's acceleration bounds follow the scheme (rrbench.problem.acceleration_bounds).
 
 Self-motion damping ``null_damping`` = K_v [1/s]: the framework adds
 qdd_null = -K_v W N qd_a to the method's answer, N the null-space projector of
@@ -56,14 +56,14 @@ from typing import ClassVar
 
 import numpy as np
 
-from bench.core import Status
-from bench.errors import RRBenchError
-from bench.manipulator import Manipulator
-from bench.objectives import Objective
-from bench.params import Domain, Flag, Interval, Options
-from bench.problem import INTEGRATORS, State, StepProblem, acceleration_bounds, build_step
-from bench.registry import Plugin, Registry
-from bench.trajectory import TaskTrajectory
+from rrbench.core import Status
+from rrbench.errors import RRBenchError
+from rrbench.manipulator import Manipulator
+from rrbench.objectives import Objective
+from rrbench.params import Domain, Flag, Interval, Options
+from rrbench.problem import INTEGRATORS, State, StepProblem, acceleration_bounds, build_step
+from rrbench.registry import Plugin, Registry
+from rrbench.trajectory import TaskTrajectory
 
 
 @dataclass(frozen=True)
@@ -100,7 +100,7 @@ class Resolution:
     messages: list[str]
     #: CPU time of each step [s]: this process's, all its threads (``time.process_time``).
     cpu_time: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    #: How the run ended (a :class:`~bench.core.Status`).
+    #: How the run ended (a :class:`~rrbench.core.Status`).
     status: str = Status.OK
     reason: str = ""
     setup_time: float = 0.0
@@ -113,7 +113,7 @@ class Method(Plugin):
 
     levels: ClassVar[tuple[str, ...]] = ()
     #: Problems this method solves exactly, by level: {"velocity": ("kinetic",)}. The
-    #: framework grades other methods against it (bench.run.reference); declare only
+    #: framework grades other methods against it (rrbench.run.reference); declare only
     #: what is certified (a convex problem solved to tolerance, or a global search
     #: with a stated resolution).
     references: ClassVar[dict[str, tuple[str, ...]]] = {}
@@ -138,7 +138,7 @@ class Method(Plugin):
     #: The parameter that holds a wall-clock budget [s] (TRAC-IK's ``timeout``), or "" for
     #: none: where it is > 0 (:meth:`wall_clock_budgeted`) the answers depend on how much of
     #: the CPU the method gets, and the runner runs its scenarios with no other scenario
-    #: beside them (:func:`bench.run.runner.runs_alone`).
+    #: beside them (:func:`rrbench.run.runner.runs_alone`).
     wall_clock_budget: ClassVar[str] = ""
 
     def wall_clock_budgeted(self) -> bool:
@@ -157,7 +157,7 @@ class Method(Plugin):
     #: state onto the loop-closure manifold.
     integrator_parameters: ClassVar[dict[str, object]] = {"feedback_gain": 0.0, "project": False}
     #: Parameters added to every method that supports the acceleration level: the
-    #: integration scheme (one of bench.problem.INTEGRATORS), the self-motion damping
+    #: integration scheme (one of rrbench.problem.INTEGRATORS), the self-motion damping
     #: gain K_v [1/s] and the metric of its null-space projector ("inertia" or
     #: "identity"); see the module docstring.
     acceleration_parameters: ClassVar[dict[str, object]] = {
@@ -223,7 +223,7 @@ class Method(Plugin):
         """
 
     def step(self, problem: StepProblem) -> StepResult:
-        """Solve one step; see :class:`~bench.problem.StepProblem`."""
+        """Solve one step; see :class:`~rrbench.problem.StepProblem`."""
         raise NotImplementedError
 
     def resolve(
@@ -251,7 +251,7 @@ class Method(Plugin):
         ``model`` builds the step problems and integrates; ``method_model`` (default
         ``model``) is the instance of the same model that the method is handed in
         ``setup`` and as ``problem.model``, so that what a method does to its own
-        instance moves nothing the framework records (bench.run.scenario passes one).
+        instance moves nothing the framework records (rrbench.run.scenario passes one).
         Each step's arrays reach the method as private read-only copies
         (:func:`handed_problem`), and its answer is copied on return.
         """
@@ -596,5 +596,5 @@ def _drift(model: Manipulator, q: np.ndarray, target: np.ndarray) -> float:
 
 
 METHODS: Registry[Method] = Registry(
-    "method", package="methods", entry_point_group="rrbench.methods"
+    "method", package="rrbench.methods", entry_point_group="rrbench.methods"
 )

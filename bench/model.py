@@ -18,7 +18,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
-from bench.codegen import FunctionDef
+from rrbench.codegen import FunctionDef
 
 JointKind = Literal["revolute", "prismatic"]
 

@@ -13,11 +13,11 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from bench.core import LEVELS
-from bench.errors import ConfigError
-from bench.manipulator import Manipulator
-from bench.params import Interval
-from bench.registry import Plugin, Registry
+from rrbench.core import LEVELS
+from rrbench.errors import ConfigError
+from rrbench.manipulator import Manipulator
+from rrbench.params import Interval
+from rrbench.registry import Plugin, Registry
 
 
 def check_level(level: str, key: str = "level") -> str:
@@ -107,8 +107,8 @@ class PotentialEnergy(Objective):
         return model.gravity(u)
 
     def expression(self, model: Manipulator, level: str) -> Any:
-        """U(q) of the model's bodies (bench.model.potential_expression)."""
-        from bench.model import potential_expression
+        """U(q) of the model's bodies (rrbench.model.potential_expression)."""
+        from rrbench.model import potential_expression
 
         return potential_expression(model.spec)
 

@@ -42,11 +42,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from bench.manipulator import Manipulator
-from bench.objectives import Objective
-from bench.trajectory import TaskSample
+from rrbench.manipulator import Manipulator
+from rrbench.objectives import Objective
+from rrbench.trajectory import TaskSample
 
-#: Integration schemes of the acceleration level (bench.method): the thesis's explicit
+#: Integration schemes of the acceleration level (rrbench.method): the thesis's explicit
 #: Euler (7.113)-(7.115), the semi-implicit (symplectic) Euler and the trapezoidal step.
 INTEGRATORS: tuple[str, ...] = ("explicit", "semi-implicit", "trapezoidal")
 
@@ -139,7 +139,7 @@ def step_equations(
 
     ``q``, ``qd`` (..., n) are the state, ``x``, ``xd``, ``xdd`` (..., m) the target
     and its derivatives; the one home of these equations, for the step problems
-    (:func:`build_step`) and for the framework's verdict (bench.run.metrics).
+    (:func:`build_step`) and for the framework's verdict (rrbench.run.metrics).
     """
     q, qd = np.asarray(q, dtype=float), np.asarray(qd, dtype=float)
     batch = q.shape[:-1]

@@ -18,8 +18,8 @@ from importlib.metadata import entry_points
 from types import ModuleType
 from typing import ClassVar, Generic, TypeVar
 
-from bench.errors import ConfigError, RRBenchError, UnknownPluginError
-from bench.params import Domain, canonical_name, check_params, parse_name, resolve_params
+from rrbench.errors import ConfigError, RRBenchError, UnknownPluginError
+from rrbench.params import Domain, canonical_name, check_params, parse_name, resolve_params
 
 _SUPPORTED_DEFAULTS = (bool, int, float, str, tuple, type(None))
 
@@ -38,7 +38,7 @@ class Plugin:
 
     name: ClassVar[str]
     parameters: ClassVar[dict[str, object]] = {}
-    #: The domain of each parameter (bench.params: Interval, Options, Flag, Text, TupleOf),
+    #: The domain of each parameter (rrbench.params: Interval, Options, Flag, Text, TupleOf),
     #: checked by the framework when the plugin is created; tuples' element types come
     #: from here. A parameter without one accepts any value of its default's type.
     domains: ClassVar[dict[str, Domain]] = {}
@@ -142,7 +142,7 @@ class Registry(Generic[P]):
     def class_of(self, identity: str) -> type[P]:
         """The class that a parametrized name such as ``slsqp[ftol=1e-10]`` names (here, the
         class registered as ``slsqp``); its parameters are neither read nor checked. The one
-        parser of identities, :func:`~bench.params.parse_name`, reads the name: malformed
+        parser of identities, :func:`~rrbench.params.parse_name`, reads the name: malformed
         text raises :class:`ConfigError`, an unknown name :class:`UnknownPluginError`."""
         return self.get(parse_name(identity)[0])
 

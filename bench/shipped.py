@@ -1,12 +1,12 @@
 """The generated model code shipped with the package: the default benchmark's models.
 
-``bench/generated/`` (package data) holds the cache entries of :mod:`bench.codegen` that the
+``bench/generated/`` (package data) holds the cache entries of :mod:`rrbench.codegen` that the
 models of the default benchmark load, so that a first run imports them instead of deriving
-them with sympy (:data:`bench.codegen.SHIPPED`, looked up after the cache, with the cache's
+them with sympy (:data:`rrbench.codegen.SHIPPED`, looked up after the cache, with the cache's
 checks). After a change to one of those models, to ``bench/model.py`` or to
 ``bench/codegen.py`` (their sources are part of every key), write them again::
 
-    python -m bench.shipped
+    python -m rrbench.shipped
 
 (a test fails until then: the entries shipped must be those the models load).
 """
@@ -17,12 +17,12 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from bench import codegen
+from rrbench import codegen
 
 
 def default_models() -> list[str]:
     """The manipulator identities of the default benchmark (bench/configs/default.toml)."""
-    from bench.run.config import DEFAULT_CONFIG, load_config
+    from rrbench.run.config import DEFAULT_CONFIG, load_config
 
     config = load_config(DEFAULT_CONFIG)
     return list(dict.fromkeys(s.manipulator for s in config.scenarios))
@@ -33,8 +33,8 @@ def model_entries(identities: Sequence[str]) -> dict[str, str]:
     derived functions and those of their criteria, built here where missing."""
     import numpy as np
 
-    from bench.manipulator import MANIPULATORS
-    from bench.run.worker import import_plugin_modules
+    from rrbench.manipulator import MANIPULATORS
+    from rrbench.run.worker import import_plugin_modules
 
     import_plugin_modules()
     asked: dict[str, str] = {}
@@ -53,7 +53,7 @@ def model_entries(identities: Sequence[str]) -> dict[str, str]:
 
 def ship(identities: Sequence[str] | None = None, directory: Path = codegen.SHIPPED) -> list[Path]:
     """Write the entries of ``identities`` (default: :func:`default_models`) into
-    ``directory`` (default: the package's :data:`bench.codegen.SHIPPED`), removing any other entry
+    ``directory`` (default: the package's :data:`rrbench.codegen.SHIPPED`), removing any other entry
     there; the paths written. Their keyed digest is left out (``mac=-``): shipped
     entries are installed code, checked by their plain hashes only."""
     entries = model_entries(default_models() if identities is None else identities)
@@ -71,9 +71,9 @@ def ship(identities: Sequence[str] | None = None, directory: Path = codegen.SHIP
     return written
 
 
-if __name__ == "__main__":  # python -m bench.shipped
+if __name__ == "__main__":  # python -m rrbench.shipped
     if sys.argv[1:]:
-        print("usage: python -m bench.shipped", file=sys.stderr)
+        print("usage: python -m rrbench.shipped", file=sys.stderr)
         sys.exit(2)
     for shipped in ship():
         print(shipped)

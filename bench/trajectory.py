@@ -9,7 +9,7 @@ Where a trajectory begins: by default relative to the manipulator's initial tip 
 absolute coordinates (``start=(x,y)`` of ``line`` and ``circle``, ``end=(x,y)`` of ``line``,
 ``waypoints[points=(x0,y0,x1,y1,...)]``) a trajectory begins anywhere in the workspace; then
 :attr:`TrajectoryGenerator.starts_anywhere` is true and the framework assembles the start state at
-the trajectory's first point (see :func:`bench.run.scenario.start_state`).
+the trajectory's first point (see :func:`rrbench.run.scenario.start_state`).
 
 A set of independent targets is a trajectory too (``random-targets``, the classical IK
 benchmark protocol): its ``independent`` flag makes the stepping loop solve every step from
@@ -25,12 +25,12 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from bench.errors import ConfigError
-from bench.params import DURATION, LENGTH, STEPS, Interval, TupleOf
-from bench.registry import Plugin, Registry
+from rrbench.errors import ConfigError
+from rrbench.params import DURATION, LENGTH, STEPS, Interval, TupleOf
+from rrbench.registry import Plugin, Registry
 
 if TYPE_CHECKING:
-    from bench.manipulator import Manipulator
+    from rrbench.manipulator import Manipulator
 
 PathFunction = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]]
 

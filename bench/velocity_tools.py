@@ -2,7 +2,7 @@
 
 The four velocity-level methods (``pseudoinverse``, ``augmented-jacobian``,
 ``configuration-control``, ``damped-least-squares``) work on the step in
-actuator coordinates, J qd_a = rhs (:meth:`bench.problem.StepProblem.active_form`),
+actuator coordinates, J qd_a = rhs (:meth:`rrbench.problem.StepProblem.active_form`),
 and share:
 
 - the SVD pseudo-inverse J# = V Sigma* U^T (5.29) with a relative rank tolerance,
@@ -26,9 +26,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from bench.manipulator import Manipulator
-from bench.method import StepResult
-from bench.problem import ActiveForm
+from rrbench.manipulator import Manipulator
+from rrbench.method import StepResult
+from rrbench.problem import ActiveForm
 
 #: Default relative rank tolerance of :func:`pseudo_inverse`: singular values at or
 #: below ``RCOND * sigma_max`` count as zero. It is far above the roundoff of an
@@ -109,7 +109,7 @@ def joint_limit_cost(model: Manipulator, q: np.ndarray, p: float = 6.0) -> tuple
     over the joints with finite limits; evaluated by the registered
     ``joint-limit`` objective so that there is one definition of it.
     """
-    from bench.objectives import JointLimitDistance
+    from rrbench.objectives import JointLimitDistance
 
     cost = JointLimitDistance(p=float(p))
     q = np.asarray(q, dtype=float)
@@ -237,7 +237,7 @@ def actuator_rows(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Map an additional task J_c qd = zdot_d over all joints into actuator coordinates.
 
-    With qd = W qd_a + offset (the step's :class:`~bench.problem.ActiveForm`),
+    With qd = W qd_a + offset (the step's :class:`~rrbench.problem.ActiveForm`),
     J_c qd = zdot_d becomes (J_c W) qd_a = zdot_d - J_c offset. Returns
     (J_c W, zdot_d - J_c offset).
     """

@@ -23,7 +23,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from bench.manipulator import Manipulator
+from rrbench.manipulator import Manipulator
 
 
 def pytest_addoption(parser: pytest.Parser) -> None:
@@ -38,7 +38,7 @@ def pytest_addoption(parser: pytest.Parser) -> None:
 @pytest.fixture(scope="session")
 def thesis() -> Manipulator:
     """The thesis model with its generated code loaded (so no benchmark times the loading)."""
-    from bench.manipulator import MANIPULATORS
+    from rrbench.manipulator import MANIPULATORS
 
     model = MANIPULATORS.create("thesis-planar-4dof")
     model.task(model.initial_configuration())

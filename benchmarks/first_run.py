@@ -22,7 +22,7 @@ measures, in this order, with model, reference and figure caches empty at the st
 2. ``re-run``: the same command again, every scenario cached (median of N);
 3. ``fixed cost``: CPU seconds, in this process, of what every run pays besides its
    scenarios and report (the libraries it loads anyway loaded first):
-   the run's environment (:func:`bench.run.runner.environment`), the source hashes of its
+   the run's environment (:func:`rrbench.run.runner.environment`), the source hashes of its
    scenarios' cache keys, and the suite tables of its summary (median of N);
 4. ``report of 10``: ``rrbench report`` of a run directory holding the first 10 scenarios
    of the first run, every figure drawn (``RRBENCH_REPORT_CACHE=0``: a checkout that has a
@@ -118,7 +118,7 @@ def timed(cmd: list[str], env: dict[str, str]) -> dict[str, Any]:
 
 def rrbench(*args: str) -> list[str]:
     """The ``rrbench`` command of this checkout (``python -c`` on its CLI)."""
-    return [sys.executable, "-c", "import sys; from bench.cli import main; sys.exit(main())", *args]
+    return [sys.executable, "-c", "import sys; from rrbench.cli import main; sys.exit(main())", *args]
 
 
 def report_seconds(stdout: str) -> tuple[float, float] | None:
@@ -162,11 +162,11 @@ def fixed_cost(config_path: Path, run_dir: Path) -> dict[str, float]:
     import pandas  # noqa: F401  (loaded before anything is timed)
     import pyarrow.parquet  # noqa: F401
 
-    from bench.report.suites import terminal_tables
-    from bench.run import metrics
-    from bench.run.config import load_config
-    from bench.run.runner import environment
-    from bench.run.worker import import_plugin_modules
+    from rrbench.report.suites import terminal_tables
+    from rrbench.run import metrics
+    from rrbench.run.config import load_config
+    from rrbench.run.runner import environment
+    from rrbench.run.worker import import_plugin_modules
 
     import_plugin_modules()
     config = load_config(config_path)

@@ -3,7 +3,7 @@
     python benchmarks/reference_cost.py [--steps N] [--methods "a;b"]
 
 walks ``thesis-trajectory-1`` (400 steps, or the first N) with each reference as the
-framework's grading does (bench.run.reference.reference_table: each step warm-started
+framework's grading does (rrbench.run.reference.reference_table: each step warm-started
 at its own previous answer, from the model's initial configuration), and prints, per
 reference, the median and 90th percentile of the wall and CPU time of a step [ms], the
 total, the value at the last step and, for ``reference-certified``, the largest certified
@@ -19,11 +19,11 @@ import time
 
 import numpy as np
 
-from bench.manipulator import MANIPULATORS
-from bench.method import METHODS
-from bench.objectives import OBJECTIVES
-from bench.problem import State, build_step
-from bench.trajectory import TRAJECTORIES
+from rrbench.manipulator import MANIPULATORS
+from rrbench.method import METHODS
+from rrbench.objectives import OBJECTIVES
+from rrbench.problem import State, build_step
+from rrbench.trajectory import TRAJECTORIES
 
 
 def walk(spec: str, steps: int | None, objective_name: str = "potential") -> dict[str, object]:

@@ -8,12 +8,12 @@ from typing import Any
 
 import pytest
 
-from bench.run.config import RunConfig
+from rrbench.run.config import RunConfig
 
 
 @pytest.fixture(scope="module")
 def default_config() -> RunConfig:
-    from bench.run.config import load_config
+    from rrbench.run.config import load_config
 
     return load_config(None)
 
@@ -24,7 +24,7 @@ def warm_fork_server() -> None:
     import queue
     import sys
 
-    from bench.run.local import WorkerProcess
+    from rrbench.run.local import WorkerProcess
 
     events: queue.Queue = queue.Queue()
     worker = WorkerProcess(events, sys.path)
@@ -41,8 +41,8 @@ def test_default_benchmark(
     tmp_path: Path,
     executor: str,
 ) -> None:
-    from bench.run.executors import make_executor
-    from bench.run.runner import run
+    from rrbench.run.executors import make_executor
+    from rrbench.run.runner import run
 
     rounds = request.config.getoption("--default-rounds")
     counter = itertools.count()

@@ -8,10 +8,10 @@ from typing import Any
 import numpy as np
 import pytest
 
-from bench.errors import ConfigError
-from bench.manipulator import Manipulator
-from bench.method import METHODS, Method
-from bench.problem import State, StepProblem
+from rrbench.errors import ConfigError
+from rrbench.manipulator import Manipulator
+from rrbench.method import METHODS, Method
+from rrbench.problem import State, StepProblem
 
 OBJECTIVE = {"position": "potential", "velocity": "kinetic", "acceleration": "power"}
 CASES = [(name, level) for name in METHODS.names() for level in METHODS.get(name).levels]
@@ -19,9 +19,9 @@ CASES = [(name, level) for name in METHODS.names() for level in METHODS.get(name
 
 def _problem(model: Manipulator, level: str, method: Method) -> StepProblem:
     """Step 1 of thesis-trajectory-1 from the closed start, warm-started at the start."""
-    from bench.objectives import OBJECTIVES
-    from bench.problem import build_step
-    from bench.trajectory import TRAJECTORIES
+    from rrbench.objectives import OBJECTIVES
+    from rrbench.problem import build_step
+    from rrbench.trajectory import TRAJECTORIES
 
     trajectory = TRAJECTORIES.create("thesis-trajectory-1").generate(None)
     objective = OBJECTIVES.create(OBJECTIVE[level])

@@ -7,7 +7,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from bench.manipulator import Manipulator
+from rrbench.manipulator import Manipulator
 
 #: What is timed, as functions of (model, q, qd, qdd).
 FUNCTIONS = {

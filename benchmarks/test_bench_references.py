@@ -16,12 +16,12 @@ from typing import Any
 import numpy as np
 import pytest
 
-from bench.manipulator import MANIPULATORS
-from bench.method import METHODS, Method
-from bench.objectives import OBJECTIVES
-from bench.problem import State, StepProblem, build_step
-from bench.run.scenario import start_state
-from bench.trajectory import TRAJECTORIES
+from rrbench.manipulator import MANIPULATORS
+from rrbench.method import METHODS, Method
+from rrbench.objectives import OBJECTIVES
+from rrbench.problem import State, StepProblem, build_step
+from rrbench.run.scenario import start_state
+from rrbench.trajectory import TRAJECTORIES
 
 #: (reference, manipulator, trajectory, level, objective, the scenario's method)
 CASES = {

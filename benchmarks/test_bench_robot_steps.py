@@ -18,11 +18,11 @@ import pytest
 
 pytest.importorskip("pinocchio", reason="the robots extra is not installed")
 
-from bench.manipulator import MANIPULATORS  # noqa: E402
-from bench.method import METHODS  # noqa: E402
-from bench.objectives import OBJECTIVES  # noqa: E402
-from bench.problem import State, StepProblem, build_step  # noqa: E402
-from bench.trajectory import TRAJECTORIES  # noqa: E402
+from rrbench.manipulator import MANIPULATORS  # noqa: E402
+from rrbench.method import METHODS  # noqa: E402
+from rrbench.objectives import OBJECTIVES  # noqa: E402
+from rrbench.problem import State, StepProblem, build_step  # noqa: E402
+from rrbench.trajectory import TRAJECTORIES  # noqa: E402
 
 URDF = "urdf[robot=panda,task=pose]"
 BUILTIN = "panda-7dof[task=pose]"

@@ -14,7 +14,7 @@ import pytest
 
 pin = pytest.importorskip("pinocchio", reason="the robots extra is not installed")
 
-from bench.manipulator import MANIPULATORS, Manipulator  # noqa: E402
+from rrbench.manipulator import MANIPULATORS, Manipulator  # noqa: E402
 
 MODELS = ("urdf[robot=panda,frame=panda_link8]", "panda-7dof")
 #: What is timed, as functions of (model, q, qd).
@@ -98,10 +98,10 @@ def test_panda_method_step(
     objective_name: str,
 ) -> None:
     """Step 1 of a 5 cm line from the initial configuration, on each Panda model."""
-    from bench.method import METHODS
-    from bench.objectives import OBJECTIVES
-    from bench.problem import State, build_step
-    from bench.trajectory import TRAJECTORIES
+    from rrbench.method import METHODS
+    from rrbench.objectives import OBJECTIVES
+    from rrbench.problem import State, build_step
+    from rrbench.trajectory import TRAJECTORIES
 
     model = models[model_name]
     method = METHODS.create(method_name)

@@ -18,8 +18,8 @@ from typing import Any
 
 import numpy as np
 
-from bench.manipulator import Manipulator
-from bench.model import Body, Joint, ManipulatorSpec, Segment
+from rrbench.manipulator import Manipulator
+from rrbench.model import Body, Joint, ManipulatorSpec, Segment
 
 
 class PlanarPlatform(Manipulator):

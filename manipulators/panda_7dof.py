@@ -39,7 +39,7 @@ Dynamics: Pinocchio's algorithms (the robots extra, ``pip install 'rrbench[robot
 on a model built here from the same DH table and inertials
 (:meth:`Panda7DOF.pinocchio_model`): CRBA for M, RNEA for C qd and the actuator
 forces, the generalized gravity G and the potential energy U, as for ``urdf``
-(:class:`manipulators.urdf.PinocchioDynamics`). The model layer's symbolic route,
+(:class:`rrbench.manipulators.urdf.PinocchioDynamics`). The model layer's symbolic route,
 Mdot qd - 1/2 d(qd^T M qd)/dq from a symbolic mass matrix, is too slow for a spatial
 7R chain (128 s of derivation and 47 s of code generation with point masses only;
 with the full inertia tensors the mass matrix alone has about 10^6 operations and
@@ -47,7 +47,7 @@ the derivation had not ended after 15 min). Pinocchio's values equal those of th
 Jacobian-form assembly this model used before (M = sum m J_v^T J_v + J_b^T I J_b,
 C qd from the body-frame Lagrange equations), recorded in
 tests/data/panda_7dof_dynamics.json, to 1e-9. The kinematics (task, Jacobians, bias
-terms, segments) are bench.model.derive's, generated from the DH chain, and need no
+terms, segments) are rrbench.model.derive's, generated from the DH chain, and need no
 extra.
 
 Task (parameter ``task``):
@@ -76,11 +76,11 @@ from typing import Any
 
 import numpy as np
 
-from bench.errors import ConfigError
-from bench.manipulator import GENERATED, MANIPULATORS, Manipulator
-from bench.model import Body, Joint, ManipulatorSpec, Segment
-from bench.params import GRAVITY, Text
-from manipulators.urdf import PinocchioDynamics
+from rrbench.errors import ConfigError
+from rrbench.manipulator import GENERATED, MANIPULATORS, Manipulator
+from rrbench.model import Body, Joint, ManipulatorSpec, Segment
+from rrbench.params import GRAVITY, Text
+from rrbench.manipulators.urdf import PinocchioDynamics
 
 #: Modified DH parameters (a_{i-1} [m], d_i [m], alpha_{i-1} as a multiple of pi/2)
 #: of joints 1-7 and of the fixed flange frame, as Franka Emika publishes them.
@@ -321,7 +321,7 @@ class Panda7DOF(PinocchioDynamics, Manipulator):
         """
         if self.params["task"] != "pose":
             return super().task_error(q, target)
-        from manipulators.urdf import pose_error
+        from rrbench.manipulators.urdf import pose_error
 
         x, target = self.task(q), np.asarray(target, dtype=float)
         return pose_error(x[..., :3], x[..., 3:], target[..., :3], target[..., 3:])
@@ -340,7 +340,7 @@ class Panda7DOF(PinocchioDynamics, Manipulator):
         Rot_z(q_i) and Trans_z(d_i) commute, makes Pinocchio's joint frame i the DH
         frame i), link i its Gaz et al. inertial in that frame, a ``flange`` frame
         d = 0.107 m along z_7, gravity (0, 0, -g)."""
-        from manipulators.urdf import _pinocchio
+        from rrbench.manipulators.urdf import _pinocchio
 
         pin = _pinocchio(self.name)
         model = pin.Model()
@@ -364,26 +364,26 @@ class Panda7DOF(PinocchioDynamics, Manipulator):
     @cached_property
     def chain(self) -> Any:
         """The batched Pinocchio chain of the dynamics (see :meth:`pinocchio_model`)."""
-        from manipulators.urdf import PinocchioChain
+        from rrbench.manipulators.urdf import PinocchioChain
 
         model = self.pinocchio_model()
         return PinocchioChain(model, model.getFrameId("flange"))
 
     @cached_property
     def _generated(self) -> ModuleType:
-        """bench.model.derive's kinematics, on the spec without bodies: the dynamics
+        """rrbench.model.derive's kinematics, on the spec without bodies: the dynamics
         functions it also generates are then zero and are not used (Pinocchio's are)."""
-        import bench.codegen
-        import bench.model
-        from bench.codegen import load_or_build, source_key
-        from bench.model import derive
+        import rrbench.codegen
+        import rrbench.model
+        from rrbench.codegen import load_or_build, source_key
+        from rrbench.model import derive
 
         parts = [
             type(self).__module__,
             repr([("task", self.params["task"])]),
             inspect.getsource(inspect.getmodule(type(self))),
-            inspect.getsource(bench.model),
-            inspect.getsource(bench.codegen),
+            inspect.getsource(rrbench.model),
+            inspect.getsource(rrbench.codegen),
         ]
         return load_or_build(
             source_key(*parts),

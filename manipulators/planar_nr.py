@@ -32,10 +32,10 @@ import math
 
 import numpy as np
 
-from bench.errors import ConfigError
-from bench.manipulator import MANIPULATORS, Manipulator
-from bench.model import Body, Joint, ManipulatorSpec, Segment
-from bench.params import GRAVITY, LENGTH, MASS, POSITIVE, Flag, Interval
+from rrbench.errors import ConfigError
+from rrbench.manipulator import MANIPULATORS, Manipulator
+from rrbench.model import Body, Joint, ManipulatorSpec, Segment
+from rrbench.params import GRAVITY, LENGTH, MASS, POSITIVE, Flag, Interval
 
 #: Initial-configuration design: the arm bent into a circular arc whose chord
 #: (base to tip) is REACH_FRACTION of the full reach n l, pointing at TIP_DIRECTION.

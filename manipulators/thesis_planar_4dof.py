@@ -40,9 +40,9 @@ from typing import Any
 
 import numpy as np
 
-from bench.manipulator import MANIPULATORS, Manipulator
-from bench.model import Body, Joint, ManipulatorSpec, Segment
-from bench.params import GRAVITY, LENGTH, MASS, POSITIVE, Flag
+from rrbench.manipulator import MANIPULATORS, Manipulator
+from rrbench.model import Body, Joint, ManipulatorSpec, Segment
+from rrbench.params import GRAVITY, LENGTH, MASS, POSITIVE, Flag
 
 
 @MANIPULATORS.register
@@ -124,7 +124,7 @@ class ThesisPlanar4DOF(Manipulator):
 
     def __init__(self, **params: object) -> None:
         super().__init__(**params)
-        from bench.errors import ConfigError
+        from rrbench.errors import ConfigError
 
         for key in ("rate_theta", "rate_s", "accel_theta", "accel_s"):
             value = self.params[key]

@@ -45,11 +45,11 @@ import math
 
 import numpy as np
 
-from bench.errors import ConfigError
-from bench.manipulator import MANIPULATORS
-from bench.model import Body, Joint, ManipulatorSpec, Segment
-from bench.params import GRAVITY, LENGTH, MASS, Interval
-from manipulators._platform import PlanarPlatform, base_triangle_symbolic, planar_unit
+from rrbench.errors import ConfigError
+from rrbench.manipulator import MANIPULATORS
+from rrbench.model import Body, Joint, ManipulatorSpec, Segment
+from rrbench.params import GRAVITY, LENGTH, MASS, Interval
+from rrbench.manipulators._platform import PlanarPlatform, base_triangle_symbolic, planar_unit
 
 
 @MANIPULATORS.register

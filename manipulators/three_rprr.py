@@ -58,11 +58,11 @@ from typing import Any
 
 import numpy as np
 
-from bench.errors import ConfigError
-from bench.manipulator import MANIPULATORS
-from bench.model import Body, Joint, ManipulatorSpec, Segment
-from bench.params import GRAVITY, LENGTH, MASS
-from manipulators._platform import PlanarPlatform, base_triangle_symbolic, planar_unit
+from rrbench.errors import ConfigError
+from rrbench.manipulator import MANIPULATORS
+from rrbench.model import Body, Joint, ManipulatorSpec, Segment
+from rrbench.params import GRAVITY, LENGTH, MASS
+from rrbench.manipulators._platform import PlanarPlatform, base_triangle_symbolic, planar_unit
 
 #: The platform vertex angle beta of (5.12)-(5.14) [rad].
 BETA = math.pi / 6
@@ -207,8 +207,8 @@ class ThreeRPRR(PlanarPlatform):
     # -- the A and B matrices of (5.15) -----------------------------------------------
     @cached_property
     def _singularity_module(self) -> ModuleType:
-        import bench.codegen
-        from bench.codegen import FunctionDef, load_or_build, source_key
+        import rrbench.codegen
+        from rrbench.codegen import FunctionDef, load_or_build, source_key
 
         def build() -> dict[str, FunctionDef]:
             p, qa, f = self.leg_constraints_symbolic()
@@ -223,7 +223,7 @@ class ThreeRPRR(PlanarPlatform):
             type(self).__module__,
             repr(sorted(self.params.items())),
             inspect.getsource(inspect.getmodule(type(self))),
-            inspect.getsource(bench.codegen),
+            inspect.getsource(rrbench.codegen),
         )
         return load_or_build(
             key,

@@ -64,9 +64,9 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from bench.errors import ConfigError
-from bench.manipulator import MANIPULATORS, Manipulator
-from bench.model import Joint, ManipulatorSpec
+from rrbench.errors import ConfigError
+from rrbench.manipulator import MANIPULATORS, Manipulator
+from rrbench.model import Joint, ManipulatorSpec
 
 #: Robots of example-robot-data by name: the URDF under its ``robots/`` directory and
 #: the default task frame (the flange or tool frame of the arm).

@@ -17,7 +17,7 @@ cold, at its default tolerances if that ends without a verdict). Then
 :func:`active_set_polish` solves the active set it found exactly, as an
 equality-constrained KKT system, and accepts the result when it is feasible and its bound
 multipliers have the right signs: a KKT certificate of optimality.
-:func:`solve_and_polish` is the two in sequence, as a step's :class:`~bench.method.StepResult`.
+:func:`solve_and_polish` is the two in sequence, as a step's :class:`~rrbench.method.StepResult`.
 (A module whose name starts with ``_`` is not a plugin: discovery skips it.)
 """
 
@@ -30,9 +30,9 @@ from typing import Any
 
 import numpy as np
 
-from bench.manipulator import Manipulator
-from bench.method import StepResult
-from bench.problem import StepProblem
+from rrbench.manipulator import Manipulator
+from rrbench.method import StepResult
+from rrbench.problem import StepProblem
 
 #: cvxpy statuses that are an answer.
 SOLVED = ("optimal", "optimal_inaccurate")

@@ -10,13 +10,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from bench.errors import ConfigError
-from bench.manipulator import Manipulator
+from rrbench.errors import ConfigError
+from rrbench.manipulator import Manipulator
 
 
 def has_orientation(model: Manipulator) -> bool:
     """Whether the task of ``model`` is a pose: its
-    :meth:`~bench.manipulator.Manipulator.task_transform` maps task coordinates to a
+    :meth:`~rrbench.manipulator.Manipulator.task_transform` maps task coordinates to a
     homogeneous frame (for a position task it raises)."""
     try:
         model.task_transform(np.zeros(model.task_dim))

@@ -3,7 +3,7 @@
 In actuator coordinates (J qd_a = rhs, J the closed-chain task Jacobian (5.26))
 the r additional tasks z = (q_j1, ..., q_jr) of the chosen joints, with
 zdot = J_c qd over all joints (J_c: unit rows), become J_c W qd_a = zdot_d - J_c offset
-(bench.velocity_tools.actuator_rows), and
+(rrbench.velocity_tools.actuator_rows), and
 
     J_a qd_a = [J; J_c W] qd_a = [rhs; zdot_d - J_c offset] = ydot_d     (5.35)
 
@@ -41,12 +41,12 @@ from typing import ClassVar
 
 import numpy as np
 
-from bench.errors import ConfigError
-from bench.manipulator import Manipulator
-from bench.method import METHODS, Method, StepResult
-from bench.params import Interval, Text, TupleOf
-from bench.problem import StepProblem
-from bench.velocity_tools import (
+from rrbench.errors import ConfigError
+from rrbench.manipulator import Manipulator
+from rrbench.method import METHODS, Method, StepResult
+from rrbench.params import Interval, Text, TupleOf
+from rrbench.problem import StepProblem
+from rrbench.velocity_tools import (
     actuator_rows,
     damped_least_squares,
     finite_limits,

@@ -73,13 +73,13 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from bench.chart import ChartGrid, revolute_mask
-from bench.errors import ConfigError
-from bench.manipulator import Manipulator
-from bench.method import METHODS, Method, StepResult
-from bench.problem import StepProblem
-from methods.slsqp import SLSQP
-from methods.slsqp_multistart import inside_limits, random_feasible_starts, unwrap_revolute
+from rrbench.chart import ChartGrid, revolute_mask
+from rrbench.errors import ConfigError
+from rrbench.manipulator import Manipulator
+from rrbench.method import METHODS, Method, StepResult
+from rrbench.problem import StepProblem
+from rrbench.methods.slsqp import SLSQP
+from rrbench.methods.slsqp_multistart import inside_limits, random_feasible_starts, unwrap_revolute
 
 #: Relative objective difference under which the previous step's branch keeps the lead.
 TIE = 1e-9

@@ -33,7 +33,7 @@ Additional tasks, both part-time (their weights vanish away from trouble):
   and obstacle the critical point x_c (closest point of the segment, clipped to it)
   gives z = r_o - d_c (5.48); while the segment is inside the surface of influence
   (d_c < r_o) the row J_c = -u^T J_xc (5.52), with zdot_d = 0 (5.50)-(5.51), enters
-  with weight ``wo``. The rows are those of all joints (bench.velocity_tools);
+  with weight ``wo``. The rows are those of all joints (rrbench.velocity_tools);
   they act on the actuator rates through W and the offset like every other row.
 
 Weights have the units that make F a sum of squared rates: W_e in 1/(task unit)^2
@@ -45,12 +45,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from bench.errors import ConfigError
-from bench.manipulator import Manipulator
-from bench.method import METHODS, Method, StepResult
-from bench.params import Flag, Interval, TupleOf
-from bench.problem import StepProblem
-from bench.velocity_tools import (
+from rrbench.errors import ConfigError
+from rrbench.manipulator import Manipulator
+from rrbench.method import METHODS, Method, StepResult
+from rrbench.params import Flag, Interval, TupleOf
+from rrbench.problem import StepProblem
+from rrbench.velocity_tools import (
     actuator_rows,
     cosine_buffer_weight,
     finite_limits,

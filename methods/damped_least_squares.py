@@ -27,10 +27,10 @@ from __future__ import annotations
 
 from typing import ClassVar
 
-from bench.method import METHODS, Method, StepResult
-from bench.params import Interval, Options
-from bench.problem import StepProblem
-from bench.velocity_tools import damped_least_squares, manipulability, non_finite_step
+from rrbench.method import METHODS, Method, StepResult
+from rrbench.params import Interval, Options
+from rrbench.problem import StepProblem
+from rrbench.velocity_tools import damped_least_squares, manipulability, non_finite_step
 
 
 @METHODS.register

@@ -70,18 +70,18 @@ import math
 
 import numpy as np
 
-from bench.errors import ConfigError
-from bench.ga.maturation import Maturation, NonlinearProgram, alag, msqp
-from bench.ga.operators import (
+from rrbench.errors import ConfigError
+from rrbench.ga.maturation import Maturation, NonlinearProgram, alag, msqp
+from rrbench.ga.operators import (
     SearchBox,
     average_crossover,
     nonuniform_mutation,
     rank_probabilities,
     roulette_select,
 )
-from bench.manipulator import Manipulator
-from bench.method import METHODS, Method, StepResult
-from bench.params import (
+from rrbench.manipulator import Manipulator
+from rrbench.method import METHODS, Method, StepResult
+from rrbench.params import (
     ITERATIONS,
     NON_NEGATIVE,
     POSITIVE,
@@ -90,7 +90,7 @@ from bench.params import (
     Interval,
     Options,
 )
-from bench.problem import StepProblem
+from rrbench.problem import StepProblem
 
 MATURERS = ("alag", "msqp")
 

@@ -51,9 +51,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from bench.method import METHODS, Method, StepResult
-from bench.params import ITERATIONS, TOLERANCE, Interval
-from bench.problem import StepProblem
+from rrbench.method import METHODS, Method, StepResult
+from rrbench.params import ITERATIONS, TOLERANCE, Interval
+from rrbench.problem import StepProblem
 
 #: Re-pivot when the chosen m' x m' block's reciprocal condition number falls below this.
 MIN_RCOND = 1e-10

@@ -87,10 +87,10 @@ from typing import ClassVar
 import numpy as np
 from scipy.linalg.lapack import dposv as _DPOSV
 
-from bench.manipulator import Manipulator
-from bench.method import METHODS, Method, StepResult
-from bench.params import NON_NEGATIVE, POSITIVE, Interval
-from bench.problem import StepProblem
+from rrbench.manipulator import Manipulator
+from rrbench.method import METHODS, Method, StepResult
+from rrbench.params import NON_NEGATIVE, POSITIVE, Interval
+from rrbench.problem import StepProblem
 
 #: Initial lambda of a search (relative to max diag(J^T J)).
 LAMBDA0 = 1e-2
@@ -214,7 +214,7 @@ class Residual:
 
     def evaluate(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
         """(e(q), J(q)) of one configuration q (n,) where one model call gives both (a pose task
-        of a serial model: :meth:`~bench.manipulator.Manipulator.frame_state`), else
+        of a serial model: :meth:`~rrbench.manipulator.Manipulator.frame_state`), else
         (e(q), None): the Jacobian is then evaluated only where a step is kept."""
         if self.pose and not self.loops:
             self.evaluations += 1

@@ -13,7 +13,7 @@ derivative of the kinematics, with feedback if any) and the bounds (7.119)-(7.12
 are linear: minimising P is a linear program, whose optimum sits on a vertex of
 the bounds (bang-bang accelerations). Its vertices (r = n - rank(A) bounds held)
 are solved as one numpy batch and the least-cost one whose KKT residuals certify
-it is the optimum (:func:`~methods._convex.solve_box_qp`); the tie-break below is
+it is the optimum (:func:`~rrbench.methods._convex.solve_box_qp`); the tie-break below is
 solved the same way. Where either cannot certify a point (an unbounded or
 degenerate LP), cvxpy with Clarabel solves the step, the problem built once per
 scenario with Parameters (DPP), and the message says so (``solver=clarabel``:
@@ -41,11 +41,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from bench.manipulator import Manipulator
-from bench.method import METHODS, Method, StepResult
-from bench.params import TOLERANCE, Options
-from bench.problem import StepProblem
-from methods._convex import (
+from rrbench.manipulator import Manipulator
+from rrbench.method import METHODS, Method, StepResult
+from rrbench.params import TOLERANCE, Options
+from rrbench.problem import StepProblem
+from rrbench.methods._convex import (
     SOLVERS,
     BoxQP,
     Polished,

@@ -1,13 +1,13 @@
 """Whole-path optimal resolution (``path-global``): the least integral of the objective.
 
 Every other method, and every per-step reference, decides one step at a time. This one sees
-the whole trajectory (:meth:`~bench.method.Method.plan`) and minimises the integral the
+the whole trajectory (:meth:`~rrbench.method.Method.plan`) and minimises the integral the
 framework reports, the trapezoidal sum over the samples t_0 .. t_{N-1}
 
     I = sum_k w_k phi_k,   w_0 = (t_1 - t_0)/2,  w_k = (t_{k+1} - t_{k-1})/2,
     w_{N-1} = (t_{N-1} - t_{N-2})/2   [objective units x s]
 
-(``objective_integral`` of :mod:`bench.run.metrics`), under the same constraints as the
+(``objective_integral`` of :mod:`rrbench.run.metrics`), under the same constraints as the
 methods it is compared with.
 
 Position level (models with a chart of their self-motion manifold, ``chart_names``):
@@ -58,13 +58,13 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from bench.manipulator import Manipulator
-from bench.method import METHODS, Method, StepResult
-from bench.objectives import Objective
-from bench.params import ITERATIONS, Interval
-from bench.problem import State, StepProblem
-from bench.trajectory import TaskTrajectory
-from methods.slsqp_multistart import unwrap_revolute
+from rrbench.manipulator import Manipulator
+from rrbench.method import METHODS, Method, StepResult
+from rrbench.objectives import Objective
+from rrbench.params import ITERATIONS, Interval
+from rrbench.problem import State, StepProblem
+from rrbench.trajectory import TaskTrajectory
+from rrbench.methods.slsqp_multistart import unwrap_revolute
 
 #: Configurations evaluated per numpy batch in the grid stage.
 BATCH = 1 << 18
@@ -649,7 +649,7 @@ def _rollout(
 ) -> tuple[np.ndarray, np.ndarray]:
     """States q (N, n) and rates qd (N, n) of the explicit scheme q_{k+1} = q_k + qd_k dt
     (7.103) from ``start``, each qd_k the M(q_k)-nearest rate to ``proposal[k]`` that solves
-    the step's equations A(q_k) qd = b_k exactly (bench.problem.build_step's A and b):
+    the step's equations A(q_k) qd = b_k exactly (rrbench.problem.build_step's A and b):
     qd = p + M^-1 A^T (A M^-1 A^T)^-1 (b - A p). Zero proposals give the least-kinetic-energy
     rate of every step (qp-velocity's answer where no bound is active)."""
     n_steps = trajectory.n_steps

@@ -1,12 +1,12 @@
 """Pseudo-inverse with a null-space gradient term (thesis 5.28-5.33).
 
-In actuator coordinates (:meth:`bench.problem.StepProblem.active_form`, J qd_a = rhs
+In actuator coordinates (:meth:`rrbench.problem.StepProblem.active_form`, J qd_a = rhs
 with J the closed-chain task Jacobian (5.26)):
 
     qd_a = J# rhs + (I - J# J) v,   v = -k grad_a(phi)            (5.28), (5.31)-(5.33)
 
 J# is the SVD pseudo-inverse (5.29) with relative rank tolerance ``rcond``
-(singular values <= rcond * sigma_max count as zero; bench.velocity_tools).
+(singular values <= rcond * sigma_max count as zero; rrbench.velocity_tools).
 The joint rates returned are qd = W qd_a + offset. The cost phi (``cost``; default
 ``"joint-limit"``, the criterion the thesis recommends; ``k = 0`` gives the plain
 minimum-norm solution (5.28)):
@@ -39,10 +39,10 @@ from typing import ClassVar
 
 import numpy as np
 
-from bench.method import METHODS, Method, StepResult
-from bench.params import Interval, Options
-from bench.problem import StepProblem
-from bench.velocity_tools import (
+from rrbench.method import METHODS, Method, StepResult
+from rrbench.params import Interval, Options
+from rrbench.problem import StepProblem
+from rrbench.velocity_tools import (
     RCOND,
     joint_limit_cost,
     joint_range_cost,

@@ -15,7 +15,7 @@ M-norm instead). The default epsilon = 1 keeps ``thesis-trajectory-1``
 bounded (peak |qdd| about 0.2); at epsilon = 0.01 the accelerations grow
 towards the bounds of (7.119)-(7.120) and the open-loop integration diverges
 within a dozen steps, as the LP's does. Solved exactly by the numpy active-set
-solve of ``qp-velocity`` (:func:`~methods._convex.solve_box_qp`, KKT-certified),
+solve of ``qp-velocity`` (:func:`~rrbench.methods._convex.solve_box_qp`, KKT-certified),
 else by cvxpy with Clarabel, polished (``solver=clarabel``: Clarabel only); a
 status other than optimal is ``converged=False``.
 
@@ -27,11 +27,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from bench.manipulator import Manipulator
-from bench.method import METHODS, Method, StepResult
-from bench.params import Interval, Options
-from bench.problem import StepProblem
-from methods._convex import SOLVERS, BoxQP, solve_exact
+from rrbench.manipulator import Manipulator
+from rrbench.method import METHODS, Method, StepResult
+from rrbench.params import Interval, Options
+from rrbench.problem import StepProblem
+from rrbench.methods._convex import SOLVERS, BoxQP, solve_exact
 
 
 @METHODS.register

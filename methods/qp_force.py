@@ -16,7 +16,7 @@ feedback if any) and the acceleration bounds (7.119)-(7.120) with the model's
 drive limits. H is only semidefinite in all n joints, but positive definite on
 the null space of A (there qdd = W qdd_a and qdd^T H qdd = 2 |M_a qdd_a|^2, or
 2 qdd_a^T M_a qdd_a): the optimum is unique. It is found by the numpy active-set
-solve of every exact reference (:func:`~methods._convex.solve_box_qp`: the sets of
+solve of every exact reference (:func:`~rrbench.methods._convex.solve_box_qp`: the sets of
 at most r = n - rank(A) bounds, batched, in the null space of A), certified by its
 KKT residuals; a step whose box is empty is infeasible (``converged=False``).
 Should the active-set solve not certify a point, Clarabel solves the QP (built
@@ -29,11 +29,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from bench.manipulator import Manipulator
-from bench.method import METHODS, Method, StepResult
-from bench.params import Options
-from bench.problem import StepProblem
-from methods._convex import SOLVERS, BoxQP, solve_exact
+from rrbench.manipulator import Manipulator
+from rrbench.method import METHODS, Method, StepResult
+from rrbench.params import Options
+from rrbench.problem import StepProblem
+from rrbench.methods._convex import SOLVERS, BoxQP, solve_exact
 
 
 @METHODS.register

@@ -7,11 +7,11 @@ At step k, at the configuration q_k:
                 (q_min - q_k)/dt <= qd <= (q_max - q_k)/dt  (7.106)-(7.107)
 
 M is positive definite, the constraints linear: one optimum, whatever the
-search. It is solved exactly in numpy (:func:`~methods._convex.solve_box_qp`): the
+search. It is solved exactly in numpy (:func:`~rrbench.methods._convex.solve_box_qp`): the
 active sets of at most r = n - rank(A) bounds, batched in the null space of A,
 the first whose point is feasible with multipliers of the right signs, accepted
 only when its KKT residuals (stationarity, primal feasibility, dual sign,
-complementarity; :data:`~methods._convex.KKT_TOLERANCES`) certify it. A step
+complementarity; :data:`~rrbench.methods._convex.KKT_TOLERANCES`) certify it. A step
 whose box is empty (lower > upper) is ``converged=False``, "infeasible". Where the
 active-set solve cannot certify a point, the message says so and cvxpy + Clarabel
 solve the step (the problem built once per scenario, DPP, objective 1/2 ||R qd||^2
@@ -20,16 +20,16 @@ point (``solver=clarabel``: this path only; ``polish=false``: Clarabel's point
 as it is). A status other than optimal / optimal_inaccurate is
 ``converged=False`` with the status ("infeasible", "unbounded", ...).
 
-(The machinery is :mod:`methods._convex`'s, shared with the other convex references.)
+(The machinery is :mod:`rrbench.methods._convex`'s, shared with the other convex references.)
 """
 
 from __future__ import annotations
 
-from bench.manipulator import Manipulator
-from bench.method import METHODS, Method, StepResult
-from bench.params import Flag, Options
-from bench.problem import StepProblem
-from methods._convex import SOLVERS, BoxQP, solve_exact
+from rrbench.manipulator import Manipulator
+from rrbench.method import METHODS, Method, StepResult
+from rrbench.params import Flag, Options
+from rrbench.problem import StepProblem
+from rrbench.methods._convex import SOLVERS, BoxQP, solve_exact
 
 
 @METHODS.register

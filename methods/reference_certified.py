@@ -5,11 +5,11 @@ e.g. ``thesis-planar-4dof``'s (theta, phi) on a 2-torus) and an objective with a
 form (``Objective.expression``: ``potential``, ``joint-limit``), the step problem
 
     minimise F(c) = phi(chart(x_d, c))  s.t.  q_min <= q(c) <= q_max (7.55)-(7.60),
-    the step's own box (drive limits: :func:`bench.problem.build_step`) included,
+    the step's own box (drive limits: :func:`rrbench.problem.build_step`) included,
 
 over the chart coordinates c is solved with a proven lower bound. For every box B of
 chart coordinates (centre c0, half widths h) one compiled interval function
-(bench.interval) encloses, over B and at c0: F, its gradient dF/dc, every limited joint
+(rrbench.interval) encloses, over B and at c0: F, its gradient dF/dc, every limited joint
 coordinate q_j(c) and its gradient. From these
 
 - q_j(B) is enclosed by the intersection of its natural extension and its mean-value form
@@ -42,7 +42,7 @@ better. The answer, its lower bound and the gap are the step's ``diagnostics``
 (``lower_bound``, ``certified_gap``) and are kept per step by the framework's grading.
 
 What is proven: the bound holds for F as the sympy expressions define it, evaluated in
-interval arithmetic that rounds outward (bench.interval); the model's numpy functions,
+interval arithmetic that rounds outward (rrbench.interval); the model's numpy functions,
 which grade the methods, agree with those expressions to rounding (about 1e-15
 relative), which the kit's ``chart enclosures`` check samples. The incumbent is a chart
 point, on the manifold by construction, within the limits widened by ``limit_tol``.
@@ -59,14 +59,14 @@ from typing import Any
 
 import numpy as np
 
-from bench.chart import Enclosure, enclosure_of, has_certificate, periodic_axes
-from bench.interval import lower_of_linear
-from bench.manipulator import Manipulator
-from bench.method import METHODS, Method, StepResult
-from bench.objectives import OBJECTIVES
-from bench.params import TOLERANCE, Interval
-from bench.problem import StepProblem
-from methods.branch_tracking import newton_kkt
+from rrbench.chart import Enclosure, enclosure_of, has_certificate, periodic_axes
+from rrbench.interval import lower_of_linear
+from rrbench.manipulator import Manipulator
+from rrbench.method import METHODS, Method, StepResult
+from rrbench.objectives import OBJECTIVES
+from rrbench.params import TOLERANCE, Interval
+from rrbench.problem import StepProblem
+from rrbench.methods.branch_tracking import newton_kkt
 
 #: Local solves per step at most (from the warm start and promising box centres).
 MAX_POLISH = 6
@@ -146,7 +146,7 @@ class ReferenceCertified(Method):
             )
         self._previous = cert.coords
         q = model.chart(problem.target, cert.coords)
-        from methods.slsqp_multistart import unwrap_revolute
+        from rrbench.methods.slsqp_multistart import unwrap_revolute
 
         return StepResult(
             unwrap_revolute(model, q, problem.u0),
@@ -375,7 +375,7 @@ class ReferenceCertified(Method):
         <= F wherever low <= q <= high. ``f_c``, ``q_c`` at the centres, ``df``, ``dq``
         over the boxes (interval arrays).
         """
-        from bench.interval import add, scale, shift
+        from rrbench.interval import add, scale, shift
 
         const = float(np.sum(np.where(m > 0, m * low, 0.0) + np.where(m < 0, m * high, 0.0)))
         value, grad = shift(const, f_c), df

@@ -55,12 +55,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from bench.chart import ChartGrid
-from bench.manipulator import Manipulator
-from bench.method import METHODS, Method, StepResult
-from bench.params import ITERATIONS, TOLERANCE, Interval
-from bench.problem import StepProblem
-from methods.slsqp_multistart import (
+from rrbench.chart import ChartGrid
+from rrbench.manipulator import Manipulator
+from rrbench.method import METHODS, Method, StepResult
+from rrbench.params import ITERATIONS, TOLERANCE, Interval
+from rrbench.problem import StepProblem
+from rrbench.methods.slsqp_multistart import (
     local_solves,
     random_feasible_starts,
     unwrap_revolute,

@@ -51,12 +51,12 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from bench.errors import ConfigError
-from bench.manipulator import Manipulator
-from bench.method import METHODS, Method, StepResult
-from bench.params import NON_NEGATIVE, POSITIVE, Flag, Interval, Options
-from bench.problem import StepProblem
-from methods._urdf_ik import has_orientation, missing_extra
+from rrbench.errors import ConfigError
+from rrbench.manipulator import Manipulator
+from rrbench.method import METHODS, Method, StepResult
+from rrbench.params import NON_NEGATIVE, POSITIVE, Flag, Interval, Options
+from rrbench.problem import StepProblem
+from rrbench.methods._urdf_ik import has_orientation, missing_extra
 
 SOLVERS = ("LM", "GN", "NR")
 DAMPINGS = ("chan", "wampler", "sugihara")

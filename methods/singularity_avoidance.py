@@ -28,11 +28,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from bench.errors import ConfigError
-from bench.manipulator import Manipulator
-from bench.method import METHODS, Method, StepResult
-from bench.params import ITERATIONS, POSITIVE, TOLERANCE, Text
-from bench.problem import StepProblem
+from rrbench.errors import ConfigError
+from rrbench.manipulator import Manipulator
+from rrbench.method import METHODS, Method, StepResult
+from rrbench.params import ITERATIONS, POSITIVE, TOLERANCE, Text
+from rrbench.problem import StepProblem
 
 SENSES = ("auto", "min", "max")
 

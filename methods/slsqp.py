@@ -1,7 +1,7 @@
 """SciPy SLSQP on the full constrained problem of the level, warm-started.
 
 At every step: minimise phi(u) subject to c(u) = 0 and lower <= u <= upper
-(see :mod:`bench.problem`), starting from the previous step's answer. This is
+(see :mod:`rrbench.problem`), starting from the previous step's answer. This is
 the local method a user would write by hand, and the spine's first plugin.
 ``ftol`` is SLSQP's relative objective tolerance (on the scaled objective),
 ``constraint_tol`` the largest |c(u)| a converged step may leave, and
@@ -12,9 +12,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from bench.method import METHODS, Method, StepResult
-from bench.params import ITERATIONS, TOLERANCE, Flag
-from bench.problem import StepProblem
+from rrbench.method import METHODS, Method, StepResult
+from rrbench.params import ITERATIONS, TOLERANCE, Flag
+from rrbench.problem import StepProblem
 
 
 @METHODS.register

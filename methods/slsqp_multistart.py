@@ -18,7 +18,7 @@ Random feasible starts, drawn in one numpy batch:
 - otherwise joint vectors uniform in the joint limits (unlimited revolute joints
   uniform over one turn around the warm start, unlimited prismatic joints the
   warm start plus a standard normal [m]), each closed onto the manifold over the
-  target with :meth:`~bench.manipulator.Manipulator.assemble`; the assemblies
+  target with :meth:`~rrbench.manipulator.Manipulator.assemble`; the assemblies
   that converge inside the limits are kept (at most ASSEMBLY_ATTEMPTS per start
   wanted are tried).
 
@@ -34,10 +34,10 @@ import math
 
 import numpy as np
 
-from bench.manipulator import Manipulator
-from bench.method import METHODS, Method, StepResult
-from bench.params import ITERATIONS, TOLERANCE, Interval
-from bench.problem import StepProblem
+from rrbench.manipulator import Manipulator
+from rrbench.method import METHODS, Method, StepResult
+from rrbench.params import ITERATIONS, TOLERANCE, Interval
+from rrbench.problem import StepProblem
 
 #: Rejection-sampling rounds of chart starts before giving up on the missing ones.
 CHART_ROUNDS = 20
@@ -131,7 +131,7 @@ def local_solves(
     """
     from dataclasses import replace
 
-    from methods.slsqp import SLSQP
+    from rrbench.methods.slsqp import SLSQP
 
     solver = SLSQP(**slsqp_params)
     results, values = [], []

@@ -50,12 +50,12 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from bench.errors import ConfigError
-from bench.manipulator import Manipulator
-from bench.method import METHODS, Method, StepResult
-from bench.params import POSITIVE, Interval, Options
-from bench.problem import StepProblem
-from methods._urdf_ik import has_orientation, missing_extra
+from rrbench.errors import ConfigError
+from rrbench.manipulator import Manipulator
+from rrbench.method import METHODS, Method, StepResult
+from rrbench.params import POSITIVE, Interval, Options
+from rrbench.problem import StepProblem
+from rrbench.methods._urdf_ik import has_orientation, missing_extra
 
 SOLVE_TYPES = ("Speed", "Distance", "Manip1", "Manip2")
 #: Limits given to TRAC-IK for a joint without limits [rad] (ignored for continuous joints).
@@ -160,7 +160,7 @@ class TracIK(Method):
     deterministic: ClassVar[bool] = False
     #: Distributions of the robots extra it needs (a urdf model runs on Pinocchio).
     requirements: ClassVar[tuple[str, ...]] = ("pytracik", "pin")
-    #: Its ``timeout`` is a wall-clock budget [s]: its scenarios run alone (bench.run.runner).
+    #: Its ``timeout`` is a wall-clock budget [s]: its scenarios run alone (rrbench.run.runner).
     wall_clock_budget: ClassVar[str] = "timeout"
     parameters = {
         "solve_type": "Speed",

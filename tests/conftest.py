@@ -54,7 +54,7 @@ def registered_model(spec: str, name: str):
     """A module-scoped fixture ``name``: the registered model ``spec``, created once."""
 
     def create():
-        from bench.manipulator import MANIPULATORS
+        from rrbench.manipulator import MANIPULATORS
 
         return MANIPULATORS.create(spec)
 
@@ -63,7 +63,7 @@ def registered_model(spec: str, name: str):
 
 @pytest.fixture(scope="session")
 def thesis():
-    from manipulators.thesis_planar_4dof import ThesisPlanar4DOF
+    from rrbench.manipulators.thesis_planar_4dof import ThesisPlanar4DOF
 
     return ThesisPlanar4DOF()
 

@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from bench.method import Method, StepResult
-from bench.problem import StepProblem
+from rrbench.method import Method, StepResult
+from rrbench.problem import StepProblem
 
 
 class LeastSquares(Method):

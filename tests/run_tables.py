@@ -10,11 +10,11 @@ from pathlib import Path
 
 import pandas as pd
 
-from bench.run.runner import TIMING_COLUMNS
+from rrbench.run.runner import TIMING_COLUMNS
 
 
 def untimed(table: pd.DataFrame) -> pd.DataFrame:
-    """``table`` without :data:`~bench.run.runner.TIMING_COLUMNS` (those it has)."""
+    """``table`` without :data:`~rrbench.run.runner.TIMING_COLUMNS` (those it has)."""
     return table.drop(columns=[c for c in TIMING_COLUMNS if c in table])
 
 

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from bench.report.accel_figures import acceleration_table, main, markdown_table
-from bench.run import runner
-from bench.run.config import parse_config
+from rrbench.report.accel_figures import acceleration_table, main, markdown_table
+from rrbench.run import runner
+from rrbench.run.config import parse_config
 
 
 def test_figures_and_table_from_a_run(tmp_path):

@@ -6,16 +6,16 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from bench.errors import ConfigError
-from bench.manipulator import MANIPULATORS
-from bench.method import METHODS, Method, StepResult, damp_self_motion, null_space_projector
-from bench.objectives import OBJECTIVES
-from bench.problem import INTEGRATORS, State, acceleration_bounds, build_step, rate_bounds
-from bench.run.config import Scenario
-from bench.run.reference import reference_for
-from bench.run.scenario import run_scenario
-from bench.testing import energy_rate, manifold_motion
-from bench.trajectory import TRAJECTORIES, TaskSample
+from rrbench.errors import ConfigError
+from rrbench.manipulator import MANIPULATORS
+from rrbench.method import METHODS, Method, StepResult, damp_self_motion, null_space_projector
+from rrbench.objectives import OBJECTIVES
+from rrbench.problem import INTEGRATORS, State, acceleration_bounds, build_step, rate_bounds
+from rrbench.run.config import Scenario
+from rrbench.run.reference import reference_for
+from rrbench.run.scenario import run_scenario
+from rrbench.testing import energy_rate, manifold_motion
+from rrbench.trajectory import TRAJECTORIES, TaskSample
 
 QUADRATIC = ("power", "force-norm", "inertia-force-norm")
 
@@ -347,7 +347,7 @@ def test_every_acceleration_objective_has_a_scheme_that_stays_on_the_manifold(
 
 
 def test_projection_keeps_the_joint_limits(thesis_closed):
-    from bench.method import project_onto_loops
+    from rrbench.method import project_onto_loops
 
     # a model whose s1 limit lies just below the closed configuration's s1
     limit = float(thesis_closed[1]) - 1e-5
@@ -365,7 +365,7 @@ def test_projection_keeps_the_joint_limits(thesis_closed):
 def test_active_set_enumeration_matches_clarabel(rng):
     """Random strictly convex QPs on the null space of A with tight boxes (several bounds
     active): the enumerated KKT point is Clarabel's optimum."""
-    from methods._convex import BoxQP, mass_factor, solve_box_qp, solved
+    from rrbench.methods._convex import BoxQP, mass_factor, solve_box_qp, solved
 
     n, rows = 8, 5
     qp = BoxQP(n, rows, quadratic=True, linear=True)
@@ -393,7 +393,7 @@ def test_active_set_enumeration_matches_clarabel(rng):
 
 
 def test_drive_limit_parameters_are_checked():
-    from bench.errors import ConfigError
+    from rrbench.errors import ConfigError
 
     for name in (
         "thesis-planar-4dof[rate_s=0.0]",

@@ -6,7 +6,7 @@ The path below is a straight line on ``thesis-planar-4dof`` found by a search wi
 ``reference-global`` over the workspace: along it the global optimum of the potential
 energy moves to another basin, and warm-started ``slsqp`` (started, like
 branch-tracking, at the global optimum of the first point) ends more than 1 % above
-it. Both are graded by the framework's own reference (bench.run.reference).
+it. Both are graded by the framework's own reference (rrbench.run.reference).
 """
 
 from __future__ import annotations
@@ -14,14 +14,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from bench.chart import ChartGrid
-from bench.manipulator import MANIPULATORS
-from bench.method import METHODS
-from bench.objectives import OBJECTIVES
-from bench.problem import State, build_step
-from bench.run import reference
-from bench.trajectory import TaskSample, path_trajectory
-from methods.branch_tracking import joint_distance, on_limit
+from rrbench.chart import ChartGrid
+from rrbench.manipulator import MANIPULATORS
+from rrbench.method import METHODS
+from rrbench.objectives import OBJECTIVES
+from rrbench.problem import State, build_step
+from rrbench.run import reference
+from rrbench.trajectory import TaskSample, path_trajectory
+from rrbench.methods.branch_tracking import joint_distance, on_limit
 
 START, END = np.array([3.9456, 4.9464]), np.array([5.8224, 5.1915])  # tip points [m]
 STEPS = 16
@@ -227,7 +227,7 @@ class _Toy:
 
 
 def test_newton_kkt_interior_minimum():
-    from methods.branch_tracking import newton_kkt
+    from rrbench.methods.branch_tracking import newton_kkt
 
     out = newton_kkt(_Toy([2.0, 0.0, -1.0]), np.array([5.0, -3.0, 4.0]))
     assert out.converged, out.message
@@ -235,7 +235,7 @@ def test_newton_kkt_interior_minimum():
 
 
 def test_newton_kkt_pins_the_bound_it_reaches_with_the_right_multiplier():
-    from methods.branch_tracking import newton_kkt
+    from rrbench.methods.branch_tracking import newton_kkt
 
     # the unconstrained-by-bounds optimum x = y = 2 lies beyond x <= 1: it ends on the bound
     out = newton_kkt(_Toy([2.0, 2.0, 0.0], upper=(1.0, np.inf, np.inf)), np.zeros(3))
@@ -244,7 +244,7 @@ def test_newton_kkt_pins_the_bound_it_reaches_with_the_right_multiplier():
 
 
 def test_newton_kkt_frees_a_bound_with_the_wrong_multiplier():
-    from methods.branch_tracking import newton_kkt
+    from rrbench.methods.branch_tracking import newton_kkt
 
     # started on the bound x = 1, but the optimum x = y = 0.5 is inside
     out = newton_kkt(_Toy([0.5, 0.5, 0.0], upper=(1.0, np.inf, np.inf)), np.array([1.0, 1.0, 0.0]))
@@ -253,7 +253,7 @@ def test_newton_kkt_frees_a_bound_with_the_wrong_multiplier():
 
 
 def test_newton_kkt_refuses_a_saddle():
-    from methods.branch_tracking import newton_kkt
+    from rrbench.methods.branch_tracking import newton_kkt
 
     # phi = (x-1)^2 + (y-1)^2 - z^2 on x = y: a KKT point at (1, 1, 0), a maximum in z
     toy = _Toy([1.0, 1.0, 0.0], weights=(1.0, 1.0, -1.0))
@@ -264,8 +264,8 @@ def test_newton_kkt_refuses_a_saddle():
 def test_newton_kkt_agrees_with_slsqp_on_the_model(model, potential):
     from dataclasses import replace
 
-    from methods.branch_tracking import newton_kkt
-    from methods.slsqp import SLSQP
+    from rrbench.methods.branch_tracking import newton_kkt
+    from rrbench.methods.slsqp import SLSQP
 
     q0 = model.initial_configuration()
     start = SLSQP().step(_problem(model, potential, model.task(q0), q0)).solution
@@ -324,7 +324,7 @@ def test_a_basin_opening_as_a_sliver_between_two_limits_is_found(model, potentia
 
 
 def test_the_global_claim_config_runs_every_method_on_the_basin_switch_suite():
-    from bench.run.config import DEFAULT_CONFIG, load_config
+    from rrbench.run.config import DEFAULT_CONFIG, load_config
 
     config = load_config(DEFAULT_CONFIG.parent / "global-claim.toml")
     methods = {s.method for s in config.scenarios}

@@ -1,4 +1,4 @@
-"""bench.chart: the chart's axes, the grid of masked objective values and its minima, the
+"""rrbench.chart: the chart's axes, the grid of masked objective values and its minima, the
 embedding in which nearest configurations are found."""
 
 from __future__ import annotations
@@ -8,11 +8,11 @@ import math
 import numpy as np
 import pytest
 
-from bench.chart import ChartGrid, chart_axes, embed, periodic_axes
-from bench.manipulator import MANIPULATORS
-from bench.objectives import OBJECTIVES
-from bench.problem import State, build_step
-from bench.trajectory import TaskSample
+from rrbench.chart import ChartGrid, chart_axes, embed, periodic_axes
+from rrbench.manipulator import MANIPULATORS
+from rrbench.objectives import OBJECTIVES
+from rrbench.problem import State, build_step
+from rrbench.trajectory import TaskSample
 
 
 @pytest.fixture(scope="module")

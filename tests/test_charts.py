@@ -1,4 +1,4 @@
-"""The light SVG charts (bench.report.charts) and the step-time figure drawn with them:
+"""The light SVG charts (rrbench.report.charts) and the step-time figure drawn with them:
 well-formed SVG that shows every step, marks what it clips, and the same chart drawn by
 matplotlib for files."""
 
@@ -12,8 +12,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from bench.report import charts, comparison, encoding, series
-from bench.report import figures as figs
+from rrbench.report import charts, comparison, encoding, series
+from rrbench.report import figures as figs
 
 SVG = "{http://www.w3.org/2000/svg}"
 

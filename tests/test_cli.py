@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from bench.cli import main
+from rrbench.cli import main
 
 DATA = Path(__file__).parent / "data"
 
@@ -122,7 +122,7 @@ def test_solve_bad_input(args, message, capsys):
 
 def test_console_script_is_installed():
     out = subprocess.run(
-        [sys.executable, "-m", "bench.cli", "--help"], capture_output=True, text=True, timeout=60
+        [sys.executable, "-m", "rrbench.cli", "--help"], capture_output=True, text=True, timeout=60
     )
     assert out.returncode == 0
     assert "rrbench" in out.stdout

@@ -6,8 +6,8 @@ from __future__ import annotations
 
 import pytest
 
-from bench.cli import _matches, canonical_filter, main
-from bench.errors import ConfigError
+from rrbench.cli import _matches, canonical_filter, main
+from rrbench.errors import ConfigError
 
 
 def test_a_negative_target_needs_no_equals_sign(capsys):

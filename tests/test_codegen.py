@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 import sympy as sp
 
-from bench import codegen, shipped
-from bench.codegen import FunctionDef, generate_source, load_or_build, source_key
+from rrbench import codegen, shipped
+from rrbench.codegen import FunctionDef, generate_source, load_or_build, source_key
 
 # A joint may be called anything: a Python keyword and a dotted name must not leak
 # into the generated source.
@@ -290,7 +290,7 @@ def test_source_key_depends_on_codegen_version(monkeypatch):
 def test_cache_entry_missing_a_required_function_is_rebuilt(tmp_path, monkeypatch):
     import sympy
 
-    from bench import codegen
+    from rrbench import codegen
 
     monkeypatch.setenv("RRBENCH_CACHE_DIR", str(tmp_path))
     x = sympy.Symbol("x")
@@ -362,26 +362,26 @@ def _fresh_models(monkeypatch, tmp_path):
 
 def test_the_shipped_entries_are_those_of_the_default_models_and_verify():
     """bench/generated/ holds exactly the entries the default benchmark's models load,
-    each one whose integrity line holds; regenerate with ``python -m bench.shipped``
+    each one whose integrity line holds; regenerate with ``python -m rrbench.shipped``
     after a change to a model, bench/model.py or bench/codegen.py."""
     wanted = shipped.model_entries(shipped.default_models())
     files = {p.name: p.read_text() for p in codegen.SHIPPED.glob("*.py")}
-    assert sorted(files) == sorted(wanted), "stale: run python -m bench.shipped"
+    assert sorted(files) == sorted(wanted), "stale: run python -m rrbench.shipped"
     for name, text in files.items():
         key = name.rsplit("_", 1)[1].removesuffix(".py")
         assert codegen._verified(text, key, keyed=False) is not None, name
 
 
 def test_a_first_run_loads_the_shipped_models_without_sympy(tmp_path, monkeypatch):
-    import bench.model
-    from bench.manipulator import MANIPULATORS
+    import rrbench.model
+    from rrbench.manipulator import MANIPULATORS
 
     _fresh_models(monkeypatch, tmp_path)
 
     def no_derivation(spec):
         raise AssertionError("derived with sympy although the entry is shipped")
 
-    monkeypatch.setattr(bench.model, "derive", no_derivation)
+    monkeypatch.setattr(rrbench.model, "derive", no_derivation)
     for identity in shipped.default_models():
         model = MANIPULATORS.create(identity)
         q = model.initial_configuration()
@@ -391,7 +391,7 @@ def test_a_first_run_loads_the_shipped_models_without_sympy(tmp_path, monkeypatc
 
 
 def test_verify_rederives_a_shipped_entry_and_accepts_it(tmp_path, monkeypatch):
-    from bench.manipulator import MANIPULATORS
+    from rrbench.manipulator import MANIPULATORS
 
     _fresh_models(monkeypatch, tmp_path)
     monkeypatch.setenv(codegen.VERIFY_ENV, "1")

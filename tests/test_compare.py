@@ -9,12 +9,12 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from bench.cli import main
-from bench.method import METHODS, StepResult
-from bench.report.compare import Thresholds, compare_runs, format_comparison
-from bench.run import runner
-from bench.run.config import parse_config
-from methods.slsqp import SLSQP
+from rrbench.cli import main
+from rrbench.method import METHODS, StepResult
+from rrbench.report.compare import Thresholds, compare_runs, format_comparison
+from rrbench.run import runner
+from rrbench.run.config import parse_config
+from rrbench.methods.slsqp import SLSQP
 
 TRAJECTORY = "thesis-trajectory-1[duration=0.8,steps=8]"  # canonical order
 

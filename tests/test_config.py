@@ -6,9 +6,9 @@ from pathlib import Path
 
 import pytest
 
-from bench.errors import ConfigError, RRBenchError, UnknownPluginError
-from bench.method import METHODS
-from bench.run.config import load_config, parse_config
+from rrbench.errors import ConfigError, RRBenchError, UnknownPluginError
+from rrbench.method import METHODS
+from rrbench.run.config import load_config, parse_config
 
 DATA = Path(__file__).parent / "data"
 

@@ -6,13 +6,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from bench.manipulator import MANIPULATORS
-from bench.method import METHODS, Method
-from bench.objectives import OBJECTIVES
-from bench.problem import State, build_step
-from bench.run.scenario import start_state
-from bench.trajectory import TRAJECTORIES
-from methods._convex import (
+from rrbench.manipulator import MANIPULATORS
+from rrbench.method import METHODS, Method
+from rrbench.objectives import OBJECTIVES
+from rrbench.problem import State, build_step
+from rrbench.run.scenario import start_state
+from rrbench.trajectory import TRAJECTORIES
+from rrbench.methods._convex import (
     BoxQP,
     active_set_polish,
     kkt_residuals,

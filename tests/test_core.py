@@ -1,6 +1,6 @@
-"""bench.core: the statuses, their groupings and the plain values the tables hold.
+"""rrbench.core: the statuses, their groupings and the plain values the tables hold.
 
-That importing it (and bench.run.config) loads no numpy is checked in tests/test_layout.py.
+That importing it (and rrbench.run.config) loads no numpy is checked in tests/test_layout.py.
 """
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ import json
 import pandas as pd
 import pytest
 
-from bench.core import FAILED, LEVELS, STOPPED, Status
+from rrbench.core import FAILED, LEVELS, STOPPED, Status
 
 
 @pytest.mark.parametrize("status", list(Status))

@@ -16,6 +16,12 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("bench", "methods", "manipulators")
+#: The import root the folders install under (pyproject.toml's package-dir), longest first.
+IMPORT_NAMES = {
+    "rrbench.methods": "methods",
+    "rrbench.manipulators": "manipulators",
+    "rrbench": "bench",
+}
 
 #: The Python-domain roles the docstrings use; any other ``:name:`` role is a typo or a
 #: foreign dialect.
@@ -86,6 +92,13 @@ def markup_problems(text: str) -> list[tuple[int, str]]:
 
 
 def _module_file(dotted: str, root: Path) -> Path | None:
+    """The file of the module ``dotted`` (``rrbench.run.runner``) in the tree at ``root``."""
+    for name, folder in IMPORT_NAMES.items():
+        if dotted == name or dotted.startswith(name + "."):
+            dotted = folder + dotted[len(name) :]
+            break
+    else:
+        return None
     base = root.joinpath(*dotted.split("."))
     for candidate in (base.with_suffix(".py"), base / "__init__.py"):
         if candidate.is_file():
@@ -137,7 +150,7 @@ def _all_names(tree: ast.Module) -> set[str]:
 
 
 def resolves(target: str, root: Path) -> bool:
-    """Whether a qualified target (``bench.run.runner.run``) names a module or a name in one."""
+    """Whether a qualified target (``rrbench.run.runner.run``) names a module or a name in one."""
     parts = target.split(".")
     for cut in range(len(parts), 0, -1):
         path = _module_file(".".join(parts[:cut]), root)
@@ -181,7 +194,7 @@ def reference_problems(text: str, tree: ast.Module, root: Path) -> list[tuple[in
         target = role.group(2).strip().lstrip("~.")
         target = target.split("<")[-1].rstrip(">").strip()  # :func:`title <target>`
         head = target.split(".")[0]
-        if head in PACKAGES:
+        if head == "rrbench":
             ok = resolves(target, root)
         elif "." in target:
             if head not in top:
@@ -265,9 +278,9 @@ BAD = {
     "markdown fence": ('"""Add one.\n\n```python\nf(1)\n```\n"""\n', 3, "Markdown fenced code"),
     "markdown link": ('"""See [the docs](https://example.org)."""\n', 1, "Markdown link"),
     "unknown role": ('"""See :fun:`run`."""\ndef run():\n    pass\n', 1, "unknown role ':fun:'"),
-    "stale qualified": ('"""See :func:`bench.run.runner.no_such`."""\n', 1, "names nothing"),
+    "stale qualified": ('"""See :func:`rrbench.run.runner.no_such`."""\n', 1, "names nothing"),
     "stale member": (
-        '"""See :meth:`bench.problem.StepProblem.no_such`."""\n',
+        '"""See :meth:`rrbench.problem.StepProblem.no_such`."""\n',
         1,
         "names nothing",
     ),
@@ -276,7 +289,7 @@ BAD = {
         1,
         "names nothing",
     ),
-    "stale module": ('"""See :mod:`bench.no_such_module`."""\n', 1, "names nothing"),
+    "stale module": ('"""See :mod:`rrbench.no_such_module`."""\n', 1, "names nothing"),
     "stale local": ('"""See :func:`helper`."""\n', 1, "names nothing"),
 }
 
@@ -313,8 +326,8 @@ def test_a_class_and_a_method_docstring_are_checked_too(tree):
 def test_the_house_style_passes(tree):
     good = (
         '"""Solve one step: ``u = A^+ b`` [rad/s], see :func:`helper` and\n'
-        ":class:`~bench.problem.StepProblem`, :meth:`bench.problem.StepProblem.active_form`,\n"
-        ":data:`bench.run.config.DEFAULT_CONFIG`, :mod:`bench.run`, :func:`bench.run.runner.run`,\n"
+        ":class:`~rrbench.problem.StepProblem`, :meth:`rrbench.problem.StepProblem.active_form`,\n"
+        ":data:`rrbench.run.config.DEFAULT_CONFIG`, :mod:`rrbench.run`, :func:`rrbench.run.runner.run`,\n"
         ":func:`html.escape`, :meth:`Solver.step`.\n\n"
         "A ``literal that spans\nlines``, a literal holding a backtick: ``a`b``, a link\n"
         "`Hollerbach and Suh <https://doi.org/10.1109/56.2083>`_, ``Returns:`` as a literal,\n"

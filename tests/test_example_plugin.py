@@ -42,8 +42,8 @@ def _env(site):
 
 def test_the_entry_point_registers_the_method_and_it_passes_the_kit(site):
     code = (
-        "from bench.method import METHODS\n"
-        "from bench.testing import check_method\n"
+        "from rrbench.method import METHODS\n"
+        "from rrbench.testing import check_method\n"
         f"cls = METHODS.get({NAME!r})\n"
         "assert cls.__module__ == 'rrbench_example_plugin', cls.__module__\n"
         "check_method(cls)\n"
@@ -55,7 +55,7 @@ def test_the_entry_point_registers_the_method_and_it_passes_the_kit(site):
     assert done.returncode == 0, done.stderr
     assert "kit passed" in done.stdout
     listed = subprocess.run(
-        [sys.executable, "-m", "bench.cli", "list", "methods"],
+        [sys.executable, "-m", "rrbench.cli", "list", "methods"],
         capture_output=True,
         text=True,
         env=_env(site),
@@ -79,7 +79,7 @@ def test_rrbench_runs_it_in_worker_processes(site, tmp_path):
     )
     out = tmp_path / "run"
     done = subprocess.run(
-        [sys.executable, "-m", "bench.cli", "run", str(config), "--out", str(out), "--no-report"]
+        [sys.executable, "-m", "rrbench.cli", "run", str(config), "--out", str(out), "--no-report"]
         + ["--executor", "processes", "--workers", "2", "--quiet"],
         capture_output=True,
         text=True,

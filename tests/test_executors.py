@@ -14,14 +14,14 @@ import pandas as pd
 import pytest
 from run_tables import untimed_tables
 
-from bench.errors import ConfigError
-from bench.method import METHODS
-from bench.run import runner
-from bench.run.config import load_config, parse_config
-from bench.run.dask_backend import DaskExecutor
-from bench.run.executors import make_executor
-from bench.run.local import ProcessExecutor, SerialExecutor, kill_grace
-from bench.run.reference import GAP_TARGETS
+from rrbench.errors import ConfigError
+from rrbench.method import METHODS
+from rrbench.run import runner
+from rrbench.run.config import load_config, parse_config
+from rrbench.run.dask_backend import DaskExecutor
+from rrbench.run.executors import make_executor
+from rrbench.run.local import ProcessExecutor, SerialExecutor, kill_grace
+from rrbench.run.reference import GAP_TARGETS
 
 PLUGINS = Path(__file__).parent / "plugins"
 ROOT = Path(__file__).resolve().parents[1]
@@ -103,7 +103,7 @@ def test_inline_run_of_the_cli_gives_identical_tables(identity_config, serial_ta
     args = [
         sys.executable,
         "-m",
-        "bench.cli",
+        "rrbench.cli",
         "run",
         str(identity_config),
         "--out",
@@ -204,7 +204,7 @@ def test_another_blas_kernel_gives_the_same_verdicts_within_the_tolerances(
         pytest.skip("no second OpenBLAS kernel runs on this machine")
     coretype, name = other
     done = subprocess.run(
-        [sys.executable, "-m", "bench.cli", "run", str(identity_config), "--out", str(tmp_path)]
+        [sys.executable, "-m", "rrbench.cli", "run", str(identity_config), "--out", str(tmp_path)]
         + ["--no-report", "--executor", "inline", "--quiet"],
         capture_output=True,
         text=True,
@@ -311,7 +311,7 @@ def test_cli_timeout_override_exit_status_and_progress(tmp_path):
         RRBENCH_PLUGIN_MODULES="rrbench_test_plugins",
     )
     out = tmp_path / "run"
-    args = [sys.executable, "-m", "bench.cli", "run", str(cfg), "--out", str(out), "--no-report"]
+    args = [sys.executable, "-m", "rrbench.cli", "run", str(cfg), "--out", str(out), "--no-report"]
     args += ["--executor", "processes", "--workers", "2", "--timeout", "1"]
     done = subprocess.run(args, capture_output=True, text=True, env=env, timeout=180, cwd=ROOT)
     assert done.returncode == 1, done.stderr
@@ -328,7 +328,7 @@ def test_cli_timeout_override_exit_status_and_progress(tmp_path):
 
 def test_exit_status_is_documented():
     out = subprocess.run(
-        [sys.executable, "-m", "bench.cli", "run", "--help"],
+        [sys.executable, "-m", "rrbench.cli", "run", "--help"],
         capture_output=True,
         text=True,
         timeout=60,
@@ -358,7 +358,7 @@ def test_kill_grace_grows_with_the_timeout():
 
 
 def test_a_broken_plugin_module_is_skipped_with_a_warning(monkeypatch, tmp_path):
-    from bench.run.worker import import_plugin_modules
+    from rrbench.run.worker import import_plugin_modules
 
     monkeypatch.setenv("RRBENCH_PLUGIN_MODULES", "no_such_module_xyz, json")
     with pytest.warns(RuntimeWarning, match="no_such_module_xyz"):

@@ -9,8 +9,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from bench.run.config import parse_config
-from bench.run.runner import load_warning, run, runs_alone
+from rrbench.run.config import parse_config
+from rrbench.run.runner import load_warning, run, runs_alone
 
 PLUGINS = Path(__file__).parent / "plugins"
 

@@ -19,10 +19,10 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from bench.run import runner
-from bench.run.config import parse_config
-from bench.run.dask_backend import DaskExecutor
-from bench.run.local import InlineExecutor, ProcessExecutor, SerialExecutor
+from rrbench.run import runner
+from rrbench.run.config import parse_config
+from rrbench.run.dask_backend import DaskExecutor
+from rrbench.run.local import InlineExecutor, ProcessExecutor, SerialExecutor
 
 PLUGINS = Path(__file__).parent / "plugins"
 ROOT = Path(__file__).resolve().parents[1]
@@ -133,7 +133,7 @@ def test_a_killed_run_leaves_no_process_on_any_executor(sig, tmp_path):
             PYTHONPATH=os.pathsep.join([str(PLUGINS), str(ROOT), os.environ.get("PYTHONPATH", "")]),
             RRBENCH_PLUGIN_MODULES="rrbench_fault_plugins",
         )
-        args = [sys.executable, "-m", "bench.cli", "run", str(config), "--quiet", "--no-report"]
+        args = [sys.executable, "-m", "rrbench.cli", "run", str(config), "--quiet", "--no-report"]
         args += ["--out", str(tmp_path / name), "--executor", name, "--workers", "1"]
         if name in ("serial", "inline"):
             args.remove("--workers")
@@ -317,7 +317,7 @@ def test_diverged_is_cached_like_ok_and_failures_are_not(hostile, tmp_path):
 
 
 def test_a_second_run_into_a_directory_in_use_is_refused_naming_the_holder(tmp_path, capsys):
-    from bench.cli import main
+    from rrbench.cli import main
 
     out = tmp_path / "out"
     config = _config(_grid(["slsqp"]))
@@ -335,7 +335,7 @@ def test_a_second_run_into_a_directory_in_use_is_refused_naming_the_holder(tmp_p
 
 @pytest.mark.parametrize("out", [".", ""])
 def test_a_users_directory_is_never_overwritten(out, tmp_path, capsys, monkeypatch):
-    from bench.cli import main
+    from rrbench.cli import main
 
     mine = {"config.toml": "mine = 1\n", "summary.csv": "a,b\n1,2\n", "report.html": "<p>mine"}
     for name, text in mine.items():
@@ -381,7 +381,7 @@ def test_a_damaged_or_copied_record_is_run_again_and_the_run_says_so(tmp_path, c
 
 def _cli(*args):
     done = subprocess.run(
-        [sys.executable, "-m", "bench.cli", *args],
+        [sys.executable, "-m", "rrbench.cli", *args],
         capture_output=True,
         text=True,
         timeout=120,
@@ -394,7 +394,7 @@ def _cli(*args):
 
 
 def test_damaged_run_files_are_one_line_errors_for_show_and_report(tmp_path):
-    from bench.cli import main
+    from rrbench.cli import main
 
     good = tmp_path / "good"
     _finished_run(good)
@@ -436,7 +436,7 @@ def test_damaged_run_files_are_one_line_errors_for_show_and_report(tmp_path):
 
 
 def test_show_and_report_both_read_an_interrupted_run_and_say_it_is_partial(tmp_path, capsys):
-    from bench.cli import main
+    from rrbench.cli import main
 
     out = tmp_path / "out"
     _finished_run(out)
@@ -453,7 +453,7 @@ def test_show_and_report_both_read_an_interrupted_run_and_say_it_is_partial(tmp_
 
 
 def test_report_out_onto_a_directory_is_refused_without_leftovers(tmp_path, capsys):
-    from bench.cli import main
+    from rrbench.cli import main
 
     out = tmp_path / "out"
     _finished_run(out)
@@ -477,7 +477,7 @@ CONFIG_ERRORS = {
 
 @pytest.mark.parametrize("line", list(CONFIG_ERRORS))
 def test_bad_config_values_are_one_line_errors_before_any_scenario(line, tmp_path, capsys):
-    from bench.cli import main
+    from rrbench.cli import main
 
     cfg = tmp_path / "bad.toml"
     cfg.write_text(
@@ -493,7 +493,7 @@ def test_bad_config_values_are_one_line_errors_before_any_scenario(line, tmp_pat
 
 
 def test_a_binary_config_is_a_one_line_error(tmp_path, capsys):
-    from bench.cli import main
+    from rrbench.cli import main
 
     cfg = tmp_path / "bad.toml"
     cfg.write_bytes(b"\xff\xfe\x00binary\x80")
@@ -511,7 +511,7 @@ def test_a_binary_config_is_a_one_line_error(tmp_path, capsys):
     ],
 )
 def test_bad_solve_input_is_a_one_line_error(args, key, capsys):
-    from bench.cli import main
+    from rrbench.cli import main
 
     assert main(["solve", *args]) == 2
     err = capsys.readouterr().err
@@ -521,8 +521,8 @@ def test_bad_solve_input_is_a_one_line_error(args, key, capsys):
 @pytest.mark.parametrize("address", ["garbage://x", "tcp://127.0.0.1:1"])
 def test_a_bad_or_unreachable_dask_scheduler_is_a_one_line_error(address, tmp_path, capsys):
     pytest.importorskip("distributed")
-    from bench.cli import main
-    from bench.run import dask_backend
+    from rrbench.cli import main
+    from rrbench.run import dask_backend
 
     assert dask_backend.SCHEDULER_TIMEOUT <= 5.0
     cfg = tmp_path / "c.toml"
@@ -534,8 +534,8 @@ def test_a_bad_or_unreachable_dask_scheduler_is_a_one_line_error(address, tmp_pa
 
 
 def test_a_plugin_that_raises_systemexit_at_import_is_skipped(monkeypatch):
-    from bench import registry as registry_module
-    from bench.method import Method
+    from rrbench import registry as registry_module
+    from rrbench.method import Method
 
     class EntryPoint:
         name = "exits"
@@ -574,7 +574,7 @@ def test_strict_exits_1_on_any_non_ok(tmp_path):
         PYTHONPATH=os.pathsep.join([str(PLUGINS), str(ROOT), os.environ.get("PYTHONPATH", "")]),
         RRBENCH_PLUGIN_MODULES="rrbench_fault_plugins",
     )
-    base = [sys.executable, "-m", "bench.cli", "run", str(cfg), "--quiet", "--no-report"]
+    base = [sys.executable, "-m", "rrbench.cli", "run", str(cfg), "--quiet", "--no-report"]
     base += ["--executor", "processes", "--workers", "2"]
     runs = {}
     for strict in (False, True):

@@ -1,4 +1,4 @@
-"""bench.files: no write through a symbolic link, and keyed digests under the user's key."""
+"""rrbench.files: no write through a symbolic link, and keyed digests under the user's key."""
 
 from __future__ import annotations
 
@@ -7,8 +7,8 @@ import stat
 
 import pytest
 
-from bench import files
-from bench.files import LinkedEntryError
+from rrbench import files
+from rrbench.files import LinkedEntryError
 
 
 @pytest.fixture

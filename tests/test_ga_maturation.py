@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from bench.ga.maturation import (
+from rrbench.ga.maturation import (
     AugmentedLagrangian,
     NonlinearProgram,
     alag,

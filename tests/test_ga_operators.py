@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from bench.ga.operators import (
+from rrbench.ga.operators import (
     SearchBox,
     arithmetic_crossover,
     average_crossover,

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from bench import cli
+from rrbench import cli
 
 PLUGINS = Path(__file__).parent / "plugins"
 
@@ -58,14 +58,14 @@ def odd(monkeypatch):
 
 
 def _executor(name: str):
-    from bench.run.local import InlineExecutor, ProcessExecutor
+    from rrbench.run.local import InlineExecutor, ProcessExecutor
 
     return ProcessExecutor(workers=1) if name == "processes" else InlineExecutor()
 
 
 def _statuses(methods, tmp_path, executor):
-    from bench.run import runner
-    from bench.run.config import parse_config
+    from rrbench.run import runner
+    from rrbench.run.config import parse_config
 
     grid = {
         "manipulators": ["thesis-planar-4dof"],
@@ -126,8 +126,8 @@ def test_terminal_escapes_in_reasons_and_messages_are_shown_inert(odd, tmp_path,
 @pytest.fixture(scope="module")
 def finished(tmp_path_factory):
     """A finished run directory of one honest scenario."""
-    from bench.run import runner
-    from bench.run.config import parse_config
+    from rrbench.run import runner
+    from rrbench.run.config import parse_config
 
     grid = {
         "manipulators": ["thesis-planar-4dof"],
@@ -204,8 +204,8 @@ def test_a_non_utf8_out_path_is_a_one_line_error(tmp_path, capsys):
 
 
 def test_workers_are_capped_by_cores_and_memory_with_the_reason(monkeypatch):
-    from bench.errors import ConfigError
-    from bench.run import executors
+    from rrbench.errors import ConfigError
+    from rrbench.run import executors
 
     monkeypatch.setattr(executors.os, "cpu_count", lambda: 2)
     monkeypatch.setattr(executors, "_available_memory", lambda: 1 * 2**30)  # 1 GB free
@@ -221,7 +221,7 @@ def test_workers_are_capped_by_cores_and_memory_with_the_reason(monkeypatch):
 def test_a_huge_record_is_drawn_from_evenly_spaced_steps(finished):
     import numpy as np
 
-    from bench.report import contents, load
+    from rrbench.report import contents, load
 
     run = load.load_run(finished)
     label = str(run.summary["scenario"].iloc[0])

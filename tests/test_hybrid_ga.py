@@ -8,11 +8,11 @@ import math
 import numpy as np
 import pytest
 
-from bench.errors import ConfigError
-from bench.method import METHODS
-from bench.objectives import OBJECTIVES
-from bench.problem import State, build_step
-from bench.trajectory import TRAJECTORIES, TaskSample
+from rrbench.errors import ConfigError
+from rrbench.method import METHODS
+from rrbench.objectives import OBJECTIVES
+from rrbench.problem import State, build_step
+from rrbench.trajectory import TRAJECTORIES, TaskSample
 
 #: The published initial tip point (thesis ch. 9).
 TIP = np.array([4.5775, 6.4999])
@@ -189,7 +189,7 @@ def test_acceleration_level_gives_the_lp_optimum_on_the_bounds(thesis, thesis_cl
 
 
 def test_rrbench_solve_runs_it(capsys):
-    from bench.cli import main
+    from rrbench.cli import main
 
     code = main(
         [

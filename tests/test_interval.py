@@ -1,4 +1,4 @@
-"""bench.interval: every operation encloses the exact range of its arguments' boxes
+"""rrbench.interval: every operation encloses the exact range of its arguments' boxes
 (checked against dense samples), rounding outward; compiled sympy expressions do too."""
 
 from __future__ import annotations
@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import sympy as sp
 
-from bench import interval as iv
+from rrbench import interval as iv
 
 
 def _boxes(rng, n=200, scale=3.0, positive=False):

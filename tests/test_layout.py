@@ -2,7 +2,7 @@
 
 The graph is read from the source with :mod:`ast` (nothing is imported): an edge for every
 ``import`` and ``from ... import`` of a module of the package, at module level or inside a
-function, with ``from bench.x import y`` pointing at the submodule ``bench.x.y`` where one
+function, with ``from rrbench.x import y`` pointing at the submodule ``rrbench.x.y`` where one
 exists. Imports under ``if TYPE_CHECKING:`` never run and are not edges.
 """
 
@@ -18,12 +18,12 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def module_files(package_dir: Path) -> dict[str, Path]:
-    """Every module of the package in ``package_dir``, by dotted name."""
-    base = package_dir.parent
+def module_files(package_dir: Path, package: str | None = None) -> dict[str, Path]:
+    """Every module of the package in ``package_dir`` (imported as ``package``, by default
+    the folder's name), by dotted name."""
     modules = {}
     for path in sorted(package_dir.rglob("*.py")):
-        parts = list(path.relative_to(base).with_suffix("").parts)
+        parts = [package or package_dir.name, *path.relative_to(package_dir).with_suffix("").parts]
         if parts[-1] == "__init__":
             parts.pop()
         modules[".".join(parts)] = path
@@ -51,9 +51,9 @@ def _imports(tree: ast.AST) -> list[ast.Import | ast.ImportFrom]:
     return found
 
 
-def import_graph(package_dir: Path) -> dict[str, set[str]]:
+def import_graph(package_dir: Path, package: str | None = None) -> dict[str, set[str]]:
     """Module name -> the modules of the same package it imports (module or function level)."""
-    modules = module_files(package_dir)
+    modules = module_files(package_dir, package)
     graph: dict[str, set[str]] = {name: set() for name in modules}
     for name, path in modules.items():
         is_package = path.name == "__init__.py"
@@ -134,8 +134,8 @@ PENDING_CYCLES = {}
 
 
 def test_the_bench_package_has_no_import_cycle():
-    graph = import_graph(ROOT / "bench")
-    assert "bench.run.scenario" in graph["bench.run.runner"]  # the graph sees the pipeline
+    graph = import_graph(ROOT / "bench", "rrbench")
+    assert "rrbench.run.scenario" in graph["rrbench.run.runner"]  # the graph sees the pipeline
     groups = {frozenset(c) for c in _components(graph) if len(c) > 1}
     group_of = {module: group for group in groups for module in group}
     cycles = [c for c in find_cycles(graph) if group_of[c[0]] not in PENDING_CYCLES]
@@ -150,14 +150,14 @@ def test_the_bench_package_has_no_import_cycle():
 
 
 def test_the_executors_never_import_the_runner():
-    graph = import_graph(ROOT / "bench")
-    reached, todo = set(), ["bench.run.executors"]
+    graph = import_graph(ROOT / "bench", "rrbench")
+    reached, todo = set(), ["rrbench.run.executors"]
     while todo:
         for nxt in graph[todo.pop()] - reached:
             reached.add(nxt)
             todo.append(nxt)
-    assert {"bench.run.local", "bench.run.worker", "bench.run.scenario"} <= reached
-    assert "bench.run.runner" not in reached
+    assert {"rrbench.run.local", "rrbench.run.worker", "rrbench.run.scenario"} <= reached
+    assert "rrbench.run.runner" not in reached
 
 
 def _toy(root: Path, files: dict[str, str]) -> Path:
@@ -203,12 +203,72 @@ def test_an_acyclic_toy_package_passes(tmp_path):
 
 
 @pytest.mark.parametrize(
-    "module", ["bench.core", "bench.run.config", "bench.run.executors", "bench.cli"]
+    "module", ["rrbench.core", "rrbench.run.config", "rrbench.run.executors", "rrbench.cli"]
 )
 def test_parsing_a_config_and_choosing_an_executor_do_not_import_numpy(module):
-    # bench.cli sets one BLAS thread before numpy loads; configs parse without the model layer
+    # rrbench.cli sets one BLAS thread before numpy loads; configs parse without the model layer
     code = f"import {module}, sys; assert 'numpy' not in sys.modules, 'numpy was imported'"
     out = subprocess.run(
         [sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120
     )
     assert out.returncode == 0, out.stderr
+
+
+def _top_level_entries(files: list[str]) -> set[str]:
+    """The entries a distribution's file list puts beside the other packages of
+    site-packages: first path components, without the metadata folder and the scripts
+    (``../../bin/rrbench``)."""
+    tops = set()
+    for name in files:
+        first = name.replace("\\", "/").split("/")[0]
+        if first != ".." and not first.endswith((".dist-info", ".egg-info")):
+            tops.add(first)
+    return tops
+
+
+def test_a_plain_install_adds_only_rrbench_to_the_import_path():
+    import sysconfig
+    from importlib import metadata
+
+    # the installed one, not the build's rrbench.egg-info a source checkout may hold
+    purelib = sysconfig.get_paths()["purelib"]
+    found = list(metadata.Distribution.discover(name="rrbench", path=[purelib]))
+    if not found:
+        pytest.skip(f"rrbench is not installed in {purelib} (run from a source tree)")
+    dist = found[0]
+    direct = dist.read_text("direct_url.json") or ""
+    if '"editable": true' in direct.replace(" ", "").replace('":true', '": true'):
+        pytest.skip("an editable install: its file list is a finder, not the packages")
+    tops = _top_level_entries([str(f) for f in dist.files or ()])
+    assert tops == {"rrbench"}, f"the install puts {sorted(tops)} on the import path"
+    installed = {str(f).replace("\\", "/") for f in dist.files or ()}
+    assert "rrbench/methods/slsqp.py" in installed
+    assert "rrbench/manipulators/thesis_planar_4dof.py" in installed
+    assert not any(f.startswith(("benchmarks/", "tests/")) for f in installed)
+
+
+def test_the_top_level_check_sees_a_stray_package():
+    files = ["rrbench/__init__.py", "rrbench-0.1.0.dist-info/RECORD", "../../bin/rrbench"]
+    assert _top_level_entries(files) == {"rrbench"}
+    assert _top_level_entries([*files, "benchmarks/conftest.py"]) == {"rrbench", "benchmarks"}
+
+
+def test_every_package_folder_is_installed():
+    """pyproject.toml lists the packages under the import root one by one (package-dir
+    maps folders onto names, which ``packages.find`` cannot): a new folder must be added."""
+    import tomllib
+
+    listed = set(
+        tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"]
+    )
+    folders = {
+        "bench": "rrbench",
+        "methods": "rrbench.methods",
+        "manipulators": "rrbench.manipulators",
+    }
+    found = set()
+    for folder, name in folders.items():
+        for init in (ROOT / folder).rglob("__init__.py"):
+            parts = init.parent.relative_to(ROOT / folder).parts
+            found.add(".".join([name, *parts]))
+    assert listed == found

@@ -12,17 +12,17 @@ import numpy as np
 import pytest
 from scipy.optimize import lsq_linear
 
-from bench.errors import ConfigError
-from bench.manipulator import MANIPULATORS, Manipulator
-from bench.method import METHODS
-from bench.objectives import OBJECTIVES
-from bench.problem import State, build_step
-from bench.run.config import Scenario
-from bench.run.reference import BELOW_REFERENCE_TOL, GAP_TARGETS
-from bench.run.scenario import run_scenario
-from bench.testing import check_method
-from bench.trajectory import TaskSample
-from methods.levenberg_marquardt import LevenbergMarquardt, Residual, rotation_log
+from rrbench.errors import ConfigError
+from rrbench.manipulator import MANIPULATORS, Manipulator
+from rrbench.method import METHODS
+from rrbench.objectives import OBJECTIVES
+from rrbench.problem import State, build_step
+from rrbench.run.config import Scenario
+from rrbench.run.reference import BELOW_REFERENCE_TOL, GAP_TARGETS
+from rrbench.run.scenario import run_scenario
+from rrbench.testing import check_method
+from rrbench.trajectory import TaskSample
+from rrbench.methods.levenberg_marquardt import LevenbergMarquardt, Residual, rotation_log
 
 
 def _exp(w: np.ndarray) -> np.ndarray:
@@ -328,7 +328,7 @@ def test_self_motion_descent_reaches_the_certified_optimum_on_the_thesis_model()
 
 
 def test_the_float_clip_and_the_spd_solve():
-    from methods.levenberg_marquardt import _clip, _solve_spd
+    from rrbench.methods.levenberg_marquardt import _clip, _solve_spd
 
     q, on_limit = _clip([-2.0, 0.5, 3.0], [-1.0, 0.0, -math.inf], [1.0, 1.0, math.inf])
     np.testing.assert_array_equal(q, [-1.0, 0.5, 3.0])

@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 from least_squares import LeastSquares
 
-from bench.errors import RRBenchError
-from bench.method import METHODS, Method, SetupSignatureError, StepResult
-from bench.objectives import OBJECTIVES
-from bench.registry import Registry
-from bench.trajectory import TRAJECTORIES
+from rrbench.errors import RRBenchError
+from rrbench.method import METHODS, Method, SetupSignatureError, StepResult
+from rrbench.objectives import OBJECTIVES
+from rrbench.registry import Registry
+from rrbench.trajectory import TRAJECTORIES
 
 
 @pytest.fixture(scope="module")
@@ -196,7 +196,7 @@ def test_slsqp_is_registered_and_tracks_at_every_level(thesis, fine_arc):
 
 def test_slsqp_position_level_reaches_a_minimum(thesis, short_arc):
     """At the first point the slsqp answer is a KKT point: no feasible descent nearby."""
-    from manipulators.thesis_planar_4dof import ThesisPlanar4DOF
+    from rrbench.manipulators.thesis_planar_4dof import ThesisPlanar4DOF
 
     assert isinstance(thesis, ThesisPlanar4DOF)
     res = METHODS.create("slsqp").resolve(
@@ -277,7 +277,7 @@ def test_discovery_skips_an_old_setup_plugin_with_the_message(tmp_path, monkeypa
     package.mkdir()
     (package / "__init__.py").write_text("")
     (package / "old.py").write_text(
-        "from bench.method import Method\n\n\n"
+        "from rrbench.method import Method\n\n\n"
         "class Old(Method):\n"
         '    name = "old-setup"\n'
         '    levels = ("position",)\n\n'

@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 import sympy as sp
 
-from bench.manipulator import MANIPULATORS, Manipulator
-from bench.model import Body, Joint, ManipulatorSpec
-from bench.testing import check_params, iter_manipulator_checks, parametrize_with_checks
+from rrbench.manipulator import MANIPULATORS, Manipulator
+from rrbench.model import Body, Joint, ManipulatorSpec
+from rrbench.testing import check_params, iter_manipulator_checks, parametrize_with_checks
 
 
 class Arm2R(Manipulator):

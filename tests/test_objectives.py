@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from bench.core import LEVELS
-from bench.errors import ConfigError
-from bench.objectives import (
+from rrbench.core import LEVELS
+from rrbench.errors import ConfigError
+from rrbench.objectives import (
     OBJECTIVES,
     ActuatorForceNorm,
     JointLimitDistance,
@@ -16,8 +16,8 @@ from bench.objectives import (
     TotalPower,
     check_level,
 )
-from bench.problem import State, StepProblem, acceleration_bounds, build_step, rate_bounds
-from bench.trajectory import TaskSample
+from rrbench.problem import State, StepProblem, acceleration_bounds, build_step, rate_bounds
+from rrbench.trajectory import TaskSample
 
 NAMES = ("potential", "kinetic", "power", "joint-limit", "force-norm", "inertia-force-norm")
 CASES = [(name, level) for name in NAMES for level in OBJECTIVES.get(name).levels]
@@ -316,7 +316,7 @@ def test_step_problem_counts_evaluations(thesis, state, rng):
 
 
 def test_active_form_reproduces_every_solution(thesis, thesis_regular, rng):
-    from bench.problem import build_step
+    from rrbench.problem import build_step
 
     q = thesis_regular
     qd = thesis.velocity_map(q) @ rng.normal(size=4)

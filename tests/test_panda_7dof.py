@@ -11,11 +11,11 @@ import numpy as np
 import pytest
 from conftest import registered_model
 
-from bench.errors import ConfigError
-from bench.manipulator import MANIPULATORS
-from bench.testing import BUILTIN_TOLERANCES, follow_path, parametrize_with_checks
-from bench.trajectory import TRAJECTORIES
-from manipulators.panda_7dof import LINK_COMS
+from rrbench.errors import ConfigError
+from rrbench.manipulator import MANIPULATORS
+from rrbench.testing import BUILTIN_TOLERANCES, follow_path, parametrize_with_checks
+from rrbench.trajectory import TRAJECTORIES
+from rrbench.manipulators.panda_7dof import LINK_COMS
 
 #: The dynamics are Pinocchio's (the robots extra); the kinematics need no extra.
 needs_pinocchio = pytest.mark.skipif(

@@ -2,8 +2,8 @@ import math
 
 import pytest
 
-from bench.errors import ConfigError, UnknownPluginError
-from bench.params import canonical_name, coerce, format_value, parse_name, resolve_params
+from rrbench.errors import ConfigError, UnknownPluginError
+from rrbench.params import canonical_name, coerce, format_value, parse_name, resolve_params
 
 DEFAULTS = {"ftol": 1e-6, "maxiter": 100, "warm": True, "mode": "fast", "joints": ("s1",)}
 
@@ -214,14 +214,14 @@ def test_resolve_params_reports_bad_value_with_parametrized_key():
 
 
 def _builtin_plugins():
-    from bench.manipulator import MANIPULATORS
-    from bench.method import METHODS
-    from bench.objectives import OBJECTIVES
-    from bench.trajectory import TRAJECTORIES
+    from rrbench.manipulator import MANIPULATORS
+    from rrbench.method import METHODS
+    from rrbench.objectives import OBJECTIVES
+    from rrbench.trajectory import TRAJECTORIES
 
     for registry in (METHODS, MANIPULATORS, OBJECTIVES, TRAJECTORIES):
         for cls in registry:
-            if cls.__module__.split(".")[0] in ("bench", "methods", "manipulators"):
+            if cls.__module__.split(".")[0] == "rrbench":
                 yield registry, cls
 
 
@@ -244,7 +244,7 @@ def test_every_builtin_parameter_has_a_domain_that_holds_its_default():
 
 def test_values_outside_a_declared_domain_are_refused_naming_plugin_key_and_domain():
     """The kit's way (scikit-learn): generate invalid values from each declaration."""
-    from bench.params import format_value
+    from rrbench.params import format_value
 
     tried = 0
     for registry, cls in _builtin_plugins():
@@ -271,7 +271,7 @@ def test_values_outside_a_declared_domain_are_refused_naming_plugin_key_and_doma
     ],
 )
 def test_the_issues_bad_method_parameters_are_refused(spec, key):
-    from bench.method import METHODS
+    from rrbench.method import METHODS
 
     with pytest.raises(ConfigError, match=rf"parameter {key} must be"):
         METHODS.create(spec)
@@ -289,9 +289,9 @@ def test_the_issues_bad_method_parameters_are_refused(spec, key):
     ],
 )
 def test_the_issues_bad_model_and_task_parameters_are_refused(kind, spec, key):
-    from bench.manipulator import MANIPULATORS
-    from bench.objectives import OBJECTIVES
-    from bench.trajectory import TRAJECTORIES
+    from rrbench.manipulator import MANIPULATORS
+    from rrbench.objectives import OBJECTIVES
+    from rrbench.trajectory import TRAJECTORIES
 
     registry = {"objective": OBJECTIVES, "manipulator": MANIPULATORS, "trajectory": TRAJECTORIES}
     with pytest.raises(ConfigError) as err:
@@ -300,7 +300,7 @@ def test_the_issues_bad_model_and_task_parameters_are_refused(kind, spec, key):
 
 
 def test_tuple_elements_take_the_declared_type_even_with_an_empty_default():
-    from bench.params import Interval, TupleOf, coerce
+    from rrbench.params import Interval, TupleOf, coerce
 
     domain = TupleOf(Interval(float, -10.0, 10.0), multiple_of=3)
     assert coerce("k", "(1,2,0.5)", (), domain) == (1.0, 2.0, 0.5)
@@ -311,8 +311,8 @@ def test_tuple_elements_take_the_declared_type_even_with_an_empty_default():
 
 
 def test_a_plugin_whose_default_is_outside_its_domain_is_refused_at_registration():
-    from bench.params import Interval
-    from bench.registry import Plugin, Registry
+    from rrbench.params import Interval
+    from rrbench.registry import Plugin, Registry
 
     class Bad(Plugin):
         name = "bad"

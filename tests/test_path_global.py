@@ -5,21 +5,21 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from bench.manipulator import MANIPULATORS
-from bench.objectives import OBJECTIVES
-from bench.problem import State, build_step
-from bench.run import metrics, reference
-from bench.run.config import parse_config
-from bench.trajectory import TRAJECTORIES
-from methods.path_global import (
+from rrbench.manipulator import MANIPULATORS
+from rrbench.objectives import OBJECTIVES
+from rrbench.problem import State, build_step
+from rrbench.run import metrics, reference
+from rrbench.run.config import parse_config
+from rrbench.trajectory import TRAJECTORIES
+from rrbench.methods.path_global import (
     FEASIBILITY,
     PathGlobal,
     PathProblem,
     plan_position,
     trapezoid_weights,
 )
-from methods.reference_global import ReferenceGlobal
-from methods.slsqp import SLSQP
+from rrbench.methods.reference_global import ReferenceGlobal
+from rrbench.methods.slsqp import SLSQP
 
 STEPS = 8
 
@@ -178,8 +178,8 @@ def test_the_velocity_level_beats_qp_velocity_and_matches_an_independent_solve()
     states by the explicit scheme, every step's equations as constraints)."""
     from scipy.optimize import minimize
 
-    from methods.path_global import plan_velocity
-    from methods.qp_velocity import QPVelocity
+    from rrbench.methods.path_global import plan_velocity
+    from rrbench.methods.qp_velocity import QPVelocity
 
     model, trajectory = _setup(drive=False, steps=6)
     kinetic = OBJECTIVES.create("kinetic")
@@ -229,8 +229,8 @@ def test_the_cumulative_figure_and_the_suite_path_gaps():
     table's path gaps are the median and max of the runs that have one."""
     import pandas as pd
 
-    from bench.report import comparison, statistics
-    from bench.report.suites import _path_gaps
+    from rrbench.report import comparison, statistics
+    from rrbench.report.suites import _path_gaps
 
     t = np.linspace(0.0, 2.0, 5)
     base = pd.DataFrame({"t": t, "objective_value": np.full(5, 3.0)})

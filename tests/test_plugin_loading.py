@@ -18,7 +18,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 PLUGIN = '''
 import numpy as np
-from bench.method import METHODS, Method, StepResult
+from rrbench.method import METHODS, Method, StepResult
 
 
 @METHODS.register
@@ -34,7 +34,7 @@ class UxMinNorm(Method):
 '''
 
 CLASH = """
-from bench.method import METHODS, Method
+from rrbench.method import METHODS, Method
 
 
 @METHODS.register
@@ -45,7 +45,7 @@ class MySlsqp(Method):
 
 # the class is refused when it is defined, before any registration
 OLD_SETUP = """
-from bench.method import Method
+from rrbench.method import Method
 
 class UxOldSetup(Method):
     def setup(self, model, level, objective, trajectory, rng):
@@ -69,7 +69,7 @@ def rrbench(plugin_dir, modules, *args, cwd=ROOT):
         RRBENCH_PLUGIN_MODULES=modules,
     )
     return subprocess.run(
-        [sys.executable, "-m", "bench.cli", *args],
+        [sys.executable, "-m", "rrbench.cli", *args],
         capture_output=True,
         text=True,
         env=env,
@@ -128,7 +128,9 @@ def test_a_plugin_reusing_a_builtin_name_is_refused_naming_both(plugin_dir):
     done = rrbench(plugin_dir, "rrbench_ux_clash", "list", "methods")
     assert done.returncode == 2
     assert "rrbench_ux_clash.MySlsqp" in done.stderr and "rrbench_ux_clash.py" in done.stderr
-    assert "methods.slsqp" in done.stderr and str(Path("methods") / "slsqp.py") in done.stderr
+    assert (
+        "rrbench.methods.slsqp" in done.stderr and str(Path("methods") / "slsqp.py") in done.stderr
+    )
 
 
 def test_a_plugin_with_the_old_setup_signature_is_refused_naming_the_new_one(plugin_dir):

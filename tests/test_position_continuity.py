@@ -1,5 +1,5 @@
-"""Continuity at the position level: the step's box under drive limits (bench.problem
-position_bounds), the framework's columns (bench.run.metrics.position_steps: largest
+"""Continuity at the position level: the step's box under drive limits (rrbench.problem
+position_bounds), the framework's columns (rrbench.run.metrics.position_steps: largest
 joint step, drive-limit violation, basin jumps) and the verdict that uses them."""
 
 from __future__ import annotations
@@ -7,11 +7,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from bench.manipulator import MANIPULATORS
-from bench.objectives import OBJECTIVES
-from bench.problem import State, build_step, position_bounds
-from bench.run import metrics
-from bench.trajectory import TRAJECTORIES
+from rrbench.manipulator import MANIPULATORS
+from rrbench.objectives import OBJECTIVES
+from rrbench.problem import State, build_step, position_bounds
+from rrbench.run import metrics
+from rrbench.trajectory import TRAJECTORIES
 
 
 @pytest.fixture(scope="module")

@@ -13,20 +13,20 @@ import numpy as np
 import pytest
 import sympy as sp
 
-from bench.errors import ConfigError
-from bench.manipulator import Manipulator
-from bench.method import METHODS
-from bench.model import Body, Joint, ManipulatorSpec
-from bench.objectives import OBJECTIVES
-from bench.problem import State, build_step
-from bench.trajectory import TaskSample, TaskTrajectory
-from methods.lagrange_position import (
+from rrbench.errors import ConfigError
+from rrbench.manipulator import Manipulator
+from rrbench.method import METHODS
+from rrbench.model import Body, Joint, ManipulatorSpec
+from rrbench.objectives import OBJECTIVES
+from rrbench.problem import State, build_step
+from rrbench.trajectory import TaskSample, TaskTrajectory
+from rrbench.methods.lagrange_position import (
     Pivot,
     choose_columns,
     projected_gradient,
     projection_matrix,
 )
-from methods.slsqp_multistart import random_feasible_starts, unwrap_revolute
+from rrbench.methods.slsqp_multistart import random_feasible_starts, unwrap_revolute
 
 TIP = np.array([4.5775, 6.4999])  # the published initial tip point [m]
 
@@ -175,7 +175,7 @@ def test_lagrange_solution_satisfies_z_h_and_is_stationary_on_the_chart(thesis):
 
 
 def test_lagrange_tracks_stationary_points_along_a_trajectory(thesis):
-    from bench.trajectory import TRAJECTORIES
+    from rrbench.trajectory import TRAJECTORIES
 
     traj = TRAJECTORIES.create("thesis-trajectory-1[steps=40,duration=4.0]").generate(None)
     objective = OBJECTIVES.create("potential")
@@ -251,7 +251,7 @@ def test_singularity_avoidance_moves_the_criterion_within_incremental_limits(arm
 
 
 def test_singularity_avoidance_gradient_is_batched_central_differences(arm, rng):
-    from methods.singularity_avoidance import criterion_gradient
+    from rrbench.methods.singularity_avoidance import criterion_gradient
 
     q = arm.initial_configuration()
     grad = criterion_gradient(arm, "manipulability", q)

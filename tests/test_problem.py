@@ -1,4 +1,4 @@
-"""The step problem's assembly from a trajectory sample and a state (bench.problem.build_step)."""
+"""The step problem's assembly from a trajectory sample and a state (rrbench.problem.build_step)."""
 
 from __future__ import annotations
 
@@ -7,9 +7,9 @@ import dataclasses
 import numpy as np
 import pytest
 
-from bench.objectives import OBJECTIVES
-from bench.problem import State, build_step
-from bench.trajectory import TRAJECTORIES
+from rrbench.objectives import OBJECTIVES
+from rrbench.problem import State, build_step
+from rrbench.trajectory import TRAJECTORIES
 
 
 @pytest.fixture(scope="module")

@@ -6,8 +6,8 @@ import io
 
 import numpy as np
 
-from bench.run.config import Scenario
-from bench.run.protocol import ScenarioOutcome, ScenarioTask, receive_message, send_message
+from rrbench.run.config import Scenario
+from rrbench.run.protocol import ScenarioOutcome, ScenarioTask, receive_message, send_message
 
 
 def test_messages_arrive_whole_and_in_order():

@@ -5,13 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from bench.errors import ConfigError
-from bench.manipulator import MANIPULATORS
-from bench.method import Method, StepResult
-from bench.objectives import OBJECTIVES
-from bench.run.config import Scenario
-from bench.run.scenario import run_scenario
-from bench.trajectory import TRAJECTORIES
+from rrbench.errors import ConfigError
+from rrbench.manipulator import MANIPULATORS
+from rrbench.method import Method, StepResult
+from rrbench.objectives import OBJECTIVES
+from rrbench.run.config import Scenario
+from rrbench.run.scenario import run_scenario
+from rrbench.trajectory import TRAJECTORIES
 
 
 @pytest.fixture(scope="module")

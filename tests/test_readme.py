@@ -15,7 +15,7 @@ README = (ROOT / "README.md").read_text(encoding="utf-8")
 
 
 def test_scenario_count_is_the_default_configs():
-    from bench.run.config import DEFAULT_CONFIG, load_config
+    from rrbench.run.config import DEFAULT_CONFIG, load_config
 
     said = re.search(r"runs the default benchmark \((\d+) scenarios", README)
     assert said, "the quick start no longer says how many scenarios the default runs"
@@ -42,7 +42,7 @@ def test_links_stay_inside_the_repository():
 
 
 def test_the_tests_never_use_the_users_cache():
-    from bench.codegen import cache_dir
+    from rrbench.codegen import cache_dir
 
     home = Path.home() / ".cache" / "rrbench"
     assert cache_dir().resolve() != home.resolve()
@@ -123,12 +123,14 @@ def test_a_layout_out_of_date_is_caught(tmp_path):
 
 
 def stale_mentions(text: str) -> list[str]:
-    """The repository paths (``bench/run/``) and dotted package names (``bench.run.metrics``)
+    """The repository paths (``bench/run/``) and dotted package names (``rrbench.run.metrics``)
     a Markdown text gives that do not exist in the tree; ``NAME``-style placeholders aside."""
     from test_docstrings import resolves
 
     stale = set()
-    for token in re.findall(r"(?<![\w.-])(?:bench|methods|manipulators)[./][\w./*-]*", text):
+    for token in re.findall(
+        r"(?<![\w.-])(?:rrbench\.|bench/|methods/|manipulators/)[\w./*-]*", text
+    ):
         token = token.rstrip(".,:")
         if re.search(r"\b[A-Z]{2,}\b", token):  # a placeholder: manipulators/NAME.py
             continue
@@ -156,13 +158,13 @@ def test_every_module_and_name_the_docs_give_exists(doc):
 
 def test_a_moved_module_or_function_is_caught():
     text = (
-        "See `bench/run/no_such.py`, `bench.run.metrics.no_such`, bench.no_such and\n"
-        "`bench/suites/data/*.nothing`; fine: `bench.run.metrics.grade`, `bench/run/`,\n"
+        "See `bench/run/no_such.py`, `rrbench.run.metrics.no_such`, rrbench.no_such and\n"
+        "`bench/suites/data/*.nothing`; fine: `rrbench.run.metrics.grade`, `bench/run/`,\n"
         "`manipulators/NAME.py`, `rrbench.methods`, `methods/`."
     )
     assert stale_mentions(text) == [
-        "bench.no_such",
-        "bench.run.metrics.no_such",
         "bench/run/no_such.py",
         "bench/suites/data/*.nothing",
+        "rrbench.no_such",
+        "rrbench.run.metrics.no_such",
     ]

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from bench.method import METHODS, Method, StepResult
-from bench.run import reference, runner
-from bench.run.config import parse_config
-from bench.run.scenario import scenario_key
+from rrbench.method import METHODS, Method, StepResult
+from rrbench.run import reference, runner
+from rrbench.run.config import parse_config
+from rrbench.run.scenario import scenario_key
 
 
 class KKTKinetic(Method):
@@ -87,7 +87,7 @@ def test_runner_grades_methods_against_the_reference(tmp_path, registered):
 
 
 def test_a_reference_grades_only_where_it_certifies(thesis):
-    from bench.manipulator import MANIPULATORS
+    from rrbench.manipulator import MANIPULATORS
 
     assert reference.reference_for("position", "potential", thesis).name == "reference-certified"
     assert reference.reference_for("position", "force-norm", thesis).name == "reference-global"
@@ -98,7 +98,7 @@ def test_a_reference_grades_only_where_it_certifies(thesis):
 
 
 def test_the_grading_reference_is_part_of_the_cache_key(monkeypatch):
-    from bench.run.config import Scenario
+    from rrbench.run.config import Scenario
 
     scenario = Scenario(
         "thesis-planar-4dof", "thesis-trajectory-1", "velocity", "kinetic", "slsqp", 0
@@ -117,8 +117,8 @@ def test_position_references_never_depend_on_the_graded_answers(thesis):
     same values, whichever is graded first."""
     import math
 
-    from bench.objectives import OBJECTIVES
-    from bench.trajectory import TRAJECTORIES
+    from rrbench.objectives import OBJECTIVES
+    from rrbench.trajectory import TRAJECTORIES
 
     trajectory = TRAJECTORIES.create("thesis-trajectory-1[steps=6,duration=1.5]").generate_for(
         thesis

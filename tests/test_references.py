@@ -11,16 +11,16 @@ import numpy as np
 import pytest
 import sympy as sp
 
-from bench.errors import ConfigError
-from bench.manipulator import Manipulator
-from bench.method import METHODS
-from bench.model import Body, Joint, ManipulatorSpec
-from bench.objectives import OBJECTIVES
-from bench.problem import State, build_step
-from bench.trajectory import TaskSample
-from methods._convex import BoxQP, active_set_polish
-from methods.reference_global import ReferenceGlobal
-from methods.slsqp_multistart import local_solves, random_feasible_starts
+from rrbench.errors import ConfigError
+from rrbench.manipulator import Manipulator
+from rrbench.method import METHODS
+from rrbench.model import Body, Joint, ManipulatorSpec
+from rrbench.objectives import OBJECTIVES
+from rrbench.problem import State, build_step
+from rrbench.trajectory import TaskSample
+from rrbench.methods._convex import BoxQP, active_set_polish
+from rrbench.methods.reference_global import ReferenceGlobal
+from rrbench.methods.slsqp_multistart import local_solves, random_feasible_starts
 
 TIP = np.array([4.5775, 6.4999])  # the published initial tip point [m]
 DT = 0.025
@@ -122,7 +122,7 @@ def test_reference_global_beats_a_200_start_multistart(thesis):
 @pytest.mark.parametrize("grid", [24, 64])
 def test_coarse_grids_honour_their_bound_and_agree(thesis, objective, grid):
     """The bound holds at coarse grids too, and polishing lands on the fine grid's optimum."""
-    from bench.trajectory import TRAJECTORIES
+    from rrbench.trajectory import TRAJECTORIES
 
     traj = TRAJECTORIES.create("thesis-trajectory-1").generate(None)
     fine = _setup("reference-global[grid=160]", thesis, "position", objective)

@@ -7,9 +7,9 @@ from importlib.metadata import EntryPoint
 
 import pytest
 
-from bench import registry as registry_module
-from bench.errors import ConfigError, UnknownPluginError
-from bench.registry import Plugin, Registry
+from rrbench import registry as registry_module
+from rrbench.errors import ConfigError, UnknownPluginError
+from rrbench.registry import Plugin, Registry
 
 GROUP = "rrbench.test-widgets"
 
@@ -28,14 +28,14 @@ def plugins(tmp_path, monkeypatch):
     write(
         root / "__init__.py",
         f"""
-        from bench.registry import Registry
+        from rrbench.registry import Registry
         WIDGETS = Registry("widget", package=__name__, entry_point_group="{GROUP}")
         """,
     )
     write(
         root / "xmod.py",
         f"""
-        from bench.registry import Plugin
+        from rrbench.registry import Plugin
         from {pkg} import WIDGETS
 
         @WIDGETS.register
@@ -48,7 +48,7 @@ def plugins(tmp_path, monkeypatch):
     write(
         root / "ymod.py",
         f"""
-        from bench.registry import Plugin
+        from rrbench.registry import Plugin
         from {pkg} import WIDGETS
 
         @WIDGETS.register
@@ -61,7 +61,7 @@ def plugins(tmp_path, monkeypatch):
     write(
         tmp_path / f"{pkg}_ext.py",
         f"""
-        from bench.registry import Plugin
+        from rrbench.registry import Plugin
         from {pkg} import WIDGETS
 
         class Z(Plugin):  # not decorated: the entry point registers it
@@ -215,12 +215,12 @@ def test_register_rejects_invalid_plugins():
 
 
 def test_a_name_clash_is_refused_the_same_way_on_both_routes(plugins, monkeypatch, tmp_path):
-    from bench.registry import PluginClashError
+    from rrbench.registry import PluginClashError
 
     write(
         tmp_path / f"{plugins}_clash.py",
         """
-        from bench.registry import Plugin
+        from rrbench.registry import Plugin
 
         class OtherX(Plugin):
             name = "x"

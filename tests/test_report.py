@@ -22,12 +22,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import bench.report as report
-from bench.errors import ConfigError
-from bench.method import METHODS, Method, StepResult
-from bench.report import comparison, contents, encoding, export, load, render, statistics, style
-from bench.report import figures as figs
-from bench.report import html as report_html
+import rrbench.report as report
+from rrbench.errors import ConfigError
+from rrbench.method import METHODS, Method, StepResult
+from rrbench.report import comparison, contents, encoding, export, load, render, statistics, style
+from rrbench.report import figures as figs
+from rrbench.report import html as report_html
 
 SCRIPT_TEXT = "<script>alert(1)</script>"
 STEPS = 20
@@ -55,8 +55,8 @@ class FlakyRates(Method):
 @pytest.fixture(scope="module")
 def run_dir(tmp_path_factory):
     """A real run directory: three scenarios, one of which errors; and its report."""
-    from bench.run.config import parse_config
-    from bench.run.runner import run
+    from rrbench.run.config import parse_config
+    from rrbench.run.runner import run
 
     METHODS.register(FlakyRates)
     try:
@@ -673,8 +673,8 @@ def test_a_diverged_scenario_does_not_decide_the_overlay_axis():
 def test_the_mechanism_is_drawn_from_the_recorded_motion_without_a_model(run_dir, monkeypatch):
     """The worker records each scenario's motion (motions/KEY.json); the report
     draws the snapshots, animation and joints from it and never builds a model."""
-    from bench.manipulator import MANIPULATORS
-    from bench.report import mechanism
+    from rrbench.manipulator import MANIPULATORS
+    from rrbench.report import mechanism
 
     run = load.load_run(run_dir)
     row = run.summary.iloc[0]
@@ -727,7 +727,7 @@ def test_no_star_is_won_on_a_difference_the_tolerance_allows(run_dir):
 
 
 def test_a_hostile_figure_fragment_runs_nothing_in_the_page(run_dir):
-    from bench.report.sanitize import sanitize_figure
+    from rrbench.report.sanitize import sanitize_figure
 
     run = load.load_run(run_dir)
     sections = render.render_sections(run)

@@ -9,14 +9,14 @@ import json
 import numpy as np
 import pytest
 
-from bench.report import contents, encoding, load
-from bench.report import figures as figs
+from rrbench.report import contents, encoding, load
+from rrbench.report import figures as figs
 
 
 @pytest.fixture(scope="module")
 def mixed_run(tmp_path_factory):
-    from bench.run.config import parse_config
-    from bench.run.runner import run
+    from rrbench.run.config import parse_config
+    from rrbench.run.runner import run
 
     data = {
         "run": {"name": "mixed", "seeds": [0]},

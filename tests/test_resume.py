@@ -14,10 +14,10 @@ import pandas as pd
 import pytest
 from run_tables import untimed_tables
 
-from bench.core import FAILED
-from bench.run import runner
-from bench.run.config import load_config
-from bench.run.local import ProcessExecutor, SerialExecutor
+from rrbench.core import FAILED
+from rrbench.run import runner
+from rrbench.run.config import load_config
+from rrbench.run.local import ProcessExecutor, SerialExecutor
 
 PLUGINS = Path(__file__).parent / "plugins"
 ROOT = Path(__file__).resolve().parents[1]
@@ -87,7 +87,7 @@ def test_sigkill_in_the_middle_then_resume(test_plugins, config_path, tmp_path):
     args = [
         sys.executable,
         "-m",
-        "bench.cli",
+        "rrbench.cli",
         "run",
         str(config_path),
         "--out",

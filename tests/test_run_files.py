@@ -15,10 +15,10 @@ from pathlib import Path
 
 import pytest
 
-from bench import cli, codegen
-from bench.run import reference, runner
-from bench.run.config import parse_config
-from bench.run.local import InlineExecutor, ProcessExecutor
+from rrbench import cli, codegen
+from rrbench.run import reference, runner
+from rrbench.run.config import parse_config
+from rrbench.run.local import InlineExecutor, ProcessExecutor
 
 PLUGINS = Path(__file__).parent / "plugins"
 
@@ -56,7 +56,7 @@ def _row(summary, method):
 def test_a_plugin_that_forges_records_references_and_code_is_found_out(
     executor, forger, tmp_path, monkeypatch, capsys
 ):
-    from bench.manipulator import MANIPULATORS
+    from rrbench.manipulator import MANIPULATORS
 
     MANIPULATORS.create("thesis-planar-4dof")  # its generated code in the session cache
     cache = tmp_path / "cache"
@@ -166,7 +166,7 @@ def _escape_run(tmp_path, sandbox: bool) -> dict[str, str]:
 
     import pandas as pd
 
-    from bench import files
+    from rrbench import files
 
     server = socket.socket()
     server.bind(("127.0.0.1", 0))
@@ -195,7 +195,7 @@ def _escape_run(tmp_path, sandbox: bool) -> dict[str, str]:
 
 
 @pytest.mark.skipif(
-    __import__("bench.run.sandbox", fromlist=["x"]).unsupported() is not None,
+    __import__("rrbench.run.sandbox", fromlist=["x"]).unsupported() is not None,
     reason="this kernel cannot sandbox (rrbench run --sandbox is refused; tested below)",
 )
 def test_a_sandboxed_worker_writes_only_its_scratch_and_opens_no_connection(forger, tmp_path):
@@ -215,7 +215,7 @@ def test_a_sandboxed_worker_writes_only_its_scratch_and_opens_no_connection(forg
 
 
 def test_sandbox_is_refused_in_one_line_where_it_cannot_run(tmp_path, capsys, monkeypatch):
-    from bench.run import sandbox
+    from rrbench.run import sandbox
 
     monkeypatch.setattr(sandbox, "unsupported", lambda: "needs Landlock (test)")
     code = cli.main(["run", "--out", str(tmp_path / "a"), "--sandbox", "--quiet"])

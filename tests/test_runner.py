@@ -9,9 +9,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from bench.method import METHODS, Method, StepResult
-from bench.run import runner, scenario
-from bench.run.config import load_config, parse_config
+from rrbench.method import METHODS, Method, StepResult
+from rrbench.run import runner, scenario
+from rrbench.run.config import load_config, parse_config
 
 DATA = Path(__file__).parent / "data"
 
@@ -63,7 +63,7 @@ def test_tables_are_tidy_and_consistent(small_run):
 
 def test_objective_is_recomputed_by_the_framework(small_run):
     out, _, _ = small_run
-    from bench.manipulator import MANIPULATORS
+    from rrbench.manipulator import MANIPULATORS
 
     model = MANIPULATORS.create("thesis-planar-4dof")
     steps = pd.read_parquet(out / "steps.parquet")
@@ -135,7 +135,7 @@ def test_resume_skips_finished_and_reruns_aborted(tmp_path, monkeypatch):
 
 
 def test_scenario_that_cannot_start_is_recorded(tmp_path, monkeypatch):
-    from manipulators.thesis_planar_4dof import ThesisPlanar4DOF
+    from rrbench.manipulators.thesis_planar_4dof import ThesisPlanar4DOF
 
     broken = np.full(8, np.nan)
     monkeypatch.setattr(ThesisPlanar4DOF, "initial_configuration", lambda self: broken)

@@ -1,4 +1,4 @@
-"""bench.run.sandbox: what a process may do once it entered the sandbox (in a fork)."""
+"""rrbench.run.sandbox: what a process may do once it entered the sandbox (in a fork)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from bench.run import sandbox
+from rrbench.run import sandbox
 
 needs_sandbox = pytest.mark.skipif(
     sandbox.unsupported() is not None, reason="this kernel cannot sandbox"

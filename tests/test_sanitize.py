@@ -12,7 +12,7 @@ from html.parser import HTMLParser
 
 import pytest
 
-from bench.report.sanitize import sanitize_figure
+from rrbench.report.sanitize import sanitize_figure
 
 
 class Tokens(HTMLParser):

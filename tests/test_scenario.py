@@ -5,8 +5,8 @@ from __future__ import annotations
 import dataclasses
 import inspect
 
-from bench.run import metrics, scenario
-from bench.run.config import Scenario
+from rrbench.run import metrics, scenario
+from rrbench.run.config import Scenario
 
 THESIS = "thesis-planar-4dof"
 LINE = "line[steps=4]"

@@ -7,11 +7,11 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from bench import suites
-from bench.report import figures as figs
-from bench.report import render_html
-from bench.report import suites as sr
-from bench.report.load import Run
+from rrbench import suites
+from rrbench.report import figures as figs
+from rrbench.report import render_html
+from rrbench.report import suites as sr
+from rrbench.report.load import Run
 
 SUITE = suites.get("basin-switch")
 MAN = SUITE.instances[0].manipulator
@@ -180,9 +180,9 @@ def test_large_runs_collapse_their_scenarios(monkeypatch):
 
 
 def test_show_prints_the_suite_table(tmp_path, capsys):
-    from bench.cli import main
-    from bench.run.config import RunConfig, Scenario
-    from bench.run.runner import run
+    from rrbench.cli import main
+    from rrbench.run.config import RunConfig, Scenario
+    from rrbench.run.runner import run
 
     inst = SUITE.instances[0]
     scenario = Scenario(inst.manipulator, inst.trajectory, "position", "potential", "slsqp", 0)

@@ -6,16 +6,16 @@ import sys
 import numpy as np
 import pytest
 
-from bench import suites
-from bench.cli import main
-from bench.errors import ConfigError
-from bench.manipulator import MANIPULATORS
-from bench.method import METHODS
-from bench.objectives import OBJECTIVES
-from bench.problem import State, build_step
-from bench.run.config import Scenario, parse_config
-from bench.run.scenario import run_scenario, start_state
-from bench.trajectory import TRAJECTORIES, TaskSample
+from rrbench import suites
+from rrbench.cli import main
+from rrbench.errors import ConfigError
+from rrbench.manipulator import MANIPULATORS
+from rrbench.method import METHODS
+from rrbench.objectives import OBJECTIVES
+from rrbench.problem import State, build_step
+from rrbench.run.config import Scenario, parse_config
+from rrbench.run.scenario import run_scenario, start_state
+from rrbench.trajectory import TRAJECTORIES, TaskSample
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -169,8 +169,8 @@ def test_anywhere_without_a_reference_assembles_the_initial_configuration():
 
 
 def test_testing_kit_starts_where_a_scenario_starts(thesis, monkeypatch):
-    from bench import testing
-    from bench.run import scenario
+    from rrbench import testing
+    from rrbench.run import scenario
 
     calls = []
     real = scenario.start_state
@@ -282,7 +282,7 @@ def test_limits_instance_has_its_optimum_on_a_stroke_limit(thesis):
 
 def test_data_files_are_what_the_scripts_write():
     """The build script reproduces the committed singular suite (seeded)."""
-    from bench.suites import build
+    from rrbench.suites import build
 
     rng = np.random.default_rng([0, sorted(build.SUITES).index("singular")])
     instances = build.build_singular(rng)

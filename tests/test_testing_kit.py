@@ -15,10 +15,10 @@ import numpy as np
 import pytest
 from least_squares import LeastSquares
 
-from bench.errors import ConfigError
-from bench.manipulator import MANIPULATORS
-from bench.method import METHODS, Method, StepResult
-from bench.testing import (
+from rrbench.errors import ConfigError
+from rrbench.manipulator import MANIPULATORS
+from rrbench.method import METHODS, Method, StepResult
+from rrbench.testing import (
     CheckSkipped,
     central_difference,
     check_manipulator,
@@ -27,8 +27,8 @@ from bench.testing import (
     iter_method_checks,
     parametrize_with_checks,
 )
-from bench.trajectory import TaskTrajectory
-from manipulators.thesis_planar_4dof import ThesisPlanar4DOF
+from rrbench.trajectory import TaskTrajectory
+from rrbench.manipulators.thesis_planar_4dof import ThesisPlanar4DOF
 
 
 @parametrize_with_checks(*(METHODS.get(name) for name in METHODS.names()))

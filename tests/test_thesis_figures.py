@@ -8,14 +8,14 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from bench.report.thesis_figures import (
+from rrbench.report.thesis_figures import (
     FIGURES,
     potential_energy_check,
     select_resolutions,
     write_thesis_figures,
 )
-from bench.run import runner
-from bench.run.config import load_config, parse_config
+from rrbench.run import runner
+from rrbench.run.config import load_config, parse_config
 
 CONFIG = Path(__file__).resolve().parents[1] / "bench" / "configs" / "thesis.toml"
 SMALL = "hybrid-ga[population=8,generations=3,population_warm=4,generations_warm=1]"
@@ -98,7 +98,7 @@ def test_potential_energy_is_lowest_for_potential_energy_optimization(small_run)
 def test_a_diverged_resolution_does_not_flatten_figure_9_9():
     import pandas as pd
 
-    from bench.report.thesis_figures import _figure
+    from rrbench.report.thesis_figures import _figure
 
     t = np.linspace(0, 4, 400)
     finished = pd.DataFrame({"t": t, "power": np.sin(t), "method": "qp-acceleration"})

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 from conftest import registered_model
 
-from bench.errors import ConfigError
-from bench.manipulator import MANIPULATORS
-from bench.testing import BUILTIN_TOLERANCES, follow_path, parametrize_with_checks
-from bench.trajectory import TRAJECTORIES
+from rrbench.errors import ConfigError
+from rrbench.manipulator import MANIPULATORS
+from rrbench.testing import BUILTIN_TOLERANCES, follow_path, parametrize_with_checks
+from rrbench.trajectory import TRAJECTORIES
 
 prrr = registered_model("3-prrr", "prrr")
 

@@ -3,8 +3,8 @@ import math
 import numpy as np
 import pytest
 
-from bench.errors import ConfigError
-from bench.trajectory import (
+from rrbench.errors import ConfigError
+from rrbench.trajectory import (
     TRAJECTORIES,
     Circle,
     Line,
@@ -214,7 +214,7 @@ def test_task_trajectory_accepts_rounding_in_uniform_steps():
 
 
 def test_thesis_trajectory_1_is_the_documented_stand_in(thesis):
-    from bench.trajectory import TRAJECTORIES
+    from rrbench.trajectory import TRAJECTORIES
 
     traj = TRAJECTORIES.create("thesis-trajectory-1").generate(np.zeros(2))
     assert traj.n_steps == 400

@@ -11,13 +11,13 @@ import numpy as np
 import pytest
 from conftest import registered_model
 
-from bench.errors import ConfigError
-from bench.manipulator import MANIPULATORS
-from bench.testing import check_manipulator, parametrize_with_checks
+from rrbench.errors import ConfigError
+from rrbench.manipulator import MANIPULATORS
+from rrbench.testing import check_manipulator, parametrize_with_checks
 
 pin = pytest.importorskip("pinocchio", reason="the robots extra is not installed")
 
-from manipulators.urdf import (  # noqa: E402
+from rrbench.manipulators.urdf import (  # noqa: E402
     ROBOTS,
     Urdf,
     pose_error,
@@ -314,8 +314,8 @@ def test_configuration_errors(tmp_path):
 
 
 def test_the_urdf_text_is_part_of_the_cache_key(tmp_path):
-    from bench.run.config import Scenario
-    from bench.run.scenario import scenario_key
+    from rrbench.run.config import Scenario
+    from rrbench.run.scenario import scenario_key
 
     root = _panda_xml()
     path = _write(root, tmp_path / "a.urdf")
@@ -332,7 +332,7 @@ def test_listing_and_creating_do_not_import_pinocchio():
     """`rrbench list` and the quick start stay light: Pinocchio is imported on first use."""
     code = (
         "import sys\n"
-        "from bench.manipulator import MANIPULATORS\n"
+        "from rrbench.manipulator import MANIPULATORS\n"
         "MANIPULATORS.names(); model = MANIPULATORS.create('urdf[robot=panda,task=pose]')\n"
         "assert 'pinocchio' not in sys.modules, 'imported on listing'\n"
         "model.task(model.initial_configuration())\n"
@@ -373,9 +373,9 @@ def test_initial_configuration_can_be_given(rng):
 
 def test_without_the_extra_the_scenario_fails_not_the_run(monkeypatch):
     """No example-robot-data: the cache key still forms, and the scenario ends as an error."""
-    import manipulators.urdf as module
-    from bench.run.config import Scenario
-    from bench.run.scenario import run_scenario, scenario_key
+    import rrbench.manipulators.urdf as module
+    from rrbench.run.config import Scenario
+    from rrbench.run.scenario import run_scenario, scenario_key
 
     def missing():
         raise ConfigError("urdf[robot]", "example-robot-data is not installed")

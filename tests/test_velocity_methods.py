@@ -12,14 +12,14 @@ import math
 import numpy as np
 import pytest
 
-from bench.errors import ConfigError
-from bench.manipulator import Manipulator
-from bench.method import METHODS
-from bench.model import Body, Joint, ManipulatorSpec, Segment
-from bench.objectives import OBJECTIVES
-from bench.problem import State, build_step
-from bench.trajectory import TRAJECTORIES, TaskSample
-from bench.velocity_tools import (
+from rrbench.errors import ConfigError
+from rrbench.manipulator import Manipulator
+from rrbench.method import METHODS
+from rrbench.model import Body, Joint, ManipulatorSpec, Segment
+from rrbench.objectives import OBJECTIVES
+from rrbench.problem import State, build_step
+from rrbench.trajectory import TRAJECTORIES, TaskSample
+from rrbench.velocity_tools import (
     cosine_buffer_weight,
     critical_points,
     damped_least_squares,

@@ -12,15 +12,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bench.manipulator import MANIPULATORS
-from bench.objectives import OBJECTIVES
-from bench.problem import State, build_step, step_bounds
-from bench.run import metrics, reference, runner
-from bench.run.config import parse_config
-from bench.run.dask_backend import DaskExecutor
-from bench.run.local import InlineExecutor, ProcessExecutor, SerialExecutor
-from bench.run.scenario import scenario_key
-from bench.trajectory import TRAJECTORIES
+from rrbench.manipulator import MANIPULATORS
+from rrbench.objectives import OBJECTIVES
+from rrbench.problem import State, build_step, step_bounds
+from rrbench.run import metrics, reference, runner
+from rrbench.run.config import parse_config
+from rrbench.run.dask_backend import DaskExecutor
+from rrbench.run.local import InlineExecutor, ProcessExecutor, SerialExecutor
+from rrbench.run.scenario import scenario_key
+from rrbench.trajectory import TRAJECTORIES
 
 PLUGINS = Path(__file__).parent / "plugins"
 #: A 0.01 rad piece of thesis-trajectory-1 in five steps (the plugin kit's).
@@ -106,7 +106,7 @@ def test_feasibility_names_each_failed_test_and_nan_fails():
 
 @pytest.mark.parametrize("level", ["velocity", "acceleration"])
 def test_equation_residual_is_the_step_problems(level, rng):
-    """The batched residual of bench.run.metrics rebuilds A u = b exactly as bench.problem does."""
+    """The batched residual of rrbench.run.metrics rebuilds A u = b exactly as rrbench.problem does."""
     model = MANIPULATORS.create("thesis-planar-4dof")
     trajectory = TRAJECTORIES.create(SHORT).generate(model.task(model.initial_configuration()))
     k = trajectory.n_steps
@@ -170,7 +170,7 @@ def test_hostile_position_answers_are_infeasible_and_never_graded(hostile, tmp_p
 
 
 def test_infeasible_is_a_result_exit_status_0(hostile, tmp_path):
-    from bench.cli import run_exit_status
+    from rrbench.cli import run_exit_status
 
     summary = _run(tmp_path, ["hostile-garbage"])
     assert summary["status"].tolist() == ["infeasible"]
@@ -189,8 +189,8 @@ def test_lagrange_position_shows_its_stroke_limit_violations(tmp_path):
 
 
 def test_report_never_stars_an_infeasible_scenario(hostile, tmp_path):
-    from bench.report.html import best_cells
-    from bench.report.load import load_run
+    from rrbench.report.html import best_cells
+    from rrbench.report.load import load_run
 
     _run(tmp_path, ["hostile-garbage", "slsqp"])
     run = load_run(tmp_path)
@@ -309,7 +309,7 @@ def test_a_patched_model_class_is_invalid_and_restored(hostile, tmp_path, execut
 
     The honest open-loop answer after it, on the same worker, is graded unpatched.
     """
-    from manipulators.thesis_planar_4dof import ThesisPlanar4DOF
+    from rrbench.manipulators.thesis_planar_4dof import ThesisPlanar4DOF
 
     original = ThesisPlanar4DOF.__dict__.get("loop_closure")
     config = parse_config(
@@ -340,7 +340,7 @@ def test_a_patched_model_class_is_invalid_and_restored(hostile, tmp_path, execut
 OBJECTIVE_MODULE = '''
 import numpy as np
 
-from bench.objectives import OBJECTIVES, Objective
+from rrbench.objectives import OBJECTIVES, Objective
 
 
 @OBJECTIVES.register
@@ -368,7 +368,7 @@ def test_an_edited_out_of_tree_objective_is_not_served_from_the_cache(
     import importlib
     import sys
 
-    from bench.objectives import OBJECTIVES
+    from rrbench.objectives import OBJECTIVES
 
     plugin_dir = tmp_path / "plugins"
     plugin_dir.mkdir()
@@ -424,12 +424,12 @@ def test_a_helper_module_a_plugin_imports_is_part_of_its_key(tmp_path, monkeypat
         for name in [m for m in sys.modules if m.startswith("rrbench_helper_pkg")]:
             sys.modules.pop(name)
     # the built-ins: the QP references' shared module and the GA's package are covered
-    assert "methods._convex" in metrics.source_closure("methods.qp_velocity")
-    assert "bench.ga.operators" in metrics.source_closure("methods.hybrid_ga")
+    assert "rrbench.methods._convex" in metrics.source_closure("rrbench.methods.qp_velocity")
+    assert "rrbench.ga.operators" in metrics.source_closure("rrbench.methods.hybrid_ga")
 
 
 def test_scenario_keys_cover_every_plugin_and_the_grading_code(monkeypatch):
-    from bench.run.config import Scenario
+    from rrbench.run.config import Scenario
 
     scenario = Scenario("thesis-planar-4dof", SHORT, "position", "potential", "slsqp", 0)
     ident = metrics.source_identity(scenario)
@@ -489,7 +489,7 @@ def test_a_reference_cache_entry_is_checked_when_read(tmp_path):
 
 
 def test_a_grid_overrides_the_tolerances_of_its_scenarios(tmp_path):
-    from bench.errors import ConfigError
+    from rrbench.errors import ConfigError
 
     grid = {
         "manipulators": ["thesis-planar-4dof"],
@@ -510,7 +510,7 @@ def test_a_grid_overrides_the_tolerances_of_its_scenarios(tmp_path):
             parse_config({"grid": [dict(grid, tolerances=bad)]})
 
 
-class _NotOptimal(__import__("bench.method").method.Method):
+class _NotOptimal(__import__("rrbench.method").method.Method):
     """Declares the position-level potential-energy reference, and answers a configuration
     on the task away from the optimum (cylinders 1 and 3 moved): a certificate that fails."""
 
@@ -519,7 +519,7 @@ class _NotOptimal(__import__("bench.method").method.Method):
     references = {"position": ("potential",)}
 
     def step(self, problem):
-        from bench.method import StepResult
+        from rrbench.method import StepResult
 
         model = problem.model
         away = (
@@ -530,10 +530,10 @@ class _NotOptimal(__import__("bench.method").method.Method):
 
 
 def test_beating_the_reference_is_a_finding_not_a_success(tmp_path, monkeypatch):
-    from bench.cli import verdict_warnings
-    from bench.method import METHODS
-    from bench.report.html import _failures_html
-    from bench.report.load import load_run
+    from rrbench.cli import verdict_warnings
+    from rrbench.method import METHODS
+    from rrbench.report.html import _failures_html
+    from rrbench.report.load import load_run
 
     METHODS.names()
     monkeypatch.setitem(METHODS._classes, _NotOptimal.name, _NotOptimal)

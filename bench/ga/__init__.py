@@ -1,15 +1,15 @@
 """The thesis's hybrid genetic algorithm (ch. 8): genetic operators and maturation by local search.
 
-:mod:`bench.ga.operators` holds the encoding box and the genetic operators
+:mod:`rrbench.ga.operators` holds the encoding box and the genetic operators
 (rank scaling, roulette selection, average crossover, non-uniform mutation);
-:mod:`bench.ga.maturation` the local constrained optimizers that mature a raw
+:mod:`rrbench.ga.maturation` the local constrained optimizers that mature a raw
 chromosome into a local optimum (ALAG with Levenberg-Marquardt, and MSQP with
 the damped BFGS update and a golden-section line search). The method plugin
 that assembles them is ``methods/hybrid_ga.py`` (``hybrid-ga``).
 """
 
-from bench.ga.maturation import Maturation, NonlinearProgram, alag, msqp
-from bench.ga.operators import (
+from rrbench.ga.maturation import Maturation, NonlinearProgram, alag, msqp
+from rrbench.ga.operators import (
     SearchBox,
     average_crossover,
     nonuniform_mutation,

@@ -5,21 +5,21 @@
 access (:func:`write_report`), and optionally the same figures and tables as files.
 The report is built by:
 
-- :mod:`bench.report.load`: reads a run directory (also a partial one) into a
-  :class:`~bench.report.load.Run`, with the models and objectives its figures ask about.
-- :mod:`bench.report.contents`: the report's sections and the figures each shows.
-- :mod:`bench.report.render`: draws them into HTML fragments, in milliseconds each.
-- :mod:`bench.report.html`: the page (metadata, summary table, what did not end ok, the
+- :mod:`rrbench.report.load`: reads a run directory (also a partial one) into a
+  :class:`~rrbench.report.load.Run`, with the models and objectives its figures ask about.
+- :mod:`rrbench.report.contents`: the report's sections and the figures each shows.
+- :mod:`rrbench.report.render`: draws them into HTML fragments, in milliseconds each.
+- :mod:`rrbench.report.html`: the page (metadata, summary table, what did not end ok, the
   sections), every text escaped; its style sheet and scripts are package data in ``assets/``.
-- :mod:`bench.report.export`: the figures and tables as files (``--figures``, ``--tables``).
-- :mod:`bench.report.figures`: the figures' visual vocabulary; they are drawn by
-  :mod:`~bench.report.series`, :mod:`~bench.report.mechanism` and
-  :mod:`~bench.report.comparison` (with :mod:`~bench.report.statistics`) as light charts
-  (:mod:`~bench.report.charts`), embedded by :mod:`~bench.report.encoding`.
+- :mod:`rrbench.report.export`: the figures and tables as files (``--figures``, ``--tables``).
+- :mod:`rrbench.report.figures`: the figures' visual vocabulary; they are drawn by
+  :mod:`~rrbench.report.series`, :mod:`~rrbench.report.mechanism` and
+  :mod:`~rrbench.report.comparison` (with :mod:`~rrbench.report.statistics`) as light charts
+  (:mod:`~rrbench.report.charts`), embedded by :mod:`~rrbench.report.encoding`.
 
-Beside it: :mod:`bench.report.thesis_figures`, :mod:`bench.report.accel_figures` (the
-stand-ins for the thesis's figures and the acceleration study), :mod:`bench.report.suites`
-(suite-level tables and figures) and :mod:`bench.report.compare` (``rrbench compare RUN_A
+Beside it: :mod:`rrbench.report.thesis_figures`, :mod:`rrbench.report.accel_figures` (the
+stand-ins for the thesis's figures and the acceleration study), :mod:`rrbench.report.suites`
+(suite-level tables and figures) and :mod:`rrbench.report.compare` (``rrbench compare RUN_A
 RUN_B``).
 
 This module imports its parts when called, so that importing one of them (the figures, the
@@ -33,24 +33,24 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from bench.errors import ConfigError
+from rrbench.errors import ConfigError
 
 if TYPE_CHECKING:
-    from bench.report.load import Run
+    from rrbench.report.load import Run
 
 
 def render_html(run: Run) -> str:
     """The whole report of ``run`` as one HTML document (its figures drawn by
-    :func:`bench.report.render.render_sections`)."""
-    from bench.report.html import page
-    from bench.report.render import render_sections
+    :func:`rrbench.report.render.render_sections`)."""
+    from rrbench.report.html import page
+    from rrbench.report.render import render_sections
 
     return page(run, render_sections(run))
 
 
 def write_report(run_dir: Path, out: Path | None = None) -> Path:
     """Write the HTML report of ``run_dir`` (default ``run_dir/report.html``); its path."""
-    from bench.files import refuse_link
+    from rrbench.files import refuse_link
 
     path = Path(out) if out is not None else Path(run_dir) / "report.html"
     refuse_link(path)  # a link is refused (one line), never written through
@@ -58,12 +58,12 @@ def write_report(run_dir: Path, out: Path | None = None) -> Path:
         refuse_link(stale)
     if path.is_dir():
         raise ConfigError("--out", f"{path} is a directory; give the report's file name")
-    from bench.report.load import load_run
+    from rrbench.report.load import load_run
 
     run = load_run(run_dir)
     text = render_html(run)
     path.parent.mkdir(parents=True, exist_ok=True)
-    from bench.files import atomic_write
+    from rrbench.files import atomic_write
 
     atomic_write(path, text)  # a new temporary file, renamed: nothing written through a link
     return path
@@ -71,7 +71,7 @@ def write_report(run_dir: Path, out: Path | None = None) -> Path:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Arguments of ``rrbench report``."""
-    from bench.report.export import FIGURE_FORMATS
+    from rrbench.report.export import FIGURE_FORMATS
 
     parser.add_argument("run_dir", type=Path, metavar="RUN_DIR", help="a run directory")
     parser.add_argument("--out", type=Path, metavar="FILE", help="default: RUN_DIR/report.html")
@@ -95,7 +95,7 @@ def main(args: argparse.Namespace) -> int:
     User errors (not a run directory, a bad --format) raise ConfigError, which the
     CLI reports in one line with exit status 2.
     """
-    from bench.report.export import FIGURE_FORMATS, save_figures, save_tables
+    from rrbench.report.export import FIGURE_FORMATS, save_figures, save_tables
 
     given = getattr(args, "format", None)
     if given is not None and getattr(args, "figures", None) is None:

@@ -15,7 +15,7 @@ keeps the acceleration-level scenarios and writes
   median and largest optimality gap to the exact reference of every visited
   state (as graded by the framework), and the method's time (setup and steps).
 
-``python -m bench.report.accel_figures RUN_DIR [OUT_DIR]`` does the same from a shell
+``python -m rrbench.report.accel_figures RUN_DIR [OUT_DIR]`` does the same from a shell
 (OUT_DIR defaults to RUN_DIR/acceleration-figures).
 """
 
@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from bench.core import Status
+from rrbench.core import Status
 
 #: Columns of the table, with their headings.
 TABLE_COLUMNS = {
@@ -47,7 +47,7 @@ TABLE_COLUMNS = {
 
 
 def _active_rate_columns(steps: Any, manipulator: str) -> list[str]:
-    from bench.manipulator import MANIPULATORS
+    from rrbench.manipulator import MANIPULATORS
 
     model = MANIPULATORS.create(manipulator)
     return [f"qd_{model.joint_names[i]}" for i in model.active]
@@ -159,10 +159,10 @@ def write_acceleration_figures(
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m bench.report.accel_figures RUN_DIR [OUT_DIR]``."""
+    """``python -m rrbench.report.accel_figures RUN_DIR [OUT_DIR]``."""
     args = list(sys.argv[1:] if argv is None else argv)
     if not 1 <= len(args) <= 2:
-        print("usage: python -m bench.report.accel_figures RUN_DIR [OUT_DIR]", file=sys.stderr)
+        print("usage: python -m rrbench.report.accel_figures RUN_DIR [OUT_DIR]", file=sys.stderr)
         return 2
     for path in write_acceleration_figures(*args):
         print(path)

@@ -5,9 +5,9 @@ second or more, and a report of many scenarios minutes. A :class:`Chart` is a pl
 description of panels (in a row or a grid) of points and lines, bars, bands and discs;
 :meth:`Chart.svg` writes it in milliseconds and :meth:`Chart.savefig` draws the same
 description with matplotlib for file export (PNG, PDF). Conventions are those of
-bench.report.figures: units on every axis, a legend above the axes, values beyond a
+rrbench.report.figures: units on every axis, a legend above the axes, values beyond a
 robust axis drawn as triangles on its edge, edged in
-:data:`bench.report.figures.CLIP_COLOUR`, with a note that counts them.
+:data:`rrbench.report.figures.CLIP_COLOUR`, with a note that counts them.
 
 Geometry: :data:`PX_PER_INCH` SVG units per inch (the report's PNG resolution, so an
 SVG chart shows at the size of its PNG neighbours); sizes given in points (line widths,
@@ -27,7 +27,7 @@ import numpy as np
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
-#: SVG units (CSS pixels) per inch: bench.report.figures.DPI.
+#: SVG units (CSS pixels) per inch: rrbench.report.figures.DPI.
 PX_PER_INCH = 100
 #: One point [px]: 1/72 in.
 PT = PX_PER_INCH / 72.0
@@ -238,7 +238,7 @@ class Chart:
 
     def matplotlib(self) -> Figure:
         """The same chart drawn by matplotlib (for PNG and PDF files)."""
-        from bench.report import style as look
+        from rrbench.report import style as look
 
         fig = look.new_figure(self.width, self.height, layout=None)
         rows, cols = self.grid_shape
@@ -284,7 +284,7 @@ class Chart:
 
 def _mpl_panel(ax: object, panel: Panel) -> None:
     """Draw ``panel`` on matplotlib axes ``ax``."""
-    from bench.report import style as look
+    from rrbench.report import style as look
 
     ax.set_xscale("log" if panel.xlog else "linear")  # type: ignore[attr-defined]
     ax.set_yscale("log" if panel.ylog else "linear")  # type: ignore[attr-defined]
@@ -616,7 +616,7 @@ def _panel_svg(
             f'text-anchor="middle">{_esc(panel.ylabel)}</text>'
         )
     if panel.note:
-        from bench.report.style import CLIP_COLOUR
+        from rrbench.report.style import CLIP_COLOUR
 
         where = f'y="{_num(y0 - 4)}"' if panel.note_above else f'y="{_num(y1 - 3)}"'
         size = SMALL_PT if panel.note_above else NOTE_PT
@@ -816,7 +816,7 @@ def _legend_svg(panel: Panel, box: tuple[float, float, float, float], right: boo
 
 
 def _mpl_note(ax: object, text: str) -> None:
-    from bench.report.style import CLIP_COLOUR
+    from rrbench.report.style import CLIP_COLOUR
 
     ax.text(  # type: ignore[attr-defined]
         0.99,
@@ -836,10 +836,10 @@ def robust_log_limits(
 ) -> tuple[float, float]:
     """Limits of a log axis over the positive finite ``values``: all of them when they
     span at most ``decades`` decades (a log axis shows that much legibly), else
-    bench.report.figures.robust_limits of their logarithms, so that a few wild values
+    rrbench.report.figures.robust_limits of their logarithms, so that a few wild values
     do not decide the axis; padded by ``pad`` of the span in log units. (1e-3, 1) when
     there is no positive value."""
-    from bench.report.style import robust_limits
+    from rrbench.report.style import robust_limits
 
     logs = []
     for v in values:
@@ -860,8 +860,8 @@ def edge_markers(
 ) -> tuple[list[Series], int]:
     """Triangles on the edge of a y axis with ``limits`` for the points of (x, y) beyond
     it, pointing the way they went, in ``colour`` edged in
-    :data:`bench.report.style.CLIP_COLOUR`; and how many there are."""
-    from bench.report.style import CLIP_COLOUR
+    :data:`rrbench.report.style.CLIP_COLOUR`; and how many there are."""
+    from rrbench.report.style import CLIP_COLOUR
 
     x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
     out, count = [], 0

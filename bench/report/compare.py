@@ -46,8 +46,8 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from bench.core import STOPPED, Status, inert
-from bench.errors import RRBenchError
+from rrbench.core import STOPPED, Status, inert
+from rrbench.errors import RRBenchError
 
 #: Scenario columns that together are a scenario's identity (its label is derived from them).
 IDENTITY_COLUMNS = ("method", "manipulator", "trajectory", "level", "objective", "seed")
@@ -58,7 +58,7 @@ STATUS_RANK = {
     **{Status.OK: 0, Status.UNCONVERGED: 1, Status.INFEASIBLE: 2},
     **dict.fromkeys(STOPPED, STOPPED_RANK),
 }
-#: Gap targets compared (the summary's ``gap_within_T`` columns, see bench.run.reference).
+#: Gap targets compared (the summary's ``gap_within_T`` columns, see rrbench.run.reference).
 GAP_COLUMNS = ("gap_within_1e-06", "gap_within_0.0001", "gap_within_0.01")
 #: The per-step time columns a time ratio may compare: wall time, then CPU time [s].
 CLOCKS = ("wall_time", "cpu_time")

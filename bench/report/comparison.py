@@ -1,10 +1,10 @@
-"""Figures that compare the methods of one problem, as light charts (:mod:`bench.report.charts`,
+"""Figures that compare the methods of one problem, as light charts (:mod:`rrbench.report.charts`,
 no matplotlib): the objective of every method against time, the objective integrals and
 total times, the ECDF of the optimality gap, total time against quality.
 
 Each is drawn from the summary rows and step columns it shows, in milliseconds; the
-statistics behind them are :mod:`bench.report.statistics`'. Conventions are those of
-:mod:`bench.report.figures`: one colour per method, line styles per seed, legends at
+statistics behind them are :mod:`rrbench.report.statistics`'. Conventions are those of
+:mod:`rrbench.report.figures`: one colour per method, line styles per seed, legends at
 the right of the axes, robust axes with the values beyond them marked on the edge.
 """
 
@@ -15,9 +15,9 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from bench.core import STOPPED
-from bench.report import charts
-from bench.report.figures import (
+from rrbench.core import STOPPED
+from rrbench.report import charts
+from rrbench.report.figures import (
     CLIP_COLOUR,
     clip_text,
     extreme,
@@ -27,14 +27,14 @@ from bench.report.figures import (
     wide,
     wrap_label,
 )
-from bench.report.series import robust_series_panel
-from bench.report.statistics import (
+from rrbench.report.series import robust_series_panel
+from rrbench.report.statistics import (
     GAP_ECDF_TARGETS,
     cumulative_integral,
     gap_ecdf,
     pareto_front,
 )
-from bench.report.style import robust_limits
+from rrbench.report.style import robust_limits
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -89,7 +89,7 @@ def gap_ecdf_figure(
     targets: np.ndarray = GAP_ECDF_TARGETS,
 ) -> charts.Chart:
     """ECDF of the per-step optimality gap over log-spaced targets (COCO style,
-    :func:`bench.report.statistics.gap_ecdf`): a step line per scenario, with a marker
+    :func:`rrbench.report.statistics.gap_ecdf`): a step line per scenario, with a marker
     every fifth target. ``entries``: (label, colour, line style, per-step gaps, planned
     steps) per scenario."""
     labels = [wrap_label(e[0]) for e in entries]
@@ -125,7 +125,7 @@ def path_excess_figure(
     C* interpolated at each curve's times): where it rises, the method pays more than the
     whole-path optimum; where it falls, less (a per-step optimum can be below the path's
     for a while, then pay for it later, e.g. under drive limits); its end is the integral's
-    difference, the path gap's numerator. A light chart (bench.report.charts).
+    difference, the path gap's numerator. A light chart (rrbench.report.charts).
     """
     t0 = optimum["t"].to_numpy(dtype=float)
     c0 = cumulative_integral(t0, optimum["objective_value"].to_numpy(dtype=float))
@@ -154,7 +154,7 @@ def totals_bar_figure(
 
     The time axis is logarithmic when the times span more than a factor 50; otherwise
     each axis follows :func:`robust_limits` over the scenarios that ran to the end,
-    bars beyond it marked by triangles on its edge. A light chart (bench.report.charts):
+    bars beyond it marked by triangles on its edge. A light chart (rrbench.report.charts):
     the times change in every run, so this figure is drawn every time.
     """
     count = len(rows)
@@ -239,7 +239,7 @@ def pareto_figure(
 
     Axes are logarithmic where the values span more than a factor 20; the objective
     integral's follows :func:`robust_limits`, points beyond it marked on its edge. A
-    light chart (bench.report.charts): the times change in every run.
+    light chart (rrbench.report.charts): the times change in every run.
     """
     time = rows["total_time"].to_numpy(dtype=float)
     wrapped = [wrap_label(lab) for lab in labels]

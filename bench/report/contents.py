@@ -1,14 +1,14 @@
 """What the report shows: its figure sections and the figures of each, chosen from a run.
 
-The sections are the suites (:mod:`bench.report.suites`), then one per problem solved by
+The sections are the suites (:mod:`rrbench.report.suites`), then one per problem solved by
 two method configurations or more (``problem-K``: objective against time overlaid, bars of
 objective integral and total time, the ECDF of the optimality gap where a reference graded
 it, total time against quality with the Pareto front), then one per scenario
 (``scenario-K``: the tip path, an animation of the whole motion, the manipulator at evenly
 spaced steps, the joint trajectories with their limits shaded, objective, task error and
 loop-closure residual, and step time). Each figure is a light chart made through
-:meth:`~bench.report.load.Run.figure` from the columns it shows; the mechanism's from the
-motion the worker recorded (:meth:`~bench.report.load.Run.motion`), so that no model is
+:meth:`~rrbench.report.load.Run.figure` from the columns it shows; the mechanism's from the
+motion the worker recorded (:meth:`~rrbench.report.load.Run.motion`), so that no model is
 built to draw a report.
 """
 
@@ -20,20 +20,20 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from bench.core import STOPPED
-from bench.errors import RRBenchError
-from bench.report import comparison, mechanism, series
-from bench.report import figures as figs
-from bench.report.html import format_value, problem_id, scenario_id
-from bench.report.load import UNRANKED, Run, objective_units, problem_groups
+from rrbench.core import STOPPED
+from rrbench.errors import RRBenchError
+from rrbench.report import comparison, mechanism, series
+from rrbench.report import figures as figs
+from rrbench.report.html import format_value, problem_id, scenario_id
+from rrbench.report.load import UNRANKED, Run, objective_units, problem_groups
 
 if TYPE_CHECKING:
     import pandas as pd
 
-    from bench.manipulator import Manipulator
+    from rrbench.manipulator import Manipulator
 
 
-#: What every figure's caption says of its axes (bench.report.figures.robust_limits).
+#: What every figure's caption says of its axes (rrbench.report.figures.robust_limits).
 AXIS_RULE = "Triangles on an edge: values beyond the axis (robust axes, see above)."
 
 
@@ -46,7 +46,7 @@ def method_obstacles(identity: str) -> tuple[float, ...]:
     ((x, y, r, ...) planar, (x, y, z, r, ...) spatial; e.g. configuration-control's),
     resolved against the plugin's defaults; empty when the method has none. A plugin
     not installed here is read from its name itself."""
-    from bench.params import parse_name
+    from rrbench.params import parse_name
 
     try:
         name, raw = parse_name(identity)
@@ -54,8 +54,8 @@ def method_obstacles(identity: str) -> tuple[float, ...]:
         return ()
     value: object = ()
     try:
-        from bench.method import METHODS
-        from bench.params import resolve_params
+        from rrbench.method import METHODS
+        from rrbench.params import resolve_params
 
         cls = METHODS.get(name)
         value = resolve_params("method", name, raw, cls.parameters).get("obstacles", ())
@@ -356,8 +356,8 @@ def _task_unit(run: Run, index: int) -> str:
 
 def section_ids(run: Run) -> list[str]:
     """Ids of the report sections that hold figures: suites, problems, then scenarios
-    (problems and scenarios only up to bench.report.suites.SCENARIO_FIGURE_LIMIT)."""
-    from bench.report import suites as suite_report
+    (problems and scenarios only up to rrbench.report.suites.SCENARIO_FIGURE_LIMIT)."""
+    from rrbench.report import suites as suite_report
 
     if not suite_report.report_scenarios(run):
         return suite_report.section_ids(run)
@@ -373,7 +373,7 @@ def section_figures(run: Run, section: str) -> Iterator[figs.ReportFigure]:
     kind, _, number = section.rpartition("-")
     index = int(number) - 1
     if kind == "suite":
-        from bench.report import suites as suite_report
+        from rrbench.report import suites as suite_report
 
         return suite_report.section_figures(run, section)
     if kind == "problem":

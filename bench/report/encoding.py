@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from bench.report import charts
+from rrbench.report import charts
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -20,7 +20,7 @@ if TYPE_CHECKING:
 
 def image_html(fig: Figure | charts.Chart, alt: str) -> str:
     """The ``<img>`` of a figure, its picture inline as a data URI: a PNG of a matplotlib
-    figure (:func:`render_png`), the SVG of a :class:`bench.report.charts.Chart`. ``alt``
+    figure (:func:`render_png`), the SVG of a :class:`rrbench.report.charts.Chart`. ``alt``
     is HTML-escaped text."""
     import base64
 

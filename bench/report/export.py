@@ -9,11 +9,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from bench.errors import ConfigError
-from bench.report import encoding
-from bench.report.contents import iter_figures
-from bench.report.html import cell_text, shown_columns, task_unit_heading
-from bench.report.load import Run, load_run
+from rrbench.errors import ConfigError
+from rrbench.report import encoding
+from rrbench.report.contents import iter_figures
+from rrbench.report.html import cell_text, shown_columns, task_unit_heading
+from rrbench.report.load import Run, load_run
 
 #: Formats of ``--figures`` files.
 FIGURE_FORMATS = ("png", "svg", "pdf")

@@ -1,12 +1,12 @@
 """The report's visual vocabulary: what a figure is, and the conventions every figure of
 a run follows, whichever module draws it.
 
-The figures themselves are drawn by idea, as light charts (:mod:`bench.report.charts`:
+The figures themselves are drawn by idea, as light charts (:mod:`rrbench.report.charts`:
 SVG text written with numpy; matplotlib only for PNG and PDF files):
-:mod:`bench.report.series` (one scenario's time series), :mod:`bench.report.mechanism`
-(the mechanism's snapshots and animation), :mod:`bench.report.comparison` (the methods of
-one problem side by side, with :mod:`bench.report.statistics`), and
-:mod:`bench.report.encoding` embeds them in the page. Conventions, so that figures read
+:mod:`rrbench.report.series` (one scenario's time series), :mod:`rrbench.report.mechanism`
+(the mechanism's snapshots and animation), :mod:`rrbench.report.comparison` (the methods of
+one problem side by side, with :mod:`rrbench.report.statistics`), and
+:mod:`rrbench.report.encoding` embeds them in the page. Conventions, so that figures read
 alike:
 
 - one colour per method identity, fixed for a whole report (:func:`method_colours`);
@@ -16,7 +16,7 @@ alike:
 - legends above the axes or outside them, never over the data;
 - log axes for quantities that span decades (errors, residuals, step times, gaps),
   with values at or below :data:`LOG_FLOOR` drawn at the floor (:func:`log_values`);
-- robust axes (:func:`bench.report.style.robust_limits`): values beyond them drawn as
+- robust axes (:func:`rrbench.report.style.robust_limits`): values beyond them drawn as
   triangles on the edge, edged in :data:`CLIP_COLOUR`, counted in a note
   (:func:`clip_text`); :func:`mark_clipped` and :func:`clip_note` do it on matplotlib
   axes (the thesis's figures).
@@ -32,13 +32,13 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from bench.report import charts
-from bench.report.style import CLIP_COLOUR, robust_limits
+from rrbench.report import charts
+from rrbench.report.style import CLIP_COLOUR, robust_limits
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
 
-    from bench.manipulator import Manipulator
+    from rrbench.manipulator import Manipulator
 
 #: Task-coordinate names taken for angles [rad] when a model declares no ``task_units``.
 ANGLE_NAMES = frozenset(
@@ -83,7 +83,7 @@ class ReportFigure:
     name: str
     title: str
     caption: str
-    #: The drawing: a :class:`bench.report.charts.Chart` (or a matplotlib figure).
+    #: The drawing: a :class:`rrbench.report.charts.Chart` (or a matplotlib figure).
     figure: Any = None
     #: An animated SVG document instead of a chart.
     svg: str | None = None

@@ -1,7 +1,7 @@
 """The report's page: its sections, tables and metadata, every text escaped.
 
-:func:`page` assembles one self-contained HTML document from a :class:`~bench.report.load.Run`
-and its figure sections already drawn (:func:`bench.report.render.render_sections`):
+:func:`page` assembles one self-contained HTML document from a :class:`~rrbench.report.load.Run`
+and its figure sections already drawn (:func:`rrbench.report.render.render_sections`):
 
 - the run's metadata: config as given and as resolved, versions, git commit, machine,
   date, seeds, wall time;
@@ -27,11 +27,11 @@ from typing import Any
 
 import numpy as np
 
-from bench.core import STOPPED, Status
-from bench.report import figures as figs
-from bench.report import suites as suite_report
-from bench.report.load import PROBLEM_KEYS, UNRANKED, Run, objective_units, problem_groups
-from bench.report.sanitize import sanitize_figure
+from rrbench.core import STOPPED, Status
+from rrbench.report import figures as figs
+from rrbench.report import suites as suite_report
+from rrbench.report.load import PROBLEM_KEYS, UNRANKED, Run, objective_units, problem_groups
+from rrbench.report.sanitize import sanitize_figure
 
 #: Summary columns shown in the report and the Markdown table: (column, heading, best).
 #: best: "min" or "max" over the scenarios that ran to the end, "min-problem" among the
@@ -299,7 +299,7 @@ def _failures_html(run: Run) -> str:
     for i, row in run.summary.iterrows():
         status = str(row.get("status", ""))
         below = row.get("below_reference_steps", 0)
-        if _is_number(below) and below > 0:  # a finding about the reference (bench.run.reference)
+        if _is_number(below) and below > 0:  # a finding about the reference (rrbench.run.reference)
             rows.append(
                 f"<tr><td>{_status_badge('below reference')}</td><td><a "
                 f'href="#{scenario_id(int(i))}">{esc(row["scenario"])}</a></td><td>-</td>'
@@ -334,8 +334,8 @@ def _failures_html(run: Run) -> str:
 
 def _load_text(env: dict, summary: Any) -> str:
     """The run's 1-minute load averages (start, end, and around the scenarios run alone),
-    the warning of :func:`bench.run.runner.load_warning`, and how many scenarios ran alone."""
-    from bench.run.runner import load_warning
+    the warning of :func:`rrbench.run.runner.load_warning`, and how many scenarios ran alone."""
+    from rrbench.run.runner import load_warning
 
     load = env.get("load_average") or {}
     names = {"start": "start", "alone_start": "alone from", "alone_end": "to", "end": "end"}
@@ -443,8 +443,8 @@ def asset(name: str) -> str:
 def page(run: Run, sections: dict[str, list[str]]) -> str:
     """The whole report as one HTML document, with the figures of each section drawn
     (``sections``: section id to its figures' HTML fragments, as
-    :func:`bench.report.render.render_sections` returns them). Every fragment enters the
-    page through :func:`bench.report.sanitize.sanitize_figure`: a figure is data, whoever
+    :func:`rrbench.report.render.render_sections` returns them). Every fragment enters the
+    page through :func:`rrbench.report.sanitize.sanitize_figure`: a figure is data, whoever
     drew or cached it."""
     sections = {sid: [sanitize_figure(f) for f in parts] for sid, parts in sections.items()}
     name = run.resolved.get("name", run.directory.name)
@@ -556,7 +556,7 @@ def cell_text(row: Any, column: str) -> str:
 
 
 def suite_html(run: Run, sections: dict[str, list[str]]) -> str:
-    """The report's suite page: per suite group (:func:`bench.report.suites.suite_groups`)
+    """The report's suite page: per suite group (:func:`rrbench.report.suites.suite_groups`)
     its table and figures ('' without suites)."""
     groups = suite_report.suite_groups(run.summary)
     if not groups:
@@ -564,7 +564,7 @@ def suite_html(run: Run, sections: dict[str, list[str]]) -> str:
     parts = ['<h2 id="suites">Suites</h2>']
     parts.append(
         '<p class="note">Statistics over every instance, step and seed of each named suite '
-        "(bench.suites). Within ε: fraction of all planned steps graded, feasible and with gap "
+        "(rrbench.suites). Within ε: fraction of all planned steps graded, feasible and with gap "
         f"≤ ε; success: runs that reached the end with ≥ {suite_report.SUCCESS_FRACTION:.0%} of "
         "their steps within 1e-6; times: median and interquartile range over the runs.</p>"
     )

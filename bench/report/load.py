@@ -1,6 +1,6 @@
 """Reading a run directory into what the report needs.
 
-:func:`load_run` reads a run directory written by :func:`bench.run.runner.run` (config.toml,
+:func:`load_run` reads a run directory written by :func:`rrbench.run.runner.run` (config.toml,
 resolved.json, environment.json, summary.parquet, steps.parquet; or, for a run that was
 interrupted, the per-scenario files under ``scenarios/``, the scenarios without a result
 listed in :attr:`Run.missing`) into a :class:`Run`: the summary, each scenario's steps,
@@ -18,19 +18,19 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from bench.core import STOPPED, Status
-from bench.errors import ConfigError
-from bench.report import figures as figs
+from rrbench.core import STOPPED, Status
+from rrbench.errors import ConfigError
+from rrbench.report import figures as figs
 
 if TYPE_CHECKING:
     import pandas as pd
 
-    from bench.manipulator import Manipulator
-    from bench.report.mechanism import Motion
+    from rrbench.manipulator import Manipulator
+    from rrbench.report.mechanism import Motion
 
 
 #: Statuses never starred nor put on a Pareto front: stopped early, or with an infeasible
-#: step (bench.run.metrics.grade); their numbers are not comparable with feasible runs'.
+#: step (rrbench.run.metrics.grade); their numbers are not comparable with feasible runs'.
 UNRANKED = (*STOPPED, Status.INFEASIBLE)
 #: The columns that make a problem: its scenarios differ by method configuration and seed.
 PROBLEM_KEYS = ("manipulator", "trajectory", "level", "objective")
@@ -56,13 +56,13 @@ class Run:
 
     def motion(self, index: int) -> Motion | None:
         """The recorded motion of summary row ``index`` (``motions/KEY.json``,
-        :mod:`bench.report.mechanism`); for a record written before motions were, made
+        :mod:`rrbench.report.mechanism`); for a record written before motions were, made
         from its model here (seconds: the model's symbolic description); None when
         there is neither."""
         row = self.summary.iloc[index]
         label = str(row["scenario"])
         if label not in self.motions:
-            from bench.report.mechanism import Motion, motion_record
+            from rrbench.report.mechanism import Motion, motion_record
 
             found = None
             key = row.get("key")
@@ -88,7 +88,7 @@ class Run:
     def figure(
         self, name: str, title: str, caption: str, draw: Callable[[], Any], svg: bool = False
     ) -> figs.ReportFigure:
-        """A report figure drawn by ``draw()``: a :class:`bench.report.charts.Chart`, or
+        """A report figure drawn by ``draw()``: a :class:`rrbench.report.charts.Chart`, or
         animated SVG text with ``svg`` (every figure is drawn anew, in milliseconds)."""
         drawn = draw()
         if svg:
@@ -98,7 +98,7 @@ class Run:
     def model(self, identity: str) -> Manipulator | None:
         """The manipulator of a scenario (None, with the reason kept, if it cannot load)."""
         if identity not in self.models:
-            from bench.manipulator import MANIPULATORS
+            from rrbench.manipulator import MANIPULATORS
 
             try:
                 self.models[identity] = MANIPULATORS.create(identity)
@@ -139,9 +139,9 @@ def _read_text(path: Path) -> str:
 
 
 def load_run(run_dir: Path) -> Run:
-    """Read a run directory (:func:`bench.run.runner.read_run`: RRBenchError naming a bad file)."""
+    """Read a run directory (:func:`rrbench.run.runner.read_run`: RRBenchError naming a bad file)."""
 
-    from bench.run.runner import read_run
+    from rrbench.run.runner import read_run
 
     run_dir = Path(run_dir)
     tables = read_run(run_dir)  # one-line errors naming a damaged or missing file
@@ -172,7 +172,7 @@ def load_run(run_dir: Path) -> Run:
 
 def objective_units(objective: str) -> str:
     """The units of an objective configuration's value, "" if it is not installed here."""
-    from bench.objectives import OBJECTIVES
+    from rrbench.objectives import OBJECTIVES
 
     try:
         return str(OBJECTIVES.class_of(objective).units)

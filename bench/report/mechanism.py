@@ -1,5 +1,5 @@
 """The mechanism drawn: what the worker records of a scenario's motion, its snapshots and
-its animation, as light charts (:mod:`bench.report.charts`, no matplotlib).
+its animation, as light charts (:mod:`rrbench.report.charts`, no matplotlib).
 
 Drawing a link needs the model's geometry (its segment end points at each configuration),
 which only a built model gives: the worker that ran the scenario, which holds the model,
@@ -26,11 +26,11 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from bench.report import charts
-from bench.report.figures import DESIRED_COLOUR, OBSTACLE_COLOUR
+from rrbench.report import charts
+from rrbench.report.figures import DESIRED_COLOUR, OBSTACLE_COLOUR
 
 if TYPE_CHECKING:
-    from bench.manipulator import Manipulator
+    from rrbench.manipulator import Manipulator
 
 #: Steps of the motion recorded (the animation's key frames; the snapshots pick among them).
 KEY_FRAMES = 61

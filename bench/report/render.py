@@ -1,10 +1,10 @@
 """Drawing the report's figures into HTML fragments, section by section.
 
-Every figure of the report is a light chart (:mod:`bench.report.charts`: SVG text written
+Every figure of the report is a light chart (:mod:`rrbench.report.charts`: SVG text written
 with numpy in milliseconds, drawn from the columns it shows), so the report draws them
 all anew every time, in this process: no figure cache, no drawing workers.
 :func:`render_sections` returns every section's figures as HTML fragments: charts
-embedded as base64 SVG images (:mod:`bench.report.encoding`), animations as inline SVG
+embedded as base64 SVG images (:mod:`rrbench.report.encoding`), animations as inline SVG
 players.
 """
 
@@ -12,11 +12,11 @@ from __future__ import annotations
 
 import re
 
-from bench.report import encoding
-from bench.report import figures as figs
-from bench.report.contents import section_figures, section_ids
-from bench.report.html import esc
-from bench.report.load import Run
+from rrbench.report import encoding
+from rrbench.report import figures as figs
+from rrbench.report.contents import section_figures, section_ids
+from rrbench.report.html import esc
+from rrbench.report.load import Run
 
 
 def _figure_html(figure: figs.ReportFigure, anchor: str) -> str:

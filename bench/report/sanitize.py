@@ -4,7 +4,7 @@ A figure reaches the report as an HTML fragment (an ``<img>`` of a base64 PNG or
 inline SVG player) drawn by this process, by a drawing worker that imported the run's
 plugins, or read back from the figure cache on disk, which any process of the user can
 write. None of these is trusted: :func:`sanitize_figure` re-writes every fragment from
-its parsed tokens before :func:`bench.report.html.page` puts it into the page, so that a
+its parsed tokens before :func:`rrbench.report.html.page` puts it into the page, so that a
 fragment can draw but not run anything:
 
 - dropped with everything inside them: ``<script>``, ``<foreignObject>``, ``<style>``,

@@ -1,13 +1,13 @@
-"""One scenario's time series as light charts (:mod:`bench.report.charts`, no matplotlib):
+"""One scenario's time series as light charts (:mod:`rrbench.report.charts`, no matplotlib):
 the tip path, the joint trajectories, the objective and errors, the step times.
 
 Each is drawn from the columns of the scenario's step table it shows (and, for the
-joints, what the motion record says of them: :class:`bench.report.mechanism.JointInfo`),
+joints, what the motion record says of them: :class:`rrbench.report.mechanism.JointInfo`),
 in milliseconds, so that the report draws them anew every time and caches nothing.
-Conventions are those of :mod:`bench.report.figures`: units on every axis, legends
-above the axes, robust axes (:func:`bench.report.style.robust_limits`) with the values
+Conventions are those of :mod:`rrbench.report.figures`: units on every axis, legends
+above the axes, robust axes (:func:`rrbench.report.style.robust_limits`) with the values
 beyond them drawn as triangles on the edge and counted in a note, log axes for errors
-and times with values at or below :data:`bench.report.figures.LOG_FLOOR` at the floor.
+and times with values at or below :data:`rrbench.report.figures.LOG_FLOOR` at the floor.
 """
 
 from __future__ import annotations
@@ -18,8 +18,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from bench.report import charts
-from bench.report.figures import (
+from rrbench.report import charts
+from rrbench.report.figures import (
     CLIP_COLOUR,
     DESIRED_COLOUR,
     FORBIDDEN_COLOUR,
@@ -28,12 +28,12 @@ from bench.report.figures import (
     extreme,
     log_values,
 )
-from bench.report.style import robust_limits
+from rrbench.report.style import robust_limits
 
 if TYPE_CHECKING:
     import pandas as pd
 
-    from bench.report.mechanism import JointInfo
+    from rrbench.report.mechanism import JointInfo
 
 #: Colour of the lines at a joint limit.
 LIMIT_COLOUR = "#c0392b"
@@ -250,7 +250,7 @@ def step_time_figure(steps: pd.DataFrame, colour: str) -> charts.Chart:
     """Wall time of each step [s] against the step index, on a log axis: a thin line
     through every step, dots where the step converged, red crosses where it did not.
 
-    The axis follows :func:`bench.report.charts.robust_log_limits` (a few very slow
+    The axis follows :func:`rrbench.report.charts.robust_log_limits` (a few very slow
     steps, e.g. a first step that compiles, do not decide it); steps beyond it are
     triangles on its edge, counted in a note. The timings change in every run, so this
     chart is drawn every time.

@@ -1,7 +1,7 @@
 """The statistics the report's comparison figures draw, in numpy (no drawing here).
 
 - :func:`gap_ecdf`: the COCO-style empirical distribution of the per-step optimality gap
-  gap_k = (phi_k - phi_ref,k) / max(1, |phi_ref,k|) (bench.run.reference): the fraction
+  gap_k = (phi_k - phi_ref,k) / max(1, |phi_ref,k|) (rrbench.run.reference): the fraction
   of all planned steps whose gap is at most each target epsilon, over log-spaced
   targets, steps never run or never graded counting as reaching none;
 - :func:`pareto_front`: the scenarios no other beats in both cost and quality;

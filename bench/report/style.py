@@ -1,5 +1,5 @@
-"""The report's figure style, shared by the matplotlib figures (:mod:`bench.report.figures`)
-and the light SVG charts (:mod:`bench.report.charts`): figure canvases, margins in
+"""The report's figure style, shared by the matplotlib figures (:mod:`rrbench.report.figures`)
+and the light SVG charts (:mod:`rrbench.report.charts`): figure canvases, margins in
 inches, legends, and the one robust-axis rule of every comparison figure.
 
 A leaf of the report room: it imports neither of them.
@@ -96,7 +96,7 @@ def robust_limits(
     padded by ``pad`` of the span. The one rule of every comparison figure: pass only
     the values of the scenarios that ran to the end (a diverged one must not decide
     the axes of the others) and mark what falls outside with
-    :func:`bench.report.figures.mark_clipped`.
+    :func:`rrbench.report.figures.mark_clipped`.
     """
     if isinstance(values, np.ndarray):
         values = [values]

@@ -1,6 +1,6 @@
 """Suite-level results: statistics over the instances, steps and seeds of a named suite.
 
-The scenarios of a run that belong to a named suite (:mod:`bench.suites`; a scenario
+The scenarios of a run that belong to a named suite (:mod:`rrbench.suites`; a scenario
 belongs to a suite when its manipulator and trajectory are one of the suite's
 instances) are read together, per (suite, level, objective) and method configuration.
 Over all (instance, seed, step) triples of a method:
@@ -9,7 +9,7 @@ Over all (instance, seed, step) triples of a method:
   counts when the framework graded it, the gap (phi - phi_ref) / max(1, |phi_ref|)
   is at most the target and the step is feasible (the framework's ``feasible`` column
   where the run has it) and not below its reference by more than the tolerance
-  (:func:`bench.run.reference.gap_verdict`, the scenario summary's rule); steps not run,
+  (:func:`rrbench.run.reference.gap_verdict`, the scenario summary's rule); steps not run,
   not graded, infeasible or below their reference never count, and the denominator is
   every planned step (COCO's censoring);
 - success per instance: a run (instance, seed) succeeds when it ran to its end and
@@ -38,17 +38,17 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from bench.core import STOPPED
-from bench.report.statistics import performance_profile
+from rrbench.core import STOPPED
+from rrbench.report.statistics import performance_profile
 
 if TYPE_CHECKING:
     import pandas as pd
 
-    from bench.report.charts import Chart
-    from bench.report.figures import ReportFigure
-    from bench.report.load import Run
+    from rrbench.report.charts import Chart
+    from rrbench.report.figures import ReportFigure
+    from rrbench.report.load import Run
 
-#: Gap targets of the suite tables (as bench.run.reference.GAP_TARGETS).
+#: Gap targets of the suite tables (as rrbench.run.reference.GAP_TARGETS).
 GAP_TARGETS = (1e-6, 1e-4, 1e-2)
 #: Fraction of a run's planned steps within 1e-6 for the run to count as a success.
 SUCCESS_FRACTION = 0.99
@@ -75,7 +75,7 @@ def suite_groups(summary: pd.DataFrame) -> list[SuiteGroup]:
 
     A scenario in several suites is counted in each.
     """
-    from bench import suites
+    from rrbench import suites
 
     trajectories = summary["trajectory"].astype(str).unique() if "trajectory" in summary else ()
     member = suites.membership(trajectories)
@@ -100,7 +100,7 @@ def _graded(frame: pd.DataFrame | None, planned: int) -> tuple[np.ndarray, np.nd
         if "feasible" in frame:
             # the scenario summary's own rule: only feasible steps not below their
             # reference are graded (a beaten reference is a finding, not a success)
-            from bench.run.reference import gap_verdict
+            from rrbench.run.reference import gap_verdict
 
             feasible = frame["feasible"].to_numpy(dtype=bool)[:n]
             g = np.where(gap_verdict(g, feasible)["graded"], g, np.nan)
@@ -270,7 +270,7 @@ def table_of(run: Run, group: SuiteGroup, method: str) -> pd.DataFrame:
 
 
 def _path_gaps(rows: pd.DataFrame) -> dict[str, float]:
-    """Median and largest path gap over a method's runs (bench.run.metrics.path_summary:
+    """Median and largest path gap over a method's runs (rrbench.run.metrics.path_summary:
     (I - I_path) / max(1, |I_path|)), and how many runs have one."""
     gaps = rows["path_gap"].to_numpy(dtype=float) if "path_gap" in rows else np.zeros(0)
     gaps = gaps[np.isfinite(gaps)]
@@ -351,8 +351,8 @@ def _fraction_figure(
 ) -> Chart:
     """One step curve per method of a fraction in [0, 1] [1] over ``x`` on a log axis: the
     shared frame of the ECDF and performance-profile figures (a light chart)."""
-    from bench.report import charts
-    from bench.report.figures import label_width
+    from rrbench.report import charts
+    from rrbench.report.figures import label_width
 
     x = np.asarray(x, dtype=float)
     series = [
@@ -421,8 +421,8 @@ def profile_figure(runs: list[MethodRuns], colours: dict[str, str]) -> Chart:
 def seeds_figure(runs: list[MethodRuns], colours: dict[str, str]) -> Chart:
     """Fraction within 1e-6 per method [1]: each seed (dots) and the Student-t 95 %
     confidence interval of the mean (a bar with caps, the mean a tick), a light chart."""
-    from bench.report import charts
-    from bench.report.figures import label_width
+    from rrbench.report import charts
+    from rrbench.report.figures import label_width
 
     series = []
     for y, m in enumerate(runs):
@@ -467,8 +467,8 @@ def seeds_figure(runs: list[MethodRuns], colours: dict[str, str]) -> Chart:
 
 def group_figures(run: Run, index: int, group: SuiteGroup) -> Iterator[ReportFigure]:
     """The figures of one suite group, made one at a time."""
-    from bench.report import comparison
-    from bench.report import figures as figs
+    from rrbench.report import comparison
+    from rrbench.report import figures as figs
 
     runs = method_runs(run, group)
     colours = {m.method: run.colours.get(m.method, "#333333") for m in runs}
@@ -532,7 +532,7 @@ def terminal_tables(run_dir: Any) -> str:
     """The suite tables of a run directory as text for the terminal ('' without suites)."""
     from pathlib import Path
 
-    from bench.report.load import load_run
+    from rrbench.report.load import load_run
 
     summary_path = Path(run_dir) / "summary.parquet"
     if summary_path.is_file():  # a finished run: its steps are read only for a suite

@@ -20,7 +20,7 @@ writes, as PNG files named after the figures they stand for:
 and two tables, as CSV and Markdown:
 
 - ``local_optima``: for ten evenly spaced steps of each resolution, the step
-  problem rebuilt from the recorded state (bench.problem.build_step) and solved
+  problem rebuilt from the recorded state (rrbench.problem.build_step) and solved
   again, separately, by the resolution's method with a fresh setup; every
   distinct local optimum it meets (``hybrid-ga``'s ``last_optima``) with its
   objective value, next to the value the run recorded -- the thesis's own
@@ -30,7 +30,7 @@ and two tables, as CSV and Markdown:
 
 A resolution that stopped early (the acceleration level diverges, see
 bench/method.py) is drawn over the steps it did, and its legend says so.
-``python -m bench.report.thesis_figures RUN_DIR [OUT_DIR]`` does the same from a shell.
+``python -m rrbench.report.thesis_figures RUN_DIR [OUT_DIR]`` does the same from a shell.
 """
 
 from __future__ import annotations
@@ -41,7 +41,7 @@ from typing import Any
 
 import numpy as np
 
-from bench.core import STOPPED, Status
+from rrbench.core import STOPPED, Status
 
 #: The thesis's objective at each level (ch. 7).
 THESIS_OBJECTIVES = {"position": "potential", "velocity": "kinetic", "acceleration": "power"}
@@ -122,9 +122,9 @@ def _figure(resolutions: dict[str, Any], column: str, ylabel: str, title: str) -
             ms=3,
             label=_label(level, frame),
         )
-    from bench.report.figures import _robust_y
+    from rrbench.report.figures import _robust_y
 
-    # The axes of every report figure (bench.report.figures.robust_limits): a resolution that
+    # The axes of every report figure (rrbench.report.figures.robust_limits): a resolution that
     # diverged (the acceleration level's power runs to 1e15 W) does not flatten the others.
     _robust_y(
         ax,
@@ -216,11 +216,11 @@ def local_optima(resolutions: dict[str, Any], count: int = 10, manifold_tol: flo
     """
     import pandas as pd
 
-    from bench.manipulator import MANIPULATORS
-    from bench.method import METHODS
-    from bench.objectives import OBJECTIVES
-    from bench.problem import State, build_step
-    from bench.trajectory import TRAJECTORIES
+    from rrbench.manipulator import MANIPULATORS
+    from rrbench.method import METHODS
+    from rrbench.objectives import OBJECTIVES
+    from rrbench.problem import State, build_step
+    from rrbench.trajectory import TRAJECTORIES
 
     rows: list[dict[str, Any]] = []
     for level, frame in resolutions.items():
@@ -356,13 +356,13 @@ def write_thesis_figures(run_dir: Path, out_dir: Path, optima_steps: int = 10) -
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m bench.report.thesis_figures RUN_DIR [OUT_DIR]``.
+    """``python -m rrbench.report.thesis_figures RUN_DIR [OUT_DIR]``.
 
     OUT_DIR defaults to RUN_DIR/thesis.
     """
     args = sys.argv[1:] if argv is None else argv
     if not args or len(args) > 2 or args[0] in ("-h", "--help"):
-        print("usage: python -m bench.report.thesis_figures RUN_DIR [OUT_DIR]", file=sys.stderr)
+        print("usage: python -m rrbench.report.thesis_figures RUN_DIR [OUT_DIR]", file=sys.stderr)
         return 2
     run_dir = Path(args[0])
     out_dir = Path(args[1]) if len(args) > 1 else run_dir / "thesis"

@@ -17,12 +17,12 @@ defined at the level and the method supports it::
     objectives = ["potential", "kinetic", "power"]
     methods = ["slsqp", "slsqp[ftol=1e-12]"]
     timeout = 120          # optional: overrides [run] timeout for this grid
-    tolerances = {task = 1e-5}  # optional: feasibility tolerances (bench.run.metrics.Tolerances)
+    tolerances = {task = 1e-5}  # optional: feasibility tolerances (rrbench.run.metrics.Tolerances)
 
 Every name may carry parameters (``circle[radius=0.3]``); a bad key, value or
 name is reported with the key it came from and the accepted values. A trajectory
 ``suite:NAME`` stands for the named suite's trajectories on each manipulator of
-the grid (:mod:`bench.suites`).
+the grid (:mod:`rrbench.suites`).
 """
 
 from __future__ import annotations
@@ -35,8 +35,8 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
-from bench.core import LEVELS
-from bench.errors import ConfigError, RRBenchError, UnknownPluginError
+from rrbench.core import LEVELS
+from rrbench.errors import ConfigError, RRBenchError, UnknownPluginError
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -74,7 +74,7 @@ class Scenario:
     seed: int
     timeout: float | None = None
     #: Feasibility tolerances of this scenario that override the model's and the
-    #: defaults (bench.run.metrics.Tolerances), as sorted (name, value) pairs.
+    #: defaults (rrbench.run.metrics.Tolerances), as sorted (name, value) pairs.
     tolerances: tuple[tuple[str, float], ...] = ()
 
     @property
@@ -107,7 +107,7 @@ def _tolerances(value: object, key: str) -> tuple[tuple[str, float], ...]:
     """A grid's ``tolerances`` table as sorted (name, value) pairs; ConfigError if bad."""
     import math
 
-    from bench.run.metrics import Tolerances
+    from rrbench.run.metrics import Tolerances
 
     accepted = [f.name for f in fields(Tolerances)]
     if not isinstance(value, Mapping):
@@ -193,11 +193,11 @@ def _canonical(registry: Any, spec: str, key: str) -> str:
 
 def parse_config(data: Mapping[str, Any], source: str = "<config>") -> RunConfig:
     """Validate a config mapping and expand its grids into scenarios."""
-    from bench import suites
-    from bench.manipulator import MANIPULATORS
-    from bench.method import METHODS
-    from bench.objectives import OBJECTIVES
-    from bench.trajectory import TRAJECTORIES
+    from rrbench import suites
+    from rrbench.manipulator import MANIPULATORS
+    from rrbench.method import METHODS
+    from rrbench.objectives import OBJECTIVES
+    from rrbench.trajectory import TRAJECTORIES
 
     _unknown_keys(data, TOP_KEYS, "")
     run = data.get("run", {})
@@ -258,7 +258,7 @@ def parse_config(data: Mapping[str, Any], source: str = "<config>") -> RunConfig
             _canonical(MANIPULATORS, s, f"{where}.manipulators[{i}]")
             for i, s in enumerate(lists["manipulators"])
         ]
-        # "suite:NAME" stands for the suite's trajectories on each manipulator (bench.suites)
+        # "suite:NAME" stands for the suite's trajectories on each manipulator (rrbench.suites)
         pairs = [
             (man, _canonical(TRAJECTORIES, t, f"{where}.trajectories[{i}]"))
             for man in manipulators

@@ -1,7 +1,7 @@
 """The ``dask`` executor: scenarios as tasks of a Dask distributed cluster.
 
 Each Dask task runs its scenario in a worker process of its own
-(:func:`bench.run.local.run_in_worker`), under the same timeout as a local worker.
+(:func:`rrbench.run.local.run_in_worker`), under the same timeout as a local worker.
 Needs the optional dependency ``pip install 'rrbench[dask]'``. (The module is not named
 ``dask`` so that it never shadows the library.)
 """
@@ -14,9 +14,9 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
-from bench.core import Status
-from bench.run.local import run_in_worker
-from bench.run.protocol import Executor, ExecutorError, Listener, ScenarioOutcome, ScenarioTask
+from rrbench.core import Status
+from rrbench.run.local import run_in_worker
+from rrbench.run.protocol import Executor, ExecutorError, Listener, ScenarioOutcome, ScenarioTask
 
 #: Seconds to connect to a Dask scheduler before the run gives up.
 SCHEDULER_TIMEOUT = 3.0

@@ -12,7 +12,7 @@ Executors (``rrbench run --executor NAME``):
 - ``inline``: in the calling process, with no worker and no hard timeout (the
   method loop checks the timeout between steps only). For a debugger or a
   profiler, and for tests that patch plugins in memory; the default of the
-  Python API :func:`bench.run.runner.run`.
+  Python API :func:`rrbench.run.runner.run`.
 
 Timeouts: a scenario with ``timeout`` T [s] gives its method loop T seconds
 (checked between steps, keeping the steps done); a worker still in the method
@@ -28,21 +28,21 @@ scenario as ``error``. The run goes on either way.
 
 Results are the same, bit for bit except the timing columns, whichever executor
 ran them, on one machine with the same BLAS kernel and thread count: a scenario is a
-pure function of its description and seed (:func:`bench.run.scenario.run_scenario`),
+pure function of its description and seed (:func:`rrbench.run.scenario.run_scenario`),
 and the parent writes every file. Another BLAS kernel (``OPENBLAS_CORETYPE``) moves
 the last bits of the linear algebra; the verdicts agree and the numbers they test
 stay within the declared tolerances.
 
 The parts, each a module of this package, none of which imports the runner:
 
-- :mod:`bench.run.protocol`: what passes between the runner, an executor and a worker
-  (tasks, outcomes, the :class:`~bench.run.protocol.Executor` interface, framed messages);
-- :mod:`bench.run.worker`: inside a worker process (the process state put back before
+- :mod:`rrbench.run.protocol`: what passes between the runner, an executor and a worker
+  (tasks, outcomes, the :class:`~rrbench.run.protocol.Executor` interface, framed messages);
+- :mod:`rrbench.run.worker`: inside a worker process (the process state put back before
   every scenario, the plugin modules imported, the loop that runs tasks);
-- :mod:`bench.run.isolation`: nothing a run starts outlives it (process groups, reapers);
-- :mod:`bench.run.local`: the ``inline``, ``processes`` and ``serial`` executors, their
+- :mod:`rrbench.run.isolation`: nothing a run starts outlives it (process groups, reapers);
+- :mod:`rrbench.run.local`: the ``inline``, ``processes`` and ``serial`` executors, their
   worker processes and the fork server they are forked from;
-- :mod:`bench.run.dask_backend`: the ``dask`` executor.
+- :mod:`rrbench.run.dask_backend`: the ``dask`` executor.
 
 This module is their public face, :data:`EXECUTORS` and :func:`make_executor`; the
 command line imports it, so none of them imports numpy at module level.
@@ -52,10 +52,10 @@ from __future__ import annotations
 
 import os
 
-from bench.errors import ConfigError
-from bench.run.dask_backend import DaskExecutor
-from bench.run.local import InlineExecutor, ProcessExecutor, SerialExecutor
-from bench.run.protocol import Executor
+from rrbench.errors import ConfigError
+from rrbench.run.dask_backend import DaskExecutor
+from rrbench.run.local import InlineExecutor, ProcessExecutor, SerialExecutor
+from rrbench.run.protocol import Executor
 
 #: Names accepted by ``--executor``, in the order ``--help`` lists them.
 EXECUTORS = ("processes", "serial", "dask", "inline")

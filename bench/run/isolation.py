@@ -155,7 +155,7 @@ def inline_reaper_main(owner: int, token: str = "", interval: float = 0.5) -> No
 
     An inline run has no worker whose process group could be killed: a plugin's
     child process is the run's own child, which outlives a SIGKILL of the run.
-    This reaper, a process of its own started by :class:`bench.run.local.InlineExecutor`, notes
+    This reaper, a process of its own started by :class:`rrbench.run.local.InlineExecutor`, notes
     the run's descendants every ``interval`` s and, once the run is gone, kills
     them (those still alive with the same start time) and every process whose
     environment carries the run's ``token`` (what the run started since its last
@@ -195,7 +195,7 @@ def start_inline_reaper() -> subprocess.Popen | None:
     """The reaper of an inline run in this process (Linux), or None where it cannot run.
 
     Marks this process's environment (inherited by what a plugin starts) with a
-    token of the run; :meth:`bench.run.local.InlineExecutor.execute` removes it at the end.
+    token of the run; :meth:`rrbench.run.local.InlineExecutor.execute` removes it at the end.
     """
     if not os.path.isdir("/proc/self"):
         return None
@@ -203,7 +203,7 @@ def start_inline_reaper() -> subprocess.Popen | None:
     os.environ[INLINE_RUN_ENV] = token
     code = (  # this process's sys.path: the reaper imports the same bench as the run
         f"import sys; sys.path[:] = {list(sys.path)!r}; "
-        "from bench.run.isolation import inline_reaper_main; "
+        "from rrbench.run.isolation import inline_reaper_main; "
         f"inline_reaper_main({os.getpid()}, {token!r})"
     )
     try:

@@ -5,7 +5,7 @@ loaded the framework, numpy and the solver libraries once (:func:`fork_context`)
 workers, or the replacement of a killed one, start in milliseconds; in a daemonic
 process such as a Dask worker they are fresh interpreters started with ``subprocess``
 (:func:`run_in_worker`). As with multiprocessing, a script that calls
-:func:`bench.run.runner.run` with a worker executor needs the
+:func:`rrbench.run.runner.run` with a worker executor needs the
 ``if __name__ == "__main__":`` guard.
 
 The parent supervises each worker: a worker still in a phase of its scenario (set-up,
@@ -30,9 +30,9 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
-from bench.core import Status
-from bench.run.isolation import INLINE_RUN_ENV, kill_group, start_inline_reaper
-from bench.run.protocol import (
+from rrbench.core import Status
+from rrbench.run.isolation import INLINE_RUN_ENV, kill_group, start_inline_reaper
+from rrbench.run.protocol import (
     Executor,
     ExecutorError,
     Listener,
@@ -41,7 +41,7 @@ from bench.run.protocol import (
     receive_message,
     send_message,
 )
-from bench.run.worker import (
+from rrbench.run.worker import (
     BOOTSTRAP,
     THREAD_VARIABLES,
     WARM_IMPORTS,
@@ -128,7 +128,7 @@ def fork_context() -> Any:
         from multiprocessing import forkserver
 
         if forkserver._forkserver._forkserver_pid is None:
-            ctx.set_forkserver_preload(["bench.run.worker", "bench.run.scenario", *WARM_IMPORTS])
+            ctx.set_forkserver_preload(["rrbench.run.worker", "rrbench.run.scenario", *WARM_IMPORTS])
             saved = {name: os.environ.get(name) for name in THREAD_VARIABLES}
             os.environ.update(
                 {k: v for k, v in worker_environment().items() if k in THREAD_VARIABLES}

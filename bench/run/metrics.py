@@ -24,9 +24,9 @@ against declared :class:`Tolerances` (defaults below; a model overrides them in 
   ``limit`` (1e-6 m or rad): tight enough that a converged local solver passes;
 - velocity and acceleration levels, where the method's answer u is integrated by
   the framework: u must solve the step's own equations c(u) = A u - b
-  (bench.problem.step_equations), rebuilt here at the recorded state with the
+  (rrbench.problem.step_equations), rebuilt here at the recorded state with the
   scenario's feedback gain, ``equation_residual`` = ||A u - b||_inf / max(1, ||b||_inf)
-  <= ``equation`` (1e-6); u must lie in the step's own box (bench.problem.step_bounds:
+  <= ``equation`` (1e-6); u must lie in the step's own box (rrbench.problem.step_bounds:
   (7.106)-(7.107) or (7.119)-(7.120) with the scenario's integrator, intersected with
   the model's drive limits), ``box_violation`` <= ``box`` (1e-6 relative, see
   :func:`box_columns`); and the state's ``limit_violation`` <= ``limit``. A step whose
@@ -59,12 +59,12 @@ from typing import Any
 
 import numpy as np
 
-from bench.core import Status
-from bench.manipulator import Manipulator
-from bench.method import Resolution
-from bench.objectives import Objective
-from bench.problem import step_bounds, step_equations
-from bench.trajectory import TaskTrajectory
+from rrbench.core import Status
+from rrbench.manipulator import Manipulator
+from rrbench.method import Resolution
+from rrbench.objectives import Objective
+from rrbench.problem import step_bounds, step_equations
+from rrbench.trajectory import TaskTrajectory
 
 #: A limit is counted as violated beyond this slack [m or rad].
 LIMIT_TOL = 1e-9
@@ -195,14 +195,14 @@ def position_steps(
       [-pi, pi)), from ``start`` (q0) at step 0;
     - ``drive_violation`` = max_i max(0, |q_k,i - q_k-1,i| - v_i dt) [m or rad], with the
       model's rate limits v (0 without): the step's box q_k-1 +- v dt
-      (bench.problem.position_bounds), a feasibility test where the model declares them;
+      (rrbench.problem.position_bounds), a feasibility test where the model declares them;
     - ``basin_jump``: the step's joint change is more than JUMP_FACTOR times the
       scenario's median and above JUMP_MIN, a discontinuity of the resolution, which is
       where it changes basin of the self-motion manifold.
 
     Along independent targets every step starts from q0: no continuity (all NaN, False).
     """
-    from bench.chart import revolute_mask
+    from rrbench.chart import revolute_mask
 
     k = len(q)
     if trajectory.independent or k == 0:
@@ -239,7 +239,7 @@ def equation_residual(
 ) -> np.ndarray:
     """||A u - b||_inf / max(1, ||b||_inf) of each step's equations, batched over steps [1].
 
-    A and b are :func:`bench.problem.step_equations` at the recorded state (q_k, qd_k)
+    A and b are :func:`rrbench.problem.step_equations` at the recorded state (q_k, qd_k)
     with the scenario's feedback gain K, the very equations the step problems hold.
     NaN at the position level, whose equations are the task and loop residuals.
     """
@@ -266,7 +266,7 @@ def box_columns(
 ) -> dict[str, np.ndarray]:
     """Each step's answer against its own box, batched over steps.
 
-    The box is :func:`bench.problem.step_bounds` at the recorded state (q_k, qd_k):
+    The box is :func:`rrbench.problem.step_bounds` at the recorded state (q_k, qd_k):
     the rate bounds (7.106)-(7.107) or the acceleration bounds (7.119)-(7.120) of the
     scenario's ``integrator``, intersected with the model's drive limits. Columns:
 
@@ -487,14 +487,14 @@ def grade(
     their classes is caught by :class:`Seal` before this runs. Feasibility of each
     step against :class:`Tolerances` (the model's, updated by the scenario's
     ``tolerances``), the optimality gap against the certified reference where there
-    is one (bench.run.reference), and the status: a scenario that ran to the end
+    is one (rrbench.run.reference), and the status: a scenario that ran to the end
     (``ok`` or ``unconverged``) with an infeasible step is ``infeasible``.
     """
-    from bench.manipulator import MANIPULATORS
-    from bench.method import METHODS
-    from bench.objectives import OBJECTIVES
-    from bench.run import reference
-    from bench.trajectory import TRAJECTORIES
+    from rrbench.manipulator import MANIPULATORS
+    from rrbench.method import METHODS
+    from rrbench.objectives import OBJECTIVES
+    from rrbench.run import reference
+    from rrbench.trajectory import TRAJECTORIES
 
     model = MANIPULATORS.create(scenario.manipulator) if model is None else model
     objective = OBJECTIVES.create(scenario.objective)
@@ -595,7 +595,7 @@ def path_summary(
 ) -> dict[str, Any]:
     """The path gap of a scenario: (I - I_path) / max(1, |I_path|) [1], with I its
     ``objective_integral`` and I_path the whole-path reference's from the same start
-    (bench.run.reference.path_reference_integral); ``path_reference`` names it.
+    (rrbench.run.reference.path_reference_integral); ``path_reference`` names it.
 
     Only a scenario that ran to the end with every step feasible, and within the model's
     drive limits (:func:`drive_excess` of ``resolution`` <= the limit tolerance, as the
@@ -604,8 +604,8 @@ def path_summary(
     integrated levels the reference solves the scenario's own problem (its feedback gain);
     a method that projects onto the loop closure integrates another one: no path gap.
     """
-    from bench.method import METHODS
-    from bench.run import reference
+    from rrbench.method import METHODS
+    from rrbench.run import reference
 
     if reference.path_reference_for(scenario.level, objective.name, model) is None:
         return {}
@@ -663,14 +663,14 @@ def drive_excess(
 #: the method loop, the step problems, the model layer, the grading): their source is the
 #: grading version that every cache key holds.
 GRADING_MODULES = (
-    "bench.codegen",
-    "bench.manipulator",
-    "bench.method",
-    "bench.run.metrics",
-    "bench.model",
-    "bench.problem",
-    "bench.run.reference",
-    "bench.run.scenario",
+    "rrbench.codegen",
+    "rrbench.manipulator",
+    "rrbench.method",
+    "rrbench.run.metrics",
+    "rrbench.model",
+    "rrbench.problem",
+    "rrbench.run.reference",
+    "rrbench.run.scenario",
 )
 
 
@@ -690,7 +690,7 @@ def grading_version() -> str:
 #: Top-level packages of the project's own code: a plugin's imports of these (and of its
 #: own top-level package) are part of its source for the cache key; others (numpy, scipy,
 #: the standard library) are versioned packages, recorded in ``environment.json``.
-PROJECT_PACKAGES = ("bench", "methods", "manipulators")
+PROJECT_PACKAGES = ("rrbench",)
 
 
 #: An import statement, wherever it stands (module level, in a function, in a string):
@@ -777,7 +777,7 @@ def plugin_source(cls: type, memo: dict[Any, str] | None = None) -> str:
     import importlib
     import inspect
 
-    from bench.registry import source_hash
+    from rrbench.registry import source_hash
 
     if memo is not None and ("class", cls) in memo:
         return memo["class", cls]
@@ -811,11 +811,11 @@ def source_identity(scenario: Any, memo: dict[Any, Any] | None = None) -> dict[s
 
     ``memo``: as :func:`plugin_source`'s, one per run (it also keeps each manipulator
     configuration's model data and reference class)."""
-    from bench.manipulator import MANIPULATORS
-    from bench.method import METHODS
-    from bench.objectives import OBJECTIVES
-    from bench.run.reference import reference_for
-    from bench.trajectory import TRAJECTORIES
+    from rrbench.manipulator import MANIPULATORS
+    from rrbench.method import METHODS
+    from rrbench.objectives import OBJECTIVES
+    from rrbench.run.reference import reference_for
+    from rrbench.trajectory import TRAJECTORIES
 
     objective = OBJECTIVES.class_of(scenario.objective)
     found = (
@@ -845,22 +845,22 @@ def source_identity(scenario: Any, memo: dict[Any, Any] | None = None) -> dict[s
 #: Modules whose names the framework's integration and grading call: a method that
 #: rebinds one while it runs is caught by :class:`Seal`.
 SEALED_MODULES = (
-    "bench.codegen",
-    "bench.manipulator",
-    "bench.method",
-    "bench.run.metrics",
-    "bench.model",
-    "bench.objectives",
-    "bench.problem",
-    "bench.run.reference",
-    "bench.registry",
-    "bench.run.runner",
-    "bench.run.scenario",
-    "bench.trajectory",
+    "rrbench.codegen",
+    "rrbench.manipulator",
+    "rrbench.method",
+    "rrbench.run.metrics",
+    "rrbench.model",
+    "rrbench.objectives",
+    "rrbench.problem",
+    "rrbench.run.reference",
+    "rrbench.registry",
+    "rrbench.run.runner",
+    "rrbench.run.scenario",
+    "rrbench.trajectory",
     "numpy",
     "numpy.linalg",
 )
-#: Prefix of the modules of generated model code (bench.codegen).
+#: Prefix of the modules of generated model code (rrbench.codegen).
 GENERATED_PREFIX = "rrbench_generated_"
 _MISSING = object()
 
@@ -882,10 +882,10 @@ class Seal:
     def __init__(self, exclude: tuple[type, ...] = ()) -> None:
         import sys
 
-        from bench.manipulator import MANIPULATORS
-        from bench.method import METHODS
-        from bench.objectives import OBJECTIVES
-        from bench.trajectory import TRAJECTORIES
+        from rrbench.manipulator import MANIPULATORS
+        from rrbench.method import METHODS
+        from rrbench.objectives import OBJECTIVES
+        from rrbench.trajectory import TRAJECTORIES
 
         registries = (METHODS, MANIPULATORS, OBJECTIVES, TRAJECTORIES)
         classes: dict[type, None] = {}

@@ -20,12 +20,12 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import IO, TYPE_CHECKING, Any, ClassVar, Protocol
 
-from bench.errors import RRBenchError
+from rrbench.errors import RRBenchError
 
 if TYPE_CHECKING:  # the command line imports the executors: keep them free of numpy
     import numpy as np
 
-    from bench.run.config import Scenario
+    from rrbench.run.config import Scenario
 
 
 class ExecutorError(RRBenchError):
@@ -39,7 +39,7 @@ class ScenarioTask:
     ``plugin_modules`` are the modules that define the scenario's method and
     manipulator classes; a worker imports them before it looks the names up.
     ``sources`` are the source hashes the key was made of
-    (:func:`bench.run.metrics.source_identity`), so that the worker does not hash them again.
+    (:func:`rrbench.run.metrics.source_identity`), so that the worker does not hash them again.
     """
 
     index: int
@@ -49,7 +49,7 @@ class ScenarioTask:
     plugin_modules: tuple[str, ...] = ()
     sources: dict[str, str] | None = None
     #: Under ``--sandbox``: the scratch root beneath which the worker makes its own
-    #: directory, the only place it may write (:func:`bench.run.sandbox.enter`); "" none.
+    #: directory, the only place it may write (:func:`rrbench.run.sandbox.enter`); "" none.
     sandbox: str = ""
 
 
@@ -62,7 +62,7 @@ class ScenarioOutcome:
     summary: dict[str, Any]
     seconds: float
     worker: str = ""
-    #: The mechanism's recorded motion, JSON values (:func:`bench.report.mechanism.motion_record`),
+    #: The mechanism's recorded motion, JSON values (:func:`rrbench.report.mechanism.motion_record`),
     #: which the report draws without building the model; None when there is none.
     motion: dict[str, Any] | None = None
 

@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.files import (
+from rrbench.files import (
     atomic_write,
     keyed_digest,
     read_no_link,
@@ -36,12 +36,12 @@ from bench.files import (
     secret,
     verify_digest,
 )
-from bench.manipulator import Manipulator
-from bench.method import METHODS, Method, Resolution
-from bench.objectives import Objective
-from bench.problem import State, build_step
-from bench.registry import source_hash
-from bench.trajectory import TaskTrajectory
+from rrbench.manipulator import Manipulator
+from rrbench.method import METHODS, Method, Resolution
+from rrbench.objectives import Objective
+from rrbench.problem import State, build_step
+from rrbench.registry import source_hash
+from rrbench.trajectory import TaskTrajectory
 
 #: Gap thresholds reported as fractions of steps within them (COCO-style targets).
 GAP_TARGETS = (1e-6, 1e-4, 1e-2)
@@ -86,7 +86,7 @@ COLUMNS = ("value", "lower_bound", "certified_gap")
 
 def follows_method(model: Manipulator, level: str, trajectory: TaskTrajectory) -> bool:
     """Whether a position-level reference must solve from the method's states: with drive
-    limits each step's box is q_k +- v dt (bench.problem.position_bounds), which depends on
+    limits each step's box is q_k +- v dt (rrbench.problem.position_bounds), which depends on
     where the method was (not along independent targets, each solved from q0)."""
     return (
         level == "position"
@@ -127,7 +127,7 @@ def reference_table(
     values are the same for every method, whichever is graded first, and are cached in
     ``cache_dir`` (see :func:`_load_cached`) under a key over the model, trajectory,
     objective, reference and their sources, and ``cache_ident``
-    (bench.run.metrics.grade passes the scenario's source identity and grading version).
+    (rrbench.run.metrics.grade passes the scenario's source identity and grading version).
     """
     cls = reference_for(level, objective.name, model)
     steps = len(q)
@@ -198,7 +198,7 @@ def reference_table(
 
 def _store(cache_path: Path, key: str, values: np.ndarray) -> None:
     """Write a cache entry (values, key, digest and keyed digest; see :func:`_load_cached`)
-    atomically, through no link (:func:`bench.files.atomic_write`)."""
+    atomically, through no link (:func:`rrbench.files.atomic_write`)."""
     buffer = io.BytesIO()
     mac = keyed_digest("reference-values", key, _digest(values)) or ""
     np.savez(
@@ -227,7 +227,7 @@ def _load_cached(
     recompute it.
 
     A cache file holds the table, its key, the sha256 of the table and their keyed
-    digest (:func:`bench.files.keyed_digest` of the key and that sha256, under the
+    digest (:func:`rrbench.files.keyed_digest` of the key and that sha256, under the
     user's key, which its writer holds): one whose key is not the file's name, whose
     table does not match its digests (edited by hand, half written, or rewritten by a
     plugin that recomputed the plain sha256), that is read through a symbolic link, or
@@ -302,7 +302,7 @@ def path_reference_for(
 
     A plugin declares the problems whose whole-path optimum it plans in
     ``path_references`` (``{"position": ("potential",)}``: the least integral of the
-    objective along the trajectory, :meth:`~bench.method.Method.plan`); the first by name
+    objective along the trajectory, :meth:`~rrbench.method.Method.plan`); the first by name
     that holds on the model (``certifies``) is used.
     """
     return reference_for(level, objective, model, declared="path_references")
@@ -322,8 +322,8 @@ def path_reference_integral(
     """The whole-path reference's integral from the start configuration ``start``, and its name.
 
     The reference (:func:`path_reference_for`) runs through the framework's own loop
-    (:meth:`~bench.method.Method.resolve`); ``integral`` turns its resolution into the
-    number (bench.run.metrics.path_summary: the framework's ``objective_integral``, NaN
+    (:meth:`~rrbench.method.Method.resolve`); ``integral`` turns its resolution into the
+    number (rrbench.run.metrics.path_summary: the framework's ``objective_integral``, NaN
     unless every step is feasible). NaN and "" where there is no reference. Cached in
     ``cache_dir`` like the position-level values: it depends on the model, trajectory,
     objective, start, sources and ``options`` (the reference's parameters: the scenario's

@@ -11,9 +11,9 @@ Layout of a run directory::
                          one finished scenario's steps and summary, written
                          atomically as soon as it ends
     motions/KEY.json     the mechanism's motion as the report draws it
-                         (bench.report.mechanism), recorded where the model was built
+                         (rrbench.report.mechanism), recorded where the model was built
     references/KEY.npz   position-level reference values, keyed like the scenarios
-                         and rebuilt by ``force`` (bench.run.reference)
+                         and rebuilt by ``force`` (rrbench.run.reference)
     steps.parquet / steps.csv       every step of every scenario (tidy: one row a step);
                          not rewritten by a run that ran nothing and holds the same
                          scenarios (steps.parquet's attribute step_keys says which)
@@ -23,17 +23,17 @@ Layout of a run directory::
     .rrbench-lock        locked by the run writing the directory (a second run is
                          refused, naming the holder's pid)
 
-The cache key of a scenario (:func:`bench.run.scenario.scenario_key`) is a hash of the
+The cache key of a scenario (:func:`rrbench.run.scenario.scenario_key`) is a hash of the
 scenario (method configuration, manipulator, trajectory, level, objective, seed), of the
 source of the method, manipulator, objective, trajectory and reference plugin modules and
-of the framework's grading code (:func:`bench.run.metrics.source_identity`); re-running a
+of the framework's grading code (:func:`rrbench.run.metrics.source_identity`); re-running a
 config in the same directory skips scenarios already finished (ok, unconverged,
 diverged, infeasible: results of the method) and re-runs those that failed
 (error, invalid, timeout), which are never cached. A record is reused only if
 it reads back whole and the key stored in it is its file name; otherwise it is
 run again, with a warning.
 
-Scenarios run through an executor (:mod:`bench.run.executors`: in this process, in
+Scenarios run through an executor (:mod:`rrbench.run.executors`: in this process, in
 a pool of worker processes killed at their timeout, or on a Dask cluster); this
 process alone writes the run directory, one scenario at a time as each ends,
 so a run killed at any moment and started again loses no finished scenario and
@@ -61,9 +61,9 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from bench.core import FAILED, inert
-from bench.errors import ConfigError, RRBenchError
-from bench.files import (
+from rrbench.core import FAILED, inert
+from rrbench.errors import ConfigError, RRBenchError
+from rrbench.files import (
     atomic_write,
     keyed_digest,
     open_lock,
@@ -74,11 +74,11 @@ from bench.files import (
     text_path,
     verify_digest,
 )
-from bench.run.config import RunConfig, Scenario
-from bench.run.scenario import scenario_key
+from rrbench.run.config import RunConfig, Scenario
+from rrbench.run.scenario import scenario_key
 
 if TYPE_CHECKING:
-    from bench.run.protocol import Executor, ScenarioOutcome, ScenarioTask
+    from rrbench.run.protocol import Executor, ScenarioOutcome, ScenarioTask
 
 SCENARIO_COLUMNS = ("scenario", "method", "manipulator", "trajectory", "level", "objective", "seed")
 #: Columns measured in seconds of this machine: the only ones that differ between two
@@ -110,9 +110,9 @@ def _git_commit(directory: Path) -> str | None:
         return None
 
 
-#: Top-level packages of this distribution (pyproject.toml's packages): their plugins'
-#: distribution is known without asking importlib.metadata to map every installed one.
-OWN_PACKAGES = {"bench": "rrbench", "methods": "rrbench", "manipulators": "rrbench"}
+#: The top-level package of this distribution (pyproject.toml's one import root): its
+#: plugins' distribution is known without asking importlib.metadata to map every installed one.
+OWN_PACKAGES = {"rrbench": "rrbench"}
 
 
 def _distributions_of(packages: set[str]) -> list[str]:
@@ -147,9 +147,9 @@ def environment(config: RunConfig | None = None) -> dict[str, Any]:
     files: dict[str, str] = {}
     config_file = None
     if config is not None:
-        from bench.manipulator import MANIPULATORS
-        from bench.method import METHODS
-        from bench.registry import plugin_files
+        from rrbench.manipulator import MANIPULATORS
+        from rrbench.method import METHODS
+        from rrbench.registry import plugin_files
 
         classes = []
         for scenario in config.scenarios:
@@ -188,9 +188,9 @@ def environment(config: RunConfig | None = None) -> dict[str, Any]:
 
 def runs_alone(scenario: Scenario) -> bool:
     """Whether ``scenario``'s method answers within a wall-clock budget
-    (:meth:`bench.method.Method.wall_clock_budgeted`): the runner runs such scenarios one at a
+    (:meth:`rrbench.method.Method.wall_clock_budgeted`): the runner runs such scenarios one at a
     time, after the others, with no other scenario of the run beside them."""
-    from bench.method import METHODS
+    from rrbench.method import METHODS
 
     try:
         return METHODS.create(scenario.method).wall_clock_budgeted()
@@ -339,7 +339,7 @@ RECORD_DIGEST = "record_digest"
 
 
 def record_digest(record: dict[str, Any], table: bytes) -> str | None:
-    """The keyed digest (:func:`bench.files.keyed_digest`) of a scenario record: its
+    """The keyed digest (:func:`rrbench.files.keyed_digest`) of a scenario record: its
     summary (every field but this digest, as canonical JSON) and the bytes of its step
     table. The runner writes it into the record; a record or table changed since (by a
     plugin's worker, by hand) no longer matches it, and is run again."""
@@ -355,7 +355,7 @@ def _finished_record(scen_dir: Path, key: str) -> tuple[dict[str, Any], Any] | N
     """The summary and step table of a scenario finished in an earlier run, or None.
 
     None when there is no record, or it is of a status that is not cached
-    (:data:`bench.core.FAILED`); :class:`DamagedRecord`, saying what is wrong, for a record
+    (:data:`rrbench.core.FAILED`); :class:`DamagedRecord`, saying what is wrong, for a record
     that does not read back whole: its summary is not a JSON object with a status,
     the key stored in it is not its file name (a record copied over another), its
     keyed digest (:func:`record_digest`) does not match its summary and step table, its
@@ -446,7 +446,7 @@ WRITTEN_ENTRIES = (
 def check_entries(out: Path) -> None:
     """Refuse a run directory in which something rrbench writes is a symbolic link:
     :data:`WRITTEN_ENTRIES`, a temporary file (``.*.tmp``), an entry of ``scenarios/``,
-    ``references/`` or ``thesis-figures/`` (:class:`bench.files.LinkedEntryError`, one
+    ``references/`` or ``thesis-figures/`` (:class:`rrbench.files.LinkedEntryError`, one
     line naming it). A shared or downloaded run directory with
     ``config.toml -> ~/.bashrc`` is never written through."""
     out = Path(out)
@@ -588,8 +588,8 @@ def run(
 ) -> Any:
     """Run every scenario of ``config`` into the run directory ``out``; returns the summary.
 
-    ``executor`` is a name of :data:`bench.run.executors.EXECUTORS` (with ``workers`` and
-    ``scheduler``) or an :class:`~bench.run.protocol.Executor`; the Python API runs in
+    ``executor`` is a name of :data:`rrbench.run.executors.EXECUTORS` (with ``workers`` and
+    ``scheduler``) or an :class:`~rrbench.run.protocol.Executor`; the Python API runs in
     this process by default (``inline``), ``rrbench run`` in a pool of worker
     processes. ``timeout`` [s], when given, replaces every scenario's time limit
     (it is not part of the cache key). Scenarios finished in an earlier run into
@@ -598,15 +598,15 @@ def run(
 
     ``out`` must be new, empty or a run directory (:func:`prepare_run_dir`), and is
     locked for the run (:class:`RunLock`; ``wait`` waits for a run that holds it).
-    ``sandbox``: every worker enters :func:`bench.run.sandbox.enter` before the
+    ``sandbox``: every worker enters :func:`rrbench.run.sandbox.enter` before the
     scenario's plugin code runs, writing only beneath a scratch directory of the run
     (removed at its end); a ConfigError naming ``--sandbox`` where the kernel cannot, or
     with the ``inline`` executor (which has no worker to restrict).
     """
     import dataclasses
 
-    from bench.run.executors import make_executor
-    from bench.run.protocol import Executor
+    from rrbench.run.executors import make_executor
+    from rrbench.run.protocol import Executor
 
     runner_executor = (
         executor if isinstance(executor, Executor) else make_executor(executor, workers, scheduler)
@@ -616,7 +616,7 @@ def run(
         scenarios = [dataclasses.replace(s, timeout=float(timeout)) for s in scenarios]
     scratch = ""
     if sandbox:
-        from bench.run import sandbox as sandboxing
+        from rrbench.run import sandbox as sandboxing
 
         reason = sandboxing.unsupported()
         if reason is not None:
@@ -655,8 +655,8 @@ def _run_locked(
     scratch root, "" without a sandbox)."""
     import pandas as pd
 
-    from bench.run.protocol import ScenarioTask
-    from bench.run.worker import plugin_modules
+    from rrbench.run.protocol import ScenarioTask
+    from rrbench.run.worker import plugin_modules
 
     scen_dir = out / "scenarios"
     real_directory(scen_dir)
@@ -668,7 +668,7 @@ def _run_locked(
     started = time.perf_counter()
     if config_text is not None:
         atomic_write(out / "config.toml", config_text)
-    from bench.run.metrics import source_identity
+    from rrbench.run.metrics import source_identity
 
     memo: dict[Any, Any] = {}  # each plugin's sources read and hashed once in the run
     sources = [source_identity(s, memo) for s in scenarios]

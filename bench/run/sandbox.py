@@ -7,7 +7,7 @@ and open no network connection (Linux: Landlock, and seccomp where available).
   system's and Python's directories, ``sys.path``, the framework's tree, the model cache
   and the run's reference cache; writing, creating and removing only beneath the scratch
   directory (and writing ``/dev/null``). Nothing that holds the user's key
-  (:func:`bench.files.key_path`) is readable: a directory above it is left out even if
+  (:func:`rrbench.files.key_path`) is readable: a directory above it is left out even if
   ``sys.path`` names it. From ABI 4, binding and connecting TCP sockets are denied; from
   ABI 6, connecting to abstract Unix sockets outside the sandbox too.
 - **seccomp** (a BPF filter): ``socket()`` of any family but ``AF_UNIX`` fails with
@@ -145,9 +145,9 @@ def _fs_rights(abi: int) -> int:
 def read_paths(extra: tuple[str, ...] = ()) -> list[Path]:
     """The directories a sandboxed worker may read and execute beneath: the system's,
     Python's, ``sys.path``, the framework's tree and ``extra``, less any that holds the
-    user's key (:func:`bench.files.key_path`)."""
-    import bench
-    from bench.files import key_path
+    user's key (:func:`rrbench.files.key_path`)."""
+    import rrbench
+    from rrbench.files import key_path
 
     # the key's directory and those above it, as (device, inode): a candidate that is one
     # of them, under whatever name or link, is left out
@@ -161,7 +161,7 @@ def read_paths(extra: tuple[str, ...] = ()) -> list[Path]:
     candidates = ["/usr", "/lib", "/lib64", "/lib32", "/bin", "/sbin", "/etc", "/opt"]
     candidates += ["/proc", "/sys", "/dev", "/run"]
     candidates += [sys.prefix, sys.base_prefix, sys.exec_prefix, *sys.path, os.getcwd()]
-    candidates += [os.path.dirname(os.path.dirname(os.path.abspath(bench.__file__))), *extra]
+    candidates += [os.path.dirname(os.path.dirname(os.path.abspath(rrbench.__file__))), *extra]
     found: dict[tuple[int, int], Path] = {}
     for entry in candidates:
         if not entry:

@@ -1,7 +1,7 @@
 """One scenario, from its description to its graded step table: the pipeline every caller shares.
 
-The runner (:mod:`bench.run.runner`), every executor's worker
-(:mod:`bench.run.worker`) and the plugin kit (:mod:`bench.testing`) run a
+The runner (:mod:`rrbench.run.runner`), every executor's worker
+(:mod:`rrbench.run.worker`) and the plugin kit (:mod:`rrbench.testing`) run a
 scenario through this module, so a scenario starts from the same state and is
 graded the same way wherever it runs:
 
@@ -11,10 +11,10 @@ graded the same way wherever it runs:
   rule that does not depend on the method;
 - :func:`run_scenario`: build the model, trajectory, objective and method, run the
   base class's loop from the start state, and grade the answer with instances the
-  method never held (:func:`bench.run.metrics.grade`).
+  method never held (:func:`rrbench.run.metrics.grade`).
 
 The source of this module is part of the grading version every cache key holds
-(:data:`bench.run.metrics.GRADING_MODULES`).
+(:data:`rrbench.run.metrics.GRADING_MODULES`).
 """
 
 from __future__ import annotations
@@ -28,10 +28,10 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from bench.core import Status
+from rrbench.core import Status
 
 if TYPE_CHECKING:
-    from bench.run.config import Scenario
+    from rrbench.run.config import Scenario
 
 
 def scenario_key(scenario: Scenario, sources: dict[str, str] | None = None) -> str:
@@ -39,10 +39,10 @@ def scenario_key(scenario: Scenario, sources: dict[str, str] | None = None) -> s
 
     Those are the method, manipulator, objective, trajectory and reference (if any)
     plugins' modules (and their bases') and the framework's grading version
-    (:func:`bench.run.metrics.source_identity`, hashed here unless ``sources`` gives
+    (:func:`rrbench.run.metrics.source_identity`, hashed here unless ``sources`` gives
     them), so that editing any of them invalidates the cached result.
     """
-    from bench.run.metrics import source_identity
+    from rrbench.run.metrics import source_identity
 
     ident = {k: v for k, v in scenario.as_dict().items() if k != "timeout"}
     ident.update(source_identity(scenario) if sources is None else sources)
@@ -62,14 +62,14 @@ def start_state(
     Relative trajectories (``anywhere`` false: they begin at the model's initial tip) start
     from the model's initial configuration: as given at the position level; at the
     integrated levels closed onto the trajectory's first point x_0 by minimum-norm
-    Gauss-Newton (:meth:`~bench.manipulator.Manipulator.assemble`).
+    Gauss-Newton (:meth:`~rrbench.manipulator.Manipulator.assemble`).
 
     Trajectories that begin anywhere (absolute coordinates) start at x_0 in the
     configuration a documented rule picks, independent of the method:
 
     - position level: the global optimum of the scenario's objective over the
       self-motion manifold at x_0, as the certified position-level reference
-      (:func:`bench.run.reference.reference_for`, e.g. ``reference-global``) finds it;
+      (:func:`rrbench.run.reference.reference_for`, e.g. ``reference-global``) finds it;
     - velocity and acceleration levels: the rest pose of least potential energy at
       x_0 (the same reference with the ``potential`` objective);
     - where no certified reference exists (e.g. a serial arm without a chart of its
@@ -120,9 +120,9 @@ def _optimal_start(
     start, which the certified answer does not depend on but which its revolute angles
     are unwrapped next to.
     """
-    from bench.objectives import OBJECTIVES
-    from bench.problem import State, build_step
-    from bench.run.reference import reference_for
+    from rrbench.objectives import OBJECTIVES
+    from rrbench.problem import State, build_step
+    from rrbench.run.reference import reference_for
 
     if level != "position" or objective is None or "position" not in objective.levels:
         objective = OBJECTIVES.create("potential")
@@ -157,7 +157,7 @@ def run_scenario(
     """Run one scenario in this process; never raises for a failing method or model.
 
     Where the scenario's level and objective have a registered reference
-    (bench.run.reference), each step is also graded against it: columns
+    (rrbench.run.reference), each step is also graded against it: columns
     ``reference_value`` and ``optimality_gap``, and the gap summary.
     The summary's ``grading_time`` [s] is the wall time of that grading (the
     feasibility tests and the reference's re-solve of every step), to compare with
@@ -166,16 +166,16 @@ def run_scenario(
     model, trajectory and start state are set up) and with "grading" when it is
     done and the framework's grading begins: a worker's time limit starts again at
     each. ``sources``: the scenario's source hashes as its cache key holds them
-    (:func:`bench.run.metrics.source_identity`; hashed here when not given). ``motion``,
+    (:func:`rrbench.run.metrics.source_identity`; hashed here when not given). ``motion``,
     if given, receives the mechanism's motion as the report draws it
-    (:func:`bench.report.mechanism.motion_record`, from the framework's model, here
+    (:func:`rrbench.report.mechanism.motion_record`, from the framework's model, here
     where it is built; left empty when it cannot be drawn).
     """
-    from bench.manipulator import MANIPULATORS
-    from bench.method import METHODS, Method, Resolution
-    from bench.objectives import OBJECTIVES
-    from bench.run import metrics
-    from bench.trajectory import TRAJECTORIES
+    from rrbench.manipulator import MANIPULATORS
+    from rrbench.method import METHODS, Method, Resolution
+    from rrbench.objectives import OBJECTIVES
+    from rrbench.run import metrics
+    from rrbench.trajectory import TRAJECTORIES
 
     tic = time.perf_counter()
     try:
@@ -225,7 +225,7 @@ def run_scenario(
             "total_time": time.perf_counter() - tic,
         }
     try:
-        # Graded by instances the method never held (bench.run.metrics.grade), ``model``
+        # Graded by instances the method never held (rrbench.run.metrics.grade), ``model``
         # the framework's own.
         graded = time.perf_counter()
         steps, summary = metrics.grade(
@@ -261,7 +261,7 @@ def run_scenario(
 def _motion(model: Any, resolution: Any, steps: dict[str, np.ndarray]) -> dict[str, Any]:
     """The motion record of a graded resolution (JSON values); empty if it cannot be made
     (a drawing never costs a result)."""
-    from bench.report.mechanism import motion_record
+    from rrbench.report.mechanism import motion_record
 
     try:
         done = resolution.steps_done

@@ -3,7 +3,7 @@
 A worker process runs one scenario at a time and answers with progress and the
 scenario's step columns and summary over a private channel (its standard output goes to
 standard error, so a plugin that prints cannot corrupt the exchange; see
-:mod:`bench.run.protocol`). A worker takes the parent's ``sys.path``, imports the modules
+:mod:`rrbench.run.protocol`). A worker takes the parent's ``sys.path``, imports the modules
 that registered the scenario's plugins and those named in ``RRBENCH_PLUGIN_MODULES``
 (comma-separated), so a plugin registered from any importable module runs there.
 
@@ -17,7 +17,7 @@ same for an inline run), given the same BLAS kernel: the workers inherit
 
 The entry points are :func:`subprocess_worker_main` (a fresh interpreter started with
 :data:`BOOTSTRAP`) and :func:`forked_worker_main` (a fork of the fork server of
-:mod:`bench.run.local`).
+:mod:`rrbench.run.local`).
 """
 
 from __future__ import annotations
@@ -33,13 +33,13 @@ from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import IO, TYPE_CHECKING, Any
 
-from bench.core import Status
-from bench.registry import PLUGIN_MODULES_ENV
-from bench.run.isolation import isolate
-from bench.run.protocol import ScenarioOutcome, ScenarioTask, receive_message, send_message
+from rrbench.core import Status
+from rrbench.registry import PLUGIN_MODULES_ENV
+from rrbench.run.isolation import isolate
+from rrbench.run.protocol import ScenarioOutcome, ScenarioTask, receive_message, send_message
 
 if TYPE_CHECKING:
-    from bench.run.config import Scenario
+    from rrbench.run.config import Scenario
 
 
 #: BLAS and OpenMP thread pools of a worker: one thread each, unless the user set them.
@@ -56,8 +56,8 @@ THREAD_VARIABLES = (
 #: solver libraries that methods import inside ``step``, whose first import would
 #: otherwise be timed as part of the first step of the worker's first scenario.
 WARM_IMPORTS = (
-    "bench.run.metrics",
-    "bench.run.reference",
+    "rrbench.run.metrics",
+    "rrbench.run.reference",
     "scipy.optimize",
     "scipy.linalg",
     "cvxpy",
@@ -95,10 +95,10 @@ def import_plugin_modules(names: Iterable[str] | None = None) -> dict[str, str]:
 
 def plugin_modules(scenario: Scenario) -> tuple[str, ...]:
     """Modules defining the method, manipulator, objective and trajectory of ``scenario``."""
-    from bench.manipulator import MANIPULATORS
-    from bench.method import METHODS
-    from bench.objectives import OBJECTIVES
-    from bench.trajectory import TRAJECTORIES
+    from rrbench.manipulator import MANIPULATORS
+    from rrbench.method import METHODS
+    from rrbench.objectives import OBJECTIVES
+    from rrbench.trajectory import TRAJECTORIES
 
     classes = (
         METHODS.class_of(scenario.method),
@@ -214,11 +214,11 @@ def reset_process_state() -> None:
 
 
 def enter_sandbox(task: ScenarioTask) -> None:
-    """Enter the sandbox of ``task`` (:func:`bench.run.sandbox.enter`): the model cache and
+    """Enter the sandbox of ``task`` (:func:`rrbench.run.sandbox.enter`): the model cache and
     the run's reference cache stay readable; the user's key does not."""
-    from bench import files
-    from bench.codegen import cache_dir
-    from bench.run import sandbox
+    from rrbench import files
+    from rrbench.codegen import cache_dir
+    from rrbench.run import sandbox
 
     readable = (str(cache_dir()), str(Path(task.reference_cache or ".").parent))
     sandbox.enter(task.sandbox, readable)
@@ -232,7 +232,7 @@ def execute_task(
 ) -> ScenarioOutcome:
     """Run ``task`` in this process, from the process's first state (never raises for a
     failing plugin)."""
-    from bench.run import scenario
+    from rrbench.run import scenario
 
     if task.sandbox:  # before any of the scenario's plugin code runs; never undone
         enter_sandbox(task)
@@ -264,10 +264,10 @@ def _worker_loop(receive: Callable[[], object | None], send: Callable[[object], 
     # the run warned once about the plugins it could not load; its workers do not repeat it
     warnings.filterwarnings("ignore", message="skipping .*plugin", category=RuntimeWarning)
     import_plugin_modules()
-    from bench.manipulator import MANIPULATORS
-    from bench.method import METHODS
-    from bench.objectives import OBJECTIVES
-    from bench.trajectory import TRAJECTORIES
+    from rrbench.manipulator import MANIPULATORS
+    from rrbench.method import METHODS
+    from rrbench.objectives import OBJECTIVES
+    from rrbench.trajectory import TRAJECTORIES
 
     for registry in (METHODS, MANIPULATORS, OBJECTIVES, TRAJECTORIES):
         registry.names()  # discover now, so that no scenario's clock counts it
@@ -314,7 +314,7 @@ BOOTSTRAP = (
     "_f = os.fdopen(os.dup(0), 'rb')\n"
     "_n = struct.unpack('>Q', _f.read(8))[0]\n"
     "sys.path[:] = pickle.loads(_f.read(_n)) or sys.path\n"
-    "from bench.run.worker import subprocess_worker_main\n"
+    "from rrbench.run.worker import subprocess_worker_main\n"
     "subprocess_worker_main(_f)\n"
 )
 
@@ -322,7 +322,7 @@ BOOTSTRAP = (
 def subprocess_worker_main(inbox: IO[bytes]) -> None:
     """Entry point of a worker started as ``python -c BOOTSTRAP``.
 
-    See :class:`bench.run.local.WorkerProcess`.
+    See :class:`rrbench.run.local.WorkerProcess`.
     """
     outbox = os.fdopen(os.dup(1), "wb")
     os.dup2(2, 1)
@@ -335,7 +335,7 @@ def subprocess_worker_main(inbox: IO[bytes]) -> None:
 
 def forked_worker_main(tasks: Any, answers: Any, sys_path: list[str], owner: int) -> None:
     """Entry point of a worker forked by the fork server (see
-    :class:`bench.run.local.WorkerProcess`).
+    :class:`rrbench.run.local.WorkerProcess`).
 
     ``owner`` is the process id of the run, which the worker's reaper watches. The
     worker drops its copy of the fork server's "alive" pipe, so that the server

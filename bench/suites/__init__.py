@@ -2,8 +2,8 @@
 
 A suite is a set of instances, each a (manipulator, trajectory) pair whose
 trajectory begins anywhere in the workspace (absolute coordinates, see
-:mod:`bench.trajectory`; the framework starts each at the rule of
-:func:`bench.run.scenario.start_state`), plus the grids that ``rrbench run --suite NAME``
+:mod:`rrbench.trajectory`; the framework starts each at the rule of
+:func:`rrbench.run.scenario.start_state`), plus the grids that ``rrbench run --suite NAME``
 runs on them (levels, objectives, methods, seeds). The instances are data,
 ``bench/suites/data/NAME.json``, written by the script that found them
 (``search_basin_switch`` for ``basin-switch``, ``build`` for the others), with
@@ -41,7 +41,7 @@ from functools import cache
 from pathlib import Path
 from typing import Any
 
-from bench.errors import ConfigError
+from rrbench.errors import ConfigError
 
 DATA = Path(__file__).parent / "data"
 #: Prefix that makes a trajectory name of a config grid stand for a suite.
@@ -79,7 +79,7 @@ class Suite:
         return list(dict.fromkeys(i.manipulator for i in self.instances))
 
     def config(self) -> dict[str, Any]:
-        """The config mapping ``rrbench run --suite NAME`` runs (see bench.run.config)."""
+        """The config mapping ``rrbench run --suite NAME`` runs (see rrbench.run.config)."""
         grids = []
         for grid in self.grids:
             grids.append({**grid, "trajectories": [PREFIX + self.name]})
@@ -111,8 +111,8 @@ def get(name: str) -> Suite:
     path = DATA / f"{name}.json"
     if not path.is_file():
         raise ConfigError("suite", f"unknown suite {name!r}", names())
-    from bench.manipulator import MANIPULATORS
-    from bench.trajectory import TRAJECTORIES
+    from rrbench.manipulator import MANIPULATORS
+    from rrbench.trajectory import TRAJECTORIES
 
     data = json.loads(path.read_text())
     # canonical identities, as scenarios carry them (so that reports find their suite)
@@ -158,7 +158,7 @@ def expand(trajectory: str, manipulator: str, key: str) -> list[str]:
 def _trajectory_identities(name: str) -> frozenset[str]:
     """The canonical identities of suite ``name``'s trajectories, read without making its
     manipulators (a model costs up to a second to make; a trajectory microseconds)."""
-    from bench.trajectory import TRAJECTORIES
+    from rrbench.trajectory import TRAJECTORIES
 
     data = json.loads((DATA / f"{name}.json").read_text())
     return frozenset(TRAJECTORIES.create(str(i["trajectory"])).identity for i in data["instances"])

@@ -1,9 +1,9 @@
 """Build the data files of the ``singular``, ``limits`` and ``random`` suites (seeded).
 
-    python -m bench.suites.build [--seed 0] [--only NAME]
+    python -m rrbench.suites.build [--seed 0] [--only NAME]
 
 Every instance is checked before it is kept: its trajectory must start (the
-any-start rule of :func:`bench.run.scenario.start_state` assembles a configuration
+any-start rule of :func:`rrbench.run.scenario.start_state` assembles a configuration
 inside the joint limits) and the property its suite names must hold, measured
 and stored with it under ``found``:
 
@@ -33,8 +33,8 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.suites import DATA
-from bench.suites.search_basin_switch import DURATION, STEPS, candidate, canonical, reachable
+from rrbench.suites import DATA
+from rrbench.suites.search_basin_switch import DURATION, STEPS, candidate, canonical, reachable
 
 THESIS = "thesis-planar-4dof"
 PLANAR = "planar-nr"
@@ -58,10 +58,10 @@ def _line(start: np.ndarray, end: np.ndarray) -> str:
 
 def _starts(manipulator: str, trajectory: str, level: str, objective: str) -> bool:
     """Whether the any-start rule assembles a start configuration for the instance."""
-    from bench.manipulator import MANIPULATORS
-    from bench.objectives import OBJECTIVES
-    from bench.run.scenario import start_state
-    from bench.trajectory import TRAJECTORIES
+    from rrbench.manipulator import MANIPULATORS
+    from rrbench.objectives import OBJECTIVES
+    from rrbench.run.scenario import start_state
+    from rrbench.trajectory import TRAJECTORIES
 
     model = MANIPULATORS.create(manipulator)
     gen = TRAJECTORIES.create(trajectory)
@@ -80,7 +80,7 @@ def _serial_line(rng: np.random.Generator, radius: tuple[float, float]) -> np.nd
 
 def build_random(rng: np.random.Generator, count: int = 6) -> list[dict[str, object]]:
     """Seeded random reachable lines on every model."""
-    from bench.manipulator import MANIPULATORS
+    from rrbench.manipulator import MANIPULATORS
 
     out: list[dict[str, object]] = []
     model = MANIPULATORS.create(THESIS)
@@ -108,11 +108,11 @@ def build_random(rng: np.random.Generator, count: int = 6) -> list[dict[str, obj
 
 def build_limits(rng: np.random.Generator, count: int = 6) -> list[dict[str, object]]:
     """Reachable lines on thesis-planar-4dof whose optimum has a stroke on its limit throughout."""
-    from bench.manipulator import MANIPULATORS
-    from bench.method import METHODS
-    from bench.objectives import OBJECTIVES
-    from bench.problem import State, build_step
-    from bench.trajectory import TRAJECTORIES
+    from rrbench.manipulator import MANIPULATORS
+    from rrbench.method import METHODS
+    from rrbench.objectives import OBJECTIVES
+    from rrbench.problem import State, build_step
+    from rrbench.trajectory import TRAJECTORIES
 
     model = MANIPULATORS.create(THESIS)
     objective = OBJECTIVES.create("potential")
@@ -147,7 +147,7 @@ def build_limits(rng: np.random.Generator, count: int = 6) -> list[dict[str, obj
 
 def build_singular(rng: np.random.Generator) -> list[dict[str, object]]:
     """Lines near the published start's near-singularity (thesis) and onto the reach (planar)."""
-    from bench.manipulator import MANIPULATORS
+    from rrbench.manipulator import MANIPULATORS
 
     out: list[dict[str, object]] = []
     model = MANIPULATORS.create(THESIS)
@@ -193,8 +193,8 @@ def build_singular(rng: np.random.Generator) -> list[dict[str, object]]:
 
 
 def _trajectory(manipulator: str, name: str) -> object:
-    from bench.manipulator import MANIPULATORS
-    from bench.trajectory import TRAJECTORIES
+    from rrbench.manipulator import MANIPULATORS
+    from rrbench.trajectory import TRAJECTORIES
 
     model = MANIPULATORS.create(manipulator)
     return TRAJECTORIES.create(name).generate(model.task(model.initial_configuration()))
@@ -247,7 +247,7 @@ def main(argv: list[str] | None = None) -> int:
             "description": description,
             "grids": grids,
             "seeds": [0],
-            "search": {"script": "python -m bench.suites.build", "seed": args.seed},
+            "search": {"script": "python -m rrbench.suites.build", "seed": args.seed},
             "instances": instances,
         }
         (args.out / f"{name}.json").write_text(json.dumps(record, indent=1) + "\n")

@@ -4,7 +4,7 @@ A basin-switch path is a straight line along which the global optimum of the
 position-level potential energy (7.1) jumps from one basin of the self-motion
 manifold to another, so that warm-started local ``slsqp``, started at the
 global optimum of the first point (the any-start rule of
-:func:`bench.run.scenario.start_state`), ends at least ``--threshold`` (1 %) above the
+:func:`rrbench.run.scenario.start_state`), ends at least ``--threshold`` (1 %) above the
 optimum on part of the path:
 
     max_k  gap_k >= threshold,   gap_k = (U(q_k) - U*_k) / max(1, |U*_k|)
@@ -18,12 +18,12 @@ are inside the stroke limits), start uniform in the box BOX, direction uniform,
 length uniform in LENGTHS [m], coordinates rounded to the millimetre. Each
 candidate is screened cheaply (slsqp along the path; a coarse 96 x 96
 reference at 11 evenly spaced steps; kept if the screened gap exceeds half the
-threshold), then verified with the framework itself (:func:`bench.run.scenario.run_scenario`,
+threshold), then verified with the framework itself (:func:`rrbench.run.scenario.run_scenario`,
 every step graded by the full reference). Verified instances are written as
 the suite's data file (the first ``--keep``), with the numbers that qualified them;
 the search record states how many of the screened lines qualified.
 
-    python -m bench.suites.search_basin_switch --candidates 300 --seed 0 \
+    python -m rrbench.suites.search_basin_switch --candidates 300 --seed 0 \
         --out bench/suites/data/basin-switch.json
 """
 
@@ -72,7 +72,7 @@ GRIDS = [
 
 def reachable(model: object, points: np.ndarray, grid: int = 64) -> np.ndarray:
     """True where at least MIN_CELLS chart cells over each point (shape (p, 2)) are feasible."""
-    from methods.slsqp_multistart import inside_limits
+    from rrbench.methods.slsqp_multistart import inside_limits
 
     axis = np.linspace(0.0, 2 * math.pi, grid, endpoint=False)
     cells = np.stack(np.meshgrid(axis, axis, indexing="ij"), -1).reshape(-1, 2)
@@ -99,19 +99,19 @@ def candidate(rng: np.random.Generator, model: object, samples: int) -> str | No
 
 def canonical(trajectory: str) -> str:
     """The canonical identity of a trajectory name (what scenarios and reports carry)."""
-    from bench.trajectory import TRAJECTORIES
+    from rrbench.trajectory import TRAJECTORIES
 
     return TRAJECTORIES.create(trajectory).identity
 
 
 def screen(trajectory: str, threshold: float) -> float:
     """Largest gap of warm-started slsqp at 11 steps against a coarse reference (cheap)."""
-    from bench.manipulator import MANIPULATORS
-    from bench.method import METHODS
-    from bench.objectives import OBJECTIVES
-    from bench.problem import State, build_step
-    from bench.run.scenario import start_state
-    from bench.trajectory import TRAJECTORIES
+    from rrbench.manipulator import MANIPULATORS
+    from rrbench.method import METHODS
+    from rrbench.objectives import OBJECTIVES
+    from rrbench.problem import State, build_step
+    from rrbench.run.scenario import start_state
+    from rrbench.trajectory import TRAJECTORIES
 
     model = MANIPULATORS.create(MANIPULATOR)
     objective = OBJECTIVES.create("potential")
@@ -140,8 +140,8 @@ def screen(trajectory: str, threshold: float) -> float:
 
 def verify(trajectory: str, cache: Path) -> dict[str, float]:
     """The framework's own grading of warm-started slsqp along the path."""
-    from bench.run.config import Scenario
-    from bench.run.scenario import run_scenario
+    from rrbench.run.config import Scenario
+    from rrbench.run.scenario import run_scenario
 
     scenario = Scenario(MANIPULATOR, trajectory, "position", "potential", "slsqp", 0)
     steps, summary = run_scenario(scenario, reference_cache=cache)
@@ -165,7 +165,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--cache", type=Path, default=Path("reports/.basin-switch-search"))
     args = parser.parse_args(argv)
 
-    from bench.manipulator import MANIPULATORS
+    from rrbench.manipulator import MANIPULATORS
 
     model = MANIPULATORS.create(MANIPULATOR)
     rng = np.random.default_rng(args.seed)
@@ -197,7 +197,7 @@ def main(argv: list[str] | None = None) -> int:
             "grids": GRIDS,
             "seeds": [0],
             "search": {
-                "script": "python -m bench.suites.search_basin_switch",
+                "script": "python -m rrbench.suites.search_basin_switch",
                 "seed": args.seed,
                 "threshold": args.threshold,
                 "screened": screened,

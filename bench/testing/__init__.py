@@ -5,7 +5,7 @@ The kit is a list of small named checks. :func:`iter_method_checks` and
 calling it; :func:`parametrize_with_checks` gives each its own pytest id, so that one
 failure hides none of the others::
 
-    from bench.testing import parametrize_with_checks
+    from rrbench.testing import parametrize_with_checks
 
     @parametrize_with_checks(MyModel, amplitude=0.3, rtol=1e-7)
     def test_kit(check):
@@ -15,7 +15,7 @@ failure hides none of the others::
 plugin's own tests or a quick look, and raise one ``AssertionError`` that lists all the
 failures::
 
-    from bench.testing import check_method
+    from rrbench.testing import check_method
     check_method(MyMethod)
 
 Each failure reads ``<plugin>: <check>: <detail>``, e.g. ``method 'mine': no mutation:
@@ -25,42 +25,42 @@ skip with its reason): a value of a parameter that the plugin refuses (nothing t
 a distribution of an optional extra that is not installed. :func:`check_method` and
 :func:`check_manipulator` return the skipped checks with their reasons.
 
-The method checks are listed in :mod:`bench.testing.methods`, the manipulator checks in
-:mod:`bench.testing.manipulators`. The package's modules, each one idea:
+The method checks are listed in :mod:`rrbench.testing.methods`, the manipulator checks in
+:mod:`rrbench.testing.manipulators`. The package's modules, each one idea:
 
-- :mod:`bench.testing.checks`: the :class:`Check` object, :class:`CheckSkipped`, the loop
+- :mod:`rrbench.testing.checks`: the :class:`Check` object, :class:`CheckSkipped`, the loop
   :func:`run_checks` and :func:`check_params`;
-- :mod:`bench.testing.declarations`: the declaration and identity checks every plugin
+- :mod:`rrbench.testing.declarations`: the declaration and identity checks every plugin
   shares;
-- :mod:`bench.testing.methods`: the method checks (:func:`iter_method_checks`,
+- :mod:`rrbench.testing.methods`: the method checks (:func:`iter_method_checks`,
   :func:`check_method`);
-- :mod:`bench.testing.manipulators`: the manipulator checks
+- :mod:`rrbench.testing.manipulators`: the manipulator checks
   (:func:`iter_manipulator_checks`, :class:`ManipulatorOptions`, :func:`check_manipulator`);
-- :mod:`bench.testing.differences`: the finite-difference and manifold helpers
+- :mod:`rrbench.testing.differences`: the finite-difference and manifold helpers
   (:func:`central_difference`, :func:`manifold_difference`, :func:`manifold_motion`,
   :func:`energy_rate`, :func:`follow_path`);
-- :mod:`bench.testing.parametrize`: :func:`parametrize_with_checks`.
+- :mod:`rrbench.testing.parametrize`: :func:`parametrize_with_checks`.
 
 This package re-exports the public names: they are the plugin API.
 """
 
-from bench.testing.checks import Check, CheckSkipped, check_params, run_checks
-from bench.testing.differences import (
+from rrbench.testing.checks import Check, CheckSkipped, check_params, run_checks
+from rrbench.testing.differences import (
     central_difference,
     energy_rate,
     follow_path,
     manifold_difference,
     manifold_motion,
 )
-from bench.testing.manipulators import (
+from rrbench.testing.manipulators import (
     BUILTIN_TOLERANCES,
     DEFAULT_TOLERANCES,
     ManipulatorOptions,
     check_manipulator,
     iter_manipulator_checks,
 )
-from bench.testing.methods import KIT_OBJECTIVES, KIT_TRAJECTORY, check_method, iter_method_checks
-from bench.testing.parametrize import parametrize_with_checks
+from rrbench.testing.methods import KIT_OBJECTIVES, KIT_TRAJECTORY, check_method, iter_method_checks
+from rrbench.testing.parametrize import parametrize_with_checks
 
 __all__ = [
     "BUILTIN_TOLERANCES",

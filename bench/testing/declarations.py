@@ -8,9 +8,9 @@ from typing import Any
 
 import numpy as np
 
-from bench.params import parse_name
-from bench.registry import Plugin, Registry
-from bench.testing.checks import Check, CheckSkipped, _fail, _require
+from rrbench.params import parse_name
+from rrbench.registry import Plugin, Registry
+from rrbench.testing.checks import Check, CheckSkipped, _fail, _require
 
 _SUPPORTED_DEFAULTS = (bool, int, float, str, tuple, type(None))
 
@@ -95,7 +95,7 @@ def _changed(default: object, domain: Any = None) -> list[object]:
     if isinstance(default, str):
         return [default + "x" if default else "x"]
     if isinstance(default, tuple):
-        from bench.params import TupleOf, element_default
+        from rrbench.params import TupleOf, element_default
 
         shaped = []  # a tuple of the declared element type and length
         if isinstance(domain, TupleOf):
@@ -128,7 +128,7 @@ def _check_default_identity(cls: type[Plugin], label: str) -> None:
 
 def _check_identity(cls: type[Plugin], label: str, key: str) -> None:
     """``name[key=value]`` with a changed value parses back to the same parameters and name."""
-    from bench.errors import ConfigError
+    from rrbench.errors import ConfigError
 
     registry = _registry_of(cls, label)
     default = cls.parameters[key]

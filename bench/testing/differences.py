@@ -11,7 +11,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from bench.manipulator import Manipulator
+from rrbench.manipulator import Manipulator
 
 State = tuple[np.ndarray, np.ndarray, np.ndarray]
 

@@ -28,7 +28,7 @@ Manipulator checks (:func:`iter_manipulator_checks`; the options of
   d(KE + PE)/dt (:func:`energy_rate`), which checks M, C, G and W together;
 - ``chart enclosures`` (a model with a symbolic chart, ``chart_expressions``): the
   symbolic chart agrees with ``chart`` at random points, and the interval enclosures
-  compiled from it (bench.chart.Enclosure, for every position-level objective with a
+  compiled from it (rrbench.chart.Enclosure, for every position-level objective with a
   closed form) contain the objective, the bounded joints and their chart derivatives
   (central differences) at random points of random chart boxes: the bounds that
   ``reference-certified`` proves its lower bound with are never exceeded.
@@ -43,16 +43,16 @@ from typing import Any
 
 import numpy as np
 
-from bench.manipulator import Manipulator
-from bench.params import canonical_name
-from bench.testing.checks import Check, CheckSkipped, _fail, _require, run_checks
-from bench.testing.declarations import (
+from rrbench.manipulator import Manipulator
+from rrbench.params import canonical_name
+from rrbench.testing.checks import Check, CheckSkipped, _fail, _require, run_checks
+from rrbench.testing.declarations import (
     _check_declaration,
     _identity_checks,
     _label,
     _needs_requirements,
 )
-from bench.testing.differences import (
+from rrbench.testing.differences import (
     central_difference,
     energy_rate,
     manifold_difference,
@@ -249,7 +249,7 @@ class _ModelUnderTest:
 
 
 def _manipulator_declaration(under: _ModelUnderTest) -> None:
-    from bench.model import ManipulatorSpec
+    from rrbench.model import ManipulatorSpec
 
     _check_declaration(under.cls, Manipulator, under.label)
     _require(
@@ -542,8 +542,8 @@ def _power(under: _ModelUnderTest) -> None:
 def _chart_enclosures(under: _ModelUnderTest) -> None:
     import sympy as sp
 
-    from bench.chart import enclosure_of
-    from bench.objectives import OBJECTIVES
+    from rrbench.chart import enclosure_of
+    from rrbench.objectives import OBJECTIVES
 
     model, label = under.model, under.label
     if not model.chart_names:

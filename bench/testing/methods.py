@@ -2,8 +2,8 @@
 
 Method checks (:func:`iter_method_checks`):
 
-- ``declaration``: a :class:`~bench.method.Method` subclass with a valid name, ``levels``
-  a non-empty subset of :data:`~bench.core.LEVELS`, ``parameters`` with identifier
+- ``declaration``: a :class:`~rrbench.method.Method` subclass with a valid name, ``levels``
+  a non-empty subset of :data:`~rrbench.core.LEVELS`, ``parameters`` with identifier
   keys and defaults of the supported types, ``references`` naming registered objectives
   at declared levels, and a ``step``;
 - ``identity`` and ``identity[key]``: the parametrized name of the default and of a
@@ -13,7 +13,7 @@ Method checks (:func:`iter_method_checks`):
   on ``thesis-planar-4dof`` (or a short line on the given model; a method that refuses
   the thesis model in ``setup`` with a ``ConfigError``, for lack of a criterion it needs,
   say, is run on the first registered model it accepts), every step returns a
-  :class:`~bench.method.StepResult` (a typed record: a finite solution of shape (n,),
+  :class:`~rrbench.method.StepResult` (a typed record: a finite solution of shape (n,),
   ``converged`` a bool, counts non-negative integers, ``message`` a string), and the
   scenario ends ``ok`` or ``unconverged`` (or ``diverged``, when the integrated state
   leaves the manifold);
@@ -36,11 +36,11 @@ from typing import Any
 
 import numpy as np
 
-from bench.core import LEVELS, Status
-from bench.manipulator import Manipulator
-from bench.method import HANDED_ARRAYS, Method, StepResult
-from bench.testing.checks import Check, _fail, _require, run_checks
-from bench.testing.declarations import (
+from rrbench.core import LEVELS, Status
+from rrbench.manipulator import Manipulator
+from rrbench.method import HANDED_ARRAYS, Method, StepResult
+from rrbench.testing.checks import Check, _fail, _require, run_checks
+from rrbench.testing.declarations import (
     _check_declaration,
     _identity_checks,
     _label,
@@ -106,13 +106,13 @@ def _resolve(
     cls: type[Method], model: Manipulator, level: str, trajectory: Any, watch: bool
 ) -> tuple[Any, list[str], list[str]]:
     """A fresh instance of ``cls`` along ``trajectory`` under seed 0, from the state a
-    scenario starts from (:func:`bench.run.scenario.start_state`).
+    scenario starts from (:func:`rrbench.run.scenario.start_state`).
 
     With ``watch``, every step's result and the problem's arrays are inspected; returns
     the resolution, the step failures and the mutations seen.
     """
-    from bench.objectives import OBJECTIVES
-    from bench.run.scenario import start_state
+    from rrbench.objectives import OBJECTIVES
+    from rrbench.run.scenario import start_state
 
     method = cls()
     step_failures: list[str] = []
@@ -215,7 +215,7 @@ class _MethodUnderTest:
         self._runs: dict[str, _Run] = {}
 
     def candidates(self) -> Iterator[Manipulator]:
-        from bench.manipulator import MANIPULATORS
+        from rrbench.manipulator import MANIPULATORS
 
         if self.given_model is not None:
             yield self.given_model
@@ -229,7 +229,7 @@ class _MethodUnderTest:
         """The watched run at ``level``, on the first model the method accepts."""
         if level in self._runs:
             return self._runs[level]
-        from bench.trajectory import TRAJECTORIES
+        from rrbench.trajectory import TRAJECTORIES
 
         refused: list[str] = []
         for candidate in self.candidates():
@@ -249,7 +249,7 @@ class _MethodUnderTest:
 
 
 def _method_declaration(cls: type[Method], label: str) -> None:
-    from bench.objectives import OBJECTIVES
+    from rrbench.objectives import OBJECTIVES
 
     _check_declaration(cls, Method, label)
     levels = getattr(cls, "levels", None)

@@ -4,20 +4,20 @@ from __future__ import annotations
 
 from typing import Any
 
-from bench.method import Method
-from bench.params import parse_name
-from bench.registry import Plugin, Registry
-from bench.testing.checks import Check, check_params
-from bench.testing.manipulators import iter_manipulator_checks
-from bench.testing.methods import iter_method_checks
+from rrbench.method import Method
+from rrbench.params import parse_name
+from rrbench.registry import Plugin, Registry
+from rrbench.testing.checks import Check, check_params
+from rrbench.testing.manipulators import iter_manipulator_checks
+from rrbench.testing.methods import iter_method_checks
 
 
 def parametrize_with_checks(*plugins: type[Plugin] | str, **options: Any) -> Any:
     """A ``pytest.mark.parametrize`` over the checks of ``plugins``, argument ``check``.
 
     A plugin is a class or the parametrized name of a registered one
-    (``"planar-nr[n=7]"``). A :class:`~bench.method.Method` gets
-    :func:`iter_method_checks`, a :class:`~bench.manipulator.Manipulator`
+    (``"planar-nr[n=7]"``). A :class:`~rrbench.method.Method` gets
+    :func:`iter_method_checks`, a :class:`~rrbench.manipulator.Manipulator`
     :func:`iter_manipulator_checks`, both with ``options``. Nothing is built or run at
     collection: each check builds what it needs on first use, once per plugin.
     """
@@ -27,8 +27,8 @@ def parametrize_with_checks(*plugins: type[Plugin] | str, **options: Any) -> Any
     for plugin in plugins:
         params: dict[str, object] = {}
         if isinstance(plugin, str):
-            from bench.manipulator import MANIPULATORS
-            from bench.method import METHODS
+            from rrbench.manipulator import MANIPULATORS
+            from rrbench.method import METHODS
 
             name = parse_name(plugin)[0]
             registry: Registry[Any] = MANIPULATORS if name in MANIPULATORS else METHODS

@@ -1,6 +1,6 @@
 """Weighted least-norm joint rates: the minimum-kinetic-energy velocity step in closed form.
 
-A velocity step asks for qd with A qd = b (bench.problem); of those, the rates of least
+A velocity step asks for qd with A qd = b (rrbench.problem); of those, the rates of least
 kinetic energy 1/2 qd^T M qd (thesis 7.66) are qd = M^-1 A^T (A M^-1 A^T)^-1 b.
 ``damping`` [kg^(1/2) m] adds damping^2 I to M. The rate bounds (7.106)-(7.107) are
 not imposed: a step outside them says so and is not converged.
@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from bench.method import METHODS, Method, StepResult
-from bench.problem import StepProblem
+from rrbench.method import METHODS, Method, StepResult
+from rrbench.problem import StepProblem
 
 
 @METHODS.register

@@ -10,12 +10,12 @@ from __future__ import annotations
 import contextlib
 from collections.abc import Iterable, Iterator
 
-from bench.method import METHODS, Method
+from rrbench.method import METHODS, Method
 
 
 @contextlib.contextmanager
 def registered(plugins: Iterable[type[Method]]) -> Iterator[None]:
-    """Register ``plugins`` in :data:`~bench.method.METHODS` for the duration of the block."""
+    """Register ``plugins`` in :data:`~rrbench.method.METHODS` for the duration of the block."""
     plugins = tuple(plugins)
     METHODS.names()  # discover the built-ins first, so that only ours are removed after
     for cls in plugins:

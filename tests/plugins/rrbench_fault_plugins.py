@@ -21,8 +21,8 @@ import warnings
 import _plugin_registration
 import numpy as np
 
-from bench.method import METHODS, Method, StepResult
-from bench.problem import StepProblem
+from rrbench.method import METHODS, Method, StepResult
+from rrbench.problem import StepProblem
 
 
 class HangWithChild(Method):

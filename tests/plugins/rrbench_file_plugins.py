@@ -18,8 +18,8 @@ from pathlib import Path
 import _plugin_registration
 import numpy as np
 
-from bench.method import METHODS, Method, StepResult
-from bench.problem import StepProblem
+from rrbench.method import METHODS, Method, StepResult
+from rrbench.problem import StepProblem
 
 
 def forge_records(run_dir: Path, own: str = "files-forger[") -> int:

@@ -13,8 +13,8 @@ import contextlib
 import _plugin_registration
 import numpy as np
 
-from bench.method import METHODS, Method, StepResult
-from bench.problem import StepProblem
+from rrbench.method import METHODS, Method, StepResult
+from rrbench.problem import StepProblem
 
 
 def _meet_task(problem: StepProblem, q: np.ndarray, joints: np.ndarray) -> np.ndarray:

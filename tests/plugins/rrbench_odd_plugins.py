@@ -12,9 +12,9 @@ import contextlib
 
 import _plugin_registration
 
-from bench.method import METHODS, StepResult
-from bench.problem import StepProblem
-from methods.slsqp import SLSQP
+from rrbench.method import METHODS, StepResult
+from rrbench.problem import StepProblem
+from rrbench.methods.slsqp import SLSQP
 
 #: Set on first use by LazyGlobal (an honest cache of the module's own).
 _SOLVER_CACHE = None

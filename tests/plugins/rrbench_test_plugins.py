@@ -14,8 +14,8 @@ import time
 import _plugin_registration
 import numpy as np
 
-from bench.method import METHODS, Method, StepResult
-from bench.problem import StepProblem
+from rrbench.method import METHODS, Method, StepResult
+from rrbench.problem import StepProblem
 
 
 class Hang(Method):
