@@ -118,7 +118,12 @@ def timed(cmd: list[str], env: dict[str, str]) -> dict[str, Any]:
 
 def rrbench(*args: str) -> list[str]:
     """The ``rrbench`` command of this checkout (``python -c`` on its CLI)."""
-    return [sys.executable, "-c", "import sys; from rrbench.cli import main; sys.exit(main())", *args]
+    return [
+        sys.executable,
+        "-c",
+        "import sys; from rrbench.cli import main; sys.exit(main())",
+        *args,
+    ]
 
 
 def report_seconds(stdout: str) -> tuple[float, float] | None:

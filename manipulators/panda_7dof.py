@@ -78,9 +78,9 @@ import numpy as np
 
 from rrbench.errors import ConfigError
 from rrbench.manipulator import GENERATED, MANIPULATORS, Manipulator
+from rrbench.manipulators.urdf import PinocchioDynamics
 from rrbench.model import Body, Joint, ManipulatorSpec, Segment
 from rrbench.params import GRAVITY, Text
-from rrbench.manipulators.urdf import PinocchioDynamics
 
 #: Modified DH parameters (a_{i-1} [m], d_i [m], alpha_{i-1} as a multiple of pi/2)
 #: of joints 1-7 and of the fixed flange frame, as Franka Emika publishes them.

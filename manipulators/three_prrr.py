@@ -47,9 +47,9 @@ import numpy as np
 
 from rrbench.errors import ConfigError
 from rrbench.manipulator import MANIPULATORS
+from rrbench.manipulators._platform import PlanarPlatform, base_triangle_symbolic, planar_unit
 from rrbench.model import Body, Joint, ManipulatorSpec, Segment
 from rrbench.params import GRAVITY, LENGTH, MASS, Interval
-from rrbench.manipulators._platform import PlanarPlatform, base_triangle_symbolic, planar_unit
 
 
 @MANIPULATORS.register

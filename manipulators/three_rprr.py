@@ -60,9 +60,9 @@ import numpy as np
 
 from rrbench.errors import ConfigError
 from rrbench.manipulator import MANIPULATORS
+from rrbench.manipulators._platform import PlanarPlatform, base_triangle_symbolic, planar_unit
 from rrbench.model import Body, Joint, ManipulatorSpec, Segment
 from rrbench.params import GRAVITY, LENGTH, MASS
-from rrbench.manipulators._platform import PlanarPlatform, base_triangle_symbolic, planar_unit
 
 #: The platform vertex angle beta of (5.12)-(5.14) [rad].
 BETA = math.pi / 6

@@ -77,9 +77,9 @@ from rrbench.chart import ChartGrid, revolute_mask
 from rrbench.errors import ConfigError
 from rrbench.manipulator import Manipulator
 from rrbench.method import METHODS, Method, StepResult
-from rrbench.problem import StepProblem
 from rrbench.methods.slsqp import SLSQP
 from rrbench.methods.slsqp_multistart import inside_limits, random_feasible_starts, unwrap_revolute
+from rrbench.problem import StepProblem
 
 #: Relative objective difference under which the previous step's branch keeps the lead.
 TIE = 1e-9

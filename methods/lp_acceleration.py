@@ -43,8 +43,6 @@ import numpy as np
 
 from rrbench.manipulator import Manipulator
 from rrbench.method import METHODS, Method, StepResult
-from rrbench.params import TOLERANCE, Options
-from rrbench.problem import StepProblem
 from rrbench.methods._convex import (
     SOLVERS,
     BoxQP,
@@ -57,6 +55,8 @@ from rrbench.methods._convex import (
     solve_box_qp,
     solved,
 )
+from rrbench.params import TOLERANCE, Options
+from rrbench.problem import StepProblem
 
 
 @METHODS.register

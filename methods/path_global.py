@@ -60,11 +60,11 @@ import scipy.sparse as sp
 
 from rrbench.manipulator import Manipulator
 from rrbench.method import METHODS, Method, StepResult
+from rrbench.methods.slsqp_multistart import unwrap_revolute
 from rrbench.objectives import Objective
 from rrbench.params import ITERATIONS, Interval
 from rrbench.problem import State, StepProblem
 from rrbench.trajectory import TaskTrajectory
-from rrbench.methods.slsqp_multistart import unwrap_revolute
 
 #: Configurations evaluated per numpy batch in the grid stage.
 BATCH = 1 << 18

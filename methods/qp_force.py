@@ -31,9 +31,9 @@ import numpy as np
 
 from rrbench.manipulator import Manipulator
 from rrbench.method import METHODS, Method, StepResult
+from rrbench.methods._convex import SOLVERS, BoxQP, solve_exact
 from rrbench.params import Options
 from rrbench.problem import StepProblem
-from rrbench.methods._convex import SOLVERS, BoxQP, solve_exact
 
 
 @METHODS.register

@@ -27,9 +27,9 @@ from __future__ import annotations
 
 from rrbench.manipulator import Manipulator
 from rrbench.method import METHODS, Method, StepResult
+from rrbench.methods._convex import SOLVERS, BoxQP, solve_exact
 from rrbench.params import Flag, Options
 from rrbench.problem import StepProblem
-from rrbench.methods._convex import SOLVERS, BoxQP, solve_exact
 
 
 @METHODS.register

@@ -63,10 +63,10 @@ from rrbench.chart import Enclosure, enclosure_of, has_certificate, periodic_axe
 from rrbench.interval import lower_of_linear
 from rrbench.manipulator import Manipulator
 from rrbench.method import METHODS, Method, StepResult
+from rrbench.methods.branch_tracking import newton_kkt
 from rrbench.objectives import OBJECTIVES
 from rrbench.params import TOLERANCE, Interval
 from rrbench.problem import StepProblem
-from rrbench.methods.branch_tracking import newton_kkt
 
 #: Local solves per step at most (from the warm start and promising box centres).
 MAX_POLISH = 6

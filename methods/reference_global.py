@@ -58,13 +58,13 @@ import numpy as np
 from rrbench.chart import ChartGrid
 from rrbench.manipulator import Manipulator
 from rrbench.method import METHODS, Method, StepResult
-from rrbench.params import ITERATIONS, TOLERANCE, Interval
-from rrbench.problem import StepProblem
 from rrbench.methods.slsqp_multistart import (
     local_solves,
     random_feasible_starts,
     unwrap_revolute,
 )
+from rrbench.params import ITERATIONS, TOLERANCE, Interval
+from rrbench.problem import StepProblem
 
 
 @dataclass(frozen=True)

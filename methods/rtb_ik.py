@@ -54,9 +54,9 @@ import numpy as np
 from rrbench.errors import ConfigError
 from rrbench.manipulator import Manipulator
 from rrbench.method import METHODS, Method, StepResult
+from rrbench.methods._urdf_ik import has_orientation, missing_extra
 from rrbench.params import NON_NEGATIVE, POSITIVE, Flag, Interval, Options
 from rrbench.problem import StepProblem
-from rrbench.methods._urdf_ik import has_orientation, missing_extra
 
 SOLVERS = ("LM", "GN", "NR")
 DAMPINGS = ("chan", "wampler", "sugihara")

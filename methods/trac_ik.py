@@ -53,9 +53,9 @@ import numpy as np
 from rrbench.errors import ConfigError
 from rrbench.manipulator import Manipulator
 from rrbench.method import METHODS, Method, StepResult
+from rrbench.methods._urdf_ik import has_orientation, missing_extra
 from rrbench.params import POSITIVE, Interval, Options
 from rrbench.problem import StepProblem
-from rrbench.methods._urdf_ik import has_orientation, missing_extra
 
 SOLVE_TYPES = ("Speed", "Distance", "Manip1", "Manip2")
 #: Limits given to TRAC-IK for a joint without limits [rad] (ignored for continuous joints).

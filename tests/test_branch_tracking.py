@@ -17,11 +17,11 @@ import pytest
 from rrbench.chart import ChartGrid
 from rrbench.manipulator import MANIPULATORS
 from rrbench.method import METHODS
+from rrbench.methods.branch_tracking import joint_distance, on_limit
 from rrbench.objectives import OBJECTIVES
 from rrbench.problem import State, build_step
 from rrbench.run import reference
 from rrbench.trajectory import TaskSample, path_trajectory
-from rrbench.methods.branch_tracking import joint_distance, on_limit
 
 START, END = np.array([3.9456, 4.9464]), np.array([5.8224, 5.1915])  # tip points [m]
 STEPS = 16

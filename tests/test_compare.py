@@ -11,10 +11,10 @@ import pytest
 
 from rrbench.cli import main
 from rrbench.method import METHODS, StepResult
+from rrbench.methods.slsqp import SLSQP
 from rrbench.report.compare import Thresholds, compare_runs, format_comparison
 from rrbench.run import runner
 from rrbench.run.config import parse_config
-from rrbench.methods.slsqp import SLSQP
 
 TRAJECTORY = "thesis-trajectory-1[duration=0.8,steps=8]"  # canonical order
 

@@ -8,10 +8,6 @@ import pytest
 
 from rrbench.manipulator import MANIPULATORS
 from rrbench.method import METHODS, Method
-from rrbench.objectives import OBJECTIVES
-from rrbench.problem import State, build_step
-from rrbench.run.scenario import start_state
-from rrbench.trajectory import TRAJECTORIES
 from rrbench.methods._convex import (
     BoxQP,
     active_set_polish,
@@ -20,6 +16,10 @@ from rrbench.methods._convex import (
     solve_box_qp,
     solved,
 )
+from rrbench.objectives import OBJECTIVES
+from rrbench.problem import State, build_step
+from rrbench.run.scenario import start_state
+from rrbench.trajectory import TRAJECTORIES
 
 SHORT = "thesis-trajectory-1[sweep=-0.2,duration=1.0,steps=20]"
 #: Fast enough that the rate limits of drive_limits=true bind at the velocity level.

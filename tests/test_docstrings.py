@@ -327,7 +327,8 @@ def test_the_house_style_passes(tree):
     good = (
         '"""Solve one step: ``u = A^+ b`` [rad/s], see :func:`helper` and\n'
         ":class:`~rrbench.problem.StepProblem`, :meth:`rrbench.problem.StepProblem.active_form`,\n"
-        ":data:`rrbench.run.config.DEFAULT_CONFIG`, :mod:`rrbench.run`, :func:`rrbench.run.runner.run`,\n"
+        ":data:`rrbench.run.config.DEFAULT_CONFIG`, :mod:`rrbench.run`,\n"
+        ":func:`rrbench.run.runner.run`,\n"
         ":func:`html.escape`, :meth:`Solver.step`.\n\n"
         "A ``literal that spans\nlines``, a literal holding a backtick: ``a`b``, a link\n"
         "`Hollerbach and Suh <https://doi.org/10.1109/56.2083>`_, ``Returns:`` as a literal,\n"

@@ -15,6 +15,7 @@ from scipy.optimize import lsq_linear
 from rrbench.errors import ConfigError
 from rrbench.manipulator import MANIPULATORS, Manipulator
 from rrbench.method import METHODS
+from rrbench.methods.levenberg_marquardt import LevenbergMarquardt, Residual, rotation_log
 from rrbench.objectives import OBJECTIVES
 from rrbench.problem import State, build_step
 from rrbench.run.config import Scenario
@@ -22,7 +23,6 @@ from rrbench.run.reference import BELOW_REFERENCE_TOL, GAP_TARGETS
 from rrbench.run.scenario import run_scenario
 from rrbench.testing import check_method
 from rrbench.trajectory import TaskSample
-from rrbench.methods.levenberg_marquardt import LevenbergMarquardt, Residual, rotation_log
 
 
 def _exp(w: np.ndarray) -> np.ndarray:

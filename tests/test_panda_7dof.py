@@ -13,9 +13,9 @@ from conftest import registered_model
 
 from rrbench.errors import ConfigError
 from rrbench.manipulator import MANIPULATORS
+from rrbench.manipulators.panda_7dof import LINK_COMS
 from rrbench.testing import BUILTIN_TOLERANCES, follow_path, parametrize_with_checks
 from rrbench.trajectory import TRAJECTORIES
-from rrbench.manipulators.panda_7dof import LINK_COMS
 
 #: The dynamics are Pinocchio's (the robots extra); the kinematics need no extra.
 needs_pinocchio = pytest.mark.skipif(

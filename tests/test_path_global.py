@@ -6,11 +6,6 @@ import numpy as np
 import pytest
 
 from rrbench.manipulator import MANIPULATORS
-from rrbench.objectives import OBJECTIVES
-from rrbench.problem import State, build_step
-from rrbench.run import metrics, reference
-from rrbench.run.config import parse_config
-from rrbench.trajectory import TRAJECTORIES
 from rrbench.methods.path_global import (
     FEASIBILITY,
     PathGlobal,
@@ -20,6 +15,11 @@ from rrbench.methods.path_global import (
 )
 from rrbench.methods.reference_global import ReferenceGlobal
 from rrbench.methods.slsqp import SLSQP
+from rrbench.objectives import OBJECTIVES
+from rrbench.problem import State, build_step
+from rrbench.run import metrics, reference
+from rrbench.run.config import parse_config
+from rrbench.trajectory import TRAJECTORIES
 
 STEPS = 8
 

@@ -11,14 +11,14 @@ pytest.importorskip("pinocchio")
 from rrbench.errors import ConfigError  # noqa: E402
 from rrbench.manipulator import MANIPULATORS  # noqa: E402
 from rrbench.method import METHODS  # noqa: E402
+from rrbench.methods.levenberg_marquardt import rotation_log  # noqa: E402
+from rrbench.methods.pink_ik import PinkIK  # noqa: E402
 from rrbench.objectives import OBJECTIVES  # noqa: E402
 from rrbench.problem import State, build_step  # noqa: E402
 from rrbench.run.config import Scenario  # noqa: E402
 from rrbench.run.scenario import run_scenario  # noqa: E402
 from rrbench.testing import check_method  # noqa: E402
 from rrbench.trajectory import TaskSample  # noqa: E402
-from rrbench.methods.levenberg_marquardt import rotation_log  # noqa: E402
-from rrbench.methods.pink_ik import PinkIK  # noqa: E402
 
 PANDA = "urdf[robot=panda,task=pose]"
 CIRCLE = "circle[radius=0.1,steps=100,duration=4.0]"

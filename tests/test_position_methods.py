@@ -16,10 +16,6 @@ import sympy as sp
 from rrbench.errors import ConfigError
 from rrbench.manipulator import Manipulator
 from rrbench.method import METHODS
-from rrbench.model import Body, Joint, ManipulatorSpec
-from rrbench.objectives import OBJECTIVES
-from rrbench.problem import State, build_step
-from rrbench.trajectory import TaskSample, TaskTrajectory
 from rrbench.methods.lagrange_position import (
     Pivot,
     choose_columns,
@@ -27,6 +23,10 @@ from rrbench.methods.lagrange_position import (
     projection_matrix,
 )
 from rrbench.methods.slsqp_multistart import random_feasible_starts, unwrap_revolute
+from rrbench.model import Body, Joint, ManipulatorSpec
+from rrbench.objectives import OBJECTIVES
+from rrbench.problem import State, build_step
+from rrbench.trajectory import TaskSample, TaskTrajectory
 
 TIP = np.array([4.5775, 6.4999])  # the published initial tip point [m]
 

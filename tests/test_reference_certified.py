@@ -18,13 +18,13 @@ import pytest
 from rrbench import chart as chart_module
 from rrbench import interval
 from rrbench.manipulator import MANIPULATORS
+from rrbench.manipulators.thesis_planar_4dof import ThesisPlanar4DOF
 from rrbench.method import METHODS
 from rrbench.objectives import OBJECTIVES
 from rrbench.problem import State, build_step
 from rrbench.run import reference
 from rrbench.testing.manipulators import iter_manipulator_checks
 from rrbench.trajectory import TRAJECTORIES, TaskSample
-from rrbench.manipulators.thesis_planar_4dof import ThesisPlanar4DOF
 
 SLIVER_PATH = "line[steps=50,start=(4.639,5.817),end=(3.521,4.883)]"
 SLIVER_STEP = 24

@@ -14,13 +14,13 @@ import sympy as sp
 from rrbench.errors import ConfigError
 from rrbench.manipulator import Manipulator
 from rrbench.method import METHODS
+from rrbench.methods._convex import BoxQP, active_set_polish
+from rrbench.methods.reference_global import ReferenceGlobal
+from rrbench.methods.slsqp_multistart import local_solves, random_feasible_starts
 from rrbench.model import Body, Joint, ManipulatorSpec
 from rrbench.objectives import OBJECTIVES
 from rrbench.problem import State, build_step
 from rrbench.trajectory import TaskSample
-from rrbench.methods._convex import BoxQP, active_set_polish
-from rrbench.methods.reference_global import ReferenceGlobal
-from rrbench.methods.slsqp_multistart import local_solves, random_feasible_starts
 
 TIP = np.array([4.5775, 6.4999])  # the published initial tip point [m]
 DT = 0.025

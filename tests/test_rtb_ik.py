@@ -13,18 +13,18 @@ pytest.importorskip("pinocchio")
 from rrbench.errors import ConfigError  # noqa: E402
 from rrbench.manipulator import MANIPULATORS  # noqa: E402
 from rrbench.method import METHODS  # noqa: E402
-from rrbench.objectives import OBJECTIVES  # noqa: E402
-from rrbench.problem import State, build_step  # noqa: E402
-from rrbench.run.config import Scenario  # noqa: E402
-from rrbench.run.scenario import run_scenario  # noqa: E402
-from rrbench.testing import check_method  # noqa: E402
-from rrbench.trajectory import TaskSample  # noqa: E402
 from rrbench.methods.rtb_ik import (  # noqa: E402
     RoboticsToolboxIK,
     chain_ets,
     kinematics_gap,
     solver_tolerance,
 )
+from rrbench.objectives import OBJECTIVES  # noqa: E402
+from rrbench.problem import State, build_step  # noqa: E402
+from rrbench.run.config import Scenario  # noqa: E402
+from rrbench.run.scenario import run_scenario  # noqa: E402
+from rrbench.testing import check_method  # noqa: E402
+from rrbench.trajectory import TaskSample  # noqa: E402
 
 #: The framework's verdict on a pose [m, rad] (rrbench.run.metrics' default task tolerance).
 VERDICT = 1e-6

@@ -17,6 +17,7 @@ from least_squares import LeastSquares
 
 from rrbench.errors import ConfigError
 from rrbench.manipulator import MANIPULATORS
+from rrbench.manipulators.thesis_planar_4dof import ThesisPlanar4DOF
 from rrbench.method import METHODS, Method, StepResult
 from rrbench.testing import (
     CheckSkipped,
@@ -28,7 +29,6 @@ from rrbench.testing import (
     parametrize_with_checks,
 )
 from rrbench.trajectory import TaskTrajectory
-from rrbench.manipulators.thesis_planar_4dof import ThesisPlanar4DOF
 
 
 @parametrize_with_checks(*(METHODS.get(name) for name in METHODS.names()))

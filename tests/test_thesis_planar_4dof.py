@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 from conftest import regular_configuration
 
-from rrbench.testing import BUILTIN_TOLERANCES, parametrize_with_checks
 from rrbench.manipulators.thesis_planar_4dof import ThesisPlanar4DOF
+from rrbench.testing import BUILTIN_TOLERANCES, parametrize_with_checks
 
 #: Off the manifold 0.3 about the published configuration; on it, five closed
 #: configurations 0.15 about the regular one, whose power motion reaches 0.2.

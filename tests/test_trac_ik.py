@@ -14,13 +14,13 @@ pytest.importorskip("pinocchio")
 from rrbench.errors import ConfigError  # noqa: E402
 from rrbench.manipulator import MANIPULATORS  # noqa: E402
 from rrbench.method import METHODS  # noqa: E402
+from rrbench.methods.trac_ik import TracIK, chain_joints, quaternion_xyzw  # noqa: E402
 from rrbench.objectives import OBJECTIVES  # noqa: E402
 from rrbench.problem import State, build_step  # noqa: E402
 from rrbench.run.config import Scenario  # noqa: E402
 from rrbench.run.scenario import run_scenario  # noqa: E402
 from rrbench.testing import check_method  # noqa: E402
 from rrbench.trajectory import TaskSample  # noqa: E402
-from rrbench.methods.trac_ik import TracIK, chain_joints, quaternion_xyzw  # noqa: E402
 
 
 def _quaternion_matrix(x: float, y: float, z: float, w: float) -> np.ndarray:

@@ -106,7 +106,8 @@ def test_feasibility_names_each_failed_test_and_nan_fails():
 
 @pytest.mark.parametrize("level", ["velocity", "acceleration"])
 def test_equation_residual_is_the_step_problems(level, rng):
-    """The batched residual of rrbench.run.metrics rebuilds A u = b exactly as rrbench.problem does."""
+    """The batched residual of rrbench.run.metrics rebuilds A u = b exactly as
+    rrbench.problem does."""
     model = MANIPULATORS.create("thesis-planar-4dof")
     trajectory = TRAJECTORIES.create(SHORT).generate(model.task(model.initial_configuration()))
     k = trajectory.n_steps

@@ -139,7 +139,8 @@ def _read_text(path: Path) -> str:
 
 
 def load_run(run_dir: Path) -> Run:
-    """Read a run directory (:func:`rrbench.run.runner.read_run`: RRBenchError naming a bad file)."""
+    """Read a run directory (:func:`rrbench.run.runner.read_run`: RRBenchError naming a bad
+    file)."""
 
     from rrbench.run.runner import read_run
 

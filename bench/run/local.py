@@ -128,7 +128,9 @@ def fork_context() -> Any:
         from multiprocessing import forkserver
 
         if forkserver._forkserver._forkserver_pid is None:
-            ctx.set_forkserver_preload(["rrbench.run.worker", "rrbench.run.scenario", *WARM_IMPORTS])
+            ctx.set_forkserver_preload(
+                ["rrbench.run.worker", "rrbench.run.scenario", *WARM_IMPORTS]
+            )
             saved = {name: os.environ.get(name) for name in THREAD_VARIABLES}
             os.environ.update(
                 {k: v for k, v in worker_environment().items() if k in THREAD_VARIABLES}

@@ -62,8 +62,9 @@ class ScenarioOutcome:
     summary: dict[str, Any]
     seconds: float
     worker: str = ""
-    #: The mechanism's recorded motion, JSON values (:func:`rrbench.report.mechanism.motion_record`),
-    #: which the report draws without building the model; None when there is none.
+    #: The mechanism's recorded motion, JSON values
+    #: (:func:`rrbench.report.mechanism.motion_record`), which the report draws without
+    #: building the model; None when there is none.
     motion: dict[str, Any] | None = None
 
 

@@ -13,8 +13,8 @@ import contextlib
 import _plugin_registration
 
 from rrbench.method import METHODS, StepResult
-from rrbench.problem import StepProblem
 from rrbench.methods.slsqp import SLSQP
+from rrbench.problem import StepProblem
 
 #: Set on first use by LazyGlobal (an honest cache of the module's own).
 _SOLVER_CACHE = None
