@@ -20,9 +20,10 @@ measures, in this order, with model, reference and figure caches empty at the st
    benchmark), and the time of its report as the run prints it (``report: ... (S s, R of
    the scenarios' W s)``);
 2. ``re-run``: the same command again, every scenario cached (median of N);
-3. ``fixed cost``: CPU seconds, in this process, of what every run pays besides its
-   scenarios and report (the libraries it loads anyway loaded first):
-   the run's environment (:func:`rrbench.run.runner.environment`), the source hashes of its
+3. ``fixed cost``: CPU seconds of what every run pays besides its scenarios and report
+   (the libraries it loads anyway loaded first), each round in a new process (this script
+   with ``--fixed-only``), so that nothing a round computed is kept for the next: the
+   run's environment (:func:`rrbench.run.runner.environment`), the source hashes of its
    scenarios' cache keys, and the suite tables of its summary (median of N);
 4. ``report of 10``: ``rrbench report`` of a run directory holding the first 10 scenarios
    of the first run, every figure drawn (``RRBENCH_REPORT_CACHE=0``: a checkout that has a
@@ -197,6 +198,17 @@ def fixed_cost(config_path: Path, run_dir: Path) -> dict[str, float]:
     return out
 
 
+def fixed_cost_in_a_new_process(root: Path, config: Path, work: Path) -> dict[str, float]:
+    """:func:`fixed_cost` measured once in a new process (this script, ``--fixed-only``):
+    what a run pays, none of it computed by an earlier round (imports, lazily built
+    symbolic tables)."""
+    out = work / "fixed-cost.json"
+    cmd = [sys.executable, __file__, "--fixed-only", "--rounds", "1", "--json", str(out)]
+    cmd += ["--checkout", str(root), "--config", str(config), "--out", str(work)]
+    subprocess.run(cmd, check=True, capture_output=True, text=True)
+    return json.loads(out.read_text())[0]
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
     parser.add_argument("--config", type=Path, default=None, help="default: the default benchmark")
@@ -221,6 +233,8 @@ def main(argv: list[str] | None = None) -> int:
         costs = [fixed_cost(args.config, run_dir) for _ in range(args.rounds)]
         for k in costs[0]:
             print(f"fixed cost {k}: " + ", ".join(f"{c[k]:.3f}" for c in costs) + " s")
+        if args.json:
+            args.json.write_text(json.dumps(costs))
         return 0
     shutil.rmtree(cache, ignore_errors=True)
     shutil.rmtree(run_dir, ignore_errors=True)
@@ -239,8 +253,7 @@ def main(argv: list[str] | None = None) -> int:
         for _ in range(args.rounds)
     ]
     results["re-run"] = _median(reruns)
-    os.environ["RRBENCH_CACHE_DIR"] = str(cache)
-    costs = [fixed_cost(args.config, run_dir) for _ in range(args.rounds)]
+    costs = [fixed_cost_in_a_new_process(root, args.config, work) for _ in range(args.rounds)]
     results["fixed cost"] = {k: statistics.median(c[k] for c in costs) for k in costs[0]}
     small = subset_run(run_dir, work / "run-10", 10)
     every = dict(env, RRBENCH_REPORT_CACHE="0")

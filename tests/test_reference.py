@@ -145,3 +145,32 @@ def test_position_references_never_depend_on_the_graded_answers(thesis):
     assert np.all(np.isfinite(values[0][0]))
     for other, _ in values[1:]:
         np.testing.assert_array_equal(values[0][0], other)
+
+
+def test_a_reference_entry_being_computed_is_locked(tmp_path):
+    """While one process reads or computes a cache entry (reference.computing), another
+    cannot take its lock: it waits for the entry instead of computing it again."""
+    fcntl = pytest.importorskip("fcntl")
+    import multiprocessing
+
+    entry = tmp_path / "references" / "abc.npz"
+
+    def try_lock(answers):
+        with open(entry.parent / ".abc.lock", "r+") as handle:
+            try:
+                fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                answers.put("taken")
+            except BlockingIOError:
+                answers.put("held")
+
+    ctx = multiprocessing.get_context("fork")
+    answers = ctx.Queue()
+    with reference.computing(entry):
+        child = ctx.Process(target=try_lock, args=(answers,))
+        child.start()
+        child.join(30)
+        assert answers.get(timeout=30) == "held"
+    child = ctx.Process(target=try_lock, args=(answers,))
+    child.start()
+    child.join(30)
+    assert answers.get(timeout=30) == "taken"

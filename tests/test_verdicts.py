@@ -445,6 +445,12 @@ def test_scenario_keys_cover_every_plugin_and_the_grading_code(monkeypatch):
     }
     assert ident.pop("manipulator_data") == ""  # the thesis model reads no data file
     assert all(ident.values())  # reference-global grades position/potential
+    # every plugin that may grade position/potential (which one does is decided where
+    # the scenario is graded): a change to either changes the key
+    from rrbench.method import METHODS
+
+    for name in ("reference-certified", "reference-global"):
+        assert metrics.plugin_source(METHODS.get(name)) in ident["reference_source"].split(",")
     key = scenario_key(scenario)
     monkeypatch.setattr(metrics, "grading_version", lambda: "another grading")
     assert scenario_key(scenario) != key

@@ -806,30 +806,34 @@ def plugin_source(cls: type, memo: dict[Any, str] | None = None) -> str:
 
 def source_identity(scenario: Any, memo: dict[Any, Any] | None = None) -> dict[str, str]:
     """The sources that make a scenario's numbers, hashed: its method, manipulator,
-    objective, trajectory and reference (if any) plugins, the data its model reads
+    objective, trajectory and reference plugins, the data its model reads
     (``data_hash``, where a model has one) and the grading version.
 
+    The reference source is that of every plugin declaring a reference for the
+    scenario's level and objective (``references``), the one
+    :func:`rrbench.run.reference.reference_for` picks among them included: which one
+    qualifies on the model (``certifies``, for ``reference-certified`` a compiled
+    symbolic chart) is decided where the scenario is graded, not in every run's cache
+    keys; a change to any of them re-grades the scenario.
+
     ``memo``: as :func:`plugin_source`'s, one per run (it also keeps each manipulator
-    configuration's model data and reference class)."""
+    configuration's model class and data)."""
     from rrbench.manipulator import MANIPULATORS
     from rrbench.method import METHODS
     from rrbench.objectives import OBJECTIVES
-    from rrbench.run.reference import reference_for
     from rrbench.trajectory import TRAJECTORIES
 
     objective = OBJECTIVES.class_of(scenario.objective)
-    found = (
-        memo.get(("model", scenario.manipulator, scenario.level, objective.name))
-        if memo is not None
-        else None
-    )
+    found = memo.get(("model", scenario.manipulator)) if memo is not None else None
     if found is None:
         model = MANIPULATORS.create(scenario.manipulator)
-        ref_cls = reference_for(scenario.level, objective.name, model)
-        found = (type(model), str(getattr(model, "data_hash", "")), ref_cls)
+        found = (type(model), str(getattr(model, "data_hash", "")))
         if memo is not None:
-            memo["model", scenario.manipulator, scenario.level, objective.name] = found
-    model_cls, data, ref_cls = found
+            memo["model", scenario.manipulator] = found
+    model_cls, data = found
+    references = [
+        cls for cls in METHODS if objective.name in cls.references.get(scenario.level, ())
+    ]
     return {
         "method_source": plugin_source(METHODS.class_of(scenario.method), memo),
         "manipulator_source": plugin_source(model_cls, memo),
@@ -837,7 +841,7 @@ def source_identity(scenario: Any, memo: dict[Any, Any] | None = None) -> dict[s
         "manipulator_data": data,
         "objective_source": plugin_source(objective, memo),
         "trajectory_source": plugin_source(TRAJECTORIES.class_of(scenario.trajectory), memo),
-        "reference_source": plugin_source(ref_cls, memo) if ref_cls is not None else "",
+        "reference_source": ",".join(plugin_source(cls, memo) for cls in references),
         "grading_version": grading_version(),
     }
 

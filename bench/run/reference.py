@@ -20,10 +20,11 @@ method and are cached per run directory (``references/KEY.npz``, checked when re
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import io
 import json
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import numpy as np
@@ -31,6 +32,7 @@ import numpy as np
 from rrbench.files import (
     atomic_write,
     keyed_digest,
+    open_lock,
     read_no_link,
     real_directory,
     secret,
@@ -140,60 +142,85 @@ def reference_table(
     if level == "position":
         seed = model.initial_configuration() if start is None else start
         seed = np.array(seed, dtype=float)
-    if own_walk and cache_dir is not None:
-        ident = json.dumps(
-            [
-                model.identity,
-                source_hash(type(model)),
-                trajectory.name,
-                objective.identity,
-                ref.identity,
-                source_hash(cls),
-                steps,
-                cache_ident,
-                hashlib.sha256(seed.tobytes()).hexdigest(),
-            ]
-        )
-        key = hashlib.sha256(ident.encode()).hexdigest()[:20]
-        cache_path = Path(cache_dir) / f"{key}.npz"
-        cached = _load_cached(cache_path, key, steps)
-        if cached is not None:
-            return dict(zip(COLUMNS, cached, strict=True)), ref.identity
-    ref.prepare(model)
-    n = model.n_joints
-    table = empty
-    u_prev = seed.copy() if level == "position" else np.zeros(n)
-    qd = np.zeros_like(q) if qd is None else qd
-    gain, scheme = feedback_gain, integrator if level == "acceleration" else "explicit"
-    for k in range(steps):
-        if own_walk:  # the reference's own walk, never the method's answers
-            if trajectory.independent:
-                u_prev = seed.copy()
-            state = State(u_prev.copy(), np.zeros(n))
-        elif level == "position":  # from where the method was: its box
-            state = State((seed if k == 0 else q[k - 1]).copy(), np.zeros(n))
-            u_prev = state.q.copy() if k == 0 else u_prev
-        else:
-            state = State(q[k], qd[k])
-        sample, warm = trajectory.sample(k), u_prev.copy()
-        problem = build_step(
-            model, level, objective, sample, state, warm, feedback_gain=gain, integrator=scheme
-        )
+    with contextlib.ExitStack() as hold:
+        if own_walk and cache_dir is not None:
+            ident = json.dumps(
+                [
+                    model.identity,
+                    source_hash(type(model)),
+                    trajectory.name,
+                    objective.identity,
+                    ref.identity,
+                    source_hash(cls),
+                    steps,
+                    cache_ident,
+                    hashlib.sha256(seed.tobytes()).hexdigest(),
+                ]
+            )
+            key = hashlib.sha256(ident.encode()).hexdigest()[:20]
+            cache_path = Path(cache_dir) / f"{key}.npz"
+            hold.enter_context(computing(cache_path))  # one computes, the others wait
+            cached = _load_cached(cache_path, key, steps)
+            if cached is not None:
+                return dict(zip(COLUMNS, cached, strict=True)), ref.identity
+        ref.prepare(model)
+        n = model.n_joints
+        table = empty
+        u_prev = seed.copy() if level == "position" else np.zeros(n)
+        qd = np.zeros_like(q) if qd is None else qd
+        gain, scheme = feedback_gain, integrator if level == "acceleration" else "explicit"
+        for k in range(steps):
+            if own_walk:  # the reference's own walk, never the method's answers
+                if trajectory.independent:
+                    u_prev = seed.copy()
+                state = State(u_prev.copy(), np.zeros(n))
+            elif level == "position":  # from where the method was: its box
+                state = State((seed if k == 0 else q[k - 1]).copy(), np.zeros(n))
+                u_prev = state.q.copy() if k == 0 else u_prev
+            else:
+                state = State(q[k], qd[k])
+            sample, warm = trajectory.sample(k), u_prev.copy()
+            problem = build_step(
+                model, level, objective, sample, state, warm, feedback_gain=gain, integrator=scheme
+            )
+            try:
+                out = ref.step(problem)
+            except Exception:  # a reference that fails at a step leaves that step ungraded
+                continue
+            u = np.asarray(out.solution, dtype=float)
+            if out.converged and u.shape == (n,) and np.all(np.isfinite(u)):
+                state_q = u if level == "position" else q[k]
+                table["value"][k] = float(objective.value(model, level, state_q, qd[k], u))
+                diagnostics = out.diagnostics or {}
+                for column in COLUMNS[1:]:
+                    table[column][k] = float(diagnostics.get(column, np.nan))
+                u_prev = u
+        if cache_path is not None:
+            _store(cache_path, key, np.stack([table[c] for c in COLUMNS]))
+        return table, ref.identity
+
+
+@contextlib.contextmanager
+def computing(cache_path: Path) -> Iterator[None]:
+    """Hold the lock of the cache entry ``cache_path`` (``.KEY.lock`` beside it, the
+    kernel's ``flock``) while it is read and, if missing, computed and stored: scenarios
+    graded at the same time in other workers that need the same reference wait for the
+    first one's entry instead of computing it again. Where no lock can be taken (no
+    ``fcntl``; a read-only cache directory, as in a sandboxed worker) each computes its
+    own, as without the lock; the lock goes with its process, even one killed."""
+    try:
+        import fcntl
+
+        handle = open_lock(real_directory(cache_path.parent) / f".{cache_path.stem}.lock")
+    except (ImportError, OSError):
+        yield
+        return
+    with handle:
         try:
-            out = ref.step(problem)
-        except Exception:  # a reference that fails at a step leaves that step ungraded
-            continue
-        u = np.asarray(out.solution, dtype=float)
-        if out.converged and u.shape == (n,) and np.all(np.isfinite(u)):
-            state_q = u if level == "position" else q[k]
-            table["value"][k] = float(objective.value(model, level, state_q, qd[k], u))
-            diagnostics = out.diagnostics or {}
-            for column in COLUMNS[1:]:
-                table[column][k] = float(diagnostics.get(column, np.nan))
-            u_prev = u
-    if cache_path is not None:
-        _store(cache_path, key, np.stack([table[c] for c in COLUMNS]))
-    return table, ref.identity
+            fcntl.flock(handle, fcntl.LOCK_EX)
+        except OSError:
+            pass
+        yield  # closing the file releases the lock
 
 
 def _store(cache_path: Path, key: str, values: np.ndarray) -> None:
@@ -335,32 +362,34 @@ def path_reference_integral(
     ref = cls(**(options or {}))
     start = np.array(start, dtype=float)
     cache_path, key = None, ""
-    if cache_dir is not None:
-        ident = json.dumps(
-            [
-                "path",
-                model.identity,
-                source_hash(type(model)),
-                trajectory.name,
-                objective.identity,
-                level,
-                ref.identity,
-                source_hash(cls),
-                trajectory.n_steps,
-                cache_ident,
-                hashlib.sha256(start.tobytes()).hexdigest(),
-            ]
-        )
-        key = "path-" + hashlib.sha256(ident.encode()).hexdigest()[:20]
-        cache_path = Path(cache_dir) / f"{key}.npz"
-        cached = _load_cached(cache_path, key, 1, rows=None)
-        if cached is not None:
-            return float(cached[0]), ref.identity
-    resolution = Method.resolve(ref, model, trajectory, level, objective, start)
-    value = float(integral(resolution))
-    if cache_path is not None:
-        _store(cache_path, key, np.array([value], dtype=float))
-    return value, ref.identity
+    with contextlib.ExitStack() as hold:
+        if cache_dir is not None:
+            ident = json.dumps(
+                [
+                    "path",
+                    model.identity,
+                    source_hash(type(model)),
+                    trajectory.name,
+                    objective.identity,
+                    level,
+                    ref.identity,
+                    source_hash(cls),
+                    trajectory.n_steps,
+                    cache_ident,
+                    hashlib.sha256(start.tobytes()).hexdigest(),
+                ]
+            )
+            key = "path-" + hashlib.sha256(ident.encode()).hexdigest()[:20]
+            cache_path = Path(cache_dir) / f"{key}.npz"
+            hold.enter_context(computing(cache_path))  # one computes, the others wait
+            cached = _load_cached(cache_path, key, 1, rows=None)
+            if cached is not None:
+                return float(cached[0]), ref.identity
+        resolution = Method.resolve(ref, model, trajectory, level, objective, start)
+        value = float(integral(resolution))
+        if cache_path is not None:
+            _store(cache_path, key, np.array([value], dtype=float))
+        return value, ref.identity
 
 
 def path_gap(integral: float, reference: float) -> float:
