@@ -154,7 +154,8 @@ class Enclosure:
     """The compiled interval function of F and the limited joints over chart boxes.
 
     ``__call__(target, lo, hi)`` with boxes (b, r) returns intervals (lo, hi) of
-    F (b,), dF/dc (b, r), q_J (b, l) and dq_J/dc (b, l, r) for the l limited joints J.
+    F (b,), dF/dc (b, r), q_J (b, l) and dq_J/dc (b, l, r) for the l limited joints J;
+    ``at(target, coords)`` those of F and q_J at points (b, r).
     """
 
     def __init__(self, model: Manipulator, objective: Objective) -> None:
@@ -178,8 +179,9 @@ class Enclosure:
             ]
         )
         self._func = compile_intervals(key, self._build)
+        self._values = compile_intervals(key + "values", lambda: self._build(derivatives=False))
 
-    def _build(self) -> tuple[list[Any], list[Any]]:
+    def _build(self, derivatives: bool = True) -> tuple[list[Any], list[Any]]:
         import sympy as sp
 
         model, r = self.model, self.r
@@ -191,8 +193,10 @@ class Enclosure:
         if phi is None:
             raise ValueError(f"{objective.identity} has no closed form")
         f = phi.subs(dict(zip(model.spec.symbols, q, strict=True)), simultaneous=True)
-        outputs = [f, *(sp.diff(f, c) for c in coords)]
         joints = [q[j] for j in self.limited]
+        if not derivatives:
+            return [*target, *coords], [f, *joints]
+        outputs = [f, *(sp.diff(f, c) for c in coords)]
         outputs += joints
         outputs += [sp.diff(qj, c) for qj in joints for c in coords]
         return [*target, *coords], outputs
@@ -210,6 +214,16 @@ class Enclosure:
             "q": every[:, :, 1 + r : 1 + r + nl],
             "dq": every[:, :, 1 + r + nl :].reshape(2, b, nl, r),
         }
+
+    def at(self, target: np.ndarray, coords: np.ndarray) -> dict[str, Any]:
+        """Interval arrays (2, b, ...) of F and q_J at the points ``coords`` (b, r): the
+        values of :meth:`__call__` on point boxes, without the derivatives (cheaper)."""
+        b = len(coords)
+        args = [point(float(x)) for x in target]
+        args += [point(coords[:, i]) for i in range(self.r)]
+        out = [np.broadcast_to(finite_or_whole(it), (2, b)) for it in self._values(*args)]
+        every = np.stack(out, axis=-1)  # (2, b, 1 + l)
+        return {"f": every[:, :, 0], "q": every[:, :, 1:]}
 
 
 _ENCLOSURES: dict[tuple[type, str, str], Enclosure] = {}

@@ -43,6 +43,8 @@ Interval = np.ndarray
 
 _DIRECTIONS: dict[int, np.ndarray] = {}
 _SIGNS: dict[int, np.ndarray] = {}
+_ULPS: dict[int, np.ndarray] = {}
+_TINYS: dict[int, np.ndarray] = {}
 
 
 def _direction(ndim: int) -> np.ndarray:
@@ -51,6 +53,8 @@ def _direction(ndim: int) -> np.ndarray:
         shape = (2,) + (1,) * (ndim - 1)
         _DIRECTIONS[ndim] = np.array([-np.inf, np.inf]).reshape(shape)
         _SIGNS[ndim] = np.array([-1.0, 1.0]).reshape(shape)
+        _ULPS[ndim] = _SIGNS[ndim] * ULP
+        _TINYS[ndim] = _SIGNS[ndim] * TINY
     return _DIRECTIONS[ndim]
 
 
@@ -64,16 +68,22 @@ def _ulp(x: Interval) -> Interval:
     """``x`` moved outward by at least one unit in the last place: for +, -, x, / and sqrt,
     which IEEE 754 rounds correctly (within half a unit of the exact value).
 
-    x -+ (ULP |x| + TINY), ULP > 2^-52: |x| 2^-52 is at least one unit in the last place
-    of x, and the subtraction, itself rounded to nearest, cannot come back above x - ulp.
+    (x -+ ULP |x|) -+ TINY, ULP > 2^-52: |x| 2^-52 is at least one unit in the last place
+    of x, and the subtraction, itself rounded to nearest, cannot come back above x - ulp;
+    the second, also rounded to nearest, moves a result that underflowed to 0 outward and
+    cannot move any other one back inward.
     """
     _direction(x.ndim)
     out = np.abs(x)
-    out *= ULP
-    out += TINY
-    out *= _SIGNS[x.ndim]
+    out *= _ULPS[x.ndim]
     out += x
+    out += _TINYS[x.ndim]
     return out
+
+
+def _pair(lo: np.ndarray, hi: np.ndarray) -> Interval:
+    """The interval array of lower ends ``lo`` and upper ends ``hi`` (one shape)."""
+    return np.array((lo, hi))
 
 
 def point(x: Any) -> Interval:
@@ -95,9 +105,22 @@ def add(a: Interval, b: Interval) -> Interval:
     return _ulp(a + b)
 
 
+def sub(a: Interval, b: Interval) -> Interval:
+    """a - b."""
+    return _ulp(a - b[::-1])
+
+
+def neg(a: Interval) -> Interval:
+    """-a (exact)."""
+    return -a[::-1]
+
+
 def scale(k: float, a: Interval) -> Interval:
-    """k a for a float k."""
-    return _ulp(k * a) if k >= 0 else _ulp(k * a[::-1])
+    """k a for a float k; exact (no widening) for k = +-2^j, j >= 0, which can only
+    overflow to an infinite end (outward), never round."""
+    exact = k != 0 and math.frexp(abs(k))[0] == 0.5 and abs(k) >= 1.0
+    out = k * a if k >= 0 else k * a[::-1]
+    return out if exact else _ulp(out)
 
 
 def shift(k: float, a: Interval) -> Interval:
@@ -111,10 +134,9 @@ def mul(a: Interval, b: Interval) -> Interval:
     A product 0 x inf is NaN, and NaN propagates to the result's ends; the callers
     (:func:`finite_or_whole`) read a NaN end as unbounded.
     """
-    p1, p2, p3, p4 = a[0] * b[0], a[0] * b[1], a[1] * b[0], a[1] * b[1]
-    low = np.minimum(np.minimum(p1, p2), np.minimum(p3, p4))
-    high = np.maximum(np.maximum(p1, p2), np.maximum(p3, p4))
-    return _ulp(np.stack([low, high]))
+    p = a[:, None] * b[None]  # (2, 2, ...): a_i b_j
+    low, high = np.minimum(p[0], p[1]), np.maximum(p[0], p[1])
+    return _ulp(_pair(np.minimum(low[0], low[1]), np.maximum(high[0], high[1])))
 
 
 def finite_or_whole(a: Interval) -> Interval:
@@ -141,12 +163,12 @@ def power(a: Interval, exponent: float) -> Interval:
         if n % 2:
             with np.errstate(over="ignore"):
                 return widen(a**n)
-        holds_zero = (a[0] <= 0) & (a[1] >= 0)
+        # |a| = [max(0, a_lo, -a_hi), max(a_hi, -a_lo)], on which x^n is increasing
+        size = np.maximum(a, -a[::-1])
+        np.maximum(size[0], 0.0, out=size[0])
         with np.errstate(over="ignore"):
-            even = a * a if n == 2 else a**n
-        low = np.where(holds_zero, 0.0, np.min(even, axis=0))
-        out = np.stack([low, np.max(even, axis=0)])
-        return _ulp(out) if n == 2 else widen(out)
+            even = size * size if n == 2 else size**n
+        return _ulp(even) if n == 2 else widen(even)
     a = np.maximum(a, 0.0)
     if exponent == 0.5:
         return _ulp(np.sqrt(a))
@@ -154,7 +176,7 @@ def power(a: Interval, exponent: float) -> Interval:
         if exponent > 0:
             return widen(a**exponent)
         top = np.where(a[0] > 0, a[0] ** exponent, np.inf)
-        return widen(np.stack([a[1] ** exponent, top]))
+        return widen(_pair(a[1] ** exponent, top))
 
 
 def reciprocal(a: Interval) -> Interval:
@@ -169,24 +191,27 @@ def sin(a: Interval) -> Interval:
     """sin a: the end points' values, and +-1 where a maximum (pi/2 + 2 k pi) or a
     minimum (-pi/2 + 2 k pi) lies inside; [-1, 1] for a width of 2 pi or more."""
     lo, hi = a[0], a[1]
-    ends = np.sin(a)
-    low, high = np.min(ends, axis=0), np.max(ends, axis=0)
+    extrema = _EXTREMA.reshape((2,) + (1,) * lo.ndim)
     with np.errstate(invalid="ignore"):
-        # the first maximum at or after lo, and the first minimum at or after lo
-        k_max = np.ceil((lo - math.pi / 2) / (2 * math.pi))
-        k_min = np.ceil((lo + math.pi / 2) / (2 * math.pi))
-        slack = 1e-15 * (1 + np.abs(hi))
-        has_max = math.pi / 2 + 2 * math.pi * k_max <= hi + slack
-        has_min = -math.pi / 2 + 2 * math.pi * k_min <= hi + slack
-    wide = ~(hi - lo < 2 * math.pi)
-    high = np.where(has_max | wide, 1.0, high)
-    low = np.where(has_min | wide, -1.0, low)
-    return np.clip(widen(np.stack([low, high])), -1.0, 1.0)
+        ends = np.sin(a)
+        # the first maximum (row 0) and the first minimum (row 1) at or after lo
+        first = np.ceil((lo - extrema) * (1.0 / (2 * math.pi)))
+        first *= 2 * math.pi
+        first += extrema
+        inside = first <= hi + 1e-15 * (1 + np.abs(hi))
+        inside |= ~(hi - lo < 2 * math.pi)
+    high = np.where(inside[0], 1.0, np.maximum(ends[0], ends[1]))
+    low = np.where(inside[1], -1.0, np.minimum(ends[0], ends[1]))
+    return np.clip(widen(_pair(low, high)), -1.0, 1.0)
 
 
 def cos(a: Interval) -> Interval:
     """cos a = sin(a + pi/2), the shift enclosed."""
     return sin(shift(math.pi / 2, a))
+
+
+#: The maxima (pi/2 + 2 k pi) and minima (-pi/2 + 2 k pi) of sin.
+_EXTREMA = np.array([math.pi / 2, -math.pi / 2])
 
 
 def lower_of_linear(center: np.ndarray, grad: Interval, half: np.ndarray) -> np.ndarray:
@@ -203,38 +228,72 @@ def lower_of_linear(center: np.ndarray, grad: Interval, half: np.ndarray) -> np.
 
 
 # -- compiling sympy expressions ---------------------------------------------------------
-def _source(expr: Any, names: dict[Any, str]) -> str:
-    """Python source of ``expr`` in interval operations; symbols looked up in ``names``."""
-    import sympy as sp
+class _Writer:
+    """Python source of expressions in interval operations.
 
-    if expr in names:
-        return names[expr]
-    if expr.is_Number or expr in (sp.pi, sp.E):
-        value = float(expr)
-        return f"_iv.point({value!r})"
-    if isinstance(expr, sp.Add):
-        number = sum((float(a) for a in expr.args if a.is_Number), 0.0)
-        terms = [_source(a, names) for a in expr.args if not a.is_Number]
-        out = terms[0]
-        for term in terms[1:]:
-            out = f"_iv.add({out}, {term})"
-        return f"_iv.shift({number!r}, {out})" if number else out
-    if isinstance(expr, sp.Mul):
-        number = math.prod(float(a) for a in expr.args if a.is_Number)
-        factors = [_source(a, names) for a in expr.args if not a.is_Number]
-        out = factors[0]
-        for factor in factors[1:]:
-            out = f"_iv.mul({out}, {factor})"
-        return f"_iv.scale({number!r}, {out})" if number != 1.0 else out
-    if isinstance(expr, sp.Pow):
-        if not expr.exp.is_Rational:
-            raise ValueError(f"interval compilation: a non-rational exponent in {expr}")
-        return f"_iv.power({_source(expr.base, names)}, {float(expr.exp)!r})"
-    if isinstance(expr, sp.sin):
-        return f"_iv.sin({_source(expr.args[0], names)})"
-    if isinstance(expr, sp.cos):
-        return f"_iv.cos({_source(expr.args[0], names)})"
-    raise ValueError(f"interval compilation: unsupported {type(expr).__name__} in {expr}")
+    ``names``: the source name of each symbol (arguments, common subexpressions). A
+    subexpression free of the arguments (pi / 6, sqrt(3)) is computed once, when the
+    module loads (``prelude``), not at every call.
+    """
+
+    def __init__(self, names: dict[Any, str]) -> None:
+        self.names = dict(names)
+        self.constant: set[Any] = set()  # common subexpressions free of the arguments
+        self.prelude: list[str] = []
+        self._hoisted: dict[Any, str] = {}
+
+    def is_constant(self, expr: Any) -> bool:
+        return all(s in self.constant for s in expr.free_symbols)
+
+    def hoist(self, expr: Any) -> str:
+        """The module-level name of the constant ``expr``."""
+        if expr not in self._hoisted:
+            name = f"k{len(self._hoisted)}"
+            self.prelude.append(f"{name} = {self.source(expr, top=True)}")
+            self._hoisted[expr] = name
+        return self._hoisted[expr]
+
+    def source(self, expr: Any, top: bool = False) -> str:
+        """Python source of ``expr``; ``top``: do not hoist ``expr`` itself."""
+        import sympy as sp
+
+        if expr in self.names:
+            return self.names[expr]
+        if expr.is_Number or expr in (sp.pi, sp.E):
+            return f"_iv.point({float(expr)!r})"
+        if not top and self.is_constant(expr):
+            return self.hoist(expr)
+        if isinstance(expr, sp.Add):
+            number = sum((float(a) for a in expr.args if a.is_Number), 0.0)
+            plus, minus = [], []
+            for a in expr.args:
+                if not a.is_Number:
+                    negative = a.could_extract_minus_sign()
+                    (minus if negative else plus).append(self.source(-a if negative else a))
+            out = plus[0] if plus else f"_iv.neg({minus.pop(0)})"
+            for term in plus[1:]:
+                out = f"_iv.add({out}, {term})"
+            for term in minus:
+                out = f"_iv.sub({out}, {term})"
+            return f"_iv.shift({number!r}, {out})" if number else out
+        if isinstance(expr, sp.Mul):
+            number = math.prod(float(a) for a in expr.args if a.is_Number)
+            factors = [self.source(a) for a in expr.args if not a.is_Number]
+            out = factors[0]
+            for factor in factors[1:]:
+                out = f"_iv.mul({out}, {factor})"
+            if number == -1.0:
+                return f"_iv.neg({out})"
+            return f"_iv.scale({number!r}, {out})" if number != 1.0 else out
+        if isinstance(expr, sp.Pow):
+            if not expr.exp.is_Rational:
+                raise ValueError(f"interval compilation: a non-rational exponent in {expr}")
+            return f"_iv.power({self.source(expr.base)}, {float(expr.exp)!r})"
+        if isinstance(expr, sp.sin):
+            return f"_iv.sin({self.source(expr.args[0])})"
+        if isinstance(expr, sp.cos):
+            return f"_iv.cos({self.source(expr.args[0])})"
+        raise ValueError(f"interval compilation: unsupported {type(expr).__name__} in {expr}")
 
 
 def interval_source(arguments: Sequence[Any], outputs: Sequence[Any], name: str) -> str:
@@ -242,18 +301,25 @@ def interval_source(arguments: Sequence[Any], outputs: Sequence[Any], name: str)
     import sympy as sp
 
     symbols = list(arguments)
-    names = {s: f"a{i}" for i, s in enumerate(symbols)}
+    writer = _Writer({s: f"a{i}" for i, s in enumerate(symbols)})
     replacements, reduced = sp.cse(list(outputs), symbols=sp.numbered_symbols("_cse"))
-    lines = [f"def {name}({', '.join(names[s] for s in symbols)}):"]
+    body = []
     for i, (symbol, value) in enumerate(replacements):
-        lines.append(f"    t{i} = {_source(value, names)}")
-        names[symbol] = f"t{i}"
+        line = f"t{i} = {writer.source(value, top=True)}"
+        if writer.is_constant(value):
+            writer.prelude.append(line)
+            writer.constant.add(symbol)
+        else:
+            body.append(f"    {line}")
+        writer.names[symbol] = f"t{i}"
     outs = []
     for expr in reduced:
-        free = expr.free_symbols - set(names)
+        free = expr.free_symbols - set(writer.names)
         if free:
             raise ValueError(f"interval compilation: unknown symbols {sorted(map(str, free))}")
-        outs.append(_source(sp.sympify(expr), names))
+        outs.append(writer.source(sp.sympify(expr)))
+    lines = [*writer.prelude, f"def {name}({', '.join(f'a{i}' for i in range(len(symbols)))}):"]
+    lines += body
     lines.append(f"    return [{', '.join(outs)}]")
     return "\n".join(lines) + "\n"
 

@@ -70,8 +70,8 @@ from rrbench.problem import StepProblem
 
 #: Local solves per step at most (from the warm start and promising box centres).
 MAX_POLISH = 6
-#: Depth and split of the finer boxes around the last step's answer (see ``_nest``).
-NEST_LEVELS, NEST_SPLIT = 2, 8
+#: Depth and split of the finer boxes around the polished incumbent (see ``_nest``).
+NEST_LEVELS, NEST_SPLIT = 5, 4
 #: Limits within this of the incumbent's joint [m or rad] count as active for the multipliers.
 ACTIVE_TOL = 1e-7
 
@@ -100,7 +100,7 @@ class ReferenceCertified(Method):
     parameters = {
         "gap": 5e-9,
         "grid": 16,
-        "batch": 256,
+        "batch": 768,
         "max_rounds": 60,
         "max_boxes": 200000,
         "limit_tol": 1e-9,
@@ -210,7 +210,7 @@ class ReferenceCertified(Method):
         # along a trajectory the optimum moves little: the boxes around the last answer
         # start finer (nested NEST_LEVELS deep, NEST_SPLIT ways), so that few rounds refine
         if self._previous is not None:
-            box_lo, box_hi = self._nest(box_lo, box_hi, pending[0])
+            box_lo, box_hi = self._nest(box_lo, box_hi, pending[-1])
         lower, boxes, rounds = -math.inf, 0, 0
         floor = math.inf  # the lowest bound of a box dropped for its bound
         while rounds < int(self.params["max_rounds"]):
@@ -221,38 +221,44 @@ class ReferenceCertified(Method):
             half = np.maximum(centre - box_lo, box_hi - centre)
             extra = np.array(pending).reshape(-1, r)
             pending = []
+            # the boxes and the candidates (as point boxes) with derivatives; the centres
+            # without: the mean-value forms need F and q at the centre only
+            out = enc(target, np.concatenate([box_lo, extra]), np.concatenate([box_hi, extra]))
+            cen = enc.at(target, centre)
             points = np.concatenate([centre, extra])
-            out = enc(target, np.concatenate([box_lo, points]), np.concatenate([box_hi, points]))
-            f, df, q, dq = out["f"], out["df"], out["q"], out["dq"]
+            f_p = np.concatenate([cen["f"], out["f"][:, b:]], axis=1)
+            q_p = np.concatenate([cen["q"], out["q"][:, b:]], axis=1)
             # every point (centres, candidates) that satisfies the limits: upper bounds
-            p_ok = np.all((q[0, b:] >= low) & (q[1, b:] <= high), axis=-1)
-            p_val = np.where(p_ok & np.isfinite(f[1, b:]), f[1, b:], np.inf)
+            p_ok = np.all((q_p[0] >= low) & (q_p[1] <= high), axis=-1)
+            p_val = np.where(p_ok & np.isfinite(f_p[1]), f_p[1], np.inf)
             improved = False
             if p_val.size and p_val.min() < best["f"]:
                 i = int(np.argmin(p_val))
                 best["c"], best["f"] = points[i].copy(), float(p_val[i])
                 improved = True
                 # the multipliers of the incumbent's active limits (see _multipliers)
-                mu = self._multipliers(q[1, b + i], df[1, b + i], dq[1, b + i], low, high)
+                at = out if i >= b else enc(target, points[i : i + 1], points[i : i + 1])
+                row = i if i >= b else 0
+                mu = self._multipliers(q_p[1, i], at["df"][1, row], at["dq"][1, row], low, high)
             if improved and i < b:  # a box centre beat the incumbent: polish it
                 solved = polish(points[i])
                 if solved is not None:
                     pending.append(solved)
             # joints over each box: natural extension and mean-value form, intersected
-            q_c, dq_box = q[:, b : 2 * b], dq[:, :b]
-            reach = np.max(np.abs(dq_box), axis=0)
+            q_c, dq_box = cen["q"], out["dq"][:, :b]
+            wide = np.broadcast_to(half[:, None, :], dq_box.shape[1:])
             with np.errstate(invalid="ignore"):
-                spread = np.sum(reach * half[:, None, :], axis=-1)
-            q_lo = np.maximum(q[0, :b], q_c[0] - spread)
-            q_hi = np.minimum(q[1, :b], q_c[1] + spread)
+                # fmax / fmin: a NaN mean-value end (inf - inf) leaves the natural one
+                q_lo = np.fmax(out["q"][0, :b], lower_of_linear(q_c[0], dq_box, wide))
+                q_hi = np.fmin(out["q"][1, :b], -lower_of_linear(-q_c[1], dq_box, wide))
             possible = np.all((q_hi >= low) & (q_lo <= high), axis=-1)
             # lower bounds of F over each box
-            df_box, f_c = df[:, :b], f[:, b : 2 * b]
+            df_box, f_c = out["df"][:, :b], cen["f"]
             with np.errstate(invalid="ignore"):
-                bound = np.maximum(f[0, :b], lower_of_linear(f_c[0], df_box, half))
+                bound = np.fmax(out["f"][0, :b], lower_of_linear(f_c[0], df_box, half))
                 if np.any(mu != 0):
                     lag = self._lagrangian(f_c, df_box, q_c, dq_box, mu, low, high)
-                    bound = np.maximum(bound, lower_of_linear(lag[0][0], lag[1], half))
+                    bound = np.fmax(bound, lower_of_linear(lag[0][0], lag[1], half))
             bound = np.where(np.isnan(bound), -np.inf, bound)
             best_f = best["f"]
             tol = want * max(1.0, abs(best_f)) if math.isfinite(best_f) else 0.0
@@ -307,17 +313,17 @@ class ReferenceCertified(Method):
     def _nest(
         cls, box_lo: np.ndarray, box_hi: np.ndarray, at: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
-        """The partition with the box holding ``at`` split NEST_SPLIT ways per axis, the
-        sub-box holding it split again, NEST_LEVELS times: still a cover of the chart box."""
+        """The partition with the boxes near ``at`` (within their own width of it, on
+        every axis) split NEST_SPLIT ways per axis, the finer boxes near it split again,
+        NEST_LEVELS times: a mesh graded towards ``at``, still a cover of the chart box."""
         for _ in range(NEST_LEVELS):
-            holds = np.flatnonzero(np.all((box_lo <= at) & (at <= box_hi), axis=-1))
-            if not holds.size:
+            width = box_hi - box_lo
+            near = np.all((box_lo - width <= at) & (at <= box_hi + width), axis=-1)
+            if not near.any():
                 break
-            i = int(holds[-1])
-            fine_lo, fine_hi = cls._split(box_lo[i : i + 1], box_hi[i : i + 1], NEST_SPLIT)
-            keep = np.arange(len(box_lo)) != i
-            box_lo = np.concatenate([box_lo[keep], fine_lo])
-            box_hi = np.concatenate([box_hi[keep], fine_hi])
+            fine_lo, fine_hi = cls._split(box_lo[near], box_hi[near], NEST_SPLIT)
+            box_lo = np.concatenate([box_lo[~near], fine_lo])
+            box_hi = np.concatenate([box_hi[~near], fine_hi])
         return box_lo, box_hi
 
     @staticmethod
