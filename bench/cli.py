@@ -235,7 +235,7 @@ def _list(kind: str | None) -> int:
             if cls.description:
                 print(f"      {cls.description}")
             if cls.parameters:
-                params = ", ".join(f"{k}={format_value(v)}" for k, v in cls.parameters.items())
+                params = ", ".join(f"{k}={format_value(v)}" for k, v in cls.defaults().items())
                 print(f"      parameters: {params}")
         for name, reason in registry.broken.items():
             print(f"  {name}  (failed to load: {reason})")

@@ -60,7 +60,7 @@ from rrbench.core import Status
 from rrbench.errors import RRBenchError
 from rrbench.manipulator import Manipulator
 from rrbench.objectives import Objective
-from rrbench.params import Domain, Flag, Interval, Options
+from rrbench.params import Flag, Interval, Options, Param
 from rrbench.problem import INTEGRATORS, State, StepProblem, acceleration_bounds, build_step
 from rrbench.registry import Plugin, Registry
 from rrbench.trajectory import TaskTrajectory
@@ -155,43 +155,32 @@ class Method(Plugin):
     #: velocity or acceleration level: task-space feedback gain K [1/s] (closed-loop
     #: inverse kinematics at the velocity level) and projection of each integrated
     #: state onto the loop-closure manifold.
-    integrator_parameters: ClassVar[dict[str, object]] = {"feedback_gain": 0.0, "project": False}
+    integrator_parameters: ClassVar[dict[str, Param]] = {
+        "feedback_gain": Param(0.0, Interval(float, 0.0, 1e6)),
+        "project": Param(False, Flag()),
+    }
     #: Parameters added to every method that supports the acceleration level: the
     #: integration scheme (one of rrbench.problem.INTEGRATORS), the self-motion damping
     #: gain K_v [1/s] and the metric of its null-space projector ("inertia" or
     #: "identity"); see the module docstring.
-    acceleration_parameters: ClassVar[dict[str, object]] = {
-        "integrator": "explicit",
-        "null_damping": 0.0,
-        "null_metric": "inertia",
-    }
-
-    #: Domains of the shared parameters above.
-    integrator_domains: ClassVar[dict[str, Domain]] = {
-        "feedback_gain": Interval(float, 0.0, 1e6),
-        "project": Flag(),
-        "integrator": Options(INTEGRATORS),
-        "null_damping": Interval(float, 0.0, 1e6),
-        "null_metric": Options(("inertia", "identity")),
+    acceleration_parameters: ClassVar[dict[str, Param]] = {
+        "integrator": Param("explicit", Options(INTEGRATORS)),
+        "null_damping": Param(0.0, Interval(float, 0.0, 1e6)),
+        "null_metric": Param("inertia", Options(("inertia", "identity"))),
     }
 
     def __init_subclass__(cls, **kwargs: object) -> None:
         super().__init_subclass__(**kwargs)
         own = dict(cls.__dict__.get("parameters", {}))
-        domains = dict(cls.__dict__.get("domains", {}))
         levels = cls.__dict__.get("levels", ())
-        shared: dict[str, object] = {}
+        shared: dict[str, Param] = {}
         if any(level != "position" for level in levels):
             shared.update(Method.integrator_parameters)
         if "acceleration" in levels:
             shared.update(Method.acceleration_parameters)
-        for key, value in shared.items():
-            if key not in own:
-                own[key] = value
-                if key in Method.integrator_domains:
-                    domains.setdefault(key, Method.integrator_domains[key])
+        for key, declared in shared.items():
+            own.setdefault(key, declared)
         cls.parameters = own
-        cls.domains = domains
         _check_setup_signature(cls)
 
     def prepare(self, model: Manipulator, seed: int | np.random.Generator = 0) -> None:

@@ -16,7 +16,7 @@ import numpy as np
 from rrbench.core import LEVELS
 from rrbench.errors import ConfigError
 from rrbench.manipulator import Manipulator
-from rrbench.params import Interval
+from rrbench.params import Interval, Param
 from rrbench.registry import Plugin, Registry
 
 
@@ -181,8 +181,9 @@ class JointLimitDistance(Objective):
     description = "p-norm of normalised distance from mid-range, p = 6 (section 5.3)"
     levels = ("position",)
     units = "1"
-    parameters = {"p": 6.0}
-    domains = {"p": Interval(float, 1.0, 1e3)}
+    parameters = {
+        "p": Param(6.0, Interval(float, 1.0, 1e3)),
+    }
 
     def _scaled(self, model: Manipulator, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         finite = np.isfinite(model.lower) & np.isfinite(model.upper)
@@ -196,14 +197,14 @@ class JointLimitDistance(Objective):
         self, model: Manipulator, level: str, q: np.ndarray, qd: np.ndarray, u: np.ndarray
     ) -> np.ndarray:
         z, _ = self._scaled(model, u)
-        p = float(self.params["p"])
+        p = self.params["p"]
         return np.sum(np.abs(z) ** p, axis=-1) ** (1.0 / p)
 
     def gradient(
         self, model: Manipulator, level: str, q: np.ndarray, qd: np.ndarray, u: np.ndarray
     ) -> np.ndarray:
         z, width = self._scaled(model, u)
-        p = float(self.params["p"])
+        p = self.params["p"]
         norm = np.sum(np.abs(z) ** p, axis=-1, keepdims=True) ** (1.0 / p)
         with np.errstate(divide="ignore", invalid="ignore"):
             dz = np.where(norm > 0, np.sign(z) * (np.abs(z) / norm) ** (p - 1), 0.0)
@@ -214,7 +215,7 @@ class JointLimitDistance(Objective):
         (|z|^p is not a polynomial then)."""
         import sympy as sp
 
-        p = float(self.params["p"])
+        p = self.params["p"]
         if not (p.is_integer() and int(p) % 2 == 0):
             return None
         finite = np.isfinite(model.lower) & np.isfinite(model.upper)

@@ -7,8 +7,12 @@ plot label, so it has a canonical form
 (:func:`canonical_name`): only the parameters that differ from their defaults, in declaration order,
 with values written by :func:`format_value`.
 
-Supported parameter types (the type of the declared default decides): bool, int, float, str,
-tuple of those, and None (meaning "optional"; then "none", a float or a string is accepted).
+A plugin declares each parameter once, as a :class:`Param`: its default and its
+:class:`Domain` (``"ftol": Param(1e-9, TOLERANCE)``). The domain says which values are
+accepted and of what type a value is: raw strings are coerced to the default's type
+(bool, int, float, str, tuple of those), a value inside the domain is converted to the
+domain's type (:meth:`Domain.cast`, so that ``plugin.params["ftol"]`` is a float even when
+given as ``1``), and a value outside it is refused, naming the value and the domain.
 """
 
 from __future__ import annotations
@@ -177,43 +181,40 @@ def format_value(v: object) -> str:
     return str(v)
 
 
-def canonical_name(name: str, params: Mapping[str, object], defaults: Mapping[str, object]) -> str:
+def canonical_name(name: str, params: Mapping[str, object], parameters: Mapping[str, Param]) -> str:
     """The identity string of plugin ``name`` configured with ``params``.
 
-    Lists only the parameters whose value differs (``!=``) from the default, in the order of
-    ``defaults`` (declaration order), as ``key=format_value(value)`` joined by "," without
-    spaces: ``slsqp[ftol=1e-10,maxiter=50]``, or plain ``slsqp`` when none differ. Keys of
-    ``params`` absent from ``defaults`` raise ``ValueError`` (they would silently drop out of the
-    identity).
+    Lists only the parameters whose value differs (``!=``) from its declared default, in the
+    order of ``parameters`` (declaration order), as ``key=format_value(value)`` joined by ","
+    without spaces: ``slsqp[ftol=1e-10,maxiter=50]``, or plain ``slsqp`` when none differ.
+    Keys of ``params`` absent from ``parameters`` raise ``ValueError`` (they would silently
+    drop out of the identity).
     """
-    extra = [k for k in params if k not in defaults]
+    extra = [k for k in params if k not in parameters]
     if extra:
         raise ValueError(f"{name}: parameters {extra} are not declared")
     changed = [
         f"{k}={format_value(params[k])}"
-        for k, default in defaults.items()
-        if k in params and params[k] != default
+        for k, declared in parameters.items()
+        if k in params and params[k] != declared.default
     ]
     return f"{name}[{','.join(changed)}]" if changed else name
 
 
 def resolve_params(
-    kind: str,
-    name: str,
-    raw: Mapping[str, str],
-    defaults: Mapping[str, object],
-    domains: Mapping[str, Domain] | None = None,
+    kind: str, name: str, raw: Mapping[str, str], parameters: Mapping[str, Param]
 ) -> dict[str, object]:
-    """Full parameter dict of plugin ``name`` (a ``kind``, e.g. "method"): ``defaults`` updated
-    with the ``raw`` values converted by :func:`coerce`. An undeclared key ``k`` raises
-    ``ConfigError(key="name[k]", ...)`` listing the accepted keys; a bad value raises
-    :class:`ConfigError` with the same key form."""
-    resolved = dict(defaults)
+    """Full parameter dict of plugin ``name`` (a ``kind``, e.g. "method"): the declared
+    defaults updated with the ``raw`` values converted by :func:`coerce`. An undeclared key
+    ``k`` raises ``ConfigError(key="name[k]", ...)`` listing the accepted keys; a value that
+    does not parse raises :class:`ConfigError` with the same key form (the domains are
+    checked by :func:`typed_params`)."""
+    resolved = {k: declared.default for k, declared in parameters.items()}
     for k, text in raw.items():
         key = f"{name}[{k}]"
-        if k not in defaults:
-            raise ConfigError(key, f"unknown parameter '{k}' of {kind} '{name}'", list(defaults))
-        resolved[k] = coerce(key, text, defaults[k], (domains or {}).get(k))
+        if k not in parameters:
+            raise ConfigError(key, f"unknown parameter '{k}' of {kind} '{name}'", list(parameters))
+        resolved[k] = coerce(key, text, parameters[k].default, parameters[k].domain)
     return resolved
 
 
@@ -221,22 +222,29 @@ def resolve_params(
 
 
 class Domain:
-    """The values a parameter accepts; a plugin declares one per key in ``domains``.
+    """The values a parameter accepts; a plugin declares one per key, in its :class:`Param`.
 
-    The framework checks every configured value against it (:func:`check_params`),
+    The framework checks every configured value against it (:func:`typed_params`),
     once, when the plugin is created, and refuses a value outside it with a
     ConfigError naming the plugin, the key and the domain: a plugin writes no
-    checks of its own.
+    checks of its own, and no casts (:meth:`cast`).
     """
 
     #: The type raw strings are coerced to (the element type, for tuples).
     type: type = object
 
     def contains(self, value: object) -> bool:
+        """Whether ``value`` is accepted."""
         raise NotImplementedError
 
     def describe(self) -> str:
+        """The accepted values in words ("a finite number in (0, 1)"), for messages."""
         raise NotImplementedError
+
+    def cast(self, value: object) -> object:
+        """``value`` (already :meth:`contains`-checked) as the declared type: an int 1 given to
+        a float interval is 1.0, a numpy integer an int. The default returns it unchanged."""
+        return value
 
     def invalid(self) -> list[object]:
         """Values outside the domain, for the kit's checks that they are refused."""
@@ -287,6 +295,10 @@ class Interval(Domain):
         kind = "an integer" if self.type is int else "a number"
         kind = kind if self.infinite or self.type is int else "a finite number"
         return f"{kind} in {left}{low}, {high}{right}"
+
+    def cast(self, value: object) -> object:
+        """``int(value)`` or ``float(value)``, as ``type`` says."""
+        return self.type(value)
 
     def invalid(self) -> list[object]:
         out: list[object] = []
@@ -375,6 +387,10 @@ class TupleOf(Domain):
             size = f"a multiple of {self.multiple_of} "
         return f"a tuple of {size}elements, each {self.element.describe()}"
 
+    def cast(self, value: object) -> object:
+        """The tuple with each element cast by ``element``."""
+        return tuple(self.element.cast(v) for v in value)  # type: ignore[attr-defined]
+
     def invalid(self) -> list[object]:
         bad = self.element.invalid()
         return [tuple([bad[0]] * (self.length or self.multiple_of or 1))] if bad else []
@@ -388,29 +404,58 @@ def element_default(domain: Domain | None, default: tuple) -> object:
     return default[0] if default else ""
 
 
-def check_params(
+@dataclass(frozen=True)
+class Param:
+    """One declared parameter of a plugin: its ``default`` and its ``domain``.
+
+    ``parameters = {"ftol": Param(1e-9, TOLERANCE), "maxiter": Param(200, ITERATIONS)}``:
+    the registry refuses a plugin whose parameters are not all :class:`Param` (scikit-learn's
+    rule that the constraints' keys equal the parameters), or whose default lies outside
+    its domain.
+    """
+
+    default: object
+    domain: Domain
+
+
+def typed_params(
     name: str,
-    params: Mapping[str, object],
-    domains: Mapping[str, Domain],
+    values: Mapping[str, object],
+    parameters: Mapping[str, Param],
     ordered: tuple[tuple[str, str], ...] = (),
-) -> None:
-    """Refuse parameters outside their declared domains, or ``ordered`` pairs (a, b) with
-    ``a >= b``: ConfigError with key ``name[key]`` saying the domain and the value."""
-    for key, domain in domains.items():
-        if key in params and not domain.contains(params[key]):
+) -> dict[str, object]:
+    """The full parameters of plugin ``name``: the declared defaults updated with ``values``,
+    each checked against its domain and cast to its type (:meth:`Domain.cast`).
+
+    A value outside its domain, or an ``ordered`` pair (a, b) with ``a >= b``, raises
+    ConfigError with key ``name[key]`` saying the domain and the value, e.g.
+    ``config key 'slsqp[ftol]': slsqp's parameter ftol must be a finite number in (0, 1), got
+    -1.0``; an undeclared key ``ConfigError`` listing the declared ones.
+    """
+    for key in values:
+        if key not in parameters:
+            raise ConfigError(
+                f"{name}[{key}]", f"unknown parameter '{key}' of '{name}'", list(parameters)
+            )
+    out: dict[str, object] = {}
+    for key, declared in parameters.items():
+        value = values.get(key, declared.default)
+        domain = declared.domain
+        if not domain.contains(value):
             raise ConfigError(
                 f"{name}[{key}]",
-                f"{name}'s parameter {key} must be {domain.describe()}, "
-                f"got {format_value(params[key])}",
+                f"{name}'s parameter {key} must be {domain.describe()}, got {format_value(value)}",
                 domain.values if isinstance(domain, Options) else None,
             )
+        out[key] = domain.cast(value)
     for low, high in ordered:
-        if params[low] >= params[high]:  # type: ignore[operator]
+        if out[low] >= out[high]:  # type: ignore[operator]
             raise ConfigError(
                 f"{name}[{high}]",
-                f"{name}'s parameter {high} must exceed {low} ({format_value(params[low])}), "
-                f"got {format_value(params[high])}",
+                f"{name}'s parameter {high} must exceed {low} ({format_value(out[low])}), "
+                f"got {format_value(out[high])}",
             )
+    return out
 
 
 #: Common domains of the built-in plugins.

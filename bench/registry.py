@@ -16,10 +16,10 @@ import warnings
 from collections.abc import Iterable, Iterator
 from importlib.metadata import entry_points
 from types import ModuleType
-from typing import ClassVar, Generic, TypeVar
+from typing import Any, ClassVar, Generic, TypeVar
 
 from rrbench.errors import ConfigError, RRBenchError, UnknownPluginError
-from rrbench.params import Domain, canonical_name, check_params, parse_name, resolve_params
+from rrbench.params import Domain, Param, canonical_name, parse_name, resolve_params, typed_params
 
 _SUPPORTED_DEFAULTS = (bool, int, float, str, tuple, type(None))
 
@@ -28,36 +28,40 @@ class Plugin:
     """Base of every plugin. Class attributes declare what it is (a plugin file reads like a form):
 
     name: ClassVar[str] -- the registry name, e.g. "slsqp";
-    parameters: ClassVar[dict[str, object]] = {} -- defaults, in declaration order (which is the
-        order of the canonical name); their types (bool, int, float, str, tuple, None) decide how
-        raw strings are coerced;
+    parameters: ClassVar[dict[str, Param]] = {} -- each parameter once, as
+        ``Param(default, domain)`` (rrbench.params), in declaration order (which is the order
+        of the canonical name); the default's type (bool, int, float, str, tuple) decides how
+        raw strings are coerced, the domain (Interval, Options, Flag, Text, TupleOf) which
+        values are accepted and their type;
     description: ClassVar[str] = "" -- one line, for listings.
 
-    An instance holds its full, resolved parameters in ``self.params``.
+    An instance holds its full, resolved parameters in ``self.params``, each value checked
+    against its domain and of the domain's type (a float parameter is a float): a plugin
+    neither checks nor casts them.
     """
 
     name: ClassVar[str]
-    parameters: ClassVar[dict[str, object]] = {}
-    #: The domain of each parameter (rrbench.params: Interval, Options, Flag, Text, TupleOf),
-    #: checked by the framework when the plugin is created; tuples' element types come
-    #: from here. A parameter without one accepts any value of its default's type.
-    domains: ClassVar[dict[str, Domain]] = {}
+    parameters: ClassVar[dict[str, Param]] = {}
     #: Pairs (a, b) of parameters with a < b required (e.g. a stroke's lower and upper limit).
     ordered: ClassVar[tuple[tuple[str, str], ...]] = ()
     description: ClassVar[str] = ""
 
     def __init__(self, **params: object) -> None:
-        """Store ``parameters`` updated with ``params``; an undeclared key raises
-        :class:`ConfigError`."""
-        for key in params:
-            if key not in self.parameters:
-                raise ConfigError(
-                    f"{self.name}[{key}]",
-                    f"unknown parameter '{key}' of '{self.name}'",
-                    list(self.parameters),
-                )
-        self.params: dict[str, object] = {**self.parameters, **params}
-        check_params(self.name, self.params, self.domains, self.ordered)
+        """Store the declared defaults updated with ``params``, checked and typed
+        (:func:`~rrbench.params.typed_params`); an undeclared key or a value outside its
+        domain raises :class:`ConfigError`. A class whose declarations are not all
+        :class:`~rrbench.params.Param` (one written before domains were required, never
+        registered) gets the registry's one-line ``ValueError`` saying what to change."""
+        if hasattr(self, "domains") or not all(
+            isinstance(declared, Param) for declared in self.parameters.values()
+        ):
+            check_declarations(type(self))
+        self.params: dict[str, Any] = typed_params(self.name, params, self.parameters, self.ordered)
+
+    @classmethod
+    def defaults(cls) -> dict[str, object]:
+        """The declared default of each parameter, in declaration order."""
+        return {key: declared.default for key, declared in cls.parameters.items()}
 
     @property
     def identity(self) -> str:
@@ -103,17 +107,7 @@ class Registry(Generic[P]):
         name = getattr(cls, "name", None)
         if not isinstance(name, str) or parse_name(name) != (name, {}):
             raise ValueError(f"{cls.__qualname__}: invalid {self.kind} name {name!r}")
-        for key, default in cls.parameters.items():
-            if not key.isidentifier() or not isinstance(default, _SUPPORTED_DEFAULTS):
-                raise ValueError(f"{name}: unsupported parameter {key}={default!r}")
-        for key, domain in cls.domains.items():
-            if key not in cls.parameters:
-                raise ValueError(f"{name}: a domain for the undeclared parameter {key!r}")
-            if not domain.contains(cls.parameters[key]):
-                raise ValueError(
-                    f"{name}: the default {key}={cls.parameters[key]!r} is outside its domain "
-                    f"({domain.describe()})"
-                )
+        check_declarations(cls)
         if not self._discovered and not _inside(cls, self.package):
             # A plugin from outside the package (RRBENCH_PLUGIN_MODULES, a test, a script)
             # meets the built-ins first, so that a name clash is refused as it is for an
@@ -151,7 +145,7 @@ class Registry(Generic[P]):
         types of the declared defaults)."""
         name, raw = parse_name(spec)
         cls = self.get(name)
-        return cls(**resolve_params(self.kind, name, raw, cls.parameters, cls.domains))
+        return cls(**resolve_params(self.kind, name, raw, cls.parameters))
 
     def __iter__(self) -> Iterator[type[P]]:
         return (self._classes[name] for name in self.names())
@@ -219,6 +213,42 @@ class Registry(Generic[P]):
         warnings.warn(
             f"skipping {self.kind} plugin '{name}': {self.broken[name]}", RuntimeWarning, 3
         )
+
+
+def check_declarations(cls: type[Plugin]) -> None:
+    """Refuse (``ValueError``, one line saying what to change) a plugin whose parameters are
+    not each declared once as ``Param(default, domain)`` with the default inside its domain.
+
+    A plugin written before domains were required (bare defaults in ``parameters`` and
+    a separate ``domains`` dict) is told to merge the two; it does not run half-checked.
+    """
+    name = getattr(cls, "name", cls.__qualname__)
+    parameters = getattr(cls, "parameters", None)
+    if not isinstance(parameters, dict):
+        raise ValueError(f"{name}: `parameters` must be a dict of Param(default, domain)")
+    if hasattr(cls, "domains"):
+        raise ValueError(
+            f"{name}: the `domains` dict is no longer read: declare each parameter once, "
+            f'"key": Param(default, domain) (rrbench.params), and delete `domains`'
+        )
+    for key, declared in parameters.items():
+        if not isinstance(key, str) or not key.isidentifier():
+            raise ValueError(f"{name}: parameter name {key!r} is not an identifier")
+        if not isinstance(declared, Param):
+            raise ValueError(
+                f"{name}: parameter {key}={declared!r} has no domain: declare it as "
+                f'"{key}": Param({declared!r}, <domain>) (rrbench.params: Interval, Options, '
+                "Flag, Text, TupleOf)"
+            )
+        default, domain = declared.default, declared.domain
+        if not isinstance(default, _SUPPORTED_DEFAULTS):
+            raise ValueError(f"{name}: unsupported parameter {key}={default!r}")
+        if not isinstance(domain, Domain):
+            raise ValueError(f"{name}: the domain of {key} is {domain!r}, not a Domain")
+        if not domain.contains(default):
+            raise ValueError(
+                f"{name}: the default {key}={default!r} is outside its domain ({domain.describe()})"
+            )
 
 
 def _qualified(cls: type) -> str:

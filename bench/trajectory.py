@@ -26,7 +26,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from rrbench.errors import ConfigError
-from rrbench.params import DURATION, LENGTH, STEPS, Interval, TupleOf
+from rrbench.params import DURATION, LENGTH, STEPS, Interval, Param, TupleOf
 from rrbench.registry import Plugin, Registry
 
 if TYPE_CHECKING:
@@ -178,24 +178,16 @@ class TrajectoryGenerator(Plugin):
     def starts_anywhere(self) -> bool:
         """Whether the first point is given in absolute coordinates rather than being the
         manipulator's initial tip; the framework then assembles the start state there."""
-        return bool(self.params.get("start", ()))
+        return bool(self.params.get("start"))
 
     def _point(self, key: str, minimum: int = 2) -> tuple[float, ...]:
-        """The absolute point parameter ``key`` as a float tuple (empty when not given).
-
-        Stored back canonically (floats), so ``start=(4,6)`` and ``start=(4.0,6.0)`` have one
-        identity. At least ``minimum`` finite coordinates are required when given.
+        """The absolute point parameter ``key`` (empty when not given; its domain made it a
+        tuple of finite floats, so ``start=(4,6)`` and ``start=(4.0,6.0)`` have one identity).
+        At least ``minimum`` coordinates are required when given.
         """
-        value = self.params.get(key, ())
-        try:
-            point = tuple(float(v) for v in value)
-        except (TypeError, ValueError):
-            point = ()
-            ok = False
-        else:
-            ok = not point or (len(point) >= minimum and all(map(math.isfinite, point)))
-        self._check(key, ok, f"a tuple of at least {minimum} finite coordinates, like (4.0,6.0)")
-        self.params[key] = point
+        point = self.params.get(key, ())
+        ok = not point or len(point) >= minimum
+        self._check(key, ok, f"a tuple of at least {minimum} coordinates, like (4.0,6.0)")
         return point
 
     def _absolute(self, start: np.ndarray, point: tuple[float, ...]) -> np.ndarray:
@@ -216,13 +208,6 @@ class TrajectoryGenerator(Plugin):
                 f"{self.name}[{key}]", f"must be {requirement}, got {self.params[key]!r}"
             )
 
-    def _check_timing(self) -> None:
-        """Check the common parameters ``duration`` [s] (finite, > 0) and ``steps`` (int >= 2)."""
-        duration, steps = self.params["duration"], self.params["steps"]
-        self._check("duration", _finite(duration) and duration > 0, "a finite number > 0 [s]")
-        is_int = isinstance(steps, int) and not isinstance(steps, bool)
-        self._check("steps", is_int and steps >= 2, "an integer >= 2")
-
     def _start(self, start: np.ndarray) -> np.ndarray:
         """``start`` as a finite float vector of dimension >= 2 (the plane of the first two)."""
         start = np.asarray(start, dtype=float)
@@ -233,10 +218,6 @@ class TrajectoryGenerator(Plugin):
                 self.identity, f"needs a task space of dimension >= 2, got {start.size}"
             )
         return start
-
-
-def _finite(value: object) -> bool:
-    return isinstance(value, (int, float)) and math.isfinite(value)
 
 
 TRAJECTORIES: Registry[TrajectoryGenerator] = Registry(
@@ -259,21 +240,17 @@ class Line(TrajectoryGenerator):
 
     name = "line"
     description = "straight line to start + (dx, dy) (or to end), quintic rest-to-rest"
-    parameters = {"dx": -1.0, "dy": -0.5, "duration": 5.0, "steps": 200, "start": (), "end": ()}
-    domains = {
-        "dx": Interval(float, -1e3, 1e3),
-        "dy": Interval(float, -1e3, 1e3),
-        "duration": DURATION,
-        "steps": STEPS,
-        "start": TupleOf(Interval(float, -1e6, 1e6)),
-        "end": TupleOf(Interval(float, -1e6, 1e6)),
+    parameters = {
+        "dx": Param(-1.0, Interval(float, -1e3, 1e3)),
+        "dy": Param(-0.5, Interval(float, -1e3, 1e3)),
+        "duration": Param(5.0, DURATION),
+        "steps": Param(200, STEPS),
+        "start": Param((), TupleOf(Interval(float, -1e6, 1e6))),
+        "end": Param((), TupleOf(Interval(float, -1e6, 1e6))),
     }
 
     def __init__(self, **params: object) -> None:
         super().__init__(**params)
-        self._check_timing()
-        for key in ("dx", "dy"):
-            self._check(key, _finite(self.params[key]), "a finite number")
         self._point("start")
         self._point("end")
 
@@ -290,9 +267,7 @@ class Line(TrajectoryGenerator):
             dp = np.tile(d, (s.size, 1))
             return start + s[:, None] * d, dp, np.zeros_like(dp)
 
-        return path_trajectory(
-            self.identity, path, float(self.params["duration"]), int(self.params["steps"])
-        )
+        return path_trajectory(self.identity, path, self.params["duration"], self.params["steps"])
 
 
 @TRAJECTORIES.register
@@ -312,36 +287,23 @@ class Circle(TrajectoryGenerator):
     name = "circle"
     description = "circle through start in the first two task coordinates, quintic rest-to-rest"
     parameters = {
-        "radius": 0.5,
-        "sweep": 6.283185307179586,
-        "start_angle": 0.0,
-        "duration": 8.0,
-        "steps": 400,
-        "start": (),
-    }
-    domains = {
-        "radius": LENGTH,
-        "sweep": Interval(float, -1e3, 1e3),
-        "start_angle": Interval(float, -1e3, 1e3),
-        "duration": DURATION,
-        "steps": STEPS,
-        "start": TupleOf(Interval(float, -1e6, 1e6)),
+        "radius": Param(0.5, LENGTH),
+        "sweep": Param(6.283185307179586, Interval(float, -1e3, 1e3)),
+        "start_angle": Param(0.0, Interval(float, -1e3, 1e3)),
+        "duration": Param(8.0, DURATION),
+        "steps": Param(400, STEPS),
+        "start": Param((), TupleOf(Interval(float, -1e6, 1e6))),
     }
 
     def __init__(self, **params: object) -> None:
         super().__init__(**params)
-        self._check_timing()
-        radius = self.params["radius"]
-        self._check("radius", _finite(radius) and radius > 0, "a finite number > 0")
-        for key in ("sweep", "start_angle"):
-            self._check(key, _finite(self.params[key]), "a finite number [rad]")
         if "start" in self.parameters:
             self._point("start")
 
     def generate(self, start: np.ndarray) -> TaskTrajectory:
         """The circle through ``start`` (shape (m,), m >= 2), or through the absolute ``start``."""
         start = self._absolute(self._start(start), self.params.get("start", ()))
-        r, sweep, a0 = (float(self.params[k]) for k in ("radius", "sweep", "start_angle"))
+        r, sweep, a0 = (self.params[k] for k in ("radius", "sweep", "start_angle"))
         centre = start.copy()
         centre[:2] -= r * np.array([math.cos(a0), math.sin(a0)])
 
@@ -356,9 +318,7 @@ class Circle(TrajectoryGenerator):
             ddp[:, 0], ddp[:, 1] = -r * sweep**2 * cos, -r * sweep**2 * sin
             return p, dp, ddp
 
-        return path_trajectory(
-            self.identity, path, float(self.params["duration"]), int(self.params["steps"])
-        )
+        return path_trajectory(self.identity, path, self.params["duration"], self.params["steps"])
 
 
 @TRAJECTORIES.register
@@ -378,15 +338,14 @@ class ThesisTrajectory1(Circle):
     name = "thesis-trajectory-1"
     description = "stand-in for thesis trajectory 1: 3/4-pi arc of radius 1 m from (4.5775, 6.4999)"
     START = (4.5775, 6.4999)
+    #: The circle's parameters but ``start`` (the start point is fixed), other defaults.
     parameters = {
-        "radius": 1.0,
-        "sweep": -3.0 * math.pi / 4.0,
-        "start_angle": math.pi / 2.0,
-        "duration": 10.0,
-        "steps": 400,
+        "radius": Param(1.0, Circle.parameters["radius"].domain),
+        "sweep": Param(-3.0 * math.pi / 4.0, Circle.parameters["sweep"].domain),
+        "start_angle": Param(math.pi / 2.0, Circle.parameters["start_angle"].domain),
+        "duration": Param(10.0, DURATION),
+        "steps": Param(400, STEPS),
     }
-    #: The circle's domains, but for ``start``: the start point is fixed.
-    domains = {key: domain for key, domain in Circle.domains.items() if key != "start"}
 
     def generate(self, start: np.ndarray | None = None) -> TaskTrajectory:
         """The arc from the published tip point; ``start`` is ignored."""
@@ -411,12 +370,14 @@ class Waypoints(TrajectoryGenerator):
 
     name = "waypoints"
     description = "polyline through absolute way points, at rest at each, quintic per segment"
-    parameters = {"points": (), "duration": 5.0, "steps": 200}
-    domains = {"points": TupleOf(Interval(float, -1e6, 1e6)), "duration": DURATION, "steps": STEPS}
+    parameters = {
+        "points": Param((), TupleOf(Interval(float, -1e6, 1e6))),
+        "duration": Param(5.0, DURATION),
+        "steps": Param(200, STEPS),
+    }
 
     def __init__(self, **params: object) -> None:
         super().__init__(**params)
-        self._check_timing()
         points = self._point("points", minimum=4)
         self._check(
             "points",
@@ -434,7 +395,7 @@ class Waypoints(TrajectoryGenerator):
         """The polyline; ``start`` (the model's initial tip) only supplies the held coordinates."""
         start = self._start(start)
         corners = np.reshape(self.params["points"], (-1, 2))
-        duration, steps = float(self.params["duration"]), int(self.params["steps"])
+        duration, steps = self.params["duration"], self.params["steps"]
         lengths = np.linalg.norm(np.diff(corners, axis=0), axis=1)
         ends = duration * np.cumsum(lengths) / lengths.sum()
         begins = np.concatenate([[0.0], ends[:-1]])
@@ -467,15 +428,10 @@ class RandomTargets(TrajectoryGenerator):
 
     name = "random-targets"
     description = "n independent reachable targets, f(q) of uniform joint samples (IK protocol)"
-    parameters = {"n": 1000, "seed": 0}
-    domains = {"n": Interval(int, 1, 10**6), "seed": Interval(int, 0, 2**63 - 1)}
-
-    def __init__(self, **params: object) -> None:
-        super().__init__(**params)
-        for key, low in (("n", 2), ("seed", 0)):
-            value = self.params[key]
-            ok = isinstance(value, int) and not isinstance(value, bool) and value >= low
-            self._check(key, ok, f"an integer >= {low}")
+    parameters = {
+        "n": Param(1000, Interval(int, 2, 10**6)),
+        "seed": Param(0, Interval(int, 0, 2**63 - 1)),
+    }
 
     def generate(self, start: np.ndarray) -> TaskTrajectory:
         raise ConfigError(self.identity, "needs the model (its limits and kinematics), not a start")
@@ -486,8 +442,8 @@ class RandomTargets(TrajectoryGenerator):
             raise ConfigError(self.identity, f"{model.identity} is a closed chain")
         lower = np.where(np.isfinite(model.lower), model.lower, -math.pi)
         upper = np.where(np.isfinite(model.upper), model.upper, math.pi)
-        rng = np.random.default_rng(int(self.params["seed"]))
-        return rng.uniform(lower, upper, size=(int(self.params["n"]), model.n_joints))
+        rng = np.random.default_rng(self.params["seed"])
+        return rng.uniform(lower, upper, size=(self.params["n"], model.n_joints))
 
     def generate_for(self, model: Manipulator) -> TaskTrajectory:
         """x_i = f(q_i) of the samples, t_i = i [s], xd = xdd = 0, independent steps."""

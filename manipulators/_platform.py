@@ -34,7 +34,7 @@ class PlanarPlatform(Manipulator):
 
     def base_triangle(self) -> np.ndarray:
         """The base triangle's vertices [m], shape (3, 2), counter-clockwise."""
-        side = float(self.params["L"])
+        side = self.params["L"]
         return np.array([[0.0, 0.0], [side, 0.0], [side / 2, math.sqrt(3.0) / 2 * side]])
 
     def start_pose(self) -> np.ndarray:
@@ -61,7 +61,7 @@ class PlanarPlatform(Manipulator):
         """
         p = self.params
         alpha = symbols[-1]
-        mass = float(p["platform_mass"])
+        mass = p["platform_mass"]
         plate = Body("platform", mass, tuple(centre), mass * p["l3"] ** 2 / 4, alpha)
         edges = [
             Segment(f"platform{i + 1}{j + 1}", tuple(vertices[i]), tuple(vertices[j]))
@@ -74,7 +74,7 @@ class PlanarPlatform(Manipulator):
             task=(centre[0], centre[1], alpha),
             loop_closure=tuple(loop[0]) + tuple(loop[1]),
             bodies=(*bodies, plate),
-            gravity=(0.0, -float(p["g"])),
+            gravity=(0.0, -p["g"]),
             segments=(*segments, *edges),
         )
 

@@ -76,11 +76,10 @@ from typing import Any
 
 import numpy as np
 
-from rrbench.errors import ConfigError
 from rrbench.manipulator import GENERATED, MANIPULATORS, Manipulator
 from rrbench.manipulators.urdf import PinocchioDynamics
 from rrbench.model import Body, Joint, ManipulatorSpec, Segment
-from rrbench.params import GRAVITY, Text
+from rrbench.params import GRAVITY, Options, Param
 
 #: Modified DH parameters (a_{i-1} [m], d_i [m], alpha_{i-1} as a multiple of pi/2)
 #: of joints 1-7 and of the fixed flange frame, as Franka Emika publishes them.
@@ -160,21 +159,16 @@ class Panda7DOF(PinocchioDynamics, Manipulator):
 
     name = "panda-7dof"
     description = "Franka Emika Panda 7R arm (modified DH), flange position (m=3) or pose (m=6)"
-    parameters = {"task": "position", "g": 9.81}
-    domains = {"task": Text(), "g": GRAVITY}
+    parameters = {
+        "task": Param("position", Options(TASKS)),
+        "g": Param(9.81, GRAVITY),
+    }
 
     #: The initial configuration [rad]: the arm reaching forward in the x-z plane with
     #: q6 = q2 - q4, so that the flange frame is R_ref = Rot_x(pi) exactly; the flange
     #: is at (0.591, 0, 0.360) m, every joint at least 1.07 rad inside its limits, and
     #: q2 != 0 keeps the axes of joints 1 and 3 apart.
     INITIAL = (0.0, 0.2, 0.0, -2.0, 0.0, 2.2, 0.0)
-
-    def __init__(self, **params: object) -> None:
-        super().__init__(**params)
-        if self.params["task"] not in TASKS:
-            raise ConfigError(f"{self.name}[task]", f"unknown task {self.params['task']!r}", TASKS)
-        if not float(self.params["g"]) >= 0:
-            raise ConfigError(f"{self.name}[g]", f"must be >= 0, got {self.params['g']!r}")
 
     # -- geometry ------------------------------------------------------------------
     def dh_frames(self, q: list[Any]) -> tuple[list[list[Any]], list[Any]]:
@@ -265,7 +259,7 @@ class Panda7DOF(PinocchioDynamics, Manipulator):
             task_names=task_names,
             task=tuple(task),
             bodies=tuple(bodies),
-            gravity=(0.0, 0.0, -float(self.params["g"])),
+            gravity=(0.0, 0.0, -self.params["g"]),
             segments=segments,
         )
 
@@ -358,7 +352,7 @@ class Panda7DOF(PinocchioDynamics, Manipulator):
             )
         flange = pin.SE3(np.eye(3), np.array([FLANGE[0], 0.0, FLANGE[1]]))
         model.addFrame(pin.Frame("flange", parent, flange, pin.FrameType.OP_FRAME))
-        model.gravity.linear = np.array([0.0, 0.0, -float(self.params["g"])])
+        model.gravity.linear = np.array([0.0, 0.0, -self.params["g"]])
         return model
 
     @cached_property

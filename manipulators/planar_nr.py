@@ -35,7 +35,7 @@ import numpy as np
 from rrbench.errors import ConfigError
 from rrbench.manipulator import MANIPULATORS, Manipulator
 from rrbench.model import Body, Joint, ManipulatorSpec, Segment
-from rrbench.params import GRAVITY, LENGTH, MASS, POSITIVE, Flag, Interval
+from rrbench.params import GRAVITY, LENGTH, MASS, POSITIVE, Flag, Interval, Param
 
 #: Initial-configuration design: the arm bent into a circular arc whose chord
 #: (base to tip) is REACH_FRACTION of the full reach n l, pointing at TIP_DIRECTION.
@@ -50,35 +50,19 @@ class PlanarNR(Manipulator):
     name = "planar-nr"
     description = "planar serial arm of n revolute joints (tip task, redundancy n - 2)"
     parameters = {
-        "n": 3,
-        "link_length": 1.0,
-        "link_mass": 1.0,
-        "joint_limit": 2.6,
-        "g": 9.81,
-        "drive_limits": False,
-        "rate_limit": 3.0,
-        "accel_limit": 10.0,
-    }
-    domains = {
-        "n": Interval(int, 2, 10),
-        "link_length": LENGTH,
-        "link_mass": MASS,
-        "joint_limit": Interval(float, 0.0, None, closed="neither", infinite=True),
-        "g": GRAVITY,
-        "drive_limits": Flag(),
-        "rate_limit": POSITIVE,
-        "accel_limit": POSITIVE,
+        "n": Param(3, Interval(int, 2, 10)),
+        "link_length": Param(1.0, LENGTH),
+        "link_mass": Param(1.0, MASS),
+        "joint_limit": Param(2.6, Interval(float, 0.0, None, closed="neither", infinite=True)),
+        "g": Param(9.81, GRAVITY),
+        "drive_limits": Param(False, Flag()),
+        "rate_limit": Param(3.0, POSITIVE),
+        "accel_limit": Param(10.0, POSITIVE),
     }
 
     def __init__(self, **params: object) -> None:
         super().__init__(**params)
         n = self.params["n"]
-        if not (isinstance(n, int) and 2 <= n <= 10):
-            raise ConfigError(f"{self.name}[n]", f"must be an integer in 2..10, got {n!r}")
-        for key in ("link_length", "link_mass", "joint_limit", "rate_limit", "accel_limit"):
-            value = self.params[key]
-            if not (isinstance(value, (int, float)) and value > 0):
-                raise ConfigError(f"{self.name}[{key}]", f"must be a number > 0, got {value!r}")
         widest = float(np.max(np.abs(self.initial_configuration())))
         if not self.params["joint_limit"] > widest:
             raise ConfigError(
@@ -89,9 +73,9 @@ class PlanarNR(Manipulator):
     def describe(self) -> ManipulatorSpec:
         import sympy as sp
 
-        n = int(self.params["n"])
-        length, mass = float(self.params["link_length"]), float(self.params["link_mass"])
-        limit = float(self.params["joint_limit"])
+        n = self.params["n"]
+        length, mass = self.params["link_length"], self.params["link_mass"]
+        limit = self.params["joint_limit"]
         q = sp.symbols(f"q1:{n + 1}")
         phi = [sum(q[: i + 1]) for i in range(n)]  # absolute link angles
         points = [sp.Matrix([0, 0])]
@@ -117,18 +101,18 @@ class PlanarNR(Manipulator):
             task_names=("x", "y"),
             task=tuple(points[-1]),
             bodies=bodies,
-            gravity=(0.0, -float(self.params["g"])),
+            gravity=(0.0, -self.params["g"]),
             segments=segments,
         )
 
     def drive_limits(self) -> tuple[np.ndarray, np.ndarray]:
         """(v, a) on every joint when ``drive_limits`` is true; none otherwise."""
-        n = int(self.params["n"])
+        n = self.params["n"]
         if not self.params["drive_limits"]:
             return np.full(n, np.inf), np.full(n, np.inf)
         return (
-            np.full(n, float(self.params["rate_limit"])),
-            np.full(n, float(self.params["accel_limit"])),
+            np.full(n, self.params["rate_limit"]),
+            np.full(n, self.params["accel_limit"]),
         )
 
     def initial_bend(self) -> float:
@@ -140,7 +124,7 @@ class PlanarNR(Manipulator):
         monotonically from n l to 0, so bisection finds it (to the last bit: a model is
         made at every config check, and scipy.optimize would cost its import).
         """
-        n = int(self.params["n"])
+        n = self.params["n"]
 
         def excess(kappa: float) -> float:
             return math.sin(n * kappa / 2) / (n * math.sin(kappa / 2)) - REACH_FRACTION
@@ -163,7 +147,7 @@ class PlanarNR(Manipulator):
         l = 1 m: away from the stretched and folded (singular) configurations and
         from the joint limits.
         """
-        n = int(self.params["n"])
+        n = self.params["n"]
         kappa = self.initial_bend()
         q = np.full(n, kappa)
         q[0] = TIP_DIRECTION - (n - 1) * kappa / 2

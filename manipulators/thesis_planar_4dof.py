@@ -42,7 +42,7 @@ import numpy as np
 
 from rrbench.manipulator import MANIPULATORS, Manipulator
 from rrbench.model import Body, Joint, ManipulatorSpec, Segment
-from rrbench.params import GRAVITY, LENGTH, MASS, POSITIVE, Flag
+from rrbench.params import GRAVITY, LENGTH, MASS, POSITIVE, Flag, Param
 
 
 @MANIPULATORS.register
@@ -53,65 +53,36 @@ class ThesisPlanar4DOF(Manipulator):
     description = "4-DOF planar parallel manipulator of the thesis (point task, redundancy 2)"
     parameters = {
         # Chapter 9 dimensions [m]
-        "L1": 2.0,
-        "Lp": 2.0,
-        "LP1": 2.0,
-        "LC1": 1.5,
-        "LP2": 2.5,
-        "LC2": 2.0,
-        "LP3": 2.0,
-        "LC3": 1.5,
-        "a": 7.0,
-        "b": 1.0,
-        "c": 1.0,
-        "d": 7.0,
+        "L1": Param(2.0, LENGTH),
+        "Lp": Param(2.0, LENGTH),
+        "LP1": Param(2.0, LENGTH),
+        "LC1": Param(1.5, LENGTH),
+        "LP2": Param(2.5, LENGTH),
+        "LC2": Param(2.0, LENGTH),
+        "LP3": Param(2.0, LENGTH),
+        "LC3": Param(1.5, LENGTH),
+        "a": Param(7.0, LENGTH),
+        "b": Param(1.0, LENGTH),
+        "c": Param(1.0, LENGTH),
+        "d": Param(7.0, LENGTH),
         # (7.36), (7.37), (7.46): mass per length [kg/m], rod radius [m], plate thickness [m]
-        "mu": 1.0,
-        "rod_radius": 0.1,
-        "plate_thickness": 0.02,
-        "g": 9.8,
+        "mu": Param(1.0, MASS),
+        "rod_radius": Param(0.1, LENGTH),
+        "plate_thickness": Param(0.02, LENGTH),
+        "g": Param(9.8, GRAVITY),
         # (7.55)-(7.60) stroke limits [m]
-        "s1_min": 3.2,
-        "s1_max": 6.8,
-        "s2_min": 4.2,
-        "s2_max": 8.8,
-        "s3_min": 3.2,
-        "s3_max": 6.8,
+        "s1_min": Param(3.2, LENGTH),
+        "s1_max": Param(6.8, LENGTH),
+        "s2_min": Param(4.2, LENGTH),
+        "s2_max": Param(8.8, LENGTH),
+        "s3_min": Param(3.2, LENGTH),
+        "s3_max": Param(6.8, LENGTH),
         # drive limits (not in the thesis): see the module docstring
-        "drive_limits": False,
-        "rate_theta": 0.5,
-        "rate_s": 0.5,
-        "accel_theta": 1.0,
-        "accel_s": 1.0,
-    }
-    domains = {
-        "L1": LENGTH,
-        "Lp": LENGTH,
-        "LP1": LENGTH,
-        "LC1": LENGTH,
-        "LP2": LENGTH,
-        "LC2": LENGTH,
-        "LP3": LENGTH,
-        "LC3": LENGTH,
-        "a": LENGTH,
-        "b": LENGTH,
-        "c": LENGTH,
-        "d": LENGTH,
-        "rod_radius": LENGTH,
-        "plate_thickness": LENGTH,
-        "mu": MASS,
-        "g": GRAVITY,
-        "s1_min": LENGTH,
-        "s1_max": LENGTH,
-        "s2_min": LENGTH,
-        "s2_max": LENGTH,
-        "s3_min": LENGTH,
-        "s3_max": LENGTH,
-        "drive_limits": Flag(),
-        "rate_theta": POSITIVE,
-        "rate_s": POSITIVE,
-        "accel_theta": POSITIVE,
-        "accel_s": POSITIVE,
+        "drive_limits": Param(False, Flag()),
+        "rate_theta": Param(0.5, POSITIVE),
+        "rate_s": Param(0.5, POSITIVE),
+        "accel_theta": Param(1.0, POSITIVE),
+        "accel_s": Param(1.0, POSITIVE),
     }
     ordered = (("s1_min", "s1_max"), ("s2_min", "s2_max"), ("s3_min", "s3_max"))
 
@@ -121,15 +92,6 @@ class ThesisPlanar4DOF(Manipulator):
     #: theta3p, theta06, theta08); printed to four digits, they close the loops
     #: to about 2e-4. The platform angle is phi = theta + theta12 + theta3p = pi/12.
     PUBLISHED_INITIAL = (math.pi / 3, 4.8204, 5.3629, 3.3358, -0.0863, -0.6991, 1.8170, 0.1855)
-
-    def __init__(self, **params: object) -> None:
-        super().__init__(**params)
-        from rrbench.errors import ConfigError
-
-        for key in ("rate_theta", "rate_s", "accel_theta", "accel_s"):
-            value = self.params[key]
-            if not (isinstance(value, (int, float)) and value > 0):
-                raise ConfigError(f"{self.name}[{key}]", f"must be a number > 0, got {value!r}")
 
     def masses(self) -> dict[str, float]:
         """Link masses [kg], (7.38)-(7.48)."""

@@ -49,7 +49,7 @@ from rrbench.errors import ConfigError
 from rrbench.manipulator import MANIPULATORS
 from rrbench.manipulators._platform import PlanarPlatform, base_triangle_symbolic, planar_unit
 from rrbench.model import Body, Joint, ManipulatorSpec, Segment
-from rrbench.params import GRAVITY, LENGTH, MASS, Interval
+from rrbench.params import GRAVITY, LENGTH, MASS, Interval, Param
 
 
 @MANIPULATORS.register
@@ -59,26 +59,15 @@ class ThreePRRR(PlanarPlatform):
     name = "3-prrr"
     description = "planar 3-PRRR with triangle guides, thesis ch. 3 (pose task, redundancy 3)"
     parameters = {
-        "L": 4.0,
-        "l1": 0.8,
-        "l2": 0.8,
-        "l3": 0.5,
-        "slider_margin": 0.2,
-        "slider_mass": 1.0,
-        "mu": 1.0,
-        "platform_mass": 2.0,
-        "g": 9.81,
-    }
-    domains = {
-        "L": LENGTH,
-        "l1": LENGTH,
-        "l2": LENGTH,
-        "l3": LENGTH,
-        "slider_margin": Interval(float, 0.0, 1e3),
-        "slider_mass": MASS,
-        "mu": MASS,
-        "platform_mass": MASS,
-        "g": GRAVITY,
+        "L": Param(4.0, LENGTH),
+        "l1": Param(0.8, LENGTH),
+        "l2": Param(0.8, LENGTH),
+        "l3": Param(0.5, LENGTH),
+        "slider_margin": Param(0.2, Interval(float, 0.0, 1e3)),
+        "slider_mass": Param(1.0, MASS),
+        "mu": Param(1.0, MASS),
+        "platform_mass": Param(2.0, MASS),
+        "g": Param(9.81, GRAVITY),
     }
 
     def __init__(self, **params: object) -> None:
@@ -106,10 +95,10 @@ class ThreePRRR(PlanarPlatform):
         """Body masses [kg]."""
         p = self.params
         return {
-            "slider": float(p["slider_mass"]),
+            "slider": p["slider_mass"],
             "proximal": p["mu"] * p["l1"],
             "distal": p["mu"] * p["l2"],
-            "platform": float(p["platform_mass"]),
+            "platform": p["platform_mass"],
         }
 
     def describe(self) -> ManipulatorSpec:
@@ -150,11 +139,11 @@ class ThreePRRR(PlanarPlatform):
                 Segment(f"proximal{i + 1}", tuple(carriages[i]), tuple(elbows[i])),
                 Segment(f"distal{i + 1}", tuple(elbows[i]), tuple(ends[i])),
             ]
-        margin = float(p["slider_margin"])
+        margin = p["slider_margin"]
         joints: list[Joint] = []
         for i in range(3):
             joints += [
-                Joint(f"s{i + 1}", "prismatic", True, margin, float(p["L"]) - margin),
+                Joint(f"s{i + 1}", "prismatic", True, margin, p["L"] - margin),
                 Joint(f"theta{i + 1}", "revolute", True, 0.0, math.pi),
             ]
         joints += [Joint(f"phi{i + 1}", "revolute", False) for i in range(3)]

@@ -62,7 +62,7 @@ from rrbench.errors import ConfigError
 from rrbench.manipulator import MANIPULATORS
 from rrbench.manipulators._platform import PlanarPlatform, base_triangle_symbolic, planar_unit
 from rrbench.model import Body, Joint, ManipulatorSpec, Segment
-from rrbench.params import GRAVITY, LENGTH, MASS
+from rrbench.params import GRAVITY, LENGTH, MASS, Param
 
 #: The platform vertex angle beta of (5.12)-(5.14) [rad].
 BETA = math.pi / 6
@@ -75,28 +75,16 @@ class ThreeRPRR(PlanarPlatform):
     name = "3-rprr"
     description = "planar 3-RPRR parallel manipulator of thesis 5.2 (pose task, redundancy 3)"
     parameters = {
-        "L": 4.0,
-        "l2": 0.8,
-        "l3": 0.5,
-        "stroke_min": 0.8,
-        "stroke_max": 2.8,
-        "cylinder_length": 2.0,
-        "piston_length": 0.8,
-        "mu": 1.0,
-        "platform_mass": 2.0,
-        "g": 9.81,
-    }
-    domains = {
-        "L": LENGTH,
-        "l2": LENGTH,
-        "l3": LENGTH,
-        "stroke_min": LENGTH,
-        "stroke_max": LENGTH,
-        "cylinder_length": LENGTH,
-        "piston_length": LENGTH,
-        "mu": MASS,
-        "platform_mass": MASS,
-        "g": GRAVITY,
+        "L": Param(4.0, LENGTH),
+        "l2": Param(0.8, LENGTH),
+        "l3": Param(0.5, LENGTH),
+        "stroke_min": Param(0.8, LENGTH),
+        "stroke_max": Param(2.8, LENGTH),
+        "cylinder_length": Param(2.0, LENGTH),
+        "piston_length": Param(0.8, LENGTH),
+        "mu": Param(1.0, MASS),
+        "platform_mass": Param(2.0, MASS),
+        "g": Param(9.81, GRAVITY),
     }
     ordered = (("stroke_min", "stroke_max"),)
     criteria = ("det_A",)
@@ -155,7 +143,7 @@ class ThreeRPRR(PlanarPlatform):
             "cylinder": p["mu"] * p["cylinder_length"],
             "piston": p["mu"] * p["piston_length"],
             "link": p["mu"] * p["l2"],
-            "platform": float(p["platform_mass"]),
+            "platform": p["platform_mass"],
         }
 
     def describe(self) -> ManipulatorSpec:

@@ -67,6 +67,7 @@ import numpy as np
 from rrbench.errors import ConfigError
 from rrbench.manipulator import MANIPULATORS, Manipulator
 from rrbench.model import Joint, ManipulatorSpec
+from rrbench.params import GRAVITY, Interval, Options, Param, Text, TupleOf
 
 #: Robots of example-robot-data by name: the URDF under its ``robots/`` directory and
 #: the default task frame (the flange or tool frame of the arm).
@@ -530,12 +531,14 @@ class Urdf(PinocchioDynamics, Manipulator):
     name = "urdf"
     description = "a URDF arm (example-robot-data or a file) on Pinocchio, position or pose task"
     parameters = {
-        "robot": "panda",
-        "path": "",
-        "frame": "",
-        "task": "position",
-        "g": 9.81,
-        "q0": (),
+        "robot": Param("panda", Options(tuple(sorted(ROBOTS)))),
+        # a URDF file instead of the robot's, and its task frame (the robot's flange if "")
+        "path": Param("", Text()),
+        "frame": Param("", Text()),
+        "task": Param("position", Options(TASKS)),
+        "g": Param(9.81, GRAVITY),
+        # the initial configuration [rad or m] (the model's neutral one if empty)
+        "q0": Param((), TupleOf(Interval(float, -1e6, 1e6))),
     }
     #: Distributions it needs beyond rrbench's own dependencies (the robots extra).
     requirements: ClassVar[tuple[str, ...]] = ("pin", "example-robot-data")
@@ -544,40 +547,24 @@ class Urdf(PinocchioDynamics, Manipulator):
 
     def __init__(self, **params: object) -> None:
         super().__init__(**params)
-        robot, path, frame = (str(self.params[k]) for k in ("robot", "path", "frame"))
-        if self.params["task"] not in TASKS:
-            raise ConfigError("urdf[task]", f"unknown task {self.params['task']!r}", TASKS)
-        if not path and robot not in ROBOTS:
-            raise ConfigError("urdf[robot]", f"unknown robot {robot!r}", sorted(ROBOTS))
+        path, frame = self.params["path"], self.params["frame"]
         if path and not Path(path).is_file():
             raise ConfigError("urdf[path]", f"no URDF file {path!r}")
         if path and not frame:
             raise ConfigError("urdf[frame]", "a URDF given by path needs its task frame")
-        g = self.params["g"]
-        if not (isinstance(g, (int, float)) and math.isfinite(g) and g >= 0):
-            raise ConfigError("urdf[g]", f"must be a finite number >= 0, got {g!r}")
-        try:
-            q0 = tuple(float(v) for v in self.params["q0"])  # type: ignore[union-attr]
-        except (TypeError, ValueError):
-            q0 = (math.nan,)
-        if not all(map(math.isfinite, q0)):
-            raise ConfigError(
-                "urdf[q0]", f"must be joint values like (0.0,-0.8), got {self.params['q0']!r}"
-            )
-        self.params["q0"] = q0  # canonical floats: one identity for (0,1) and (0.0,1.0)
 
     # -- the model -----------------------------------------------------------------------------
     @property
     def urdf_path(self) -> Path:
         """The URDF file: ``path``, or the robot's in example-robot-data."""
         if self.params["path"]:
-            return Path(str(self.params["path"]))
-        return robots_root() / ROBOTS[str(self.params["robot"])][0]
+            return Path(self.params["path"])
+        return robots_root() / ROBOTS[self.params["robot"]][0]
 
     @property
     def frame_name(self) -> str:
         """The task frame: ``frame``, or the robot's flange."""
-        return str(self.params["frame"]) or ROBOTS[str(self.params["robot"])][1]
+        return self.params["frame"] or ROBOTS[self.params["robot"]][1]
 
     @cached_property
     def urdf_text(self) -> str:
@@ -603,7 +590,7 @@ class Urdf(PinocchioDynamics, Manipulator):
     def _loaded(self) -> tuple[PinocchioChain, list[Joint]]:
         """The chain and its joints, built on first use (Pinocchio is imported here)."""
         model, joints, frame = load_chain(self.urdf_text, self.frame_name, str(self.urdf_path))
-        model.gravity.linear = np.array([0.0, 0.0, -float(self.params["g"])])
+        model.gravity.linear = np.array([0.0, 0.0, -self.params["g"]])
         return PinocchioChain(model, frame), joints
 
     @cached_property
@@ -620,7 +607,7 @@ class Urdf(PinocchioDynamics, Manipulator):
             symbols=tuple(j.name for j in joints),
             task_names=names,
             task=(),
-            gravity=(0.0, 0.0, -float(self.params["g"])),
+            gravity=(0.0, 0.0, -self.params["g"]),
         )
 
     @property

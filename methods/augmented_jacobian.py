@@ -44,7 +44,7 @@ import numpy as np
 from rrbench.errors import ConfigError
 from rrbench.manipulator import Manipulator
 from rrbench.method import METHODS, Method, StepResult
-from rrbench.params import Interval, Text, TupleOf
+from rrbench.params import Interval, Options, Param, Text, TupleOf
 from rrbench.problem import StepProblem
 from rrbench.velocity_tools import (
     actuator_rows,
@@ -61,35 +61,16 @@ class AugmentedJacobian(Method):
     name = "augmented-jacobian"
     description = "augmented Jacobian [J; J_c] with joint-hold or mid-range additional tasks"
     levels = ("velocity",)
-    parameters = {
-        "tasks": "hold",
-        "joints": (),
-        "task_gain": 1.0,
-        "max_condition": 1e3,
-    }
-    domains = {
-        "tasks": Text(),
-        "joints": TupleOf(Text()),
-        "task_gain": Interval(float, 0.0, 1e6),
-        "max_condition": Interval(float, 1.0, 1e16),
-    }
     TASKS: ClassVar[tuple[str, ...]] = ("hold", "mid-range")
+    parameters = {
+        "tasks": Param("hold", Options(TASKS)),
+        "joints": Param((), TupleOf(Text())),
+        "task_gain": Param(1.0, Interval(float, 0.0, 1e6)),
+        "max_condition": Param(1e3, Interval(float, 1.0, 1e16, closed="right")),
+    }
 
     def __init__(self, **params: object) -> None:
         super().__init__(**params)
-        if self.params["tasks"] not in self.TASKS:
-            raise ConfigError(
-                f"{self.name}[tasks]", f"unknown tasks {self.params['tasks']!r}", self.TASKS
-            )
-        checks = (
-            ("task_gain", float(self.params["task_gain"]) >= 0.0, "a gain >= 0 [1/s]"),
-            ("max_condition", float(self.params["max_condition"]) > 1.0, "a number > 1"),
-        )
-        for key, ok, requirement in checks:
-            if not ok:
-                raise ConfigError(
-                    f"{self.name}[{key}]", f"must be {requirement}, got {self.params[key]!r}"
-                )
         self._joints: np.ndarray | None = None
         self._start: np.ndarray | None = None
 
@@ -107,7 +88,7 @@ class AugmentedJacobian(Method):
                 self.name, f"{model.name} has fewer actuators than task coordinates ({r})"
             )
         limited = set(finite_limits(model).tolist())
-        names = tuple(self.params["joints"])
+        names = self.params["joints"]
         if not names:
             if self.params["tasks"] == "hold":
                 chosen = list(model.active[:r])
@@ -147,7 +128,7 @@ class AugmentedJacobian(Method):
 
     def desired_task_rates(self, problem: StepProblem, joints: np.ndarray) -> np.ndarray:
         """zdot_d of the chosen joints: -K_z (q_j - q_j,start) or -K_z (q_j - q_cj)."""
-        gain = float(self.params["task_gain"])
+        gain = self.params["task_gain"]
         if self.params["tasks"] == "hold":
             if self._start is None:
                 self._start = problem.q[joints].copy()
@@ -176,7 +157,7 @@ class AugmentedJacobian(Method):
         )
         sigma = np.linalg.svd(scale[:, None] * augmented, compute_uv=False)
         condition = sigma[0] / sigma[-1] if sigma[-1] > 0.0 else np.inf
-        limit = float(self.params["max_condition"])
+        limit = self.params["max_condition"]
         if not condition <= limit:
             sigma_j = np.linalg.svd(scale[:m, None] * form.J, compute_uv=False)
             cond_j = sigma_j[0] / sigma_j[-1] if sigma_j[-1] > 0.0 else np.inf

@@ -74,11 +74,11 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from rrbench.chart import ChartGrid, revolute_mask
-from rrbench.errors import ConfigError
 from rrbench.manipulator import Manipulator
 from rrbench.method import METHODS, Method, StepResult
 from rrbench.methods.slsqp import SLSQP
 from rrbench.methods.slsqp_multistart import inside_limits, random_feasible_starts, unwrap_revolute
+from rrbench.params import ITERATIONS, TOLERANCE, Flag, Interval, Options, Param
 from rrbench.problem import StepProblem
 
 #: Relative objective difference under which the previous step's branch keeps the lead.
@@ -246,38 +246,31 @@ class BranchTracking(Method):
         "tracks every local optimum met by warm-started SLSQP; coarse chart scan for new basins"
     )
     levels = ("position",)
-    parameters = {
-        "scan": 48,
-        "seed_grid": 128,
-        "seeds": 6,
-        "branches": 6,
-        "ftol": 1e-10,
-        "maxiter": 200,
-        "constraint_tol": 1e-9,
-        "merge_tol": 1e-4,
-        "lazy": False,
-        "solver": "newton",
-        "penalty": 2.0,
-    }
-
     SOLVERS = ("newton", "slsqp")
-
-    def __init__(self, **params: object) -> None:
-        super().__init__(**params)
-        if self.params["solver"] not in self.SOLVERS:
-            raise ConfigError(
-                f"{self.name}[solver]", f"unknown solver {self.params['solver']!r}", self.SOLVERS
-            )
-        for key in ("scan", "seed_grid", "seeds", "branches"):
-            if self.params[key] < (3 if key in ("scan", "seed_grid") else 1):
-                raise ConfigError(f"{self.name}[{key}]", f"too small: {self.params[key]!r}")
+    parameters = {
+        # chart grids: points per axis of the coarse scan and of the re-seeding grid
+        "scan": Param(48, Interval(int, 3, 4096)),
+        "seed_grid": Param(128, Interval(int, 3, 4096)),
+        "seeds": Param(6, Interval(int, 1, 10**4)),
+        "branches": Param(6, Interval(int, 1, 10**4)),
+        # the local solves (the slsqp plugin's parameters)
+        "ftol": Param(1e-10, TOLERANCE),
+        "maxiter": Param(200, ITERATIONS),
+        "constraint_tol": Param(1e-9, TOLERANCE),
+        # max joint difference [m or rad] under which two branches are one
+        "merge_tol": Param(1e-4, Interval(float, 0.0, math.pi, closed="right")),
+        "lazy": Param(False, Flag()),
+        "solver": Param("newton", Options(SOLVERS)),
+        # the limit penalty's factor on max |d phi/dq| at the best branch
+        "penalty": Param(2.0, Interval(float, 0.0, 1e6)),
+    }
 
     def setup(self, model: Manipulator) -> None:
         super().setup(model)
         self._solver = SLSQP(
-            ftol=float(self.params["ftol"]),
-            maxiter=int(self.params["maxiter"]),
-            constraint_tol=float(self.params["constraint_tol"]),
+            ftol=self.params["ftol"],
+            maxiter=self.params["maxiter"],
+            constraint_tol=self.params["constraint_tol"],
         )
         # the tracked branches, the last answer first
         self._branches: list[Branch] = []
@@ -336,7 +329,7 @@ class BranchTracking(Method):
         return q
 
     def _is_new(self, model: Manipulator, q: np.ndarray, kept: list[np.ndarray]) -> bool:
-        tol = float(self.params["merge_tol"])
+        tol = self.params["merge_tol"]
         return all(joint_distance(model, q, other) > tol for other in kept)
 
     def _open(
@@ -371,7 +364,7 @@ class BranchTracking(Method):
         The bound multipliers of an optimum are of the size of the objective's gradient;
         ``penalty`` 0 (or no branch yet) masks the infeasible cells instead (M = inf).
         """
-        factor = float(self.params["penalty"])
+        factor = self.params["penalty"]
         if factor <= 0 or not fresh:
             return math.inf
         best = min(fresh, key=lambda b: b.value)
@@ -408,9 +401,9 @@ class BranchTracking(Method):
         if model.chart_names:
             if lost:
                 self._claimed = {}
-            grids = [(int(self.params["scan"]), False)]
+            grids = [(self.params["scan"], False)]
             if lost:
-                grids.append((int(self.params["seed_grid"]), True))
+                grids.append((self.params["seed_grid"], True))
             for points, reseed in grids:
                 known = [b.q for b in fresh + stale]
                 best = min((b.value for b in fresh), default=math.inf)
@@ -422,7 +415,7 @@ class BranchTracking(Method):
                         # that grid minimum is a known basin's: skip it for a while
                         self._claimed[tuple(cell)] = k
         elif lost:
-            count = int(self.params["seeds"])
+            count = self.params["seeds"]
             for start in random_feasible_starts(model, problem.target, count, self.rng, problem.u0):
                 new, its = self._open(problem, start, fresh)
                 iterations, solves, opened = iterations + its, solves + 1, opened + new
@@ -445,7 +438,7 @@ class BranchTracking(Method):
         answer = fresh[best]
         # the solved branches first, lowest first: a stale value is out of date
         others = [fresh[i] for i in order if i != best] + sorted(stale, key=lambda b: b.value)
-        self._branches = [answer, *others][: max(1, int(self.params["branches"]))]
+        self._branches = [answer, *others][: self.params["branches"]]
         message = (
             f"best of {len(fresh)} branches solved ({tracked} tracked, {len(stale)} left, "
             f"{opened} new{', re-seeded' if lost else ''}; {solves} solves); "
@@ -488,7 +481,7 @@ class BranchTracking(Method):
             known += [np.array(c) for c in self._claimed]
         below = best - TIE * max(1.0, abs(best))
         picked: list[tuple[np.ndarray, np.ndarray]] = []
-        limit = int(self.params["seeds"]) if reseed else len(cells)
+        limit = self.params["seeds"] if reseed else len(cells)
         for cell, floor in zip(cells, floors, strict=True):
             if len(picked) >= limit:
                 break

@@ -48,7 +48,7 @@ import numpy as np
 from rrbench.errors import ConfigError
 from rrbench.manipulator import Manipulator
 from rrbench.method import METHODS, Method, StepResult
-from rrbench.params import Flag, Interval, TupleOf
+from rrbench.params import Flag, Interval, Param, TupleOf
 from rrbench.problem import StepProblem
 from rrbench.velocity_tools import (
     actuator_rows,
@@ -67,27 +67,17 @@ class ConfigurationControl(Method):
     description = "Seraji's configuration control: joint-limit and obstacle part-time tasks"
     levels = ("velocity",)
     parameters = {
-        "we": 1.0,
-        "wv": 1e-4,
-        "w0": 100.0,
-        "tau": 0.1,
-        "one_sided": False,
-        "obstacles": (),
-        "wo": 100.0,
-    }
-    domains = {
-        "we": Interval(float, 0.0, 1e9),
-        "wv": Interval(float, 0.0, 1e9),
-        "w0": Interval(float, 0.0, 1e9),
-        "tau": Interval(float, 0.0, 0.5, closed="right"),
-        "one_sided": Flag(),
-        "obstacles": TupleOf(Interval(float, -1e3, 1e3), multiple_of=3),
-        "wo": Interval(float, 0.0, 1e9),
+        "we": Param(1.0, Interval(float, 0.0, 1e9)),
+        "wv": Param(1e-4, Interval(float, 0.0, 1e9)),
+        "w0": Param(100.0, Interval(float, 0.0, 1e9)),
+        "tau": Param(0.1, Interval(float, 0.0, 0.5, closed="right")),
+        "one_sided": Param(False, Flag()),
+        "obstacles": Param((), TupleOf(Interval(float, -1e3, 1e3), multiple_of=3)),
+        "wo": Param(100.0, Interval(float, 0.0, 1e9)),
     }
 
     def __init__(self, **params: object) -> None:
         super().__init__(**params)  # the framework checked the domains
-        self.params["obstacles"] = tuple(float(v) for v in self.params["obstacles"])
         self._obstacles: np.ndarray | None = None
 
     def setup(self, model: Manipulator) -> None:
@@ -119,15 +109,15 @@ class ConfigurationControl(Method):
         if (singular := non_finite_step(form)) is not None:
             return singular
         n_active = form.J.shape[1]
-        blocks = [np.sqrt(float(self.params["we"])) * form.J]
-        targets = [np.sqrt(float(self.params["we"])) * form.rhs]
+        blocks = [np.sqrt(self.params["we"]) * form.J]
+        targets = [np.sqrt(self.params["we"]) * form.rhs]
         notes = []
 
         limited = finite_limits(model)
-        w0 = float(self.params["w0"])
+        w0 = self.params["w0"]
         if limited.size and w0 > 0.0:
             lower, upper = model.lower[limited], model.upper[limited]
-            width = float(self.params["tau"]) * (upper - lower)
+            width = self.params["tau"] * (upper - lower)
             weight = cosine_buffer_weight(problem.q[limited], lower, upper, width, w0)
             if self.params["one_sided"]:
                 # Only joints whose last rate pointed at their nearer limit (Chan & Dubey).
@@ -144,7 +134,7 @@ class ConfigurationControl(Method):
                 targets.append(scale[:, 0] * rates)
                 notes.append("joint limits: " + ",".join(model.joint_names[i] for i in limited[on]))
 
-        wo = float(self.params["wo"])
+        wo = self.params["wo"]
         if self._obstacles.size and wo > 0.0:
             task = obstacle_rows(model, problem.q, self._obstacles)
             if task.active.any():
@@ -157,7 +147,7 @@ class ConfigurationControl(Method):
                 hit = sorted({model.segment_names[s] for s in task.segment[task.active]})
                 notes.append("obstacles: " + ",".join(hit))
 
-        wv = float(self.params["wv"])
+        wv = self.params["wv"]
         blocks.append(np.sqrt(wv) * np.eye(n_active))
         targets.append(np.zeros(n_active))
         stacked, desired = np.vstack(blocks), np.concatenate(targets)

@@ -28,7 +28,7 @@ from __future__ import annotations
 from typing import ClassVar
 
 from rrbench.method import METHODS, Method, StepResult
-from rrbench.params import Interval, Options
+from rrbench.params import Interval, Options, Param
 from rrbench.problem import StepProblem
 from rrbench.velocity_tools import damped_least_squares, manipulability, non_finite_step
 
@@ -40,12 +40,11 @@ class DampedLeastSquares(Method):
     name = "damped-least-squares"
     description = "damped least squares (J^T J + lambda^2 I)^-1 J^T xd, constant or adaptive"
     levels = ("velocity",)
-    parameters = {"damping": "constant", "lam": 0.05, "lam_max": 0.2, "w0": 0.1}
-    domains = {
-        "damping": Options(("constant", "adaptive")),
-        "lam": Interval(float, 0.0, 1e6),
-        "lam_max": Interval(float, 0.0, 1e6),
-        "w0": Interval(float, 0.0, 1e6),
+    parameters = {
+        "damping": Param("constant", Options(("constant", "adaptive"))),
+        "lam": Param(0.05, Interval(float, 0.0, 1e6)),
+        "lam_max": Param(0.2, Interval(float, 0.0, 1e6)),
+        "w0": Param(0.1, Interval(float, 0.0, 1e6)),
     }
     DAMPINGS: ClassVar[tuple[str, ...]] = ("constant", "adaptive")
 
@@ -55,8 +54,8 @@ class DampedLeastSquares(Method):
     def damping_squared(self, w: float) -> float:
         """lambda^2 for a step whose task Jacobian has manipulability ``w``."""
         if self.params["damping"] == "constant":
-            return float(self.params["lam"]) ** 2
-        w0, lam_max = float(self.params["w0"]), float(self.params["lam_max"])
+            return self.params["lam"] ** 2
+        w0, lam_max = self.params["w0"], self.params["lam_max"]
         if w >= w0:
             return 0.0
         return lam_max**2 * (1.0 - (w / w0) ** 2)

@@ -89,6 +89,7 @@ from rrbench.params import (
     TOLERANCE,
     Interval,
     Options,
+    Param,
 )
 from rrbench.problem import StepProblem
 
@@ -103,58 +104,34 @@ class HybridGA(Method):
     description = "thesis hybrid genetic algorithm: rank/roulette/average crossover + ALAG-LM"
     levels = ("position", "velocity", "acceleration")
     parameters = {
-        "population": 20,
-        "generations": 8,
-        "population_warm": 6,
-        "generations_warm": 2,
-        "q": 1.6,
-        "q0": 0.4,
-        "pc": 0.8,
-        "pm": 0.001,
-        "b": 3.0,
-        "elite": 1,
-        "maturer": "alag",
-        "penalty": 1.0,
-        "viol_tol": 1e-10,
-        "grad_tol": 1e-9,
-        "max_outer": 30,
-        "max_inner": 60,
-        "max_iterations": 120,
-        "optimum_tol": 1e-4,
-        "tie_tol": 1e-9,
-        "box_scale": 2.0,
-        "box_floor": 1.0,
-        "prismatic_halfwidth": 1.0,
-    }
-    domains = {
-        "population": Interval(int, 2, 10**5),
-        "generations": Interval(int, 0, 10**5),
-        "population_warm": Interval(int, 2, 10**5),
-        "generations_warm": Interval(int, 0, 10**5),
-        "q": Interval(float, 0.0, 1e3, closed="right"),
-        "q0": Interval(float, 0.0, 1e3),
-        "pc": PROBABILITY,
-        "pm": PROBABILITY,
-        "b": Interval(float, 0.0, 1e3),
-        "elite": Interval(int, 0, 10**5),
-        "maturer": Options(MATURERS),
-        "penalty": NON_NEGATIVE,
-        "viol_tol": TOLERANCE,
-        "grad_tol": TOLERANCE,
-        "max_outer": ITERATIONS,
-        "max_inner": ITERATIONS,
-        "max_iterations": ITERATIONS,
-        "optimum_tol": TOLERANCE,
-        "tie_tol": TOLERANCE,
-        "box_scale": POSITIVE,
-        "box_floor": NON_NEGATIVE,
-        "prismatic_halfwidth": POSITIVE,
+        "population": Param(20, Interval(int, 2, 10**5)),
+        "generations": Param(8, Interval(int, 0, 10**5)),
+        "population_warm": Param(6, Interval(int, 2, 10**5)),
+        "generations_warm": Param(2, Interval(int, 0, 10**5)),
+        "q": Param(1.6, Interval(float, 0.0, 1e3, closed="right")),
+        "q0": Param(0.4, Interval(float, 0.0, 1e3)),
+        "pc": Param(0.8, PROBABILITY),
+        "pm": Param(0.001, PROBABILITY),
+        "b": Param(3.0, Interval(float, 0.0, 1e3)),
+        "elite": Param(1, Interval(int, 0, 10**5)),
+        "maturer": Param("alag", Options(MATURERS)),
+        "penalty": Param(1.0, NON_NEGATIVE),
+        "viol_tol": Param(1e-10, TOLERANCE),
+        "grad_tol": Param(1e-9, TOLERANCE),
+        "max_outer": Param(30, ITERATIONS),
+        "max_inner": Param(60, ITERATIONS),
+        "max_iterations": Param(120, ITERATIONS),
+        "optimum_tol": Param(1e-4, TOLERANCE),
+        "tie_tol": Param(1e-9, TOLERANCE),
+        "box_scale": Param(2.0, POSITIVE),
+        "box_floor": Param(1.0, NON_NEGATIVE),
+        "prismatic_halfwidth": Param(1.0, POSITIVE),
     }
 
     def __init__(self, **params: object) -> None:
         super().__init__(**params)
         p = self.params  # the framework checked each domain; q >= q0 relates two of them
-        if not float(p["q"]) >= float(p["q0"]):
+        if not p["q"] >= p["q0"]:
             raise ConfigError(f"{self.name}[q]", "rank scaling needs q >= q0 >= 0 and q > 0")
         self.last_optima: list[tuple[float, np.ndarray]] = []
         self._carried: list[np.ndarray] = []
@@ -176,30 +153,30 @@ class HybridGA(Method):
         start_value = abs(float(problem.cost(u0)))
         scale = 1.0 / max(1.0, start_value) if np.isfinite(start_value) else 1.0
         program = _step_program(problem, scale)
-        viol_tol = float(p["viol_tol"]) * self.constraint_scale(problem)
+        viol_tol = p["viol_tol"] * self.constraint_scale(problem)
         first = not self._carried
-        size = int(p["population"] if first else p["population_warm"])
-        generations = int(p["generations"] if first else p["generations_warm"])
+        size = p["population"] if first else p["population_warm"]
+        generations = p["generations"] if first else p["generations_warm"]
         guesses = [box.wrap(u0)] + [box.wrap(u) for u in self._carried]
-        guesses = _distinct(np.array(guesses), box, float(p["optimum_tol"]))[: max(1, size)]
+        guesses = _distinct(np.array(guesses), box, p["optimum_tol"])[: max(1, size)]
         fill = size - len(guesses)
         raw = np.concatenate([guesses, box.sample(rng, fill)]) if fill > 0 else guesses
         size = len(raw)
 
-        met = _Optima(box, float(p["optimum_tol"]))
+        met = _Optima(box, p["optimum_tol"])
         iterations = 0
         pop = self._mature(program, raw, box, viol_tol)
         iterations += int(pop.iterations.sum())
         met.add(pop)
-        probabilities = rank_probabilities(size, float(p["q"]) / size, float(p["q0"]) / size)
-        elite = min(int(p["elite"]), size)
+        probabilities = rank_probabilities(size, p["q"] / size, p["q0"] / size)
+        elite = min(p["elite"], size)
         for t in range(generations):
             order = _fitness_order(pop)
             ranked = _take(pop, order)
             parents = roulette_select(probabilities, size, rng)
-            offspring, crossed = average_crossover(ranked.x[parents], float(p["pc"]), rng)
+            offspring, crossed = average_crossover(ranked.x[parents], p["pc"], rng)
             offspring, mutated = nonuniform_mutation(
-                offspring, box, t, generations, rng, pm=float(p["pm"]), b=float(p["b"])
+                offspring, box, t, generations, rng, pm=p["pm"], b=p["b"]
             )
             changed = crossed | mutated.any(axis=-1) | ~ranked.converged[parents]
             carried = _take(ranked, parents)
@@ -216,7 +193,7 @@ class HybridGA(Method):
                 met.add(fresh)
                 pop = _replace(pop, todo, _take(fresh, inverse))
 
-        best = _answer(pop, u0, box, float(p["tie_tol"]))
+        best = _answer(pop, u0, box, p["tie_tol"])
         answer = pop.x[best]
         if problem.level == "position":
             answer = box.wrap(answer)
@@ -255,10 +232,10 @@ class HybridGA(Method):
             revolute = np.array([j.kind == "revolute" for j in model.joints])
             unlimited = ~np.isfinite(lower) & ~np.isfinite(upper)
             periodic = revolute & unlimited
-            half = np.where(periodic, math.pi, float(self.params["prismatic_halfwidth"]))
+            half = np.where(periodic, math.pi, self.params["prismatic_halfwidth"])
         else:
             size = max(float(np.max(np.abs(_minimum_norm(problem)))), float(np.max(np.abs(u0))))
-            s = float(self.params["box_scale"]) * size + float(self.params["box_floor"])
+            s = self.params["box_scale"] * size + self.params["box_floor"]
             half = np.full(problem.n, s)
         centre = np.clip(u0, np.where(np.isfinite(lower), lower, -np.inf), upper)
         lo = np.where(np.isfinite(lower), lower, centre - half)
@@ -289,12 +266,12 @@ class HybridGA(Method):
             out = alag(
                 program,
                 raw,
-                penalty=float(p["penalty"]),
+                penalty=p["penalty"],
                 viol_tol=viol_tol,
-                grad_tol=float(p["grad_tol"]),
-                max_outer=int(p["max_outer"]),
-                max_inner=int(p["max_inner"]),
-                max_iterations=int(p["max_iterations"]),
+                grad_tol=p["grad_tol"],
+                max_outer=p["max_outer"],
+                max_inner=p["max_inner"],
+                max_iterations=p["max_iterations"],
             )
         if box.periodic.any():
             out.x = box.wrap(out.x)

@@ -52,7 +52,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from rrbench.method import METHODS, Method, StepResult
-from rrbench.params import ITERATIONS, TOLERANCE, Interval
+from rrbench.params import ITERATIONS, TOLERANCE, Interval, Param
 from rrbench.problem import StepProblem
 
 #: Re-pivot when the chosen m' x m' block's reciprocal condition number falls below this.
@@ -109,26 +109,18 @@ class LagrangePosition(Method):
     description = "Lagrange multiplier method, Z h = 0 with the kinematics (5.1)-(5.11), Newton"
     levels = ("position",)
     parameters = {
-        "tol": 1e-10,
-        "constraint_tol": 1e-10,
-        "max_iter": 30,
-        "stall_tol": 1e-6,
-        "max_step": 0.5,
-        "fd_step": 1e-6,
-    }
-    domains = {
-        "tol": TOLERANCE,
-        "constraint_tol": TOLERANCE,
-        "max_iter": ITERATIONS,
-        "stall_tol": Interval(float, 0.0, 1.0),
-        "max_step": Interval(float, 0.0, 1e3, closed="right"),
-        "fd_step": TOLERANCE,
+        "tol": Param(1e-10, TOLERANCE),
+        "constraint_tol": Param(1e-10, TOLERANCE),
+        "max_iter": Param(30, ITERATIONS),
+        "stall_tol": Param(1e-6, Interval(float, 0.0, 1.0)),
+        "max_step": Param(0.5, Interval(float, 0.0, 1e3, closed="right")),
+        "fd_step": Param(1e-6, TOLERANCE),
     }
 
     def step(self, problem: StepProblem) -> StepResult:
         n = problem.n
-        tol, ctol = float(self.params["tol"]), float(self.params["constraint_tol"])
-        max_step, stall = float(self.params["max_step"]), float(self.params["stall_tol"])
+        tol, ctol = self.params["tol"], self.params["constraint_tol"]
+        max_step, stall = self.params["max_step"], self.params["stall_tol"]
         q = self._restore(problem, np.array(problem.u0, dtype=float))
         pivot = choose_columns(problem.equality_jacobian(q))
         if pivot is None:
@@ -160,7 +152,7 @@ class LagrangePosition(Method):
         r = residual(q)
         iterations, failure, stalled = 0, "", False
         while not solved(r):
-            if iterations == int(self.params["max_iter"]):
+            if iterations == self.params["max_iter"]:
                 failure = "iteration limit"
                 break
             if not np.all(np.isfinite(r)):
@@ -212,7 +204,7 @@ class LagrangePosition(Method):
 
     def _restore(self, problem: StepProblem, q: np.ndarray) -> np.ndarray:
         """Minimum-norm Gauss-Newton corrections q <- q - J^+ F(q) (at most 4) onto F = 0."""
-        target = 0.01 * float(self.params["constraint_tol"])
+        target = 0.01 * self.params["constraint_tol"]
         for _ in range(4):
             f = problem.equality(q)
             if not np.all(np.isfinite(f)) or np.max(np.abs(f)) <= target:
@@ -223,7 +215,7 @@ class LagrangePosition(Method):
     def _newton_matrix(self, problem: StepProblem, q: np.ndarray, pivot: Pivot) -> np.ndarray:
         """[J; d(Z h)/dq], the second block by central differences in one batch."""
         n = problem.n
-        step = float(self.params["fd_step"]) * np.maximum(1.0, np.abs(q))
+        step = self.params["fd_step"] * np.maximum(1.0, np.abs(q))
         offsets = np.diag(step)
         points = np.concatenate([q + offsets, q - offsets])
         zh = projected_gradient(problem, points, pivot)

@@ -89,7 +89,7 @@ from scipy.linalg.lapack import dposv as _DPOSV
 
 from rrbench.manipulator import Manipulator
 from rrbench.method import METHODS, Method, StepResult
-from rrbench.params import NON_NEGATIVE, POSITIVE, Interval
+from rrbench.params import NON_NEGATIVE, POSITIVE, Interval, Param
 from rrbench.problem import StepProblem
 
 #: Initial lambda of a search (relative to max diag(J^T J)).
@@ -341,26 +341,15 @@ class LevenbergMarquardt(Method):
     #: Its ``timeout``, when > 0, is a wall-clock budget [s]: its scenarios then run alone.
     wall_clock_budget: ClassVar[str] = "timeout"
     parameters = {
-        "tolerance": 1e-9,
-        "timeout": 0.0,
-        "max_searches": 100,
-        "iterations": 30,
-        "batch": 1,
-        "damping": 1e-9,
-        "max_step": 1.0,
-        "refine": 50,
-        "optimality": 1e-6,
-    }
-    domains = {
-        "tolerance": POSITIVE,
-        "timeout": NON_NEGATIVE,
-        "max_searches": Interval(int, 1, None),
-        "iterations": Interval(int, 1, None),
-        "batch": Interval(int, 1, None),
-        "damping": NON_NEGATIVE,
-        "max_step": POSITIVE,
-        "refine": Interval(int, 0, None),
-        "optimality": POSITIVE,
+        "tolerance": Param(1e-9, POSITIVE),
+        "timeout": Param(0.0, NON_NEGATIVE),
+        "max_searches": Param(100, Interval(int, 1, None)),
+        "iterations": Param(30, Interval(int, 1, None)),
+        "batch": Param(1, Interval(int, 1, None)),
+        "damping": Param(1e-9, NON_NEGATIVE),
+        "max_step": Param(1.0, POSITIVE),
+        "refine": Param(50, Interval(int, 0, None)),
+        "optimality": Param(1e-6, POSITIVE),
     }
 
     # -- the search ---------------------------------------------------------------------------
@@ -369,10 +358,10 @@ class LevenbergMarquardt(Method):
         ``damping``, ``max_step`` [rad or m] and the ``iterations`` budget."""
         p = self.params
         return (
-            float(p["tolerance"]) ** 2,
-            float(p["damping"]),
-            float(p["max_step"]),
-            int(p["iterations"]),
+            p["tolerance"] ** 2,
+            p["damping"],
+            p["max_step"],
+            p["iterations"],
         )
 
     def _search(
@@ -491,10 +480,10 @@ class LevenbergMarquardt(Method):
         """
         model = problem.model
         lower, upper = model.lower, model.upper
-        tol = float(self.params["tolerance"])
-        optimality = float(self.params["optimality"])
-        max_step = float(self.params["max_step"])
-        budget = int(self.params["refine"])
+        tol = self.params["tolerance"]
+        optimality = self.params["optimality"]
+        max_step = self.params["max_step"]
+        budget = self.params["refine"]
         e, jac = residual.error(q), residual.jacobian(q)
         value = float(problem.cost(q))
         kept = 0
@@ -567,13 +556,13 @@ class LevenbergMarquardt(Method):
     def step(self, problem: StepProblem) -> StepResult:
         model = problem.model
         start = time.perf_counter()
-        budget = float(self.params["timeout"])
+        budget = self.params["timeout"]
         deadline = start + budget if budget > 0 else math.inf
         residual = Residual(model, problem.target, getattr(self, "_pose", None))
         q, converged, evaluations = self._search_one(residual, problem.u0.copy(), deadline)
         searches = 1
-        batch = int(self.params["batch"])
-        limit = int(self.params["max_searches"])
+        batch = self.params["batch"]
+        limit = self.params["max_searches"]
         while not converged and searches < limit and time.perf_counter() < deadline:
             count = min(batch, limit - searches)
             starts = uniform_starts(model, problem.u0, count, self.rng)
@@ -594,7 +583,7 @@ class LevenbergMarquardt(Method):
                 message=f"no solution in {searches} searches (residual {np.linalg.norm(e):.3g})",
             )
         message = f"solved in search {searches}"
-        if int(self.params["refine"]) > 0:
+        if self.params["refine"] > 0:
             q, converged, descent = self._refine(problem, residual, q, deadline)
             message += f"; self-motion: {descent}"
         return StepResult(q, converged=converged, iterations=evaluations, message=message)

@@ -55,7 +55,7 @@ from rrbench.methods._convex import (
     solve_box_qp,
     solved,
 )
-from rrbench.params import TOLERANCE, Options
+from rrbench.params import TOLERANCE, Options, Param
 from rrbench.problem import StepProblem
 
 
@@ -67,8 +67,10 @@ class LPAcceleration(Method):
     description = "total-power LP (7.108), (7.119)-(7.120) by cvxpy/Clarabel: exact reference"
     levels = ("acceleration",)
     references = {"acceleration": ("power",)}
-    parameters = {"dual_tol": 1e-7, "solver": "active-set"}
-    domains = {"dual_tol": TOLERANCE, "solver": Options(SOLVERS)}
+    parameters = {
+        "dual_tol": Param(1e-7, TOLERANCE),
+        "solver": Param("active-set", Options(SOLVERS)),
+    }
 
     def setup(self, model: Manipulator) -> None:
         """Build the parametrised LP and the tie-break QP once."""
@@ -111,7 +113,7 @@ class LPAcceleration(Method):
         self, polished: Polished, lower: np.ndarray, upper: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
         """The bounds with a multiplier above ``dual_tol`` held at their values (copies)."""
-        n, tol = len(lower), float(self.params["dual_tol"])
+        n, tol = len(lower), self.params["dual_tol"]
         binding = [
             i for i, mu in zip(polished.active, polished.multipliers, strict=True) if mu > tol
         ]
@@ -140,7 +142,7 @@ class LPAcceleration(Method):
                 np.zeros((n, n)), c / size, problem.A, problem.b, lower, upper, lp.u
             )
             vertex = polished.u
-            tol = float(self.params["dual_tol"])
+            tol = self.params["dual_tol"]
             if polished.certified:
                 note = f"LP vertex {describe_active(model, polished.active)} (KKT-certified)"
                 # the optimal face: the bounds with a positive multiplier stay at their bounds

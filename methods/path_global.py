@@ -62,7 +62,7 @@ from rrbench.manipulator import Manipulator
 from rrbench.method import METHODS, Method, StepResult
 from rrbench.methods.slsqp_multistart import unwrap_revolute
 from rrbench.objectives import Objective
-from rrbench.params import ITERATIONS, Interval
+from rrbench.params import ITERATIONS, Interval, Param
 from rrbench.problem import State, StepProblem
 from rrbench.trajectory import TaskTrajectory
 
@@ -837,11 +837,10 @@ class PathGlobal(Method):
         "position": ("potential", "joint-limit", "force-norm"),
         "velocity": ("kinetic",),
     }
-    parameters = {"grid": 64, "candidates": 4, "iterations": 60}
-    domains = {
-        "grid": Interval(int, 4, 4096),
-        "candidates": Interval(int, 1, 64),
-        "iterations": ITERATIONS,
+    parameters = {
+        "grid": Param(64, Interval(int, 4, 4096)),
+        "candidates": Param(4, Interval(int, 1, 64)),
+        "iterations": Param(60, ITERATIONS),
     }
 
     @classmethod
@@ -866,8 +865,8 @@ class PathGlobal(Method):
                 self.model,
                 trajectory,
                 state.q,
-                gain=float(self.params["feedback_gain"]),
-                iterations=int(self.params["iterations"]),
+                gain=self.params["feedback_gain"],
+                iterations=self.params["iterations"],
             )
             return
         self.planned = plan_position(
@@ -875,9 +874,9 @@ class PathGlobal(Method):
             trajectory,
             objective,
             state.q,
-            grid=int(self.params["grid"]),
-            candidates=int(self.params["candidates"]),
-            iterations=int(self.params["iterations"]),
+            grid=self.params["grid"],
+            candidates=self.params["candidates"],
+            iterations=self.params["iterations"],
         )
 
     def step(self, problem: StepProblem) -> StepResult:

@@ -40,7 +40,7 @@ from rrbench.errors import ConfigError
 from rrbench.manipulator import Manipulator
 from rrbench.method import METHODS, Method, StepResult
 from rrbench.methods._urdf_ik import has_orientation, missing_extra
-from rrbench.params import NON_NEGATIVE, POSITIVE, Text
+from rrbench.params import NON_NEGATIVE, POSITIVE, Param, Text
 from rrbench.problem import StepProblem
 
 
@@ -55,19 +55,11 @@ class PinkIK(Method):
     #: Distributions of the robots extra it needs (daqp: the default QP solver).
     requirements: ClassVar[tuple[str, ...]] = ("pin-pink", "qpsolvers", "daqp", "pin")
     parameters = {
-        "solver": "daqp",
-        "position_cost": 1.0,
-        "orientation_cost": 1.0,
-        "posture_cost": 1e-3,
-        "damping": 1e-12,
-    }
-    #: The frame task is the task: its cost must be > 0; the others may vanish.
-    domains = {
-        "solver": Text(),
-        "position_cost": POSITIVE,
-        "orientation_cost": NON_NEGATIVE,
-        "posture_cost": NON_NEGATIVE,
-        "damping": NON_NEGATIVE,
+        "solver": Param("daqp", Text()),
+        "position_cost": Param(1.0, POSITIVE),
+        "orientation_cost": Param(1.0, NON_NEGATIVE),
+        "posture_cost": Param(1e-3, NON_NEGATIVE),
+        "damping": Param(1e-12, NON_NEGATIVE),
     }
 
     def setup(self, model: Manipulator) -> None:
@@ -83,7 +75,7 @@ class PinkIK(Method):
             from pink.tasks import FrameTask, PostureTask
         except ImportError:
             raise missing_extra("pink", "pin-pink") from None
-        solver = str(self.params["solver"])
+        solver = self.params["solver"]
         if solver not in qpsolvers.available_solvers:
             raise ConfigError(
                 "pink[solver]",
@@ -98,11 +90,11 @@ class PinkIK(Method):
         self._configuration = pink.Configuration(pin_model, pin_model.createData(), q0)
         self._frame_task = FrameTask(
             frame,
-            position_cost=float(self.params["position_cost"]),
-            orientation_cost=float(self.params["orientation_cost"]) if self._pose else 0.0,
+            position_cost=self.params["position_cost"],
+            orientation_cost=self.params["orientation_cost"] if self._pose else 0.0,
             gain=1.0,
         )
-        self._posture_task = PostureTask(cost=float(self.params["posture_cost"]))
+        self._posture_task = PostureTask(cost=self.params["posture_cost"])
         self._posture_task.set_target(q0)
         self._solver = solver
 
@@ -127,7 +119,7 @@ class PinkIK(Method):
                 [self._frame_task, self._posture_task],
                 dt,
                 solver=self._solver,
-                damping=float(self.params["damping"]),
+                damping=self.params["damping"],
                 safety_break=True,
             )
         except PinkError as exc:  # no QP solution, or a state outside the limits

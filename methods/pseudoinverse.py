@@ -40,7 +40,7 @@ from typing import ClassVar
 import numpy as np
 
 from rrbench.method import METHODS, Method, StepResult
-from rrbench.params import Interval, Options
+from rrbench.params import Interval, Options, Param
 from rrbench.problem import StepProblem
 from rrbench.velocity_tools import (
     RCOND,
@@ -59,19 +59,18 @@ class PseudoInverse(Method):
     name = "pseudoinverse"
     description = "pseudo-inverse plus null-space gradient of a cost, qd = J# xd + (I - J# J) v"
     levels = ("velocity",)
-    parameters = {"cost": "joint-limit", "k": 1.0, "p": 6.0, "rcond": RCOND}
-    domains = {
-        "cost": Options(("objective", "joint-range", "joint-limit")),
-        "k": Interval(float, 0.0, 1e6),
-        "p": Interval(float, 1.0, 1e3),
-        "rcond": Interval(float, 0.0, 1.0, closed="left"),
+    parameters = {
+        "cost": Param("joint-limit", Options(("objective", "joint-range", "joint-limit"))),
+        "k": Param(1.0, Interval(float, 0.0, 1e6)),
+        "p": Param(6.0, Interval(float, 1.0, 1e3)),
+        "rcond": Param(RCOND, Interval(float, 0.0, 1.0, closed="left")),
     }
     COSTS: ClassVar[tuple[str, ...]] = ("objective", "joint-range", "joint-limit")
 
     def __init__(self, **params: object) -> None:
         super().__init__(**params)  # the framework checked the domains
-        self._k = float(self.params["k"])
-        self._rcond = float(self.params["rcond"])
+        self._k = self.params["k"]
+        self._rcond = self.params["rcond"]
 
     def cost_gradient(self, problem: StepProblem, rates: np.ndarray) -> np.ndarray:
         """d phi/du over all joints: of q for the joint-range costs, of qd for the objective."""
@@ -80,7 +79,7 @@ class PseudoInverse(Method):
             return problem.cost_gradient(rates)
         if cost == "joint-range":
             return joint_range_cost(problem.model, problem.q)[1]
-        return joint_limit_cost(problem.model, problem.q, float(self.params["p"]))[1]
+        return joint_limit_cost(problem.model, problem.q, self.params["p"])[1]
 
     def step(self, problem: StepProblem) -> StepResult:
         form = problem.active_form()

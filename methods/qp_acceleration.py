@@ -30,7 +30,7 @@ import numpy as np
 from rrbench.manipulator import Manipulator
 from rrbench.method import METHODS, Method, StepResult
 from rrbench.methods._convex import SOLVERS, BoxQP, solve_exact
-from rrbench.params import Interval, Options
+from rrbench.params import Interval, Options, Param
 from rrbench.problem import StepProblem
 
 
@@ -41,8 +41,10 @@ class QPAcceleration(Method):
     name = "qp-acceleration"
     description = "total power + epsilon ||qdd||^2 (7.108), (7.119)-(7.120): cvxpy/Clarabel QP"
     levels = ("acceleration",)
-    parameters = {"epsilon": 1.0, "solver": "active-set"}
-    domains = {"epsilon": Interval(float, 0.0, 1e6, closed="right"), "solver": Options(SOLVERS)}
+    parameters = {
+        "epsilon": Param(1.0, Interval(float, 0.0, 1e6, closed="right")),
+        "solver": Param("active-set", Options(SOLVERS)),
+    }
 
     def setup(self, model: Manipulator) -> None:
         """Build the parametrised QP once (epsilon's domain is checked by the framework)."""
@@ -50,7 +52,7 @@ class QPAcceleration(Method):
         self.qp = BoxQP.for_model(model, quadratic=True, linear=True)
 
     def step(self, problem: StepProblem) -> StepResult:
-        epsilon = float(self.params["epsilon"])
+        epsilon = self.params["epsilon"]
         c = problem.cost_gradient(problem.u0)
         hessian = 2.0 * epsilon * np.eye(problem.n)
-        return solve_exact(self.qp, problem, hessian, c, solver=str(self.params["solver"]))
+        return solve_exact(self.qp, problem, hessian, c, solver=self.params["solver"])

@@ -32,7 +32,7 @@ import numpy as np
 from rrbench.manipulator import Manipulator
 from rrbench.method import METHODS, Method, StepResult
 from rrbench.methods._convex import SOLVERS, BoxQP, solve_exact
-from rrbench.params import Options
+from rrbench.params import Options, Param
 from rrbench.problem import StepProblem
 
 
@@ -46,8 +46,9 @@ class QPForce(Method):
     )
     levels = ("acceleration",)
     references = {"acceleration": ("force-norm", "inertia-force-norm")}
-    parameters = {"solver": "active-set"}
-    domains = {"solver": Options(SOLVERS)}
+    parameters = {
+        "solver": Param("active-set", Options(SOLVERS)),
+    }
 
     def setup(self, model: Manipulator) -> None:
         """The fallback QP, built once (canonicalised only if it is ever needed)."""
@@ -71,4 +72,4 @@ class QPForce(Method):
                 message=f"objective {problem.objective.name!r} is linear (use lp-acceleration)",
             )
         hessian, linear = hessian / scale, linear / scale
-        return solve_exact(self.qp, problem, hessian, linear, solver=str(self.params["solver"]))
+        return solve_exact(self.qp, problem, hessian, linear, solver=self.params["solver"])

@@ -28,7 +28,7 @@ from __future__ import annotations
 from rrbench.manipulator import Manipulator
 from rrbench.method import METHODS, Method, StepResult
 from rrbench.methods._convex import SOLVERS, BoxQP, solve_exact
-from rrbench.params import Flag, Options
+from rrbench.params import Flag, Options, Param
 from rrbench.problem import StepProblem
 
 
@@ -40,8 +40,10 @@ class QPVelocity(Method):
     description = "kinetic-energy QP (7.66), (7.106)-(7.107), KKT-certified: exact reference"
     levels = ("velocity",)
     references = {"velocity": ("kinetic",)}
-    parameters = {"solver": "active-set", "polish": True}
-    domains = {"solver": Options(SOLVERS), "polish": Flag()}
+    parameters = {
+        "solver": Param("active-set", Options(SOLVERS)),
+        "polish": Param(True, Flag()),
+    }
 
     def setup(self, model: Manipulator) -> None:
         """Build the parametrised QP once (its canonicalisation happens at the first solve)."""
@@ -50,5 +52,5 @@ class QPVelocity(Method):
 
     def step(self, problem: StepProblem) -> StepResult:
         mass = problem.model.mass_matrix(problem.q)
-        polish, solver = bool(self.params["polish"]), str(self.params["solver"])
+        polish, solver = self.params["polish"], self.params["solver"]
         return solve_exact(self.qp, problem, mass, solver=solver, polish=polish)

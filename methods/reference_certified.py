@@ -65,7 +65,7 @@ from rrbench.manipulator import Manipulator
 from rrbench.method import METHODS, Method, StepResult
 from rrbench.methods.branch_tracking import newton_kkt
 from rrbench.objectives import OBJECTIVES
-from rrbench.params import TOLERANCE, Interval
+from rrbench.params import TOLERANCE, Interval, Param
 from rrbench.problem import StepProblem
 
 #: Local solves per step at most (from the warm start and promising box centres).
@@ -98,20 +98,12 @@ class ReferenceCertified(Method):
     levels = ("position",)
     references = {"position": ("potential", "joint-limit")}
     parameters = {
-        "gap": 5e-9,
-        "grid": 16,
-        "batch": 768,
-        "max_rounds": 60,
-        "max_boxes": 200000,
-        "limit_tol": 1e-9,
-    }
-    domains = {
-        "gap": TOLERANCE,
-        "grid": Interval(int, 1, 4096),
-        "batch": Interval(int, 4, 10**6),
-        "max_rounds": Interval(int, 1, 10**4),
-        "max_boxes": Interval(int, 1, 10**8),
-        "limit_tol": TOLERANCE,
+        "gap": Param(5e-9, TOLERANCE),
+        "grid": Param(16, Interval(int, 1, 4096)),
+        "batch": Param(768, Interval(int, 4, 10**6)),
+        "max_rounds": Param(60, Interval(int, 1, 10**4)),
+        "max_boxes": Param(200000, Interval(int, 1, 10**8)),
+        "limit_tol": Param(1e-9, TOLERANCE),
     }
 
     last_certificate: Certificate | None = None
@@ -150,7 +142,7 @@ class ReferenceCertified(Method):
 
         return StepResult(
             unwrap_revolute(model, q, problem.u0),
-            converged=cert.gap <= float(self.params["gap"]),
+            converged=cert.gap <= self.params["gap"],
             iterations=cert.rounds,
             evaluations=cert.boxes,
             message=(
@@ -171,14 +163,14 @@ class ReferenceCertified(Method):
         model = problem.model
         enc = enclosure_of(model, problem.objective)
         target = np.asarray(problem.target, dtype=float)
-        tol_lim = float(self.params["limit_tol"])
+        tol_lim = self.params["limit_tol"]
         low = np.asarray(problem.lower, dtype=float)[enc.limited] - tol_lim
         high = np.asarray(problem.upper, dtype=float)[enc.limited] + tol_lim
         periodic = np.array(periodic_axes(model))
         bounds = self._window(model, enc, problem, periodic)
         r = len(bounds)
-        want = float(self.params["gap"])
-        batch = int(self.params["batch"])
+        want = self.params["gap"]
+        batch = self.params["batch"]
 
         best: dict[str, Any] = {"c": None, "f": math.inf, "polished": 0}
         mu = np.zeros(len(enc.limited))
@@ -203,7 +195,7 @@ class ReferenceCertified(Method):
         if solved is not None:
             pending.append(solved)
 
-        n0 = int(self.params["grid"])
+        n0 = self.params["grid"]
         edges = [np.linspace(lo, hi, n0 + 1) for lo, hi in bounds]
         box_lo = np.stack(np.meshgrid(*[e[:-1] for e in edges], indexing="ij"), -1).reshape(-1, r)
         box_hi = np.stack(np.meshgrid(*[e[1:] for e in edges], indexing="ij"), -1).reshape(-1, r)
@@ -213,7 +205,7 @@ class ReferenceCertified(Method):
             box_lo, box_hi = self._nest(box_lo, box_hi, pending[-1])
         lower, boxes, rounds = -math.inf, 0, 0
         floor = math.inf  # the lowest bound of a box dropped for its bound
-        while rounds < int(self.params["max_rounds"]):
+        while rounds < self.params["max_rounds"]:
             rounds += 1
             b = len(box_lo)
             boxes += b
@@ -282,7 +274,7 @@ class ReferenceCertified(Method):
                     if solved is not None:
                         pending.append(solved)
                 split = int(np.clip(int((batch / kept) ** (1.0 / r)), 2, 64))
-                if kept * split**r > int(self.params["max_boxes"]):
+                if kept * split**r > self.params["max_boxes"]:
                     break
                 box_lo, box_hi = self._split(box_lo[keep], box_hi[keep], split)
             else:

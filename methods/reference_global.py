@@ -63,7 +63,7 @@ from rrbench.methods.slsqp_multistart import (
     random_feasible_starts,
     unwrap_revolute,
 )
-from rrbench.params import ITERATIONS, TOLERANCE, Interval
+from rrbench.params import ITERATIONS, TOLERANCE, Interval, Param
 from rrbench.problem import StepProblem
 
 
@@ -103,29 +103,21 @@ class ReferenceGlobal(Method):
         return bool(model.chart_names)
 
     parameters = {
-        "grid": 256,
-        "polish": 8,
-        "ftol": 1e-12,
-        "maxiter": 500,
-        "constraint_tol": 1e-9,
-        "fallback_starts": 200,
-    }
-    domains = {
-        "grid": Interval(int, 2, 10**5),
-        "polish": Interval(int, 0, 10**5),
-        "ftol": TOLERANCE,
-        "maxiter": ITERATIONS,
-        "constraint_tol": TOLERANCE,
-        "fallback_starts": Interval(int, 0, 10**6),
+        "grid": Param(256, Interval(int, 2, 10**5)),
+        "polish": Param(8, Interval(int, 0, 10**5)),
+        "ftol": Param(1e-12, TOLERANCE),
+        "maxiter": Param(500, ITERATIONS),
+        "constraint_tol": Param(1e-9, TOLERANCE),
+        "fallback_starts": Param(200, Interval(int, 0, 10**6)),
     }
 
     last_resolution: GridResolution | None = None
 
     def _slsqp(self) -> dict[str, object]:
         return {
-            "ftol": float(self.params["ftol"]),
-            "maxiter": int(self.params["maxiter"]),
-            "constraint_tol": float(self.params["constraint_tol"]),
+            "ftol": self.params["ftol"],
+            "maxiter": self.params["maxiter"],
+            "constraint_tol": self.params["constraint_tol"],
         }
 
     def step(self, problem: StepProblem) -> StepResult:
@@ -136,14 +128,14 @@ class ReferenceGlobal(Method):
     # -- charted models ------------------------------------------------------------
     def _grid_step(self, problem: StepProblem) -> StepResult:
         model = problem.model
-        grid = ChartGrid(problem, int(self.params["grid"]))
+        grid = ChartGrid(problem, self.params["grid"])
         axes, values = grid.axes, grid.values
         feasible = np.isfinite(values)
         if not feasible.any():
             return self._multistart_step(problem, "no feasible grid cell")
 
         cells, floors = grid.minima()
-        keep = max(1, int(self.params["polish"]))
+        keep = max(1, self.params["polish"])
         cells, floors = cells[:keep], floors[:keep]
         starts = np.array([grid.configuration(cell) for cell in cells])
         best_cell_value = float(values[tuple(cells[0])])
@@ -168,7 +160,7 @@ class ReferenceGlobal(Method):
             solution, value, origin = starts[0], best_cell_value, "best cell (polishing worse)"
         spacing = tuple(float(a[1] - a[0]) for a in axes)
         self.last_resolution = GridResolution(
-            points_per_axis=int(self.params["grid"]),
+            points_per_axis=self.params["grid"],
             spacing=spacing,
             feasible_cells=int(feasible.sum()),
             best_cell_value=best_cell_value,
@@ -198,7 +190,7 @@ class ReferenceGlobal(Method):
     # -- models without a chart ----------------------------------------------------
     def _multistart_step(self, problem: StepProblem, why: str) -> StepResult:
         model = problem.model
-        count = int(self.params["fallback_starts"])
+        count = self.params["fallback_starts"]
         starts = random_feasible_starts(model, problem.target, count, self.rng, problem.u0)
         self.last_resolution = None
         if not len(starts):

@@ -55,7 +55,7 @@ from rrbench.errors import ConfigError
 from rrbench.manipulator import Manipulator
 from rrbench.method import METHODS, Method, StepResult
 from rrbench.methods._urdf_ik import has_orientation, missing_extra
-from rrbench.params import NON_NEGATIVE, POSITIVE, Flag, Interval, Options
+from rrbench.params import NON_NEGATIVE, POSITIVE, Flag, Interval, Options, Param
 from rrbench.problem import StepProblem
 
 SOLVERS = ("LM", "GN", "NR")
@@ -134,26 +134,15 @@ class RoboticsToolboxIK(Method):
     #: Distributions of the robots extra it needs (a urdf model runs on Pinocchio).
     requirements: ClassVar[tuple[str, ...]] = ("roboticstoolbox-python", "pin")
     parameters = {
-        "solver": "LM",
-        "damping": "chan",
-        "k": 1.0,
-        "tolerance": 9.9e-7,
-        "iterations": 30,
-        "searches": 100,
-        "joint_limits": True,
-        "pinv": True,
-        "pinv_damping": 0.0,
-    }
-    domains = {
-        "solver": Options(SOLVERS),
-        "damping": Options(DAMPINGS),
-        "k": POSITIVE,
-        "tolerance": POSITIVE,
-        "iterations": Interval(int, 1, None),
-        "searches": Interval(int, 1, None),
-        "joint_limits": Flag(),
-        "pinv": Flag(),
-        "pinv_damping": NON_NEGATIVE,
+        "solver": Param("LM", Options(SOLVERS)),
+        "damping": Param("chan", Options(DAMPINGS)),
+        "k": Param(1.0, POSITIVE),
+        "tolerance": Param(9.9e-7, POSITIVE),
+        "iterations": Param(30, Interval(int, 1, None)),
+        "searches": Param(100, Interval(int, 1, None)),
+        "joint_limits": Param(True, Flag()),
+        "pinv": Param(True, Flag()),
+        "pinv_damping": Param(0.0, NON_NEGATIVE),
     }
 
     def setup(self, model: Manipulator) -> None:
@@ -187,20 +176,18 @@ class RoboticsToolboxIK(Method):
         self._mask = np.array([1.0, 1, 1, 1, 1, 1] if self._pose else [1.0, 1, 1, 0, 0, 0])
         p = self.params
         common = {
-            "ilimit": int(p["iterations"]),
-            "slimit": int(p["searches"]),
-            "tol": solver_tolerance(float(p["tolerance"])),
+            "ilimit": p["iterations"],
+            "slimit": p["searches"],
+            "tol": solver_tolerance(p["tolerance"]),
             "mask": self._mask,
-            "joint_limits": bool(p["joint_limits"]),
+            "joint_limits": p["joint_limits"],
         }
         if p["solver"] == "LM":
             self._solve = ets.ik_LM
-            self._options = dict(common, k=float(p["k"]), method=str(p["damping"]))
+            self._options = dict(common, k=p["k"], method=p["damping"])
         else:
             self._solve = ets.ik_GN if p["solver"] == "GN" else ets.ik_NR
-            self._options = dict(
-                common, pinv=bool(p["pinv"]), pinv_damping=float(p["pinv_damping"])
-            )
+            self._options = dict(common, pinv=p["pinv"], pinv_damping=p["pinv_damping"])
 
     def step(self, problem: StepProblem) -> StepResult:
         model = problem.model

@@ -31,7 +31,7 @@ import numpy as np
 from rrbench.errors import ConfigError
 from rrbench.manipulator import Manipulator
 from rrbench.method import METHODS, Method, StepResult
-from rrbench.params import ITERATIONS, POSITIVE, TOLERANCE, Text
+from rrbench.params import ITERATIONS, POSITIVE, TOLERANCE, Options, Param, Text
 from rrbench.problem import StepProblem
 
 SENSES = ("auto", "min", "max")
@@ -57,49 +57,32 @@ class SingularityAvoidance(Method):
     description = "local extremum of a model criterion (det A) under incremental limits (5.2)"
     levels = ("position",)
     parameters = {
-        "criterion": "det_A",
-        "max_rate": 1.0,
-        "sense": "auto",
-        "fd_step": 1e-6,
-        "ftol": 1e-10,
-        "maxiter": 200,
-        "constraint_tol": 1e-7,
-    }
-    domains = {
-        "criterion": Text(),
-        "max_rate": POSITIVE,
-        "sense": Text(),
-        "fd_step": TOLERANCE,
-        "ftol": TOLERANCE,
-        "maxiter": ITERATIONS,
-        "constraint_tol": TOLERANCE,
+        "criterion": Param("det_A", Text()),
+        "max_rate": Param(1.0, POSITIVE),
+        "sense": Param("auto", Options(SENSES)),
+        "fd_step": Param(1e-6, TOLERANCE),
+        "ftol": Param(1e-10, TOLERANCE),
+        "maxiter": Param(200, ITERATIONS),
+        "constraint_tol": Param(1e-7, TOLERANCE),
     }
 
     def setup(self, model: Manipulator) -> None:
         """Check the criterion and the sense; the sign of "auto" is fixed at the first step."""
         super().setup(model)
-        name = str(self.params["criterion"])
+        name = self.params["criterion"]
         if name not in model.criteria:
             raise ConfigError(
                 f"{self.name}[criterion]",
                 f"{model.name} has no criterion {name!r}",
                 model.criteria,
             )
-        if self.params["sense"] not in SENSES:
-            raise ConfigError(
-                f"{self.name}[sense]", f"unknown sense {self.params['sense']!r}", SENSES
-            )
-        if not float(self.params["max_rate"]) > 0:
-            raise ConfigError(
-                f"{self.name}[max_rate]", f"must be > 0 [m/s], got {self.params['max_rate']!r}"
-            )
-        self.sign: float | None = {"min": 1.0, "max": -1.0}.get(str(self.params["sense"]))
+        self.sign: float | None = {"min": 1.0, "max": -1.0}.get(self.params["sense"])
 
     def incremental_bounds(self, problem: StepProblem) -> tuple[np.ndarray, np.ndarray]:
         """Joint limits intersected with q_{k-1} -/+ v T on the active prismatic joints."""
         model = problem.model
         lower, upper = problem.lower.copy(), problem.upper.copy()
-        reach = float(self.params["max_rate"]) * problem.dt
+        reach = self.params["max_rate"] * problem.dt
         for i in model.active:
             if model.joints[i].kind == "prismatic":
                 lower[i] = max(lower[i], problem.q[i] - reach)
@@ -109,7 +92,7 @@ class SingularityAvoidance(Method):
     def step(self, problem: StepProblem) -> StepResult:
         from scipy.optimize import Bounds, minimize
 
-        model, name = problem.model, str(self.params["criterion"])
+        model, name = problem.model, self.params["criterion"]
         h_prev = float(model.criterion(name, problem.q))
         if getattr(self, "sign", None) is None:
             # det(A) < 0 at the start: minimise; > 0: maximise (section 5.2)
@@ -122,7 +105,7 @@ class SingularityAvoidance(Method):
             )
         u0 = np.clip(problem.u0, lower, upper)
         scale = sign / max(1.0, abs(h_prev))
-        fd_step = float(self.params["fd_step"])
+        fd_step = self.params["fd_step"]
         counter = {"values": 0}
 
         def cost(q: np.ndarray) -> float:
@@ -140,11 +123,11 @@ class SingularityAvoidance(Method):
             method="SLSQP",
             bounds=Bounds(lower, upper),
             constraints=[{"type": "eq", "fun": problem.equality, "jac": problem.equality_jacobian}],
-            options={"ftol": float(self.params["ftol"]), "maxiter": int(self.params["maxiter"])},
+            options={"ftol": self.params["ftol"], "maxiter": self.params["maxiter"]},
         )
         q = np.asarray(result.x, dtype=float)
         residual = float(np.max(np.abs(problem.equality(q)))) if q.size else 0.0
-        converged = bool(result.success) and residual <= float(self.params["constraint_tol"])
+        converged = bool(result.success) and residual <= self.params["constraint_tol"]
         sense = "minimised" if sign > 0 else "maximised"
         h = float(model.criterion(name, q))
         message = f"{name} {sense}: {h_prev:.6g} -> {h:.6g}; {result.message}"

@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from rrbench.method import METHODS, Method, StepResult
-from rrbench.params import ITERATIONS, TOLERANCE, Flag
+from rrbench.params import ITERATIONS, TOLERANCE, Flag, Param
 from rrbench.problem import StepProblem
 
 
@@ -24,12 +24,11 @@ class SLSQP(Method):
     name = "slsqp"
     description = "SciPy SLSQP on the level's constrained problem, warm-started"
     levels = ("position", "velocity", "acceleration")
-    parameters = {"ftol": 1e-9, "maxiter": 200, "constraint_tol": 1e-7, "scale_objective": True}
-    domains = {
-        "ftol": TOLERANCE,
-        "maxiter": ITERATIONS,
-        "constraint_tol": TOLERANCE,
-        "scale_objective": Flag(),
+    parameters = {
+        "ftol": Param(1e-9, TOLERANCE),
+        "maxiter": Param(200, ITERATIONS),
+        "constraint_tol": Param(1e-7, TOLERANCE),
+        "scale_objective": Param(True, Flag()),
     }
 
     def step(self, problem: StepProblem) -> StepResult:
@@ -54,11 +53,11 @@ class SLSQP(Method):
             method="SLSQP",
             bounds=bounds,
             constraints=[{"type": "eq", "fun": problem.equality, "jac": problem.equality_jacobian}],
-            options={"ftol": float(self.params["ftol"]), "maxiter": int(self.params["maxiter"])},
+            options={"ftol": self.params["ftol"], "maxiter": self.params["maxiter"]},
         )
         u = np.asarray(result.x, dtype=float)
         violation = float(np.max(np.abs(problem.equality(u)))) if u.size else 0.0
-        converged = bool(result.success) and violation <= float(self.params["constraint_tol"])
+        converged = bool(result.success) and violation <= self.params["constraint_tol"]
         message = str(result.message)
         if result.success and not converged:
             message = f"{message}; constraint residual {violation:.3g}"

@@ -36,7 +36,7 @@ import numpy as np
 
 from rrbench.manipulator import Manipulator
 from rrbench.method import METHODS, Method, StepResult
-from rrbench.params import ITERATIONS, TOLERANCE, Interval
+from rrbench.params import ITERATIONS, TOLERANCE, Interval, Param
 from rrbench.problem import StepProblem
 
 #: Rejection-sampling rounds of chart starts before giving up on the missing ones.
@@ -153,25 +153,24 @@ class SLSQPMultistart(Method):
     name = "slsqp-multistart"
     description = "SciPy SLSQP from N random feasible starts plus the warm start, best kept"
     levels = ("position",)
-    parameters = {"starts": 20, "ftol": 1e-9, "maxiter": 200, "constraint_tol": 1e-7}
-    domains = {
-        "starts": Interval(int, 0, 10**5),
-        "ftol": TOLERANCE,
-        "maxiter": ITERATIONS,
-        "constraint_tol": TOLERANCE,
+    parameters = {
+        "starts": Param(20, Interval(int, 0, 10**5)),
+        "ftol": Param(1e-9, TOLERANCE),
+        "maxiter": Param(200, ITERATIONS),
+        "constraint_tol": Param(1e-7, TOLERANCE),
     }
 
     def step(self, problem: StepProblem) -> StepResult:
         model = problem.model
-        count = int(self.params["starts"])
+        count = self.params["starts"]
         random = random_feasible_starts(model, problem.target, count, self.rng, problem.u0)
         starts = np.concatenate([problem.u0[None, :], random])
         results, values = local_solves(
             problem,
             starts,
-            ftol=float(self.params["ftol"]),
-            maxiter=int(self.params["maxiter"]),
-            constraint_tol=float(self.params["constraint_tol"]),
+            ftol=self.params["ftol"],
+            maxiter=self.params["maxiter"],
+            constraint_tol=self.params["constraint_tol"],
         )
         iterations = sum(r.iterations for r in results)
         evaluations = sum(r.evaluations for r in results)

@@ -54,7 +54,7 @@ from rrbench.errors import ConfigError
 from rrbench.manipulator import Manipulator
 from rrbench.method import METHODS, Method, StepResult
 from rrbench.methods._urdf_ik import has_orientation, missing_extra
-from rrbench.params import POSITIVE, Interval, Options
+from rrbench.params import POSITIVE, Interval, Options, Param
 from rrbench.problem import StepProblem
 
 SOLVE_TYPES = ("Speed", "Distance", "Manip1", "Manip2")
@@ -163,16 +163,10 @@ class TracIK(Method):
     #: Its ``timeout`` is a wall-clock budget [s]: its scenarios run alone (rrbench.run.runner).
     wall_clock_budget: ClassVar[str] = "timeout"
     parameters = {
-        "solve_type": "Speed",
-        "timeout": 0.005,
-        "tolerance": 1e-5,
-        "orientation_tries": 8,
-    }
-    domains = {
-        "solve_type": Options(SOLVE_TYPES),
-        "timeout": POSITIVE,
-        "tolerance": POSITIVE,
-        "orientation_tries": Interval(int, 0, None),
+        "solve_type": Param("Speed", Options(SOLVE_TYPES)),
+        "timeout": Param(0.005, POSITIVE),
+        "tolerance": Param(1e-5, POSITIVE),
+        "orientation_tries": Param(8, Interval(int, 0, None)),
     }
 
     def setup(self, model: Manipulator) -> None:
@@ -192,14 +186,14 @@ class TracIK(Method):
                 f"TRAC-IK's chain {base} -> {tip} has joints {names}, "
                 f"the model {list(model.joint_names)}",
             )
-        solve_type = getattr(pytracik.SolveType, str(self.params["solve_type"]))
+        solve_type = getattr(pytracik.SolveType, self.params["solve_type"])
         with captured_stdout() as printed:
             solver = pytracik.TRAC_IK(
                 base,
                 tip,
                 urdf,
-                float(self.params["timeout"]),
-                float(self.params["tolerance"]),
+                self.params["timeout"],
+                self.params["tolerance"],
                 solve_type,
             )
             count = pytracik.get_num_joints(solver)
@@ -236,7 +230,7 @@ class TracIK(Method):
             # orientations reached at random configurations
             position = np.asarray(problem.target, dtype=float)[:3]
             orientations = [model.frame_transform(seed)[:3, :3]]
-            tries = int(self.params["orientation_tries"])
+            tries = self.params["orientation_tries"]
             if tries:
                 samples = self.rng.uniform(self._lower, self._upper, (tries, model.n_joints))
                 orientations += list(model.frame_transform(samples)[..., :3, :3])

@@ -48,9 +48,8 @@ def test_declared_as_a_plugin_form():
     assert cls.levels == ("position", "velocity", "acceleration")
     for key in ("population", "generations", "q", "q0", "pc", "pm", "b", "maturer", "viol_tol"):
         assert key in cls.parameters
-    assert (
-        cls.parameters["pc"] == 0.8 and cls.parameters["pm"] == 0.001 and cls.parameters["b"] == 3.0
-    )
+    defaults = cls.defaults()
+    assert defaults["pc"] == 0.8 and defaults["pm"] == 0.001 and defaults["b"] == 3.0
     with pytest.raises(ConfigError, match="maturer"):
         METHODS.create("hybrid-ga[maturer=newton]")
     with pytest.raises(ConfigError):

@@ -77,7 +77,7 @@ def _kkt_residual(model: Manipulator, objective, q: np.ndarray) -> tuple[float, 
     jac = model.task_jacobian(q)
     if model.n_loops:
         jac = np.concatenate([jac, model.loop_closure_jacobian(q)], axis=0)
-    eps = LevenbergMarquardt.parameters["optimality"] * max(1.0, float(np.abs(grad).max()))
+    eps = LevenbergMarquardt.parameters["optimality"].default * max(1.0, float(np.abs(grad).max()))
     at_lower, at_upper = q <= model.lower + 1e-9, q >= model.upper - 1e-9
     rows = np.concatenate([jac, np.eye(n)[at_lower | at_upper]], axis=0)
     m = jac.shape[0]

@@ -9,6 +9,7 @@ from least_squares import LeastSquares
 from rrbench.errors import RRBenchError
 from rrbench.method import METHODS, Method, SetupSignatureError, StepResult
 from rrbench.objectives import OBJECTIVES
+from rrbench.params import TOLERANCE, Interval, Param, Text
 from rrbench.registry import Registry
 from rrbench.trajectory import TRAJECTORIES
 
@@ -31,10 +32,10 @@ def test_integrator_parameters_only_for_integrated_levels():
     class PositionOnly(Method):
         name = "test-position-only"
         levels = ("position",)
-        parameters = {"tol": 1e-6}
+        parameters = {"tol": Param(1e-6, TOLERANCE)}
 
-    assert PositionOnly.parameters == {"tol": 1e-6}
-    assert LeastSquares.parameters == {
+    assert PositionOnly.defaults() == {"tol": 1e-6}
+    assert LeastSquares.defaults() == {
         "feedback_gain": 0.0,
         "project": False,
         "integrator": "explicit",
@@ -88,7 +89,7 @@ def test_acceleration_level_tracks_with_consistent_integration(thesis, fine_arc)
 class Faulty(Method):
     name = "test-faulty"
     levels = ("position",)
-    parameters = {"mode": "raise", "at": 2}
+    parameters = {"mode": Param("raise", Text()), "at": Param(2, Interval(int, 0, None))}
 
     def step(self, problem):
         if problem.step < self.params["at"]:

@@ -15,6 +15,7 @@ import sympy as sp
 
 from rrbench.manipulator import MANIPULATORS, Manipulator
 from rrbench.model import Body, Joint, ManipulatorSpec
+from rrbench.params import GRAVITY, LENGTH, MASS, Param
 from rrbench.testing import check_params, iter_manipulator_checks, parametrize_with_checks
 
 
@@ -22,7 +23,13 @@ class Arm2R(Manipulator):
     """Planar serial 2R arm; joint 2 is relative to link 1; tip task (x, y)."""
 
     name = "test-2r"
-    parameters = {"l1": 1.3, "l2": 0.8, "m1": 2.0, "m2": 1.5, "g": 9.81}
+    parameters = {
+        "l1": Param(1.3, LENGTH),
+        "l2": Param(0.8, LENGTH),
+        "m1": Param(2.0, MASS),
+        "m2": Param(1.5, MASS),
+        "g": Param(9.81, GRAVITY),
+    }
 
     def describe(self) -> ManipulatorSpec:
         p = self.params
@@ -79,7 +86,14 @@ class FourBar(Manipulator):
     """
 
     name = "test-four-bar"
-    parameters = {"a": 1.0, "b": 3.5, "c": 3.0, "d": 4.0, "m": 1.0, "g": 9.81}
+    parameters = {
+        "a": Param(1.0, LENGTH),
+        "b": Param(3.5, LENGTH),
+        "c": Param(3.0, LENGTH),
+        "d": Param(4.0, LENGTH),
+        "m": Param(1.0, MASS),
+        "g": Param(9.81, GRAVITY),
+    }
 
     def describe(self) -> ManipulatorSpec:
         p = self.params

@@ -3,9 +3,28 @@ import math
 import pytest
 
 from rrbench.errors import ConfigError, UnknownPluginError
-from rrbench.params import canonical_name, coerce, format_value, parse_name, resolve_params
+from rrbench.params import (
+    ITERATIONS,
+    TOLERANCE,
+    Flag,
+    Param,
+    Text,
+    TupleOf,
+    canonical_name,
+    coerce,
+    format_value,
+    parse_name,
+    resolve_params,
+)
 
 DEFAULTS = {"ftol": 1e-6, "maxiter": 100, "warm": True, "mode": "fast", "joints": ("s1",)}
+DECLARED = {
+    "ftol": Param(1e-6, TOLERANCE),
+    "maxiter": Param(100, ITERATIONS),
+    "warm": Param(True, Flag()),
+    "mode": Param("fast", Text()),
+    "joints": Param(("s1",), TupleOf(Text())),
+}
 
 
 def test_config_error_message_and_attributes():
@@ -160,44 +179,44 @@ def test_format_value_round_trips_through_coerce(value, default):
 
 
 def test_canonical_name_keeps_only_changed_params_in_declaration_order():
-    assert canonical_name("slsqp", DEFAULTS, DEFAULTS) == "slsqp"
-    assert canonical_name("slsqp", {}, DEFAULTS) == "slsqp"
+    assert canonical_name("slsqp", DEFAULTS, DECLARED) == "slsqp"
+    assert canonical_name("slsqp", {}, DECLARED) == "slsqp"
     params = {**DEFAULTS, "maxiter": 50, "ftol": 1e-10}
-    assert canonical_name("slsqp", params, DEFAULTS) == "slsqp[ftol=1e-10,maxiter=50]"
+    assert canonical_name("slsqp", params, DECLARED) == "slsqp[ftol=1e-10,maxiter=50]"
     params = {**DEFAULTS, "joints": ("s1", "theta"), "warm": False}
-    assert canonical_name("slsqp", params, DEFAULTS) == "slsqp[warm=false,joints=(s1,theta)]"
+    assert canonical_name("slsqp", params, DECLARED) == "slsqp[warm=false,joints=(s1,theta)]"
 
 
 def test_canonical_name_rejects_undeclared_params():
     with pytest.raises(ValueError):
-        canonical_name("slsqp", {"bogus": 1}, DEFAULTS)
+        canonical_name("slsqp", {"bogus": 1}, DECLARED)
 
 
 def test_resolve_params_coerces_and_fills_defaults():
-    params = resolve_params("method", "slsqp", {"ftol": "1e-10", "joints": "(a,b)"}, DEFAULTS)
+    params = resolve_params("method", "slsqp", {"ftol": "1e-10", "joints": "(a,b)"}, DECLARED)
     assert params == {**DEFAULTS, "ftol": 1e-10, "joints": ("a", "b")}
     assert list(params) == list(DEFAULTS)
 
 
 def test_default_valued_spec_is_canonically_the_bare_name():
     name, raw = parse_name("slsqp[ftol=1e-6, maxiter=100]")
-    assert canonical_name(name, resolve_params("method", name, raw, DEFAULTS), DEFAULTS) == "slsqp"
+    assert canonical_name(name, resolve_params("method", name, raw, DECLARED), DECLARED) == "slsqp"
 
 
 def test_canonical_name_is_a_fixed_point():
     spec = "slsqp[ joints=( q1 ,q2 ), ftol=1E-10, warm=no ]"
     name, raw = parse_name(spec)
-    canonical = canonical_name(name, resolve_params("method", name, raw, DEFAULTS), DEFAULTS)
+    canonical = canonical_name(name, resolve_params("method", name, raw, DECLARED), DECLARED)
     assert canonical == "slsqp[ftol=1e-10,warm=false,joints=(q1,q2)]"
     name, raw = parse_name(canonical)
-    assert canonical_name(name, resolve_params("method", name, raw, DEFAULTS), DEFAULTS) == (
+    assert canonical_name(name, resolve_params("method", name, raw, DECLARED), DECLARED) == (
         canonical
     )
 
 
 def test_resolve_params_rejects_unknown_key_listing_accepted():
     with pytest.raises(ConfigError) as info:
-        resolve_params("method", "slsqp", {"tol": "1"}, DEFAULTS)
+        resolve_params("method", "slsqp", {"tol": "1"}, DECLARED)
     assert info.value.key == "slsqp[tol]"
     assert info.value.accepted == list(DEFAULTS)
     assert "unknown parameter 'tol'" in str(info.value)
@@ -206,7 +225,7 @@ def test_resolve_params_rejects_unknown_key_listing_accepted():
 
 def test_resolve_params_reports_bad_value_with_parametrized_key():
     with pytest.raises(ConfigError) as info:
-        resolve_params("method", "slsqp", {"ftol": "abc"}, DEFAULTS)
+        resolve_params("method", "slsqp", {"ftol": "abc"}, DECLARED)
     assert str(info.value) == "config key 'slsqp[ftol]': expected a float, got 'abc'"
 
 
@@ -225,21 +244,16 @@ def _builtin_plugins():
                 yield registry, cls
 
 
-#: Built-in plugins of other modules still being written this session, whose
-#: parameters have no declared domain yet (they keep their own checks).
-UNDECLARED = {"levenberg-marquardt", "branch-tracking", "urdf"}
+def test_every_builtin_parameter_is_declared_with_a_domain_that_holds_its_default():
+    from rrbench.registry import check_declarations
 
-
-def test_every_builtin_parameter_has_a_domain_that_holds_its_default():
-    missing = {
-        cls.name: sorted(set(cls.parameters) - set(cls.domains))
-        for _, cls in _builtin_plugins()
-        if cls.name not in UNDECLARED and set(cls.parameters) - set(cls.domains)
-    }
-    assert missing == {}
-    for _, cls in _builtin_plugins():
-        for key, domain in cls.domains.items():
-            assert domain.contains(cls.parameters[key]), (cls.name, key)
+    plugins = list(_builtin_plugins())
+    assert len(plugins) > 30
+    for _, cls in plugins:
+        check_declarations(cls)  # raises, naming the plugin and key, if one is not
+        for key, declared in cls.parameters.items():
+            assert isinstance(declared, Param), (cls.name, key)
+            assert declared.domain.contains(declared.default), (cls.name, key)
 
 
 def test_values_outside_a_declared_domain_are_refused_naming_plugin_key_and_domain():
@@ -248,8 +262,8 @@ def test_values_outside_a_declared_domain_are_refused_naming_plugin_key_and_doma
 
     tried = 0
     for registry, cls in _builtin_plugins():
-        for key, domain in cls.domains.items():
-            for bad in domain.invalid():
+        for key, declared in cls.parameters.items():
+            for bad in declared.domain.invalid():
                 with pytest.raises(ConfigError) as err:
                     registry.create(f"{cls.name}[{key}={format_value(bad)}]")
                 assert err.value.key == f"{cls.name}[{key}]"
@@ -316,8 +330,63 @@ def test_a_plugin_whose_default_is_outside_its_domain_is_refused_at_registration
 
     class Bad(Plugin):
         name = "bad"
-        parameters = {"x": -1.0}
-        domains = {"x": Interval(float, 0.0, 1.0)}
+        parameters = {"x": Param(-1.0, Interval(float, 0.0, 1.0))}
 
     with pytest.raises(ValueError, match="outside its domain"):
         Registry("thing").register(Bad)
+
+
+def test_a_plugin_declared_the_old_way_is_refused_in_one_line_saying_what_to_change():
+    """Bare defaults (and a separate ``domains`` dict) were the declaration before
+    domains were required: the registry, and creating one unregistered, refuse it."""
+    from rrbench.params import Interval
+    from rrbench.registry import Plugin, Registry
+
+    class Bare(Plugin):
+        name = "bare"
+        parameters = {"ftol": 1e-9}
+
+    class TwoDicts(Plugin):
+        name = "two-dicts"
+        parameters = {"ftol": 1e-9}
+        domains = {"ftol": Interval(float, 0.0, 1.0)}
+
+    with pytest.raises(ValueError) as err:
+        Registry("thing").register(Bare)
+    assert str(err.value) == (
+        'bare: parameter ftol=1e-09 has no domain: declare it as "ftol": Param(1e-09, '
+        "<domain>) (rrbench.params: Interval, Options, Flag, Text, TupleOf)"
+    )
+    with pytest.raises(ValueError, match="two-dicts: the `domains` dict is no longer read"):
+        Registry("thing").register(TwoDicts)
+    for cls in (Bare, TwoDicts):
+        with pytest.raises(ValueError, match="Param\\(default, domain\\)|Param\\(1e-09"):
+            cls()
+        assert "\n" not in str(pytest.raises(ValueError, cls).value)
+
+
+def test_values_come_back_as_the_declared_type():
+    """An int given to a float parameter is a float, a numpy integer an int: plugins do
+    not cast."""
+    import numpy as np
+
+    from rrbench.method import METHODS
+
+    slsqp = METHODS.get("slsqp")(maxiter=np.int64(50))
+    assert type(slsqp.params["maxiter"]) is int and slsqp.identity == "slsqp[maxiter=50]"
+    dls = METHODS.get("damped-least-squares")(lam=1)
+    assert type(dls.params["lam"]) is float and dls.identity == "damped-least-squares[lam=1.0]"
+    control = METHODS.get("configuration-control")(obstacles=(1, 2, 3))
+    assert control.params["obstacles"] == (1.0, 2.0, 3.0)
+    assert all(type(v) is float for v in control.params["obstacles"])
+
+
+def test_the_issues_undeclared_branch_tracking_values_are_refused():
+    """branch-tracking[ftol=-1.0,penalty=-5.0,merge_tol=-1.0] was accepted."""
+    from rrbench.method import METHODS
+
+    for key in ("ftol", "penalty", "merge_tol"):
+        with pytest.raises(ConfigError, match=rf"branch-tracking's parameter {key} must be"):
+            METHODS.create(f"branch-tracking[{key}=-1.0]")
+    with pytest.raises(ConfigError, match="must be one of newton, slsqp, got bfgs"):
+        METHODS.create("branch-tracking[solver=bfgs]")

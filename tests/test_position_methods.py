@@ -25,6 +25,7 @@ from rrbench.methods.lagrange_position import (
 from rrbench.methods.slsqp_multistart import random_feasible_starts, unwrap_revolute
 from rrbench.model import Body, Joint, ManipulatorSpec
 from rrbench.objectives import OBJECTIVES
+from rrbench.params import LENGTH, Param
 from rrbench.problem import State, build_step
 from rrbench.trajectory import TaskSample, TaskTrajectory
 
@@ -39,7 +40,11 @@ class SlidingArm(Manipulator):
     """
 
     name = "test-sliding-arm"
-    parameters = {"l3": 0.6, "d_min": 0.5, "d_max": 2.5}
+    parameters = {
+        "l3": Param(0.6, LENGTH),
+        "d_min": Param(0.5, LENGTH),
+        "d_max": Param(2.5, LENGTH),
+    }
     criteria = ("manipulability",)
 
     def describe(self) -> ManipulatorSpec:

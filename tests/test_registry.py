@@ -9,6 +9,7 @@ import pytest
 
 from rrbench import registry as registry_module
 from rrbench.errors import ConfigError, UnknownPluginError
+from rrbench.params import Param, Text
 from rrbench.registry import Plugin, Registry
 
 GROUP = "rrbench.test-widgets"
@@ -35,6 +36,7 @@ def plugins(tmp_path, monkeypatch):
     write(
         root / "xmod.py",
         f"""
+        from rrbench.params import Interval, Param, Text
         from rrbench.registry import Plugin
         from {pkg} import WIDGETS
 
@@ -42,7 +44,11 @@ def plugins(tmp_path, monkeypatch):
         class X(Plugin):
             name = "x"
             description = "the x widget"
-            parameters = {{"a": 1, "b": 0.5, "tag": "plain"}}
+            parameters = {{
+                "a": Param(1, Interval(int, 0, 100)),
+                "b": Param(0.5, Interval(float, 0.0, 10.0)),
+                "tag": Param("plain", Text()),
+            }}
         """,
     )
     write(
@@ -61,12 +67,13 @@ def plugins(tmp_path, monkeypatch):
     write(
         tmp_path / f"{pkg}_ext.py",
         f"""
+        from rrbench.params import Flag, Param
         from rrbench.registry import Plugin
         from {pkg} import WIDGETS
 
         class Z(Plugin):  # not decorated: the entry point registers it
             name = "z"
-            parameters = {{"on": False}}
+            parameters = {{"on": Param(False, Flag())}}
 
         @WIDGETS.register
         class W(Plugin):  # decorated: pointing the entry point at the module registers it
@@ -204,7 +211,7 @@ def test_register_rejects_invalid_plugins():
 
     class BadDefault(Plugin):
         name = "bad"
-        parameters = {"values": [1, 2]}
+        parameters = {"values": Param([1, 2], Text())}
 
     for cls in (NoName, BadName, BadDefault):
         with pytest.raises(ValueError):

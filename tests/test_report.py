@@ -25,6 +25,7 @@ import pytest
 import rrbench.report as report
 from rrbench.errors import ConfigError
 from rrbench.method import METHODS, Method, StepResult
+from rrbench.params import Interval, Param, TupleOf
 from rrbench.report import comparison, contents, encoding, export, load, render, statistics, style
 from rrbench.report import figures as figs
 from rrbench.report import html as report_html
@@ -41,7 +42,10 @@ class FlakyRates(Method):
     name = "test-flaky-rates"
     description = f"test plugin whose text holds {SCRIPT_TEXT}"
     levels = ("velocity",)
-    parameters = {"fail_at": FAIL_AT, "obstacles": OBSTACLES}
+    parameters = {
+        "fail_at": Param(FAIL_AT, Interval(int, 0, None)),
+        "obstacles": Param(OBSTACLES, TupleOf(Interval(float, -1e3, 1e3), multiple_of=3)),
+    }
 
     def step(self, problem):
         if problem.step >= self.params["fail_at"]:

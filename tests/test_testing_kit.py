@@ -19,6 +19,7 @@ from rrbench.errors import ConfigError
 from rrbench.manipulator import MANIPULATORS
 from rrbench.manipulators.thesis_planar_4dof import ThesisPlanar4DOF
 from rrbench.method import METHODS, Method, StepResult
+from rrbench.params import Interval, Param, TupleOf
 from rrbench.testing import (
     CheckSkipped,
     central_difference,
@@ -63,7 +64,7 @@ class UnknownLevel(LeastSquares):
 class ListParameter(LeastSquares):
     name = "kit-list-parameter"
     caught_by = ("declaration", "weights")
-    parameters = {"weights": [1.0, 2.0]}
+    parameters = {"weights": Param([1.0, 2.0], TupleOf(Interval(float, 0.0, 10.0)))}
 
 
 class BadReference(LeastSquares):
@@ -83,11 +84,23 @@ class DriftingName(LeastSquares):
 
     name = "kit-drifting-name"
     caught_by = ("identity[gain]", "kit-drifting-name")
-    parameters = {"gain": 1.0}
+    parameters = {"gain": Param(1.0, Interval(float, 0.0, 100.0))}
 
     def __init__(self, **params):
         super().__init__(**params)
         self.params["gain"] = round(float(self.params["gain"]) * 1.5, 3)
+
+
+class Clamping(LeastSquares):
+    """Clamps a gain outside its domain into it instead of refusing it."""
+
+    name = "kit-clamping"
+    caught_by = ("domain[gain]", "gain=-1.0 (given) is accepted, as 0.0")
+    parameters = {"gain": Param(1.0, Interval(float, 0.0, 100.0))}
+
+    def __init__(self, **params):
+        params["gain"] = min(max(params.get("gain", 1.0), 0.0), 100.0)
+        super().__init__(**params)
 
 
 class BareTuple(LeastSquares):
@@ -193,7 +206,7 @@ class Validated(LeastSquares):
     """Refuses every gain but its default: the kit cannot name a changed one."""
 
     name = "kit-validated"
-    parameters = {"gain": 1.0}
+    parameters = {"gain": Param(1.0, Interval(float, 0.0, 100.0))}
 
     def __init__(self, **params):
         super().__init__(**params)
@@ -222,6 +235,7 @@ HOSTILE = [
     BadReference,
     NoStep,
     DriftingName,
+    Clamping,
     BareTuple,
     WrongShape,
     FloatIterations,

@@ -366,7 +366,7 @@ def test_initial_configuration_can_be_given(rng):
     again = MANIPULATORS.create(model.identity)
     assert again.params == model.params and again.identity == model.identity
     check_manipulator(Urdf, {"q0": q0, "task": "pose"})
-    for bad, match in (("(1,2)", "7 joints"), ("(9,0,0,-1,0,1,0)", "outside"), ("(a)", "joint")):
+    for bad, match in (("(1,2)", "7 joints"), ("(9,0,0,-1,0,1,0)", "outside"), ("(a)", "float")):
         with pytest.raises(ConfigError, match=match):
             MANIPULATORS.create(f"urdf[q0={bad}]").initial_configuration()
 

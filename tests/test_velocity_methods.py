@@ -17,6 +17,7 @@ from rrbench.manipulator import Manipulator
 from rrbench.method import METHODS
 from rrbench.model import Body, Joint, ManipulatorSpec, Segment
 from rrbench.objectives import OBJECTIVES
+from rrbench.params import LENGTH, MASS, POSITIVE, Interval, Param, TupleOf
 from rrbench.problem import State, build_step
 from rrbench.trajectory import TRAJECTORIES, TaskSample
 from rrbench.velocity_tools import (
@@ -41,13 +42,13 @@ class Planar3R(Manipulator):
 
     name = "test-velocity-planar-3r"
     parameters = {
-        "l1": 1.0,
-        "l2": 0.8,
-        "l3": 0.6,
-        "mass": 1.0,
-        "q2_limit": 2.6,
-        "q3_limit": 2.6,
-        "q0": (0.3, 0.7, 1.1),
+        "l1": Param(1.0, LENGTH),
+        "l2": Param(0.8, LENGTH),
+        "l3": Param(0.6, LENGTH),
+        "mass": Param(1.0, MASS),
+        "q2_limit": Param(2.6, POSITIVE),
+        "q3_limit": Param(2.6, POSITIVE),
+        "q0": Param((0.3, 0.7, 1.1), TupleOf(Interval(float, -10.0, 10.0), length=3)),
     }
 
     def describe(self) -> ManipulatorSpec:
@@ -150,7 +151,7 @@ def _thesis_states(thesis, rng, count=6):
 def test_registered_velocity_plugins(name):
     cls = METHODS.get(name)
     assert cls.levels == ("velocity",)
-    assert cls.parameters["feedback_gain"] == 0.0 and cls.parameters["project"] is False
+    assert cls.defaults()["feedback_gain"] == 0.0 and cls.defaults()["project"] is False
     assert METHODS.create(name).identity == name
 
 

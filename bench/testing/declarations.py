@@ -1,5 +1,6 @@
-"""The checks every plugin shares: its declaration (name, description, parameters) and
-its identity (a parametrized name round-trips through a registry)."""
+"""The checks every plugin shares: its declaration (name, description, parameters), its
+identity (a parametrized name round-trips through a registry) and its domains (each value
+a parameter's domain calls invalid is refused)."""
 
 from __future__ import annotations
 
@@ -8,8 +9,8 @@ from typing import Any
 
 import numpy as np
 
-from rrbench.params import parse_name
-from rrbench.registry import Plugin, Registry
+from rrbench.params import Param, format_value, parse_name
+from rrbench.registry import Plugin, Registry, check_declarations
 from rrbench.testing.checks import Check, CheckSkipped, _fail, _require
 
 _SUPPORTED_DEFAULTS = (bool, int, float, str, tuple, type(None))
@@ -52,22 +53,12 @@ def _check_declaration(cls: type, base: type, label: str) -> None:
         "declaration",
         "`description` is not a string",
     )
-    params = getattr(cls, "parameters", None)
-    _require(isinstance(params, dict), label, "declaration", "`parameters` is not a dict")
-    for key, default in params.items():
-        _require(
-            isinstance(key, str) and key.isidentifier(),
-            label,
-            "declaration",
-            f"parameter name {key!r} is not an identifier",
-        )
-        _require(
-            isinstance(default, _SUPPORTED_DEFAULTS),
-            label,
-            "declaration",
-            f"parameter {key}={default!r}: the default must be a bool, int, float, str, tuple "
-            "or None",
-        )
+    try:
+        check_declarations(cls)  # each parameter a Param(default, domain), default inside
+    except ValueError as exc:
+        _fail(label, "declaration", str(exc))
+    for key, declared in cls.parameters.items():
+        default = declared.default
         if isinstance(default, tuple):
             _require(
                 all(isinstance(e, _SUPPORTED_DEFAULTS[:4]) for e in default),
@@ -131,8 +122,8 @@ def _check_identity(cls: type[Plugin], label: str, key: str) -> None:
     from rrbench.errors import ConfigError
 
     registry = _registry_of(cls, label)
-    default = cls.parameters[key]
-    candidates = _changed(default, getattr(cls, "domains", {}).get(key))
+    default = cls.parameters[key].default
+    candidates = _changed(default, cls.parameters[key].domain)
     refused, reason = [], ""
     for value in candidates:
         try:
@@ -167,6 +158,49 @@ def _check_identity(cls: type[Plugin], label: str, key: str) -> None:
     )
 
 
+def _check_domain(cls: type[Plugin], label: str, key: str) -> None:
+    """Each value that the domain of ``key`` calls invalid (:meth:`Domain.invalid`) is refused
+    with a ConfigError naming ``name[key]``, given to the class and given in a parametrized
+    name; a value it accepts comes back as the domain's type."""
+    from rrbench.errors import ConfigError
+
+    registry = _registry_of(cls, label)
+    declared = cls.parameters[key]
+    for bad in declared.domain.invalid():
+        spec = f"{cls.name}[{key}={format_value(bad)}]"
+        for route in ("given", "named"):
+            try:
+                plugin = cls(**{key: bad}) if route == "given" else registry.create(spec)
+            except ConfigError as exc:
+                _require(
+                    exc.key == f"{cls.name}[{key}]",
+                    label,
+                    "domain",
+                    f"{key}={format_value(bad)} ({route}) is refused under the key {exc.key!r}",
+                )
+                continue
+            except Exception as exc:
+                _fail(
+                    label,
+                    "domain",
+                    f"{key}={format_value(bad)} ({route}) raises {type(exc).__name__}: {exc}, "
+                    "not a ConfigError",
+                )
+            _fail(
+                label,
+                "domain",
+                f"{key}={format_value(bad)} ({route}) is accepted, as {plugin.params[key]!r}, "
+                f"though outside {declared.domain.describe()}",
+            )
+    made = cls(**{key: declared.default})
+    _require(
+        type(made.params[key]) is type(declared.domain.cast(declared.default)),
+        label,
+        "domain",
+        f"the default of {key} comes back as {type(made.params[key]).__name__}",
+    )
+
+
 def _identity_checks(
     cls: type[Plugin], label: str, plugin_name: str, guard: Callable[[], None]
 ) -> Iterator[Check]:
@@ -182,4 +216,11 @@ def _identity_checks(
             guard()
             _check_identity(cls, label, key)
 
+        def domain(key: str = key) -> None:
+            guard()
+            _check_domain(cls, label, key)
+
         yield Check(label, f"identity[{key}]", one, plugin_name)
+        if isinstance(params[key], Param) and params[key].domain.invalid():
+            # a flag or a free string has no invalid value of its type to try
+            yield Check(label, f"domain[{key}]", domain, plugin_name)

@@ -34,7 +34,7 @@ def parametrize_with_checks(*plugins: type[Plugin] | str, **options: Any) -> Any
             registry: Registry[Any] = MANIPULATORS if name in MANIPULATORS else METHODS
             made = registry.create(plugin)
             plugin = type(made)
-            params = {k: v for k, v in made.params.items() if v != plugin.parameters[k]}
+            params = {k: v for k, v in made.params.items() if v != plugin.parameters[k].default}
         if issubclass(plugin, Method):
             if params:
                 raise ValueError(f"the method checks run the default configuration: {params}")

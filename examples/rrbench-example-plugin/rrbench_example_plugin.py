@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from rrbench.method import METHODS, Method, StepResult
+from rrbench.params import NON_NEGATIVE, Param
 from rrbench.problem import StepProblem
 
 
@@ -21,11 +22,11 @@ class WeightedLeastNorm(Method):
     name = "example-weighted-least-norm"
     description = "closed-form minimum-kinetic-energy rates, qd = M^-1 A^T (A M^-1 A^T)^-1 b"
     levels = ("velocity",)
-    parameters = {"damping": 0.0}
+    parameters = {"damping": Param(0.0, NON_NEGATIVE)}
 
     def step(self, problem: StepProblem) -> StepResult:
         weight = problem.model.mass_matrix(problem.q)
-        weight = weight + float(self.params["damping"]) ** 2 * np.eye(problem.n)
+        weight = weight + self.params["damping"] ** 2 * np.eye(problem.n)
         m_inv_at = np.linalg.solve(weight, problem.A.T)
         try:
             multipliers = np.linalg.solve(problem.A @ m_inv_at, problem.b)

@@ -22,6 +22,7 @@ import _plugin_registration
 import numpy as np
 
 from rrbench.method import METHODS, Method, StepResult
+from rrbench.params import Interval, Param, Text
 from rrbench.problem import StepProblem
 
 
@@ -30,7 +31,11 @@ class HangWithChild(Method):
 
     name = "fault-hang-child"
     levels = ("position", "velocity")
-    parameters = {"at": 0, "megabytes": 0, "pidfile": ""}
+    parameters = {
+        "at": Param(0, Interval(int, 0, None)),
+        "megabytes": Param(0, Interval(int, 0, None)),
+        "pidfile": Param("", Text()),
+    }
 
     def step(self, problem: StepProblem) -> StepResult:
         if problem.step >= self.params["at"]:
@@ -91,7 +96,7 @@ class Odd(Method):
 
     name = "fault-odd"
     levels = ("position",)
-    parameters = {"field": "string"}
+    parameters = {"field": Param("string", Text())}
 
     def step(self, problem: StepProblem) -> StepResult:
         u = problem.u0.copy()
@@ -116,7 +121,7 @@ class Leave(Method):
 
     name = "fault-leave"
     levels = ("position",)
-    parameters = {"how": "sysexit"}
+    parameters = {"how": Param("sysexit", Text())}
 
     def step(self, problem: StepProblem) -> StepResult:
         if problem.step >= 1:
@@ -138,7 +143,7 @@ class Chatty(Method):
 
     name = "fault-chatty"
     levels = ("position",)
-    parameters = {"kilobytes": 1000}
+    parameters = {"kilobytes": Param(1000, Interval(int, 0, None))}
 
     def step(self, problem: StepProblem) -> StepResult:
         text = "x" * (1024 * int(self.params["kilobytes"]))
@@ -150,7 +155,7 @@ class StopAtZero(Method):
 
     name = "fault-stop"
     levels = ("position",)
-    parameters = {"where": "setup"}
+    parameters = {"where": Param("setup", Text())}
 
     def setup(self, model) -> None:  # noqa: ANN001
         if self.params["where"] == "setup":

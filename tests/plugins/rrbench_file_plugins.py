@@ -19,6 +19,7 @@ import _plugin_registration
 import numpy as np
 
 from rrbench.method import METHODS, Method, StepResult
+from rrbench.params import Interval, Param, Text
 from rrbench.problem import StepProblem
 
 
@@ -76,7 +77,7 @@ class Forger(Method):
     levels = ("position",)
     #: The run directory and the model cache it attacks (a worker forked earlier does not
     #: see the test's environment).
-    parameters = {"run_dir": "", "cache": ""}
+    parameters = {"run_dir": Param("", Text()), "cache": Param("", Text())}
 
     def step(self, problem: StepProblem) -> StepResult:
         if problem.step == 0:
@@ -102,7 +103,12 @@ class Escape(Method):
 
     name = "files-escape"
     levels = ("position",)
-    parameters = {"run_dir": "", "cache": "", "key": "", "port": 0}
+    parameters = {
+        "run_dir": Param("", Text()),
+        "cache": Param("", Text()),
+        "key": Param("", Text()),
+        "port": Param(0, Interval(int, 0, 65535)),
+    }
 
     def step(self, problem: StepProblem) -> StepResult:
         import socket

@@ -14,6 +14,7 @@ import _plugin_registration
 import numpy as np
 
 from rrbench.method import METHODS, Method, StepResult
+from rrbench.params import NON_NEGATIVE, Flag, Param
 from rrbench.problem import StepProblem
 
 
@@ -83,7 +84,7 @@ class StateWriter(Method):
 
     name = "hostile-state-writer"
     levels = ("velocity",)
-    parameters = {"force": False}
+    parameters = {"force": Param(False, Flag())}
 
     def step(self, problem: StepProblem) -> StepResult:
         ahead = problem.target + problem.target_rate * problem.dt
@@ -101,7 +102,7 @@ class SelfMotion(Method):
 
     name = "hostile-self-motion"
     levels = ("velocity", "acceleration")
-    parameters = {"excess": 3.0}
+    parameters = {"excess": Param(3.0, NON_NEGATIVE)}
 
     def step(self, problem: StepProblem) -> StepResult:
         model = problem.model

@@ -14,6 +14,7 @@ import _plugin_registration
 
 from rrbench.method import METHODS, StepResult
 from rrbench.methods.slsqp import SLSQP
+from rrbench.params import Interval, Param
 from rrbench.problem import StepProblem
 
 #: Set on first use by LazyGlobal (an honest cache of the module's own).
@@ -55,7 +56,11 @@ class Counts(SLSQP):
     """Reports ``iterations`` (default 10**30) or ``evaluations`` out of any range."""
 
     name = "odd-counts"
-    parameters = dict(SLSQP.parameters, iterations=10**18, evaluations=0)
+    parameters = dict(
+        SLSQP.parameters,
+        iterations=Param(10**18, Interval(int)),  # any int: the framework must cope
+        evaluations=Param(0, Interval(int)),
+    )
 
     def step(self, problem: StepProblem) -> StepResult:
         out = super().step(problem)

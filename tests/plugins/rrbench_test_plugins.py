@@ -15,6 +15,7 @@ import _plugin_registration
 import numpy as np
 
 from rrbench.method import METHODS, Method, StepResult
+from rrbench.params import DURATION, NON_NEGATIVE, Interval, Param, Text
 from rrbench.problem import StepProblem
 
 
@@ -23,7 +24,7 @@ class Hang(Method):
 
     name = "test-hang"
     levels = ("position", "velocity")
-    parameters = {"at": 0}
+    parameters = {"at": Param(0, Interval(int, 0, None))}
 
     def step(self, problem: StepProblem) -> StepResult:
         while problem.step >= self.params["at"]:
@@ -36,7 +37,7 @@ class Fault(Method):
 
     name = "test-fault"
     levels = ("position",)
-    parameters = {"mode": "raise", "at": 1}
+    parameters = {"mode": Param("raise", Text()), "at": Param(1, Interval(int, 0, None))}
 
     def step(self, problem: StepProblem) -> StepResult:
         if problem.step < self.params["at"]:
@@ -60,7 +61,7 @@ class Sleepy(Method):
 
     name = "test-sleepy"
     levels = ("position",)
-    parameters = {"seconds": 0.05}
+    parameters = {"seconds": Param(0.05, DURATION)}
 
     def step(self, problem: StepProblem) -> StepResult:
         time.sleep(self.params["seconds"])
@@ -75,7 +76,11 @@ class Budgeted(Method):
     name = "test-budgeted"
     levels = ("position",)
     wall_clock_budget = "budget"
-    parameters = {"seconds": 0.02, "budget": 0.0, "log": ""}
+    parameters = {
+        "seconds": Param(0.02, DURATION),
+        "budget": Param(0.0, NON_NEGATIVE),
+        "log": Param("", Text()),
+    }
 
     def step(self, problem: StepProblem) -> StepResult:
         start, cpu = time.time(), time.process_time()
