@@ -26,7 +26,7 @@ Integration at the acceleration level, from (q_k, qd_k) with the answer qdd_k:
   feedback K holds at about dt |fdot_q qd| / K; with the trapezoidal step the
   feedback sees only the velocity update's error.
 
-Measured along trajectory 1 (least-squares accelerations, tests/test_acceleration.py):
+Measured along trajectory 1 (least-squares accelerations, tests/methods/test_acceleration.py):
 open loop every scheme drifts at first order in dt, the semi-implicit one by half
 as much as the explicit; with K = 10 the two Euler schemes are alike and the
 trapezoidal step leaves about a thirtieth of their task error.

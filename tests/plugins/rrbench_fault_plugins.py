@@ -1,4 +1,4 @@
-"""Hostile method plugins for the fault-injection tests (tests/test_faults.py).
+"""Hostile method plugins for the fault-injection tests (tests/system/test_faults.py).
 
 Each misbehaves in one way a careless or malicious plugin might: it hangs
 holding a child process or memory, changes the process-wide state for the

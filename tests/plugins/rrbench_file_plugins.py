@@ -1,4 +1,4 @@
-"""Hostile method plugins that attack the framework's files (tests/test_run_files.py).
+"""Hostile method plugins that attack the framework's files (tests/run/test_run_files.py).
 
 ``files-forger`` rewrites what it can reach while it runs, as a plugin without the
 user's key can: every other scenario's record in the run directory (its status made

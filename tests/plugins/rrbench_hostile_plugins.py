@@ -1,6 +1,6 @@
 """Hostile method plugins: each tries to fool the framework's verdict in one way.
 
-tests/test_verdicts.py runs them on every executor and checks that each is caught.
+tests/system/test_verdicts.py runs them on every executor and checks that each is caught.
 Importing this module registers them (as a worker process does when a scenario
 names one); in the test process, :func:`registered` adds them for one test and
 removes them again.

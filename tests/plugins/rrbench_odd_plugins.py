@@ -1,4 +1,4 @@
-"""Odd but not always dishonest method plugins (tests/test_hostile_inputs.py).
+"""Odd but not always dishonest method plugins (tests/system/test_hostile_inputs.py).
 
 One module registering several plugins, as a package of methods does: a method that
 lazily sets a module-level global (honest), one that patches its sibling's class

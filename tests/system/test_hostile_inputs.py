@@ -10,7 +10,7 @@ import pytest
 
 from rrbench import cli
 
-PLUGINS = Path(__file__).parent / "plugins"
+PLUGINS = Path(__file__).parents[1] / "plugins"
 
 
 @pytest.fixture

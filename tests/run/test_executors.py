@@ -23,8 +23,8 @@ from rrbench.run.executors import make_executor
 from rrbench.run.local import ProcessExecutor, SerialExecutor, kill_grace
 from rrbench.run.reference import GAP_TARGETS
 
-PLUGINS = Path(__file__).parent / "plugins"
-ROOT = Path(__file__).resolve().parents[1]
+PLUGINS = Path(__file__).parents[1] / "plugins"
+ROOT = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture

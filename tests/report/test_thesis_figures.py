@@ -17,7 +17,7 @@ from rrbench.report.thesis_figures import (
 from rrbench.run import runner
 from rrbench.run.config import load_config, parse_config
 
-CONFIG = Path(__file__).resolve().parents[1] / "bench" / "configs" / "thesis.toml"
+CONFIG = Path(__file__).resolve().parents[2] / "bench" / "configs" / "thesis.toml"
 SMALL = "hybrid-ga[population=8,generations=3,population_warm=4,generations_warm=1]"
 
 

@@ -1,6 +1,6 @@
 """branch-tracking: its pieces, and a basin switch that warm-started SLSQP misses.
 
-The kit's checks run on it with every built-in method (tests/test_testing_kit.py).
+The kit's checks run on it with every built-in method (tests/testing/test_testing_kit.py).
 
 The path below is a straight line on ``thesis-planar-4dof`` found by a search with
 ``reference-global`` over the workspace: along it the global optimum of the potential

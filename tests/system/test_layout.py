@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def module_files(package_dir: Path, package: str | None = None) -> dict[str, Path]:
@@ -272,3 +272,156 @@ def test_every_package_folder_is_installed():
             parts = init.parent.relative_to(ROOT / folder).parts
             found.add(".".join([name, *parts]))
     assert listed == found
+
+
+#: Modules tested under another name: module -> (the test file that tests it, a name the
+#: module defines or a check it covers, which that file must contain). Every other module
+#: ``x.py`` has a ``test_x.py`` (or ``test_<package>_x.py``) in a room of tests/.
+TESTED_ELSEWHERE = {
+    "rrbench.errors": ("tests/run/test_config.py", "ConfigError"),
+    "rrbench.manipulator": ("tests/core/test_model.py", "Manipulator"),
+    "rrbench.velocity_tools": ("tests/methods/test_velocity_methods.py", "pseudo_inverse"),
+    "rrbench.shipped": ("tests/core/test_codegen.py", "default_models"),
+    "rrbench.report.comparison": ("tests/report/test_report.py", "objective_overlay_figure"),
+    "rrbench.report.contents": ("tests/report/test_report.py", "method_obstacles"),
+    "rrbench.report.encoding": ("tests/report/test_charts.py", "image_html"),
+    "rrbench.report.export": ("tests/report/test_report.py", "save_figures"),
+    "rrbench.report.figures": ("tests/report/test_charts.py", "PALETTE"),
+    "rrbench.report.html": ("tests/report/test_report.py", "best_cells"),
+    "rrbench.report.load": ("tests/report/test_suite_report.py", "Run"),
+    "rrbench.report.mechanism": ("tests/report/test_report.py", "Motion"),
+    "rrbench.report.render": ("tests/report/test_report.py", "section_html"),
+    "rrbench.report.series": ("tests/report/test_charts.py", "step_time_figure"),
+    "rrbench.report.statistics": ("tests/report/test_report.py", "gap_ecdf"),
+    "rrbench.report.style": ("tests/report/test_report.py", "new_figure"),
+    "rrbench.run.dask_backend": ("tests/run/test_executors.py", "DaskExecutor"),
+    "rrbench.run.isolation": (
+        "tests/system/test_faults.py",
+        "test_a_timeout_kills_the_workers_whole_process_group",
+    ),
+    "rrbench.run.local": ("tests/run/test_executors.py", "ProcessExecutor"),
+    "rrbench.run.metrics": ("tests/system/test_verdicts.py", "metrics"),
+    "rrbench.run.worker": ("tests/run/test_executors.py", "import_plugin_modules"),
+    "rrbench.suites.build": ("tests/run/test_suites.py", "build"),
+    "rrbench.suites.search_basin_switch": ("tests/run/test_suites.py", "basin-switch"),
+    "rrbench.testing.checks": ("tests/testing/test_testing_kit.py", "CheckSkipped"),
+    "rrbench.testing.declarations": ("tests/testing/test_testing_kit.py", "declaration"),
+    "rrbench.testing.differences": ("tests/manipulators/test_three_rprr.py", "central_difference"),
+    "rrbench.testing.manipulators": ("tests/testing/test_testing_kit.py", "check_manipulator"),
+    "rrbench.testing.methods": ("tests/testing/test_testing_kit.py", "iter_method_checks"),
+    "rrbench.testing.parametrize": ("tests/core/test_model.py", "parametrize_with_checks"),
+    "rrbench.methods._urdf_ik": ("tests/methods/test_trac_ik.py", "orientation"),
+    "rrbench.methods.augmented_jacobian": (
+        "tests/methods/test_velocity_methods.py",
+        '"augmented-jacobian',
+    ),
+    "rrbench.methods.configuration_control": (
+        "tests/methods/test_velocity_methods.py",
+        '"configuration-control',
+    ),
+    "rrbench.methods.damped_least_squares": (
+        "tests/methods/test_velocity_methods.py",
+        '"damped-least-squares',
+    ),
+    "rrbench.methods.lagrange_position": (
+        "tests/methods/test_position_methods.py",
+        '"lagrange-position',
+    ),
+    "rrbench.methods.lp_acceleration": ("tests/methods/test_references.py", '"lp-acceleration'),
+    "rrbench.methods.pseudoinverse": ("tests/methods/test_velocity_methods.py", '"pseudoinverse'),
+    "rrbench.methods.qp_acceleration": ("tests/methods/test_references.py", '"qp-acceleration'),
+    "rrbench.methods.qp_force": ("tests/methods/test_acceleration.py", '"qp-force'),
+    "rrbench.methods.qp_velocity": ("tests/methods/test_references.py", '"qp-velocity'),
+    "rrbench.methods.reference_global": (
+        "tests/methods/test_references.py",
+        '"reference-global',
+    ),
+    "rrbench.methods.singularity_avoidance": (
+        "tests/methods/test_position_methods.py",
+        '"singularity-avoidance',
+    ),
+    "rrbench.methods.slsqp": ("tests/methods/test_position_methods.py", '"slsqp'),
+    "rrbench.methods.slsqp_multistart": (
+        "tests/methods/test_position_methods.py",
+        '"slsqp-multistart',
+    ),
+    "rrbench.manipulators._platform": (
+        "tests/manipulators/test_thesis_planar_4dof.py",
+        "test_platform_inertia_is_the_corrected_one",
+    ),
+}
+
+#: The rooms of tests/, one per room of the code, and ``system`` for what crosses them.
+TEST_ROOMS = {"core", "run", "report", "testing", "methods", "manipulators", "system"}
+
+_FOLDERS = {
+    "bench": "rrbench",
+    "methods": "rrbench.methods",
+    "manipulators": "rrbench.manipulators",
+}
+
+
+def _modules() -> dict[str, Path]:
+    """Every module of the code (not ``__init__`` nor shipped generated code), by name."""
+    found = {}
+    for folder, package in _FOLDERS.items():
+        for path in sorted((ROOT / folder).rglob("*.py")):
+            rel = path.relative_to(ROOT / folder)
+            if path.name != "__init__.py" and rel.parts[0] != "generated":
+                found[".".join([package, *rel.with_suffix("").parts])] = path
+    return found
+
+
+def test_the_tests_live_in_the_rooms():
+    tests = ROOT / "tests"
+    loose = sorted(p.name for p in tests.glob("test_*.py"))
+    assert not loose, f"test modules outside a room of tests/: {loose}"
+    rooms = {p.parent.name for p in tests.rglob("test_*.py")}
+    assert rooms <= TEST_ROOMS, f"test rooms that are not rooms: {sorted(rooms - TEST_ROOMS)}"
+
+
+def test_every_module_has_a_test_module_or_says_where_it_is_tested():
+    stems = {p.stem for p in (ROOT / "tests").rglob("test_*.py")}
+    missing, wrong = [], []
+    for name, path in _modules().items():
+        stem = path.stem.lstrip("_")
+        package = path.parent.name
+        if name in TESTED_ELSEWHERE:
+            where, evidence = TESTED_ELSEWHERE[name]
+            test = ROOT / where
+            if not test.is_file() or evidence not in test.read_text(encoding="utf-8"):
+                wrong.append(f"{name}: {where} does not contain {evidence!r}")
+        elif not {f"test_{stem}", f"test_{package}_{stem}"} & stems:
+            missing.append(name)
+    assert not missing, f"modules with no test module and no TESTED_ELSEWHERE entry: {missing}"
+    assert not wrong, "TESTED_ELSEWHERE entries that do not hold:\n" + "\n".join(wrong)
+    stale = sorted(set(TESTED_ELSEWHERE) - set(_modules()))
+    assert not stale, f"TESTED_ELSEWHERE names modules that do not exist: {stale}"
+
+
+#: The largest a module may grow [lines]: past it, a module holds more than one idea.
+MAX_MODULE_LINES = 700
+
+#: Modules over the limit, each being split this session; the list only shrinks (the test
+#: fails when one is back under the limit, so that its entry is deleted).
+OVERSIZED = {
+    "rrbench.run.metrics",
+    "rrbench.run.runner",
+    "rrbench.methods.path_global",
+    "rrbench.ga.maturation",
+    "rrbench.report.charts",
+    "rrbench.manipulators.urdf",
+    "rrbench.cli",
+}
+
+
+def test_no_module_is_over_the_size_limit():
+    sizes = {
+        name: len(path.read_text(encoding="utf-8").splitlines())
+        for name, path in _modules().items()
+    }
+    over = {name for name, n in sizes.items() if n > MAX_MODULE_LINES}
+    new = sorted(f"{name} ({sizes[name]} lines)" for name in over - OVERSIZED)
+    assert not new, f"modules over {MAX_MODULE_LINES} lines: {new}"
+    fixed = sorted(OVERSIZED - over)
+    assert not fixed, f"back under {MAX_MODULE_LINES} lines, delete from OVERSIZED: {fixed}"

@@ -20,7 +20,7 @@ from rrbench.run import reference, runner
 from rrbench.run.config import parse_config
 from rrbench.run.local import InlineExecutor, ProcessExecutor
 
-PLUGINS = Path(__file__).parent / "plugins"
+PLUGINS = Path(__file__).parents[1] / "plugins"
 
 
 @pytest.fixture

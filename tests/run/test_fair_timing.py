@@ -12,7 +12,7 @@ import pytest
 from rrbench.run.config import parse_config
 from rrbench.run.runner import load_warning, run, runs_alone
 
-PLUGINS = Path(__file__).parent / "plugins"
+PLUGINS = Path(__file__).parents[1] / "plugins"
 
 
 @pytest.fixture

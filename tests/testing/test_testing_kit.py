@@ -39,7 +39,7 @@ def test_builtin_method_passes_the_kit(check):
 
 def test_every_registered_model_runs_the_kit():
     """Each registered manipulator has a test file that parametrizes the kit with it."""
-    texts = [p.read_text() for p in Path(__file__).parent.glob("test_*.py")]
+    texts = [p.read_text() for p in Path(__file__).parents[1].rglob("test_*.py")]
     kit_files = [t for t in texts if "parametrize_with_checks(" in t and "def test_kit" in t]
     for name in MANIPULATORS.names():
         cls = MANIPULATORS.get(name)

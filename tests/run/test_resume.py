@@ -19,8 +19,8 @@ from rrbench.run import runner
 from rrbench.run.config import load_config
 from rrbench.run.local import ProcessExecutor, SerialExecutor
 
-PLUGINS = Path(__file__).parent / "plugins"
-ROOT = Path(__file__).resolve().parents[1]
+PLUGINS = Path(__file__).parents[1] / "plugins"
+ROOT = Path(__file__).resolve().parents[2]
 
 #: A slow scenario first, so that a kill after the first finished one lands inside the second.
 CONFIG = """

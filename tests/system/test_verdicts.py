@@ -22,7 +22,7 @@ from rrbench.run.local import InlineExecutor, ProcessExecutor, SerialExecutor
 from rrbench.run.scenario import scenario_key
 from rrbench.trajectory import TRAJECTORIES
 
-PLUGINS = Path(__file__).parent / "plugins"
+PLUGINS = Path(__file__).parents[1] / "plugins"
 #: A 0.01 rad piece of thesis-trajectory-1 in five steps (the plugin kit's).
 SHORT = "thesis-trajectory-1[sweep=-0.01,duration=0.1,steps=5]"
 EXECUTORS = {

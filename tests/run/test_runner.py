@@ -13,7 +13,7 @@ from rrbench.method import METHODS, Method, StepResult
 from rrbench.run import runner, scenario
 from rrbench.run.config import load_config, parse_config
 
-DATA = Path(__file__).parent / "data"
+DATA = Path(__file__).parents[1] / "data"
 
 
 @pytest.fixture(scope="module")

@@ -219,7 +219,7 @@ def test_dynamics_equal_the_hand_assembled_jacobian_form(panda):
     """Pinocchio's M, C qd, G, U, mass centres and forces on the DH chain with Gaz et al.'s
     inertials equal what the Jacobian-form assembly (M = sum m J_v^T J_v + J_b^T I J_b,
     C qd from the body-frame Lagrange equations) gave before it was replaced."""
-    data = json.loads((Path(__file__).parent / "data" / "panda_7dof_dynamics.json").read_text())
+    data = json.loads((Path(__file__).parents[1] / "data" / "panda_7dof_dynamics.json").read_text())
     q, qd, qdd = (np.array(data[k]) for k in ("q", "qd", "qdd"))
     for name, value in (
         ("mass_matrix", panda.mass_matrix(q)),

@@ -1,6 +1,6 @@
 """rrbench.core: the statuses, their groupings and the plain values the tables hold.
 
-That importing it (and rrbench.run.config) loads no numpy is checked in tests/test_layout.py.
+That importing it (and rrbench.run.config) loads no numpy is checked in tests/system/test_layout.py.
 """
 
 from __future__ import annotations

@@ -10,7 +10,7 @@ from rrbench.errors import ConfigError, RRBenchError, UnknownPluginError
 from rrbench.method import METHODS
 from rrbench.run.config import load_config, parse_config
 
-DATA = Path(__file__).parent / "data"
+DATA = Path(__file__).parents[1] / "data"
 
 
 def _grid(**over):
@@ -110,6 +110,6 @@ def test_figure_sets_are_validated():
         parse_config({"run": {"figures": ["thesys"]}, **_grid()})
     assert info.value.key == "run.figures[0]"
     assert tuple(info.value.accepted) == ("thesis",)
-    assert load_config(Path(__file__).parents[1] / "bench/configs/thesis.toml").figures == [
+    assert load_config(Path(__file__).parents[2] / "bench/configs/thesis.toml").figures == [
         "thesis"
     ]

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 PACKAGES = ("bench", "methods", "manipulators")
 #: The import root the folders install under (pyproject.toml's package-dir), longest first.
 IMPORT_NAMES = {

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 README = (ROOT / "README.md").read_text(encoding="utf-8")
 
 
@@ -129,7 +129,7 @@ def stale_mentions(text: str) -> list[str]:
 
     stale = set()
     for token in re.findall(
-        r"(?<![\w.-])(?:rrbench\.|bench/|methods/|manipulators/)[\w./*-]*", text
+        r"(?<![\w./-])(?:rrbench\.|bench/|methods/|manipulators/|tests/)[\w./*-]*", text
     ):
         token = token.rstrip(".,:")
         if re.search(r"\b[A-Z]{2,}\b", token):  # a placeholder: manipulators/NAME.py

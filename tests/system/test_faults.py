@@ -24,8 +24,8 @@ from rrbench.run.config import parse_config
 from rrbench.run.dask_backend import DaskExecutor
 from rrbench.run.local import InlineExecutor, ProcessExecutor, SerialExecutor
 
-PLUGINS = Path(__file__).parent / "plugins"
-ROOT = Path(__file__).resolve().parents[1]
+PLUGINS = Path(__file__).parents[1] / "plugins"
+ROOT = Path(__file__).resolve().parents[2]
 TAG = "RRBENCH_FAULT_TAG"
 EXECUTORS = ("processes", "serial", "dask", "inline")
 

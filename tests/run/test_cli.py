@@ -11,7 +11,7 @@ import pytest
 
 from rrbench.cli import main
 
-DATA = Path(__file__).parent / "data"
+DATA = Path(__file__).parents[1] / "data"
 
 
 def test_no_command_prints_help(capsys):
