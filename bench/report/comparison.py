@@ -10,7 +10,7 @@ the right of the axes, robust axes with the values beyond them marked on the edg
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -84,14 +84,24 @@ def objective_overlay_figure(
     )
 
 
+def gap_quantity(kinds: Iterable[object]) -> str:
+    """What the gaps of the graded scenarios measure, from their summaries'
+    ``reference_kind``: "optimality gap" where every reference is certified (its lower
+    bound proves the optimum), "gap to the best known" where any is not (or none says)."""
+    found = [k for k in kinds if isinstance(k, str) and k]
+    certified = bool(found) and all(k == "certified" for k in found)
+    return "optimality gap" if certified else "gap to the best known"
+
+
 def gap_ecdf_figure(
     entries: Sequence[tuple[str, str, str, np.ndarray, int]],
     targets: np.ndarray = GAP_ECDF_TARGETS,
+    quantity: str = "gap to the best known",
 ) -> charts.Chart:
-    """ECDF of the per-step optimality gap over log-spaced targets (COCO style,
+    """ECDF of the per-step gap over log-spaced targets (COCO style,
     :func:`rrbench.report.statistics.gap_ecdf`): a step line per scenario, with a marker
     every fifth target. ``entries``: (label, colour, line style, per-step gaps, planned
-    steps) per scenario."""
+    steps) per scenario; ``quantity``: what the gap measures (:func:`gap_quantity`)."""
     labels = [wrap_label(e[0]) for e in entries]
     series = []
     for (_, colour, style, gaps, planned), label in zip(entries, labels, strict=True):
@@ -101,7 +111,7 @@ def gap_ecdf_figure(
         )
         series.append(charts.Series(targets[::5], frac[::5], colour, "o", size=3.5))
     panel = charts.Panel(
-        "target optimality gap ε [relative, 1]",
+        f"target {quantity} ε [relative, 1]",
         "fraction of steps with gap ≤ ε [1]",
         (float(targets[0]), float(targets[-1])),
         (-0.02, 1.02),

@@ -2,8 +2,9 @@
 
 The sections are the suites (:mod:`rrbench.report.suites`), then one per problem solved by
 two method configurations or more (``problem-K``: objective against time overlaid, bars of
-objective integral and total time, the ECDF of the optimality gap where a reference graded
-it, total time against quality with the Pareto front), then one per scenario
+objective integral and total time, the ECDF of the gap where a reference graded it (the
+optimality gap where every reference is certified, else the gap to the best known), total
+time against quality with the Pareto front), then one per scenario
 (``scenario-K``: the tip path, an animation of the whole motion, the manipulator at evenly
 spaced steps, the joint trajectories with their limits shaded, objective, task error and
 loop-closure residual, and step time). Each figure is a light chart made through
@@ -317,13 +318,20 @@ def problem_figures(
         reference = ", ".join(
             sorted({str(v) for v in table.get("reference", []) if isinstance(v, str) and v})
         )
+        quantity = comparison.gap_quantity(table.get("reference_kind", []))
         yield run.figure(
             f"{stem}-gap-ecdf",
-            "ECDF of the optimality gap",
+            f"ECDF of the {quantity}",
             "Fraction of all planned steps whose gap (phi - phi_ref) / max(1, |phi_ref|) "
             f"against {reference or 'the reference'} is at most each target (COCO style); "
-            "steps not run or not graded never count as reached.",
-            lambda: comparison.gap_ecdf_figure(gaps),
+            "steps not run or not graded never count as reached."
+            + (
+                ""
+                if quantity == "optimality gap"
+                else " The reference is not certified everywhere: phi_ref is the best value "
+                "known, not a proven optimum."
+            ),
+            lambda: comparison.gap_ecdf_figure(gaps, quantity=quantity),
         )
     finished = ~table["status"].isin(UNRANKED).to_numpy()
     if finished.any():

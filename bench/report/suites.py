@@ -477,12 +477,14 @@ def group_figures(run: Run, index: int, group: SuiteGroup) -> Iterator[ReportFig
     rule = "feasible graded steps" if feasible else "graded steps (no feasibility column)"
     entries = [(m.method, colours[m.method], "-", np.concatenate(m.gaps), m.planned) for m in runs]
     if any(np.isfinite(e[3]).any() for e in entries):
+        kinds = run.summary.iloc[list(group.rows)].get("reference_kind", [])
+        quantity = comparison.gap_quantity(kinds)
         yield figs.ReportFigure(
             f"{stem}-gap-ecdf",
-            "ECDF of the gap over all (instance, step) pairs",
-            f"Fraction of all planned steps of the suite ({rule}) whose gap is at most each "
-            "target, every instance and seed pooled (COCO style).",
-            comparison.gap_ecdf_figure(entries),
+            f"ECDF of the {quantity} over all (instance, step) pairs",
+            f"Fraction of all planned steps of the suite ({rule}) whose {quantity} is at most "
+            "each target, every instance and seed pooled (COCO style).",
+            comparison.gap_ecdf_figure(entries, quantity=quantity),
         )
         yield figs.ReportFigure(
             f"{stem}-time-to-target",

@@ -491,6 +491,19 @@ def test_gap_ecdf_counts_censored_steps_as_unsolved():
     assert np.allclose(ax.lines[0].get_ydata(), frac)
 
 
+def test_the_gap_is_called_optimality_gap_only_where_every_reference_is_certified():
+    assert comparison.gap_quantity(["certified", "certified"]) == "optimality gap"
+    for kinds in (["certified", "best known"], ["best known"], [], [float("nan"), ""]):
+        assert comparison.gap_quantity(kinds) == "gap to the best known"
+    gaps = np.array([1e-7, 1e-3])
+    best = comparison.gap_ecdf_figure(
+        [("m", "#1f77b4", "-", gaps, 2)], quantity="gap to the best known"
+    )
+    assert "best known" in best.panels[0].xlabel and "optimality" not in best.panels[0].xlabel
+    exact = comparison.gap_ecdf_figure([("m", "#1f77b4", "-", gaps, 2)], quantity="optimality gap")
+    assert "optimality gap" in exact.panels[0].xlabel
+
+
 def test_method_colours_are_stable_and_distinct():
     names = [f"m{i}" for i in range(25)]
     colours = figs.method_colours(names + names[:3])
@@ -746,3 +759,26 @@ def test_a_hostile_figure_fragment_runs_nothing_in_the_page(run_dir):
     assert not any(m in poisoned for m in ('alert("cached")', "alert(2)", "alert(3)"))
     assert poisoned.count("<script") == clean.count("<script")
     assert "foreignObject" not in poisoned and "onload=" not in poisoned
+
+
+def test_the_gap_ecdf_says_optimality_gap_only_against_certified_references(run_dir):
+    """The velocity problem is graded against qp-velocity (certified by its KKT residuals):
+    "optimality gap"; the same run with its references marked best known (as the
+    position level's reference-global is for force-norm): "gap to the best known"."""
+    run = load.load_run(run_dir)
+    problem, rows = load.problem_groups(run)[0]
+    assert set(run.summary.iloc[list(rows)]["reference_kind"]) == {"certified"}
+
+    def ecdf(run):
+        figures = contents.problem_figures(run, 0, problem, rows)
+        return next(f for f in figures if f.name.endswith("gap-ecdf"))
+
+    certified = ecdf(run)
+    assert certified.title == "ECDF of the optimality gap"
+    assert "optimality gap" in certified.figure.panels[0].xlabel
+    run.summary = run.summary.assign(reference_kind="best known")
+    best = ecdf(run)
+    assert best.title == "ECDF of the gap to the best known"
+    assert "best known" in best.figure.panels[0].xlabel
+    assert "optimality" not in best.figure.panels[0].xlabel + best.title
+    assert "not a proven optimum" in best.caption
