@@ -202,13 +202,14 @@ class ReferenceCertified(Method):
         # along a trajectory the optimum moves little: the boxes around the last answer
         # start finer (nested NEST_LEVELS deep, NEST_SPLIT ways), so that few rounds refine
         if self._previous is not None:
-            box_lo, box_hi = self._nest(box_lo, box_hi, pending[-1])
+            period = np.where(periodic, bounds[:, 1] - bounds[:, 0], 0.0)
+            box_lo, box_hi = self._nest(box_lo, box_hi, pending[-1], period)
         lower, boxes, rounds = -math.inf, 0, 0
         floor = math.inf  # the lowest bound of a box dropped for its bound
         while rounds < self.params["max_rounds"]:
             rounds += 1
+            boxes += len(box_lo)
             b = len(box_lo)
-            boxes += b
             centre = 0.5 * (box_lo + box_hi)
             half = np.maximum(centre - box_lo, box_hi - centre)
             extra = np.array(pending).reshape(-1, r)
@@ -303,14 +304,17 @@ class ReferenceCertified(Method):
 
     @classmethod
     def _nest(
-        cls, box_lo: np.ndarray, box_hi: np.ndarray, at: np.ndarray
+        cls, box_lo: np.ndarray, box_hi: np.ndarray, at: np.ndarray, period: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
         """The partition with the boxes near ``at`` (within their own width of it, on
-        every axis) split NEST_SPLIT ways per axis, the finer boxes near it split again,
+        every axis; across the window's edge on a periodic axis, ``period`` [rad] there,
+        0 elsewhere) split NEST_SPLIT ways per axis, the finer boxes near it split again,
         NEST_LEVELS times: a mesh graded towards ``at``, still a cover of the chart box."""
+        images = at + np.array([-1.0, 0.0, 1.0])[:, None] * period  # (3, r)
         for _ in range(NEST_LEVELS):
             width = box_hi - box_lo
-            near = np.all((box_lo - width <= at) & (at <= box_hi + width), axis=-1)
+            close = (box_lo - width <= images[:, None, :]) & (images[:, None, :] <= box_hi + width)
+            near = np.all(np.any(close, axis=0), axis=-1)
             if not near.any():
                 break
             fine_lo, fine_hi = cls._split(box_lo[near], box_hi[near], NEST_SPLIT)
