@@ -34,6 +34,10 @@ def _encloses(box, values):
     "name, fun, exact, positive",
     [
         ("add", lambda a, b: iv.add(a, b), lambda x, y: x + y, False),
+        ("sub", lambda a, b: iv.sub(a, b), lambda x, y: x - y, False),
+        ("neg", lambda a, b: iv.neg(a), lambda x, y: -x, False),
+        ("scale by 4 (exact)", lambda a, b: iv.scale(4.0, a), lambda x, y: 4.0 * x, False),
+        ("scale by -2 (exact)", lambda a, b: iv.scale(-2.0, a), lambda x, y: -2.0 * x, False),
         ("mul", lambda a, b: iv.mul(a, b), lambda x, y: x * y, False),
         ("scale", lambda a, b: iv.scale(-2.5, a), lambda x, y: -2.5 * x, False),
         ("shift", lambda a, b: iv.shift(1e8, a), lambda x, y: 1e8 + x, False),
@@ -91,3 +95,23 @@ def test_an_unsupported_expression_is_refused():
     x = sp.symbols("x")
     with pytest.raises(ValueError, match="unsupported"):
         iv.interval_source([x], [sp.exp(x)], "f")
+
+
+def test_only_exact_scalings_skip_the_widening():
+    """k = +-2^j, j >= 0, is exact; 0.5 (which can round a subnormal) and 3 are widened."""
+    x = iv.point(0.1)
+    for k in (1.0, 2.0, -4.0, 1024.0):
+        assert np.array_equal(iv.scale(k, x)[:, 0], [k * 0.1, k * 0.1])
+    for k in (0.5, 3.0, -0.25):
+        out = iv.scale(k, x)[:, 0]
+        assert out[0] < k * 0.1 < out[1]
+    tiny = iv.point(5e-324)  # the smallest subnormal: halving it rounds to 0
+    assert iv.scale(0.5, tiny)[0, 0] < 0.0 < iv.scale(0.5, tiny)[1, 0]
+
+
+def test_constants_are_computed_once_when_the_module_loads():
+    x = sp.symbols("x", real=True)
+    source = iv.interval_source([x], [sp.sin(x + sp.pi / 6) * sp.sqrt(3) - x], "f")
+    body = source.split("def f", 1)[1]
+    assert "3.14159" not in body and "point(3.0)" not in body  # pi/6 and sqrt(3) hoisted
+    assert "_iv.sub(" in body  # a - b, not a + (-1) b
