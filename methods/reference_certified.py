@@ -8,28 +8,38 @@ form (``Objective.expression``: ``potential``, ``joint-limit``), the step proble
     the step's own box (drive limits: :func:`rrbench.problem.build_step`) included,
 
 over the chart coordinates c is solved with a proven lower bound. For every box B of
-chart coordinates (centre c0, half widths h) one compiled interval function
-(rrbench.interval) encloses, over B and at c0: F, its gradient dF/dc, every limited joint
-coordinate q_j(c) and its gradient. From these
+chart coordinates (centre c0, half widths h) two compiled interval functions
+(rrbench.chart.Enclosure, rrbench.interval) enclose, over B, F, its gradient dF/dc,
+every limited joint coordinate q_j(c) and its gradient, and, at the point c0 (without
+derivatives, the cheaper function), F and q_j. Every enclosure holds by the mean-value
+theorem and outward rounding: for c in B, F(c) = F(c0) + dF/dc(xi) (c - c0) with xi in
+B, so dF/dc(xi) lies in the enclosure dF/dc(B), and every operation's result is widened
+past its rounding error. From these
 
 - q_j(B) is enclosed by the intersection of its natural extension and its mean-value form
-  q_j(c0) + dq_j/dc(B) [-h, h]; a box where some q_j is certainly outside
-  [lower_j - ``limit_tol``, upper_j + ``limit_tol``] holds no feasible point (pruned);
+  q_j(c0) + dq_j/dc(B) [-h, h] (its ends rounded outward); a box where some q_j is
+  certainly outside [lower_j - ``limit_tol``, upper_j + ``limit_tol``] holds no feasible
+  point (pruned); a NaN end (inf - inf) leaves the other form's;
 - F over B is bounded below by the larger of its natural extension and its mean-value
-  form F(c0) - sum_i h_i max |dF/dc_i(B)|, the latter second order in h near a
-  stationary point; near an optimum ON limits (a vertex of the feasible set, where
-  dF/dc does not vanish) by the same form of the Lagrangian
+  form F(c0) - sum_i h_i max |dF/dc_i(B)| (rrbench.interval.lower_of_linear, rounded
+  down), the latter second order in h near a stationary point; near an optimum ON limits
+  (a vertex of the feasible set, where dF/dc does not vanish) by the same form of the
+  Lagrangian
   L(c) = F(c) - sum_j mu_j (q_j(c) - lower_j) - sum_j nu_j (upper_j - q_j(c)), mu, nu >= 0
   the multipliers of the incumbent's active limits (least squares, clipped at 0), which is
-  <= F at every feasible point (weak duality) and stationary at the incumbent;
-- the centre of a box whose q_j(B) lie within the limits is feasible: its enclosed F is an
+  <= F at every feasible point (weak duality: each term subtracted is >= 0 there, for any
+  mu, nu >= 0, so no property of the multipliers is needed for the bound to hold) and
+  stationary at the incumbent, where it makes the bound tight;
+- the centre of a box whose q_j lie within the limits is feasible: its enclosed F is an
   upper bound; local solves (Newton on the KKT system, ``branch-tracking``'s) from the
-  warm start and the most promising boxes' centres make it tight.
+  last step's answer and the most promising boxes' centres make it tight.
 
 Boxes whose lower bound is above the incumbent less the tolerance are dropped, the others
 split k ways per axis (k^r about ``batch`` / boxes kept, 2 <= k <= 64: few boxes left are
 cut finely, so that a round costs one numpy batch), from ``grid`` ^ r boxes over
-``chart_bounds``, until the
+``chart_bounds`` (along a trajectory, with the boxes near the incumbent polished from the
+last step's answer split NEST_SPLIT ways per axis, NEST_LEVELS deep: a mesh graded
+towards the optimum, so that a step takes about two rounds), until the
 certified relative gap
 
     (F_upper - F_lower) / max(1, |F_upper|)  <=  ``gap``
@@ -377,9 +387,13 @@ class ReferenceCertified(Method):
         <= F wherever low <= q <= high. ``f_c``, ``q_c`` at the centres, ``df``, ``dq``
         over the boxes (interval arrays).
         """
-        from rrbench.interval import add, scale, shift
+        from rrbench.interval import TINY, ULP, add, scale, shift
 
-        const = float(np.sum(np.where(m > 0, m * low, 0.0) + np.where(m < 0, m * high, 0.0)))
+        with np.errstate(invalid="ignore"):
+            terms = np.where(m > 0, m * low, 0.0) + np.where(m < 0, m * high, 0.0)
+        # rounded down (products and sum each within ULP of exact): L stays <= F
+        const = float(np.sum(terms))
+        const -= float(np.sum(np.abs(terms))) * ULP * (len(terms) + 2) + TINY
         value, grad = shift(const, f_c), df
         for j in np.flatnonzero(m):
             value = add(value, scale(-float(m[j]), q_c[:, :, j]))
