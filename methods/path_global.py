@@ -698,6 +698,18 @@ def _velocity_derivatives(
     return model.constraint_jacobian(q), d, model.mass_matrix(q), grad
 
 
+def _block_diagonal(blocks: np.ndarray) -> sp.bsr_matrix:
+    """The block-diagonal sparse matrix of ``blocks`` (N, r, c), shape (N r, N c), built
+    at once (scipy.sparse.block_diag converts the N blocks one by one)."""
+    count = len(blocks)
+    if not blocks.size:
+        return sp.csr_matrix((count * blocks.shape[1], count * blocks.shape[2]))
+    return sp.bsr_matrix(
+        (blocks, np.arange(count), np.arange(count + 1)),
+        shape=(count * blocks.shape[1], count * blocks.shape[2]),
+    )
+
+
 def plan_velocity(
     model: Manipulator,
     trajectory: TaskTrajectory,
@@ -758,41 +770,48 @@ def plan_velocity(
     settings.verbose = False
     predicted, done = math.inf, 0
     nq = n_steps * n
+    # the rows that do not change between iterations: the dynamics, the bounds' and the
+    # trust region's (only their right-hand sides do)
+    eye = sp.identity(nq, format="csr")
+    shift = sp.diags([np.ones(nq - n)], [-n], shape=(nq, nq), format="csr")
+    dynamics = sp.hstack([eye - shift, -dt * shift])  # dq_{k+1} - dq_k - dt dqd_k = 0, dq_0 = 0
+    inequality = []
+    for j in range(n):
+        pick = sp.csr_matrix(
+            (np.ones(n_steps), (np.arange(n_steps), np.arange(n_steps) * n + j)),
+            shape=(n_steps, nq),
+        )
+        nxt_rows = sp.hstack([pick, dt * pick])
+        if np.isfinite(model.upper[j]):
+            inequality.append(nxt_rows)
+        if np.isfinite(model.lower[j]):
+            inequality.append(-nxt_rows)
+        rate_rows = sp.hstack([sp.csr_matrix((n_steps, nq)), pick])
+        if np.isfinite(v[j]):
+            inequality += [rate_rows, -rate_rows]
+    trust = sp.hstack([sp.csr_matrix((nq, nq)), eye])
+    inequality = sp.vstack([*inequality, trust, -trust]).tocsr()
     for done in range(1, iterations + 1):  # noqa: B007 (reported after the loop)
         a_k, d_k, m_k, g_k = _velocity_derivatives(model, trajectory, q, qd, gain)
         rows = a_k.shape[1]
         # unknowns x = [dq_0 .. dq_{N-1}, dqd_0 .. dqd_{N-1}]
-        p_mat = sp.block_diag([sp.csc_matrix((nq, nq)), sp.block_diag(w[:, None, None] * m_k)])
+        p_mat = sp.block_diag([sp.csc_matrix((nq, nq)), _block_diagonal(w[:, None, None] * m_k)])
         p_mat = sp.triu(p_mat, format="csc")
         lin = np.concatenate(
             [(w[:, None] * g_k).ravel(), (w[:, None] * np.einsum("kij,kj->ki", m_k, qd)).ravel()]
         )
-        eye = sp.identity(nq, format="csr")
-        shift = sp.diags([np.ones(nq - n)], [-n], shape=(nq, nq), format="csr")
-        dynamics = sp.hstack([eye - shift, -dt * shift])  # dq_{k+1} - dq_k - dt dqd_k = 0, dq_0 = 0
-        equations = sp.hstack([sp.block_diag(d_k), sp.block_diag(a_k)])
-        inequality, bound = [], []
+        equations = sp.hstack([_block_diagonal(d_k), _block_diagonal(a_k)])
+        bound = []
         nxt = q + qd * dt
-        for j in range(n):
-            pick = sp.csr_matrix(
-                (np.ones(n_steps), (np.arange(n_steps), np.arange(n_steps) * n + j)),
-                shape=(n_steps, nq),
-            )
-            nxt_rows = sp.hstack([pick, dt * pick])
+        for j in range(n):  # in the order of the rows of ``inequality``
             if np.isfinite(model.upper[j]):
-                inequality.append(nxt_rows)
                 bound.append(model.upper[j] - nxt[:, j])
             if np.isfinite(model.lower[j]):
-                inequality.append(-nxt_rows)
                 bound.append(nxt[:, j] - model.lower[j])
-            rate_rows = sp.hstack([sp.csr_matrix((n_steps, nq)), pick])
             if np.isfinite(v[j]):
-                inequality += [rate_rows, -rate_rows]
                 bound += [v[j] - qd[:, j], v[j] + qd[:, j]]
-        trust = sp.hstack([sp.csr_matrix((nq, nq)), eye])
-        inequality += [trust, -trust]
         bound += [np.full(nq, radius), np.full(nq, radius)]
-        a_mat = sp.vstack([dynamics, equations, *inequality]).tocsc()
+        a_mat = sp.vstack([dynamics, equations, inequality]).tocsc()
         b_vec = np.concatenate([np.zeros(nq + n_steps * rows), *bound])
         cones = [
             clarabel.ZeroConeT(nq + n_steps * rows),

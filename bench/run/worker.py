@@ -54,13 +54,16 @@ THREAD_VARIABLES = (
 
 #: Imported by a worker before it takes a scenario: the framework's grading and the
 #: solver libraries that methods import inside ``step``, whose first import would
-#: otherwise be timed as part of the first step of the worker's first scenario.
+#: otherwise be timed as part of the first step of the worker's first scenario, and
+#: sympy, which a model's symbolic spec (``describe``) and the certified reference's
+#: chart import in every worker (0.3 s each; once in the fork server instead).
 WARM_IMPORTS = (
     "rrbench.run.metrics",
     "rrbench.run.reference",
     "scipy.optimize",
     "scipy.linalg",
     "cvxpy",
+    "sympy",
 )
 
 
