@@ -48,16 +48,11 @@ def chart_axes(model: Manipulator, points: int) -> tuple[list[np.ndarray], list[
     return axes, periodic
 
 
-def revolute_mask(model: Manipulator) -> np.ndarray:
-    """True for each revolute joint of ``model``, shape (n,)."""
-    return np.array([j.kind == "revolute" for j in model.joints])
-
-
 def embed(model: Manipulator, q: np.ndarray) -> np.ndarray:
     """Configurations (..., n) as points of R^d: (cos q_i, sin q_i) for a revolute joint,
     q_i for a prismatic one; Euclidean distance there is a wrap-aware joint distance."""
     q = np.asarray(q, dtype=float)
-    revolute = revolute_mask(model)
+    revolute = model.revolute
     parts = [np.cos(q[..., revolute]), np.sin(q[..., revolute]), q[..., ~revolute]]
     return np.concatenate(parts, axis=-1)
 

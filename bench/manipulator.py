@@ -179,6 +179,11 @@ class Manipulator(Plugin):
         return tuple(j.name for j in self.joints)
 
     @cached_property
+    def revolute(self) -> np.ndarray:
+        """True for each revolute joint (its coordinate an angle [rad]), shape (n,)."""
+        return np.array([j.kind == "revolute" for j in self.joints], dtype=bool)
+
+    @cached_property
     def task_names(self) -> tuple[str, ...]:
         return tuple(self.spec.task_names)
 

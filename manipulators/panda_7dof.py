@@ -315,7 +315,7 @@ class Panda7DOF(PinocchioDynamics, Manipulator):
         """
         if self.params["task"] != "pose":
             return super().task_error(q, target)
-        from rrbench.manipulators.urdf import pose_error
+        from rrbench.lie import pose_error
 
         x, target = self.task(q), np.asarray(target, dtype=float)
         return pose_error(x[..., :3], x[..., 3:], target[..., :3], target[..., 3:])

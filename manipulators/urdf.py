@@ -65,6 +65,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from rrbench.errors import ConfigError
+from rrbench.lie import pose_error, zyx_angles, zyx_rotation
 from rrbench.manipulator import MANIPULATORS, Manipulator
 from rrbench.model import Joint, ManipulatorSpec
 from rrbench.params import GRAVITY, Interval, Options, Param, Text, TupleOf
@@ -115,76 +116,6 @@ def _pinocchio(plugin: str = "urdf") -> Any:
 
 
 # -- rotations ---------------------------------------------------------------------------------
-
-
-def zyx_angles(rot: np.ndarray) -> np.ndarray:
-    """(yaw, pitch, roll) [rad] of R = Rot_z(yaw) Rot_y(pitch) Rot_x(roll), shape (..., 3).
-
-    yaw = atan2(r_21, r_11), pitch = asin(-r_31) in [-pi/2, pi/2], roll = atan2(r_32, r_33).
-    """
-    rot = np.asarray(rot, dtype=float)
-    return np.stack(
-        [
-            np.arctan2(rot[..., 1, 0], rot[..., 0, 0]),
-            np.arcsin(np.clip(-rot[..., 2, 0], -1.0, 1.0)),
-            np.arctan2(rot[..., 2, 1], rot[..., 2, 2]),
-        ],
-        axis=-1,
-    )
-
-
-def zyx_rotation(angles: np.ndarray) -> np.ndarray:
-    """R = Rot_z(yaw) Rot_y(pitch) Rot_x(roll) of (yaw, pitch, roll) [rad], shape (..., 3, 3)."""
-    angles = np.asarray(angles, dtype=float)
-    if angles.shape == (3,):  # one rotation (a step's target): floats, not array stacking
-        (cy, sy), (cp, sp), (cr, sr) = ((math.cos(a), math.sin(a)) for a in angles.tolist())
-        return np.array(
-            [
-                [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-                [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-                [-sp, cp * sr, cp * cr],
-            ]
-        )
-    cy, cp, cr = (np.cos(angles[..., i]) for i in range(3))
-    sy, sp, sr = (np.sin(angles[..., i]) for i in range(3))
-    rows = [
-        [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-        [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-        [-sp, cp * sr, cp * cr],
-    ]
-    return np.stack([np.stack(r, axis=-1) for r in rows], axis=-2)
-
-
-def rotation_angle(rot: np.ndarray) -> np.ndarray:
-    """The angle [rad] in [0, pi] of the rotation R, |log(R)|, shape (...).
-
-    atan2(|vee(R - R^T)| / 2, (tr R - 1) / 2): accurate near 0 and near pi, where
-    arccos((tr R - 1) / 2) alone loses half the digits.
-    """
-    rot = np.asarray(rot, dtype=float)
-    axis = np.stack(
-        [
-            rot[..., 2, 1] - rot[..., 1, 2],
-            rot[..., 0, 2] - rot[..., 2, 0],
-            rot[..., 1, 0] - rot[..., 0, 1],
-        ],
-        axis=-1,
-    )
-    trace = rot[..., 0, 0] + rot[..., 1, 1] + rot[..., 2, 2]
-    return np.arctan2(0.5 * np.linalg.norm(axis, axis=-1), 0.5 * (trace - 1.0))
-
-
-def pose_error(
-    position: np.ndarray, angles: np.ndarray, target_position: np.ndarray, target_angles: np.ndarray
-) -> np.ndarray:
-    """sqrt(|p - p_t|^2 + theta^2) with theta the angle of R_t^T R [m, rad], shape (...).
-
-    R and R_t are the ZYX Euler rotations of ``angles`` and ``target_angles``
-    (relative to the same reference, which cancels in R_t^T R).
-    """
-    rel = np.swapaxes(zyx_rotation(target_angles), -1, -2) @ zyx_rotation(angles)
-    distance = np.linalg.norm(np.asarray(position) - np.asarray(target_position), axis=-1)
-    return np.hypot(distance, rotation_angle(rel))
 
 
 def euler_rates(angles: np.ndarray, omega: np.ndarray) -> np.ndarray:

@@ -79,6 +79,7 @@ from rrbench.ga.operators import (
     rank_probabilities,
     roulette_select,
 )
+from rrbench.lie import wrap_angle
 from rrbench.manipulator import Manipulator
 from rrbench.method import METHODS, Method, StepResult
 from rrbench.params import (
@@ -229,7 +230,7 @@ class HybridGA(Method):
         periodic = np.zeros(problem.n, dtype=bool)
         if problem.level == "position":
             model = problem.model
-            revolute = np.array([j.kind == "revolute" for j in model.joints])
+            revolute = model.revolute
             unlimited = ~np.isfinite(lower) & ~np.isfinite(upper)
             periodic = revolute & unlimited
             half = np.where(periodic, math.pi, self.params["prismatic_halfwidth"])
@@ -300,7 +301,7 @@ def _step_program(problem: StepProblem, scale: float) -> NonlinearProgram:
 
 def _periodic_difference(a: np.ndarray, b: np.ndarray, box: SearchBox) -> np.ndarray:
     d = np.asarray(a, float) - np.asarray(b, float)
-    d[..., box.periodic] = np.angle(np.exp(1j * d[..., box.periodic]))
+    d[..., box.periodic] = wrap_angle(d[..., box.periodic])
     return d
 
 

@@ -87,6 +87,7 @@ from typing import ClassVar
 import numpy as np
 from scipy.linalg.lapack import dposv as _DPOSV
 
+from rrbench.lie import rotation_log
 from rrbench.manipulator import Manipulator
 from rrbench.method import METHODS, Method, StepResult
 from rrbench.params import NON_NEGATIVE, POSITIVE, Interval, Param
@@ -100,42 +101,6 @@ MAX_LAMBDA = 1e8
 CORRECTIONS = 3
 #: A joint this close to a limit counts as on it in the self-motion's active set [rad or m].
 ON_LIMIT = 1e-9
-
-
-def rotation_log(rot: np.ndarray) -> np.ndarray:
-    """Rotation vector w (axis times angle in [0, pi]) with exp([w]x) = R, shape (..., 3) [rad].
-
-    w = theta / (2 sin theta) vee(R - R^T), theta = arccos((tr R - 1) / 2); near theta = 0 the
-    factor is 1/2 + theta^2 / 12; near pi (theta > 3) the axis a comes from
-    (R + R^T) / 2 = cos theta I + (1 - cos theta) a a^T, its sign from vee(R - R^T).
-    """
-    rot = np.asarray(rot, dtype=float)
-    cos = np.clip((rot[..., 0, 0] + rot[..., 1, 1] + rot[..., 2, 2] - 1.0) / 2.0, -1.0, 1.0)
-    theta = np.arccos(cos)
-    vee = np.stack(
-        [
-            rot[..., 2, 1] - rot[..., 1, 2],
-            rot[..., 0, 2] - rot[..., 2, 0],
-            rot[..., 1, 0] - rot[..., 0, 1],
-        ],
-        axis=-1,
-    )
-    small = theta < 1e-4
-    sine = np.where(small, 1.0, np.sin(theta))
-    factor = np.where(small, 0.5 + theta**2 / 12.0, theta / (2.0 * sine))
-    out = factor[..., None] * vee
-    near_pi = theta > 3.0
-    if np.any(near_pi):
-        # sin theta -> 0 loses the axis in vee: take it from the symmetric part instead
-        outer = 0.5 * (rot + np.swapaxes(rot, -1, -2)) - cos[..., None, None] * np.eye(3)
-        outer = outer / np.where(near_pi, 1.0 - cos, 1.0)[..., None, None]
-        diagonal = np.diagonal(outer, axis1=-2, axis2=-1)
-        i = np.argmax(diagonal, axis=-1)[..., None]
-        row = np.take_along_axis(outer, i[..., None].repeat(3, axis=-1), axis=-2)[..., 0, :]
-        axis = row / np.sqrt(np.maximum(np.take_along_axis(diagonal, i, axis=-1), 1e-300))
-        axis = np.where(np.sum(axis * vee, axis=-1, keepdims=True) < 0, -axis, axis)
-        out = np.where(near_pi[..., None], theta[..., None] * axis, out)
-    return out
 
 
 def has_orientation(model: Manipulator) -> bool:
@@ -264,7 +229,7 @@ def uniform_starts(
     """
     lower, upper = model.lower, model.upper
     limited = np.isfinite(lower) & np.isfinite(upper)
-    revolute = np.array([j.kind == "revolute" for j in model.joints])
+    revolute = model.revolute
     n = model.n_joints
     box = rng.uniform(np.where(limited, lower, 0.0), np.where(limited, upper, 1.0), (count, n))
     free = np.where(

@@ -58,9 +58,10 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
+from rrbench.lie import joint_difference
 from rrbench.manipulator import Manipulator
 from rrbench.method import METHODS, Method, StepResult
-from rrbench.methods.slsqp_multistart import unwrap_revolute
+from rrbench.methods._position import unwrap_revolute
 from rrbench.objectives import Objective
 from rrbench.params import ITERATIONS, Interval, Param
 from rrbench.problem import State, StepProblem
@@ -95,15 +96,6 @@ def _grid_axes(model: Manipulator, points: int) -> tuple[list[np.ndarray], list[
     return axes, periodic
 
 
-def _revolute(model: Manipulator) -> np.ndarray:
-    return np.array([j.kind == "revolute" for j in model.joints])
-
-
-def _wrap(delta: np.ndarray, revolute: np.ndarray) -> np.ndarray:
-    """Joint differences with the revolute ones wrapped into [-pi, pi) [rad]."""
-    return np.where(revolute, np.mod(delta + np.pi, 2 * np.pi) - np.pi, delta)
-
-
 def _value(model: Manipulator, objective: Objective, q: np.ndarray) -> np.ndarray:
     with np.errstate(all="ignore"):
         zeros = np.zeros_like(q)
@@ -123,7 +115,7 @@ class PathProblem:
 
     def __post_init__(self) -> None:
         model = self.model
-        self.revolute = _revolute(model)
+        self.revolute = model.revolute
         self.low = np.flatnonzero(np.isfinite(model.lower))
         self.high = np.flatnonzero(np.isfinite(model.upper))
         self.driven = np.flatnonzero(np.isfinite(model.rate_limit))
@@ -140,7 +132,7 @@ class PathProblem:
         parts = [model.lower[self.low] - q[:, self.low], q[:, self.high] - model.upper[self.high]]
         if self.driven.size:
             previous = np.vstack([self.start[None, :], q[:-1]])
-            delta = _wrap(q - previous, self.revolute)[:, self.driven]
+            delta = joint_difference(q, previous, self.revolute)[:, self.driven]
             parts += [delta - self.step_limit, -delta - self.step_limit]
         return np.concatenate(parts, axis=1)
 
@@ -214,7 +206,7 @@ def _derivatives(problem: PathProblem, c: np.ndarray) -> tuple[np.ndarray, ...]:
     q = problem.configurations(points)
     phi = _value(problem.model, problem.objective, q)  # (N, p)
     # joint values relative to the centre point, so that revolute wraps cancel
-    rel = _wrap(q - q[:, :1], problem.revolute)
+    rel = joint_difference(q, q[:, :1], problem.revolute)
     grad = np.empty((n_steps, r))
     hess = np.empty((n_steps, r, r))
     jac = np.empty((n_steps, q.shape[-1], r))
@@ -615,7 +607,7 @@ def _start_coords(problem: PathProblem, guess: np.ndarray) -> tuple[np.ndarray, 
     c = np.array(guess, dtype=float)[None, :]
     for _ in range(20):
         jac = _derivatives(one, c)[3][0]
-        residual = _wrap(one.configurations(c)[0] - problem.start, problem.revolute)
+        residual = joint_difference(one.configurations(c)[0], problem.start, problem.revolute)
         move = np.linalg.lstsq(jac, -residual, rcond=None)[0]
         c = c + move
         if np.max(np.abs(move)) < 1e-13:
@@ -635,7 +627,7 @@ def _nearest_cell(
     model: Manipulator, values: np.ndarray, q: np.ndarray, to: np.ndarray
 ) -> np.ndarray:
     """The feasible grid cell whose configuration is nearest ``to`` (revolute joints wrapped)."""
-    delta = _wrap(q - np.asarray(to, float), _revolute(model))
+    delta = joint_difference(q, np.asarray(to, float), model.revolute)
     distance = np.where(np.isfinite(values.ravel()), np.sum(delta**2, axis=-1), np.inf)
     return np.array(np.unravel_index(int(np.argmin(distance)), values.shape))
 

@@ -73,7 +73,7 @@ from rrbench.chart import Enclosure, enclosure_of, has_certificate, periodic_axe
 from rrbench.interval import lower_of_linear
 from rrbench.manipulator import Manipulator
 from rrbench.method import METHODS, Method, StepResult
-from rrbench.methods.branch_tracking import newton_kkt
+from rrbench.methods._position import newton_kkt, unwrap_revolute
 from rrbench.objectives import OBJECTIVES
 from rrbench.params import TOLERANCE, Interval, Param
 from rrbench.problem import StepProblem
@@ -148,8 +148,6 @@ class ReferenceCertified(Method):
             )
         self._previous = cert.coords
         q = model.chart(problem.target, cert.coords)
-        from rrbench.methods.slsqp_multistart import unwrap_revolute
-
         return StepResult(
             unwrap_revolute(model, q, problem.u0),
             converged=cert.gap <= self.params["gap"],

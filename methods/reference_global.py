@@ -58,7 +58,7 @@ import numpy as np
 from rrbench.chart import ChartGrid
 from rrbench.manipulator import Manipulator
 from rrbench.method import METHODS, Method, StepResult
-from rrbench.methods.slsqp_multistart import (
+from rrbench.methods._position import (
     local_solves,
     random_feasible_starts,
     unwrap_revolute,

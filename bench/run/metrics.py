@@ -202,7 +202,7 @@ def position_steps(
 
     Along independent targets every step starts from q0: no continuity (all NaN, False).
     """
-    from rrbench.chart import revolute_mask
+    from rrbench.lie import joint_difference
 
     k = len(q)
     if trajectory.independent or k == 0:
@@ -212,8 +212,7 @@ def position_steps(
         }
     first = np.full((1, model.n_joints), np.nan) if start is None else np.asarray(start)[None]
     prev = np.concatenate([first, q[:-1]], axis=0)
-    delta = q - prev
-    delta = np.where(revolute_mask(model), np.mod(delta + np.pi, 2 * np.pi) - np.pi, delta)
+    delta = joint_difference(q, prev, model.revolute)
     size = np.abs(delta)
     with np.errstate(invalid="ignore"):
         joint_step = np.max(size, axis=-1)

@@ -72,7 +72,7 @@ GRIDS = [
 
 def reachable(model: object, points: np.ndarray, grid: int = 64) -> np.ndarray:
     """True where at least MIN_CELLS chart cells over each point (shape (p, 2)) are feasible."""
-    from rrbench.methods.slsqp_multistart import inside_limits
+    from rrbench.methods._position import inside_limits
 
     axis = np.linspace(0.0, 2 * math.pi, grid, endpoint=False)
     cells = np.stack(np.meshgrid(axis, axis, indexing="ij"), -1).reshape(-1, 2)

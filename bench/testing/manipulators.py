@@ -43,6 +43,7 @@ from typing import Any
 
 import numpy as np
 
+from rrbench.lie import joint_difference
 from rrbench.manipulator import Manipulator
 from rrbench.params import canonical_name
 from rrbench.testing.checks import Check, CheckSkipped, _fail, _require, run_checks
@@ -563,8 +564,7 @@ def _chart_enclosures(under: _ModelUnderTest) -> None:
     expected = model.chart(target, coords)
     chart = sp.lambdify([*target_symbols, *coord_symbols], list(exprs), "numpy")
     got = np.stack([np.broadcast_to(v, len(coords)) for v in chart(*target, *coords.T)], -1)
-    revolute = np.array([j.kind == "revolute" for j in model.joints])
-    diff = np.where(revolute, np.angle(np.exp(1j * (got - expected))), got - expected)
+    diff = joint_difference(got, expected, model.revolute)
     _require(
         np.all(np.abs(diff) <= 1e-9 * (1 + np.abs(expected))),
         label,

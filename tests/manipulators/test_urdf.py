@@ -22,7 +22,6 @@ from rrbench.manipulators.urdf import (  # noqa: E402
     Urdf,
     pose_error,
     robots_root,
-    rotation_angle,
     zyx_angles,
     zyx_rotation,
 )
@@ -199,22 +198,6 @@ def test_task_error_uses_the_rotation_angle(urdf_panda_pose, rng):
     # the angles wrap at +-pi: yaw pi - 1e-3 against -pi + 1e-3 is 2e-3 apart, not 2 pi
     a, b = np.array([math.pi - 1e-3, 0.2, 0.1]), np.array([-math.pi + 1e-3, 0.2, 0.1])
     assert float(pose_error(np.zeros(3), a, np.zeros(3), b)) == pytest.approx(2e-3, rel=1e-6)
-
-
-def test_rotation_helpers():
-    rng = np.random.default_rng(3)
-    angles = rng.uniform([-3, -1.5, -3], [3, 1.5, 3], size=(10, 3))
-    np.testing.assert_allclose(zyx_angles(zyx_rotation(angles)), angles, atol=1e-12)
-    for theta in (0.0, 1e-9, 0.7, math.pi - 1e-7, math.pi):
-        rot = pin.exp3(theta * np.array([0.6, 0.0, 0.8]))
-        assert float(rotation_angle(rot)) == pytest.approx(theta, abs=1e-12)
-
-
-def test_one_rotation_is_the_batch_formula():
-    angles = np.random.default_rng(5).uniform([-3, -1.5, -3], [3, 1.5, 3], size=(6, 3))
-    batch = zyx_rotation(angles)
-    for row, rot in zip(angles, batch, strict=True):
-        np.testing.assert_allclose(zyx_rotation(row), rot, atol=1e-15)
 
 
 def test_frame_state_is_the_transform_and_jacobian_in_one_call(urdf_panda_pose, rng):

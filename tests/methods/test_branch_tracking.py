@@ -17,7 +17,8 @@ import pytest
 from rrbench.chart import ChartGrid
 from rrbench.manipulator import MANIPULATORS
 from rrbench.method import METHODS
-from rrbench.methods.branch_tracking import joint_distance, on_limit
+from rrbench.methods._position import joint_distance
+from rrbench.methods.branch_tracking import on_limit
 from rrbench.objectives import OBJECTIVES
 from rrbench.problem import State, build_step
 from rrbench.run import reference
@@ -227,7 +228,7 @@ class _Toy:
 
 
 def test_newton_kkt_interior_minimum():
-    from rrbench.methods.branch_tracking import newton_kkt
+    from rrbench.methods._position import newton_kkt
 
     out = newton_kkt(_Toy([2.0, 0.0, -1.0]), np.array([5.0, -3.0, 4.0]))
     assert out.converged, out.message
@@ -235,7 +236,7 @@ def test_newton_kkt_interior_minimum():
 
 
 def test_newton_kkt_pins_the_bound_it_reaches_with_the_right_multiplier():
-    from rrbench.methods.branch_tracking import newton_kkt
+    from rrbench.methods._position import newton_kkt
 
     # the unconstrained-by-bounds optimum x = y = 2 lies beyond x <= 1: it ends on the bound
     out = newton_kkt(_Toy([2.0, 2.0, 0.0], upper=(1.0, np.inf, np.inf)), np.zeros(3))
@@ -244,7 +245,7 @@ def test_newton_kkt_pins_the_bound_it_reaches_with_the_right_multiplier():
 
 
 def test_newton_kkt_frees_a_bound_with_the_wrong_multiplier():
-    from rrbench.methods.branch_tracking import newton_kkt
+    from rrbench.methods._position import newton_kkt
 
     # started on the bound x = 1, but the optimum x = y = 0.5 is inside
     out = newton_kkt(_Toy([0.5, 0.5, 0.0], upper=(1.0, np.inf, np.inf)), np.array([1.0, 1.0, 0.0]))
@@ -253,7 +254,7 @@ def test_newton_kkt_frees_a_bound_with_the_wrong_multiplier():
 
 
 def test_newton_kkt_refuses_a_saddle():
-    from rrbench.methods.branch_tracking import newton_kkt
+    from rrbench.methods._position import newton_kkt
 
     # phi = (x-1)^2 + (y-1)^2 - z^2 on x = y: a KKT point at (1, 1, 0), a maximum in z
     toy = _Toy([1.0, 1.0, 0.0], weights=(1.0, 1.0, -1.0))
@@ -264,7 +265,7 @@ def test_newton_kkt_refuses_a_saddle():
 def test_newton_kkt_agrees_with_slsqp_on_the_model(model, potential):
     from dataclasses import replace
 
-    from rrbench.methods.branch_tracking import newton_kkt
+    from rrbench.methods._position import newton_kkt
     from rrbench.methods.slsqp import SLSQP
 
     q0 = model.initial_configuration()

@@ -15,7 +15,7 @@ from scipy.optimize import lsq_linear
 from rrbench.errors import ConfigError
 from rrbench.manipulator import MANIPULATORS, Manipulator
 from rrbench.method import METHODS
-from rrbench.methods.levenberg_marquardt import LevenbergMarquardt, Residual, rotation_log
+from rrbench.methods.levenberg_marquardt import LevenbergMarquardt, Residual
 from rrbench.objectives import OBJECTIVES
 from rrbench.problem import State, build_step
 from rrbench.run.config import Scenario
@@ -23,19 +23,6 @@ from rrbench.run.reference import BELOW_REFERENCE_TOL, GAP_TARGETS
 from rrbench.run.scenario import run_scenario
 from rrbench.testing import check_method
 from rrbench.trajectory import TaskSample
-
-
-def _exp(w: np.ndarray) -> np.ndarray:
-    """Rodrigues: exp([w]x), shape (..., 3, 3) (independent of the code under test)."""
-    w = np.asarray(w, dtype=float)
-    theta = np.linalg.norm(w, axis=-1)[..., None, None]
-    k = np.zeros(w.shape[:-1] + (3, 3))
-    k[..., 0, 1], k[..., 0, 2], k[..., 1, 2] = -w[..., 2], w[..., 1], -w[..., 0]
-    k = k - np.swapaxes(k, -1, -2)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        a = np.where(theta > 0, np.sin(theta) / theta, 1.0)
-        b = np.where(theta > 0, (1 - np.cos(theta)) / theta**2, 0.5)
-    return np.eye(3) + a * k + b * (k @ k)
 
 
 def _panda(task: str = "pose") -> Manipulator:
@@ -87,22 +74,6 @@ def _kkt_residual(model: Manipulator, objective, q: np.ndarray) -> tuple[float, 
     high[m:] = np.where(at_upper, eps, np.inf)[at_lower | at_upper]
     fit = lsq_linear(rows.T, grad, bounds=(low, high), method="bvls", tol=1e-14)
     return float(np.linalg.norm(rows.T @ fit.x - grad)), float(np.sqrt(n) * eps)
-
-
-def test_rotation_log_inverts_rodrigues_up_to_pi():
-    rng = np.random.default_rng(0)
-    axes = rng.normal(size=(500, 3))
-    axes /= np.linalg.norm(axes, axis=-1, keepdims=True)
-    angles = np.concatenate(
-        [rng.uniform(0, np.pi, 494), [0.0, 1e-7, 3.0, np.pi - 1e-4, np.pi - 1e-8, np.pi - 1e-12]]
-    )
-    w = axes * angles[:, None]
-    got = rotation_log(_exp(w))
-    # exact inverse below pi; at pi - eps the sign is still determined (to ~sqrt(eps))
-    assert np.abs(got[:-2] - w[:-2]).max() < 1e-8
-    assert np.abs(np.abs(got[-2:]) - np.abs(w[-2:])).max() < 1e-5
-    np.testing.assert_allclose(np.linalg.norm(got, axis=-1), angles, atol=1e-7)
-    np.testing.assert_allclose(_exp(got), _exp(w), atol=1e-7)
 
 
 def test_panda_pose_transform_and_geometric_jacobian():

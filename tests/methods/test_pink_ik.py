@@ -9,9 +9,9 @@ pytest.importorskip("pink")
 pytest.importorskip("pinocchio")
 
 from rrbench.errors import ConfigError  # noqa: E402
+from rrbench.lie import rotation_log  # noqa: E402
 from rrbench.manipulator import MANIPULATORS  # noqa: E402
 from rrbench.method import METHODS  # noqa: E402
-from rrbench.methods.levenberg_marquardt import rotation_log  # noqa: E402
 from rrbench.methods.pink_ik import PinkIK  # noqa: E402
 from rrbench.objectives import OBJECTIVES  # noqa: E402
 from rrbench.problem import State, build_step  # noqa: E402

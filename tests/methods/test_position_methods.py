@@ -16,13 +16,13 @@ import sympy as sp
 from rrbench.errors import ConfigError
 from rrbench.manipulator import Manipulator
 from rrbench.method import METHODS
+from rrbench.methods._position import random_feasible_starts, unwrap_revolute
 from rrbench.methods.lagrange_position import (
     Pivot,
     choose_columns,
     projected_gradient,
     projection_matrix,
 )
-from rrbench.methods.slsqp_multistart import random_feasible_starts, unwrap_revolute
 from rrbench.model import Body, Joint, ManipulatorSpec
 from rrbench.objectives import OBJECTIVES
 from rrbench.params import LENGTH, Param

@@ -15,8 +15,8 @@ from rrbench.errors import ConfigError
 from rrbench.manipulator import Manipulator
 from rrbench.method import METHODS
 from rrbench.methods._convex import BoxQP, active_set_polish
+from rrbench.methods._position import local_solves, random_feasible_starts
 from rrbench.methods.reference_global import ReferenceGlobal
-from rrbench.methods.slsqp_multistart import local_solves, random_feasible_starts
 from rrbench.model import Body, Joint, ManipulatorSpec
 from rrbench.objectives import OBJECTIVES
 from rrbench.problem import State, build_step
