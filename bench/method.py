@@ -314,7 +314,7 @@ class Method(Plugin):
                 break
             res.wall_time[k] = time.perf_counter() - tic
             res.cpu_time[k] = time.process_time() - cpu
-            checked = _check_result(out, n)  # u is a copy: the method keeps no handle
+            checked = check_result(out, n)  # u is a copy: the method keeps no handle
             if isinstance(checked, str):
                 res.status, res.reason = Status.INVALID, f"step {k}: {checked}"
                 break
@@ -429,7 +429,7 @@ def _exception_text(exc: BaseException) -> str:
 COUNT_LIMIT = 2**53
 
 
-def _check_result(out: object, n: int) -> tuple[np.ndarray, str] | str:
+def check_result(out: object, n: int) -> tuple[np.ndarray, str] | str:
     """The solution (real, shape (n,)) and message of a step's answer, or why it is invalid.
 
     ``solution`` must be real numbers (a complex or string array is refused, not

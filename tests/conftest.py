@@ -101,3 +101,22 @@ def thesis_regular(thesis):
 @pytest.fixture
 def rng():
     return np.random.default_rng(20261213)
+
+
+@pytest.fixture(scope="session")
+def potential():
+    """The potential-energy objective (the thesis's position-level criterion)."""
+    from rrbench.objectives import OBJECTIVES
+
+    return OBJECTIVES.create("potential")
+
+
+def position_problem(model, objective, target, u0, step: int = 0):
+    """One position-level step of ``model`` to the task point ``target``, warm-started at
+    (and coming from) the configuration ``u0``."""
+    from rrbench.problem import State, build_step
+    from rrbench.trajectory import TaskSample
+
+    zeros = np.zeros(model.task_dim)
+    sample = TaskSample(step, 0.0, 0.1, np.asarray(target, dtype=float), zeros, zeros)
+    return build_step(model, "position", objective, sample, State(u0), u0)

@@ -38,7 +38,7 @@ import numpy as np
 
 from rrbench.core import LEVELS, Status
 from rrbench.manipulator import Manipulator
-from rrbench.method import HANDED_ARRAYS, Method, StepResult
+from rrbench.method import HANDED_ARRAYS, Method
 from rrbench.testing.checks import Check, _fail, _require, run_checks
 from rrbench.testing.declarations import (
     _check_declaration,
@@ -66,27 +66,17 @@ def _snapshot(problem: Any) -> dict[str, np.ndarray]:
 
 
 def _result_failure(level: str, k: int, out: object, n: int) -> str | None:
-    """What is wrong with the StepResult ``out`` of step ``k`` (None: nothing)."""
+    """What is wrong with the StepResult ``out`` of step ``k`` (None: nothing): the
+    framework's own rules (:func:`rrbench.method.check_result`, which the run applies to
+    every step), and, for the kit, a finite solution."""
+    from rrbench.method import check_result
+
     where = f"{level} step {k}"
-    if not isinstance(out, StepResult):
-        return f"{where} returned {type(out).__name__}, not a StepResult"
-    u = np.asarray(out.solution)
-    if u.shape != (n,):
-        return f"{where}: solution has shape {u.shape}, expected ({n},)"
-    if not (np.issubdtype(u.dtype, np.number) and np.all(np.isfinite(u.astype(float)))):
+    checked = check_result(out, n)
+    if isinstance(checked, str):
+        return f"{where}: {checked}"
+    if not np.all(np.isfinite(checked[0])):
         return f"{where}: the solution is not a finite real vector"
-    if not isinstance(out.converged, (bool, np.bool_)):
-        return f"{where}: converged is {type(out.converged).__name__}, not a bool"
-    for field in ("iterations", "evaluations"):
-        value = getattr(out, field)
-        if (
-            not isinstance(value, (int, np.integer))
-            or isinstance(value, (bool, np.bool_))
-            or value < 0
-        ):
-            return f"{where}: {field} = {value!r} is not a non-negative integer"
-    if not isinstance(out.message, str):
-        return f"{where}: message is not a string"
     return None
 
 

@@ -7,12 +7,10 @@ import math
 
 import numpy as np
 import pytest
+from conftest import position_problem
 
 from rrbench.chart import ChartGrid, chart_axes, embed, periodic_axes
 from rrbench.manipulator import MANIPULATORS
-from rrbench.objectives import OBJECTIVES
-from rrbench.problem import State, build_step
-from rrbench.trajectory import TaskSample
 
 
 @pytest.fixture(scope="module")
@@ -20,15 +18,7 @@ def model(thesis):
     return thesis
 
 
-@pytest.fixture(scope="module")
-def potential():
-    return OBJECTIVES.create("potential")
-
-
-def _problem(model, objective, target, u0):
-    zeros = np.zeros(model.task_dim)
-    sample = TaskSample(0, 0.0, 0.1, target, zeros, zeros)
-    return build_step(model, "position", objective, sample, State(u0), u0)
+_problem = position_problem
 
 
 def test_periodic_axes_exclude_their_end_point(model):

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import position_problem
 
 from rrbench.chart import ChartGrid
 from rrbench.manipulator import MANIPULATORS
@@ -20,9 +21,8 @@ from rrbench.method import METHODS
 from rrbench.methods._position import joint_distance
 from rrbench.methods.branch_tracking import on_limit
 from rrbench.objectives import OBJECTIVES
-from rrbench.problem import State, build_step
 from rrbench.run import reference
-from rrbench.trajectory import TaskSample, path_trajectory
+from rrbench.trajectory import path_trajectory
 
 START, END = np.array([3.9456, 4.9464]), np.array([5.8224, 5.1915])  # tip points [m]
 STEPS = 16
@@ -33,21 +33,7 @@ def model(thesis):
     return thesis
 
 
-@pytest.fixture(scope="module")
-def potential():
-    return OBJECTIVES.create("potential")
-
-
-def _problem(model, objective, target, u0, step=0):
-    zeros = np.zeros(model.task_dim)
-    return build_step(
-        model,
-        "position",
-        objective,
-        TaskSample(step, 0.0, 0.1, target, zeros, zeros),
-        State(u0),
-        u0,
-    )
+_problem = position_problem
 
 
 def test_joint_distance_wraps_revolute_joints_only(model):

@@ -24,11 +24,6 @@ from rrbench.trajectory import TRAJECTORIES
 STEPS = 8
 
 
-@pytest.fixture(scope="module")
-def potential():
-    return OBJECTIVES.create("potential")
-
-
 def _setup(drive: bool, steps: int = STEPS):
     model = MANIPULATORS.create(f"thesis-planar-4dof[drive_limits={str(drive).lower()}]")
     trajectory = TRAJECTORIES.create(f"thesis-trajectory-1[steps={steps}]").generate_for(model)

@@ -14,6 +14,7 @@ import math
 
 import numpy as np
 import pytest
+from conftest import position_problem
 
 from rrbench import chart as chart_module
 from rrbench import interval
@@ -24,7 +25,7 @@ from rrbench.objectives import OBJECTIVES
 from rrbench.problem import State, build_step
 from rrbench.run import reference
 from rrbench.testing.manipulators import iter_manipulator_checks
-from rrbench.trajectory import TRAJECTORIES, TaskSample
+from rrbench.trajectory import TRAJECTORIES
 
 SLIVER_PATH = "line[steps=50,start=(4.639,5.817),end=(3.521,4.883)]"
 SLIVER_STEP = 24
@@ -37,15 +38,7 @@ def model(thesis):
     return thesis
 
 
-@pytest.fixture(scope="module")
-def potential():
-    return OBJECTIVES.create("potential")
-
-
-def _problem(model, objective, target, u0):
-    zeros = np.zeros(model.task_dim)
-    sample = TaskSample(0, 0.0, 0.1, np.asarray(target, dtype=float), zeros, zeros)
-    return build_step(model, "position", objective, sample, State(u0), u0)
+_problem = position_problem
 
 
 def _certified(model, objective, target, **params):
