@@ -121,7 +121,7 @@ class WrongShape(LeastSquares):
 
 class FloatIterations(LeastSquares):
     name = "kit-float-iterations"
-    caught_by = ("step[velocity]", "iterations = 1.5")
+    caught_by = ("step[velocity]", "iterations must be an integer, got float")
 
     def step(self, problem):
         return StepResult(super().step(problem).solution, converged=True, iterations=1.5)
