@@ -210,8 +210,29 @@ def cos(a: Interval) -> Interval:
     return sin(shift(math.pi / 2, a))
 
 
+def sincos(a: Interval) -> tuple[Interval, Interval]:
+    """(sin a, cos a) in one pass: each the end points' values, and +-1 where one of its
+    maxima (pi/2, resp. 0, + 2 k pi) or minima (-pi/2, resp. pi, + 2 k pi) lies inside;
+    [-1, 1] for a width of 2 pi or more (as :func:`sin`, with cos of the end points)."""
+    lo, hi = a[0], a[1]
+    extrema = _BOTH_EXTREMA.reshape((4,) + (1,) * lo.ndim)
+    with np.errstate(invalid="ignore"):
+        ends = np.array((np.sin(a), np.cos(a)))  # (2 functions, 2 ends, ...)
+        first = np.ceil((lo - extrema) * (1.0 / (2 * math.pi)))
+        first *= 2 * math.pi
+        first += extrema
+        inside = first <= hi + 1e-15 * (1 + np.abs(hi))
+        inside |= ~(hi - lo < 2 * math.pi)
+    high = np.where(inside[0::2], 1.0, np.maximum(ends[:, 0], ends[:, 1]))
+    low = np.where(inside[1::2], -1.0, np.minimum(ends[:, 0], ends[:, 1]))
+    both = np.clip(widen(np.array((low, high))), -1.0, 1.0)  # (2 ends, 2 functions, ...)
+    return both[:, 0], both[:, 1]
+
+
 #: The maxima (pi/2 + 2 k pi) and minima (-pi/2 + 2 k pi) of sin.
 _EXTREMA = np.array([math.pi / 2, -math.pi / 2])
+#: Those of sin, then those of cos (0 + 2 k pi, pi + 2 k pi).
+_BOTH_EXTREMA = np.array([math.pi / 2, -math.pi / 2, 0.0, math.pi])
 
 
 def lower_of_linear(center: np.ndarray, grad: Interval, half: np.ndarray) -> np.ndarray:
@@ -240,7 +261,9 @@ class _Writer:
         self.names = dict(names)
         self.constant: set[Any] = set()  # common subexpressions free of the arguments
         self.prelude: list[str] = []
+        self.lines: list[str] = []  # the function's body
         self._hoisted: dict[Any, str] = {}
+        self._trig: dict[Any, str] = {}  # argument -> name of its (sin, cos) pair
 
     def is_constant(self, expr: Any) -> bool:
         return all(s in self.constant for s in expr.free_symbols)
@@ -248,8 +271,9 @@ class _Writer:
     def hoist(self, expr: Any) -> str:
         """The module-level name of the constant ``expr``."""
         if expr not in self._hoisted:
+            text = self.source(expr, top=True)  # hoists the constants inside it first
             name = f"k{len(self._hoisted)}"
-            self.prelude.append(f"{name} = {self.source(expr, top=True)}")
+            self.prelude.append(f"{name} = {text}")
             self._hoisted[expr] = name
         return self._hoisted[expr]
 
@@ -289,10 +313,16 @@ class _Writer:
             if not expr.exp.is_Rational:
                 raise ValueError(f"interval compilation: a non-rational exponent in {expr}")
             return f"_iv.power({self.source(expr.base)}, {float(expr.exp)!r})"
-        if isinstance(expr, sp.sin):
-            return f"_iv.sin({self.source(expr.args[0])})"
-        if isinstance(expr, sp.cos):
-            return f"_iv.cos({self.source(expr.args[0])})"
+        if isinstance(expr, (sp.sin, sp.cos)):
+            which = 0 if isinstance(expr, sp.sin) else 1
+            arg = expr.args[0]
+            if self.is_constant(arg):
+                return f"_iv.{type(expr).__name__}({self.source(arg)})"
+            if arg not in self._trig:  # sin and cos of one argument: one pass
+                name = f"sc{len(self._trig)}"
+                self.lines.append(f"    {name} = _iv.sincos({self.source(arg)})")
+                self._trig[arg] = name
+            return f"{self._trig[arg]}[{which}]"
         raise ValueError(f"interval compilation: unsupported {type(expr).__name__} in {expr}")
 
 
@@ -303,14 +333,13 @@ def interval_source(arguments: Sequence[Any], outputs: Sequence[Any], name: str)
     symbols = list(arguments)
     writer = _Writer({s: f"a{i}" for i, s in enumerate(symbols)})
     replacements, reduced = sp.cse(list(outputs), symbols=sp.numbered_symbols("_cse"))
-    body = []
     for i, (symbol, value) in enumerate(replacements):
         line = f"t{i} = {writer.source(value, top=True)}"
         if writer.is_constant(value):
             writer.prelude.append(line)
             writer.constant.add(symbol)
         else:
-            body.append(f"    {line}")
+            writer.lines.append(f"    {line}")
         writer.names[symbol] = f"t{i}"
     outs = []
     for expr in reduced:
@@ -319,7 +348,7 @@ def interval_source(arguments: Sequence[Any], outputs: Sequence[Any], name: str)
             raise ValueError(f"interval compilation: unknown symbols {sorted(map(str, free))}")
         outs.append(writer.source(sp.sympify(expr)))
     lines = [*writer.prelude, f"def {name}({', '.join(f'a{i}' for i in range(len(symbols)))}):"]
-    lines += body
+    lines += writer.lines
     lines.append(f"    return [{', '.join(outs)}]")
     return "\n".join(lines) + "\n"
 

@@ -50,6 +50,8 @@ def _encloses(box, values):
         ("reciprocal", lambda a, b: iv.power(a, -1), lambda x, y: 1 / x, True),
         ("sin", lambda a, b: iv.sin(a), lambda x, y: np.sin(x), False),
         ("cos", lambda a, b: iv.cos(a), lambda x, y: np.cos(x), False),
+        ("sincos: sin", lambda a, b: iv.sincos(a)[0], lambda x, y: np.sin(x), False),
+        ("sincos: cos", lambda a, b: iv.sincos(a)[1], lambda x, y: np.cos(x), False),
     ],
 )
 def test_each_operation_encloses_its_range(name, fun, exact, positive):
@@ -79,6 +81,7 @@ def test_a_compiled_expression_encloses_its_range(tmp_path, monkeypatch):
     monkeypatch.setenv("RRBENCH_CACHE_DIR", str(tmp_path))
     x, y = sp.symbols("x y", real=True)
     expr = sp.sqrt((x - 2 * sp.cos(y)) ** 2 + 1) * sp.sin(x * y) - x**3 / (3 + y**2)
+    expr += sp.sin(sp.pi / 5) * sp.cos(x * y) + sp.cos(y + sp.pi / 6) * sp.sin(y + sp.pi / 6)
     fun = iv.compile_intervals("test-expression", lambda: ([x, y], [expr, sp.diff(expr, x)]))
     assert list(tmp_path.glob("interval_*.py"))  # cached on disk
     rng = np.random.default_rng(5)
