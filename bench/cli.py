@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from rrbench.core import FAILED, LEVELS, STOPPED, Status, inert
-from rrbench.errors import ConfigError, RRBenchError
+from rrbench.errors import OptionError, RRBenchError
 from rrbench.run.executors import DEFAULT_EXECUTOR, EXECUTORS
 
 RUN_EPILOG = """\
@@ -469,7 +469,7 @@ def _run(args: argparse.Namespace) -> int:
     from rrbench.run.worker import import_plugin_modules
 
     if args.timeout is not None and not (math.isfinite(args.timeout) and args.timeout > 0):
-        raise ConfigError("--timeout", f"expected a positive number of seconds, got {args.timeout}")
+        raise OptionError("--timeout", f"expected a positive number of seconds, got {args.timeout}")
     executor = make_executor(args.executor, args.workers, args.scheduler)
     finished = args.out is not None and (Path(args.out) / "summary.parquet").is_file()
     if args.force or not finished:  # a re-run of a finished run may have nothing to run
@@ -481,7 +481,7 @@ def _run(args: argparse.Namespace) -> int:
         from rrbench.run.config import parse_config
 
         if args.config:
-            raise ConfigError("--suite", "give either a config file or --suite, not both")
+            raise OptionError("--suite", "give either a config file or --suite, not both")
         suite = suites.get(args.suite)
         config = parse_config(suite.config(), source=f"{suites.PREFIX}{suite.name}")
         config_text = suite.config_text()
@@ -489,7 +489,7 @@ def _run(args: argparse.Namespace) -> int:
         config = load_config(path)
         config_text = path.read_text()
     if args.workers is not None and args.executor in ("serial", "inline"):
-        raise ConfigError(
+        raise OptionError(
             "--workers", f"--executor {args.executor} runs one scenario at a time: drop --workers"
         )
     if args.filter:
@@ -498,7 +498,7 @@ def _run(args: argparse.Namespace) -> int:
             s for s in config.scenarios if all(_matches(s.label, f, c) for f, c in wanted)
         ]
         if not config.scenarios:
-            raise ConfigError("--filter", "no scenario label contains " + " and ".join(args.filter))
+            raise OptionError("--filter", "no scenario label contains " + " and ".join(args.filter))
     out = args.out or default_run_dir(config)
     summary = run(
         config,
@@ -589,26 +589,26 @@ def _solve(args: argparse.Namespace) -> int:
     method = METHODS.create(args.method)
     objective = OBJECTIVES.create(args.objective or DEFAULT_OBJECTIVE[args.level])
     if args.level not in method.levels:
-        raise ConfigError("--level", f"{method.name} does not support {args.level}", method.levels)
+        raise OptionError("--level", f"{method.name} does not support {args.level}", method.levels)
     objective.check(args.level)
     try:
         target = np.array([float(v) for v in args.target.split(",")])
     except ValueError:
-        raise ConfigError(
+        raise OptionError(
             "--target", f"expected comma-separated numbers, got {args.target!r}"
         ) from None
     if not np.all(np.isfinite(target)):
-        raise ConfigError("--target", f"expected finite numbers, got {args.target!r}")
+        raise OptionError("--target", f"expected finite numbers, got {args.target!r}")
     if args.seed < 0:
-        raise ConfigError("--seed", f"expected a non-negative integer, got {args.seed}")
+        raise OptionError("--seed", f"expected a non-negative integer, got {args.seed}")
     if target.shape != (model.task_dim,):
-        raise ConfigError(
+        raise OptionError(
             "--target",
             f"{model.name} has a {model.task_dim}-dimensional task "
             f"({', '.join(model.task_names)}), got {target.size} values",
         )
     if not math.isfinite(args.dt) or args.dt <= 0:
-        raise ConfigError("--dt", f"expected a positive time step, got {args.dt}")
+        raise OptionError("--dt", f"expected a positive time step, got {args.dt}")
     q = model.initial_configuration()
     zeros = np.zeros(model.task_dim)
     x0 = model.task(q)

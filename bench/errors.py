@@ -7,6 +7,7 @@ Every error the user can fix (bad configuration, unknown plugin name) is an
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import ClassVar
 
 
 class RRBenchError(Exception):
@@ -14,28 +15,71 @@ class RRBenchError(Exception):
 
 
 class ConfigError(RRBenchError):
-    """A bad configuration value.
+    """A bad value of a configuration key: a config file's entry or a plugin's parameter.
 
     ``str()`` reads like ``config key 'levels[1]': unknown level 'pos'; accepted: position,
     velocity, acceleration``; the ``accepted`` part appears only when ``accepted`` is given.
-    A key that starts with "-" is called an option (``option '--timeout': ...``), one in
-    capitals an environment variable.
+    What the key is comes from the class, never from its spelling: a command-line option
+    is an :class:`OptionError`, an environment variable an :class:`EnvironmentVariableError`,
+    a run directory that cannot be read a :class:`RunDirectoryError`, a plugin that
+    cannot run on a model :class:`Refused`.
     """
+
+    #: What ``key`` names, in the message.
+    what: ClassVar[str] = "config key"
 
     def __init__(self, key: str, message: str, accepted: Sequence[str] | None = None) -> None:
         self.key = key
         self.message = message
         self.accepted = None if accepted is None else list(accepted)
-        if key.startswith("-"):  # a command-line option, e.g. --timeout
-            what = "option"
-        elif key.isupper() and key.replace("_", "").isalnum():  # RRBENCH_PLUGIN_MODULES
-            what = "environment variable"
-        else:
-            what = "config key"
-        text = f"{what} '{key}': {message}"
+        text = f"{self.what} '{key}': {message}"
         if self.accepted is not None:
             text += f"; accepted: {', '.join(self.accepted) or '(none)'}"
         super().__init__(text)
+
+
+class OptionError(ConfigError):
+    """A bad command-line option: ``option '--timeout': expected a positive number ...``
+    (a :class:`ConfigError` of the command line, caught where one is)."""
+
+    what = "option"
+
+
+class EnvironmentVariableError(ConfigError):
+    """A bad environment variable: ``environment variable 'RRBENCH_PLUGIN_MODULES': ...``."""
+
+    what = "environment variable"
+
+
+class RunDirectoryError(RRBenchError):
+    """A run directory, or a file in it, that cannot be used: missing, damaged, not
+    rrbench's, someone else's files, or in use by another run.
+
+    ``str()`` reads like ``runs/a/summary.parquet: not a readable Parquet file ...``:
+    ``path`` (the directory or the file at fault), then what is wrong with it.
+    """
+
+    def __init__(self, path: object, message: str) -> None:
+        self.path = str(path)
+        self.message = message
+        super().__init__(f"{path}: {message}")
+
+
+class Refused(RRBenchError):
+    """A plugin that cannot run here: on this model (a serial-URDF solver given a closed
+    chain), or at all (an optional extra not installed). Not a bad key: the configuration
+    is well formed, the plugin declines it.
+
+    ``str()`` reads like ``trac-ik cannot run on 3-rprr: needs a serial urdf model``, or
+    ``trac-ik cannot run: pytracik is not installed: ...`` when no model is named.
+    """
+
+    def __init__(self, plugin: str, reason: str, model: str = "") -> None:
+        self.plugin = plugin
+        self.reason = reason
+        self.model = model
+        where = f" on {model}" if model else ""
+        super().__init__(f"{plugin} cannot run{where}: {reason}")
 
 
 class UnknownPluginError(RRBenchError):

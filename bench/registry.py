@@ -18,7 +18,7 @@ from importlib.metadata import entry_points
 from types import ModuleType
 from typing import Any, ClassVar, Generic, TypeVar
 
-from rrbench.errors import ConfigError, RRBenchError, UnknownPluginError
+from rrbench.errors import EnvironmentVariableError, RRBenchError, UnknownPluginError
 from rrbench.params import Domain, Param, canonical_name, parse_name, resolve_params, typed_params
 
 _SUPPORTED_DEFAULTS = (bool, int, float, str, tuple, type(None))
@@ -49,7 +49,7 @@ class Plugin:
     def __init__(self, **params: object) -> None:
         """Store the declared defaults updated with ``params``, checked and typed
         (:func:`~rrbench.params.typed_params`); an undeclared key or a value outside its
-        domain raises :class:`ConfigError`. A class whose declarations are not all
+        domain raises :class:`~rrbench.errors.ConfigError`. A class whose declarations are not all
         :class:`~rrbench.params.Param` (one written before domains were required, never
         registered) gets the registry's one-line ``ValueError`` saying what to change."""
         if hasattr(self, "domains") or not all(
@@ -137,7 +137,8 @@ class Registry(Generic[P]):
         """The class that a parametrized name such as ``slsqp[ftol=1e-10]`` names (here, the
         class registered as ``slsqp``); its parameters are neither read nor checked. The one
         parser of identities, :func:`~rrbench.params.parse_name`, reads the name: malformed
-        text raises :class:`ConfigError`, an unknown name :class:`UnknownPluginError`."""
+        text raises :class:`~rrbench.errors.ConfigError`, an unknown name
+        :class:`UnknownPluginError`."""
         return self.get(parse_name(identity)[0])
 
     def create(self, spec: str) -> P:
@@ -289,7 +290,7 @@ PLUGIN_MODULES_ENV = "RRBENCH_PLUGIN_MODULES"
 def load_plugin_modules(names: Iterable[str] | None = None) -> list[str]:
     """Import the plugin modules ``names`` (default: those of RRBENCH_PLUGIN_MODULES), so
     that they register their plugins; the modules imported. A module that cannot be
-    imported is a ConfigError naming it (a misspelt name must not end as "unknown
+    imported is an EnvironmentVariableError naming it (a misspelt name must not end as "unknown
     method"); a name clash with a registered plugin is a :class:`PluginClashError`.
     Every command of the CLI calls this first, so that list, solve and run see the same
     plugins."""
@@ -308,7 +309,7 @@ def load_plugin_modules(names: Iterable[str] | None = None) -> list[str]:
             except RRBenchError:
                 raise
             except (Exception, SystemExit) as exc:
-                raise ConfigError(
+                raise EnvironmentVariableError(
                     PLUGIN_MODULES_ENV,
                     f"cannot import plugin module '{name}': {type(exc).__name__}: {exc}",
                 ) from None

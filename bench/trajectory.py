@@ -25,7 +25,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from rrbench.errors import ConfigError
+from rrbench.errors import ConfigError, Refused
 from rrbench.params import DURATION, LENGTH, STEPS, Interval, Param, TupleOf
 from rrbench.registry import Plugin, Registry
 
@@ -434,12 +434,16 @@ class RandomTargets(TrajectoryGenerator):
     }
 
     def generate(self, start: np.ndarray) -> TaskTrajectory:
-        raise ConfigError(self.identity, "needs the model (its limits and kinematics), not a start")
+        raise Refused(self.identity, "needs the model (its limits and kinematics), not a start")
 
     def samples(self, model: Manipulator) -> np.ndarray:
         """The joint samples q_i, shape (n, n_joints), uniform within the limits."""
         if model.n_loops:
-            raise ConfigError(self.identity, f"{model.identity} is a closed chain")
+            raise Refused(
+                self.identity,
+                "a closed chain: a joint sample would not close its loops",
+                model.identity,
+            )
         lower = np.where(np.isfinite(model.lower), model.lower, -math.pi)
         upper = np.where(np.isfinite(model.upper), model.upper, math.pi)
         rng = np.random.default_rng(self.params["seed"])

@@ -64,7 +64,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from rrbench.errors import ConfigError
+from rrbench.errors import ConfigError, Refused
 from rrbench.lie import pose_error, zyx_angles, zyx_rotation
 from rrbench.manipulator import MANIPULATORS, Manipulator
 from rrbench.model import Joint, ManipulatorSpec
@@ -107,11 +107,11 @@ def robots_root() -> Path:
 
 
 def _pinocchio(plugin: str = "urdf") -> Any:
-    """The pinocchio module, or a ConfigError naming ``plugin`` and the extra to install."""
+    """The pinocchio module, or a :class:`Refused` naming ``plugin`` and the extra to install."""
     try:
         import pinocchio
     except ImportError:
-        raise ConfigError(plugin, f"Pinocchio is not installed: {EXTRA_HINT}") from None
+        raise Refused(plugin, f"Pinocchio is not installed: {EXTRA_HINT}") from None
     return pinocchio
 
 
@@ -407,7 +407,7 @@ def load_chain(xml: str, frame: str, source: str) -> tuple[Any, list[Joint], int
     try:
         full = pin.buildModelFromXML(xml)
     except Exception as exc:
-        raise ConfigError("urdf", f"Pinocchio cannot read {source}: {exc}") from None
+        raise Refused("urdf", f"Pinocchio cannot read {source}: {exc}") from None
     frame_id = _frame_id(pin, full, frame)
     if frame_id is None:
         frames = [f.name for f in full.frames if f.type == pin.FrameType.BODY]
@@ -420,7 +420,7 @@ def load_chain(xml: str, frame: str, source: str) -> tuple[Any, list[Joint], int
         name = full.names[jid]
         kind = joint.shortname()
         if joint.nq != 1 or joint.nv != 1:
-            raise ConfigError("urdf", f"{source}: joint {name!r} ({kind}) is not 1-DOF")
+            raise Refused("urdf", f"{source}: joint {name!r} ({kind}) is not 1-DOF")
         lo, hi = lower[joint.idx_q], upper[joint.idx_q]
         if jid not in support or name not in continuous and not lo < hi:
             locked.append(jid)
@@ -430,7 +430,7 @@ def load_chain(xml: str, frame: str, source: str) -> tuple[Any, list[Joint], int
         raise ConfigError("urdf[frame]", f"no joint of {source} moves frame {frame!r}")
     mimic = [full.names[j] for j in keep if full.names[j] in mimics]
     if mimic:
-        raise ConfigError("urdf", f"{source}: mimic joints on the chain: {mimic}")
+        raise Refused("urdf", f"{source}: mimic joints on the chain: {mimic}")
     q_lock = np.clip(np.zeros(full.nq), lower, upper)
     model = pin.buildReducedModel(full, locked, q_lock) if locked else full
     joints = []
@@ -439,7 +439,7 @@ def load_chain(xml: str, frame: str, source: str) -> tuple[Any, list[Joint], int
         kind = model.joints[jid].shortname()
         prismatic = "JointModelP" in kind
         if not (prismatic or "JointModelR" in kind):
-            raise ConfigError("urdf", f"{source}: joint {name!r} is a {kind}")
+            raise Refused("urdf", f"{source}: joint {name!r} is a {kind}")
         idx = model.joints[jid].idx_q
         lo, hi = float(model.lowerPositionLimit[idx]), float(model.upperPositionLimit[idx])
         if name in continuous:

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from rrbench.errors import ConfigError
+from rrbench.errors import Refused
 from rrbench.manipulator import Manipulator
 
 
@@ -25,6 +25,6 @@ def has_orientation(model: Manipulator) -> bool:
     return True
 
 
-def missing_extra(plugin: str, distribution: str) -> ConfigError:
+def missing_extra(plugin: str, distribution: str) -> Refused:
     """The refusal of ``plugin`` when ``distribution`` (of the robots extra) is not installed."""
-    return ConfigError(plugin, f"{distribution} is not installed: pip install 'rrbench[robots]'")
+    return Refused(plugin, f"{distribution} is not installed: pip install 'rrbench[robots]'")

@@ -41,7 +41,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from rrbench.errors import ConfigError
+from rrbench.errors import ConfigError, Refused
 from rrbench.manipulator import Manipulator
 from rrbench.method import METHODS, Method, StepResult
 from rrbench.params import Interval, Options, Param, Text, TupleOf
@@ -84,8 +84,8 @@ class AugmentedJacobian(Method):
         r = len(model.active) - model.task_dim
         key = f"{self.name}[joints]"
         if r < 0:
-            raise ConfigError(
-                self.name, f"{model.name} has fewer actuators than task coordinates ({r})"
+            raise Refused(
+                self.name, f"fewer actuators than task coordinates (n_a - m = {r})", model.name
             )
         limited = set(finite_limits(model).tolist())
         names = self.params["joints"]

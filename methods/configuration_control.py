@@ -45,7 +45,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from rrbench.errors import ConfigError
+from rrbench.errors import ConfigError, Refused
 from rrbench.manipulator import Manipulator
 from rrbench.method import METHODS, Method, StepResult
 from rrbench.params import Flag, Interval, Param, TupleOf
@@ -98,7 +98,7 @@ class ConfigurationControl(Method):
         if np.any(obstacles[:, -1] <= 0.0):
             raise ConfigError(key, f"radii must be > 0, got {tuple(obstacles[:, -1])}")
         if obstacles.size and not model.segment_names:
-            raise ConfigError(key, f"{model.name} declares no link segments to check")
+            raise Refused(self.name, "declares no link segments to check obstacles on", model.name)
         return obstacles
 
     def step(self, problem: StepProblem) -> StepResult:

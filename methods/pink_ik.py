@@ -36,7 +36,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from rrbench.errors import ConfigError
+from rrbench.errors import ConfigError, Refused
 from rrbench.manipulator import Manipulator
 from rrbench.method import METHODS, Method, StepResult
 from rrbench.methods._urdf_ik import has_orientation, missing_extra
@@ -68,7 +68,7 @@ class PinkIK(Method):
         frame = getattr(model, "frame_name", None)
         pin_model = getattr(chain, "model", None)
         if pin_model is None or not isinstance(frame, str) or model.n_loops:
-            raise ConfigError("pink", f"needs a serial urdf model, not {model.identity}")
+            raise Refused("pink", "needs a serial urdf model", model.identity)
         try:
             import pink
             import qpsolvers
@@ -83,7 +83,7 @@ class PinkIK(Method):
                 qpsolvers.available_solvers,
             )
         if pin_model.nq != model.n_joints or pin_model.nv != model.n_joints:
-            raise ConfigError("pink", f"{model.identity}: Pinocchio's nq, nv != the joints")
+            raise Refused("pink", "Pinocchio's nq, nv differ from its joints", model.identity)
         self._pink: Any = pink
         self._pose = has_orientation(model)
         q0 = model.initial_configuration()

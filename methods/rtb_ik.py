@@ -51,7 +51,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from rrbench.errors import ConfigError
+from rrbench.errors import Refused
 from rrbench.manipulator import Manipulator
 from rrbench.method import METHODS, Method, StepResult
 from rrbench.methods._urdf_ik import has_orientation, missing_extra
@@ -86,7 +86,7 @@ def chain_ets(urdf: str, frame: str, lower: np.ndarray, upper: np.ndarray) -> An
     """The toolbox's ETS from the root link of ``urdf`` to link ``frame``, joints renumbered.
 
     Its joints get the indices 0 .. n-1 in chain order and the limits ``lower``, ``upper``
-    (an infinite one replaced by -+2 pi); ConfigError when the toolbox cannot read the URDF,
+    (an infinite one replaced by -+2 pi); Refused when the toolbox cannot read the URDF,
     has no link ``frame``, or finds another number of joints than ``lower`` has.
     """
     import roboticstoolbox as rtb
@@ -97,12 +97,12 @@ def chain_ets(urdf: str, frame: str, lower: np.ndarray, upper: np.ndarray) -> An
         robot = rtb.Robot(links, name=name)
         ets = robot.ets(end=frame)
     except Exception as exc:
-        raise ConfigError(
+        raise Refused(
             "rtb-ik", f"Robotics Toolbox cannot build the chain to {frame!r}: {exc}"
         ) from None
     joints = [et for et in ets if et.isjoint]
     if len(joints) != len(lower):
-        raise ConfigError(
+        raise Refused(
             "rtb-ik",
             f"Robotics Toolbox's chain to {frame!r} has {len(joints)} joints, "
             f"the model {len(lower)} (a joint the model locks?)",
@@ -150,7 +150,7 @@ class RoboticsToolboxIK(Method):
         urdf = getattr(model, "urdf_text", None)
         frame = getattr(model, "frame_name", None)
         if not isinstance(urdf, str) or not isinstance(frame, str) or model.n_loops:
-            raise ConfigError("rtb-ik", f"needs a serial urdf model, not {model.identity}")
+            raise Refused("rtb-ik", "needs a serial urdf model", model.identity)
         try:
             import roboticstoolbox  # noqa: F401
         except ImportError:
@@ -163,10 +163,11 @@ class RoboticsToolboxIK(Method):
         )
         gap = kinematics_gap(ets, model, probes)
         if not gap <= KINEMATICS_TOLERANCE:
-            raise ConfigError(
+            raise Refused(
                 "rtb-ik",
                 f"Robotics Toolbox's forward kinematics of {frame!r} differ from the model's "
                 f"by {gap:.3g} (> {KINEMATICS_TOLERANCE:g})",
+                model.identity,
             )
         # the restarts' generator: C's rand, seeded from the scenario's
         ctypes.CDLL(None).srand(int(self.rng.integers(0, 2**31 - 1)))

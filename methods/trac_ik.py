@@ -50,7 +50,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from rrbench.errors import ConfigError
+from rrbench.errors import Refused
 from rrbench.manipulator import Manipulator
 from rrbench.method import METHODS, Method, StepResult
 from rrbench.methods._urdf_ik import has_orientation, missing_extra
@@ -96,14 +96,14 @@ def chain_joints(urdf: str, tip: str) -> tuple[str, list[str]]:
     links = {link.get("name", "") for link in root.iter("link")}
     roots = sorted(links - set(parent_of))
     if tip not in links:
-        raise ConfigError("trac-ik", f"the URDF has no link {tip!r} (TRAC-IK's tip)")
+        raise Refused("trac-ik", f"the URDF has no link {tip!r} (TRAC-IK's tip)")
     joints, link = [], tip
     while link in parent_of:
         link, name, kind = parent_of[link]
         if kind != "fixed":
             joints.append(name)
     if link not in roots:
-        raise ConfigError("trac-ik", f"link {tip!r} does not hang from a root link of the URDF")
+        raise Refused("trac-ik", f"link {tip!r} does not hang from a root link of the URDF")
     return link, joints[::-1]
 
 
@@ -174,17 +174,18 @@ class TracIK(Method):
         urdf = getattr(model, "urdf_text", None)
         tip = getattr(model, "frame_name", None)
         if not isinstance(urdf, str) or not isinstance(tip, str) or model.n_loops:
-            raise ConfigError("trac-ik", f"needs a serial urdf model, not {model.identity}")
+            raise Refused("trac-ik", "needs a serial urdf model", model.identity)
         try:
             import pytracik
         except ImportError:
             raise missing_extra("trac-ik", "pytracik") from None
         base, names = chain_joints(urdf, tip)
         if names != list(model.joint_names):
-            raise ConfigError(
+            raise Refused(
                 "trac-ik",
                 f"TRAC-IK's chain {base} -> {tip} has joints {names}, "
                 f"the model {list(model.joint_names)}",
+                model.identity,
             )
         solve_type = getattr(pytracik.SolveType, self.params["solve_type"])
         with captured_stdout() as printed:
@@ -198,10 +199,11 @@ class TracIK(Method):
             )
             count = pytracik.get_num_joints(solver)
         if count != model.n_joints:
-            raise ConfigError(
+            raise Refused(
                 "trac-ik",
                 f"TRAC-IK built a chain of {count} joints for {model.n_joints}: "
                 f"{printed[0].strip()}",
+                model.identity,
             )
         lower = np.where(np.isfinite(model.lower), model.lower, -UNLIMITED)
         upper = np.where(np.isfinite(model.upper), model.upper, UNLIMITED)

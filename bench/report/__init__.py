@@ -33,7 +33,7 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from rrbench.errors import ConfigError
+from rrbench.errors import OptionError
 
 if TYPE_CHECKING:
     from rrbench.report.load import Run
@@ -57,7 +57,7 @@ def write_report(run_dir: Path, out: Path | None = None) -> Path:
     for stale in path.parent.glob(f".{path.name}.*tmp"):
         refuse_link(stale)
     if path.is_dir():
-        raise ConfigError("--out", f"{path} is a directory; give the report's file name")
+        raise OptionError("--out", f"{path} is a directory; give the report's file name")
     from rrbench.report.load import load_run
 
     run = load_run(run_dir)
@@ -92,17 +92,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     """``rrbench report``: write the report (and figures, tables); print what was written.
 
-    User errors (not a run directory, a bad --format) raise ConfigError, which the
-    CLI reports in one line with exit status 2.
+    User errors (not a run directory, a bad --format) raise RunDirectoryError or
+    OptionError, which the CLI reports in one line with exit status 2.
     """
     from rrbench.report.export import FIGURE_FORMATS, save_figures, save_tables
 
     given = getattr(args, "format", None)
     if given is not None and getattr(args, "figures", None) is None:
-        raise ConfigError("--format", "applies to --figures files: give --figures DIR too")
+        raise OptionError("--format", "applies to --figures files: give --figures DIR too")
     fmt = str(given or "png").lower()
     if getattr(args, "figures", None) is not None and fmt not in FIGURE_FORMATS:
-        raise ConfigError("--format", f"unknown figure format {fmt!r}", FIGURE_FORMATS)
+        raise OptionError("--format", f"unknown figure format {fmt!r}", FIGURE_FORMATS)
     tic = time.perf_counter()
     path = write_report(args.run_dir, getattr(args, "out", None))
     size = path.stat().st_size

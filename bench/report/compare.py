@@ -47,7 +47,7 @@ from pathlib import Path
 from typing import Any
 
 from rrbench.core import STOPPED, Status, inert
-from rrbench.errors import RRBenchError
+from rrbench.errors import OptionError, RunDirectoryError
 
 #: Scenario columns that together are a scenario's identity (its label is derived from them).
 IDENTITY_COLUMNS = ("method", "manipulator", "trajectory", "level", "objective", "seed")
@@ -175,15 +175,15 @@ class RunTables:
     step_feasible: dict[str, float]  # label -> fraction of feasible steps (if recorded)
 
 
-def _damaged(path: Path, exc: BaseException | str) -> RRBenchError:
+def _damaged(path: Path, exc: BaseException | str) -> RunDirectoryError:
     detail = exc if isinstance(exc, str) else f"{type(exc).__name__}: {exc}"
-    return RRBenchError(f"{path}: damaged or unreadable run file ({detail})")
+    return RunDirectoryError(path, f"damaged or unreadable run file ({detail})")
 
 
 def load_run(run_dir: Path) -> RunTables:
     """The summary and per-step timing of the run directory ``run_dir``.
 
-    Raises RRBenchError naming the file when ``summary.parquet`` or ``steps.parquet``
+    Raises RunDirectoryError naming the file when ``summary.parquet`` or ``steps.parquet``
     is missing, unreadable, or lacks the columns every run writes.
     """
     import numpy as np
@@ -191,12 +191,12 @@ def load_run(run_dir: Path) -> RunTables:
 
     run_dir = Path(run_dir)
     if not run_dir.is_dir():
-        raise RRBenchError(f"{run_dir}: no such run directory")
+        raise RunDirectoryError(run_dir, "no such run directory")
     tables = {}
     for name in ("summary.parquet", "steps.parquet"):
         path = run_dir / name
         if not path.is_file():
-            raise RRBenchError(f"{path}: missing (not a finished run directory)")
+            raise RunDirectoryError(path, "missing (not a finished run directory)")
         try:
             if name == "steps.parquet":
                 import pyarrow.parquet as pq
@@ -527,7 +527,7 @@ def main(args: argparse.Namespace) -> int:
     for flag, name, _, _ in THRESHOLD_OPTIONS:
         value = getattr(args, flag.removeprefix("--").replace("-", "_"))
         if not value >= 0:  # also refuses NaN
-            raise RRBenchError(f"{flag}: expected a number >= 0, got {value}")
+            raise OptionError(flag, f"expected a number >= 0, got {value}")
         values[name] = value
     thresholds = Thresholds(**values)
     comparison = compare_runs(args.run_a, args.run_b, thresholds)

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from rrbench.errors import ConfigError
+from rrbench.errors import OptionError
 from rrbench.report import encoding
 from rrbench.report.contents import iter_figures
 from rrbench.report.html import cell_text, shown_columns, task_unit_heading
@@ -30,7 +30,7 @@ def save_figures(run_dir: Path, directory: Path, fmt: str = "png") -> list[Path]
     """
     fmt = str(fmt).lower().lstrip(".")
     if fmt not in FIGURE_FORMATS:
-        raise ConfigError("--format", f"unknown figure format {fmt!r}", FIGURE_FORMATS)
+        raise OptionError("--format", f"unknown figure format {fmt!r}", FIGURE_FORMATS)
     run = load_run(run_dir)
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)

@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from rrbench.core import STOPPED, Status
-from rrbench.errors import ConfigError
+from rrbench.errors import RunDirectoryError
 from rrbench.report import figures as figs
 
 if TYPE_CHECKING:
@@ -109,32 +109,30 @@ class Run:
 
 
 def _read_json(path: Path) -> dict[str, Any]:
-    """The JSON object in ``path`` ({} if there is none); ConfigError("RUN_DIR", ...) naming
+    """The JSON object in ``path`` ({} if there is none); RunDirectoryError naming
     a file that is not UTF-8 JSON text or holds another value than an object."""
     try:
         value = json.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         return {}
     except UnicodeDecodeError as exc:
-        raise ConfigError("RUN_DIR", f"{path}: not UTF-8 text (byte {exc.start})") from None
+        raise RunDirectoryError(path, f"not UTF-8 text (byte {exc.start})") from None
     except (OSError, json.JSONDecodeError) as exc:
-        raise ConfigError("RUN_DIR", f"{path}: not readable JSON ({exc})") from None
+        raise RunDirectoryError(path, f"not readable JSON ({exc})") from None
     if not isinstance(value, dict):
-        raise ConfigError(
-            "RUN_DIR", f"{path}: expected a JSON object, got a {type(value).__name__}"
-        )
+        raise RunDirectoryError(path, f"expected a JSON object, got a {type(value).__name__}")
     return value
 
 
 def _read_text(path: Path) -> str:
-    """The UTF-8 text of ``path`` ("" if there is none); ConfigError naming a binary one."""
+    """The UTF-8 text of ``path`` ("" if there is none); RunDirectoryError naming a binary one."""
     try:
         return path.read_text(encoding="utf-8")
     except FileNotFoundError:
         return ""
     except UnicodeDecodeError as exc:
-        raise ConfigError(
-            "RUN_DIR", f"{path}: not UTF-8 text (byte {exc.start}); a config is a TOML text file"
+        raise RunDirectoryError(
+            path, f"not UTF-8 text (byte {exc.start}); a config is a TOML text file"
         ) from None
 
 

@@ -52,7 +52,7 @@ from __future__ import annotations
 
 import os
 
-from rrbench.errors import ConfigError
+from rrbench.errors import OptionError
 from rrbench.run.dask_backend import DaskExecutor
 from rrbench.run.local import InlineExecutor, ProcessExecutor, SerialExecutor
 from rrbench.run.protocol import Executor
@@ -112,15 +112,15 @@ def make_executor(
     """The executor called ``name`` (default ``processes``); ConfigError for a bad option."""
     name = name or DEFAULT_EXECUTOR
     if name not in EXECUTORS:
-        raise ConfigError("--executor", f"unknown executor {name!r}", accepted=EXECUTORS)
+        raise OptionError("--executor", f"unknown executor {name!r}", accepted=EXECUTORS)
     if workers is not None and (
         isinstance(workers, bool) or not isinstance(workers, int) or workers < 1
     ):
-        raise ConfigError("--workers", f"expected a positive number of workers, got {workers!r}")
+        raise OptionError("--workers", f"expected a positive number of workers, got {workers!r}")
     if workers is not None and workers > max_workers():
-        raise ConfigError("--workers", f"{workers} workers: {max_workers_reason()}")
+        raise OptionError("--workers", f"{workers} workers: {max_workers_reason()}")
     if scheduler is not None and name != "dask":
-        raise ConfigError("--scheduler", "a scheduler address is for --executor dask only")
+        raise OptionError("--scheduler", "a scheduler address is for --executor dask only")
     if name == "inline":
         return InlineExecutor()
     if name == "serial":

@@ -62,7 +62,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from rrbench.core import FAILED, inert
-from rrbench.errors import ConfigError, RRBenchError
+from rrbench.errors import OptionError, RRBenchError, RunDirectoryError
 from rrbench.files import (
     atomic_write,
     keyed_digest,
@@ -413,10 +413,6 @@ def _cap_text(value: object) -> object:
     return value
 
 
-class RunDirectoryError(RRBenchError):
-    """A run directory that cannot be used: someone else's files, or a run in progress."""
-
-
 def _is_run_dir(path: Path) -> bool:
     """Whether ``path`` is an rrbench run directory (its marker, or an older run's layout)."""
     return (path / MARKER).is_file() or (
@@ -470,12 +466,13 @@ def prepare_run_dir(out: Path) -> None:
     """
     text_path(out, "--out")
     if out.exists() and not out.is_dir():
-        raise RunDirectoryError(f"--out {out}: exists and is not a directory")
+        raise RunDirectoryError(out, "exists and is not a directory; give --out a directory")
     check_entries(out)
     if out.is_dir() and any(out.iterdir()) and not _is_run_dir(out):
         raise RunDirectoryError(
-            f"--out {out}: the directory holds files and is not an rrbench run directory "
-            f"(no {MARKER}); choose a new or empty directory"
+            out,
+            f"the directory holds files and is not an rrbench run directory (no {MARKER}); "
+            "choose a new or empty --out directory",
         )
     out.mkdir(parents=True, exist_ok=True)
     if not (out / MARKER).is_file():
@@ -510,8 +507,9 @@ class RunLock:
             if not self.wait:
                 handle.close()
                 raise RunDirectoryError(
-                    f"{self.path.parent}: in use by another rrbench run (pid {holder}); "
-                    "wait for it to end, or pass --wait"
+                    self.path.parent,
+                    f"in use by another rrbench run (pid {holder}); wait for it to end, or "
+                    "pass --wait",
                 ) from None
             print(f"rrbench: waiting for the run of pid {holder} to end", file=sys.stderr)
             fcntl.flock(handle, fcntl.LOCK_EX)
@@ -620,9 +618,9 @@ def run(
 
         reason = sandboxing.unsupported()
         if reason is not None:
-            raise ConfigError("--sandbox", reason)
+            raise OptionError("--sandbox", reason)
         if runner_executor.name == "inline":
-            raise ConfigError(
+            raise OptionError(
                 "--sandbox",
                 "needs worker processes: not with --executor inline, which runs "
                 "the plugins in this process",
@@ -795,24 +793,24 @@ SUMMARY_COLUMNS = ("method", "level", "objective", "status")
 
 
 def _read_table(path: Path, columns: tuple[str, ...], what: str) -> Any:
-    """The Parquet table at ``path``, or an ``ConfigError("RUN_DIR", ...)`` naming the file."""
+    """The Parquet table at ``path``, or a :class:`RunDirectoryError` naming the file."""
     import pandas as pd
 
     try:
         frame = pd.read_parquet(path)
     except FileNotFoundError:
-        raise ConfigError(
-            "RUN_DIR", f"{path}: missing (the run's {what}); run it again to rebuild it"
+        raise RunDirectoryError(
+            path, f"missing (the run's {what}); run it again to rebuild it"
         ) from None
     except Exception as exc:  # pyarrow's many errors for a damaged or foreign file
-        raise ConfigError(
-            "RUN_DIR",
-            f"{path}: not a readable Parquet file ({type(exc).__name__}); damaged or "
+        raise RunDirectoryError(
+            path,
+            f"not a readable Parquet file ({type(exc).__name__}); damaged or "
             "truncated? Run the config again into the same directory to rebuild it",
         ) from None
     absent = [c for c in columns if c not in frame.columns]
     if absent and len(frame.columns) and len(frame):  # an empty table: no step was done
-        raise ConfigError("RUN_DIR", f"{path}: not an rrbench {what} (no column {absent[0]!r})")
+        raise RunDirectoryError(path, f"not an rrbench {what} (no column {absent[0]!r})")
     return frame
 
 
@@ -822,39 +820,36 @@ def read_run(run_dir: Path) -> RunTables:
     A finished run has summary.parquet and steps.parquet; an interrupted one (no
     summary.parquet) is assembled from the records of scenarios/ that read back
     whole, and the others are listed in ``missing``. A file that is damaged,
-    missing or not rrbench's raises ``ConfigError("RUN_DIR", ...)`` naming it, for a
+    missing or not rrbench's raises :class:`RunDirectoryError` naming it, for a
     one-line error (exit status 2), never a traceback.
     """
     import pandas as pd
 
-    run_dir = text_path(run_dir, "RUN_DIR")
+    run_dir = text_path(run_dir, "run directory")
     resolved_path = run_dir / "resolved.json"
     resolved: Any = {}
     if resolved_path.exists():
         try:
             resolved = json.loads(resolved_path.read_text(encoding="utf-8"))
         except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-            raise ConfigError("RUN_DIR", f"{resolved_path}: not readable JSON ({exc})") from None
+            raise RunDirectoryError(resolved_path, f"not readable JSON ({exc})") from None
         if not isinstance(resolved, dict) or not isinstance(resolved.get("scenarios", []), list):
-            raise ConfigError(
-                "RUN_DIR",
-                f"{resolved_path}: not a run's resolved.json (expected a JSON object with a "
-                "list 'scenarios')",
+            raise RunDirectoryError(
+                resolved_path,
+                "not a run's resolved.json (expected a JSON object with a list 'scenarios')",
             )
     expected = [e for e in resolved.get("scenarios", []) if isinstance(e, dict)]
     if (run_dir / "summary.parquet").exists():
         summary = _read_table(run_dir / "summary.parquet", SUMMARY_COLUMNS, "summary table")
         if not len(summary.columns):
-            raise ConfigError(
-                "RUN_DIR",
-                f"{run_dir / 'summary.parquet'}: not an rrbench summary table (no column)",
+            raise RunDirectoryError(
+                run_dir / "summary.parquet",
+                "not an rrbench summary table (no column)",
             )
         steps = _read_table(run_dir / "steps.parquet", ("scenario", "step"), "step table")
         return RunTables(summary, steps, resolved)
     if not ((run_dir / "scenarios").is_dir() and expected):
-        raise ConfigError(
-            "RUN_DIR", f"{run_dir}: not a run directory (no summary.parquet, no scenarios/)"
-        )
+        raise RunDirectoryError(run_dir, "not a run directory (no summary.parquet, no scenarios/)")
     rows, frames, missing = [], [], []
     for entry in expected:
         key = str(entry.get("key", ""))
@@ -873,7 +868,7 @@ def read_run(run_dir: Path) -> RunTables:
         rows.append(found[0])
         frames.append(found[1])
     if not rows:
-        raise ConfigError("RUN_DIR", f"{run_dir}: an interrupted run with no finished scenario yet")
+        raise RunDirectoryError(run_dir, "an interrupted run with no finished scenario yet")
     nonempty = [f for f in frames if len(f)]
     steps = pd.concat(nonempty, ignore_index=True) if nonempty else pd.DataFrame()
     return RunTables(pd.DataFrame(rows), steps, resolved, missing, partial=True)

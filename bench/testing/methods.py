@@ -11,8 +11,9 @@ Method checks (:func:`iter_method_checks`):
   the same parameters and the same name);
 - ``step[level]``: at each declared level, along a short piece of ``thesis-trajectory-1``
   on ``thesis-planar-4dof`` (or a short line on the given model; a method that refuses
-  the thesis model in ``setup`` with a ``ConfigError``, for lack of a criterion it needs,
-  say, is run on the first registered model it accepts), every step returns a
+  the thesis model in ``setup``, with :class:`~rrbench.errors.Refused` or with a
+  ``ConfigError`` for lack of a criterion it needs, say, is run on the first registered
+  model it accepts), every step returns a
   :class:`~rrbench.method.StepResult` (a typed record: a finite solution of shape (n,),
   ``converged`` a bool, counts non-negative integers, ``message`` a string), and the
   scenario ends ``ok`` or ``unconverged`` (or ``diverged``, when the integrated state
@@ -227,9 +228,11 @@ class _MethodUnderTest:
             start = candidate.task(candidate.initial_configuration())
             trajectory = TRAJECTORIES.create(spec).generate(start)
             res, failures, mutations = _resolve(self.cls, candidate, level, trajectory, True)
-            # A ConfigError in setup is the method refusing the model (one without the
-            # criterion it needs, say): try the next registered one.
-            if self.given_model is None and res.reason.startswith("setup: ConfigError"):
+            # A Refused in setup is the method refusing the model (a serial-URDF solver
+            # given a closed chain), a ConfigError one of its keys on it (a criterion the
+            # model lacks): try the next registered one.
+            refusals = ("setup: Refused", "setup: ConfigError")
+            if self.given_model is None and res.reason.startswith(refusals):
                 refused.append(f"{candidate.name} ({res.reason})")
                 continue
             self._runs[level] = _Run(res, candidate, trajectory, spec, failures, mutations)

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from conftest import registered_model
 
-from rrbench.errors import ConfigError
+from rrbench.errors import ConfigError, Refused
 from rrbench.manipulator import MANIPULATORS
 from rrbench.testing import check_manipulator, parametrize_with_checks
 
@@ -270,7 +270,7 @@ def test_a_mimic_joint_on_the_chain_is_refused(tmp_path):
         if joint.get("name") == "panda_joint7":
             ET.SubElement(joint, "mimic", joint="panda_joint6")
     path = _write(root, tmp_path / "mimic.urdf")
-    with pytest.raises(ConfigError, match="mimic joints on the chain"):
+    with pytest.raises(Refused, match="mimic joints on the chain"):
         MANIPULATORS.create(f"urdf[path={path},frame=panda_link8]").initial_configuration()
     # the Panda's own mimic joint, a finger, is off the chain and locked
     assert MANIPULATORS.create("urdf").n_joints == 7

@@ -91,7 +91,11 @@ def test_models_without_pinocchio_are_refused_and_the_kit_passes():
     _, summary = run_scenario(
         Scenario("panda-7dof[task=pose]", "line[steps=3]", "velocity", "kinetic", "pink", 0)
     )
-    assert summary["status"] == "error" and "ConfigError" in summary["reason"]
+    assert summary["status"] == "error"
+    assert (
+        "Refused: pink cannot run on panda-7dof[task=pose]: needs a serial urdf"
+        in (summary["reason"])
+    )
     _, summary = run_scenario(
         Scenario(PANDA, "line[steps=3]", "velocity", "kinetic", "pink[solver=no-such-qp]", 0)
     )

@@ -146,7 +146,11 @@ def test_graded_by_the_framework_and_the_kit_passes():
         "panda-7dof[task=pose]", "line[steps=3]", "position", "joint-limit", "rtb-ik", 0
     )
     _, summary = run_scenario(refused)
-    assert summary["status"] == "error" and "ConfigError" in summary["reason"]
+    assert summary["status"] == "error"
+    assert (
+        "Refused: rtb-ik cannot run on panda-7dof[task=pose]: needs a serial urdf"
+        in (summary["reason"])
+    )
     check_method(RoboticsToolboxIK)
 
 

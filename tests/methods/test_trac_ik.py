@@ -11,7 +11,7 @@ import pytest
 pytest.importorskip("pytracik")
 pytest.importorskip("pinocchio")
 
-from rrbench.errors import ConfigError  # noqa: E402
+from rrbench.errors import ConfigError, Refused  # noqa: E402
 from rrbench.manipulator import MANIPULATORS  # noqa: E402
 from rrbench.method import METHODS  # noqa: E402
 from rrbench.methods.trac_ik import TracIK, chain_joints, quaternion_xyzw  # noqa: E402
@@ -70,7 +70,7 @@ def test_chain_of_the_panda_urdf():
     base, joints = chain_joints(model.urdf_text, model.frame_name)
     assert base == "panda_link0"
     assert joints == list(model.joint_names) == [f"panda_joint{i}" for i in range(1, 8)]
-    with pytest.raises(ConfigError):
+    with pytest.raises(Refused, match="trac-ik cannot run: the URDF has no link 'no_such_link'"):
         chain_joints(model.urdf_text, "no_such_link")
 
 
@@ -138,7 +138,11 @@ def test_models_without_a_urdf_are_refused_and_the_kit_passes():
         "panda-7dof[task=pose]", "line[steps=3]", "position", "joint-limit", "trac-ik", 0
     )
     _, summary = run_scenario(scenario)
-    assert summary["status"] == "error" and "ConfigError" in summary["reason"]
+    assert summary["status"] == "error"
+    assert (
+        "Refused: trac-ik cannot run on panda-7dof[task=pose]: needs a serial urdf"
+        in (summary["reason"])
+    )
     check_method(TracIK)
 
 

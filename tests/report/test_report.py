@@ -23,7 +23,7 @@ import numpy as np
 import pytest
 
 import rrbench.report as report
-from rrbench.errors import ConfigError
+from rrbench.errors import ConfigError, RunDirectoryError
 from rrbench.method import METHODS, Method, StepResult
 from rrbench.params import Interval, Param, TupleOf
 from rrbench.report import comparison, contents, encoding, export, load, render, statistics, style
@@ -421,9 +421,10 @@ def test_bad_figure_format_names_the_option(crafted_dir, tmp_path):
 
 
 def test_not_a_run_directory(tmp_path):
-    with pytest.raises(ConfigError) as err:
+    with pytest.raises(RunDirectoryError) as err:
         report.write_report(tmp_path)
-    assert err.value.key == "RUN_DIR"
+    assert err.value.path == str(tmp_path)
+    assert str(err.value) == f"{tmp_path}: not a run directory (no summary.parquet, no scenarios/)"
 
 
 def test_tables(run_dir, tmp_path):

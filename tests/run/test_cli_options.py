@@ -7,7 +7,7 @@ from __future__ import annotations
 import pytest
 
 from rrbench.cli import _matches, canonical_filter, main
-from rrbench.errors import ConfigError
+from rrbench.errors import ConfigError, EnvironmentVariableError, OptionError
 
 
 def test_a_negative_target_needs_no_equals_sign(capsys):
@@ -44,9 +44,13 @@ def test_options_that_mean_nothing_together_are_refused(argv, option, capsys):
 
 
 def test_option_errors_say_option_and_config_errors_say_config_key():
-    assert str(ConfigError("--timeout", "bad")) == "option '--timeout': bad"
+    """The class says what the key is, never its spelling."""
+    assert str(OptionError("--timeout", "bad")) == "option '--timeout': bad"
     assert str(ConfigError("levels[1]", "bad")) == "config key 'levels[1]': bad"
-    assert str(ConfigError("RRBENCH_PLUGIN_MODULES", "bad")).startswith("environment variable")
+    assert str(ConfigError("-x", "bad")) == "config key '-x': bad"
+    assert str(ConfigError("RUN_DIR", "bad")) == "config key 'RUN_DIR': bad"
+    variable = EnvironmentVariableError("RRBENCH_PLUGIN_MODULES", "bad")
+    assert str(variable) == "environment variable 'RRBENCH_PLUGIN_MODULES': bad"
 
 
 def test_filter_matches_canonical_names():

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from rrbench.errors import ConfigError
+from rrbench.errors import ConfigError, Refused
 from rrbench.manipulator import MANIPULATORS
 from rrbench.method import Method, StepResult
 from rrbench.objectives import OBJECTIVES
@@ -41,9 +41,9 @@ def test_targets_are_the_kinematics_of_uniform_samples(arm):
 
 
 def test_refusals(thesis, arm):
-    with pytest.raises(ConfigError, match="closed chain"):
+    with pytest.raises(Refused, match="cannot run on thesis-planar-4dof: a closed chain"):
         TRAJECTORIES.create("random-targets[n=5]").generate_for(thesis)
-    with pytest.raises(ConfigError, match="needs the model"):
+    with pytest.raises(Refused, match="needs the model"):
         TRAJECTORIES.create("random-targets").generate(np.zeros(2))
     for bad in ("n=1", "n=0", "seed=-1"):
         with pytest.raises(ConfigError):
