@@ -250,7 +250,8 @@ class Manipulator(Plugin):
         parts = [
             type(self).__module__,
             type(self).__qualname__,
-            repr(sorted(self.params.items())),
+            # the parameters describe() reads (those declared derived=False do not enter it)
+            repr(sorted((k, v) for k, v in self.params.items() if _derived(type(self), k))),
             # the model's module and those of its model bases (e.g. rrbench.manipulators._platform)
             *(_module_source(k) for k in type(self).__mro__ if _is_model_base(k)),
             inspect.getsource(rrbench.model),
@@ -432,6 +433,13 @@ def _module_source(cls: type) -> str:
         return inspect.getsource(module) if module is not None else ""
     except (OSError, TypeError):
         return ""
+
+
+def _derived(cls: type, key: str) -> bool:
+    """Whether parameter ``key`` of model class ``cls`` enters its derivation (see
+    :class:`~rrbench.params.Param`: true unless declared ``derived=False``)."""
+    declared = getattr(cls, "parameters", {}).get(key)
+    return getattr(declared, "derived", True)
 
 
 MANIPULATORS: Registry[Manipulator] = Registry(

@@ -412,10 +412,15 @@ class Param:
     the registry refuses a plugin whose parameters are not all :class:`Param` (scikit-learn's
     rule that the constraints' keys equal the parameters), or whose default lies outside
     its domain.
+
+    ``derived=False`` marks a model parameter that does not enter its ``describe()`` (a
+    drive limit, say): the generated code is keyed without it, so that every value shares
+    one derivation. The kit checks the claim (the spec is the same for another value).
     """
 
     default: object
     domain: Domain
+    derived: bool = True
 
 
 def typed_params(

@@ -55,9 +55,9 @@ class PlanarNR(Manipulator):
         "link_mass": Param(1.0, MASS),
         "joint_limit": Param(2.6, Interval(float, 0.0, None, closed="neither", infinite=True)),
         "g": Param(9.81, GRAVITY),
-        "drive_limits": Param(False, Flag()),
-        "rate_limit": Param(3.0, POSITIVE),
-        "accel_limit": Param(10.0, POSITIVE),
+        "drive_limits": Param(False, Flag(), derived=False),
+        "rate_limit": Param(3.0, POSITIVE, derived=False),
+        "accel_limit": Param(10.0, POSITIVE, derived=False),
     }
 
     def __init__(self, **params: object) -> None:

@@ -78,11 +78,11 @@ class ThesisPlanar4DOF(Manipulator):
         "s3_min": Param(3.2, LENGTH),
         "s3_max": Param(6.8, LENGTH),
         # drive limits (not in the thesis): see the module docstring
-        "drive_limits": Param(False, Flag()),
-        "rate_theta": Param(0.5, POSITIVE),
-        "rate_s": Param(0.5, POSITIVE),
-        "accel_theta": Param(1.0, POSITIVE),
-        "accel_s": Param(1.0, POSITIVE),
+        "drive_limits": Param(False, Flag(), derived=False),
+        "rate_theta": Param(0.5, POSITIVE, derived=False),
+        "rate_s": Param(0.5, POSITIVE, derived=False),
+        "accel_theta": Param(1.0, POSITIVE, derived=False),
+        "accel_s": Param(1.0, POSITIVE, derived=False),
     }
     ordered = (("s1_min", "s1_max"), ("s2_min", "s2_max"), ("s3_min", "s3_max"))
 

@@ -224,3 +224,30 @@ def _identity_checks(
         if isinstance(params[key], Param) and params[key].domain.invalid():
             # a flag or a free string has no invalid value of its type to try
             yield Check(label, f"domain[{key}]", domain, plugin_name)
+
+
+def _check_derived(cls: type, spec: object, label: str) -> None:
+    """A model parameter declared ``derived=False`` leaves ``describe()`` unchanged."""
+    for key, declared in cls.parameters.items():
+        if getattr(declared, "derived", True):
+            continue
+        other = _another_value(declared.default, declared.domain)
+        if other is None:
+            continue
+        _require(
+            cls(**{key: other}).spec == spec,
+            label,
+            "declaration",
+            f"parameter {key} is declared derived=False, but describe() changes with it "
+            f"({key}={other!r}): the generated code would be shared by different models",
+        )
+
+
+def _another_value(default: object, domain: Any) -> object | None:
+    """A value of ``domain`` other than ``default`` (None if none is found)."""
+    candidates: list[object] = []
+    if isinstance(default, bool):
+        candidates = [not default]
+    elif isinstance(default, (int, float)):
+        candidates = [default * 2 + 1, default / 2, default + 1]
+    return next((c for c in candidates if c != default and domain.contains(c)), None)

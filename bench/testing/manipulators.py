@@ -49,6 +49,7 @@ from rrbench.params import canonical_name
 from rrbench.testing.checks import Check, CheckSkipped, _fail, _require, run_checks
 from rrbench.testing.declarations import (
     _check_declaration,
+    _check_derived,
     _identity_checks,
     _label,
     _needs_requirements,
@@ -259,6 +260,7 @@ def _manipulator_declaration(under: _ModelUnderTest) -> None:
         "declaration",
         "describe() does not return a ManipulatorSpec",
     )
+    _check_derived(under.cls, under.model.spec, under.label)
 
 
 def _joints(under: _ModelUnderTest) -> None:

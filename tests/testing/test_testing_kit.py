@@ -6,6 +6,7 @@ and tolerances (``test_every_registered_model_runs_the_kit`` sees to it).
 
 from __future__ import annotations
 
+import dataclasses
 import re
 import sys
 from functools import cached_property
@@ -335,6 +336,18 @@ class _Thesis(ThesisPlanar4DOF):
         return ThesisPlanar4DOF()._generated
 
 
+class GravityNotDerived(_Thesis):
+    """Declares gravity derived=False, which describe() reads: models with different g
+    would share one generated code."""
+
+    name = "kit-gravity-not-derived"
+    caught_by = ("declaration",)
+    parameters = {
+        **ThesisPlanar4DOF.parameters,
+        "g": dataclasses.replace(ThesisPlanar4DOF.parameters["g"], derived=False),
+    }
+
+
 class WrongJacobian(_Thesis):
     """The sign of the task Jacobian's s1 column flipped (the bias check, which compares
     with differences of the Jacobian, sees it too)."""
@@ -452,6 +465,7 @@ BROKEN = [
     WrongLoopJacobian,
     WrongGravity,
     NoBias,
+    GravityNotDerived,
     NegativeMass,
     NoCoriolis,
     ForcesWithoutCoriolis,
@@ -492,3 +506,17 @@ def test_a_tighter_tolerance_can_fail():
     checks = iter_manipulator_checks(_Thesis, tolerances={"task jacobian": (1e-15, 0.0)})
     with pytest.raises(AssertionError, match="rtol 1e-15"):
         _named(checks, "task jacobian")()
+
+
+def test_a_parameter_outside_the_derivation_shares_the_generated_code():
+    """drive_limits (declared derived=False) does not enter describe(): the thesis model
+    with and without it loads one generated module; a derived parameter does not."""
+    from rrbench.manipulator import MANIPULATORS
+
+    plain = MANIPULATORS.create("thesis-planar-4dof")
+    limited = MANIPULATORS.create("thesis-planar-4dof[drive_limits=true,rate_s=0.3]")
+    assert limited._generated is plain._generated or (
+        limited._generated.__file__ == plain._generated.__file__
+    )
+    heavier = MANIPULATORS.create("thesis-planar-4dof[g=9.81]")
+    assert heavier._generated.__file__ != plain._generated.__file__
