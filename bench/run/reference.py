@@ -166,6 +166,7 @@ def reference_table(
         ref.prepare(model)
         n = model.n_joints
         table = empty
+        answers = np.full((steps, n), np.nan)  # the reference's answer at each step it solved
         u_prev = seed.copy() if level == "position" else np.zeros(n)
         qd = np.zeros_like(q) if qd is None else qd
         gain, scheme = feedback_gain, integrator if level == "acceleration" else "explicit"
@@ -189,12 +190,17 @@ def reference_table(
                 continue
             u = np.asarray(out.solution, dtype=float)
             if out.converged and u.shape == (n,) and np.all(np.isfinite(u)):
-                state_q = u if level == "position" else q[k]
-                table["value"][k] = float(objective.value(model, level, state_q, qd[k], u))
+                answers[k] = u
                 diagnostics = out.diagnostics or {}
                 for column in COLUMNS[1:]:
                     table[column][k] = float(diagnostics.get(column, np.nan))
                 u_prev = u
+        solved = np.flatnonzero(np.all(np.isfinite(answers), axis=1))
+        if solved.size:  # the objective at every answer, as one batch
+            u = answers[solved]
+            state_q = u if level == "position" else q[solved]
+            values = objective.value(model, level, state_q, qd[solved], u)
+            table["value"][solved] = np.asarray(values, dtype=float)
         if cache_path is not None:
             _store(cache_path, key, np.stack([table[c] for c in COLUMNS]))
         return table, ref.identity
