@@ -71,7 +71,9 @@ import math
 import numpy as np
 
 from rrbench.errors import ConfigError
-from rrbench.ga.maturation import Maturation, NonlinearProgram, alag, msqp
+from rrbench.ga.alag import alag
+from rrbench.ga.maturation import Maturation, NonlinearProgram
+from rrbench.ga.msqp import msqp
 from rrbench.ga.operators import (
     SearchBox,
     average_crossover,

@@ -7,17 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from rrbench.ga.maturation import (
-    AugmentedLagrangian,
-    NonlinearProgram,
-    alag,
-    batched_cholesky,
-    damped_bfgs,
-    golden_section,
-    levenberg_marquardt,
-    msqp,
-    qp_active_set,
-)
+from rrbench.ga.alag import AugmentedLagrangian, alag, levenberg_marquardt
+from rrbench.ga.maturation import NonlinearProgram, batched_cholesky
+from rrbench.ga.msqp import damped_bfgs, golden_section, msqp, qp_active_set
 
 INF = math.inf
 

@@ -311,6 +311,8 @@ TESTED_ELSEWHERE = {
     "rrbench.testing.methods": ("tests/testing/test_testing_kit.py", "iter_method_checks"),
     "rrbench.testing.parametrize": ("tests/core/test_model.py", "parametrize_with_checks"),
     "rrbench.methods._urdf_ik": ("tests/methods/test_trac_ik.py", "orientation"),
+    "rrbench.ga.alag": ("tests/methods/test_ga_maturation.py", "AugmentedLagrangian"),
+    "rrbench.ga.msqp": ("tests/methods/test_ga_maturation.py", "qp_active_set"),
     "rrbench.methods._position": ("tests/methods/test_branch_tracking.py", "newton_kkt"),
     "rrbench.methods.augmented_jacobian": (
         "tests/methods/test_velocity_methods.py",
@@ -409,7 +411,6 @@ OVERSIZED = {
     "rrbench.run.metrics",
     "rrbench.run.runner",
     "rrbench.methods.path_global",
-    "rrbench.ga.maturation",
     "rrbench.report.charts",
     "rrbench.cli",
 }
