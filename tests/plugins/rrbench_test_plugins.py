@@ -15,7 +15,7 @@ import _plugin_registration
 import numpy as np
 
 from rrbench.method import METHODS, Method, StepResult
-from rrbench.params import DURATION, NON_NEGATIVE, Interval, Param, Text
+from rrbench.params import NON_NEGATIVE, Interval, Param, Text
 from rrbench.problem import StepProblem
 
 
@@ -61,7 +61,7 @@ class Sleepy(Method):
 
     name = "test-sleepy"
     levels = ("position",)
-    parameters = {"seconds": Param(0.05, DURATION)}
+    parameters = {"seconds": Param(0.05, Interval(float, 0.0, 60.0))}
 
     def step(self, problem: StepProblem) -> StepResult:
         time.sleep(self.params["seconds"])
@@ -77,7 +77,7 @@ class Budgeted(Method):
     levels = ("position",)
     wall_clock_budget = "budget"
     parameters = {
-        "seconds": Param(0.02, DURATION),
+        "seconds": Param(0.02, Interval(float, 0.0, 60.0)),
         "budget": Param(0.0, NON_NEGATIVE),
         "log": Param("", Text()),
     }
