@@ -463,9 +463,10 @@ def _record_report_time(out: Path, seconds: float) -> str:
 
 
 def _run(args: argparse.Namespace) -> int:
+    from rrbench import api
     from rrbench.run.config import DEFAULT_CONFIG, load_config
     from rrbench.run.executors import make_executor
-    from rrbench.run.runner import default_run_dir, load_warning, run
+    from rrbench.run.runner import default_run_dir, load_warning
     from rrbench.run.worker import import_plugin_modules
 
     if args.timeout is not None and not (math.isfinite(args.timeout) and args.timeout > 0):
@@ -500,7 +501,7 @@ def _run(args: argparse.Namespace) -> int:
         if not config.scenarios:
             raise OptionError("--filter", "no scenario label contains " + " and ".join(args.filter))
     out = args.out or default_run_dir(config)
-    summary = run(
+    summary = api.run(
         config,
         out,
         force=args.force,
@@ -510,7 +511,7 @@ def _run(args: argparse.Namespace) -> int:
         timeout=args.timeout,
         wait=args.wait,
         sandbox=args.sandbox,
-    )
+    ).summary
     from rrbench.report.suites import terminal_tables
 
     print(terminal_summary(summary, reasons=False))
@@ -549,10 +550,10 @@ def _run(args: argparse.Namespace) -> int:
 
 def _show(args: argparse.Namespace) -> int:
 
-    from rrbench.run.runner import read_run
+    from rrbench import api
 
-    tables = read_run(args.run_dir)  # one line naming a damaged or missing file
-    summary = tables.summary
+    result = api.load(args.run_dir)  # one line naming a damaged or missing file
+    summary = result.summary
     if args.all_columns:  # every column, in blocks as wide as the terminal
         import shutil
 
@@ -565,9 +566,9 @@ def _show(args: argparse.Namespace) -> int:
         print(terminal_summary(summary, reasons=False))
         print(terminal_tables(args.run_dir), end="")
         print(not_ok_summary(summary), end="")
-    if tables.partial:
+    if result.partial:
         print(
-            f"partial run (interrupted): {len(summary)} of {len(summary) + len(tables.missing)} "
+            f"partial run (interrupted): {len(summary)} of {len(summary) + len(result.missing)} "
             "scenarios finished; run the config again into this directory to finish it"
         )
     return 0

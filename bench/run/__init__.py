@@ -17,4 +17,28 @@ The layers, each a module of this package:
   messages), :mod:`rrbench.run.worker` (inside a worker process), :mod:`rrbench.run.isolation`
   (nothing a run starts outlives it), :mod:`rrbench.run.local` (this machine's executors)
   and :mod:`rrbench.run.dask_backend` (a Dask cluster). None of them imports the runner.
+
+This package is also the Python API's ``rrbench.run(config_or_path, out=None, **options)``:
+calling it calls :func:`rrbench.api.run` (the package and the function share the name,
+and a package imported as ``rrbench.run`` replaces any function of that name on
+``rrbench``, so the package is made callable instead). Importing it loads nothing else.
 """
+
+from __future__ import annotations
+
+import sys
+import types
+from typing import Any
+
+
+class _CallableRunPackage(types.ModuleType):
+    """The ``rrbench.run`` package, callable as :func:`rrbench.api.run`."""
+
+    def __call__(self, config_or_path: Any = None, out: Any = None, **options: Any) -> Any:
+        """``rrbench.run(config_or_path, out=None, **options)``: see :func:`rrbench.api.run`."""
+        from rrbench.api import run
+
+        return run(config_or_path, out, **options)
+
+
+sys.modules[__name__].__class__ = _CallableRunPackage

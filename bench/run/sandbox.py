@@ -146,7 +146,7 @@ def read_paths(extra: tuple[str, ...] = ()) -> list[Path]:
     """The directories a sandboxed worker may read and execute beneath: the system's,
     Python's, ``sys.path``, the framework's tree and ``extra``, less any that holds the
     user's key (:func:`rrbench.files.key_path`)."""
-    import rrbench
+    from rrbench import files
     from rrbench.files import key_path
 
     # the key's directory and those above it, as (device, inode): a candidate that is one
@@ -161,7 +161,7 @@ def read_paths(extra: tuple[str, ...] = ()) -> list[Path]:
     candidates = ["/usr", "/lib", "/lib64", "/lib32", "/bin", "/sbin", "/etc", "/opt"]
     candidates += ["/proc", "/sys", "/dev", "/run"]
     candidates += [sys.prefix, sys.base_prefix, sys.exec_prefix, *sys.path, os.getcwd()]
-    candidates += [os.path.dirname(os.path.dirname(os.path.abspath(rrbench.__file__))), *extra]
+    candidates += [os.path.dirname(os.path.dirname(os.path.abspath(files.__file__))), *extra]
     found: dict[tuple[int, int], Path] = {}
     for entry in candidates:
         if not entry:
