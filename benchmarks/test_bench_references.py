@@ -1,5 +1,7 @@
 """Per-step cost of the exact convex references, the numpy active-set solve beside
-cvxpy + Clarabel (``solver=clarabel``, the path before it), in the same run.
+cvxpy + Clarabel (``solver=clarabel``, the path before it), in the same run; and of the
+position-level references (``reference-certified`` beside ``reference-global``) along
+``thesis-trajectory-1``.
 
 Each case is a scenario of the default benchmark whose steps a reference re-solves
 when it grades: the method's own run gives the states, and every 4th step's problem
@@ -112,3 +114,39 @@ def test_reference_steps(benchmark: Any, case: str, solver: str) -> None:
     benchmark.extra_info["steps"] = len(problems)
     out = benchmark.pedantic(solve_all, rounds=5, iterations=1)
     assert all(np.shape(result.solution) == (model.n_joints,) for result in out)
+
+
+#: Steps of thesis-trajectory-1 the position-level references walk per round (after the
+#: first, which starts from nothing and is set up outside the timing).
+POSITION_STEPS = 40
+
+
+@pytest.mark.parametrize("name", ["reference-certified", "reference-global"])
+def test_position_reference_steps(benchmark: Any, name: str) -> None:
+    """Each round: a new reference solves step 0 (untimed), then steps 1..POSITION_STEPS,
+    each warm-started at its own previous answer, as the framework's grading walks a
+    trajectory (rrbench.run.reference.reference_table); potential energy."""
+    model = MANIPULATORS.create("thesis-planar-4dof")
+    trajectory = TRAJECTORIES.create("thesis-trajectory-1").generate_for(model)
+    objective = OBJECTIVES.create("potential")
+
+    def problem(k: int, u: np.ndarray) -> StepProblem:
+        return build_step(model, "position", objective, trajectory.sample(k), State(u), u)
+
+    def setup() -> tuple[tuple[Method, np.ndarray], dict[str, Any]]:
+        reference = METHODS.create(name)
+        reference.prepare(model)
+        first = reference.step(problem(0, model.initial_configuration()))
+        return (reference, np.asarray(first.solution, dtype=float)), {}
+
+    def walk(reference: Method, u: np.ndarray) -> list[Any]:
+        out = []
+        for k in range(1, POSITION_STEPS + 1):
+            out.append(reference.step(problem(k, u)))
+            u = np.asarray(out[-1].solution, dtype=float)
+        return out
+
+    benchmark.group = "reference steps: position, potential, thesis-trajectory-1"
+    benchmark.extra_info["steps"] = POSITION_STEPS
+    out = benchmark.pedantic(walk, setup=setup, rounds=5, iterations=1)
+    assert len(out) == POSITION_STEPS and all(r.converged for r in out)
