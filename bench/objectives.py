@@ -13,18 +13,10 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from rrbench.core import LEVELS
 from rrbench.errors import ConfigError
 from rrbench.manipulator import Manipulator
 from rrbench.params import Interval, Param
 from rrbench.registry import Plugin, Registry
-
-
-def check_level(level: str, key: str = "level") -> str:
-    """Return ``level`` if it is a resolution level, else raise ConfigError naming ``key``."""
-    if level not in LEVELS:
-        raise ConfigError(key, f"unknown level {level!r}", accepted=LEVELS)
-    return level
 
 
 class Objective(Plugin):

@@ -25,8 +25,6 @@ lambda has the units of J's singular values (m/rad for a revolute arm).
 
 from __future__ import annotations
 
-from typing import ClassVar
-
 from rrbench.method import METHODS, Method, StepResult
 from rrbench.params import Interval, Options, Param
 from rrbench.problem import StepProblem
@@ -46,10 +44,6 @@ class DampedLeastSquares(Method):
         "lam_max": Param(0.2, Interval(float, 0.0, 1e6)),
         "w0": Param(0.1, Interval(float, 0.0, 1e6)),
     }
-    DAMPINGS: ClassVar[tuple[str, ...]] = ("constant", "adaptive")
-
-    def __init__(self, **params: object) -> None:
-        super().__init__(**params)  # the framework checked the domains
 
     def damping_squared(self, w: float) -> float:
         """lambda^2 for a step whose task Jacobian has manipulability ``w``."""

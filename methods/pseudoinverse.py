@@ -35,8 +35,6 @@ damped least squares, 5.37).
 
 from __future__ import annotations
 
-from typing import ClassVar
-
 import numpy as np
 
 from rrbench.method import METHODS, Method, StepResult
@@ -65,7 +63,6 @@ class PseudoInverse(Method):
         "p": Param(6.0, Interval(float, 1.0, 1e3)),
         "rcond": Param(RCOND, Interval(float, 0.0, 1.0, closed="left")),
     }
-    COSTS: ClassVar[tuple[str, ...]] = ("objective", "joint-range", "joint-limit")
 
     def __init__(self, **params: object) -> None:
         super().__init__(**params)  # the framework checked the domains

@@ -35,8 +35,6 @@ PT = PX_PER_INCH / 72.0
 FONT_PT, SMALL_PT, NOTE_PT = 10.0, 8.33, 6.94
 FONT_FAMILY = "DejaVu Sans, Verdana, Arial, sans-serif"
 GRID_COLOUR = "#b0b0b0"
-#: Marker kinds: filled dot and disc, cross, and the clip triangles (the way the value went).
-MARKERS = (".", "o", "s", "x", "^", "v", ">", "<")
 SUPERSCRIPT = str.maketrans("-0123456789", "⁻⁰¹²³⁴⁵⁶⁷⁸⁹")
 
 

@@ -151,12 +151,6 @@ def log_values(values: np.ndarray) -> np.ndarray:
     return np.where(np.isfinite(values), np.maximum(values, LOG_FLOOR), np.nan)
 
 
-def _note(ax: Axes, text: str) -> None:
-    ax.text(
-        0.5, 0.5, text, transform=ax.transAxes, ha="center", va="center", color="#666666", wrap=True
-    )
-
-
 # -- robust axes ---------------------------------------------------------------------------
 
 

@@ -14,7 +14,6 @@ from rrbench.objectives import (
     KineticEnergy,
     PotentialEnergy,
     TotalPower,
-    check_level,
 )
 from rrbench.problem import State, StepProblem, acceleration_bounds, build_step, rate_bounds
 from rrbench.trajectory import TaskSample
@@ -165,19 +164,6 @@ def test_check_level(name, level):
             objective.check(level)
         assert info.value.accepted == list(objective.levels)
         assert name in str(info.value) and level in str(info.value)
-
-
-def test_check_level_names_the_accepted_levels():
-    for level in LEVELS:
-        assert check_level(level) == level
-    with pytest.raises(ConfigError) as info:
-        check_level("pos")
-    assert info.value.accepted == ["position", "velocity", "acceleration"]
-    assert info.value.key == "level"
-    assert "pos" in str(info.value)
-    with pytest.raises(ConfigError) as info:
-        check_level("Velocity", key="levels[1]")
-    assert info.value.key == "levels[1]"
 
 
 # -- bench/problem.py -------------------------------------------------------------------

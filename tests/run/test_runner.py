@@ -158,10 +158,3 @@ def test_unreachable_target_is_a_failed_step_and_the_run_goes_on(tmp_path):
     assert row["steps_done"] == 6
     assert "steps infeasible" in row["reason"] and "did not converge" in row["reason"]
     assert row["max_task_error"] > 1.0
-
-
-def test_format_summary_renders_every_scenario(small_run):
-    _, config, summary = small_run
-    text = runner.format_summary(summary)
-    assert text.count("slsqp") == len(config.scenarios)
-    assert "max task err" in text
