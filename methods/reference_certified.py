@@ -223,9 +223,10 @@ class ReferenceCertified(Method):
             extra = np.array(pending).reshape(-1, r)
             pending = []
             # the boxes and the candidates (as point boxes) with derivatives; the centres
-            # without: the mean-value forms need F and q at the centre only
+            # without (the mean-value forms need F and q at the centre only), and only of
+            # the boxes whose natural joint enclosure meets the limits
             out = enc(target, np.concatenate([box_lo, extra]), np.concatenate([box_hi, extra]))
-            cen = enc.at(target, centre)
+            cen = self._centres(enc, target, centre, out["q"][:, :b], low, high)
             points = np.concatenate([centre, extra])
             f_p = np.concatenate([cen["f"], out["f"][:, b:]], axis=1)
             q_p = np.concatenate([cen["q"], out["q"][:, b:]], axis=1)
@@ -329,6 +330,29 @@ class ReferenceCertified(Method):
             box_lo = np.concatenate([box_lo[~near], fine_lo])
             box_hi = np.concatenate([box_hi[~near], fine_hi])
         return box_lo, box_hi
+
+    @staticmethod
+    def _centres(
+        enc: Enclosure,
+        target: np.ndarray,
+        centre: np.ndarray,
+        q_box: np.ndarray,
+        low: np.ndarray,
+        high: np.ndarray,
+    ) -> dict[str, np.ndarray]:
+        """F and q_J at the centres (``Enclosure.at``) of the boxes whose natural joint
+        enclosure ``q_box`` (2, b, l) meets the limits; the whole line at the others
+        (certainly infeasible boxes, pruned whatever their centre holds)."""
+        meets = np.flatnonzero(np.all((q_box[1] >= low) & (q_box[0] <= high), axis=-1))
+        b, nl = len(centre), q_box.shape[-1]
+        f = np.empty((2, b))
+        f[0], f[1] = -np.inf, np.inf
+        q = np.empty((2, b, nl))
+        q[0], q[1] = -np.inf, np.inf
+        if meets.size:
+            part = enc.at(target, centre[meets])
+            f[:, meets], q[:, meets] = part["f"], part["q"]
+        return {"f": f, "q": q}
 
     @staticmethod
     def _wrap(coords: np.ndarray, bounds: np.ndarray, periodic: np.ndarray) -> np.ndarray:
