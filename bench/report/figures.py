@@ -32,7 +32,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from rrbench.report import charts
+from rrbench.report import svg
 from rrbench.report.style import CLIP_COLOUR, robust_limits
 
 if TYPE_CHECKING:
@@ -250,7 +250,7 @@ def _robust_y(
     clip_note(ax, count, extreme([y for _, y, _, _ in series], limits))
 
 
-def label_width(labels: Sequence[str], points: float = charts.SMALL_PT) -> float:
+def label_width(labels: Sequence[str], points: float = svg.SMALL_PT) -> float:
     """Estimated width [in] of the widest line of ``labels`` set at ``points`` [pt]."""
     longest = max((len(line) for text in labels for line in text.split("\n")), default=0)
     return 0.6 * points / 72.0 * longest

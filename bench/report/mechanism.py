@@ -26,7 +26,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from rrbench.report import charts
+from rrbench.report import charts, svg
 from rrbench.report.figures import DESIRED_COLOUR, OBSTACLE_COLOUR
 
 if TYPE_CHECKING:
@@ -377,18 +377,14 @@ def animation_svg(
         """The ``d`` of every frame's links, (frames, segments, 2, 2) [px]."""
         if not frames.size:
             return [""] * len(frames)
-        text = np.array(charts._coords(frames.reshape(-1)), dtype=object).reshape(
-            len(frames), -1, 4
-        )
+        text = np.array(svg.coords(frames.reshape(-1)), dtype=object).reshape(len(frames), -1, 4)
         return [" ".join(map("M{} {}L{} {}".format, *f.T)) for f in text]
 
     def dots_d(frames: np.ndarray) -> list[str]:
         """The ``d`` of every frame's dots, (frames, points, 2) [px]."""
         if not frames.size:
             return [""] * len(frames)
-        text = np.array(charts._coords(frames.reshape(-1)), dtype=object).reshape(
-            len(frames), -1, 2
-        )
+        text = np.array(svg.coords(frames.reshape(-1)), dtype=object).reshape(len(frames), -1, 2)
         return [" ".join(map("M{} {}h0".format, *f.T)) for f in text]
 
     timing = (
@@ -404,7 +400,7 @@ def animation_svg(
 
     # The joints: one animated path drawn twice (a dark disc under a white one) by <use>,
     # which inherits the stroke it sets, so that the key frames are stored once.
-    dots_id = f"rr-joints-{charts._ident(salt)}"
+    dots_id = f"rr-joints-{svg.ident(salt)}"
     joints_path = animated(dots_d(ends), "fill:none;stroke-linecap:round")
     joints_path = joints_path.replace("<path ", f'<path id="{dots_id}" ', 1)
     layers = [

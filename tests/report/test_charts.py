@@ -12,7 +12,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from rrbench.report import charts, comparison, encoding, series
+from rrbench.report import charts, comparison, encoding, series, svg
 from rrbench.report import figures as figs
 
 SVG = "{http://www.w3.org/2000/svg}"
@@ -100,18 +100,18 @@ def test_chart_is_embedded_as_an_svg_image_and_written_as_files(tmp_path):
 
 
 def test_ticks_are_round_and_inside_the_limits():
-    ticks = charts.nice_ticks(-0.3, 4.2)
+    ticks = svg.nice_ticks(-0.3, 4.2)
     assert list(ticks) == [0.0, 1.0, 2.0, 3.0, 4.0]
-    assert list(charts.nice_ticks(0, 400)) == [0, 100, 200, 300, 400]
-    assert list(charts.log_ticks(3e-4, 2e-2)) == pytest.approx([1e-3, 1e-2])
-    assert list(charts.log_ticks(3e-4, 5e-3)) == pytest.approx([5e-4, 1e-3, 2e-3, 5e-3])
-    assert list(charts.log_ticks(2.5e-3, 9e-3)) == pytest.approx(np.arange(3, 10) * 1e-3)
-    wide = charts.log_ticks(1e-12, 1e3)
+    assert list(svg.nice_ticks(0, 400)) == [0, 100, 200, 300, 400]
+    assert list(svg.log_ticks(3e-4, 2e-2)) == pytest.approx([1e-3, 1e-2])
+    assert list(svg.log_ticks(3e-4, 5e-3)) == pytest.approx([5e-4, 1e-3, 2e-3, 5e-3])
+    assert list(svg.log_ticks(2.5e-3, 9e-3)) == pytest.approx(np.arange(3, 10) * 1e-3)
+    wide = svg.log_ticks(1e-12, 1e3)
     assert 2 <= len(wide) <= 8 and all(1e-12 <= v <= 1e3 for v in wide)
-    assert charts.tick_label(1e-3, log=True) == "10⁻³"
-    assert charts.tick_label(5e-3, log=True) == "5×10⁻³"
-    assert charts.tick_label(2.5, log=False, step=2.5) == "2.5"
-    assert charts.tick_label(300.0, log=False, step=100.0) == "300"
+    assert svg.tick_label(1e-3, log=True) == "10⁻³"
+    assert svg.tick_label(5e-3, log=True) == "5×10⁻³"
+    assert svg.tick_label(2.5, log=False, step=2.5) == "2.5"
+    assert svg.tick_label(300.0, log=False, step=100.0) == "300"
 
 
 def test_robust_log_limits_show_four_decades_whole():

@@ -291,6 +291,7 @@ TESTED_ELSEWHERE = {
     "rrbench.report.load": ("tests/report/test_suite_report.py", "Run"),
     "rrbench.report.mechanism": ("tests/report/test_report.py", "Motion"),
     "rrbench.report.render": ("tests/report/test_report.py", "section_html"),
+    "rrbench.report.svg": ("tests/report/test_charts.py", "nice_ticks"),
     "rrbench.report.series": ("tests/report/test_charts.py", "step_time_figure"),
     "rrbench.report.statistics": ("tests/report/test_report.py", "gap_ecdf"),
     "rrbench.report.style": ("tests/report/test_report.py", "new_figure"),
@@ -411,7 +412,6 @@ OVERSIZED = {
     "rrbench.run.metrics",
     "rrbench.run.runner",
     "rrbench.methods.path_global",
-    "rrbench.report.charts",
     "rrbench.cli",
 }
 
