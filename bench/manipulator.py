@@ -367,13 +367,20 @@ class Manipulator(Plugin):
         return self.task_jacobian(q) @ self.velocity_map(q)
 
     def actuator_forces(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
-        """tau_a = W^T (M qdd + C qd + G) [N, N m], shape (..., n_active)."""
+        """tau_a = W^T (M qdd + C qd + G) [N, N m], shape (..., n_active).
+
+        At rest (every qd and qdd zero, as for the static forces of the position level)
+        M qdd + C qd = 0 and tau_a = W^T G: M and C are not evaluated."""
         q, qd, qdd = (np.asarray(a, dtype=float) for a in (q, qd, qdd))
-        generalized = (
-            np.einsum("...ij,...j->...i", self.mass_matrix(q), qdd)
-            + self.coriolis(q, qd)
-            + self.gravity(q)
-        )
+        if qd.any() or qdd.any():
+            generalized = (
+                np.einsum("...ij,...j->...i", self.mass_matrix(q), qdd)
+                + self.coriolis(q, qd)
+                + self.gravity(q)
+            )
+        else:
+            shape = np.broadcast_shapes(q.shape, qd.shape, qdd.shape)
+            generalized = np.broadcast_to(self.gravity(q), shape)
         return np.einsum("...ji,...j->...i", self.velocity_map(q), generalized)
 
     def power(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:

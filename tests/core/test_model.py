@@ -352,6 +352,24 @@ def test_serial_actuator_forces_and_power(arm, rng):
     np.testing.assert_allclose(arm.power(q, qd, qdd), np.sum(tau * qd, axis=-1), rtol=1e-12)
 
 
+def test_actuator_forces_at_rest_are_the_static_ones(four_bar, four_bar_closed, rng, monkeypatch):
+    """At rest tau_a = W^T G exactly (M qdd + C qd = 0 is not evaluated), with the shape of
+    the broadcast states; a batch with one moving state takes the whole formula."""
+    model, q = four_bar, four_bar_closed[:3]
+    zero = np.zeros_like(q)
+    static = np.einsum("...ji,...j->...i", model.velocity_map(q), model.gravity(q))
+    np.testing.assert_array_equal(model.actuator_forces(q, zero, zero), static)
+    assert model.actuator_forces(q[0], zero, zero).shape == static.shape
+    qdd = zero.copy()
+    qdd[1] = rng.normal(size=q.shape[1])
+    moving = model.actuator_forces(q, zero, qdd)
+    np.testing.assert_array_equal(moving[[0, 2]], static[[0, 2]])
+    assert not np.allclose(moving[1], static[1])
+    monkeypatch.setattr(type(model), "mass_matrix", lambda self, q: 1 / 0)
+    monkeypatch.setattr(type(model), "coriolis", lambda self, q, qd: 1 / 0)
+    np.testing.assert_array_equal(model.actuator_forces(q, zero, zero), static)
+
+
 def test_arm_assemble_reaches_a_task_point(arm):
     target = np.array([1.2, 0.9])  # |target| = 1.5, inside the annulus [0.5, 2.1]
     assembly = arm.assemble(arm.initial_configuration(), target=target)
