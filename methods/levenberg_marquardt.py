@@ -129,6 +129,7 @@ class Residual:
         self.loops = model.n_loops > 0
         if self.pose:
             self.target_rotation = model.task_transform(self.target)[:3, :3]
+            self.target_rows = self.target_rotation.tolist()
             self.target_position = self.target[:3].tolist()
         self.evaluations = 0
 
@@ -152,15 +153,29 @@ class Residual:
     def _pose_error_one(self, frame: np.ndarray) -> np.ndarray:
         """The pose error of one frame transform, with float arithmetic.
 
-        The formulas of :func:`rotation_log`; numpy's per-call overhead on 3 x 3 arrays would
-        otherwise be most of an iteration's time.
+        The formulas of :func:`rrbench.lie.rotation_log` on rel = R_t R^T, whose trace and
+        vee(rel - rel^T) are sums of products of the two rotations' entries (no 3 x 3
+        product is formed unless theta > 3): numpy's per-call overhead on 3 x 3 arrays
+        would otherwise be most of an iteration's time.
         """
-        rel = self.target_rotation.dot(frame[:3, :3].T).tolist()  # dot: @ is slower on 3 x 3
-        cos = min(1.0, max(-1.0, 0.5 * (rel[0][0] + rel[1][1] + rel[2][2] - 1.0)))
+        (r0, r1, r2), (s0, s1, s2), (u0, u1, u2) = self.target_rows
+        f = frame.tolist()
+        a0, a1, a2 = f[0][0], f[0][1], f[0][2]  # rows of R
+        b0, b1, b2 = f[1][0], f[1][1], f[1][2]
+        c0, c1, c2 = f[2][0], f[2][1], f[2][2]
+        # rel[i][j] = row i of R_t . row j of R
+        trace = r0 * a0 + r1 * a1 + r2 * a2 + s0 * b0 + s1 * b1 + s2 * b2 + u0 * c0 + u1 * c1
+        trace += u2 * c2
+        vee = (
+            (u0 * b0 + u1 * b1 + u2 * b2) - (s0 * c0 + s1 * c1 + s2 * c2),
+            (r0 * c0 + r1 * c1 + r2 * c2) - (u0 * a0 + u1 * a1 + u2 * a2),
+            (s0 * a0 + s1 * a1 + s2 * a2) - (r0 * b0 + r1 * b1 + r2 * b2),
+        )
+        cos = min(1.0, max(-1.0, 0.5 * (trace - 1.0)))
         theta = math.acos(cos)
-        vee = (rel[2][1] - rel[1][2], rel[0][2] - rel[2][0], rel[1][0] - rel[0][1])
         if theta > 3.0:
-            # the axis from (R + R^T) / 2 = cos I + (1 - cos) a a^T, its sign from vee
+            # the axis from (rel + rel^T) / 2 = cos I + (1 - cos) a a^T, its sign from vee
+            rel = self.target_rotation.dot(frame[:3, :3].T).tolist()
             outer = [
                 [(0.5 * (rel[i][j] + rel[j][i]) - cos * (i == j)) / (1.0 - cos) for j in range(3)]
                 for i in range(3)
@@ -173,9 +188,8 @@ class Residual:
         else:
             factor = 0.5 + theta * theta / 12.0 if theta < 1e-4 else theta / (2 * math.sin(theta))
             rot = (factor * vee[0], factor * vee[1], factor * vee[2])
-        p = frame[:3, 3].tolist()
         t = self.target_position
-        return np.array([t[0] - p[0], t[1] - p[1], t[2] - p[2], *rot])
+        return np.array([t[0] - f[0][3], t[1] - f[1][3], t[2] - f[2][3], *rot])
 
     def evaluate(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
         """(e(q), J(q)) of one configuration q (n,) where one model call gives both (a pose task

@@ -134,6 +134,20 @@ def test_residual_is_the_se3_error_and_vanishes_at_the_target():
     np.testing.assert_allclose(both[0], e, atol=1e-14)
 
 
+def test_one_configuration_is_the_batch_formula_at_every_angle():
+    """The float-arithmetic error of one configuration (the search's) equals the batch's
+    (rrbench.lie.rotation_log), at relative rotations from 0 to pi."""
+    model = _panda()
+    rng = np.random.default_rng(8)
+    q = rng.uniform(model.lower, model.upper, size=(300, model.n_joints))
+    residual = Residual(model, model.task(q[0]))
+    batch = residual.error(q)
+    angles = np.linalg.norm(batch[:, 3:], axis=-1)
+    assert angles.max() > 3.0  # the near-pi branch is exercised
+    for row, expected in zip(q, batch, strict=True):
+        np.testing.assert_allclose(residual.error(row), expected, rtol=0, atol=1e-9)
+
+
 @pytest.mark.parametrize("task", ["pose", "position"])
 def test_converges_on_random_reachable_targets_within_limits(task):
     model = _panda(task)
