@@ -17,6 +17,7 @@ given as ``1``), and a value outside it is refused, naming the value and the dom
 
 from __future__ import annotations
 
+import functools
 import math
 import numbers
 from collections.abc import Callable, Mapping
@@ -36,7 +37,17 @@ def parse_name(text: str) -> tuple[str, dict[str, str]]:
     Tuple values are written in parentheses, ``hold[joints=(s1,theta)]``; commas inside
     parentheses do not separate parameters. Values are returned verbatim (stripped); :func:`coerce`
     converts them. Malformed text raises :class:`ConfigError` whose key is ``text``.
+
+    Each text is parsed once per process (:func:`_parse_name` is memoized): a scenario's
+    names are read back by the config, the worker, the grading and the report.
     """
+    name, items = _parse_name(text)
+    return name, dict(items)
+
+
+@functools.lru_cache(maxsize=4096)
+def _parse_name(text: str) -> tuple[str, tuple[tuple[str, str], ...]]:
+    """:func:`parse_name`'s work, its parameters as (key, raw value) pairs."""
 
     def fail(message: str) -> ConfigError:
         return ConfigError(text, message)
@@ -51,7 +62,7 @@ def parse_name(text: str) -> tuple[str, dict[str, str]]:
     if any(c in "(),=" or c.isspace() for c in name):
         raise fail(f"invalid plugin name {name!r}")
     if open_at < 0:
-        return name, {}
+        return name, ()
     close_at = text.find("]", open_at + 1)
     if close_at < 0:
         raise fail("unbalanced '[': missing ']'")
@@ -61,7 +72,7 @@ def parse_name(text: str) -> tuple[str, dict[str, str]]:
     junk = text[close_at + 1 :].strip()
     if junk:
         raise fail(f"unexpected text {junk!r} after ']'")
-    return name, _parse_params(body, fail)
+    return name, tuple(_parse_params(body, fail).items())
 
 
 def _parse_params(body: str, fail: Callable[[str], ConfigError]) -> dict[str, str]:

@@ -92,6 +92,8 @@ class Registry(Generic[P]):
         self.entry_point_group = entry_point_group
         self.broken: dict[str, str] = {}
         self._classes: dict[str, type[P]] = {}
+        #: create()'s parsed names: spec -> (name, class, resolved parameters).
+        self._created: dict[str, tuple[str, type[P], dict[str, object]]] = {}
         self._discovered = False
         self._clash: PluginClashError | None = None
 
@@ -143,10 +145,20 @@ class Registry(Generic[P]):
 
     def create(self, spec: str) -> P:
         """Instantiate a parametrized name such as ``slsqp[ftol=1e-10]`` (raw values coerced to the
-        types of the declared defaults)."""
-        name, raw = parse_name(spec)
-        cls = self.get(name)
-        return cls(**resolve_params(self.kind, name, raw, cls.parameters))
+        types of the declared defaults).
+
+        The name is parsed and its values checked once per process: the class and the
+        resolved parameters are kept for ``spec`` while the name stays registered to that
+        class, so that the config, the worker and the grading that build a scenario's
+        plugins do not parse and check them again."""
+        self._discover()
+        known = self._created.get(spec)
+        if known is None or self._classes.get(known[0]) is not known[1]:
+            name, raw = parse_name(spec)
+            cls = self.get(name)
+            known = (name, cls, resolve_params(self.kind, name, raw, cls.parameters))
+            self._created[spec] = known
+        return known[1](**known[2])
 
     def __iter__(self) -> Iterator[type[P]]:
         return (self._classes[name] for name in self.names())
