@@ -30,7 +30,9 @@ measures, in this order, with model, reference and figure caches empty at the st
    figure cache does not use it) (median of N).
 
 ``--checkout DIR`` measures another checkout of rrbench (e.g. an older commit, for a
-before-and-after comparison on one machine) with this script.
+before-and-after comparison on one machine) with this script, run by the Python
+environment that installs that checkout (``pip install -e DIR``): the script refuses,
+in one line, a checkout that is not the ``rrbench`` its commands import.
 
 The goals of issue 22: first run <= 30 CPU s with its report <= 10 % of the scenarios'
 time; re-run <= 3 CPU s; fixed cost <= 0.5 s; report of 10 <= 2 s. The script prints each
@@ -240,6 +242,14 @@ def main(argv: list[str] | None = None) -> int:
     shutil.rmtree(run_dir, ignore_errors=True)
     env = dict(os.environ, RRBENCH_CACHE_DIR=str(cache))
     env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(root), env.get("PYTHONPATH", "")]))
+    imported = _imported_tree(env)
+    if imported is None or not imported.is_relative_to(root):
+        print(
+            f"first_run.py: rrbench here is imported from {imported}, not from --checkout {root}: "
+            "measure a tree with the Python environment that installs it (pip install -e TREE)",
+            file=sys.stderr,
+        )
+        return 2
     results: dict[str, Any] = {"commit": _commit(root), "cpus": os.cpu_count()}
     results["whole tree"] = become_subreaper()
 
@@ -309,6 +319,21 @@ def _median(samples: list[dict[str, Any]]) -> dict[str, Any]:
 
 def _load(sample: dict[str, Any]) -> str:
     return f"{sample['load'][0]:.1f}-{sample['load'][1]:.1f}"
+
+
+def _imported_tree(env: dict[str, str]) -> Path | None:
+    """The folder of the ``rrbench`` package a child process with ``env`` imports, or None.
+
+    Since the one import root, a tree's root on ``PYTHONPATH`` does not make its ``bench/``
+    importable as ``rrbench``: the installed one (an editable install) is what runs."""
+    done = subprocess.run(
+        [sys.executable, "-c", "import rrbench; print(rrbench.__file__)"],
+        env=env,
+        capture_output=True,
+        text=True,
+    )
+    path = done.stdout.strip()
+    return Path(path).resolve().parent if done.returncode == 0 and path else None
 
 
 def _commit(root: Path) -> str:
