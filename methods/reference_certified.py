@@ -30,6 +30,12 @@ past its rounding error. From these
   <= F at every feasible point (weak duality: each term subtracted is >= 0 there, for any
   mu, nu >= 0, so no property of the multipliers is needed for the bound to hold) and
   stationary at the incumbent, where it makes the bound tight;
+- a box within the limits throughout (every q_j(B) inside them) on which F is strictly
+  monotone along an axis (dF/dc_i(B) excludes 0), the face it descends to inside the
+  window, holds no global minimiser but on that face, where a box beyond it that crosses
+  a limit holds it too (:meth:`ReferenceCertified._monotone`): it is dropped with no
+  floor (a long shallow valley, as joint-limit's along trajectory 1, needs no fine boxes
+  along its floor);
 - the centre of a box whose q_j lie within the limits is feasible: its enclosed F is an
   upper bound; local solves (Newton on the KKT system, ``branch-tracking``'s) from the
   last step's answer and the most promising boxes' centres make it tight.
@@ -264,8 +270,11 @@ class ReferenceCertified(Method):
             bound = np.where(np.isnan(bound), -np.inf, bound)
             best_f = best["f"]
             tol = want * max(1.0, abs(best_f)) if math.isfinite(best_f) else 0.0
-            keep = possible & (bound < best_f - tol)
-            dropped = possible & ~keep
+            low_enough = bound < best_f - tol
+            dropped = possible & ~low_enough  # for its bound: the floor holds it
+            keep = possible & low_enough
+            # and those that go for monotony (see _monotone): no floor needed
+            keep &= ~self._monotone(box_lo, box_hi, bounds, q_lo, q_hi, low, high, df_box)
             if dropped.any():
                 floor = min(floor, float(np.min(bound[dropped])))
             lower = min(best_f, floor, float(np.min(bound[keep])) if keep.any() else math.inf)
@@ -353,6 +362,33 @@ class ReferenceCertified(Method):
             part = enc.at(target, centre[meets])
             f[:, meets], q[:, meets] = part["f"], part["q"]
         return {"f": f, "q": q}
+
+    @staticmethod
+    def _monotone(
+        box_lo: np.ndarray,
+        box_hi: np.ndarray,
+        window: np.ndarray,
+        q_lo: np.ndarray,
+        q_hi: np.ndarray,
+        low: np.ndarray,
+        high: np.ndarray,
+        df: np.ndarray,
+    ) -> np.ndarray:
+        """The boxes that hold no minimiser off their descent face: within the limits
+        throughout (q_J(B) inside [low, high]) and F strictly monotone along some axis
+        (dF/dc_i(B) > 0 or < 0), the face it descends to not on the window's edge.
+
+        Why they may go: were a global minimiser x* in such a box, moving along -sign
+        (dF/dc_i) would lower F; inside the box every point is feasible, so x* lies on
+        that face, and just beyond it (inside the window) the points are infeasible, or
+        they would be lower still. So x* is also in a box beyond the face that is not
+        within the limits throughout: never dropped this way, it is kept or dropped with
+        a bound <= F(x*), and the lower bound stands.
+        """
+        within = np.all((q_lo >= low) & (q_hi <= high), axis=-1)
+        rising = (df[0] > 0) & (box_lo > window[:, 0])  # descends to its low face
+        falling = (df[1] < 0) & (box_hi < window[:, 1])  # to its high face
+        return within & np.any(rising | falling, axis=-1)
 
     @staticmethod
     def _wrap(coords: np.ndarray, bounds: np.ndarray, periodic: np.ndarray) -> np.ndarray:

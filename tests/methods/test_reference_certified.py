@@ -81,18 +81,28 @@ def test_the_sliver_optimum_is_found_and_certified(model, potential):
     assert value <= float(potential.value(model, "position", best.solution, None, best.solution))
 
 
-@pytest.mark.parametrize("which", ["published", "sliver"])
-def test_the_lower_bound_never_exceeds_independent_samples(model, potential, which):
+@pytest.mark.parametrize(
+    "which, objective_name",
+    [("published", "potential"), ("sliver", "potential"), ("valley", "joint-limit")],
+)
+def test_the_lower_bound_never_exceeds_independent_samples(model, which, objective_name):
     """Half a million random chart points and a 1024 x 1024 grid: none below the bound,
-    and the certified value within its gap of the best of them."""
-    target = model.task(model.initial_configuration()) if which == "published" else None
-    target = _sliver_target(model) if target is None else target
-    out, cert = _certified(model, potential, target)
+    and the certified value within its gap of the best of them. "valley": trajectory 1's
+    step 80 under joint-limit, an optimum at the end of a long shallow valley along theta,
+    where many boxes go for monotony (_monotone) rather than for their bound."""
+    objective = OBJECTIVES.create(objective_name)
+    if which == "published":
+        target = model.task(model.initial_configuration())
+    elif which == "sliver":
+        target = _sliver_target(model)
+    else:
+        target = TRAJECTORIES.create("thesis-trajectory-1").generate_for(model).sample(80).x
+    out, cert = _certified(model, objective, target)
     rng = np.random.default_rng(7)
-    sampled = _feasible_values(model, potential, target, rng.uniform(0, 2 * math.pi, (500000, 2)))
+    sampled = _feasible_values(model, objective, target, rng.uniform(0, 2 * math.pi, (500000, 2)))
     axis = np.linspace(0, 2 * math.pi, 1024, endpoint=False)
     grid = np.stack(np.meshgrid(axis, axis, indexing="ij"), -1).reshape(-1, 2)
-    gridded = _feasible_values(model, potential, target, grid)
+    gridded = _feasible_values(model, objective, target, grid)
     best = min(sampled.min(), gridded.min())
     assert cert.lower <= best
     assert cert.upper <= best + cert.gap * max(1.0, abs(cert.upper))
@@ -109,6 +119,30 @@ def test_the_certified_gap_along_trajectory_1(model, potential):
     assert np.all(table["certified_gap"] <= 1e-8)
     assert np.all(table["lower_bound"] <= table["value"])
     assert reference.reference_kind(METHODS.get(name), model, "potential") == "certified"
+
+
+def test_monotony_drops_only_boxes_within_the_limits_off_the_window_edge():
+    """A box within the limits throughout whose F rises along an axis holds no minimiser
+    off its low face; not so for a box that crosses a limit, nor when that face is the
+    window's edge (no box beyond it holds the minimiser), nor when dF/dc holds 0."""
+    cls = METHODS.get("reference-certified")
+    window = np.array([[0.0, 1.0], [0.0, 1.0]])
+    lo = np.array([[0.5, 0.5], [0.5, 0.5], [0.0, 0.5], [0.5, 0.0], [0.5, 0.5]])
+    hi = lo + 0.25
+    # q over each box (one joint), limits [0, 1]: the second box crosses the upper limit
+    q_lo = np.array([[0.2], [0.2], [0.2], [0.2], [0.2]])
+    q_hi = np.array([[0.8], [1.2], [0.8], [0.8], [0.8]])
+    df = np.zeros((2, 5, 2))
+    df[0, :, 0], df[1, :, 0] = 1.0, 2.0  # rising along axis 0
+    df[:, :, 1] = [-1.0], [1.0]  # holds 0 along axis 1
+    df[0, 4, 0] = -1.0  # the last box: holds 0 along both axes
+    low, high = np.zeros(1), np.ones(1)
+    got = cls._monotone(lo, hi, window, q_lo, q_hi, low, high, df)
+    np.testing.assert_array_equal(got, [True, False, False, True, False])
+    # falling along axis 0 descends to the high face, 0.75, inside the window
+    np.testing.assert_array_equal(
+        cls._monotone(lo, hi, window, q_lo, q_hi, low, high, -df[::-1])[0], True
+    )
 
 
 def test_force_norm_is_graded_against_the_best_known():
