@@ -130,6 +130,48 @@ def _distributions_of(packages: set[str]) -> list[str]:
     return found
 
 
+def blas_kernels() -> list[dict[str, Any]]:
+    """The OpenBLAS libraries loaded in this process (numpy's, importing it; scipy's if
+    loaded), each with the kernel it picked for this CPU (``openblas_get_corename``, which
+    ``OPENBLAS_CORETYPE`` overrides) and its thread count: what the last bits of a linear
+    solve depend on. Empty where /proc/self/maps is not readable (not Linux)."""
+    import ctypes
+
+    import numpy  # noqa: F401  (loads its BLAS)
+
+    try:
+        with open("/proc/self/maps") as maps:
+            paths = sorted({line.split()[-1] for line in maps if "openblas" in line.lower()})
+    except OSError:
+        return []
+    found = []
+    for path in paths:
+        try:
+            lib = ctypes.CDLL(path)
+        except OSError:
+            continue
+        # plain OpenBLAS, and the symbol-prefixed builds numpy and scipy wheels bundle
+        for get, suffix in (
+            ("openblas_get", ""),
+            ("scipy_openblas_get", "64_"),
+            ("scipy_openblas_get", ""),
+        ):
+            corename = getattr(lib, f"{get}_corename{suffix}", None)
+            if corename is None:
+                continue
+            corename.restype = ctypes.c_char_p
+            threads = getattr(lib, f"{get}_num_threads{suffix}", None)
+            found.append(
+                {
+                    "library": Path(path).name,
+                    "kernel": (corename() or b"").decode(errors="replace"),
+                    "threads": int(threads()) if threads is not None else None,
+                }
+            )
+            break
+    return found
+
+
 def environment(config: RunConfig | None = None) -> dict[str, Any]:
     """Versions, git commit, platform and date: what a reader needs to reproduce a run.
 
@@ -182,6 +224,7 @@ def environment(config: RunConfig | None = None) -> dict[str, Any]:
         "machine": platform.machine(),
         "processor": platform.processor() or None,
         "cpu_count": os.cpu_count(),
+        "blas": blas_kernels(),
         "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
     }
 

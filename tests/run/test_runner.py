@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import json
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -158,3 +161,31 @@ def test_unreachable_target_is_a_failed_step_and_the_run_goes_on(tmp_path):
     assert row["steps_done"] == 6
     assert "steps infeasible" in row["reason"] and "did not converge" in row["reason"]
     assert row["max_task_error"] > 1.0
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc/self/maps")
+def test_the_environment_records_the_blas_kernel_threadpoolctl_sees():
+    """environment.json's ``blas``: the kernel each loaded OpenBLAS picked, as threadpoolctl
+    (an independent reader) reports it, under the default and under a forced kernel."""
+    threadpoolctl = pytest.importorskip("threadpoolctl")
+    from rrbench.run.runner import blas_kernels
+
+    found = blas_kernels()
+    assert found and all(entry["kernel"] for entry in found)
+    seen = {
+        i["architecture"]
+        for i in threadpoolctl.threadpool_info()
+        if i.get("internal_api") == "openblas"
+    }
+    assert {entry["kernel"] for entry in found} <= seen
+    probe = (
+        "import json, threadpoolctl; from rrbench.run.runner import blas_kernels; "
+        "print(json.dumps([[e['kernel'] for e in blas_kernels()], sorted({i['architecture'] "
+        "for i in threadpoolctl.threadpool_info() if i.get('internal_api') == 'openblas'})]))"
+    )
+    env = {**os.environ, "OPENBLAS_CORETYPE": "Prescott"}
+    out = subprocess.run([sys.executable, "-c", probe], env=env, capture_output=True, text=True)
+    if out.returncode != 0:
+        pytest.skip(f"the Prescott kernel does not run here: {out.stderr[-200:]}")
+    ours, theirs = json.loads(out.stdout)
+    assert ours and set(ours) <= set(theirs)
