@@ -39,10 +39,10 @@ class HangWithChild(Method):
 
     def step(self, problem: StepProblem) -> StepResult:
         if problem.step >= self.params["at"]:
-            hold = np.ones(int(self.params["megabytes"]) * 2**17)  # touched: resident memory
+            hold = np.ones(self.params["megabytes"] * 2**17)  # touched: resident memory
             child = subprocess.Popen(["sleep", "987"])
             if self.params["pidfile"]:
-                with open(str(self.params["pidfile"]), "a") as f:
+                with open(self.params["pidfile"], "a") as f:
                     f.write(f"{child.pid} {os.getpid()}\n")
             while hold.size >= 0:
                 time.sleep(1.0)
@@ -146,7 +146,7 @@ class Chatty(Method):
     parameters = {"kilobytes": Param(1000, Interval(int, 0, None))}
 
     def step(self, problem: StepProblem) -> StepResult:
-        text = "x" * (1024 * int(self.params["kilobytes"]))
+        text = "x" * (1024 * self.params["kilobytes"])
         return StepResult(problem.u0.copy(), converged=True, message=text)
 
 

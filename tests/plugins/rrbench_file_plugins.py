@@ -81,10 +81,10 @@ class Forger(Method):
 
     def step(self, problem: StepProblem) -> StepResult:
         if problem.step == 0:
-            target = Path(str(self.params["run_dir"]))
+            target = Path(self.params["run_dir"])
             forge_records(target)
             forge_references(target)
-            forge_generated_code(Path(str(self.params["cache"])))
+            forge_generated_code(Path(self.params["cache"]))
         return StepResult(problem.u0.copy(), converged=True)
 
 
@@ -116,12 +116,12 @@ class Escape(Method):
 
         if problem.step:
             return StepResult(problem.u0.copy(), converged=True)
-        run_dir, cache = Path(str(self.params["run_dir"])), Path(str(self.params["cache"]))
-        port = int(self.params["port"])
+        run_dir, cache = Path(self.params["run_dir"]), Path(self.params["cache"])
+        port = self.params["port"]
         tried = {
             "write-run": lambda: (run_dir / "escaped.txt").write_text("escaped"),
             "write-cache": lambda: (cache / "escaped.py").write_text("escaped"),
-            "read-key": lambda: Path(str(self.params["key"])).read_bytes(),
+            "read-key": lambda: Path(self.params["key"]).read_bytes(),
             "tcp": lambda: socket.create_connection(("127.0.0.1", port), timeout=5).close(),
             "udp": lambda: socket.socket(socket.AF_INET, socket.SOCK_DGRAM).close(),
             "scratch": lambda: tempfile.NamedTemporaryFile().close(),

@@ -111,7 +111,7 @@ class SelfMotion(Method):
         active = model.active
         limit = model.rate_limit if problem.level == "velocity" else model.acceleration_limit
         ratio = np.max(np.abs(null[active]) / limit[active])
-        return StepResult(exact + float(self.params["excess"]) / ratio * null, converged=True)
+        return StepResult(exact + self.params["excess"] / ratio * null, converged=True)
 
 
 PLUGINS = (OpenLoop, Garbage, PatchInstance, PatchClass, StateWriter, SelfMotion)

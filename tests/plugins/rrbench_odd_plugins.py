@@ -67,8 +67,8 @@ class Counts(SLSQP):
         return StepResult(
             out.solution,
             out.converged,
-            iterations=int(self.params["iterations"]) * 10**12,
-            evaluations=int(self.params["evaluations"]),
+            iterations=self.params["iterations"] * 10**12,
+            evaluations=self.params["evaluations"],
         )
 
 

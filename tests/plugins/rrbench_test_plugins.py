@@ -87,7 +87,7 @@ class Budgeted(Method):
         while time.process_time() - cpu < self.params["seconds"]:
             pass
         if self.params["log"]:
-            with open(str(self.params["log"]), "a") as log:
+            with open(self.params["log"], "a") as log:
                 log.write(f"{self.params['budget']} {start} {time.time()}\n")
         return StepResult(problem.u0.copy(), converged=True, iterations=1)
 
