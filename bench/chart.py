@@ -48,6 +48,12 @@ def chart_axes(model: Manipulator, points: int) -> tuple[list[np.ndarray], list[
     return axes, periodic
 
 
+def grid_coords(axes: list[np.ndarray]) -> np.ndarray:
+    """Every point of the grid over ``axes`` (r of them), shape (G_1 ... G_r, r) [chart
+    units], in C order (the last axis fastest, as numpy reshapes the grid's values)."""
+    return np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, len(axes))
+
+
 def embed(model: Manipulator, q: np.ndarray) -> np.ndarray:
     """Configurations (..., n) as points of R^d: (cos q_i, sin q_i) for a revolute joint,
     q_i for a prismatic one; Euclidean distance there is a wrap-aware joint distance."""
@@ -55,6 +61,29 @@ def embed(model: Manipulator, q: np.ndarray) -> np.ndarray:
     revolute = model.revolute
     parts = [np.cos(q[..., revolute]), np.sin(q[..., revolute]), q[..., ~revolute]]
     return np.concatenate(parts, axis=-1)
+
+
+def grid_minima(values: np.ndarray, periodic: list[bool]) -> tuple[np.ndarray, np.ndarray]:
+    """Local minima (3^r neighbourhoods) of a grid of values over a chart, +inf where
+    infeasible, best first: cells (c, r) and lower bounds (c,).
+
+    Lower bound of a cell: s_c - 2 max |s_c - s_j| over its finite 3^r neighbours j,
+    a first-order estimate, not a proven bound (meaningful on feasible values only).
+    Periodic axes wrap.
+    """
+    from scipy.ndimage import maximum_filter, minimum_filter
+
+    feasible = np.isfinite(values)
+    modes = ["wrap" if w else "nearest" for w in periodic]
+    local = feasible & (values <= minimum_filter(values, size=3, mode=modes))
+    cells = np.argwhere(local)
+    order = np.argsort(values[tuple(cells.T)], kind="stable")
+    cells = cells[order]
+    finite = np.where(feasible, values, -np.inf)
+    highest = maximum_filter(finite, size=3, mode=modes)  # largest feasible neighbour
+    at = tuple(cells.T)
+    floors = values[at] - 2.0 * (highest[at] - values[at])
+    return cells, floors
 
 
 class ChartGrid:
@@ -74,7 +103,7 @@ class ChartGrid:
         axes, periodic = chart_axes(model, points)
         self.axes, self.periodic = axes, periodic
         self.shape = tuple(len(a) for a in axes)
-        coords = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, len(axes))
+        coords = grid_coords(axes)
         self.q = model.chart(problem.target, coords)
         with np.errstate(invalid="ignore"):
             over = np.maximum(model.lower - self.q, self.q - model.upper)
@@ -97,25 +126,8 @@ class ChartGrid:
                 )
 
     def minima(self, penalized: bool = False) -> tuple[np.ndarray, np.ndarray]:
-        """Local minima of ``values`` (or ``search``), best first: cells (c, r), lower bounds (c,).
-
-        Lower bound of a cell: s_c - 2 max |s_c - s_j| over its finite 3^r neighbours j,
-        a first-order estimate, not a proven bound (meaningful on ``values`` only).
-        """
-        from scipy.ndimage import maximum_filter, minimum_filter
-
-        values = self.search if penalized else self.values
-        feasible = np.isfinite(values)
-        modes = ["wrap" if w else "nearest" for w in self.periodic]
-        local = feasible & (values <= minimum_filter(values, size=3, mode=modes))
-        cells = np.argwhere(local)
-        order = np.argsort(values[tuple(cells.T)], kind="stable")
-        cells = cells[order]
-        finite = np.where(feasible, values, -np.inf)
-        highest = maximum_filter(finite, size=3, mode=modes)  # largest feasible neighbour
-        at = tuple(cells.T)
-        floors = values[at] - 2.0 * (highest[at] - values[at])
-        return cells, floors
+        """Local minima of ``values`` (or ``search``), best first: :func:`grid_minima`."""
+        return grid_minima(self.search if penalized else self.values, self.periodic)
 
     def configuration(self, cell: np.ndarray) -> np.ndarray:
         return self.q[np.ravel_multi_index(tuple(cell), self.shape)]

@@ -6,13 +6,10 @@ import numpy as np
 import pytest
 
 from rrbench.manipulator import MANIPULATORS
-from rrbench.methods.path_global import (
-    FEASIBILITY,
-    PathGlobal,
-    PathProblem,
-    plan_position,
-    trapezoid_weights,
-)
+from rrbench.methods._path_plan import FEASIBILITY, trapezoid_weights
+from rrbench.methods._path_position import plan_position
+from rrbench.methods._path_sqp import PathProblem
+from rrbench.methods.path_global import PathGlobal
 from rrbench.methods.reference_global import ReferenceGlobal
 from rrbench.methods.slsqp import SLSQP
 from rrbench.objectives import OBJECTIVES
@@ -173,7 +170,7 @@ def test_the_velocity_level_beats_qp_velocity_and_matches_an_independent_solve()
     states by the explicit scheme, every step's equations as constraints)."""
     from scipy.optimize import minimize
 
-    from rrbench.methods.path_global import plan_velocity
+    from rrbench.methods._path_velocity import plan_velocity
     from rrbench.methods.qp_velocity import QPVelocity
 
     model, trajectory = _setup(drive=False, steps=6)

@@ -315,6 +315,10 @@ TESTED_ELSEWHERE = {
     "rrbench.ga.alag": ("tests/methods/test_ga_maturation.py", "AugmentedLagrangian"),
     "rrbench.ga.msqp": ("tests/methods/test_ga_maturation.py", "qp_active_set"),
     "rrbench.methods._position": ("tests/methods/test_branch_tracking.py", "newton_kkt"),
+    "rrbench.methods._path_plan": ("tests/methods/test_path_global.py", "trapezoid_weights"),
+    "rrbench.methods._path_position": ("tests/methods/test_path_global.py", "plan_position"),
+    "rrbench.methods._path_sqp": ("tests/methods/test_path_global.py", "PathProblem"),
+    "rrbench.methods._path_velocity": ("tests/methods/test_path_global.py", "plan_velocity"),
     "rrbench.methods.augmented_jacobian": (
         "tests/methods/test_velocity_methods.py",
         '"augmented-jacobian',
@@ -411,7 +415,6 @@ MAX_MODULE_LINES = 700
 OVERSIZED = {
     "rrbench.run.metrics",
     "rrbench.run.runner",
-    "rrbench.methods.path_global",
     "rrbench.cli",
 }
 
