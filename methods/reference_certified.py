@@ -329,16 +329,19 @@ class ReferenceCertified(Method):
         0 elsewhere) split NEST_SPLIT ways per axis, the finer boxes near it split again,
         NEST_LEVELS times: a mesh graded towards ``at``, still a cover of the chart box."""
         images = at + np.array([-1.0, 0.0, 1.0])[:, None] * period  # (3, r)
+        # a box left whole at one level is as far from ``at`` at the next: only the
+        # boxes just cut are looked at again
+        settled_lo, settled_hi = [], []
         for _ in range(NEST_LEVELS):
             width = box_hi - box_lo
             close = (box_lo - width <= images[:, None, :]) & (images[:, None, :] <= box_hi + width)
             near = np.all(np.any(close, axis=0), axis=-1)
-            if not near.any():
+            settled_lo.append(box_lo[~near])
+            settled_hi.append(box_hi[~near])
+            box_lo, box_hi = cls._split(box_lo[near], box_hi[near], NEST_SPLIT)
+            if not len(box_lo):
                 break
-            fine_lo, fine_hi = cls._split(box_lo[near], box_hi[near], NEST_SPLIT)
-            box_lo = np.concatenate([box_lo[~near], fine_lo])
-            box_hi = np.concatenate([box_hi[~near], fine_hi])
-        return box_lo, box_hi
+        return np.concatenate([*settled_lo, box_lo]), np.concatenate([*settled_hi, box_hi])
 
     @staticmethod
     def _centres(
