@@ -136,6 +136,9 @@ def _optimal_start(
     problem = build_step(
         model, "position", objective, trajectory.sample(0), State(guess, zeros), guess.copy()
     )
+    # the start is chosen before any step: no drive limit boxes it around the guess (an
+    # assembled guess can lie outside the joint limits, and the box be empty)
+    problem.lower, problem.upper = model.lower.copy(), model.upper.copy()
     try:
         out = reference.step(problem)
     except Exception:  # a failing reference falls back to the assembled configuration

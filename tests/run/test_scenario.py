@@ -47,3 +47,27 @@ def test_a_start_that_cannot_be_assembled_is_recorded_not_raised():
     assert summary["status"] == "error"
     assert summary["reason"].startswith("setup: RuntimeError: ")
     assert "cannot be closed onto the trajectory start" in summary["reason"]
+
+
+def test_a_drive_limited_model_starts_where_the_free_one_does():
+    """The start is chosen before any step: the drive limits do not box it around the
+    assembled guess (which can lie outside the joint limits, its box then empty). On a
+    basin-switch line the drive-limited start is the free model's, inside the limits."""
+    import numpy as np
+
+    from rrbench.manipulator import MANIPULATORS
+    from rrbench.objectives import OBJECTIVES
+    from rrbench.trajectory import TRAJECTORIES
+
+    potential = OBJECTIVES.create("potential")
+    generator = TRAJECTORIES.create("line[steps=50,start=(2.927,4.088),end=(4.789,3.685)]")
+    starts = []
+    for name in (THESIS, f"{THESIS}[drive_limits=true]"):
+        model = MANIPULATORS.create(name)
+        trajectory = generator.generate_for(model)
+        guess = model.assemble(model.initial_configuration(), target=trajectory.x[0]).q
+        assert np.any(guess < model.lower) or np.any(guess > model.upper)  # the hard case
+        q0, _ = scenario.start_state(model, "position", trajectory, potential, anywhere=True)
+        assert np.all((q0 >= model.lower - 1e-9) & (q0 <= model.upper + 1e-9))
+        starts.append(q0)
+    np.testing.assert_allclose(starts[1], starts[0], atol=1e-9)
