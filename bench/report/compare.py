@@ -165,8 +165,8 @@ def _nan_to_none(value: Any) -> Any:
 
 # -- reading a run directory -----------------------------------------------------------
 @dataclass
-class RunTables:
-    """What a comparison needs of one run directory, one row per scenario."""
+class ComparedRun:
+    """What a comparison needs of one finished run directory, one row per scenario."""
 
     path: Path
     summary: Any  # pandas.DataFrame, indexed by the scenario label
@@ -175,48 +175,38 @@ class RunTables:
     step_feasible: dict[str, float]  # label -> fraction of feasible steps (if recorded)
 
 
-def _damaged(path: Path, exc: BaseException | str) -> RunDirectoryError:
-    detail = exc if isinstance(exc, str) else f"{type(exc).__name__}: {exc}"
-    return RunDirectoryError(path, f"damaged or unreadable run file ({detail})")
+def compared_run(run_dir: Path) -> ComparedRun:
+    """The summary and per-step timing of the finished run directory ``run_dir``, read by
+    the one reader of run directories (:func:`rrbench.run.runner.read_run`, the step
+    table's clocks only).
 
-
-def load_run(run_dir: Path) -> RunTables:
-    """The summary and per-step timing of the run directory ``run_dir``.
-
-    Raises RunDirectoryError naming the file when ``summary.parquet`` or ``steps.parquet``
-    is missing, unreadable, or lacks the columns every run writes.
+    Raises RunDirectoryError naming the file when the run did not finish, or a table is
+    missing, unreadable, or lacks the columns every run writes.
     """
     import numpy as np
-    import pandas as pd
+
+    from rrbench.run.runner import read_run
 
     run_dir = Path(run_dir)
-    if not run_dir.is_dir():
-        raise RunDirectoryError(run_dir, "no such run directory")
-    tables = {}
-    for name in ("summary.parquet", "steps.parquet"):
-        path = run_dir / name
-        if not path.is_file():
-            raise RunDirectoryError(path, "missing (not a finished run directory)")
-        try:
-            if name == "steps.parquet":
-                import pyarrow.parquet as pq
-
-                present = set(pq.read_schema(path).names)
-                wanted = [c for c in ("scenario", *CLOCKS, "feasible") if c in present]
-                tables[name] = pd.read_parquet(path, columns=wanted)
-            else:
-                tables[name] = pd.read_parquet(path)
-        except Exception as exc:  # pyarrow raises several types for a damaged file
-            raise _damaged(path, exc) from None
-    summary, steps = tables["summary.parquet"], tables["steps.parquet"]
+    tables = read_run(run_dir, step_columns=("scenario", *CLOCKS, "feasible"))
+    if tables.partial:
+        raise RunDirectoryError(
+            run_dir / "summary.parquet", "missing (not a finished run directory)"
+        )
+    summary, steps = tables.summary, tables.steps
     needed = {"scenario", "status", "key", *IDENTITY_COLUMNS}
     missing = sorted(needed - set(summary.columns))
     if missing:
-        raise _damaged(run_dir / "summary.parquet", f"no column {', '.join(missing)}")
-    if len(summary) and not {"scenario", "wall_time"} <= set(steps.columns):
-        raise _damaged(run_dir / "steps.parquet", "no column scenario or wall_time")
+        raise RunDirectoryError(
+            run_dir / "summary.parquet",
+            f"not an rrbench summary table (no column {', '.join(missing)})",
+        )
+    if len(summary) and len(steps) and not {"scenario", "wall_time"} <= set(steps.columns):
+        raise RunDirectoryError(
+            run_dir / "steps.parquet", "not an rrbench step table (no column scenario or wall_time)"
+        )
     if summary["scenario"].duplicated().any():
-        raise _damaged(run_dir / "summary.parquet", "a scenario appears twice")
+        raise RunDirectoryError(run_dir / "summary.parquet", "a scenario appears twice")
     spread: dict[str, dict[str, tuple[float, float]]] = {}
     feasible: dict[str, float] = {}
     if len(steps):
@@ -232,7 +222,7 @@ def load_run(run_dir: Path) -> RunTables:
                     clocks[clock] = (float(med), float(q3 - q1))
             if "feasible" in group:
                 feasible[str(label)] = float(np.mean(group["feasible"].to_numpy(dtype=bool)))
-    return RunTables(run_dir, summary.set_index("scenario", drop=False), spread, feasible)
+    return ComparedRun(run_dir, summary.set_index("scenario", drop=False), spread, feasible)
 
 
 # -- comparing ---------------------------------------------------------------------------
@@ -249,7 +239,7 @@ def _rank(status: str) -> int:
     return STATUS_RANK.get(status, STOPPED_RANK)
 
 
-def _feasible(run: RunTables, label: str, row: Any) -> float:
+def _feasible(run: ComparedRun, label: str, row: Any) -> float:
     if label in run.step_feasible:
         return run.step_feasible[label]
     return _number(row, "feasible_fraction")
@@ -279,7 +269,7 @@ def _steadier_ratio(
 
 
 def compare_scenario(
-    a: RunTables, b: RunTables, label_a: str, label_b: str, thresholds: Thresholds
+    a: ComparedRun, b: ComparedRun, label_a: str, label_b: str, thresholds: Thresholds
 ) -> ScenarioComparison:
     """One common scenario of A and B: the changes and the regressions among them."""
     row_a, row_b = a.summary.loc[label_a], b.summary.loc[label_b]
@@ -339,7 +329,7 @@ def compare_scenario(
     )
 
 
-def _identities(run: RunTables) -> dict[tuple[Any, ...], str]:
+def _identities(run: ComparedRun) -> dict[tuple[Any, ...], str]:
     """identity tuple -> scenario label, in the run's order."""
     out = {}
     for label, row in run.summary.iterrows():
@@ -350,7 +340,7 @@ def _identities(run: RunTables) -> dict[tuple[Any, ...], str]:
 def compare_runs(run_a: Path, run_b: Path, thresholds: Thresholds | None = None) -> Comparison:
     """Compare run B against run A (both run directories); see the module docstring."""
     thresholds = thresholds or Thresholds()
-    a, b = load_run(run_a), load_run(run_b)
+    a, b = compared_run(run_a), compared_run(run_b)
     ids_a, ids_b = _identities(a), _identities(b)
     common = [
         compare_scenario(a, b, label, ids_b[ident], thresholds)

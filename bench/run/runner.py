@@ -55,6 +55,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -835,12 +836,21 @@ class RunTables:
 SUMMARY_COLUMNS = ("method", "level", "objective", "status")
 
 
-def _read_table(path: Path, columns: tuple[str, ...], what: str) -> Any:
-    """The Parquet table at ``path``, or a :class:`RunDirectoryError` naming the file."""
+def _read_table(
+    path: Path, columns: tuple[str, ...], what: str, only: Sequence[str] | None = None
+) -> Any:
+    """The Parquet table at ``path`` (with ``only``, just those of its columns that it
+    has), or a :class:`RunDirectoryError` naming the file."""
     import pandas as pd
 
     try:
-        frame = pd.read_parquet(path)
+        if only is not None:
+            import pyarrow.parquet as pq
+
+            present = set(pq.read_schema(path).names)
+            frame = pd.read_parquet(path, columns=[c for c in only if c in present])
+        else:
+            frame = pd.read_parquet(path)
     except FileNotFoundError:
         raise RunDirectoryError(
             path, f"missing (the run's {what}); run it again to rebuild it"
@@ -857,8 +867,11 @@ def _read_table(path: Path, columns: tuple[str, ...], what: str) -> Any:
     return frame
 
 
-def read_run(run_dir: Path) -> RunTables:
+def read_run(run_dir: Path, step_columns: Sequence[str] | None = None) -> RunTables:
     """Read the summary and step tables of a run directory, finished or interrupted.
+
+    ``step_columns``: read only these columns of the step table (those it has), for a
+    reader that needs a few of a large run's columns (``rrbench compare``: the clocks).
 
     A finished run has summary.parquet and steps.parquet; an interrupted one (no
     summary.parquet) is assembled from the records of scenarios/ that read back
@@ -889,7 +902,8 @@ def read_run(run_dir: Path) -> RunTables:
                 run_dir / "summary.parquet",
                 "not an rrbench summary table (no column)",
             )
-        steps = _read_table(run_dir / "steps.parquet", ("scenario", "step"), "step table")
+        needed = ("scenario",) if step_columns is not None else ("scenario", "step")
+        steps = _read_table(run_dir / "steps.parquet", needed, "step table", step_columns)
         return RunTables(summary, steps, resolved)
     if not ((run_dir / "scenarios").is_dir() and expected):
         raise RunDirectoryError(run_dir, "not a run directory (no summary.parquet, no scenarios/)")
@@ -914,4 +928,6 @@ def read_run(run_dir: Path) -> RunTables:
         raise RunDirectoryError(run_dir, "an interrupted run with no finished scenario yet")
     nonempty = [f for f in frames if len(f)]
     steps = pd.concat(nonempty, ignore_index=True) if nonempty else pd.DataFrame()
+    if step_columns is not None:
+        steps = steps[[c for c in step_columns if c in steps.columns]]
     return RunTables(pd.DataFrame(rows), steps, resolved, missing, partial=True)

@@ -45,7 +45,7 @@ def test_show_on_a_damaged_directory_names_the_file(tmp_path, capsys):
 
 
 def test_every_run_directory_fault_is_one_type(tmp_path):
-    from rrbench.report.compare import load_run as compare_tables
+    from rrbench.report.compare import compared_run as compare_tables
     from rrbench.report.load import load_run
     from rrbench.run.runner import prepare_run_dir, read_run
 
