@@ -12,7 +12,14 @@ from its route. Not a plugin (a leading underscore).
    min-filter of the cost-to-go, its argmin kept for the backward pass), the first node at
    the start's cell; its route, interpolated linearly in c between the nodes, is a starting
    path, holding the start's chart point the other;
-2. the whole-path SQP (:func:`~rrbench.methods._path_sqp.polish_path`) from each.
+2. the whole-path SQP (:func:`~rrbench.methods._path_sqp.polish_path`) from each;
+3. where neither ends feasible (the macro-step route never checks a transition, and the
+   task's own motion can take a held chart point faster than the drives), the per-sample
+   DP of :func:`drive_route` over a grid twice as fine, every transition checked exactly
+   at its two grid points: its route is a feasible path, polished by the SQP and kept
+   if the polish is not better. When it finds no route either, the plan raises with the
+   sample no grid path gets past: that is no proof of infeasibility (the grid is an inner
+   approximation), only the statement that neither the SQP nor the grid found a path.
 
 What is exact and what is not. Every returned configuration is on the manifold to
 rounding (closed-form chart), inside the joint limits and within the drive limits to
@@ -38,7 +45,7 @@ from rrbench.chart import ChartGrid, chart_axes, grid_coords, grid_minima
 from rrbench.lie import joint_difference
 from rrbench.manipulator import Manipulator
 from rrbench.methods._path_plan import FEASIBILITY, PathPlan, position_values, trapezoid_weights
-from rrbench.methods._path_sqp import PathProblem, path_derivatives, polish_path
+from rrbench.methods._path_sqp import PathProblem, PolishReport, path_derivatives, polish_path
 from rrbench.methods._position import unwrap_revolute
 from rrbench.objectives import Objective
 from rrbench.problem import State, build_step
@@ -81,6 +88,91 @@ def _shifted(values: np.ndarray, shift: np.ndarray, periodic: list[bool]) -> np.
             out = out.copy()
             out[tuple(index)] = np.inf
     return out
+
+
+def drive_route(
+    problem: PathProblem, points: int, origin: np.ndarray, window: int = 3
+) -> tuple[np.ndarray | None, int]:
+    """A path of grid points, feasible at every sample, of least sum w_k phi_k among them:
+    (N, r) chart coordinates and N, or (None, k) when no grid path reaches sample k.
+
+    Dynamic programming sample by sample (no macro-steps) over a ``points`` ^ r grid of
+    the chart, its periodic axes shifted so that ``origin`` (the start's chart point) is a
+    grid point; a move of at most ``window`` cells per axis per sample, and on an axis that
+    is a driven joint (q_j = c_d) at most floor(v_j dt / h) cells, allowed only where the
+    driven joints' wrapped differences |q_k - q_{k-1}| <= v dt hold exactly at the two grid
+    points, and each grid point within the joint limits. So the route is an exactly feasible
+    path (an inner approximation: a path between grid points, or faster than ``window``
+    cells a sample, is not seen); N x 3^r-ish numpy passes over the grid, the
+    configurations one sample at a time.
+    """
+    model = problem.model
+    axes, periodic = chart_axes(model, points)
+    axes = [
+        a + (origin[d] - a[0]) % (a[1] - a[0]) if wraps else a
+        for d, (a, wraps) in enumerate(zip(axes, periodic, strict=True))
+    ]
+    shape = tuple(len(a) for a in axes)
+    coords = grid_coords(axes)
+    driven, limit = problem.driven, problem.step_limit
+    revolute = problem.revolute[driven]
+    q_start = model.chart(problem.targets[0], coords)
+    reach = []
+    for d, a in enumerate(axes):
+        h = float(a[1] - a[0])
+        same = joint_difference(q_start[:, driven], coords[:, d : d + 1], revolute)
+        is_joint = np.all(np.isfinite(same), axis=0) & np.all(np.abs(same) < 1e-9, axis=0)
+        joints = np.flatnonzero(is_joint)
+        reach.append(int(limit[joints[0]] // h) if joints.size else window)
+    moves = np.stack(np.meshgrid(*[range(-w, w + 1) for w in reach], indexing="ij"), -1)
+    moves = moves.reshape(-1, len(axes))
+
+    def sample(k: int) -> tuple[np.ndarray, np.ndarray]:
+        q = q_start if k == 0 else model.chart(problem.targets[k], coords)
+        with np.errstate(invalid="ignore"):
+            inside = np.all(np.isfinite(q) & (q >= model.lower) & (q <= model.upper), axis=-1)
+        phi = position_values(model, problem.objective, q)
+        phi = np.where(inside & np.isfinite(phi), phi, np.inf)
+        return q[:, driven].reshape(shape + (len(driven),)), phi.reshape(shape)
+
+    def moved(values: np.ndarray, move: np.ndarray, fill: float) -> np.ndarray:
+        """values[cell - move] at every cell (periodic axes wrap, +fill off the others)."""
+        for axis, step in enumerate(move):
+            if step:
+                values = np.roll(values, int(step), axis=axis)
+                if not periodic[axis]:
+                    index = [slice(None)] * values.ndim
+                    index[axis] = slice(0, step) if step > 0 else slice(step, None)
+                    values = values.copy()
+                    values[tuple(index)] = fill
+        return values
+
+    q, phi = sample(0)
+    first = np.all(np.abs(joint_difference(q, problem.start[driven], revolute)) <= limit, axis=-1)
+    cost = np.where(first, problem.weights[0] * phi, np.inf)
+    n_steps = len(problem.targets)
+    choices = np.zeros((n_steps,) + shape, dtype=np.int16)
+    for k in range(1, n_steps):
+        q_next, phi = sample(k)
+        best = np.full(shape, np.inf)
+        for j, move in enumerate(moves):
+            ok = np.abs(joint_difference(q_next, moved(q, move, np.nan), revolute)) <= limit
+            found = np.where(np.all(ok, axis=-1), moved(cost, move, np.inf), np.inf)
+            better = found < best
+            best = np.where(better, found, best)
+            choices[k][better] = j
+        cost, q = problem.weights[k] * phi + best, q_next
+        if not np.isfinite(cost).any():
+            return None, k
+    cell = np.array(np.unravel_index(int(np.argmin(cost)), shape))
+    route = [cell]
+    for k in range(n_steps - 1, 0, -1):
+        cell = cell - moves[choices[k][tuple(cell)]]
+        cell = np.where(periodic, np.mod(cell, shape), cell)
+        route.append(cell)
+    cells = np.array(route[::-1])
+    c = np.stack([axes[d][cells[:, d]] for d in range(len(axes))], axis=-1)
+    return np.where(periodic, np.unwrap(c, axis=0), c), n_steps
 
 
 def dp_route(
@@ -213,10 +305,30 @@ def plan_position(
             ):
                 best = (label, c, report)
         label, c, report = best
+        fine = 2 * grid
+        if report.violation > FEASIBILITY:
+            # no feasible path from the macro-step route: the exactly checked per-sample DP
+            route, reached = drive_route(problem, fine, c_start)
+            label = f"no feasible grid {fine}^{len(axes)} path past sample {reached}"
+            if route is not None:
+                q_route = problem.configurations(route)
+                plain = PolishReport(
+                    0,
+                    math.nan,
+                    float(np.max(problem.constraints(q_route))),
+                    float(weights @ position_values(model, objective, q_route)),
+                )
+                c, report = polish_path(problem, route, spacing / 2, iterations)
+                label = f"the per-sample DP over grid {fine}^{len(axes)}"
+                if not (report.violation <= FEASIBILITY and report.value <= plain.value):
+                    c, report = route, plain  # the route itself is feasible
+                    label = f"the per-sample DP's route over grid {fine}^{len(axes)}"
         how = (
             f"DP over macro-steps of {stride} samples, grid {grid}^{len(axes)} "
             f"(spacing {spacing:.3g} rad, one cell a macro-step); the whole-path SQP from "
-            f"its route and from holding the start's chart point, best feasible: {label} "
+            f"its route and from holding the start's chart point, then, where neither is "
+            f"feasible, from the per-sample DP over grid {fine}^{len(axes)} with every "
+            f"transition checked; best feasible: {label} "
             f"({report.iterations} iterations, last predicted decrease {report.predicted:.2g}, "
             f"worst violation {report.violation:.2g}): best known, no lower bound"
         )

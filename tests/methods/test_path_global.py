@@ -7,7 +7,7 @@ import pytest
 
 from rrbench.manipulator import MANIPULATORS
 from rrbench.methods._path_plan import FEASIBILITY, trapezoid_weights
-from rrbench.methods._path_position import plan_position
+from rrbench.methods._path_position import drive_route, plan_position
 from rrbench.methods._path_sqp import PathProblem
 from rrbench.methods.path_global import PathGlobal
 from rrbench.methods.reference_global import ReferenceGlobal
@@ -124,6 +124,32 @@ def test_with_drive_limits_no_feasible_path_is_below_it(potential):
             tried += 1
             assert _integral(model, potential, trajectory, q) >= best - tol
     assert tried > 0
+
+
+def test_the_per_sample_drive_dp_finds_a_feasible_path_where_the_macro_steps_do_not(potential):
+    """A basin-switch line on which the macro-step route and holding the start both end
+    infeasible after the SQP: the per-sample DP's route is within the joint and drive limits
+    at every sample, starts within v dt of q0, and the plan is no worse than it."""
+    from rrbench.run.scenario import start_state
+
+    model = MANIPULATORS.create("thesis-planar-4dof[drive_limits=true]")
+    generator = TRAJECTORIES.create("line[steps=50,start=(0.214,1.756),end=(0.333,4.083)]")
+    trajectory = generator.generate_for(model)
+    start, _ = start_state(model, "position", trajectory, potential, anywhere=True)
+    problem = PathProblem(
+        model, potential, trajectory.x, trapezoid_weights(trajectory.t), start, trajectory.dt
+    )
+    origin = np.array([start[0], model.platform_angle(start)])
+    route, reached = drive_route(problem, 128, origin)
+    assert route is not None and reached == trajectory.n_steps
+    q = problem.configurations(route)
+    assert np.max(problem.constraints(q)) <= 0.0  # exact at the grid points
+    assert _drive_excess(model, q, start, trajectory.dt) <= 0.0
+    assert np.max(model.task_error(q, trajectory.x)) < 1e-9
+    plan = plan_position(model, trajectory, potential, start)
+    assert "per-sample DP" in plan.message
+    assert _drive_excess(model, plan.solution, start, trajectory.dt) <= FEASIBILITY
+    assert plan.integral <= _integral(model, potential, trajectory, q) * (1 + 1e-12)
 
 
 def test_the_path_gap_column(potential):
