@@ -182,6 +182,10 @@ class PinocchioChain:
         self.world = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
         #: The joints that carry a body (every joint of a reduced serial chain), 1..n.
         self.bodies = tuple(range(1, model.njoints))
+        # frame_state's callables, looked up once (the frame placements: a live view of data's)
+        self._frame_jacobian = pin.computeFrameJacobian
+        self._placements = self.data.oMf
+        self._one = (self.n,)
 
     def __reduce__(self) -> tuple[type, tuple[Any, int]]:
         """Pickled (and deep-copied) as its model and frame; the scratch data is rebuilt."""
@@ -229,9 +233,8 @@ class PinocchioChain:
         on its way to the Jacobian (world-aligned axes at the frame origin); both arrays
         returned are new.
         """
-        pin = self.pin
-        jac = pin.computeFrameJacobian(self.model, self.data, q, self.frame, self.world)
-        return self.data.oMf[self.frame].homogeneous, jac
+        jac = self._frame_jacobian(self.model, self.data, q, self.frame, self.world)
+        return self._placements[self.frame].homogeneous, jac
 
     def _bias(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
         """Classical acceleration (6) at qdd = 0, angular velocity (3), rotation (9)."""
@@ -581,12 +584,13 @@ class Urdf(PinocchioDynamics, Manipulator):
 
     def frame_state(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(frame_transform(q), frame_jacobian(q)) of one configuration, in one Pinocchio call."""
+        chain = self.chain
         q = np.asarray(q, dtype=float)
-        if q.shape != (self.n_joints,):
+        if q.shape != chain._one:
             raise ValueError(
                 f"frame_state takes one configuration ({self.n_joints},), got {q.shape}"
             )
-        return self.chain.frame_state(q)
+        return chain.frame_state(q)
 
     def task_transform(self, x: np.ndarray) -> np.ndarray:
         """The frame transform that the pose-task coordinates ``x`` stand for, (..., 4, 4)."""

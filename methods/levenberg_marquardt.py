@@ -95,6 +95,8 @@ from rrbench.problem import StepProblem
 
 #: Initial lambda of a search (relative to max diag(J^T J)).
 LAMBDA0 = 1e-2
+#: Factor by which lambda falls at a kept step.
+LAMBDA_DOWN = 3.0
 #: lambda above which a search counts as stalled.
 MAX_LAMBDA = 1e8
 #: Gauss-Newton corrections back onto the solution manifold per self-motion step.
@@ -119,7 +121,8 @@ class Residual:
 
     With an orientation: ``frame_transform`` for e and ``frame_jacobian`` (geometric, base
     axes) for J, the Manipulator API's pose functions; otherwise ``task`` and
-    ``task_jacobian``. ``evaluations`` counts configurations at which e was evaluated.
+    ``task_jacobian``. ``evaluations`` counts configurations at which e was evaluated;
+    ``low`` and ``high`` are the joint limits as lists of floats.
     """
 
     def __init__(self, model: Manipulator, target: np.ndarray, pose: bool | None = None) -> None:
@@ -127,6 +130,7 @@ class Residual:
         self.target = np.asarray(target, dtype=float)
         self.pose = has_orientation(model) if pose is None else pose
         self.loops = model.n_loops > 0
+        self.low, self.high = model.lower.tolist(), model.upper.tolist()
         if self.pose:
             self.target_rotation = model.task_transform(self.target)[:3, :3]
             self.target_rows = self.target_rotation.tolist()
@@ -138,7 +142,7 @@ class Residual:
         model = self.model
         if self.pose and not self.loops and np.ndim(q) == 1:
             self.evaluations += 1
-            return self._pose_error_one(model.frame_transform(q))
+            return np.array(self._pose_error_one(model.frame_transform(q))[0])
         self.evaluations += int(np.prod(np.shape(q)[:-1], dtype=int))
         if self.pose:
             frame = model.frame_transform(q)
@@ -150,8 +154,8 @@ class Residual:
             e = np.concatenate([e, -model.loop_closure(q)], axis=-1)
         return e
 
-    def _pose_error_one(self, frame: np.ndarray) -> np.ndarray:
-        """The pose error of one frame transform, with float arithmetic.
+    def _pose_error_one(self, frame: np.ndarray) -> tuple[list[float], float]:
+        """(e as a list of floats, e^T e) of one frame transform, with float arithmetic.
 
         The formulas of :func:`rrbench.lie.rotation_log` on rel = R_t R^T, whose trace and
         vee(rel - rel^T) are sums of products of the two rotations' entries (no 3 x 3
@@ -159,10 +163,7 @@ class Residual:
         would otherwise be most of an iteration's time.
         """
         (r0, r1, r2), (s0, s1, s2), (u0, u1, u2) = self.target_rows
-        f = frame.tolist()
-        a0, a1, a2 = f[0][0], f[0][1], f[0][2]  # rows of R
-        b0, b1, b2 = f[1][0], f[1][1], f[1][2]
-        c0, c1, c2 = f[2][0], f[2][1], f[2][2]
+        (a0, a1, a2, px), (b0, b1, b2, py), (c0, c1, c2, pz), _ = frame.tolist()  # R, p
         # rel[i][j] = row i of R_t . row j of R
         trace = r0 * a0 + r1 * a1 + r2 * a2 + s0 * b0 + s1 * b1 + s2 * b2 + u0 * c0 + u1 * c1
         trace += u2 * c2
@@ -188,18 +189,24 @@ class Residual:
         else:
             factor = 0.5 + theta * theta / 12.0 if theta < 1e-4 else theta / (2 * math.sin(theta))
             rot = (factor * vee[0], factor * vee[1], factor * vee[2])
-        t = self.target_position
-        return np.array([t[0] - f[0][3], t[1] - f[1][3], t[2] - f[2][3], *rot])
+        tx, ty, tz = self.target_position
+        dx, dy, dz = tx - px, ty - py, tz - pz
+        wx, wy, wz = rot
+        cost = dx * dx + dy * dy + dz * dz + wx * wx + wy * wy + wz * wz
+        return [dx, dy, dz, wx, wy, wz], cost
 
-    def evaluate(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
-        """(e(q), J(q)) of one configuration q (n,) where one model call gives both (a pose task
-        of a serial model: :meth:`~rrbench.manipulator.Manipulator.frame_state`), else
-        (e(q), None): the Jacobian is then evaluated only where a step is kept."""
+    def evaluate(self, q: np.ndarray) -> tuple[np.ndarray | list[float], float, np.ndarray | None]:
+        """(e(q), e^T e, J(q)) of one configuration q (n,) where one model call gives both (a
+        pose task of a serial model: :meth:`~rrbench.manipulator.Manipulator.frame_state`;
+        e then a list of floats), else (e(q), e^T e, None): the Jacobian is then evaluated
+        only where a step is kept."""
         if self.pose and not self.loops:
             self.evaluations += 1
             frame, jac = self.model.frame_state(q)
-            return self._pose_error_one(frame), jac
-        return self.error(q), None
+            e, cost = self._pose_error_one(frame)
+            return e, cost, jac
+        e = self.error(q)
+        return e, float(e.dot(e)), None
 
     def jacobian(self, q: np.ndarray) -> np.ndarray:
         """J(q) ~ -de/dq, shape (..., r, n)."""
@@ -210,8 +217,8 @@ class Residual:
         return jac
 
 
-def _clip(values: list[float], low: list[float], high: list[float]) -> tuple[np.ndarray, bool]:
-    """(the joint values clipped into [low, high], whether any is on a limit), with floats:
+def _clip(values: list[float], low: list[float], high: list[float]) -> tuple[list[float], bool]:
+    """(the joint values clipped into [low, high], whether any is on a limit), as floats:
     numpy's per-call overhead on n = 7 values would cost more than the arithmetic."""
     out, on_limit = [], False
     for v, lo, hi in zip(values, low, high, strict=True):
@@ -220,7 +227,7 @@ def _clip(values: list[float], low: list[float], high: list[float]) -> tuple[np.
         elif v >= hi:
             v, on_limit = hi, True
         out.append(v)
-    return np.array(out), on_limit
+    return out, on_limit
 
 
 def _solve_spd(normal: np.ndarray, rhs: np.ndarray) -> np.ndarray:
@@ -396,32 +403,38 @@ class LevenbergMarquardt(Method):
         """The same iteration as :meth:`_search` from one configuration, with scalar bookkeeping.
 
         (A first search is the common case, and numpy's per-call overhead on a batch of one
-        is most of its cost.)
+        is most of its cost.) J^T J, J^T e and max diag(J^T J) are formed once per kept step
+        (a rejected one only changes mu), and the joint values are carried as floats beside
+        the array handed to the model, so that the limits, the step's scaling and the clip
+        cost no numpy call.
         """
         model = residual.model
-        lower, upper = model.lower, model.upper
-        low, high = lower.tolist(), upper.tolist()
+        low, high = residual.low, residual.high
         tol2, damping, max_step, iterations = self._search_settings()
         timed = deadline < math.inf
         n = model.n_joints
-        diagonal = slice(None, None, n + 1)  # of a flattened n x n matrix
-        q, on_limit = _clip(q.tolist(), low, high)
-        e, jac = residual.evaluate(q)
+        eye = np.eye(n)
+        evaluate = residual.evaluate
+        at, on_limit = _clip(q.tolist(), low, high)
+        q = np.array(at)
+        e, cost, jac = evaluate(q)
         if jac is None:
             jac = residual.jacobian(q)
-        cost = float(e.dot(e))
         lam, nu = LAMBDA0, 2.0
         evaluations = 1
+        kept = True  # normal and gradient are to be formed at q
         while cost > tol2 and lam < MAX_LAMBDA:
             if evaluations >= iterations or (timed and time.perf_counter() > deadline):
                 break
-            normal = jac.T.dot(jac)
-            scale = lam * max(normal.diagonal().tolist()) + damping
-            normal.ravel()[diagonal] += scale
-            step = _solve_spd(normal, jac.T.dot(e))
-            move = step.tolist()
+            if kept:
+                jt = jac.T
+                normal = jt.dot(jac)
+                gradient = jt.dot(e)
+                peak = max(normal.diagonal().tolist())
+                kept = False
+            scale = lam * peak + damping
+            move = _solve_spd(normal + scale * eye, gradient).tolist()
             if on_limit:  # the joints on a limit that the step pushes further out
-                at = q.tolist()
                 pushed = [
                     i
                     for i in range(n)
@@ -430,21 +443,20 @@ class LevenbergMarquardt(Method):
                 if pushed:  # again without them
                     masked = jac.copy()
                     masked[:, pushed] = 0.0
-                    normal = masked.T.dot(masked)
-                    normal.ravel()[diagonal] += scale
-                    step = _solve_spd(normal, masked.T.dot(e))
-                    move = step.tolist()
+                    system = masked.T.dot(masked) + scale * eye
+                    move = _solve_spd(system, masked.T.dot(e)).tolist()
             largest = max(map(abs, move))
             if largest > max_step:
-                step *= max_step / largest
-            trial, clipped = _clip((q + step).tolist(), low, high)
-            e_new, jac_new = residual.evaluate(trial)
+                shrink = max_step / largest
+                move = [m * shrink for m in move]
+            values, clipped = _clip([a + m for a, m in zip(at, move, strict=True)], low, high)
+            trial = np.array(values)
+            e_new, cost_new, jac_new = evaluate(trial)
             evaluations += 1
-            cost_new = float(e_new.dot(e_new))
             if cost_new < cost:
-                q, e, cost, on_limit = trial, e_new, cost_new, clipped
+                q, at, e, cost, on_limit, kept = trial, values, e_new, cost_new, clipped, True
                 jac = residual.jacobian(q) if jac_new is None else jac_new
-                lam, nu = max(lam / 3.0, 1e-12), 2.0
+                lam, nu = max(lam / LAMBDA_DOWN, 1e-12), 2.0
             else:
                 lam, nu = lam * nu, nu * 2.0
         return q, cost <= tol2, evaluations
