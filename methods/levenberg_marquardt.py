@@ -423,6 +423,7 @@ class LevenbergMarquardt(Method):
         lam, nu = LAMBDA0, 2.0
         evaluations = 1
         kept = True  # normal and gradient are to be formed at q
+        held = None  # the joints masked in masked_normal and masked_gradient (formed at q)
         while cost > tol2 and lam < MAX_LAMBDA:
             if evaluations >= iterations or (timed and time.perf_counter() > deadline):
                 break
@@ -431,7 +432,7 @@ class LevenbergMarquardt(Method):
                 normal = jt.dot(jac)
                 gradient = jt.dot(e)
                 peak = max(normal.diagonal().tolist())
-                kept = False
+                kept, held = False, None
             scale = lam * peak + damping
             move = _solve_spd(normal + scale * eye, gradient).tolist()
             if on_limit:  # the joints on a limit that the step pushes further out
@@ -440,16 +441,24 @@ class LevenbergMarquardt(Method):
                     for i in range(n)
                     if (move[i] < 0 and at[i] <= low[i]) or (move[i] > 0 and at[i] >= high[i])
                 ]
-                if pushed:  # again without them
-                    masked = jac.copy()
-                    masked[:, pushed] = 0.0
-                    system = masked.T.dot(masked) + scale * eye
-                    move = _solve_spd(system, masked.T.dot(e)).tolist()
+                if pushed:  # again without them (the same ones: the same masked system)
+                    if pushed != held:
+                        masked = jac.copy()
+                        masked[:, pushed] = 0.0
+                        mt = masked.T
+                        masked_normal, masked_gradient = mt.dot(masked), mt.dot(e)
+                        held = pushed
+                    move = _solve_spd(masked_normal + scale * eye, masked_gradient).tolist()
             largest = max(map(abs, move))
-            if largest > max_step:
-                shrink = max_step / largest
-                move = [m * shrink for m in move]
-            values, clipped = _clip([a + m for a, m in zip(at, move, strict=True)], low, high)
+            shrink = max_step / largest if largest > max_step else 1.0
+            values, clipped = [], False  # q + shrink step, clipped into the limits
+            for a, m, lo, hi in zip(at, move, low, high, strict=True):
+                v = a + m * shrink
+                if v <= lo:
+                    v, clipped = lo, True
+                elif v >= hi:
+                    v, clipped = hi, True
+                values.append(v)
             trial = np.array(values)
             e_new, cost_new, jac_new = evaluate(trial)
             evaluations += 1
