@@ -415,6 +415,9 @@ class LevenbergMarquardt(Method):
         n = model.n_joints
         eye = np.eye(n)
         evaluate = residual.evaluate
+        # a pose task of a serial model: frame_state and the float pose error, called directly
+        direct = residual.pose and not residual.loops
+        frame_state, pose_error = model.frame_state, residual._pose_error_one
         at, on_limit = _clip(q.tolist(), low, high)
         q = np.array(at)
         e, cost, jac = evaluate(q)
@@ -434,7 +437,9 @@ class LevenbergMarquardt(Method):
                 peak = max(normal.diagonal().tolist())
                 kept, held = False, None
             scale = lam * peak + damping
-            move = _solve_spd(normal + scale * eye, gradient).tolist()
+            system = normal + scale * eye
+            _, move, info = _DPOSV(system, gradient)  # _solve_spd, inline
+            move = (np.linalg.solve(system, gradient) if info else move).tolist()
             if on_limit:  # the joints on a limit that the step pushes further out
                 pushed = [
                     i
@@ -460,7 +465,11 @@ class LevenbergMarquardt(Method):
                     v, clipped = hi, True
                 values.append(v)
             trial = np.array(values)
-            e_new, cost_new, jac_new = evaluate(trial)
+            if direct:
+                frame, jac_new = frame_state(trial)
+                e_new, cost_new = pose_error(frame)
+            else:
+                e_new, cost_new, jac_new = evaluate(trial)
             evaluations += 1
             if cost_new < cost:
                 q, at, e, cost, on_limit, kept = trial, values, e_new, cost_new, clipped, True
@@ -468,6 +477,8 @@ class LevenbergMarquardt(Method):
                 lam, nu = max(lam / LAMBDA_DOWN, 1e-12), 2.0
             else:
                 lam, nu = lam * nu, nu * 2.0
+        if direct:
+            residual.evaluations += evaluations - 1
         return q, cost <= tol2, evaluations
 
     def _refine(
