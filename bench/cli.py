@@ -577,14 +577,40 @@ def _show(args: argparse.Namespace) -> int:
 DEFAULT_OBJECTIVE = {"position": "potential", "velocity": "kinetic", "acceleration": "power"}
 
 
+class _Collect:
+    """A listener that keeps the outcomes of an executor (``rrbench solve``'s one scenario)."""
+
+    def __init__(self) -> None:
+        self.outcomes: dict[int, Any] = {}
+
+    def started(self, task: Any) -> None:
+        pass
+
+    def stepped(self, task: Any, step: int, steps: int) -> None:
+        pass
+
+    def finished(self, task: Any, outcome: Any) -> None:
+        self.outcomes[task.index] = outcome
+
+
 def _solve(args: argparse.Namespace) -> int:
+    """``rrbench solve``: one step, run and graded as a scenario of ``rrbench run`` is.
+
+    The step is the first of the ``target`` trajectory (rrbench.trajectory.Target): the
+    method runs in a worker process of its own, and the answer is graded in a process
+    where no plugin code ran (rrbench.run.local); the verdict (``ok``, ``infeasible``,
+    ``error``, ...) is the framework's, and the exit status 0 only for ``ok``.
+    """
     import numpy as np
 
     from rrbench.manipulator import MANIPULATORS
     from rrbench.method import METHODS
     from rrbench.objectives import OBJECTIVES
-    from rrbench.problem import State, build_step
-    from rrbench.trajectory import TaskSample
+    from rrbench.run.config import Scenario
+    from rrbench.run.local import SerialExecutor
+    from rrbench.run.protocol import ScenarioTask
+    from rrbench.run.scenario import scenario_key
+    from rrbench.run.worker import grading_modules, plugin_modules
 
     model = MANIPULATORS.create(args.manipulator)
     method = METHODS.create(args.method)
@@ -610,68 +636,76 @@ def _solve(args: argparse.Namespace) -> int:
         )
     if not math.isfinite(args.dt) or args.dt <= 0:
         raise OptionError("--dt", f"expected a positive time step, got {args.dt}")
-    q = model.initial_configuration()
-    zeros = np.zeros(model.task_dim)
-    x0 = model.task(q)
-    if args.level != "position":
-        q = model.assemble(q, target=x0).q
-    point = {"position": (target, zeros, zeros), "velocity": (x0, target, zeros)}
-    point["acceleration"] = (x0, zeros, target)
-    x_d, xd_d, xdd_d = point[args.level]
-    qd = np.zeros(model.n_joints)
-    u0 = q.copy() if args.level == "position" else np.zeros(model.n_joints)
-    method.prepare(model, args.seed)
-    problem = build_step(
-        model,
-        args.level,
-        objective,
-        TaskSample(0, 0.0, args.dt, x_d, xd_d, xdd_d),
-        State(q, qd),
-        u0,
-        feedback_gain=float(method.params.get("feedback_gain", 0.0)),
+    which = {"position": "x", "velocity": "xd", "acceleration": "xdd"}[args.level]
+    point = "(" + ",".join(repr(float(v)) for v in target) + ")"
+    trajectory = f"target[{which}={point},dt={float(args.dt)!r}]"
+    scenario = Scenario(
+        model.identity, trajectory, args.level, objective.identity, method.identity, args.seed
     )
-    result = method.step(problem)
-    u = np.asarray(result.solution, dtype=float)
-    q_new = u if args.level == "position" else q
-    residual = problem.equality(u)
-    m = model.task_dim
-    over = np.maximum(model.lower - q_new, q_new - model.upper)
-    if args.level != "position":
-        over = np.maximum(problem.lower - u, u - problem.upper)
+    task = ScenarioTask(
+        0,
+        scenario_key(scenario),
+        scenario,
+        plugin_modules=plugin_modules(scenario),
+        method_params=tuple(method.params.items()),
+        grading_modules=grading_modules(scenario),
+    )
+    collect = _Collect()
+    SerialExecutor().execute([task], collect)
+    outcome = collect.outcomes[0]
+    summary, steps = outcome.summary, outcome.steps
+    status = str(summary.get("status", "error"))
     record: dict[str, Any] = {
         "manipulator": model.identity,
         "method": method.identity,
         "level": args.level,
         "objective": objective.identity,
         "target": target.tolist(),
-        "joints": dict(zip(model.joint_names, u.tolist(), strict=True)),
-        "objective_value": float(problem.objective.value(model, args.level, q, qd, u)),
-        "task_residual": float(np.linalg.norm(residual[:m])),
-        "loop_closure_residual": float(np.max(np.abs(residual[m:]))) if model.n_loops else 0.0,
-        "bound_violation": float(max(0.0, np.max(over))),
-        "status": "converged" if result.converged else "not converged",
-        "iterations": result.iterations,
-        "evaluations": problem.evaluations,
-        "message": result.message,
+        "status": status,
+        "reason": str(summary.get("reason") or ""),
     }
-    for key in ("lower_bound", "certified_gap"):  # a certified reference's proof
-        if key in (result.diagnostics or {}):
-            record[key] = float(result.diagnostics[key])  # type: ignore[arg-type]
+    if steps:
+        unknown = {"position": "q", "velocity": "qd", "acceleration": "qdd"}[args.level]
+        residual = "task_error" if args.level == "position" else "equation_residual"
+        record.update(
+            joints={n: float(steps[f"{unknown}_{n}"][0]) for n in model.joint_names},
+            objective_value=float(steps["objective_value"][0]),
+            task_residual=float(steps[residual][0]),
+            loop_closure_residual=float(steps["loop_residual"][0]),
+            bound_violation=float(steps["limit_violation"][0]),
+            converged=bool(steps["converged"][0]),
+            iterations=int(steps["iterations"][0]),
+            evaluations=int(steps["evaluations"][0]),
+            message=str(steps["message"][0]),
+        )
+        # a certified reference's proof, the framework's own (not what the method says)
+        for key in ("lower_bound", "certified_gap"):
+            value = steps.get(f"reference_{key}")
+            if value is not None and np.isfinite(value[0]):
+                record[key] = float(value[0])
     if args.json:
         print(json.dumps(record, indent=2))
     else:
         unit = {"position": "", "velocity": " (rates)", "acceleration": " (accelerations)"}
-        message = str(record["message"] or "").strip()
-        print(f"{record['status']}: {message}" if message else str(record["status"]))
-        print(f"joints{unit[args.level]}:")
-        for name, value in record["joints"].items():
-            print(f"  {name:>12} = {value: .6f}")
-        for key in ("objective_value", "task_residual", "loop_closure_residual", "bound_violation"):
-            print(f"{key.replace('_', ' ')}: {record[key]:.6g}")
-        for key in ("lower_bound", "certified_gap"):
-            if key in record:
-                print(f"{key.replace('_', ' ')}: {record[key]:.12g}")
-    return 0 if result.converged else 1
+        print(f"{status}: {inert(record['reason'])}" if record["reason"] else status)
+        if "joints" in record:
+            said = "converged" if record["converged"] else "not converged"
+            message = inert(record["message"].strip())
+            print(f"the method says: {said}" + (f" ({message})" if message else ""))
+            print(f"joints{unit[args.level]}:")
+            for name, value in record["joints"].items():
+                print(f"  {name:>12} = {value: .6f}")
+            for key in (
+                "objective_value",
+                "task_residual",
+                "loop_closure_residual",
+                "bound_violation",
+            ):
+                print(f"{key.replace('_', ' ')}: {record[key]:.6g}")
+            for key in ("lower_bound", "certified_gap"):
+                if key in record:
+                    print(f"{key.replace('_', ' ')}: {record[key]:.12g}")
+    return 0 if status == "ok" else 1
 
 
 #: Options whose value may start with "-" (a negative number): argparse would take it for
@@ -711,6 +745,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help()
         return 2
     try:
+        if args.command in ("run", "solve"):
+            from rrbench.run.local import fork_context
+
+            # the grading processes are forks of this server: it must start before any
+            # plugin module is imported here (it gets this process's sys.path and
+            # environment), so that it holds the framework and its own plugins only
+            fork_context()
         if args.command in ("list", "run", "solve"):
             from rrbench.registry import load_plugin_modules
 

@@ -332,25 +332,11 @@ class Method(Plugin):
                 res.diagnostics.setdefault("steps", {})[k] = out.diagnostics
             if level == "position":
                 q_rows[k] = u
-                q = u
             elif level == "velocity":
                 q_rows[k], qd_rows[k] = q, u
-                q = q + u * dt  # (7.103)
-                if project:
-                    q = project_onto_loops(model, q)
             else:
                 q_rows[k], qd_rows[k], qdd_rows[k] = q, qd, u
-                if integrator == "explicit":
-                    q, qd = q + qd * dt, qd + u * dt  # (7.113), (7.115)
-                elif integrator == "semi-implicit":  # symplectic Euler
-                    qd = qd + u * dt
-                    q = q + qd * dt
-                else:  # trapezoidal: q_{k+1} = q_k + (qd_k + qd_{k+1}) dt / 2
-                    q, qd = q + qd * dt + 0.5 * u * dt**2, qd + u * dt
-                if project:
-                    q = project_onto_loops(model, q)
-                    gq = model.loop_closure_jacobian(q)
-                    qd = qd - np.linalg.lstsq(gq, gq @ qd, rcond=None)[0]
+            q, qd = integrate(model, level, q, qd, u, dt, integrator, project)
             u_prev = u
             res.steps_done = k + 1
             if on_step is not None:
@@ -496,6 +482,46 @@ def handed_problem(problem: StepProblem, model: Manipulator) -> StepProblem:
             copy.flags.writeable = False
             frozen[name] = copy
     return dataclasses.replace(problem, model=model, **frozen)
+
+
+def integrate(
+    model: Manipulator,
+    level: str,
+    q: np.ndarray,
+    qd: np.ndarray,
+    u: np.ndarray,
+    dt: float,
+    integrator: str = "explicit",
+    project: bool = False,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The next state (q_{k+1}, qd_{k+1}) from (q_k, qd_k) and a step's answer u [rad, m, s].
+
+    Position level: q_{k+1} = u (qd unchanged). Velocity level: q_{k+1} = q_k + u dt
+    (7.103). Acceleration level, by ``integrator`` (see the module docstring):
+    explicit (7.113), (7.115), semi-implicit (symplectic) Euler or trapezoidal. With
+    ``project`` the new q is projected onto the loop-closure manifold
+    (:func:`project_onto_loops`) and, at the acceleration level, the new qd onto the
+    tangent space, qd - g_q^+ g_q qd. The one integration of the framework: the method
+    loop (:meth:`Method.resolve`) and the grading's replay of it
+    (:func:`rrbench.run.metrics.replay`) both call it.
+    """
+    if level == "position":
+        return u, qd
+    if level == "velocity":
+        q = q + u * dt  # (7.103)
+        return (project_onto_loops(model, q) if project else q), qd
+    if integrator == "explicit":
+        q, qd = q + qd * dt, qd + u * dt  # (7.113), (7.115)
+    elif integrator == "semi-implicit":  # symplectic Euler
+        qd = qd + u * dt
+        q = q + qd * dt
+    else:  # trapezoidal: q_{k+1} = q_k + (qd_k + qd_{k+1}) dt / 2
+        q, qd = q + qd * dt + 0.5 * u * dt**2, qd + u * dt
+    if project:
+        q = project_onto_loops(model, q)
+        gq = model.loop_closure_jacobian(q)
+        qd = qd - np.linalg.lstsq(gq, gq @ qd, rcond=None)[0]
+    return q, qd
 
 
 def project_onto_loops(model: Manipulator, q: np.ndarray) -> np.ndarray:

@@ -95,6 +95,7 @@ class Registry(Generic[P]):
         #: create()'s parsed names: spec -> (name, class, resolved parameters).
         self._created: dict[str, tuple[str, type[P], dict[str, object]]] = {}
         self._discovered = False
+        self._builtins_discovered = False
         self._clash: PluginClashError | None = None
 
     def register(self, cls: type[P]) -> type[P]:
@@ -110,7 +111,7 @@ class Registry(Generic[P]):
         if not isinstance(name, str) or parse_name(name) != (name, {}):
             raise ValueError(f"{cls.__qualname__}: invalid {self.kind} name {name!r}")
         check_declarations(cls)
-        if not self._discovered and not _inside(cls, self.package):
+        if not self._discovered and not self.is_builtin(cls):
             # A plugin from outside the package (RRBENCH_PLUGIN_MODULES, a test, a script)
             # meets the built-ins first, so that a name clash is refused as it is for an
             # entry point, whatever the order of the imports.
@@ -120,6 +121,11 @@ class Registry(Generic[P]):
             raise PluginClashError(self.kind, name, old, cls)
         self._classes[name] = cls
         return cls
+
+    def is_builtin(self, cls: type) -> bool:
+        """Whether ``cls`` is the project's own: defined in this registry's package or in
+        the framework (``rrbench``), not loaded from an entry point or another module."""
+        return _inside(cls, self.package) or _inside(cls, "rrbench")
 
     def names(self) -> list[str]:
         """Sorted names of all registered plugins (runs discovery on first use)."""
@@ -182,9 +188,8 @@ class Registry(Generic[P]):
         if self._discovered:
             return
         self._discovered = True  # set first: plugin modules may use the registry on import
-        if self.package is not None:
-            self._discover_package(self.package)
-        if self.entry_point_group is not None:
+        self.discover_builtins()
+        if self.entry_point_group is not None and not _BUILTINS_ONLY:
             for ep in entry_points(group=self.entry_point_group):
                 try:
                     obj = ep.load()
@@ -199,6 +204,29 @@ class Registry(Generic[P]):
                     raise
                 except BaseException as exc:  # even SystemExit: a broken plugin is skipped
                     self._mark_broken(ep.name, exc)
+
+    def discover_builtins(self) -> None:
+        """Import the modules of the registry's package (the project's own plugins), once,
+        without the entry points: what a process that must load no third-party plugin
+        (the fork server, a grading process) discovers."""
+        if self._builtins_discovered:
+            return
+        self._builtins_discovered = True
+        if self.package is not None:
+            self._discover_package(self.package)
+
+    def load_entry_point(self, name: str) -> bool:
+        """Load the entry point called ``name`` of this registry's group, alone; whether one
+        was found. For a process that needs one third-party plugin (a grading process
+        needs the scenario's model) and must not import the others."""
+        if self.entry_point_group is None:
+            return False
+        for ep in entry_points(group=self.entry_point_group, name=name):
+            obj = ep.load()
+            if isinstance(obj, type):
+                self.register(obj)
+            return True
+        return False
 
     def _discover_package(self, package: str) -> None:
         try:
@@ -226,6 +254,18 @@ class Registry(Generic[P]):
         warnings.warn(
             f"skipping {self.kind} plugin '{name}': {self.broken[name]}", RuntimeWarning, 3
         )
+
+
+_BUILTINS_ONLY = False
+
+
+def builtins_only() -> None:
+    """From now on, no registry of this process loads an entry point on discovery: it
+    finds the project's own plugins (and those imported on purpose) only. A grading
+    process calls it before its first look-up, so that no third-party plugin's code runs
+    where verdicts are computed."""
+    global _BUILTINS_ONLY
+    _BUILTINS_ONLY = True
 
 
 def check_declarations(cls: type[Plugin]) -> None:

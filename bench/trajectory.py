@@ -455,3 +455,54 @@ class RandomTargets(TrajectoryGenerator):
         t = np.arange(x.shape[0], dtype=float)
         zeros = np.zeros_like(x)
         return TaskTrajectory(self.identity, t, x, zeros, zeros, independent=True)
+
+
+@TRAJECTORIES.register
+class Target(TrajectoryGenerator):
+    """One step's target, twice: the problem ``rrbench solve`` grades (two samples ``dt`` [s]
+    apart, since a trajectory has at least two).
+
+    ``x`` (absolute coordinates, replacing the leading ones of the model's initial tip;
+    default the tip itself) is the desired task point of both samples; ``xd`` [units/s]
+    and ``xdd`` [units/s^2] the desired task rate and acceleration (default zero). A
+    point target (no ``xd``, no ``xdd``) is a pair of independent position problems, each
+    solved from the start configuration; with a rate or an acceleration the samples are
+    a motion of the integrated levels, starting at the model's initial tip.
+    """
+
+    name = "target"
+    description = "one step's target x (or rate xd, acceleration xdd), for rrbench solve"
+    parameters = {
+        "x": Param((), TupleOf(Interval(float, -1e6, 1e6))),
+        "xd": Param((), TupleOf(Interval(float, -1e6, 1e6))),
+        "xdd": Param((), TupleOf(Interval(float, -1e6, 1e6))),
+        "dt": Param(0.01, Interval(float, 1e-9, 1e6)),
+    }
+
+    def __init__(self, **params: object) -> None:
+        super().__init__(**params)
+        for key in ("x", "xd", "xdd"):
+            self._point(key, minimum=1)
+
+    def generate(self, start: np.ndarray) -> TaskTrajectory:
+        """Two samples at the target built from the initial tip ``start`` (shape (m,))."""
+        start = np.asarray(start, dtype=float)
+        m = start.size
+        rows = {}
+        for key, base in (("x", start), ("xd", np.zeros(m)), ("xdd", np.zeros(m))):
+            point = self.params[key]
+            if point and len(point) != m:
+                raise ConfigError(
+                    f"{self.name}[{key}]", f"expected {m} coordinates, got {len(point)}"
+                )
+            rows[key] = np.tile(np.array(point, dtype=float) if point else base, (2, 1))
+        dt = float(self.params["dt"])
+        moving = bool(self.params["xd"] or self.params["xdd"])
+        return TaskTrajectory(
+            self.identity,
+            np.array([0.0, dt]),
+            rows["x"],
+            rows["xd"],
+            rows["xdd"],
+            independent=not moving,
+        )

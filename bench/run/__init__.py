@@ -13,10 +13,12 @@ The layers, each a module of this package:
   computed from state the method never held, and the certified references it grades
   against.
 - :mod:`rrbench.run.executors`: where scenarios run (in this process, in worker processes,
-  on a Dask cluster), made of :mod:`rrbench.run.protocol` (tasks, outcomes, framed
-  messages), :mod:`rrbench.run.worker` (inside a worker process), :mod:`rrbench.run.isolation`
-  (nothing a run starts outlives it), :mod:`rrbench.run.local` (this machine's executors)
-  and :mod:`rrbench.run.dask_backend` (a Dask cluster). None of them imports the runner.
+  on a Dask cluster) and are graded (in processes where no plugin code ran), made of
+  :mod:`rrbench.run.protocol` (tasks, outcomes, framed messages), :mod:`rrbench.run.worker`
+  (inside a worker process), :mod:`rrbench.run.warm` (what the fork server loads),
+  :mod:`rrbench.run.isolation` (nothing a run starts outlives it), :mod:`rrbench.run.local`
+  (this machine's executors) and :mod:`rrbench.run.dask_backend` (a Dask cluster). None of
+  them imports the runner.
 
 This package is also the Python API's ``rrbench.run(config_or_path, out=None, **options)``:
 calling it calls :func:`rrbench.api.run` (the package and the function share the name,

@@ -2,17 +2,30 @@
 
 Executors (``rrbench run --executor NAME``):
 
-- ``processes`` (the default of ``rrbench run``): a pool of worker processes,
-  one per core unless ``--workers`` says otherwise;
-- ``serial``: one worker process, the scenarios one after another in config order;
+- ``processes`` (the default of ``rrbench run``): worker processes, one per core at
+  a time unless ``--workers`` says otherwise;
+- ``serial``: one worker process at a time, the scenarios in config order;
 - ``dask``: a Dask distributed cluster (``--scheduler tcp://HOST:PORT``; without an
   address, a local cluster on the loopback interface); each Dask task runs its
-  scenario in a worker process of its own, under the same timeout. Needs the
-  optional dependency ``pip install 'rrbench[dask]'``;
-- ``inline``: in the calling process, with no worker and no hard timeout (the
-  method loop checks the timeout between steps only). For a debugger or a
+  scenario in a worker process of its own on the Dask worker, under the same
+  timeout, and a task whose run is gone is killed. Needs the optional dependency
+  ``pip install 'rrbench[dask]'``;
+- ``inline``: the methods in the calling process, with no worker and no hard timeout
+  (the method loop checks the timeout between steps only). For a debugger or a
   profiler, and for tests that patch plugins in memory; the default of the
-  Python API :func:`rrbench.run.runner.run`.
+  Python API :func:`rrbench.run.runner.run`. The documented exception to the isolation
+  below: a plugin runs in the runner's own process.
+
+Isolation, on every executor but ``inline``: each scenario's method runs in a fresh
+worker process (a fork of a server that loaded the framework once, so it costs
+milliseconds; see ``benchmarks/test_bench_isolation.py``), which checks that the
+plugin code it loaded hashes to the scenario's key, and which is a child subreaper
+whose every descendant is killed when the scenario ends or times out. The worker
+returns the method's answers and what it said about them, read as data only; the
+verdict (feasibility, references, metrics, the replay of the integration, the
+timing check against the wall and CPU times measured outside the worker) is
+computed in a grading process where no plugin code ran (on every executor,
+``inline`` included), and the runner alone writes the records.
 
 Timeouts: a scenario with ``timeout`` T [s] gives its method loop T seconds
 (checked between steps, keeping the steps done); a worker still in the method
@@ -28,20 +41,22 @@ scenario as ``error``. The run goes on either way.
 
 Results are the same, bit for bit except the timing columns, whichever executor
 ran them, on one machine with the same BLAS kernel and thread count: a scenario is a
-pure function of its description and seed (:func:`rrbench.run.scenario.run_scenario`),
-and the parent writes every file. Another BLAS kernel (``OPENBLAS_CORETYPE``) moves
-the last bits of the linear algebra; the verdicts agree and the numbers they test
-stay within the declared tolerances.
+pure function of its description and seed (:func:`rrbench.run.scenario.run_method`,
+:func:`rrbench.run.scenario.grade_run`), and the runner writes every file. Another BLAS
+kernel (``OPENBLAS_CORETYPE``) moves the last bits of the linear algebra; the verdicts
+agree and the numbers they test stay within the declared tolerances.
 
 The parts, each a module of this package, none of which imports the runner:
 
 - :mod:`rrbench.run.protocol`: what passes between the runner, an executor and a worker
   (tasks, outcomes, the :class:`~rrbench.run.protocol.Executor` interface, framed messages);
-- :mod:`rrbench.run.worker`: inside a worker process (the process state put back before
-  every scenario, the plugin modules imported, the loop that runs tasks);
-- :mod:`rrbench.run.isolation`: nothing a run starts outlives it (process groups, reapers);
+- :mod:`rrbench.run.worker`: inside a worker process (one scenario's method, or its
+  grading);
+- :mod:`rrbench.run.warm`: what the fork server loads once;
+- :mod:`rrbench.run.isolation`: nothing a run starts outlives it (subreapers, reapers,
+  tree kills);
 - :mod:`rrbench.run.local`: the ``inline``, ``processes`` and ``serial`` executors, their
-  worker processes and the fork server they are forked from;
+  worker and grading processes and the fork server they are forked from;
 - :mod:`rrbench.run.dask_backend`: the ``dask`` executor.
 
 This module is their public face, :data:`EXECUTORS` and :func:`make_executor`; the

@@ -19,9 +19,134 @@ from typing import Any
 
 #: Seconds between two looks of a worker's reaper at the run and at its worker.
 REAPER_INTERVAL = 0.2
+#: Looks between two notes of the worker's process tree by its reaper (a scan of /proc,
+#: tens of milliseconds on a loaded machine): what it kills if the worker itself dies.
+TREE_EVERY = 5
 
 
 _PR_SET_PDEATHSIG = 1
+_PR_SET_CHILD_SUBREAPER = 36
+_PR_GET_CHILD_SUBREAPER = 37
+#: Rounds of :func:`kill_descendants`: a process forking as fast as it is killed is
+#: stopped before its children are looked for again.
+KILL_ROUNDS = 20
+
+
+def _prctl(option: int, value: int) -> bool:
+    """prctl(option, value) through ctypes (Linux); whether it succeeded."""
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        return libc.prctl(option, value, 0, 0, 0) == 0
+    except (OSError, AttributeError):  # pragma: no cover - no prctl in this libc
+        return False
+
+
+def become_subreaper(flag: bool = True) -> bool:
+    """Make this process a child subreaper (Linux ``PR_SET_CHILD_SUBREAPER``), or no
+    longer one (``flag`` false).
+
+    A descendant whose parent dies (a double-forked daemon, a child that left the process
+    group or session) is then reparented to this process instead of init, so it stays in
+    this process's tree, where :func:`kill_descendants` finds it. Returns whether the
+    kernel accepted (False elsewhere).
+    """
+    return _prctl(_PR_SET_CHILD_SUBREAPER, int(flag))
+
+
+def is_subreaper() -> bool:
+    """Whether this process is a child subreaper (Linux; False elsewhere)."""
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        flag = ctypes.c_int(0)
+        libc.prctl(_PR_GET_CHILD_SUBREAPER, ctypes.byref(flag), 0, 0, 0)
+        return bool(flag.value)
+    except (OSError, AttributeError):  # pragma: no cover - no prctl in this libc
+        return False
+
+
+def descendants(pid: int) -> list[tuple[int, str]]:
+    """The live descendants of ``pid`` (children, theirs, ...), as (pid, start time) (/proc)."""
+    tree, todo, found = _children(), [pid], []
+    while todo:
+        for child, start in tree.get(todo.pop(), []):
+            found.append((child, start))
+            todo.append(child)
+    return found
+
+
+def kill_descendants(pid: int, spare: tuple[int, ...] = ()) -> int:
+    """SIGKILL every descendant of ``pid`` but ``spare``, until none is left; how many.
+
+    Each round stops the descendants found (SIGSTOP: a stopped process forks no more)
+    and then kills them; a subreaper ``pid`` keeps orphans in its tree, so new-session,
+    new-group and double-forked children are all found. A process is signalled only
+    while its start time is the one seen, so a recycled pid is never hit. Where ``pid``
+    is this process, the killed children are reaped.
+    """
+    killed: set[int] = set()
+    for _ in range(KILL_ROUNDS):
+        found = [(p, t) for p, t in descendants(pid) if p not in spare]
+        if not found:
+            break
+        for sig in (signal.SIGSTOP, signal.SIGKILL):
+            for child, start in found:
+                if start_time(child) == start:
+                    try:
+                        os.kill(child, sig)
+                        killed.add(child)
+                    except OSError:
+                        pass
+        if pid == os.getpid():
+            for child, _ in found:
+                if child in killed:
+                    _reap(child)
+        else:
+            time.sleep(0.005)
+    return len(killed)
+
+
+#: Seconds :func:`kill_descendants` waits for a child it killed to be reapable.
+REAP_WAIT = 5.0
+
+
+def _reap(child: int) -> None:
+    """Reap ``child`` if it is this process's and has ended, waiting at most
+    :data:`REAP_WAIT` s: a SIGKILLed child ends at once, and no wait may block on one
+    that was not killed (it would last as long as that process)."""
+    deadline = time.monotonic() + REAP_WAIT
+    while True:
+        try:
+            done, _ = os.waitpid(child, os.WNOHANG)
+        except OSError:  # not our child (a grandchild): init or its parent reaps it
+            return
+        if done or time.monotonic() > deadline:
+            return
+        time.sleep(0.002)
+
+
+def kill_tree(pid: int) -> None:
+    """Stop process ``pid``, SIGKILL all its descendants (:func:`kill_descendants`), then it
+    and its process group."""
+    try:
+        os.kill(pid, signal.SIGSTOP)
+    except OSError:
+        return
+    kill_descendants(pid)
+    try:
+        if os.name == "posix" and os.getpgid(pid) == pid:
+            os.killpg(pid, signal.SIGKILL)
+        else:
+            os.kill(pid, signal.SIGKILL)
+    except OSError:
+        pass
 
 
 def start_time(pid: int) -> str | None:
@@ -48,6 +173,16 @@ def start_time(pid: int) -> str | None:
     return fields[19].decode()
 
 
+def die_with_parent(parent: int) -> None:
+    """Have the kernel SIGKILL this process when its parent dies, and end it now if its
+    parent is no longer ``parent`` (it died before the request took effect). For the
+    helper processes of a command (the report's drawing workers), so that a SIGKILL of
+    the command leaves none running."""
+    _die_with_parent()
+    if os.getppid() != parent:
+        os._exit(1)
+
+
 def _die_with_parent() -> None:
     """Linux: have the kernel send SIGKILL to this process when its parent dies."""
     if not sys.platform.startswith("linux"):
@@ -61,7 +196,7 @@ def _die_with_parent() -> None:
         pass
 
 
-def isolate(owner: int) -> None:
+def isolate(owner: int) -> int:
     """Make this worker the leader of a process group of its own, watched by a reaper.
 
     The worker's group holds the worker, every process a plugin starts (unless it
@@ -72,41 +207,61 @@ def isolate(owner: int) -> None:
     (a plugin that hangs holding the GIL cannot stop it) nor the fork server, so
     neither a SIGKILL of the run nor a worker that dies leaves a process behind;
     the run kills the same group at a timeout. The worker also asks the kernel
-    for SIGKILL at its parent's death (``PR_SET_PDEATHSIG``).
-    Call before the process starts any thread.
+    for SIGKILL at its parent's death (``PR_SET_PDEATHSIG``). The worker is a child
+    subreaper (:func:`become_subreaper`): every descendant, even one in a session of its
+    own or a double-forked daemon, stays in its tree, and the reaper and a timeout kill
+    that tree (:func:`kill_tree`), not only the group.
+    Call before the process starts any thread. Returns the reaper's pid (0 where there is
+    none).
     """
     if os.name != "posix":  # pragma: no cover - no process groups on Windows
-        return
+        return 0
     if os.getpgid(0) != os.getpid():
         os.setsid()
     _die_with_parent()
+    become_subreaper()
     owner_start = start_time(owner)
     worker = os.getpid()
-    if os.fork() == 0:  # the reaper
+    reaper = os.fork()
+    if reaper == 0:  # the reaper
         try:
             os.closerange(3, 4096)
             signal.signal(signal.SIGINT, signal.SIG_IGN)
             signal.signal(signal.SIGTERM, signal.SIG_DFL)
+            known: list[tuple[int, str]] = []
+            looks = 0
             while (
                 owner_start is not None  # None: the run was gone before the worker started
                 and os.getppid() == worker
                 and start_time(owner) == owner_start
             ):
                 time.sleep(REAPER_INTERVAL)
+                looks += 1
+                if looks % TREE_EVERY == 0:  # a look at all of /proc: not at every turn
+                    # the worker's tree as last seen: if the worker dies, its orphans leave it
+                    known = [d for d in descendants(worker) if d[0] != os.getpid()]
+            try:
+                os.kill(worker, signal.SIGSTOP)
+            except OSError:
+                pass
+            kill_descendants(worker, spare=(os.getpid(),))
+            for pid, start in known:
+                if start_time(pid) == start:
+                    try:
+                        os.kill(pid, signal.SIGKILL)
+                    except OSError:
+                        pass
             os.killpg(worker, signal.SIGKILL)
         finally:
             os._exit(0)
+    return reaper
 
 
 def kill_group(proc: Any) -> None:
-    """SIGKILL the process group that worker ``proc`` leads (else ``proc`` alone)."""
+    """SIGKILL worker ``proc``, all its descendants and its group (:func:`kill_tree`)."""
     pid = proc.pid
-    try:
-        if pid is not None and os.name == "posix" and os.getpgid(pid) == pid:
-            os.killpg(pid, signal.SIGKILL)
-            return
-    except (ProcessLookupError, PermissionError):
-        pass
+    if pid is not None and os.name == "posix" and start_time(pid) is not None:
+        kill_tree(pid)
     try:
         proc.kill()
     except (OSError, ValueError, AttributeError):
@@ -201,7 +356,7 @@ def start_inline_reaper() -> subprocess.Popen | None:
         return None
     token = f"{os.getpid()}-{time.time_ns()}"
     os.environ[INLINE_RUN_ENV] = token
-    code = (  # this process's sys.path: the reaper imports the same bench as the run
+    code = (  # this process's sys.path: the reaper imports the same rrbench as the run
         f"import sys; sys.path[:] = {list(sys.path)!r}; "
         "from rrbench.run.isolation import inline_reaper_main; "
         f"inline_reaper_main({os.getpid()}, {token!r})"

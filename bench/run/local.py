@@ -18,7 +18,6 @@ either way.
 from __future__ import annotations
 
 import os
-import pickle
 import queue
 import signal
 import subprocess
@@ -35,23 +34,26 @@ from rrbench.run.isolation import INLINE_RUN_ENV, kill_group, start_inline_reape
 from rrbench.run.protocol import (
     Executor,
     ExecutorError,
+    GradeTask,
     Listener,
     ScenarioOutcome,
     ScenarioTask,
+    loads,
     receive_message,
     send_message,
 )
 from rrbench.run.worker import (
     BOOTSTRAP,
     THREAD_VARIABLES,
-    WARM_IMPORTS,
     execute_task,
     forked_worker_main,
     worker_environment,
 )
 
-#: Seconds a worker is given to start (import the framework and discover plugins).
-STARTUP_TIMEOUT = 120.0
+#: Seconds a worker is given to start: the first of a process waits for its fork server
+#: to load the framework and the project's plugins (rrbench.run.warm: 15 s on the idle
+#: 2-core machine, minutes when it is loaded).
+STARTUP_TIMEOUT = 900.0
 
 
 def kill_grace(timeout: float) -> float:
@@ -114,10 +116,13 @@ _FORKSERVER_LOCK = threading.Lock()
 def fork_context() -> Any:
     """The multiprocessing fork-server context, its server started with the framework loaded.
 
-    The server imports the framework, numpy and the solver libraries once, with
-    one BLAS thread; a new worker is a fork of it, ready in milliseconds, so
-    replacing a killed worker costs nothing and N workers start as fast as one.
-    None where fork servers do not exist (Windows): workers are then subprocesses.
+    The server imports the framework, numpy, the solver libraries and the project's
+    own plugins once (:mod:`rrbench.run.warm`), with one BLAS thread; a new worker is a
+    fork of it, ready in milliseconds, so every scenario gets a fresh one. The server
+    is a fresh interpreter with this process's ``sys.path`` and environment at the
+    time it starts: ``rrbench run`` starts it before it imports any plugin module, so
+    that a grading process forked from it holds no third-party code. None where fork
+    servers do not exist (Windows): workers are then subprocesses.
     """
     import multiprocessing
 
@@ -128,9 +133,7 @@ def fork_context() -> Any:
         from multiprocessing import forkserver
 
         if forkserver._forkserver._forkserver_pid is None:
-            ctx.set_forkserver_preload(
-                ["rrbench.run.worker", "rrbench.run.scenario", *WARM_IMPORTS]
-            )
+            ctx.set_forkserver_preload(["rrbench.run.worker", "rrbench.run.warm"])
             saved = {name: os.environ.get(name) for name in THREAD_VARIABLES}
             os.environ.update(
                 {k: v for k, v in worker_environment().items() if k in THREAD_VARIABLES}
@@ -146,25 +149,48 @@ def fork_context() -> Any:
     return ctx
 
 
-class WorkerProcess:
-    """A worker process; its answers are put on ``events`` as ``(worker, message)``.
+def process_cpu(pid: int) -> float:
+    """CPU time [s] process ``pid`` has used: its own (every thread) and that of the children
+    it has reaped (Linux /proc/PID/stat utime, stime, cutime, cstime); NaN if unknown.
 
-    The message None means the process ended. ``forked`` workers come from the
-    fork server of this process (local executors); the others are fresh
-    interpreters (``subprocess``), which a daemonic process such as a Dask worker
-    may start.
+    The kernel's accounting, read from outside the process: a plugin cannot change it.
+    """
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as stat:
+            fields = stat.read().rsplit(b")", 1)[1].split()
+        ticks = os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError):
+        return float("nan")
+    return sum(int(f) for f in fields[11:15]) / ticks
+
+
+class WorkerProcess:
+    """A worker process for one task; its answers are put on ``events`` as ``(worker, message)``.
+
+    The message None means the process ended. ``role`` is "method" (runs the plugin) or
+    "grader" (grades where no plugin code ran; see :mod:`rrbench.run.worker`). ``forked``
+    workers come from the fork server (:func:`fork_context`); the others are fresh
+    interpreters (``subprocess``), where no fork server exists. What a worker sends is read
+    as data only (:func:`rrbench.run.protocol.loads`). The wall and CPU times of the method
+    loop are measured here, outside the worker (:attr:`observed`).
     """
 
     def __init__(
-        self, events: queue.Queue, sys_path: Sequence[str] | None = None, forked: bool = True
+        self,
+        events: queue.Queue,
+        sys_path: Sequence[str] | None = None,
+        forked: bool = True,
+        role: str = "method",
     ) -> None:
         self.events = events
+        self.role = role
         self.ready = False
         self.task: ScenarioTask | None = None
         self.sent_at = 0.0
         self.clock = 0.0  # start of the current task's timed phase
         self.phase = "setup"
         self.last_step = 0
+        self.observed: dict[str, float] = {}
         self.spawned_at = time.monotonic()
         ctx = fork_context() if forked else None
         path = list(sys_path) if sys_path is not None else list(sys.path)
@@ -172,14 +198,17 @@ class WorkerProcess:
             tasks_r, tasks_w = ctx.Pipe(duplex=False)
             answers_r, answers_w = ctx.Pipe(duplex=False)
             self.proc: Any = ctx.Process(
-                target=forked_worker_main, args=(tasks_r, answers_w, path, os.getpid())
+                target=forked_worker_main, args=(tasks_r, answers_w, path, os.getpid(), role)
             )
-            self.proc.start()
+            _start_child(self.proc, keep_main=role == "method")
             tasks_r.close()
             answers_w.close()
             self._tasks = tasks_w
             self.pid = self.proc.pid
-            reader = threading.Thread(target=self._forward, args=(answers_r.recv, answers_r.close))
+            reader = threading.Thread(
+                target=self._forward,
+                args=(lambda: loads(answers_r.recv_bytes()), answers_r.close),
+            )
         else:
             self.proc = subprocess.Popen(
                 [sys.executable, "-c", BOOTSTRAP],
@@ -191,7 +220,7 @@ class WorkerProcess:
             assert self.proc.stdin is not None and self.proc.stdout is not None
             self._tasks = self.proc.stdin
             self.pid = self.proc.pid
-            send_message(self._tasks, path)
+            send_message(self._tasks, (path, role))
             stream = self.proc.stdout
             reader = threading.Thread(
                 target=self._forward, args=(lambda: receive_message(stream), stream.close)
@@ -201,12 +230,18 @@ class WorkerProcess:
         reader.start()
 
     def _forward(self, receive: Callable[[], object | None], close: Callable[[], None]) -> None:
-        """Put each message ``receive`` gives on ``events``, and None once the channel ends."""
+        """Put each message ``receive`` gives on ``events``, and None once the channel ends.
+
+        A message that is not data (:func:`rrbench.run.protocol.loads` refused it) or not of
+        the protocol's shapes ends the channel too: the worker is then killed and its
+        scenario recorded as an error."""
         try:
             while True:
                 try:
                     message = receive()
-                except (OSError, EOFError, pickle.UnpicklingError):
+                except Exception:  # OSError, EOFError, UnpicklingError, a malformed frame
+                    message = None
+                if message is not None and not _well_formed(message):
                     message = None
                 self.events.put((self, message))
                 if message is None:
@@ -214,10 +249,10 @@ class WorkerProcess:
         finally:
             close()
 
-    def submit(self, task: ScenarioTask) -> None:
-        self.task = task
+    def submit(self, task: ScenarioTask | GradeTask) -> None:
+        self.task = task.task if isinstance(task, GradeTask) else task
         self.sent_at = self.clock = time.monotonic()
-        self.phase = "setup"
+        self.phase = "setup" if self.role == "method" else "grading"
         self.last_step = 0
         if isinstance(self.proc, subprocess.Popen):
             send_message(self._tasks, task)
@@ -234,14 +269,30 @@ class WorkerProcess:
         return self.clock + limit + kill_grace(limit)
 
     def note(self, message: tuple) -> ScenarioOutcome | None:
-        """Take in a message about the current task; the outcome if it is the answer."""
+        """Take in a message about the current task; the outcome if it is the answer.
+
+        The first ``("phase", "method")`` starts the method loop's clocks (wall and the
+        worker's CPU, read from /proc); later ones are ignored, so that a plugin cannot
+        shorten the loop's measured time by sending its own."""
         if message[0] == "phase":
-            self.phase, self.clock = message[1], time.monotonic()
+            if message[1] == "method" and "method_start" not in self.observed:
+                self.phase, self.clock = "method", time.monotonic()
+                self.observed["method_start"] = self.clock
+                self.observed["method_cpu_start"] = process_cpu(self.pid)
+                self.observed["setup_wall"] = self.clock - self.sent_at
         elif message[0] == "step":
             self.last_step = message[1]
         elif message[0] == "done":
             self.task = None
-            return message[1]
+            outcome: ScenarioOutcome = message[1]
+            if self.role == "method":
+                start = self.observed.pop("method_start", None)
+                cpu = self.observed.pop("method_cpu_start", float("nan"))
+                if start is not None:
+                    self.observed["method_wall"] = time.monotonic() - start
+                    self.observed["method_cpu"] = process_cpu(self.pid) - cpu
+                outcome.observed = dict(self.observed)
+            return outcome
         return None
 
     def overdue(self) -> ScenarioOutcome:
@@ -264,7 +315,7 @@ class WorkerProcess:
         return self.proc.exitcode
 
     def kill(self) -> None:
-        """Kill the process and its process group now (SIGKILL), and reap it."""
+        """Kill the process, every process it started and its group now (SIGKILL), and reap it."""
         kill_group(self.proc)
         self.exit_code()
 
@@ -285,19 +336,196 @@ class WorkerProcess:
                 self.kill()
 
 
+_START_LOCK = threading.Lock()
+
+
+def _start_child(proc: Any, keep_main: bool = True) -> None:
+    """``proc.start()``, also in a daemonic process (a Dask worker), whose children
+    multiprocessing refuses: a worker needs no join at exit, since it dies with its
+    parent (:func:`rrbench.run.isolation.isolate`).
+
+    Without ``keep_main`` the child does not import the caller's ``__main__`` (which
+    multiprocessing otherwise runs again in every child, as ``__mp_main__``): a grading
+    process must not run a script's code, and a script without the
+    ``if __name__ == "__main__":`` guard may then grade inline.
+    """
+    import multiprocessing
+    from multiprocessing import spawn
+
+    config = multiprocessing.current_process()._config
+    with _START_LOCK:
+        daemonic = config.get("daemon")
+        original = spawn.get_preparation_data
+        if daemonic:
+            config["daemon"] = False
+        if not keep_main:
+
+            def without_main(name: str) -> dict[str, Any]:
+                return {
+                    "name": name,
+                    "authkey": multiprocessing.current_process().authkey,
+                    "dir": os.getcwd(),
+                }
+
+            spawn.get_preparation_data = without_main
+        try:
+            proc.start()
+        finally:
+            spawn.get_preparation_data = original
+            if daemonic:
+                config["daemon"] = daemonic
+
+
+def _well_formed(message: object) -> bool:
+    """Whether ``message`` is one of the worker protocol's (rrbench.run.protocol)."""
+    if not isinstance(message, tuple) or not message or not isinstance(message[0], str):
+        return False
+    kind = message[0]
+    if kind == "ready" or kind == "phase":
+        return len(message) == 2
+    if kind == "step":
+        return len(message) == 3 and all(type(v) is int for v in message[1:])
+    if kind == "done":
+        return (
+            len(message) == 2
+            and isinstance(message[1], ScenarioOutcome)
+            and isinstance(message[1].summary, dict)
+            and isinstance(message[1].steps, dict)
+        )
+    return False
+
+
+#: Seconds a grading process is given beyond the scenario's timeout when it has none.
+GRADING_TIMEOUT = 3600.0
+
+
+def grade_in_process(
+    task: ScenarioTask, outcome: ScenarioOutcome, sys_path: Sequence[str] | None = None
+) -> ScenarioOutcome:
+    """Grade a worker's ``outcome`` in a fresh grading process and wait for it (blocking).
+
+    The grading process (a fork of the fork server, role "grader" of
+    :mod:`rrbench.run.worker`) loads no third-party plugin but the scenario's model,
+    objective and trajectory modules; it has the scenario's timeout (its own, after the
+    method's) and is killed past it. An outcome with nothing to grade (a failure
+    before the first step, a worker that died or timed out) is returned as it is.
+    """
+    run = outcome.method
+    if run is None or getattr(run, "failure", None) is not None:
+        summary = dict(outcome.summary)
+        if run is not None and run.failure is not None:
+            summary = dict(run.failure)
+        graded = ScenarioOutcome(task.index, {}, summary, outcome.seconds, outcome.worker)
+        graded.observed = outcome.observed
+        return graded
+    events: queue.Queue = queue.Queue()
+    # without third-party modules to import, the fork server's sys.path (the run's before
+    # any plugin module was imported); else the run's, to find them
+    path = list(sys_path or sys.path) if task.grading_modules else []
+    grader = WorkerProcess(events, path, role="grader")
+    try:
+        while not grader.ready:
+            try:
+                _, message = events.get(timeout=max(grader.deadline() - time.monotonic(), 0.0))
+            except queue.Empty:
+                raise ExecutorError(
+                    f"a grading process did not start within {STARTUP_TIMEOUT:g} s"
+                ) from None
+            if message is None:
+                raise ExecutorError(
+                    f"a grading process exited (code {grader.exit_code()}) at start"
+                )
+            grader.ready = message[0] == "ready"
+        grader.submit(GradeTask(task, outcome))
+        while True:
+            wait = grader.deadline() - time.monotonic()
+            if wait == float("inf"):
+                wait = GRADING_TIMEOUT
+            try:
+                _, message = events.get(timeout=max(wait, 0.0))
+            except queue.Empty:
+                late = grader.overdue()
+                late.worker = outcome.worker
+                return late
+            if message is None:
+                died = grader.died(time.monotonic() - grader.sent_at, grader.exit_code())
+                died.worker = outcome.worker
+                return died
+            graded = grader.note(message)
+            if graded is not None:
+                return graded
+    finally:
+        grader.close()
+
+
+class Graders:
+    """Grading processes for the outcomes of an executor, at most ``size`` at once.
+
+    :meth:`submit` grades an outcome in a thread of its own (:func:`grade_in_process`)
+    and puts ``(self, ("graded", task, outcome))`` on ``events`` when done, so that an
+    executor's loop, which waits on ``events``, reports it in its own thread.
+    """
+
+    def __init__(self, events: queue.Queue, size: int) -> None:
+        self.events = events
+        self.slots = threading.Semaphore(max(1, size))
+        self.pending = 0
+        self.sys_path = list(sys.path)
+
+    def submit(self, task: ScenarioTask, outcome: ScenarioOutcome) -> None:
+        self.pending += 1
+
+        def grade() -> None:
+            with self.slots:
+                try:
+                    graded = grade_in_process(task, outcome, self.sys_path)
+                except Exception as exc:  # ExecutorError: the grading process did not start
+                    summary = {"status": Status.ERROR, "reason": f"grading: {exc}"}
+                    graded = ScenarioOutcome(task.index, {}, summary, outcome.seconds)
+            self.events.put((self, ("graded", task, graded)))
+
+        threading.Thread(target=grade, daemon=True).start()
+
+
 class InlineExecutor(Executor):
-    """In the calling process, one scenario after another; no hard timeout."""
+    """The methods in the calling process, one scenario after another; no hard timeout.
+
+    The documented exception to the isolation of :mod:`rrbench.run.executors`: a plugin
+    runs in the runner's own process, so nothing stops it from reaching the runner
+    (for a debugger, a profiler, tests). Its answers are still graded in a grading
+    process of their own (:func:`grade_in_process`), and a process it starts is killed
+    when its scenario ends (the run is a child subreaper meanwhile).
+    """
 
     name = "inline"
 
     def execute(self, tasks: Sequence[ScenarioTask], listener: Listener) -> None:
+        from rrbench.run.isolation import (
+            become_subreaper,
+            descendants,
+            is_subreaper,
+            kill_descendants,
+        )
+        from rrbench.run.worker import ProcessState
+
         reaper = start_inline_reaper() if tasks else None
+        was_subreaper = is_subreaper()
+        state = ProcessState()  # this run's: the caller's environment and sys.path as now
         try:
             for task in tasks:
                 listener.started(task)
-                outcome = execute_task(task, lambda k, n, task=task: listener.stepped(task, k, n))
+                before = tuple(pid for pid, _ in descendants(os.getpid()))
+                become_subreaper()  # while the plugin runs: its orphans stay our descendants
+                try:
+                    outcome = execute_task(
+                        task, lambda k, n, task=task: listener.stepped(task, k, n), state=state
+                    )
+                    kill_descendants(os.getpid(), spare=before)  # what the plugin started
+                finally:
+                    if not was_subreaper:  # the grading's helpers are not ours to reap
+                        become_subreaper(False)
                 outcome.worker = "inline"
-                listener.finished(task, outcome)
+                listener.finished(task, grade_in_process(task, outcome, sys.path))
         finally:
             os.environ.pop(INLINE_RUN_ENV, None)
             if reaper is not None:
@@ -312,7 +540,7 @@ class InlineExecutor(Executor):
 
 @dataclass
 class ProcessExecutor(Executor):
-    """A pool of ``workers`` worker processes; a hung or dead worker is replaced."""
+    """A fresh worker process for each scenario, ``workers`` at once; graded out of process."""
 
     workers: int = field(default_factory=lambda: os.cpu_count() or 1)
     name: ClassVar[str] = "processes"
@@ -328,16 +556,18 @@ class ProcessExecutor(Executor):
         if not pending:
             return
         events: queue.Queue = queue.Queue()
+        graders = Graders(events, self.workers)
         pool: list[WorkerProcess] = []
         failed_starts = 0
 
-        def spawn() -> None:
-            pool.append(WorkerProcess(events, sys.path))
+        def refill() -> None:
+            """Start workers for the pending tasks that no idle worker will take."""
+            while len(pool) < self.workers and len(pending) > sum(w.task is None for w in pool):
+                pool.append(WorkerProcess(events, sys.path))
 
         try:
-            for _ in range(min(self.workers, len(pending))):
-                spawn()
-            while pending or any(w.task is not None for w in pool):
+            refill()
+            while pending or any(w.task is not None for w in pool) or graders.pending:
                 for worker in pool:
                     if worker.ready and worker.task is None and pending:
                         task = pending.popleft()
@@ -349,7 +579,10 @@ class ProcessExecutor(Executor):
                     worker, message = events.get(timeout=max(wait, 0.0))
                 except queue.Empty:
                     worker, message = None, None
-                if worker is not None and worker in pool:
+                if worker is graders:
+                    graders.pending -= 1
+                    listener.finished(message[1], message[2])
+                elif worker is not None and worker in pool:
                     if message is None:  # the process ended
                         pool.remove(worker)
                         code = worker.exit_code()
@@ -363,8 +596,7 @@ class ProcessExecutor(Executor):
                                     f"worker processes exit before they are ready (exit code "
                                     f"{code}); see the messages above"
                                 )
-                        if pending:
-                            spawn()
+                        refill()
                     elif message[0] == "ready":
                         worker.ready = True
                     elif message[0] == "step" and worker.task is not None:
@@ -373,8 +605,11 @@ class ProcessExecutor(Executor):
                     elif worker.task is not None:
                         task = worker.task
                         outcome = worker.note(message)
-                        if outcome is not None:
-                            listener.finished(task, outcome)
+                        if outcome is not None:  # one task a process: the next gets a new one
+                            pool.remove(worker)
+                            worker.close()
+                            graders.submit(task, outcome)
+                            refill()
                 now = time.monotonic()
                 for worker in list(pool):
                     if worker.deadline() <= now:
@@ -386,8 +621,7 @@ class ProcessExecutor(Executor):
                             raise ExecutorError(
                                 f"a worker process did not start within {STARTUP_TIMEOUT:g} s"
                             )
-                        if pending:
-                            spawn()
+                        refill()
         finally:
             for worker in pool:
                 if worker.task is not None:
@@ -398,7 +632,7 @@ class ProcessExecutor(Executor):
 
 @dataclass
 class SerialExecutor(ProcessExecutor):
-    """One worker process: the scenarios one after another, in config order."""
+    """One worker process at a time: the scenarios one after another, in config order."""
 
     workers: int = 1
     name: ClassVar[str] = "serial"
@@ -407,46 +641,50 @@ class SerialExecutor(ProcessExecutor):
         return {"name": self.name, "workers": 1}
 
 
-def run_in_worker(task: ScenarioTask, sys_path: Sequence[str] | None = None) -> ScenarioOutcome:
-    """Run ``task`` in a worker process of this process's pool and wait for it (blocking).
+def run_in_worker(
+    task: ScenarioTask,
+    sys_path: Sequence[str] | None = None,
+    cancelled: Callable[[], bool] | None = None,
+) -> ScenarioOutcome:
+    """Run the method of ``task`` in a fresh worker process and wait for it (blocking).
 
-    Used by the Dask executor inside a Dask worker: idle worker processes are kept
-    for the next task; one that overruns the timeout is killed and dropped.
+    Used by the Dask executor inside a Dask worker: the worker process is forked from a
+    fork server of that Dask worker, serves this task only and is killed (with every
+    process it started) at its timeout, or as soon as ``cancelled()`` says the task is
+    no longer wanted (looked at every half second). The outcome carries the method's
+    run, to be graded by the caller.
     """
     events: queue.Queue = queue.Queue()
-    with _LOCAL_LOCK:
-        worker = _LOCAL_IDLE.pop() if _LOCAL_IDLE else None
-    if worker is None or worker.proc.poll() is not None:
-        worker = WorkerProcess(events, sys_path, forked=False)
-    worker.events = events
-    while not worker.ready:
-        try:
-            _, message = events.get(timeout=max(worker.deadline() - time.monotonic(), 0.0))
-        except queue.Empty:
-            worker.kill()
-            raise ExecutorError(
-                f"a worker process did not start within {STARTUP_TIMEOUT:g} s"
-            ) from None
-        if message is None:
-            raise ExecutorError(f"a worker process exited (code {worker.exit_code()}) at start")
-        worker.ready = message[0] == "ready"
-    worker.submit(task)
-    while True:
-        try:
-            _, message = events.get(timeout=max(worker.deadline() - time.monotonic(), 0.0))
-        except queue.Empty:
-            return worker.overdue()
-        if message is None:
-            code = worker.exit_code()
-            return worker.died(time.monotonic() - worker.sent_at, code)
-        outcome = worker.note(message)
-        if outcome is not None:
-            with _LOCAL_LOCK:
-                _LOCAL_IDLE.append(worker)
-            return outcome
-
-
-_LOCAL_LOCK = threading.Lock()
-
-
-_LOCAL_IDLE: list[WorkerProcess] = []
+    worker = WorkerProcess(events, sys_path)
+    try:
+        while not worker.ready:
+            try:
+                _, message = events.get(timeout=max(worker.deadline() - time.monotonic(), 0.0))
+            except queue.Empty:
+                raise ExecutorError(
+                    f"a worker process did not start within {STARTUP_TIMEOUT:g} s"
+                ) from None
+            if message is None:
+                raise ExecutorError(f"a worker process exited (code {worker.exit_code()}) at start")
+            worker.ready = message[0] == "ready"
+        worker.submit(task)
+        while True:
+            wait = min(worker.deadline() - time.monotonic(), 0.5)
+            try:
+                _, message = events.get(timeout=max(wait, 0.0))
+            except queue.Empty:
+                if worker.deadline() <= time.monotonic():
+                    return worker.overdue()
+                if cancelled is not None and cancelled():
+                    worker.kill()
+                    summary = {"status": Status.ERROR, "reason": "cancelled: the run is gone"}
+                    return ScenarioOutcome(task.index, {}, summary, 0.0, worker.name)
+                continue
+            if message is None:
+                code = worker.exit_code()
+                return worker.died(time.monotonic() - worker.sent_at, code)
+            outcome = worker.note(message)
+            if outcome is not None:
+                return outcome
+    finally:
+        worker.close()

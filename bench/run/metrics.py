@@ -465,14 +465,19 @@ def _trapezoid(y: np.ndarray, t: np.ndarray) -> float:
 def grade(
     scenario: Any,
     resolution: Resolution,
-    n_steps: int,
+    n_steps: int | None,
     reference_cache: Any = None,
     model: Manipulator | None = None,
     start: np.ndarray | None = None,
+    start_rates: np.ndarray | None = None,
+    method_params: Mapping[str, object] | None = None,
+    observed: Mapping[str, float] | None = None,
     sources: dict[str, str] | None = None,
+    claimed_start: tuple[np.ndarray | None, np.ndarray | None] | None = None,
 ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
     """The framework's verdict on a resolution: step columns and summary.
 
+    ``n_steps``: the trajectory's step count (None: the scenario's trajectory's).
     ``start`` is the configuration the framework started the method from (q0), from
     which the position-level reference walks the trajectory on its own. ``sources``:
     the scenario's :func:`source_identity` as the runner hashed it for its cache key
@@ -488,9 +493,19 @@ def grade(
     ``tolerances``), the optimality gap against the certified reference where there
     is one (rrbench.run.reference), and the status: a scenario that ran to the end
     (``ok`` or ``unconverged``) with an infeasible step is ``infeasible``.
+
+    The states graded are the framework's own: from ``start`` and ``start_rates`` (the
+    framework's start state, which the caller computed where no plugin ran,
+    :func:`rrbench.run.scenario.grade_run`) the grading replays the integration of the
+    method's answers (:func:`replay`); a recorded state, a ``claimed_start`` (the start
+    state the method's worker says it used) or a count that differs from them, or step
+    times that the wall and CPU times ``observed`` from outside the method's process do
+    not bear out (:func:`timing_findings`), make the scenario ``invalid``. A record whose
+    shape is not the trajectory's (:func:`record_shape`) is ``invalid`` unread.
+    ``method_params`` are the method's resolved parameters (default: made from the
+    registry; the pipeline passes the task's, so that the grading makes no method).
     """
     from rrbench.manipulator import MANIPULATORS
-    from rrbench.method import METHODS
     from rrbench.objectives import OBJECTIVES
     from rrbench.run import reference
     from rrbench.trajectory import TRAJECTORIES
@@ -498,11 +513,37 @@ def grade(
     model = MANIPULATORS.create(scenario.manipulator) if model is None else model
     objective = OBJECTIVES.create(scenario.objective)
     trajectory = TRAJECTORIES.create(scenario.trajectory).generate_for(model)
-    method_params = METHODS.create(scenario.method).params
-    gain = float(method_params.get("feedback_gain", 0.0))
+    if method_params is None:
+        method_params = _method_params(scenario)
+    gain = float(method_params.get("feedback_gain", 0.0))  # type: ignore[arg-type]
     integrator = str(method_params.get("integrator", "explicit"))  # the bounds depend on it
     level = scenario.level
     tolerances = Tolerances.of(model, dict(getattr(scenario, "tolerances", None) or {}))
+    n_steps = trajectory.n_steps if n_steps is None else n_steps
+    shape = record_shape(resolution, n_steps, model.n_joints, level)
+    if shape:  # nothing of it can be graded
+        return {}, {
+            "status": Status.INVALID,
+            "reason": shape,
+            "steps_done": 0,
+        }
+    findings = record_findings(resolution, n_steps, model.n_joints, level)
+    if not findings:
+        own_q0, own_qd0 = start, start_rates
+        if start is None:  # a caller that gives none: the recorded first state
+            own_q0 = resolution.q[0]
+            own_qd0 = resolution.qd[0] if level == "acceleration" else None
+        findings = replay(
+            model,
+            trajectory,
+            level,
+            resolution,
+            own_q0,
+            own_qd0,
+            (own_q0, own_qd0) if claimed_start is None else claimed_start,
+            method_params,
+        )
+    findings += timing_findings(resolution, observed)
     steps = step_table(
         model, trajectory, level, objective, resolution, feedback_gain=gain, integrator=integrator
     )
@@ -532,14 +573,7 @@ def grade(
         None if resolution.qd is None else resolution.qd[:done],
         feedback_gain=gain,
         cache_dir=reference_cache,
-        cache_ident=json.dumps(
-            {
-                k: v
-                for k, v in (sources or source_identity(scenario)).items()
-                if k != "method_source"
-            },
-            sort_keys=True,
-        ),
+        cache_ident=reference_ident(scenario, sources),
         integrator=integrator,
         start=start,
     )
@@ -563,7 +597,16 @@ def grade(
     summary.update(reference.gap_summary(gap, verdict["graded"]) if ref_name else {})
     summary.update(
         path_summary(
-            scenario, model, trajectory, objective, summary, reference_cache, start, resolution
+            scenario,
+            model,
+            trajectory,
+            objective,
+            summary,
+            reference_cache,
+            start,
+            resolution,
+            method_params,
+            sources,
         )
     )
     if summary["status"] in (Status.OK, Status.UNCONVERGED) and summary["infeasible_steps"]:
@@ -579,7 +622,191 @@ def grade(
         if summary["status"] == Status.UNCONVERGED:
             reason += f"; {summary['reason']}"
         summary["status"], summary["reason"] = Status.INFEASIBLE, reason
+    if findings:
+        summary["status"] = Status.INVALID
+        summary["reason"] = "; ".join(findings)
     return steps, summary
+
+
+#: Largest difference between a recorded state and the grading's replay of it, relative
+#: to max(1, |state|): the same code on the same numbers agrees to the last bits; another
+#: BLAS kernel (a Dask worker on another machine) moves the projection's last bits only.
+REPLAY_TOL = 1e-9
+
+
+def record_shape(resolution: Resolution, n_steps: int, n_joints: int, level: str) -> str:
+    """What is malformed in the shape of a returned record, as a reason; "" if nothing.
+
+    The arrays must have the trajectory's length n_steps and the model's n_joints
+    columns, hold numbers, and ``steps_done`` lie in [0, n_steps]: a record that fails
+    this cannot be graded at all (:func:`grade` makes it ``invalid`` unread).
+    """
+    k = resolution.steps_done
+    if not isinstance(k, (int, np.integer)) or isinstance(k, bool) or not 0 <= k <= n_steps:
+        return f"the record's steps_done {k!r} is not in [0, {n_steps}]"
+    shaped = {"q": resolution.q, "converged": resolution.converged}
+    shaped.update(iterations=resolution.iterations, evaluations=resolution.evaluations)
+    shaped["wall_time"] = resolution.wall_time
+    if level != "position":
+        shaped["qd"] = resolution.qd
+    if level == "acceleration":
+        shaped["qdd"] = resolution.qdd
+    for name, value in shaped.items():
+        if not isinstance(value, np.ndarray) or len(value) != n_steps:
+            return f"the record's {name} is not an array of {n_steps} rows"
+        if name in ("q", "qd", "qdd") and value.shape != (n_steps, n_joints):
+            return f"the record's {name} has shape {value.shape}"
+        if value.dtype == object:
+            return f"the record's {name} holds objects"
+    if not isinstance(resolution.messages, list) or len(resolution.messages) != n_steps:
+        return f"the record's messages are not a list of {n_steps} strings"
+    return ""
+
+
+def record_findings(resolution: Resolution, n_steps: int, n_joints: int, level: str) -> list[str]:
+    """What is malformed in a returned record (shapes, types, counts), as reasons; [] if none.
+
+    Its shape (:func:`record_shape`), and the iteration and evaluation counts, step times
+    and setup time must be finite and not negative, the counts at most
+    :data:`MAX_COUNT_RATE` a second of the steps' time.
+    """
+    shape = record_shape(resolution, n_steps, n_joints, level)
+    if shape:
+        return [shape]
+    k = resolution.steps_done
+    found = []
+    names = ["iterations", "evaluations", "wall_time"]
+    if len(resolution.cpu_time) == n_steps:
+        names.append("cpu_time")
+    for name in names:
+        value = np.asarray(getattr(resolution, name)[:k], dtype=float)
+        if not np.all(np.isfinite(value)) or np.any(value < 0):
+            found.append(f"a negative or non-finite {name} ({np.min(value):.6g} at the least)")
+    setup = resolution.setup_time
+    if not isinstance(setup, (int, float)) or not math.isfinite(setup) or setup < 0:
+        found.append(f"a negative or non-finite setup time ({setup!r})")
+    seconds = float(np.nansum(np.abs(resolution.wall_time[:k]))) + 1.0
+    for name in ("iterations", "evaluations"):
+        total = float(np.sum(np.abs(np.asarray(getattr(resolution, name)[:k], dtype=float))))
+        if total > MAX_COUNT_RATE * seconds:
+            found.append(f"an absurd {name} count ({total:.3g} in {seconds - 1:.3g} s of steps)")
+    return found
+
+
+#: Most iterations or evaluations a second a record may claim [1/s]: a batched evaluation
+#: of a population counts each member, and numpy does not evaluate a model 1e10 times a
+#: second on one core.
+MAX_COUNT_RATE = 1e10
+
+
+def replay(
+    model: Manipulator,
+    trajectory: TaskTrajectory,
+    level: str,
+    resolution: Resolution,
+    q0: np.ndarray,
+    qd0: np.ndarray | None,
+    claimed: tuple[np.ndarray | None, np.ndarray | None],
+    method_params: Mapping[str, object],
+) -> list[str]:
+    """Check a record's states against the framework's own integration of its answers.
+
+    From the grading's own start state (q0, qd0) the answers u_k (the recorded rates
+    at the velocity level, accelerations at the acceleration level) are integrated with
+    :func:`rrbench.method.integrate` under the method's integrator and ``project``
+    option: every recorded state must be the replayed one to :data:`REPLAY_TOL`. At the
+    position level the state is the answer and only the start is compared (along
+    independent targets every step starts from it). Returns the differences found, as
+    reasons ([] if none). The replay costs one integration step per step, a fraction
+    of the method's own cost.
+    """
+    from rrbench.method import integrate
+
+    def off(a: Any, b: Any) -> float:
+        if a is None or b is None:
+            return 0.0 if a is None and b is None else math.inf
+        a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+        if a.shape != b.shape:
+            return math.inf
+        with np.errstate(invalid="ignore", over="ignore"):
+            d = np.abs(a - b) / np.maximum(1.0, np.abs(b))
+        return float(np.max(d, initial=0.0)) if np.all(np.isfinite(d)) else math.inf
+
+    start_q, start_qd = claimed
+    worst = max(off(start_q, q0), off(start_qd, qd0) if level != "position" else 0.0)
+    if not worst <= REPLAY_TOL:
+        return [f"the start state the worker used differs from the framework's by {worst:.3g}"]
+    if level == "position":
+        return []
+    integrator = str(method_params.get("integrator", "explicit"))
+    project = bool(method_params.get("project", False))
+    dt = trajectory.dt
+    q = np.array(q0, dtype=float)
+    qd = np.zeros(model.n_joints) if qd0 is None else np.array(qd0, dtype=float)
+    answers = resolution.qd if level == "velocity" else resolution.qdd
+    for k in range(resolution.steps_done):
+        recorded_qd = resolution.qd[k] if resolution.qd is not None else None
+        worst = max(off(resolution.q[k], q), off(recorded_qd, qd) if level != "velocity" else 0)
+        if not worst <= REPLAY_TOL:
+            return [
+                f"step {k}: the recorded state is not the framework's integration of the "
+                f"method's answers (off by {worst:.3g})"
+            ]
+        u = np.asarray(answers[k], dtype=float)  # type: ignore[index]
+        q, qd = integrate(model, level, q, qd, u, dt, integrator, project)
+    return []
+
+
+#: Framework time allowed per step besides the method's own step [s]: building the step
+#: problem, handing it over, integrating, projecting. Measured at most 1.5 ms a step on the
+#: default benchmark's models on an idle machine (2026-12-21); ten times that here, for load.
+FRAMEWORK_STEP_ALLOWANCE = 0.015
+#: Wall-clock slack of the timing check [s]: message latency, a worker waiting for a core.
+TIMING_SLACK = 1.0
+
+
+def timing_findings(resolution: Resolution, observed: Mapping[str, float] | None) -> list[str]:
+    """Whether the step times a record claims agree with the times measured outside it.
+
+    ``observed`` holds ``method_wall`` and ``method_cpu`` [s]: the wall time between the
+    loop's start and its answer as the supervising process saw them, and the CPU time
+    the method's process spent in between (from the kernel's accounting). The claimed
+    time S = setup + sum of step times must satisfy S <= W + slack (no more time than
+    passed) and min(W, C) - S <= n_steps * :data:`FRAMEWORK_STEP_ALLOWANCE` + slack
+    (the time not claimed by the steps is the framework's own, bounded per step): a
+    method that reports 1e-6 s for a 0.056 s step fails the second, which is tested only
+    where C is known (a loaded machine stretches W, not C). The steps' CPU
+    times (``cpu_time``) may not add up to more than C + slack. Without
+    observations (an in-process run) nothing is checked. Returns the reasons found.
+    """
+    if not observed:
+        return []
+    k = resolution.steps_done
+    claimed = float(resolution.setup_time) + float(np.sum(resolution.wall_time[:k]))
+    wall = float(observed.get("method_wall", math.nan))
+    cpu = float(observed.get("method_cpu", math.nan))
+    found = []
+    if math.isfinite(wall) and not claimed <= wall + TIMING_SLACK:
+        found.append(
+            f"its steps claim {claimed:.3g} s but the method ran {wall:.3g} s as measured "
+            "outside its process"
+        )
+    spent = min(wall, cpu) if math.isfinite(wall) else cpu
+    allowed = k * FRAMEWORK_STEP_ALLOWANCE + TIMING_SLACK
+    if math.isfinite(cpu) and not spent - claimed <= allowed:  # CPU: not inflated by load
+        found.append(
+            f"its steps claim {claimed:.3g} s of the {spent:.3g} s (wall {wall:.3g} s, CPU "
+            f"{cpu:.3g} s) its process spent in the method loop; at most {allowed:.3g} s is "
+            "the framework's"
+        )
+    steps_cpu = np.asarray(resolution.cpu_time[:k], dtype=float)
+    if math.isfinite(cpu) and len(steps_cpu) == k and np.all(np.isfinite(steps_cpu)):
+        claimed_cpu = float(np.sum(steps_cpu))
+        if not claimed_cpu <= cpu + TIMING_SLACK:
+            found.append(
+                f"its steps claim {claimed_cpu:.3g} s of CPU but its process used {cpu:.3g} s"
+            )
+    return found
 
 
 def path_summary(
@@ -591,6 +818,8 @@ def path_summary(
     reference_cache: Any = None,
     start: np.ndarray | None = None,
     resolution: Resolution | None = None,
+    method_params: Mapping[str, object] | None = None,
+    sources: dict[str, str] | None = None,
 ) -> dict[str, Any]:
     """The path gap of a scenario: (I - I_path) / max(1, |I_path|) [1], with I its
     ``objective_integral`` and I_path the whole-path reference's from the same start
@@ -602,20 +831,19 @@ def path_summary(
     and scenarios without a whole-path reference, have none (no columns, or NaN). At the
     integrated levels the reference solves the scenario's own problem (its feedback gain);
     a method that projects onto the loop closure integrates another one: no path gap.
+
+    ``method_params``: the method's resolved parameters, as the task carries them (the
+    grading makes no method); ``sources``: as :func:`grade`'s.
     """
-    from rrbench.method import METHODS
     from rrbench.run import reference
 
     if reference.path_reference_for(scenario.level, objective.name, model) is None:
         return {}
     origin = model.initial_configuration() if start is None else start
-    ident = json.dumps(
-        {k: v for k, v in source_identity(scenario).items() if k != "method_source"},
-        sort_keys=True,
-    )
+    ident = reference_ident(scenario, sources)
     level = scenario.level
     tolerances = Tolerances.of(model, dict(getattr(scenario, "tolerances", None) or {}))
-    params = METHODS.create(scenario.method).params
+    params = method_params if method_params is not None else _method_params(scenario)
     if level != "position" and params.get("project"):
         return {"path_reference": "", "path_integral": np.nan, "path_gap": np.nan}
     gain = float(params.get("feedback_gain", 0.0)) if level != "position" else 0.0
@@ -803,10 +1031,14 @@ def plugin_source(cls: type, memo: dict[Any, str] | None = None) -> str:
     return out
 
 
-def source_identity(scenario: Any, memo: dict[Any, Any] | None = None) -> dict[str, str]:
+def source_identity(
+    scenario: Any, memo: dict[Any, Any] | None = None, with_method: bool = True
+) -> dict[str, str]:
     """The sources that make a scenario's numbers, hashed: its method, manipulator,
     objective, trajectory and reference plugins, the data its model reads
-    (``data_hash``, where a model has one) and the grading version.
+    (``data_hash``, where a model has one) and the grading version. Without
+    ``with_method``, all but the method's (what a reference's values depend on; a grading
+    process, which loads no method, computes it).
 
     The reference source is that of every plugin declaring a reference for the
     scenario's level and objective (``references``), the one
@@ -830,11 +1062,15 @@ def source_identity(scenario: Any, memo: dict[Any, Any] | None = None) -> dict[s
         if memo is not None:
             memo["model", scenario.manipulator] = found
     model_cls, data = found
-    references = [
-        cls for cls in METHODS if objective.name in cls.references.get(scenario.level, ())
+    references = [  # the project's own only (rrbench.run.reference.reference_for)
+        cls
+        for cls in METHODS
+        if METHODS.is_builtin(cls) and objective.name in cls.references.get(scenario.level, ())
     ]
-    return {
-        "method_source": plugin_source(METHODS.class_of(scenario.method), memo),
+    identity = {}
+    if with_method:
+        identity["method_source"] = plugin_source(METHODS.class_of(scenario.method), memo)
+    return identity | {
         "manipulator_source": plugin_source(model_cls, memo),
         # data a model reads besides its source (a URDF file: urdf's data_hash)
         "manipulator_data": data,
@@ -843,6 +1079,25 @@ def source_identity(scenario: Any, memo: dict[Any, Any] | None = None) -> dict[s
         "reference_source": ",".join(plugin_source(cls, memo) for cls in references),
         "grading_version": grading_version(),
     }
+
+
+def reference_ident(scenario: Any, sources: Mapping[str, str] | None = None) -> str:
+    """What keys a scenario's reference values in their cache: its :func:`source_identity`
+    without the method's source (``sources``, as the runner hashed them, or computed
+    here), as sorted JSON. A grading process, which loads no method, computes the same."""
+    if sources is None:
+        sources = source_identity(scenario, with_method=False)
+    return json.dumps({k: v for k, v in sources.items() if k != "method_source"}, sort_keys=True)
+
+
+def _method_params(scenario: Any) -> Mapping[str, object]:
+    """The resolved parameters of ``scenario``'s method, made from its registry: only for
+    a caller that grades in its own process (a test); the pipeline's grading takes them
+    from the task (:attr:`rrbench.run.protocol.ScenarioTask.method_params`) and makes no
+    method."""
+    from rrbench.method import METHODS
+
+    return METHODS.create(scenario.method).params
 
 
 #: Modules whose names the framework's integration and grading call: a method that

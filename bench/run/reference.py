@@ -63,10 +63,16 @@ def reference_for(
     (``reference-global``'s chart grid; see :func:`reference_kind`). Where several plugins
     qualify, the one first by name is used, so that the choice is reproducible.
     ``declared`` is the class attribute read: ``references`` (per step) or
-    ``path_references`` (the whole path, :func:`path_reference_for`).
+    ``path_references`` (the whole path, :func:`path_reference_for`). Only the project's
+    own methods are references (:meth:`~rrbench.registry.Registry.is_builtin`): a reference
+    grades every method of its problem, so a third-party plugin declaring one would change
+    verdicts other than its own scenario's; the grading process loads no third-party
+    method.
     """
     best_known = None
     for cls in METHODS:
+        if not METHODS.is_builtin(cls):
+            continue
         if objective in getattr(cls, declared, {}).get(level, ()):
             if model is None or cls.certifies(model, objective):
                 return cls

@@ -34,12 +34,15 @@ it reads back whole and the key stored in it is its file name; otherwise it is
 run again, with a warning.
 
 Scenarios run through an executor (:mod:`rrbench.run.executors`: in this process, in
-a pool of worker processes killed at their timeout, or on a Dask cluster); this
-process alone writes the run directory, one scenario at a time as each ends,
-so a run killed at any moment and started again loses no finished scenario and
-duplicates none. A scenario whose method answers within a wall-clock budget (TRAC-IK's
-``timeout``: :func:`runs_alone`) runs after the others, one at a time, with no other
-scenario of the run beside it; its record says ``ran_alone``.
+a fresh worker process each, killed at their timeout, or on a Dask cluster), and are
+graded in processes where no plugin code ran; this process alone writes the run
+directory, one scenario at a time as each ends, so a run killed at any moment and
+started again loses no finished scenario and duplicates none. The tables at the end
+are built from the records this process wrote, as it holds them, never read back
+from ``scenarios/`` (where a plugin's worker could have written). A scenario whose
+method answers within a wall-clock budget (TRAC-IK's ``timeout``: :func:`runs_alone`)
+runs after the others, one at a time, with no other scenario of the run beside it; its
+record says ``ran_alone``.
 """
 
 from __future__ import annotations
@@ -579,6 +582,7 @@ class _Recorder:
         self.frames: dict[str, Any] = {}
         #: Keys of the scenarios run with no other scenario beside them (:func:`runs_alone`).
         self.alone = alone
+        self.records: dict[str, dict[str, Any]] = {}
 
     def started(self, task: ScenarioTask) -> None:
         self.bar.start(task.scenario.label)
@@ -613,6 +617,7 @@ class _Recorder:
         atomic_write(self.scen_dir / f"{key}.json", json.dumps(signed, default=_json_default))
         self.bar.finish(scenario.label, str(outcome.summary.get("status")), outcome.seconds)
         self.frames[key] = frame
+        self.records[key] = json.loads(json.dumps(record, default=_json_default))
 
 
 def run(
@@ -697,8 +702,9 @@ def _run_locked(
     scratch root, "" without a sandbox)."""
     import pandas as pd
 
+    from rrbench.method import METHODS
     from rrbench.run.protocol import ScenarioTask
-    from rrbench.run.worker import plugin_modules
+    from rrbench.run.worker import grading_modules, plugin_modules
 
     scen_dir = out / "scenarios"
     real_directory(scen_dir)
@@ -745,6 +751,8 @@ def _run_locked(
                 scenario,
                 reference_cache=str(out / "references"),
                 plugin_modules=plugin_modules(scenario),
+                method_params=tuple(METHODS.create(scenario.method).params.items()),
+                grading_modules=grading_modules(scenario),
                 sources=sources[index],
                 sandbox=scratch,
             )
@@ -762,14 +770,12 @@ def _run_locked(
     bar.close()
 
     summaries, frames = [], []
-    for key in keys:
+    for key in keys:  # from memory: what a plugin wrote into scenarios/ meanwhile is not read
         if key in kept:
             summaries.append(kept[key][0])
             frames.append(kept[key][1])
         else:
-            record = json.loads((scen_dir / f"{key}.json").read_text())
-            record.pop(RECORD_DIGEST, None)  # the file's seal, not a column of the summary
-            summaries.append(record)
+            summaries.append(recorder.records[key])
             frames.append(recorder.frames[key])
     summary = pd.DataFrame(summaries)
     nonempty = [f for f in frames if len(f)]

@@ -22,13 +22,15 @@ from __future__ import annotations
 import hashlib
 import json
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from rrbench.core import Status
+from rrbench.method import Resolution
 
 if TYPE_CHECKING:
     from rrbench.run.config import Scenario
@@ -149,33 +151,42 @@ def _optimal_start(
     return u
 
 
-def run_scenario(
+@dataclass
+class MethodRun:
+    """The method's half of a scenario, as the process that ran it hands it on: data only.
+
+    ``resolution`` holds the states, the method's answers and what it said about them
+    (convergence, counts, messages, its step times); ``q0``, ``qd0`` the start state the
+    worker computed; ``tampered`` what the :class:`~rrbench.run.metrics.Seal` found changed
+    after the loop; ``failure`` the summary of a scenario that never got to a step (set-up
+    failed, or it stopped before its first step), which has nothing to grade;
+    ``setup_seconds`` and ``loop_seconds`` the wall times [s] of the framework's set-up and
+    of the method loop as the worker measured them.
+    """
+
+    resolution: Resolution | None = None
+    q0: np.ndarray | None = None
+    qd0: np.ndarray | None = None
+    tampered: list[str] = field(default_factory=list)
+    failure: dict[str, Any] | None = None
+    setup_seconds: float = 0.0
+    loop_seconds: float = 0.0
+
+
+def run_method(
     scenario: Scenario,
     on_step: Callable[[int, int], None] | None = None,
-    reference_cache: Path | None = None,
     on_phase: Callable[[str], None] | None = None,
-    sources: dict[str, str] | None = None,
-    motion: dict[str, Any] | None = None,
-) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
-    """Run one scenario in this process; never raises for a failing method or model.
+) -> MethodRun:
+    """The method's half of a scenario, in this process; never raises for a failing plugin.
 
-    Where the scenario's level and objective have a registered reference
-    (rrbench.run.reference), each step is also graded against it: columns
-    ``reference_value`` and ``optimality_gap``, and the gap summary.
-    The summary's ``grading_time`` [s] is the wall time of that grading (the
-    feasibility tests and the reference's re-solve of every step), to compare with
-    the method's ``total_time``.
-    ``on_phase`` is called with "method" when the method's loop begins (after the
-    model, trajectory and start state are set up) and with "grading" when it is
-    done and the framework's grading begins: a worker's time limit starts again at
-    each. ``sources``: the scenario's source hashes as its cache key holds them
-    (:func:`rrbench.run.metrics.source_identity`; hashed here when not given). ``motion``,
-    if given, receives the mechanism's motion as the report draws it
-    (:func:`rrbench.report.mechanism.motion_record`, from the framework's model, here
-    where it is built; left empty when it cannot be drawn).
+    Builds the model, trajectory, objective and method, computes the start state, and
+    runs the base class's loop (:meth:`rrbench.method.Method.resolve`), with the method
+    handed an instance of the model of its own. ``on_phase`` is called with "method" when
+    the method's loop begins (a worker's time limit starts again there).
     """
     from rrbench.manipulator import MANIPULATORS
-    from rrbench.method import METHODS, Method, Resolution
+    from rrbench.method import METHODS, Method
     from rrbench.objectives import OBJECTIVES
     from rrbench.run import metrics
     from rrbench.trajectory import TRAJECTORIES
@@ -193,18 +204,21 @@ def run_scenario(
             model, scenario.level, trajectory, objective, anywhere=generator.starts_anywhere()
         )
     except Exception as exc:  # the scenario could not even start: record it
-        return {}, {
+        failure = {
             "status": Status.ERROR,
             "reason": f"setup: {type(exc).__name__}: {exc}",
             "total_time": time.perf_counter() - tic,
         }
+        return MethodRun(failure=failure, setup_seconds=time.perf_counter() - tic)
 
     steps_total = trajectory.n_steps
     seal = metrics.Seal(exclude=(type(method),))
+    setup_seconds = time.perf_counter() - tic
     if on_phase is not None:
         on_phase("method")
+    loop = time.perf_counter()
     # The base class's loop, whatever the plugin defines: the integration is the framework's.
-    resolution: Resolution = Method.resolve(
+    resolution = Method.resolve(
         method,
         model,
         trajectory,
@@ -217,45 +231,90 @@ def run_scenario(
         on_step=(lambda k: on_step(k + 1, steps_total)) if on_step else None,
         method_model=handed,
     )
-    tampered = seal.check()  # and restored, before anything is graded
-    if on_phase is not None:
-        on_phase("grading")
+    loop_seconds = time.perf_counter() - loop
+    tampered = seal.check()  # and restored, before anything is graded in this process
+    resolution.diagnostics = {}  # plugin objects: they never leave the method's process
+    run = MethodRun(resolution, q0, qd0, tampered, None, setup_seconds, loop_seconds)
     if resolution.steps_done == 0:  # stopped before its first step: nothing to grade
-        return {}, {
+        run.failure = {
             "status": resolution.status if resolution.status != Status.OK else Status.ERROR,
             "reason": resolution.reason or "no step was done",
             "steps_done": 0,
             "total_time": time.perf_counter() - tic,
         }
+    return run
+
+
+def grade_run(
+    scenario: Scenario,
+    run: MethodRun,
+    reference_cache: Path | None = None,
+    method_params: Mapping[str, object] | None = None,
+    observed: Mapping[str, float] | None = None,
+    sources: dict[str, str] | None = None,
+    motion: dict[str, Any] | None = None,
+) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    """The framework's verdict on a method's run: its step columns and summary.
+
+    Graded by :func:`rrbench.run.metrics.grade` with instances made here, in the calling
+    process (a worker's answers are graded in a process where no plugin code ran, see
+    :mod:`rrbench.run.worker`); never raises. ``method_params`` are the method's resolved
+    parameters (the runner's; else made from the registry), ``observed`` the wall and
+    CPU times of the method's process as seen from outside it
+    (:func:`rrbench.run.metrics.timing_findings`). The summary's ``grading_time`` [s] is
+    the wall time of the grading. ``sources``: the scenario's source hashes as its cache
+    key holds them (:func:`rrbench.run.metrics.source_identity`; hashed here when not
+    given). ``motion``, if given, receives the mechanism's motion as the report draws it
+    (:func:`rrbench.report.mechanism.motion_record`, from the grading's model; left empty
+    when it cannot be drawn).
+    """
+    from rrbench.manipulator import MANIPULATORS
+    from rrbench.objectives import OBJECTIVES
+    from rrbench.run import metrics
+    from rrbench.trajectory import TRAJECTORIES
+
+    if run.failure is not None or run.resolution is None:
+        return {}, dict(run.failure or {"status": Status.ERROR, "reason": "no result"})
+    resolution = run.resolution
     try:
-        # Graded by instances the method never held (rrbench.run.metrics.grade), ``model``
-        # the framework's own.
+        model = MANIPULATORS.create(scenario.manipulator)
+        generator = TRAJECTORIES.create(scenario.trajectory)
+        trajectory = generator.generate_for(model)
+        objective = OBJECTIVES.create(scenario.objective)
+        q0, qd0 = start_state(  # the framework's own, whatever the worker says it used
+            model, scenario.level, trajectory, objective, anywhere=generator.starts_anywhere()
+        )
         graded = time.perf_counter()
         steps, summary = metrics.grade(
             scenario,
             resolution,
-            steps_total,
+            trajectory.n_steps,
             reference_cache,
             model=model,
             start=q0,
+            start_rates=qd0,
+            method_params=method_params,
+            observed=observed,
             sources=sources,
+            claimed_start=(run.q0, run.qd0),
         )
-        # the framework's cost of the verdict (feasibility and the reference's re-solves),
-        # beside the method's own total_time
+        # the framework's cost of the verdict (the replay, feasibility and the reference's
+        # re-solves), beside the method's own total_time
         summary["grading_time"] = time.perf_counter() - graded
-        if tampered:
-            shown = ", ".join(tampered[:5]) + (" ..." if len(tampered) > 5 else "")
-            summary["status"] = Status.INVALID
-            summary["reason"] = (
-                f"the method changed the framework's code while it ran ({shown}); restored "
-                "before grading, but its answers were computed with it"
-            )
+        summary.setdefault("total_time", float(run.setup_seconds + run.loop_seconds))
     except Exception as exc:
         return {}, {
             "status": Status.ERROR,
             "reason": f"metrics: {type(exc).__name__}: {exc}",
-            "total_time": time.perf_counter() - tic,
+            "total_time": float(run.setup_seconds + run.loop_seconds),
         }
+    if run.tampered and summary["status"] != Status.INVALID:
+        shown = ", ".join(run.tampered[:5]) + (" ..." if len(run.tampered) > 5 else "")
+        summary["status"] = Status.INVALID
+        summary["reason"] = (
+            f"the method changed the framework's code while it ran ({shown}); its answers "
+            "were computed with it"
+        )
     if motion is not None:
         motion.update(_motion(model, resolution, steps))
     return steps, summary
@@ -271,3 +330,30 @@ def _motion(model: Any, resolution: Any, steps: dict[str, np.ndarray]) -> dict[s
         return motion_record(model, resolution.q[:done], steps["t"][:done]).to_json()
     except Exception:
         return {}
+
+
+def run_scenario(
+    scenario: Scenario,
+    on_step: Callable[[int, int], None] | None = None,
+    reference_cache: Path | None = None,
+    on_phase: Callable[[str], None] | None = None,
+    sources: dict[str, str] | None = None,
+    motion: dict[str, Any] | None = None,
+) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    """Run one scenario and grade it, both in this process; never raises for a failing method.
+
+    :func:`run_method`, then :func:`grade_run`: the plugin kit's and the tests' way to run
+    one scenario of trusted plugins. It isolates nothing (a method that patches the
+    grading in this process is graded with the patch): the executors of
+    :mod:`rrbench.run.executors` grade in a process of their own. Where the scenario's level
+    and objective have a registered reference (rrbench.run.reference), each step is also
+    graded against it: columns ``reference_value`` and ``optimality_gap``, and the gap
+    summary; the summary's ``grading_time`` [s] is the wall time of that grading, to
+    compare with the method's ``total_time``. ``on_phase`` is called with "method" when
+    the method's loop begins and with "grading" when the grading begins. ``sources`` and
+    ``motion``: as :func:`grade_run`'s.
+    """
+    run = run_method(scenario, on_step, on_phase)
+    if on_phase is not None and run.failure is None:
+        on_phase("grading")
+    return grade_run(scenario, run, reference_cache, sources=sources, motion=motion)

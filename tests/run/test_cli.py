@@ -89,7 +89,7 @@ def test_solve_json(capsys, thesis):
     args += ["--level", "position", "--objective", "potential", "--target", "4.5775,6.4999"]
     assert main([*args, "--json"]) == 0
     record = json.loads(capsys.readouterr().out)
-    assert record["status"] == "converged"
+    assert record["status"] == "ok" and record["converged"]
     assert set(record["joints"]) == set(thesis.joint_names)  # (their names: test_thesis_*)
     assert record["task_residual"] < 1e-8
     assert record["loop_closure_residual"] < 1e-8

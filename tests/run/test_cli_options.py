@@ -16,8 +16,9 @@ def test_a_negative_target_needs_no_equals_sign(capsys):
     )
     out = capsys.readouterr().out
     assert status == 0
-    first = out.splitlines()[0]
-    assert first == "converged"  # no "converged: " with an empty message
+    first, said = out.splitlines()[:2]
+    assert first == "ok"  # the verdict, and no "ok: " with an empty reason
+    assert said == "the method says: converged"  # no "()" for an empty message
 
 
 def test_solve_help_shows_the_defaults(capsys):

@@ -18,7 +18,7 @@ def test_messages_arrive_whole_and_in_order():
         send_message(stream, message)
     stream.seek(0)
     assert receive_message(stream) == ("ready", 12)
-    assert receive_message(stream) == task
+    assert receive_message(stream, trusted=True) == task  # a worker reading its runner
     assert receive_message(stream) == ("step", 2, 5)
     kind, back = receive_message(stream)
     assert kind == "done" and back.summary == {"status": "ok"} and back.worker == "pid 1"
@@ -32,3 +32,32 @@ def test_a_message_cut_short_reads_as_the_end():
     whole = stream.getvalue()
     for cut in (3, len(whole) - 1):  # inside the length header, inside the body
         assert receive_message(io.BytesIO(whole[:cut])) is None
+
+
+class _Payload:
+    """An object whose unpickling would call a function of its choice."""
+
+    def __reduce__(self):  # noqa: ANN204
+        return (print, ("this ran in the runner",))
+
+
+def test_what_a_worker_sends_is_read_as_data_only(capsys):
+    import pickle
+
+    import pytest
+
+    from rrbench.run.protocol import loads
+
+    outcome = ScenarioOutcome(0, {}, {"status": "ok", "payload": _Payload()}, 0.1)
+    for message in (("done", outcome), ("ready", _Payload()), _Payload()):
+        stream = io.BytesIO()
+        send_message(stream, message)
+        stream.seek(0)
+        with pytest.raises(pickle.UnpicklingError, match="is not data"):
+            receive_message(stream)
+    assert capsys.readouterr().out == ""  # nothing ran
+    # what the protocol sends is data: arrays, numbers, strings, its records
+    record = ScenarioOutcome(1, {"q": np.ones((2, 3))}, {"status": "ok", "x": 1.5}, 0.2)
+    back = loads(pickle.dumps(("done", record), protocol=pickle.HIGHEST_PROTOCOL))[1]
+    np.testing.assert_array_equal(back.steps["q"], np.ones((2, 3)))
+    assert back.summary == {"status": "ok", "x": 1.5}

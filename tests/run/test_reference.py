@@ -11,22 +11,6 @@ from rrbench.run.config import parse_config
 from rrbench.run.scenario import scenario_key
 
 
-class KKTKinetic(Method):
-    """Exact minimum of 1/2 qd^T M qd s.t. A qd = b, by the KKT system (bounds ignored)."""
-
-    name = "test-kkt-kinetic"
-    levels = ("velocity",)
-    references = {"velocity": ("kinetic",)}
-
-    def step(self, problem):
-        m = problem.model.mass_matrix(problem.q)
-        a, b = problem.A, problem.b
-        k = len(b)
-        kkt = np.block([[m, a.T], [a, np.zeros((k, k))]])
-        sol = np.linalg.solve(kkt, np.concatenate([np.zeros(len(m)), b]))
-        return StepResult(sol[: len(m)], converged=True)
-
-
 class LeastSquares(Method):
     name = "test-least-squares"
     levels = ("velocity",)
@@ -38,9 +22,6 @@ class LeastSquares(Method):
 @pytest.fixture
 def registered(monkeypatch):
     METHODS.names()
-    # the built-in kinetic-energy reference steps aside for the test's own
-    monkeypatch.delitem(METHODS._classes, "qp-velocity", raising=False)
-    monkeypatch.setitem(METHODS._classes, KKTKinetic.name, KKTKinetic)
     monkeypatch.setitem(METHODS._classes, LeastSquares.name, LeastSquares)
 
 
@@ -57,7 +38,8 @@ def test_gap_formula_and_summary():
 
 
 def test_runner_grades_methods_against_the_reference(tmp_path, registered):
-    assert reference.reference_for("velocity", "kinetic") is KKTKinetic
+    # the built-in exact kinetic-energy reference (only the project's own references grade)
+    assert reference.reference_for("velocity", "kinetic") is METHODS.get("qp-velocity")
     assert reference.reference_for("velocity", "no-such-objective") is None
     config = parse_config(
         {
@@ -73,7 +55,7 @@ def test_runner_grades_methods_against_the_reference(tmp_path, registered):
         }
     )
     summary = runner.run(config, tmp_path, progress=False).set_index("method")
-    assert (summary["reference"] == "test-kkt-kinetic").all()
+    assert (summary["reference"] == "qp-velocity").all()
     # SLSQP solves the same convex QP: at the optimum to solver tolerance
     assert summary.loc["slsqp[ftol=1e-12]", "gap_within_1e-06"] == 1.0
     # least-squares rates are not the kinetic-energy optimum once the arm moves

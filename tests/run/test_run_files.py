@@ -65,9 +65,10 @@ def test_a_plugin_that_forges_records_references_and_code_is_found_out(
         shutil.copy(entry, cache)  # the model code a plugin could find in the user's cache
     monkeypatch.setenv("RRBENCH_CACHE_DIR", str(cache))
     make = {"inline": InlineExecutor, "processes": lambda: ProcessExecutor(workers=1)}[executor]
-    honest = runner.run(_config(["slsqp"]), tmp_path / "honest", progress=False, executor=make())
-
     out = tmp_path / "run"
+    # slsqp's record is on disk before the forger runs (graded out of process, a record
+    # may otherwise be written after the next scenario's method started)
+    honest = runner.run(_config(["slsqp"]), out, progress=False, executor=make())
     hostile = f"files-forger[run_dir={out},cache={cache}]"
     runner.run(_config(["slsqp", hostile]), out, progress=False, executor=make())
     records = [json.loads(p.read_text()) for p in (out / "scenarios").glob("*.json")]

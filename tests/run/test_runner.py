@@ -111,13 +111,13 @@ def test_a_method_cannot_grade_itself(tmp_path, monkeypatch):
 def test_resume_skips_finished_and_reruns_aborted(tmp_path, monkeypatch):
     config = load_config(DATA / "small.toml")
     calls = []
-    real = scenario.run_scenario
+    real = scenario.run_method
 
-    def counting(case, on_step=None, **kwargs):
+    def counting(case, on_step=None, *args, **kwargs):
         calls.append(case.label)
-        return real(case, on_step, **kwargs)
+        return real(case, on_step, *args, **kwargs)
 
-    monkeypatch.setattr(scenario, "run_scenario", counting)
+    monkeypatch.setattr(scenario, "run_method", counting)
     first = runner.run(config, tmp_path, progress=False)
     assert len(calls) == 4
     # mark one scenario as aborted: it must be re-run, the others kept

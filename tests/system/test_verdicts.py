@@ -536,27 +536,51 @@ class _NotOptimal(__import__("rrbench.method").method.Method):
         return StepResult(assembly.q, converged=assembly.converged)
 
 
-def test_beating_the_reference_is_a_finding_not_a_success(tmp_path, monkeypatch):
+def test_beating_the_reference_is_a_finding_not_a_success(monkeypatch):
+    """Graded in this process (rrbench.run.scenario.run_scenario), where the false reference
+    is made to count as the project's own: a run's grading process loads only the
+    project's references (test_a_third_party_reference_grades_nobody)."""
     from rrbench.cli import verdict_warnings
     from rrbench.method import METHODS
-    from rrbench.report.html import _failures_html
-    from rrbench.report.load import load_run
+    from rrbench.run.config import Scenario
+    from rrbench.run.scenario import run_scenario
 
     METHODS.names()
     monkeypatch.setitem(METHODS._classes, _NotOptimal.name, _NotOptimal)
+    trusted = METHODS.is_builtin
+    monkeypatch.setattr(METHODS, "is_builtin", lambda cls: cls is _NotOptimal or trusted(cls))
     trajectory = "thesis-trajectory-1[sweep=-0.2,duration=1.0,steps=10]"
-    summary = _run(tmp_path, ["slsqp"], trajectory=trajectory)
-    row = summary.iloc[0]
+    scenario = Scenario("thesis-planar-4dof", trajectory, "position", "potential", "slsqp", 0)
+    steps, row = run_scenario(scenario)
     assert row["reference"] == "a-false-reference"
     assert row["status"] == "ok"  # the method is fine: the finding is about the reference
-    steps = __import__("pandas").read_parquet(tmp_path / "steps.parquet")
-    below = steps["below_reference"].to_numpy()
+    below = steps["below_reference"]
     assert row["below_reference_steps"] == below.sum() > 0
     assert (steps["optimality_gap"][below] < -reference.BELOW_REFERENCE_TOL).all()
     # not graded: in no gap fraction, not in the gap statistics
     assert row["graded_fraction"] == pytest.approx(1 - below.mean())
     assert row["gap_within_0.01"] <= row["graded_fraction"]
     assert not row["median_gap"] < -reference.BELOW_REFERENCE_TOL  # NaN when none is graded
+    summary = __import__("pandas").DataFrame(
+        [dict(row, method="slsqp", level="position", objective="potential")]
+    )
     (line,) = verdict_warnings(summary)
     assert "below the reference a-false-reference" in line
-    assert "beat the certified reference" in _failures_html(load_run(tmp_path))
+
+
+def test_a_third_party_reference_grades_nobody(tmp_path, monkeypatch):
+    """A reference grades every method of its problem: one declared by a plugin from
+    outside the project would change verdicts other than its own, so only the project's
+    own references count, in a run and in its key."""
+    from rrbench.method import METHODS
+
+    METHODS.names()
+    model = MANIPULATORS.create("thesis-planar-4dof")
+    own = reference.reference_for("position", "potential", model)
+    assert own is not None and own.name != _NotOptimal.name
+    monkeypatch.setitem(METHODS._classes, _NotOptimal.name, _NotOptimal)
+    assert not METHODS.is_builtin(_NotOptimal)
+    assert _NotOptimal.name < own.name  # it would be chosen first, were it a reference
+    assert reference.reference_for("position", "potential", model) is own
+    row = _run(tmp_path, ["slsqp"], trajectory="thesis-trajectory-1[steps=10]").iloc[0]
+    assert row["reference"] == own.name and row["below_reference_steps"] == 0
