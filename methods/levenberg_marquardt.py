@@ -103,6 +103,7 @@ MAX_LAMBDA = 1e8
 CORRECTIONS = 3
 #: A joint this close to a limit counts as on it in the self-motion's active set [rad or m].
 ON_LIMIT = 1e-9
+_ACOS, _SIN = math.acos, math.sin  # module globals: no attribute lookup in the pose error
 
 
 def has_orientation(model: Manipulator) -> bool:
@@ -133,8 +134,8 @@ class Residual:
         self.low, self.high = model.lower.tolist(), model.upper.tolist()
         if self.pose:
             self.target_rotation = model.task_transform(self.target)[:3, :3]
-            self.target_rows = self.target_rotation.tolist()
-            self.target_position = self.target[:3].tolist()
+            #: R_t's entries row by row, then p_t's: what the float pose error reads
+            self.target_floats = (*self.target_rotation.ravel().tolist(), *self.target[:3].tolist())
         self.evaluations = 0
 
     def error(self, q: np.ndarray) -> np.ndarray:
@@ -162,7 +163,7 @@ class Residual:
         product is formed unless theta > 3): numpy's per-call overhead on 3 x 3 arrays
         would otherwise be most of an iteration's time.
         """
-        (r0, r1, r2), (s0, s1, s2), (u0, u1, u2) = self.target_rows
+        r0, r1, r2, s0, s1, s2, u0, u1, u2, tx, ty, tz = self.target_floats  # rows of R_t, p_t
         (a0, a1, a2, px), (b0, b1, b2, py), (c0, c1, c2, pz), _ = frame.tolist()  # R, p
         # rel[i][j] = row i of R_t . row j of R
         trace = r0 * a0 + r1 * a1 + r2 * a2 + s0 * b0 + s1 * b1 + s2 * b2 + u0 * c0 + u1 * c1
@@ -172,8 +173,9 @@ class Residual:
             (r0 * c0 + r1 * c1 + r2 * c2) - (u0 * a0 + u1 * a1 + u2 * a2),
             (s0 * a0 + s1 * a1 + s2 * a2) - (r0 * b0 + r1 * b1 + r2 * b2),
         )
-        cos = min(1.0, max(-1.0, 0.5 * (trace - 1.0)))
-        theta = math.acos(cos)
+        cos = 0.5 * (trace - 1.0)
+        cos = 1.0 if cos > 1.0 else (-1.0 if cos < -1.0 else cos)
+        theta = _ACOS(cos)
         if theta > 3.0:
             # the axis from (rel + rel^T) / 2 = cos I + (1 - cos) a a^T, its sign from vee
             rel = self.target_rotation.dot(frame[:3, :3].T).tolist()
@@ -187,9 +189,8 @@ class Residual:
             sign = -1.0 if axis[0] * vee[0] + axis[1] * vee[1] + axis[2] * vee[2] < 0 else 1.0
             rot = tuple(sign * theta * a for a in axis)
         else:
-            factor = 0.5 + theta * theta / 12.0 if theta < 1e-4 else theta / (2 * math.sin(theta))
+            factor = 0.5 + theta * theta / 12.0 if theta < 1e-4 else theta / (2 * _SIN(theta))
             rot = (factor * vee[0], factor * vee[1], factor * vee[2])
-        tx, ty, tz = self.target_position
         dx, dy, dz = tx - px, ty - py, tz - pz
         wx, wy, wz = rot
         cost = dx * dx + dy * dy + dz * dz + wx * wx + wy * wy + wz * wz
