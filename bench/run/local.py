@@ -288,9 +288,11 @@ class WorkerProcess:
             if self.role == "method":
                 start = self.observed.pop("method_start", None)
                 cpu = self.observed.pop("method_cpu_start", float("nan"))
+                whole = process_cpu(self.pid)  # the worker's since its fork or start
                 if start is not None:
                     self.observed["method_wall"] = time.monotonic() - start
-                    self.observed["method_cpu"] = process_cpu(self.pid) - cpu
+                    self.observed["method_cpu"] = whole - cpu
+                self.observed["worker_cpu"] = whole
                 outcome.observed = dict(self.observed)
             return outcome
         return None

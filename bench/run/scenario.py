@@ -161,7 +161,8 @@ class MethodRun:
     after the loop; ``failure`` the summary of a scenario that never got to a step (set-up
     failed, or it stopped before its first step), which has nothing to grade;
     ``setup_seconds`` and ``loop_seconds`` the wall times [s] of the framework's set-up and
-    of the method loop as the worker measured them.
+    of the method loop as the worker measured them, ``setup_cpu`` the CPU time [s] of the
+    set-up (what the worker says: for measurements, never for a verdict).
     """
 
     resolution: Resolution | None = None
@@ -171,6 +172,7 @@ class MethodRun:
     failure: dict[str, Any] | None = None
     setup_seconds: float = 0.0
     loop_seconds: float = 0.0
+    setup_cpu: float = 0.0
 
 
 def run_method(
@@ -191,7 +193,7 @@ def run_method(
     from rrbench.run import metrics
     from rrbench.trajectory import TRAJECTORIES
 
-    tic = time.perf_counter()
+    tic, cpu = time.perf_counter(), time.process_time()
     try:
         model = MANIPULATORS.create(scenario.manipulator)
         generator = TRAJECTORIES.create(scenario.trajectory)
@@ -214,6 +216,7 @@ def run_method(
     steps_total = trajectory.n_steps
     seal = metrics.Seal(exclude=(type(method),))
     setup_seconds = time.perf_counter() - tic
+    setup_cpu = time.process_time() - cpu
     if on_phase is not None:
         on_phase("method")
     loop = time.perf_counter()
@@ -234,7 +237,7 @@ def run_method(
     loop_seconds = time.perf_counter() - loop
     tampered = seal.check()  # and restored, before anything is graded in this process
     resolution.diagnostics = {}  # plugin objects: they never leave the method's process
-    run = MethodRun(resolution, q0, qd0, tampered, None, setup_seconds, loop_seconds)
+    run = MethodRun(resolution, q0, qd0, tampered, None, setup_seconds, loop_seconds, setup_cpu)
     if resolution.steps_done == 0:  # stopped before its first step: nothing to grade
         run.failure = {
             "status": resolution.status if resolution.status != Status.OK else Status.ERROR,

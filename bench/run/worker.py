@@ -296,11 +296,17 @@ def execute_task(
 
 
 def grade_task(job: GradeTask) -> ScenarioOutcome:
-    """Grade a worker's outcome in this process (:func:`rrbench.run.scenario.grade_run`)."""
+    """Grade a worker's outcome in this process (:func:`rrbench.run.scenario.grade_run`).
+
+    The graded outcome's ``observed`` gains ``grading_wall`` and ``grading_cpu`` [s] (the
+    grading's own wall and CPU time) and ``grader_cpu`` [s] (this process's CPU time
+    since it was forked: what grading out of process costs beyond the grading is the
+    difference).
+    """
     from rrbench.run import scenario
 
     task, outcome = job.task, job.outcome
-    tic = time.perf_counter()
+    tic, cpu = time.perf_counter(), time.process_time()
     cache = Path(task.reference_cache) if task.reference_cache else None
     if outcome.method is None:  # the worker died or was killed: its outcome is the verdict
         return outcome
@@ -316,7 +322,12 @@ def grade_task(job: GradeTask) -> ScenarioOutcome:
     )
     graded = ScenarioOutcome(task.index, steps, summary, outcome.seconds, outcome.worker)
     graded.motion = motion or None
-    graded.observed = dict(outcome.observed or {}, grading_wall=time.perf_counter() - tic)
+    graded.observed = dict(
+        outcome.observed or {},
+        grading_wall=time.perf_counter() - tic,
+        grading_cpu=time.process_time() - cpu,
+        grader_cpu=time.process_time(),  # this process's since its fork
+    )
     return graded
 
 
