@@ -31,11 +31,13 @@ out is frozen (its column of J zeroed, the step solved again: an active set, whi
 starts converges half again as often as clipping alone, measured on the Panda). The step is
 scaled down so that its largest joint component is at most ``max_step`` [rad or m] and projected
 onto the limits (clipped): every iterate is inside them. A step is kept if ||e|| decreases
-(lambda <- lambda / 3; the Jacobian is evaluated only at kept steps, except where the model gives
-e and J in one call, ``frame_state``: a serial pose task, one Pinocchio call an iterate on
-``urdf`` models), else lambda <- lambda nu,
-nu <- 2 nu. A search has converged when ||e||_2 <= ``tolerance``; it gives up after
-``iterations`` evaluations, or once lambda exceeds 1e8 (stalled at a limit or a singularity).
+(lambda <- lambda min(1/3, ||e'|| / ||e||), e' the new error: the more the step cut the error,
+the closer the Gauss-Newton model, the less damping; measured on six robots, this saves a
+fraction of an iteration a solve over lambda / 3. The Jacobian is evaluated only at kept steps,
+except where the model gives e and J in one call, ``frame_state``: a serial pose task, one
+Pinocchio call an iterate on ``urdf`` models), else lambda <- lambda nu, nu <- 2 nu. A search
+has converged when ||e||_2 <= ``tolerance``; it gives up after ``iterations`` evaluations, or
+once lambda exceeds 1e8 (stalled at a limit or a singularity).
 
 Searches: the first from the warm start u0 (the previous answer, or the task source's seed);
 then configurations drawn uniformly within the limits (a joint without limits: within pi of u0,
@@ -95,8 +97,8 @@ from rrbench.problem import StepProblem
 
 #: Initial lambda of a search (relative to max diag(J^T J)).
 LAMBDA0 = 1e-2
-#: Factor by which lambda falls at a kept step.
-LAMBDA_DOWN = 3.0
+#: Largest factor of lambda at a kept step (it falls at least 3-fold; module docstring).
+LAMBDA_DOWN = 1.0 / 3.0
 #: lambda above which a search counts as stalled.
 MAX_LAMBDA = 1e8
 #: Gauss-Newton corrections back onto the solution manifold per self-motion step.
@@ -391,10 +393,11 @@ class LevenbergMarquardt(Method):
             better = (cost_new < cost) & active
             if better.any():  # the Jacobian only where a step was kept
                 jac = np.where(better[..., None, None], residual.jacobian(trial), jac)
+            fall = np.minimum(LAMBDA_DOWN, np.sqrt(cost_new / np.maximum(cost, 1e-300)))
             q = np.where(better[..., None], trial, q)
             e = np.where(better[..., None], e_new, e)
             cost = np.where(better, cost_new, cost)
-            lam = np.where(better, np.maximum(lam / 3.0, 1e-12), lam * nu)
+            lam = np.where(better, np.maximum(lam * fall, 1e-12), lam * nu)
             nu = np.where(better, 2.0, nu * 2.0)
         return q, cost <= tol2, evaluations
 
@@ -473,9 +476,10 @@ class LevenbergMarquardt(Method):
                 e_new, cost_new, jac_new = evaluate(trial)
             evaluations += 1
             if cost_new < cost:
+                lam = max(lam * min(LAMBDA_DOWN, math.sqrt(cost_new / cost)), 1e-12)
+                nu = 2.0
                 q, at, e, cost, on_limit, kept = trial, values, e_new, cost_new, clipped, True
                 jac = residual.jacobian(q) if jac_new is None else jac_new
-                lam, nu = max(lam / LAMBDA_DOWN, 1e-12), 2.0
             else:
                 lam, nu = lam * nu, nu * 2.0
         if direct:
