@@ -6,7 +6,8 @@ from __future__ import annotations
 
 import pytest
 
-from rrbench.cli import _matches, canonical_filter, main
+from rrbench.cli import main
+from rrbench.commands.run import _matches, canonical_filter
 from rrbench.errors import ConfigError, EnvironmentVariableError, OptionError
 
 

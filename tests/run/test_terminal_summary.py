@@ -6,7 +6,7 @@ from __future__ import annotations
 import pandas as pd
 import pytest
 
-from rrbench.cli import TASK_ERROR_MARK, terminal_summary
+from rrbench.report.terminal import TASK_ERROR_MARK, terminal_summary
 
 
 def _summary() -> pd.DataFrame:

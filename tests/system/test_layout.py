@@ -278,6 +278,11 @@ def test_every_package_folder_is_installed():
 #: module defines or a check it covers, which that file must contain). Every other module
 #: ``x.py`` has a ``test_x.py`` (or ``test_<package>_x.py``) in a room of tests/.
 TESTED_ELSEWHERE = {
+    "rrbench.commands.listing": ("tests/run/test_cli.py", "list"),
+    "rrbench.commands.run": ("tests/run/test_cli_options.py", "canonical_filter"),
+    "rrbench.commands.show": ("tests/run/test_cli.py", "show"),
+    "rrbench.commands.solve": ("tests/run/test_cli_options.py", "solve"),
+    "rrbench.report.terminal": ("tests/run/test_terminal_summary.py", "terminal_summary"),
     "rrbench.errors": ("tests/run/test_config.py", "ConfigError"),
     "rrbench.manipulator": ("tests/core/test_model.py", "Manipulator"),
     "rrbench.velocity_tools": ("tests/methods/test_velocity_methods.py", "pseudo_inverse"),
@@ -415,7 +420,6 @@ MAX_MODULE_LINES = 700
 OVERSIZED = {
     "rrbench.run.metrics",
     "rrbench.run.runner",
-    "rrbench.cli",
 }
 
 

@@ -171,7 +171,7 @@ def test_hostile_position_answers_are_infeasible_and_never_graded(hostile, tmp_p
 
 
 def test_infeasible_is_a_result_exit_status_0(hostile, tmp_path):
-    from rrbench.cli import run_exit_status
+    from rrbench.commands.run import run_exit_status
 
     summary = _run(tmp_path, ["hostile-garbage"])
     assert summary["status"].tolist() == ["infeasible"]
@@ -540,7 +540,7 @@ def test_beating_the_reference_is_a_finding_not_a_success(monkeypatch):
     """Graded in this process (rrbench.run.scenario.run_scenario), where the false reference
     is made to count as the project's own: a run's grading process loads only the
     project's references (test_a_third_party_reference_grades_nobody)."""
-    from rrbench.cli import verdict_warnings
+    from rrbench.commands.run import verdict_warnings
     from rrbench.method import METHODS
     from rrbench.run.config import Scenario
     from rrbench.run.scenario import run_scenario
