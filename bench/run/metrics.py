@@ -607,6 +607,7 @@ def grade(
             resolution,
             method_params,
             sources,
+            per_step=(ref_values, ref_name) if ref_name else None,
         )
     )
     if summary["status"] in (Status.OK, Status.UNCONVERGED) and summary["infeasible_steps"]:
@@ -820,10 +821,18 @@ def path_summary(
     resolution: Resolution | None = None,
     method_params: Mapping[str, object] | None = None,
     sources: dict[str, str] | None = None,
+    per_step: tuple[np.ndarray, str] | None = None,
 ) -> dict[str, Any]:
     """The path gap of a scenario: (I - I_path) / max(1, |I_path|) [1], with I its
     ``objective_integral`` and I_path the whole-path reference's from the same start
     (rrbench.run.reference.path_reference_integral); ``path_reference`` names it.
+
+    ``per_step``: the per-step reference's values at every step and its name, as grading
+    has just computed them. At the position level of a model without drive limits the
+    whole-path problem separates, its optimum is the trapezoidal sum of the per-step optima
+    (what ``path-global`` computes there, to its grid's resolution), so I_path is that
+    sum, at no cost, and ``path_reference`` says so; the whole-path reference runs only
+    where the steps couple (drive limits, the integrated levels) or a value is missing.
 
     Only a scenario that ran to the end with every step feasible, and within the model's
     drive limits (:func:`drive_excess` of ``resolution`` <= the limit tolerance, as the
@@ -857,9 +866,21 @@ def path_summary(
             return np.nan
         return summarize(model, steps, run, trajectory.n_steps)["objective_integral"]
 
-    value, name = reference.path_reference_integral(
-        model, trajectory, level, objective, origin, integral, reference_cache, ident, options
-    )
+    n_steps = trajectory.n_steps
+    separable = level == "position" and not np.isfinite(model.rate_limit).any()
+    if (
+        separable
+        and per_step is not None
+        and len(per_step[0]) == n_steps
+        and np.all(np.isfinite(per_step[0]))
+        and n_steps >= 2
+    ):
+        value = _trapezoid(np.asarray(per_step[0], dtype=float), trajectory.t[:n_steps])
+        name = f"{per_step[1]}, summed (no drive limits: the path separates)"
+    else:
+        value, name = reference.path_reference_integral(
+            model, trajectory, level, objective, origin, integral, reference_cache, ident, options
+        )
     complete = summary["steps_done"] == summary["steps"] and not summary["infeasible_steps"]
     if complete and resolution is not None:
         complete = drive_excess(model, level, resolution, origin, trajectory.dt) <= tolerances.limit

@@ -186,6 +186,49 @@ def test_the_path_gap_column(potential):
     assert reference.path_gap(value + 2 * abs(value), value) == pytest.approx(2.0)
 
 
+def test_without_drive_limits_grading_sums_the_per_step_optima_it_has(potential, monkeypatch):
+    """The separable case costs grading nothing more: I_path is the trapezoidal sum of the
+    per-step reference values it was handed (the whole-path reference is not run); with
+    drive limits, or a value missing, the whole-path reference is."""
+    model, trajectory = _setup(drive=False, steps=4)
+    start = model.initial_configuration()
+    grid = {
+        "manipulators": ["thesis-planar-4dof"],
+        "trajectories": ["thesis-trajectory-1[steps=4]"],
+        "levels": ["position"],
+        "objectives": ["potential"],
+        "methods": ["slsqp"],
+    }
+    scenario = parse_config({"grid": [grid]}).scenarios[0]
+    plan = plan_position(model, trajectory, potential, start)
+    values = potential.value(model, "position", plan.solution, 0 * plan.solution, plan.solution)
+    summary = {"steps_done": 4, "steps": 4, "infeasible_steps": 0}
+    summary["objective_integral"] = plan.integral
+    calls = []
+    real = reference.path_reference_integral
+    monkeypatch.setattr(
+        reference, "path_reference_integral", lambda *a, **k: calls.append(1) or real(*a, **k)
+    )
+    out = metrics.path_summary(
+        scenario, model, trajectory, potential, summary, start=start, per_step=(values, "ref")
+    )
+    assert not calls and out["path_reference"].startswith("ref, summed")
+    assert out["path_integral"] == pytest.approx(float(np.trapezoid(values, trajectory.t)))
+    assert out["path_gap"] == pytest.approx(0.0, abs=1e-12)
+    missing = values.copy()
+    missing[1] = np.nan
+    out = metrics.path_summary(
+        scenario, model, trajectory, potential, summary, start=start, per_step=(missing, "ref")
+    )
+    assert calls and out["path_reference"] == "path-global"
+    drive_model, _ = _setup(drive=True, steps=4)
+    calls.clear()
+    metrics.path_summary(
+        scenario, drive_model, trajectory, potential, summary, start=start, per_step=(values, "r")
+    )
+    assert calls
+
+
 def _velocity_integral(model, trajectory, q, qd) -> float:
     return float(trapezoid_weights(trajectory.t) @ model.kinetic_energy(q, qd))
 
