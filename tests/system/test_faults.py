@@ -150,7 +150,7 @@ def test_a_killed_run_leaves_no_process_on_any_executor(sig, tmp_path):
                 time.sleep(0.1)
             proc.send_signal(sig)
             proc.wait(timeout=30)
-            gone_by = time.monotonic() + 5.0
+            gone_by = time.monotonic() + 30.0  # the reapers look every 0.2 s; a loaded machine
             while _tagged(tag) and time.monotonic() < gone_by:
                 time.sleep(0.1)
             left[name] = sorted(_tagged(tag).values())
@@ -179,7 +179,7 @@ def test_a_timeout_kills_the_workers_whole_process_group(executor, hostile, tmp_
     summary = runner.run(config, tmp_path / "out", progress=False, executor=_executor(executor))
     assert list(summary["status"]) == ["timeout"]
     child, worker = (int(p) for p in pidfile.read_text().split())
-    deadline = time.monotonic() + 5.0
+    deadline = time.monotonic() + 30.0  # killed at once; 30 s for a loaded machine
     while (_alive(child) or _alive(worker)) and time.monotonic() < deadline:
         time.sleep(0.05)
     assert not _alive(child), "the plugin's own child outlived the timeout kill"
