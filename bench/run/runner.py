@@ -688,6 +688,11 @@ def run(
                 shutil.rmtree(scratch, ignore_errors=True)
 
 
+#: Scenarios from which a run says on standard error that it hashes their sources (0.6 s
+#: of wall for 7,500 scenarios of one grid at load 4, 2026-12-21: seconds for 100,000).
+HASH_NOTE_AT = 10_000
+
+
 def _run_locked(
     config: RunConfig,
     out: Path,
@@ -719,8 +724,15 @@ def _run_locked(
     from rrbench.run.metrics import source_identity
 
     memo: dict[Any, Any] = {}  # each plugin's sources read and hashed once in the run
+    noted = progress and len(scenarios) >= HASH_NOTE_AT
+    if noted:  # seconds of silence before the progress bar otherwise
+        print(f"rrbench: hashing {len(scenarios)} scenarios ...", file=sys.stderr, flush=True)
+    hashing = time.perf_counter()
     sources = [source_identity(s, memo) for s in scenarios]
     keys = [scenario_key(s, ident) for s, ident in zip(scenarios, sources, strict=True)]
+    if noted:
+        seconds = time.perf_counter() - hashing
+        print(f"rrbench: hashed {len(scenarios)} scenarios in {seconds:.1f} s", file=sys.stderr)
     resolved = [
         dict(s.as_dict(), key=k, label=s.label) for s, k in zip(scenarios, keys, strict=True)
     ]

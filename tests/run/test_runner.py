@@ -189,3 +189,32 @@ def test_the_environment_records_the_blas_kernel_threadpoolctl_sees():
         pytest.skip(f"the Prescott kernel does not run here: {out.stderr[-200:]}")
     ours, theirs = json.loads(out.stdout)
     assert ours and set(ours) <= set(theirs)
+
+
+def test_a_huge_config_says_that_it_is_hashing(tmp_path, monkeypatch, capsys):
+    """Past HASH_NOTE_AT scenarios (lowered here), a run with progress says on standard
+    error that it hashes them and how long it took, before the progress bar; without
+    progress, or with fewer scenarios, it says nothing of it."""
+    config = parse_config(
+        {
+            "run": {"seeds": [0, 1]},
+            "grid": [
+                {
+                    "manipulators": ["thesis-planar-4dof"],
+                    "trajectories": ["thesis-trajectory-1[steps=2,duration=0.2]"],
+                    "levels": ["position"],
+                    "objectives": ["potential"],
+                    "methods": ["slsqp"],
+                }
+            ],
+        }
+    )
+    monkeypatch.setattr(runner, "HASH_NOTE_AT", 2)
+    runner.run(config, tmp_path / "noted", progress=True)
+    err = capsys.readouterr().err
+    assert "rrbench: hashing 2 scenarios ..." in err
+    assert "rrbench: hashed 2 scenarios in " in err
+    runner.run(config, tmp_path / "quiet", progress=False)
+    monkeypatch.setattr(runner, "HASH_NOTE_AT", 3)
+    runner.run(config, tmp_path / "few", progress=True)
+    assert "hashing" not in capsys.readouterr().err
