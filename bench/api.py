@@ -44,6 +44,7 @@ class BenchmarkRun:
         self.directory = Path(directory)
         self._summary = summary
         self._tables: RunTables | None = None
+        self._heads: RunTables | None = None
 
     @property
     def tables(self) -> RunTables:
@@ -54,10 +55,22 @@ class BenchmarkRun:
             self._tables = read_run(self.directory)
         return self._tables
 
+    def _summaries(self) -> RunTables:
+        """The tables as read for the summary alone: the step table's file is checked but
+        none of its columns is read (a run of a million steps is not loaded to show its
+        summary); the full tables once they were read."""
+        if self._tables is not None:
+            return self._tables
+        if self._heads is None:
+            from rrbench.run.runner import read_run
+
+            self._heads = read_run(self.directory, step_columns=())
+        return self._heads
+
     @property
     def summary(self) -> pd.DataFrame:
         """One row per scenario: its identity, status, reason and verdict metrics."""
-        return self._summary if self._summary is not None else self.tables.summary
+        return self._summary if self._summary is not None else self._summaries().summary
 
     @property
     def steps(self) -> pd.DataFrame:
@@ -67,12 +80,12 @@ class BenchmarkRun:
     @property
     def partial(self) -> bool:
         """Whether the run was interrupted before every scenario finished."""
-        return self._summary is None and self.tables.partial
+        return self._summary is None and self._summaries().partial
 
     @property
     def missing(self) -> list[str]:
         """The labels of the scenarios an interrupted run has not finished."""
-        return [] if self._summary is not None else list(self.tables.missing)
+        return [] if self._summary is not None else list(self._summaries().missing)
 
     def report(self, out: str | Path | None = None) -> Path:
         """Write the HTML report (default ``directory/report.html``); its path."""
@@ -123,8 +136,9 @@ def run(
 
 def load(run_dir: str | Path) -> BenchmarkRun:
     """The :class:`BenchmarkRun` of the run directory ``run_dir``, finished or interrupted,
-    its tables read now: a directory that is not a run, or a damaged file in it, raises
+    its summary read now (the step table's columns when first asked for): a directory
+    that is not a run, or a damaged file in it, raises
     :class:`~rrbench.errors.RunDirectoryError` naming it."""
     result = BenchmarkRun(run_dir)
-    result.tables  # noqa: B018 - read now, so that a bad directory fails here
+    result._summaries()  # read now, so that a bad directory fails here
     return result

@@ -111,3 +111,32 @@ def test_rrbench_run_stays_callable_once_its_package_is_imported():
     import rrbench.run.runner  # noqa: F401 - binds the package to rrbench.run
 
     assert callable(rrbench.run) and rrbench.run.runner.read_run is not None
+
+
+def test_load_reads_the_step_table_only_when_its_steps_are_asked_for(tmp_path):
+    """The summary of a run (``rrbench show``) reads none of the step table's columns: a
+    run of a million steps is not loaded whole to show its summary. Its file is still
+    checked at load, and its columns read, and checked, on the first ``steps``."""
+    import pandas as pd
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+    import tomllib
+
+    import rrbench
+    from rrbench.errors import RunDirectoryError
+
+    out = tmp_path / "r"
+    rrbench.run(tomllib.loads(TINY), out=out, progress=False)
+    steps = out / "steps.parquet"
+    meta = pq.read_schema(steps).metadata
+    # a step table whose columns the summary does not need, and the steps cannot be read from
+    frame = pd.DataFrame({"scenario": ["x"], "not_a_step": [1.0]})
+    table = pa.Table.from_pandas(frame, preserve_index=False).replace_schema_metadata(meta)
+    pq.write_table(table, steps)
+    result = rrbench.load(out)
+    assert len(result.summary) == 2 and not result.partial and result.missing == []
+    with pytest.raises(RunDirectoryError, match="no column 'step'"):
+        result.steps  # noqa: B018 - read now
+    steps.write_bytes(b"not parquet")
+    with pytest.raises(RunDirectoryError, match="not a readable Parquet file"):
+        rrbench.load(out)
