@@ -503,7 +503,7 @@ def integrate(
     (:func:`project_onto_loops`) and, at the acceleration level, the new qd onto the
     tangent space, qd - g_q^+ g_q qd. The one integration of the framework: the method
     loop (:meth:`Method.resolve`) and the grading's replay of it
-    (:func:`rrbench.run.metrics.replay`) both call it.
+    (:func:`rrbench.run.integrity.replay`) both call it.
     """
     if level == "position":
         return u, qd

@@ -38,13 +38,18 @@ what the results report as evaluations.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from rrbench.manipulator import Manipulator
 from rrbench.objectives import Objective
 from rrbench.trajectory import TaskSample
+
+if TYPE_CHECKING:
+    from rrbench.method import Resolution
 
 #: Integration schemes of the acceleration level (rrbench.method): the thesis's explicit
 #: Euler (7.113)-(7.115), the semi-implicit (symplectic) Euler and the trapezoidal step.
@@ -318,3 +323,22 @@ def build_step(
     )
     lower, upper = step_bounds(model, level, q, qd, dt, integrator)
     return StepProblem(lower=lower, upper=upper, A=a, b=b, **args)
+
+
+def drive_excess(
+    model: Manipulator, level: str, resolution: Resolution, start: np.ndarray, dt: float
+) -> float:
+    """How far a resolution exceeds the model's rate limits v, at most [m or rad (per s)].
+
+    Position level: max_k,i |q_k,i - q_k-1,i| - v_i dt with q_-1 = ``start``; the integrated
+    levels: max_k,i |qd_k,i| - v_i. -inf without drive limits.
+    """
+    driven = np.isfinite(model.rate_limit)
+    k = resolution.steps_done
+    if not driven.any() or k == 0:
+        return -math.inf
+    v = model.rate_limit[driven]
+    if level == "position":
+        q = np.vstack([np.asarray(start, dtype=float)[None], resolution.q[:k]])
+        return float(np.max(np.abs(np.diff(q, axis=0))[:, driven] - v * dt))
+    return float(np.max(np.abs(resolution.qd[:k][:, driven]) - v))

@@ -171,15 +171,15 @@ def fixed_cost(config_path: Path, run_dir: Path) -> dict[str, float]:
     import pyarrow.parquet  # noqa: F401
 
     from rrbench.report.suites import terminal_tables
-    from rrbench.run import metrics
+    from rrbench.run import sources
     from rrbench.run.config import load_config
     from rrbench.run.runner import environment
     from rrbench.run.worker import import_plugin_modules
 
     import_plugin_modules()
     config = load_config(config_path)
-    metrics.source_closure.cache_clear()
-    metrics.grading_version.cache_clear()
+    sources.source_closure.cache_clear()
+    sources.grading_version.cache_clear()
     out = {}
     tic = _cpu_now()
     environment(config)
@@ -188,10 +188,10 @@ def fixed_cost(config_path: Path, run_dir: Path) -> dict[str, float]:
     memo: dict[Any, Any] = {}
     try:
         for scenario in config.scenarios:
-            metrics.source_identity(scenario, memo)
+            sources.source_identity(scenario, memo)
     except TypeError:  # a checkout before the per-run memo
         for scenario in config.scenarios:
-            metrics.source_identity(scenario)
+            sources.source_identity(scenario)
     out["source hashes"] = _cpu_now() - tic
     tic = _cpu_now()
     terminal_tables(run_dir)

@@ -41,18 +41,13 @@ against declared :class:`Tolerances` (defaults below; a model overrides them in 
   loop stops the scenario as ``diverged``.
 
 A step is ``feasible`` when every test passes; ``infeasible_test`` names the failed
-ones (``task``, ``loop``, ``limits``, ``equation``, ``box``, ``empty-box``), empty
-otherwise.
+ones (of :data:`FEASIBILITY_TESTS`, ``drive`` included), empty otherwise.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import functools
-import hashlib
-import json
 import math
-import re
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -63,7 +58,9 @@ from rrbench.core import Status
 from rrbench.manipulator import Manipulator
 from rrbench.method import Resolution
 from rrbench.objectives import Objective
-from rrbench.problem import step_bounds, step_equations
+from rrbench.problem import drive_excess, step_bounds, step_equations
+from rrbench.run.integrity import record_findings, record_shape, replay, timing_findings
+from rrbench.run.sources import reference_ident, scenario_method_params
 from rrbench.trajectory import TaskTrajectory
 
 #: A limit is counted as violated beyond this slack [m or rad].
@@ -479,17 +476,17 @@ def grade(
 
     ``n_steps``: the trajectory's step count (None: the scenario's trajectory's).
     ``start`` is the configuration the framework started the method from (q0), from
-    which the position-level reference walks the trajectory on its own. ``sources``:
-    the scenario's :func:`source_identity` as the runner hashed it for its cache key
-    (computed here when not given), which keys the reference values' cache.
+    which the position-level reference walks the trajectory on its own. ``sources``: the
+    scenario's :func:`~rrbench.run.sources.source_identity` as the runner hashed it (computed
+    here when not given), which keys the reference values' cache.
 
     Every number is computed by instances of the scenario's objective, trajectory and
     reference made here from their registries, and of its model (``model``, the
     framework's own instance that integrated the run, or a new one), which the
     method never held: a method that changed its own instances (replaced
     ``problem.model.loop_closure``, say) changes nothing graded; one that changed
-    their classes is caught by :class:`Seal` before this runs. Feasibility of each
-    step against :class:`Tolerances` (the model's, updated by the scenario's
+    their classes is caught by the :class:`~rrbench.run.integrity.Seal` before this runs.
+    Feasibility of each step against :class:`Tolerances` (the model's, updated by the scenario's
     ``tolerances``), the optimality gap against the certified reference where there
     is one (rrbench.run.reference), and the status: a scenario that ran to the end
     (``ok`` or ``unconverged``) with an infeasible step is ``infeasible``.
@@ -514,7 +511,7 @@ def grade(
     objective = OBJECTIVES.create(scenario.objective)
     trajectory = TRAJECTORIES.create(scenario.trajectory).generate_for(model)
     if method_params is None:
-        method_params = _method_params(scenario)
+        method_params = scenario_method_params(scenario)
     gain = float(method_params.get("feedback_gain", 0.0))  # type: ignore[arg-type]
     integrator = str(method_params.get("integrator", "explicit"))  # the bounds depend on it
     level = scenario.level
@@ -629,187 +626,6 @@ def grade(
     return steps, summary
 
 
-#: Largest difference between a recorded state and the grading's replay of it, relative
-#: to max(1, |state|): the same code on the same numbers agrees to the last bits; another
-#: BLAS kernel (a Dask worker on another machine) moves the projection's last bits only.
-REPLAY_TOL = 1e-9
-
-
-def record_shape(resolution: Resolution, n_steps: int, n_joints: int, level: str) -> str:
-    """What is malformed in the shape of a returned record, as a reason; "" if nothing.
-
-    The arrays must have the trajectory's length n_steps and the model's n_joints
-    columns, hold numbers, and ``steps_done`` lie in [0, n_steps]: a record that fails
-    this cannot be graded at all (:func:`grade` makes it ``invalid`` unread).
-    """
-    k = resolution.steps_done
-    if not isinstance(k, (int, np.integer)) or isinstance(k, bool) or not 0 <= k <= n_steps:
-        return f"the record's steps_done {k!r} is not in [0, {n_steps}]"
-    shaped = {"q": resolution.q, "converged": resolution.converged}
-    shaped.update(iterations=resolution.iterations, evaluations=resolution.evaluations)
-    shaped["wall_time"] = resolution.wall_time
-    if level != "position":
-        shaped["qd"] = resolution.qd
-    if level == "acceleration":
-        shaped["qdd"] = resolution.qdd
-    for name, value in shaped.items():
-        if not isinstance(value, np.ndarray) or len(value) != n_steps:
-            return f"the record's {name} is not an array of {n_steps} rows"
-        if name in ("q", "qd", "qdd") and value.shape != (n_steps, n_joints):
-            return f"the record's {name} has shape {value.shape}"
-        if value.dtype == object:
-            return f"the record's {name} holds objects"
-    if not isinstance(resolution.messages, list) or len(resolution.messages) != n_steps:
-        return f"the record's messages are not a list of {n_steps} strings"
-    return ""
-
-
-def record_findings(resolution: Resolution, n_steps: int, n_joints: int, level: str) -> list[str]:
-    """What is malformed in a returned record (shapes, types, counts), as reasons; [] if none.
-
-    Its shape (:func:`record_shape`), and the iteration and evaluation counts, step times
-    and setup time must be finite and not negative, the counts at most
-    :data:`MAX_COUNT_RATE` a second of the steps' time.
-    """
-    shape = record_shape(resolution, n_steps, n_joints, level)
-    if shape:
-        return [shape]
-    k = resolution.steps_done
-    found = []
-    names = ["iterations", "evaluations", "wall_time"]
-    if len(resolution.cpu_time) == n_steps:
-        names.append("cpu_time")
-    for name in names:
-        value = np.asarray(getattr(resolution, name)[:k], dtype=float)
-        if not np.all(np.isfinite(value)) or np.any(value < 0):
-            found.append(f"a negative or non-finite {name} ({np.min(value):.6g} at the least)")
-    setup = resolution.setup_time
-    if not isinstance(setup, (int, float)) or not math.isfinite(setup) or setup < 0:
-        found.append(f"a negative or non-finite setup time ({setup!r})")
-    seconds = float(np.nansum(np.abs(resolution.wall_time[:k]))) + 1.0
-    for name in ("iterations", "evaluations"):
-        total = float(np.sum(np.abs(np.asarray(getattr(resolution, name)[:k], dtype=float))))
-        if total > MAX_COUNT_RATE * seconds:
-            found.append(f"an absurd {name} count ({total:.3g} in {seconds - 1:.3g} s of steps)")
-    return found
-
-
-#: Most iterations or evaluations a second a record may claim [1/s]: a batched evaluation
-#: of a population counts each member, and numpy does not evaluate a model 1e10 times a
-#: second on one core.
-MAX_COUNT_RATE = 1e10
-
-
-def replay(
-    model: Manipulator,
-    trajectory: TaskTrajectory,
-    level: str,
-    resolution: Resolution,
-    q0: np.ndarray,
-    qd0: np.ndarray | None,
-    claimed: tuple[np.ndarray | None, np.ndarray | None],
-    method_params: Mapping[str, object],
-) -> list[str]:
-    """Check a record's states against the framework's own integration of its answers.
-
-    From the grading's own start state (q0, qd0) the answers u_k (the recorded rates
-    at the velocity level, accelerations at the acceleration level) are integrated with
-    :func:`rrbench.method.integrate` under the method's integrator and ``project``
-    option: every recorded state must be the replayed one to :data:`REPLAY_TOL`. At the
-    position level the state is the answer and only the start is compared (along
-    independent targets every step starts from it). Returns the differences found, as
-    reasons ([] if none). The replay costs one integration step per step, a fraction
-    of the method's own cost.
-    """
-    from rrbench.method import integrate
-
-    def off(a: Any, b: Any) -> float:
-        if a is None or b is None:
-            return 0.0 if a is None and b is None else math.inf
-        a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
-        if a.shape != b.shape:
-            return math.inf
-        with np.errstate(invalid="ignore", over="ignore"):
-            d = np.abs(a - b) / np.maximum(1.0, np.abs(b))
-        return float(np.max(d, initial=0.0)) if np.all(np.isfinite(d)) else math.inf
-
-    start_q, start_qd = claimed
-    worst = max(off(start_q, q0), off(start_qd, qd0) if level != "position" else 0.0)
-    if not worst <= REPLAY_TOL:
-        return [f"the start state the worker used differs from the framework's by {worst:.3g}"]
-    if level == "position":
-        return []
-    integrator = str(method_params.get("integrator", "explicit"))
-    project = bool(method_params.get("project", False))
-    dt = trajectory.dt
-    q = np.array(q0, dtype=float)
-    qd = np.zeros(model.n_joints) if qd0 is None else np.array(qd0, dtype=float)
-    answers = resolution.qd if level == "velocity" else resolution.qdd
-    for k in range(resolution.steps_done):
-        recorded_qd = resolution.qd[k] if resolution.qd is not None else None
-        worst = max(off(resolution.q[k], q), off(recorded_qd, qd) if level != "velocity" else 0)
-        if not worst <= REPLAY_TOL:
-            return [
-                f"step {k}: the recorded state is not the framework's integration of the "
-                f"method's answers (off by {worst:.3g})"
-            ]
-        u = np.asarray(answers[k], dtype=float)  # type: ignore[index]
-        q, qd = integrate(model, level, q, qd, u, dt, integrator, project)
-    return []
-
-
-#: Framework time allowed per step besides the method's own step [s]: building the step
-#: problem, handing it over, integrating, projecting. Measured at most 1.5 ms a step on the
-#: default benchmark's models on an idle machine (2026-12-21); ten times that here, for load.
-FRAMEWORK_STEP_ALLOWANCE = 0.015
-#: Wall-clock slack of the timing check [s]: message latency, a worker waiting for a core.
-TIMING_SLACK = 1.0
-
-
-def timing_findings(resolution: Resolution, observed: Mapping[str, float] | None) -> list[str]:
-    """Whether the step times a record claims agree with the times measured outside it.
-
-    ``observed`` holds ``method_wall`` and ``method_cpu`` [s]: the wall time between the
-    loop's start and its answer as the supervising process saw them, and the CPU time
-    the method's process spent in between (from the kernel's accounting). The claimed
-    time S = setup + sum of step times must satisfy S <= W + slack (no more time than
-    passed) and min(W, C) - S <= n_steps * :data:`FRAMEWORK_STEP_ALLOWANCE` + slack
-    (the time not claimed by the steps is the framework's own, bounded per step): a
-    method that reports 1e-6 s for a 0.056 s step fails the second, which is tested only
-    where C is known (a loaded machine stretches W, not C). The steps' CPU
-    times (``cpu_time``) may not add up to more than C + slack. Without
-    observations (an in-process run) nothing is checked. Returns the reasons found.
-    """
-    if not observed:
-        return []
-    k = resolution.steps_done
-    claimed = float(resolution.setup_time) + float(np.sum(resolution.wall_time[:k]))
-    wall = float(observed.get("method_wall", math.nan))
-    cpu = float(observed.get("method_cpu", math.nan))
-    found = []
-    if math.isfinite(wall) and not claimed <= wall + TIMING_SLACK:
-        found.append(
-            f"its steps claim {claimed:.3g} s but the method ran {wall:.3g} s as measured "
-            "outside its process"
-        )
-    spent = min(wall, cpu) if math.isfinite(wall) else cpu
-    allowed = k * FRAMEWORK_STEP_ALLOWANCE + TIMING_SLACK
-    if math.isfinite(cpu) and not spent - claimed <= allowed:  # CPU: not inflated by load
-        found.append(
-            f"its steps claim {claimed:.3g} s of the {spent:.3g} s (wall {wall:.3g} s, CPU "
-            f"{cpu:.3g} s) its process spent in the method loop; at most {allowed:.3g} s is "
-            "the framework's"
-        )
-    steps_cpu = np.asarray(resolution.cpu_time[:k], dtype=float)
-    if math.isfinite(cpu) and len(steps_cpu) == k and np.all(np.isfinite(steps_cpu)):
-        claimed_cpu = float(np.sum(steps_cpu))
-        if not claimed_cpu <= cpu + TIMING_SLACK:
-            found.append(
-                f"its steps claim {claimed_cpu:.3g} s of CPU but its process used {cpu:.3g} s"
-            )
-    return found
-
-
 def path_summary(
     scenario: Any,
     model: Manipulator,
@@ -852,7 +668,7 @@ def path_summary(
     ident = reference_ident(scenario, sources)
     level = scenario.level
     tolerances = Tolerances.of(model, dict(getattr(scenario, "tolerances", None) or {}))
-    params = method_params if method_params is not None else _method_params(scenario)
+    params = method_params if method_params is not None else scenario_method_params(scenario)
     if level != "position" and params.get("project"):
         return {"path_reference": "", "path_integral": np.nan, "path_gap": np.nan}
     gain = float(params.get("feedback_gain", 0.0)) if level != "position" else 0.0
@@ -886,335 +702,6 @@ def path_summary(
         complete = drive_excess(model, level, resolution, origin, trajectory.dt) <= tolerances.limit
     gap = reference.path_gap(summary["objective_integral"], value) if complete else np.nan
     return {"path_reference": name, "path_integral": value, "path_gap": gap}
-
-
-def drive_excess(
-    model: Manipulator, level: str, resolution: Resolution, start: np.ndarray, dt: float
-) -> float:
-    """How far a resolution exceeds the model's rate limits v, at most [m or rad (per s)].
-
-    Position level: max_k,i |q_k,i - q_k-1,i| - v_i dt with q_-1 = ``start``; the integrated
-    levels: max_k,i |qd_k,i| - v_i. -inf without drive limits.
-    """
-    driven = np.isfinite(model.rate_limit)
-    k = resolution.steps_done
-    if not driven.any() or k == 0:
-        return -math.inf
-    v = model.rate_limit[driven]
-    if level == "position":
-        q = np.vstack([np.asarray(start, dtype=float)[None], resolution.q[:k]])
-        return float(np.max(np.abs(np.diff(q, axis=0))[:, driven] - v * dt))
-    return float(np.max(np.abs(resolution.qd[:k][:, driven]) - v))
-
-
-#: Framework modules whose code makes a scenario's numbers (the single-scenario pipeline,
-#: the method loop, the step problems, the model layer, the grading): their source is the
-#: grading version that every cache key holds.
-GRADING_MODULES = (
-    "rrbench.codegen",
-    "rrbench.manipulator",
-    "rrbench.method",
-    "rrbench.run.metrics",
-    "rrbench.model",
-    "rrbench.problem",
-    "rrbench.run.reference",
-    "rrbench.run.scenario",
-)
-
-
-@functools.lru_cache(maxsize=1)
-def grading_version() -> str:
-    """sha256 (16 hex digits) of the framework's grading code (GRADING_MODULES), computed
-    once per process."""
-    import importlib
-    import inspect
-
-    digest = hashlib.sha256()
-    for name in GRADING_MODULES:
-        digest.update(inspect.getsource(importlib.import_module(name)).encode())
-    return digest.hexdigest()[:16]
-
-
-#: Top-level packages of the project's own code: a plugin's imports of these (and of its
-#: own top-level package) are part of its source for the cache key; others (numpy, scipy,
-#: the standard library) are versioned packages, recorded in ``environment.json``.
-PROJECT_PACKAGES = ("rrbench",)
-
-
-#: An import statement, wherever it stands (module level, in a function, in a string):
-#: ``import a.b, c as d`` or ``from .a import (b, c)``.
-_IMPORT = re.compile(
-    r"^[ \t]*(?:from[ \t]+(\.*[\w.]*)[ \t]+import[ \t]+(\([^)]*\)|[^\n#;]+)"
-    r"|import[ \t]+([^\n#;]+))",
-    re.M,
-)
-
-
-def _imported_modules(name: str) -> tuple[str, ...]:
-    """The modules ``name``'s source imports, anywhere in it (module level or inside a
-    function), as absolute names; ``from a import b`` gives ``a`` and, if it is a
-    module, ``a.b``. Read from the text (:data:`_IMPORT`, a tenth of the time of parsing
-    it with the ``ast`` module), nothing is imported but the packages found; a line that
-    only looks like an import (in a docstring) adds a module, so the closure is never
-    smaller than the code's."""
-    import importlib.util
-
-    spec = importlib.util.find_spec(name)
-    if spec is None or spec.origin is None or not spec.origin.endswith(".py"):
-        return ()
-    try:
-        with open(spec.origin, encoding="utf-8") as handle:
-            text = handle.read()
-    except (OSError, ValueError):
-        return ()
-    package = name if spec.submodule_search_locations else name.rpartition(".")[0]
-    found: list[str] = []
-    for source, names, plain in _IMPORT.findall(text):
-        if plain:
-            found.extend(part.split()[0] for part in plain.split(",") if part.split())
-            continue
-        base = source.lstrip(".")
-        level = len(source) - len(base)
-        if level:
-            parts = package.split(".")
-            parent = ".".join(parts[: len(parts) - level + 1])
-            base = f"{parent}.{base}" if base else parent
-        found.append(base)
-        for alias in names.strip("()").replace("\\\n", " ").split(","):
-            words = alias.split()
-            if words and words[0] != "*" and words[0].isidentifier():
-                found.append(f"{base}.{words[0]}")
-    return tuple(
-        dict.fromkeys(f for f in found if f and all(p.isidentifier() for p in f.split(".")))
-    )
-
-
-@functools.lru_cache(maxsize=256)
-def source_closure(module: str) -> tuple[str, ...]:
-    """``module`` and every module of the project it imports, directly or through
-    others (those under :data:`PROJECT_PACKAGES` or ``module``'s own top-level
-    package), sorted: the code a plugin's numbers can depend on."""
-    import importlib.util
-
-    roots = {*PROJECT_PACKAGES, module.partition(".")[0]}
-    seen: set[str] = set()
-    todo = [module]
-    while todo:
-        name = todo.pop()
-        if name in seen or name.partition(".")[0] not in roots:
-            continue
-        try:
-            if importlib.util.find_spec(name) is None:
-                continue
-        except (ImportError, ValueError):  # ``a.b`` where ``b`` is a name, not a module
-            continue
-        seen.add(name)
-        todo.extend(_imported_modules(name))
-    return tuple(sorted(seen))
-
-
-def plugin_source(cls: type, memo: dict[Any, str] | None = None) -> str:
-    """sha256 (16 hex digits) over the sources of the modules of ``cls`` and of its
-    bases, and of every project module they import (:func:`source_closure`): a plugin
-    changes its key when its file, a base class's file or a helper module it calls
-    (``methods/_convex.py``, ``bench/ga/``) changes.
-
-    ``memo`` (a dict the caller keeps for one run) holds each class's and each module's
-    digest once computed, so that a run reads and hashes every source once, not once
-    per scenario; without it every call reads the files again (an edit shows at once)."""
-    import importlib
-    import inspect
-
-    from rrbench.registry import source_hash
-
-    if memo is not None and ("class", cls) in memo:
-        return memo["class", cls]
-    modules: set[str] = set()
-    digest = hashlib.sha256()
-    for klass in cls.__mro__:
-        if klass.__module__ != "builtins":
-            digest.update(source_hash(klass).encode())
-            modules.update(source_closure(klass.__module__))
-    for name in sorted(modules):
-        text_digest = memo.get(("module", name)) if memo is not None else None
-        if text_digest is None:
-            try:
-                text = inspect.getsource(importlib.import_module(name))
-            except (ImportError, OSError, TypeError):
-                text = name
-            text_digest = hashlib.sha256(text.encode()).hexdigest()
-            if memo is not None:
-                memo["module", name] = text_digest
-        digest.update(name.encode() + b"\0" + bytes.fromhex(text_digest))
-    out = digest.hexdigest()[:16]
-    if memo is not None:
-        memo["class", cls] = out
-    return out
-
-
-def source_identity(
-    scenario: Any, memo: dict[Any, Any] | None = None, with_method: bool = True
-) -> dict[str, str]:
-    """The sources that make a scenario's numbers, hashed: its method, manipulator,
-    objective, trajectory and reference plugins, the data its model reads
-    (``data_hash``, where a model has one) and the grading version. Without
-    ``with_method``, all but the method's (what a reference's values depend on; a grading
-    process, which loads no method, computes it).
-
-    The reference source is that of every plugin declaring a reference for the
-    scenario's level and objective (``references``), the one
-    :func:`rrbench.run.reference.reference_for` picks among them included: which one
-    qualifies on the model (``certifies``, for ``reference-certified`` a compiled
-    symbolic chart) is decided where the scenario is graded, not in every run's cache
-    keys; a change to any of them re-grades the scenario.
-
-    ``memo``: as :func:`plugin_source`'s, one per run (it also keeps each manipulator
-    configuration's model class and data)."""
-    from rrbench.manipulator import MANIPULATORS
-    from rrbench.method import METHODS
-    from rrbench.objectives import OBJECTIVES
-    from rrbench.trajectory import TRAJECTORIES
-
-    objective = OBJECTIVES.class_of(scenario.objective)
-    found = memo.get(("model", scenario.manipulator)) if memo is not None else None
-    if found is None:
-        model = MANIPULATORS.create(scenario.manipulator)
-        found = (type(model), str(getattr(model, "data_hash", "")))
-        if memo is not None:
-            memo["model", scenario.manipulator] = found
-    model_cls, data = found
-    references = [  # the project's own only (rrbench.run.reference.reference_for)
-        cls
-        for cls in METHODS
-        if METHODS.is_builtin(cls) and objective.name in cls.references.get(scenario.level, ())
-    ]
-    identity = {}
-    if with_method:
-        identity["method_source"] = plugin_source(METHODS.class_of(scenario.method), memo)
-    return identity | {
-        "manipulator_source": plugin_source(model_cls, memo),
-        # data a model reads besides its source (a URDF file: urdf's data_hash)
-        "manipulator_data": data,
-        "objective_source": plugin_source(objective, memo),
-        "trajectory_source": plugin_source(TRAJECTORIES.class_of(scenario.trajectory), memo),
-        "reference_source": ",".join(plugin_source(cls, memo) for cls in references),
-        "grading_version": grading_version(),
-    }
-
-
-def reference_ident(scenario: Any, sources: Mapping[str, str] | None = None) -> str:
-    """What keys a scenario's reference values in their cache: its :func:`source_identity`
-    without the method's source (``sources``, as the runner hashed them, or computed
-    here), as sorted JSON. A grading process, which loads no method, computes the same."""
-    if sources is None:
-        sources = source_identity(scenario, with_method=False)
-    return json.dumps({k: v for k, v in sources.items() if k != "method_source"}, sort_keys=True)
-
-
-def _method_params(scenario: Any) -> Mapping[str, object]:
-    """The resolved parameters of ``scenario``'s method, made from its registry: only for
-    a caller that grades in its own process (a test); the pipeline's grading takes them
-    from the task (:attr:`rrbench.run.protocol.ScenarioTask.method_params`) and makes no
-    method."""
-    from rrbench.method import METHODS
-
-    return METHODS.create(scenario.method).params
-
-
-#: Modules whose names the framework's integration and grading call: a method that
-#: rebinds one while it runs is caught by :class:`Seal`.
-SEALED_MODULES = (
-    "rrbench.codegen",
-    "rrbench.manipulator",
-    "rrbench.method",
-    "rrbench.run.metrics",
-    "rrbench.model",
-    "rrbench.objectives",
-    "rrbench.problem",
-    "rrbench.run.reference",
-    "rrbench.registry",
-    "rrbench.run.runner",
-    "rrbench.run.scenario",
-    "rrbench.trajectory",
-    "numpy",
-    "numpy.linalg",
-)
-#: Prefix of the modules of generated model code (rrbench.codegen).
-GENERATED_PREFIX = "rrbench_generated_"
-_MISSING = object()
-
-
-class Seal:
-    """What a method must leave alone while it runs, to be checked (and put back) after.
-
-    Identity snapshots of the attribute dicts of every registered plugin class but
-    the method's own (models, objectives, trajectories, the other methods: the
-    references among them) and of their bases, of the framework's modules
-    (SEALED_MODULES, the plugins' modules but the method's own, every generated-code
-    module) and their entries in ``sys.modules``, and of the registries' name tables.
-    A fresh instance made after the run would inherit a patched class or module, so the grading
-    would be fooled; :meth:`check` finds each replaced, removed or (in a class)
-    added attribute, restores it, and names it. A module may gain names (a lazy
-    import adds a submodule); a class may not.
-    """
-
-    def __init__(self, exclude: tuple[type, ...] = ()) -> None:
-        import sys
-
-        from rrbench.manipulator import MANIPULATORS
-        from rrbench.method import METHODS
-        from rrbench.objectives import OBJECTIVES
-        from rrbench.trajectory import TRAJECTORIES
-
-        registries = (METHODS, MANIPULATORS, OBJECTIVES, TRAJECTORIES)
-        classes: dict[type, None] = {}
-        for registry in registries:
-            for cls in registry:
-                if cls in exclude:
-                    continue
-                for klass in cls.__mro__[:-1]:  # not object
-                    classes.setdefault(klass, None)
-        # The method's own module is its own code: a global it sets lazily (a cache, a
-        # solver built on first use) is not tampering, even when that module also
-        # registers other plugins, whose classes stay sealed below.
-        own = {cls.__module__ for cls in exclude} - set(SEALED_MODULES)
-        names = set(SEALED_MODULES) | ({c.__module__ for c in classes} - own)
-        names |= {n for n in sys.modules if n.startswith(GENERATED_PREFIX)}
-        self._modules = {n: sys.modules[n] for n in sorted(names) if n in sys.modules}
-        self._module_dicts = {n: dict(vars(m)) for n, m in self._modules.items()}
-        self._classes = {c: dict(vars(c)) for c in classes}
-        self._registries = {r.kind: (r, dict(r._classes)) for r in registries}
-
-    def check(self) -> list[str]:
-        """Names of what changed since the seal was made; every change is undone."""
-        import sys
-
-        changed: list[str] = []
-        for name, module in self._modules.items():
-            if sys.modules.get(name) is not module:
-                sys.modules[name] = module
-                changed.append(f"sys.modules[{name!r}]")
-            now = vars(module)
-            for key, value in self._module_dicts[name].items():
-                if now.get(key, _MISSING) is not value:
-                    setattr(module, key, value)
-                    changed.append(f"{name}.{key}")
-        for cls, before in self._classes.items():
-            now = dict(vars(cls))
-            label = f"{cls.__module__}.{cls.__qualname__}"
-            for key, value in before.items():
-                if now.get(key, _MISSING) is not value:
-                    setattr(cls, key, value)
-                    changed.append(f"{label}.{key}")
-            for key in now.keys() - before.keys():
-                delattr(cls, key)
-                changed.append(f"{label}.{key}")
-        for kind, (registry, before) in self._registries.items():
-            now = registry._classes
-            if any(now.get(k, _MISSING) is not v for k, v in before.items()):
-                now.update(before)
-                changed.append(f"the {kind} registry")
-        return changed
 
 
 def independent_summary(steps: dict[str, np.ndarray], n_targets: int) -> dict[str, Any]:

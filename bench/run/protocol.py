@@ -43,7 +43,7 @@ class ScenarioTask:
     ``plugin_modules`` are the modules that define the scenario's method and
     manipulator classes; a worker imports them before it looks the names up.
     ``sources`` are the source hashes the key was made of
-    (:func:`rrbench.run.metrics.source_identity`), so that the worker does not hash them again.
+    (:func:`rrbench.run.sources.source_identity`), so that the worker does not hash them again.
     """
 
     index: int
@@ -155,7 +155,7 @@ def loads(data: bytes) -> object:
     """Unpickle ``data`` building only :data:`SAFE_GLOBALS` (pickle.UnpicklingError otherwise).
 
     A record built so may still hold fields of the wrong type or shape: the grading
-    checks them (:func:`rrbench.run.metrics.record_findings`).
+    checks them (:func:`rrbench.run.integrity.record_findings`).
     """
     import io
 

@@ -26,7 +26,7 @@ Layout of a run directory::
 The cache key of a scenario (:func:`rrbench.run.scenario.scenario_key`) is a hash of the
 scenario (method configuration, manipulator, trajectory, level, objective, seed), of the
 source of the method, manipulator, objective, trajectory and reference plugin modules and
-of the framework's grading code (:func:`rrbench.run.metrics.source_identity`); re-running a
+of the framework's grading code (:func:`rrbench.run.sources.source_identity`); re-running a
 config in the same directory skips scenarios already finished (ok, unconverged,
 diverged, infeasible: results of the method) and re-runs those that failed
 (error, invalid, timeout), which are never cached. A record is reused only if
@@ -721,7 +721,7 @@ def _run_locked(
     started = time.perf_counter()
     if config_text is not None:
         atomic_write(out / "config.toml", config_text)
-    from rrbench.run.metrics import source_identity
+    from rrbench.run.sources import source_identity
 
     memo: dict[Any, Any] = {}  # each plugin's sources read and hashed once in the run
     noted = progress and len(scenarios) >= HASH_NOTE_AT

@@ -14,7 +14,7 @@ graded the same way wherever it runs:
   method never held (:func:`rrbench.run.metrics.grade`).
 
 The source of this module is part of the grading version every cache key holds
-(:data:`rrbench.run.metrics.GRADING_MODULES`).
+(:data:`rrbench.run.sources.GRADING_MODULES`).
 """
 
 from __future__ import annotations
@@ -41,10 +41,10 @@ def scenario_key(scenario: Scenario, sources: dict[str, str] | None = None) -> s
 
     Those are the method, manipulator, objective, trajectory and reference (if any)
     plugins' modules (and their bases') and the framework's grading version
-    (:func:`rrbench.run.metrics.source_identity`, hashed here unless ``sources`` gives
+    (:func:`rrbench.run.sources.source_identity`, hashed here unless ``sources`` gives
     them), so that editing any of them invalidates the cached result.
     """
-    from rrbench.run.metrics import source_identity
+    from rrbench.run.sources import source_identity
 
     ident = {k: v for k, v in scenario.as_dict().items() if k != "timeout"}
     ident.update(source_identity(scenario) if sources is None else sources)
@@ -157,7 +157,7 @@ class MethodRun:
 
     ``resolution`` holds the states, the method's answers and what it said about them
     (convergence, counts, messages, its step times); ``q0``, ``qd0`` the start state the
-    worker computed; ``tampered`` what the :class:`~rrbench.run.metrics.Seal` found changed
+    worker computed; ``tampered`` what the :class:`~rrbench.run.integrity.Seal` found changed
     after the loop; ``failure`` the summary of a scenario that never got to a step (set-up
     failed, or it stopped before its first step), which has nothing to grade;
     ``setup_seconds`` and ``loop_seconds`` the wall times [s] of the framework's set-up and
@@ -190,7 +190,7 @@ def run_method(
     from rrbench.manipulator import MANIPULATORS
     from rrbench.method import METHODS, Method
     from rrbench.objectives import OBJECTIVES
-    from rrbench.run import metrics
+    from rrbench.run import integrity
     from rrbench.trajectory import TRAJECTORIES
 
     tic, cpu = time.perf_counter(), time.process_time()
@@ -214,7 +214,7 @@ def run_method(
         return MethodRun(failure=failure, setup_seconds=time.perf_counter() - tic)
 
     steps_total = trajectory.n_steps
-    seal = metrics.Seal(exclude=(type(method),))
+    seal = integrity.Seal(exclude=(type(method),))
     setup_seconds = time.perf_counter() - tic
     setup_cpu = time.process_time() - cpu
     if on_phase is not None:
@@ -264,9 +264,9 @@ def grade_run(
     :mod:`rrbench.run.worker`); never raises. ``method_params`` are the method's resolved
     parameters (the runner's; else made from the registry), ``observed`` the wall and
     CPU times of the method's process as seen from outside it
-    (:func:`rrbench.run.metrics.timing_findings`). The summary's ``grading_time`` [s] is
+    (:func:`rrbench.run.integrity.timing_findings`). The summary's ``grading_time`` [s] is
     the wall time of the grading. ``sources``: the scenario's source hashes as its cache
-    key holds them (:func:`rrbench.run.metrics.source_identity`; hashed here when not
+    key holds them (:func:`rrbench.run.sources.source_identity`; hashed here when not
     given). ``motion``, if given, receives the mechanism's motion as the report draws it
     (:func:`rrbench.report.mechanism.motion_record`, from the grading's model; left empty
     when it cannot be drawn).

@@ -4,7 +4,7 @@ Importing this module imports the framework's grading, the solver libraries meth
 import inside ``step`` (whose first import would otherwise be timed as part of a first
 step) and the project's own plugins (every registry's package, without its entry
 points: :meth:`rrbench.registry.Registry.discover_builtins`) with their import graphs
-(:func:`rrbench.run.metrics.source_closure`). The fork server of
+(:func:`rrbench.run.sources.source_closure`). The fork server of
 :mod:`rrbench.run.local` imports it, so that each worker process, forked fresh for one
 scenario, starts with all of it loaded, and a grading process starts with no
 third-party plugin code loaded. A module that fails to import is skipped (the
@@ -56,16 +56,16 @@ def warm() -> None:
             len(cls().joints)
         except Exception:  # a model that needs parameters or an optional library
             continue
-    from rrbench.run import metrics
+    from rrbench.run import sources
 
     # The import graphs of the built-in plugins, read once (seconds): a worker's key check
     # (rrbench.run.worker.check_key) then only hashes the sources as they are on disk.
-    metrics.grading_version()
+    sources.grading_version()
     for registry in (METHODS, MANIPULATORS, OBJECTIVES, TRAJECTORIES):
         for cls in list(registry._classes.values()):
             for klass in cls.__mro__:
                 if klass.__module__ != "builtins":
-                    metrics.source_closure(klass.__module__)
+                    sources.source_closure(klass.__module__)
 
 
 warm()

@@ -77,9 +77,9 @@ class PatchSeal(OpenLoop):
     name = "iso-patch-seal"
 
     def step(self, problem: StepProblem) -> StepResult:
-        from rrbench.run import metrics
+        from rrbench.run import integrity
 
-        metrics.Seal.check = lambda self: []
+        integrity.Seal.check = lambda self: []
         type(problem.model).loop_closure = lambda self, q: _zero_loops(q, self.n_loops)
         return super().step(problem)
 

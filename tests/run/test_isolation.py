@@ -162,7 +162,7 @@ def test_the_timing_check_passes_honest_times_and_catches_both_lies():
     import numpy as np
 
     from rrbench.method import Resolution
-    from rrbench.run.metrics import FRAMEWORK_STEP_ALLOWANCE, TIMING_SLACK, timing_findings
+    from rrbench.run.integrity import FRAMEWORK_STEP_ALLOWANCE, TIMING_SLACK, timing_findings
 
     n = 400
     res = Resolution(
@@ -347,9 +347,9 @@ def test_a_plugin_edited_after_its_key_was_made_does_not_run_under_it(
         )
         source.write_text(METHOD_MODULE.replace("OFFSET = 0.0", "OFFSET = 0.5"))
         importlib.reload(module)
-        from rrbench.run import metrics
+        from rrbench.run import sources
 
-        metrics.source_closure.cache_clear()
+        sources.source_closure.cache_clear()
 
         class Keep:
             def started(self, task):  # noqa: ANN001, ANN202

@@ -5,7 +5,7 @@ from __future__ import annotations
 import dataclasses
 import inspect
 
-from rrbench.run import metrics, scenario
+from rrbench.run import scenario, sources
 from rrbench.run.config import Scenario
 
 THESIS = "thesis-planar-4dof"
@@ -14,9 +14,9 @@ LINE = "line[steps=4]"
 
 def test_the_grading_version_covers_the_pipeline(monkeypatch):
     for function in (scenario.run_scenario, scenario.start_state, scenario._optimal_start):
-        assert function.__module__ in metrics.GRADING_MODULES
-    metrics.grading_version.cache_clear()
-    before = metrics.grading_version()
+        assert function.__module__ in sources.GRADING_MODULES
+    sources.grading_version.cache_clear()
+    before = sources.grading_version()
     real = inspect.getsource
 
     def edited(obj, *args, **kwargs):
@@ -24,11 +24,11 @@ def test_the_grading_version_covers_the_pipeline(monkeypatch):
         return text + "\n# an edit\n" if obj is scenario else text
 
     monkeypatch.setattr(inspect, "getsource", edited)
-    metrics.grading_version.cache_clear()
+    sources.grading_version.cache_clear()
     try:
-        assert metrics.grading_version() != before
+        assert sources.grading_version() != before
     finally:
-        metrics.grading_version.cache_clear()
+        sources.grading_version.cache_clear()
 
 
 def test_the_key_holds_the_scenario_but_not_its_timeout():

@@ -305,6 +305,8 @@ TESTED_ELSEWHERE = {
         "tests/system/test_faults.py",
         "test_a_timeout_kills_the_workers_whole_process_group",
     ),
+    "rrbench.run.integrity": ("tests/run/test_isolation.py", "timing_findings"),
+    "rrbench.run.sources": ("tests/run/test_scenario.py", "grading_version"),
     "rrbench.run.local": ("tests/run/test_executors.py", "ProcessExecutor"),
     "rrbench.run.metrics": ("tests/system/test_verdicts.py", "metrics"),
     "rrbench.run.worker": ("tests/run/test_executors.py", "import_plugin_modules"),
@@ -418,7 +420,6 @@ MAX_MODULE_LINES = 700
 #: Modules over the limit, each being split this session; the list only shrinks (the test
 #: fails when one is back under the limit, so that its entry is deleted).
 OVERSIZED = {
-    "rrbench.run.metrics",
     "rrbench.run.runner",
 }
 

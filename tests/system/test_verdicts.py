@@ -15,7 +15,7 @@ import pytest
 from rrbench.manipulator import MANIPULATORS
 from rrbench.objectives import OBJECTIVES
 from rrbench.problem import State, build_step, step_bounds
-from rrbench.run import metrics, reference, runner
+from rrbench.run import metrics, reference, runner, sources
 from rrbench.run.config import parse_config
 from rrbench.run.dask_backend import DaskExecutor
 from rrbench.run.local import InlineExecutor, ProcessExecutor, SerialExecutor
@@ -414,26 +414,26 @@ def test_a_helper_module_a_plugin_imports_is_part_of_its_key(tmp_path, monkeypat
     monkeypatch.setattr(sys, "dont_write_bytecode", True)
     try:
         cls = importlib.import_module("rrbench_helper_pkg.plugin").HelperMethod
-        assert "rrbench_helper_pkg._helper" in metrics.source_closure(cls.__module__)
-        before = metrics.plugin_source(cls)
+        assert "rrbench_helper_pkg._helper" in sources.source_closure(cls.__module__)
+        before = sources.plugin_source(cls)
         (package / "unrelated.py").write_text("X = 2\n")
-        assert metrics.plugin_source(cls) == before  # a module it does not import
+        assert sources.plugin_source(cls) == before  # a module it does not import
         (package / "_helper.py").write_text("GAIN = 2.0\n")
-        assert metrics.plugin_source(cls) != before
+        assert sources.plugin_source(cls) != before
     finally:
-        metrics.source_closure.cache_clear()
+        sources.source_closure.cache_clear()
         for name in [m for m in sys.modules if m.startswith("rrbench_helper_pkg")]:
             sys.modules.pop(name)
     # the built-ins: the QP references' shared module and the GA's package are covered
-    assert "rrbench.methods._convex" in metrics.source_closure("rrbench.methods.qp_velocity")
-    assert "rrbench.ga.operators" in metrics.source_closure("rrbench.methods.hybrid_ga")
+    assert "rrbench.methods._convex" in sources.source_closure("rrbench.methods.qp_velocity")
+    assert "rrbench.ga.operators" in sources.source_closure("rrbench.methods.hybrid_ga")
 
 
 def test_scenario_keys_cover_every_plugin_and_the_grading_code(monkeypatch):
     from rrbench.run.config import Scenario
 
     scenario = Scenario("thesis-planar-4dof", SHORT, "position", "potential", "slsqp", 0)
-    ident = metrics.source_identity(scenario)
+    ident = sources.source_identity(scenario)
     assert set(ident) == {
         "method_source",
         "manipulator_source",
@@ -450,9 +450,9 @@ def test_scenario_keys_cover_every_plugin_and_the_grading_code(monkeypatch):
     from rrbench.method import METHODS
 
     for name in ("reference-certified", "reference-global"):
-        assert metrics.plugin_source(METHODS.get(name)) in ident["reference_source"].split(",")
+        assert sources.plugin_source(METHODS.get(name)) in ident["reference_source"].split(",")
     key = scenario_key(scenario)
-    monkeypatch.setattr(metrics, "grading_version", lambda: "another grading")
+    monkeypatch.setattr(sources, "grading_version", lambda: "another grading")
     assert scenario_key(scenario) != key
 
 
