@@ -592,21 +592,9 @@ def grade(
     )
     summary["below_reference_steps"] = int(np.sum(verdict["below_reference"]))
     summary.update(reference.gap_summary(gap, verdict["graded"]) if ref_name else {})
-    summary.update(
-        path_summary(
-            scenario,
-            model,
-            trajectory,
-            objective,
-            summary,
-            reference_cache,
-            start,
-            resolution,
-            method_params,
-            sources,
-            per_step=(ref_values, ref_name) if ref_name else None,
-        )
-    )
+    rest = (reference_cache, start, resolution, method_params, sources)
+    per_step = (ref_values, ref_name) if ref_name else None
+    summary.update(path_summary(scenario, model, trajectory, objective, summary, *rest, per_step))
     if summary["status"] in (Status.OK, Status.UNCONVERGED) and summary["infeasible_steps"]:
         reason = (
             f"{summary['infeasible_steps']} of {done} steps infeasible "
@@ -643,19 +631,15 @@ def path_summary(
     ``objective_integral`` and I_path the whole-path reference's from the same start
     (rrbench.run.reference.path_reference_integral); ``path_reference`` names it.
 
-    ``per_step``: the per-step reference's values at every step and its name, as grading
-    has just computed them. At the position level of a model without drive limits the
-    whole-path problem separates, its optimum is the trapezoidal sum of the per-step optima
-    (what ``path-global`` computes there, to its grid's resolution), so I_path is that
-    sum, at no cost, and ``path_reference`` says so; the whole-path reference runs only
-    where the steps couple (drive limits, the integrated levels) or a value is missing.
+    ``per_step``: the per-step reference's values and name, as grading computed them;
+    without drive limits (position level) I_path is their trapezoidal sum, at no cost.
 
     Only a scenario that ran to the end with every step feasible, and within the model's
     drive limits (:func:`drive_excess` of ``resolution`` <= the limit tolerance, as the
-    reference is), has a path gap; the others,
-    and scenarios without a whole-path reference, have none (no columns, or NaN). At the
-    integrated levels the reference solves the scenario's own problem (its feedback gain);
-    a method that projects onto the loop closure integrates another one: no path gap.
+    reference is), has a path gap; the others, and scenarios without a whole-path
+    reference, have none (no columns, or NaN). At the integrated levels the reference
+    solves the scenario's own problem (its feedback gain); a method that projects onto
+    the loop closure integrates another one: no path gap.
 
     ``method_params``: the method's resolved parameters, as the task carries them (the
     grading makes no method); ``sources``: as :func:`grade`'s.
@@ -684,14 +668,9 @@ def path_summary(
 
     n_steps = trajectory.n_steps
     separable = level == "position" and not np.isfinite(model.rate_limit).any()
-    if (
-        separable
-        and per_step is not None
-        and len(per_step[0]) == n_steps
-        and np.all(np.isfinite(per_step[0]))
-        and n_steps >= 2
-    ):
-        value = _trapezoid(np.asarray(per_step[0], dtype=float), trajectory.t[:n_steps])
+    values = np.asarray(per_step[0], dtype=float) if per_step and separable else None
+    if values is not None and len(values) == n_steps >= 2 and np.all(np.isfinite(values)):
+        value = _trapezoid(values, trajectory.t[:n_steps])
         name = f"{per_step[1]}, summed (no drive limits: the path separates)"
     else:
         value, name = reference.path_reference_integral(
