@@ -27,7 +27,7 @@ if TYPE_CHECKING:
     import pandas as pd
 
     from rrbench.run.config import RunConfig
-    from rrbench.run.runner import RunTables
+    from rrbench.run.directory import RunTables
 
 
 class BenchmarkRun:
@@ -48,9 +48,9 @@ class BenchmarkRun:
 
     @property
     def tables(self) -> RunTables:
-        """The run directory's tables (:func:`rrbench.run.runner.read_run`), read once."""
+        """The run directory's tables (:func:`rrbench.run.directory.read_run`), read once."""
         if self._tables is None:
-            from rrbench.run.runner import read_run
+            from rrbench.run.directory import read_run
 
             self._tables = read_run(self.directory)
         return self._tables
@@ -62,7 +62,7 @@ class BenchmarkRun:
         if self._tables is not None:
             return self._tables
         if self._heads is None:
-            from rrbench.run.runner import read_run
+            from rrbench.run.directory import read_run
 
             self._heads = read_run(self.directory, step_columns=())
         return self._heads

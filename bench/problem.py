@@ -50,6 +50,7 @@ from rrbench.trajectory import TaskSample
 
 if TYPE_CHECKING:
     from rrbench.method import Resolution
+    from rrbench.trajectory import TaskTrajectory
 
 #: Integration schemes of the acceleration level (rrbench.method): the thesis's explicit
 #: Euler (7.113)-(7.115), the semi-implicit (symplectic) Euler and the trapezoidal step.
@@ -342,3 +343,30 @@ def drive_excess(
         q = np.vstack([np.asarray(start, dtype=float)[None], resolution.q[:k]])
         return float(np.max(np.abs(np.diff(q, axis=0))[:, driven] - v * dt))
     return float(np.max(np.abs(resolution.qd[:k][:, driven]) - v))
+
+
+def equation_residual(
+    model: Manipulator,
+    trajectory: TaskTrajectory,
+    level: str,
+    q: np.ndarray,
+    qd: np.ndarray,
+    u: np.ndarray,
+    feedback_gain: float = 0.0,
+) -> np.ndarray:
+    """||A u - b||_inf / max(1, ||b||_inf) of each step's equations, batched over steps [1].
+
+    A and b are :func:`step_equations` at the recorded state (q_k, qd_k)
+    with the scenario's feedback gain K, the very equations the step problems hold.
+    NaN at the position level, whose equations are the task and loop residuals.
+    """
+    k = len(q)
+    if level == "position":
+        return np.full(k, np.nan)
+    if k == 0:
+        return np.zeros(0)
+    x, xd, xdd = trajectory.x[:k], trajectory.xd[:k], trajectory.xdd[:k]
+    a, b = step_equations(model, level, q, qd, x, xd, xdd, feedback_gain=feedback_gain)
+    residual = np.einsum("kij,kj->ki", a, u) - b
+    with np.errstate(invalid="ignore", over="ignore"):
+        return np.max(np.abs(residual), axis=-1) / np.maximum(1.0, np.max(np.abs(b), axis=-1))

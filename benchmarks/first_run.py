@@ -23,7 +23,7 @@ measures, in this order, with model, reference and figure caches empty at the st
 3. ``fixed cost``: CPU seconds of what every run pays besides its scenarios and report
    (the libraries it loads anyway loaded first), each round in a new process (this script
    with ``--fixed-only``), so that nothing a round computed is kept for the next: the
-   run's environment (:func:`rrbench.run.runner.environment`), the source hashes of its
+   run's environment (:func:`rrbench.run.environment.environment`), the source hashes of its
    scenarios' cache keys, and the suite tables of its summary (median of N);
 4. ``report of 10``: ``rrbench report`` of a run directory holding the first 10 scenarios
    of the first run, every figure drawn (``RRBENCH_REPORT_CACHE=0``: a checkout that has a
@@ -173,7 +173,7 @@ def fixed_cost(config_path: Path, run_dir: Path) -> dict[str, float]:
     from rrbench.report.suites import terminal_tables
     from rrbench.run import sources
     from rrbench.run.config import load_config
-    from rrbench.run.runner import environment
+    from rrbench.run.environment import environment
     from rrbench.run.worker import import_plugin_modules
 
     import_plugin_modules()

@@ -185,8 +185,9 @@ def main(args: argparse.Namespace) -> int:
     """``rrbench run`` with the parsed ``args``; the exit status."""
     from rrbench import api
     from rrbench.run.config import DEFAULT_CONFIG, load_config
+    from rrbench.run.environment import load_warning
     from rrbench.run.executors import make_executor
-    from rrbench.run.runner import default_run_dir, load_warning
+    from rrbench.run.runner import default_run_dir
     from rrbench.run.worker import import_plugin_modules
 
     if args.timeout is not None and not (math.isfinite(args.timeout) and args.timeout > 0):

@@ -177,7 +177,7 @@ class ComparedRun:
 
 def compared_run(run_dir: Path) -> ComparedRun:
     """The summary and per-step timing of the finished run directory ``run_dir``, read by
-    the one reader of run directories (:func:`rrbench.run.runner.read_run`, the step
+    the one reader of run directories (:func:`rrbench.run.directory.read_run`, the step
     table's clocks only).
 
     Raises RunDirectoryError naming the file when the run did not finish, or a table is
@@ -185,7 +185,7 @@ def compared_run(run_dir: Path) -> ComparedRun:
     """
     import numpy as np
 
-    from rrbench.run.runner import read_run
+    from rrbench.run.directory import read_run
 
     run_dir = Path(run_dir)
     tables = read_run(run_dir, step_columns=("scenario", *CLOCKS, "feasible"))

@@ -334,8 +334,9 @@ def _failures_html(run: Run) -> str:
 
 def _load_text(env: dict, summary: Any) -> str:
     """The run's 1-minute load averages (start, end, and around the scenarios run alone),
-    the warning of :func:`rrbench.run.runner.load_warning`, and how many scenarios ran alone."""
-    from rrbench.run.runner import load_warning
+    the warning of :func:`rrbench.run.environment.load_warning`, and how many scenarios
+    ran alone."""
+    from rrbench.run.environment import load_warning
 
     load = env.get("load_average") or {}
     names = {"start": "start", "alone_start": "alone from", "alone_end": "to", "end": "end"}

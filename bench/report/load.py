@@ -137,10 +137,10 @@ def _read_text(path: Path) -> str:
 
 
 def load_run(run_dir: Path) -> Run:
-    """Read a run directory (:func:`rrbench.run.runner.read_run`: RRBenchError naming a bad
+    """Read a run directory (:func:`rrbench.run.directory.read_run`: RRBenchError naming a bad
     file)."""
 
-    from rrbench.run.runner import read_run
+    from rrbench.run.directory import read_run
 
     run_dir = Path(run_dir)
     tables = read_run(run_dir)  # one-line errors naming a damaged or missing file

@@ -214,6 +214,7 @@ SEALED_MODULES = (
     "rrbench.problem",
     "rrbench.run.reference",
     "rrbench.registry",
+    "rrbench.run.directory",
     "rrbench.run.runner",
     "rrbench.run.scenario",
     "rrbench.trajectory",

@@ -58,7 +58,7 @@ from rrbench.core import Status
 from rrbench.manipulator import Manipulator
 from rrbench.method import Resolution
 from rrbench.objectives import Objective
-from rrbench.problem import drive_excess, step_bounds, step_equations
+from rrbench.problem import drive_excess, equation_residual, step_bounds
 from rrbench.run.integrity import record_findings, record_shape, replay, timing_findings
 from rrbench.run.sources import reference_ident, scenario_method_params
 from rrbench.trajectory import TaskTrajectory
@@ -222,33 +222,6 @@ def position_steps(
             over = np.where(np.isfinite(reach), size - reach, 0.0)
         out["drive_violation"] = np.maximum(0.0, np.max(over, axis=-1))
     return out
-
-
-def equation_residual(
-    model: Manipulator,
-    trajectory: TaskTrajectory,
-    level: str,
-    q: np.ndarray,
-    qd: np.ndarray,
-    u: np.ndarray,
-    feedback_gain: float = 0.0,
-) -> np.ndarray:
-    """||A u - b||_inf / max(1, ||b||_inf) of each step's equations, batched over steps [1].
-
-    A and b are :func:`rrbench.problem.step_equations` at the recorded state (q_k, qd_k)
-    with the scenario's feedback gain K, the very equations the step problems hold.
-    NaN at the position level, whose equations are the task and loop residuals.
-    """
-    k = len(q)
-    if level == "position":
-        return np.full(k, np.nan)
-    if k == 0:
-        return np.zeros(0)
-    x, xd, xdd = trajectory.x[:k], trajectory.xd[:k], trajectory.xdd[:k]
-    a, b = step_equations(model, level, q, qd, x, xd, xdd, feedback_gain=feedback_gain)
-    residual = np.einsum("kij,kj->ki", a, u) - b
-    with np.errstate(invalid="ignore", over="ignore"):
-        return np.max(np.abs(residual), axis=-1) / np.maximum(1.0, np.max(np.abs(b), axis=-1))
 
 
 def box_columns(

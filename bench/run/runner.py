@@ -48,37 +48,34 @@ record says ``ran_alone``.
 from __future__ import annotations
 
 import datetime as _dt
-import hashlib
 import io
 import json
 import os
-import platform
 import shutil
-import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Sequence
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-import numpy as np
-
-from rrbench.core import FAILED, inert
-from rrbench.errors import OptionError, RRBenchError, RunDirectoryError
+from rrbench.core import inert
+from rrbench.errors import OptionError, RunDirectoryError
 from rrbench.files import (
     atomic_write,
-    keyed_digest,
     open_lock,
-    read_no_link,
     real_directory,
     refuse_link,
-    secret,
     text_path,
-    verify_digest,
 )
 from rrbench.run.config import RunConfig, Scenario
+from rrbench.run.directory import (
+    RECORD_DIGEST,
+    DamagedRecord,
+    finished_record,
+    json_default,
+    record_digest,
+)
+from rrbench.run.environment import environment, load_average
 from rrbench.run.scenario import scenario_key
 
 if TYPE_CHECKING:
@@ -99,140 +96,6 @@ TIMING_COLUMNS = (
 )
 
 
-def _git_commit(directory: Path) -> str | None:
-    """The commit checked out where ``directory`` lies (None outside a git checkout)."""
-    try:
-        out = subprocess.run(
-            ["git", "rev-parse", "HEAD"],
-            cwd=directory,
-            capture_output=True,
-            text=True,
-            timeout=5,
-        )
-        return out.stdout.strip() if out.returncode == 0 else None
-    except (OSError, subprocess.SubprocessError):
-        return None
-
-
-#: The top-level package of this distribution (pyproject.toml's one import root): its
-#: plugins' distribution is known without asking importlib.metadata to map every installed one.
-OWN_PACKAGES = {"rrbench": "rrbench"}
-
-
-def _distributions_of(packages: set[str]) -> list[str]:
-    """The distributions that provide the top-level ``packages``: rrbench for its own
-    (:data:`OWN_PACKAGES`); for any other, :func:`importlib.metadata.packages_distributions`,
-    which reads every installed distribution's file list (0.5 to 3 s), so only then."""
-    found = [OWN_PACKAGES[p] for p in sorted(packages) if p in OWN_PACKAGES]
-    foreign = sorted(packages - OWN_PACKAGES.keys())
-    if foreign:
-        from importlib import metadata
-
-        owners = metadata.packages_distributions()
-        for top in foreign:
-            found += owners.get(top, [])
-    return found
-
-
-def blas_kernels() -> list[dict[str, Any]]:
-    """The OpenBLAS libraries loaded in this process (numpy's, importing it; scipy's if
-    loaded), each with the kernel it picked for this CPU (``openblas_get_corename``, which
-    ``OPENBLAS_CORETYPE`` overrides) and its thread count: what the last bits of a linear
-    solve depend on. Empty where /proc/self/maps is not readable (not Linux)."""
-    import ctypes
-
-    import numpy  # noqa: F401  (loads its BLAS)
-
-    try:
-        with open("/proc/self/maps") as maps:
-            paths = sorted({line.split()[-1] for line in maps if "openblas" in line.lower()})
-    except OSError:
-        return []
-    found = []
-    for path in paths:
-        try:
-            lib = ctypes.CDLL(path)
-        except OSError:
-            continue
-        # plain OpenBLAS, and the symbol-prefixed builds numpy and scipy wheels bundle
-        for get, suffix in (
-            ("openblas_get", ""),
-            ("scipy_openblas_get", "64_"),
-            ("scipy_openblas_get", ""),
-        ):
-            corename = getattr(lib, f"{get}_corename{suffix}", None)
-            if corename is None:
-                continue
-            corename.restype = ctypes.c_char_p
-            threads = getattr(lib, f"{get}_num_threads{suffix}", None)
-            found.append(
-                {
-                    "library": Path(path).name,
-                    "kernel": (corename() or b"").decode(errors="replace"),
-                    "threads": int(threads()) if threads is not None else None,
-                }
-            )
-            break
-    return found
-
-
-def environment(config: RunConfig | None = None) -> dict[str, Any]:
-    """Versions, git commit, platform and date: what a reader needs to reproduce a run.
-
-    With the run's ``config``: ``config_file`` (its path), ``plugin_files`` (the file of
-    every method and manipulator class its scenarios use) and the versions of the
-    distributions those plugins come from; ``git_commit`` is that of the checkout the
-    config file lies in (else of the one this package was loaded from, else None:
-    after ``pip install .`` the framework itself is no checkout), ``rrbench_commit``
-    that of this package's own checkout.
-    """
-    from importlib import metadata
-
-    dists = ["rrbench", "numpy", "scipy", "sympy", "pandas", "pyarrow", "cvxpy", "clarabel"]
-    dists += ["matplotlib"]
-    files: dict[str, str] = {}
-    config_file = None
-    if config is not None:
-        from rrbench.manipulator import MANIPULATORS
-        from rrbench.method import METHODS
-        from rrbench.registry import plugin_files
-
-        classes = []
-        for scenario in config.scenarios:
-            pairs = ((METHODS, scenario.method), (MANIPULATORS, scenario.manipulator))
-            for registry, spec in pairs:
-                try:
-                    classes.append(registry.class_of(spec))
-                except RRBenchError:
-                    continue
-        files = plugin_files(dict.fromkeys(classes))
-        dists += _distributions_of({qualified.split(".")[0] for qualified in files})
-        if config.source and config.source != "<config>" and Path(config.source).exists():
-            config_file = str(Path(config.source).resolve())
-    versions = {}
-    for dist in dict.fromkeys(dists):
-        try:
-            versions[dist] = metadata.version(dist)
-        except metadata.PackageNotFoundError:
-            versions[dist] = None
-    own = _git_commit(Path(__file__).resolve().parent)
-    commit = _git_commit(Path(config_file).parent) if config_file else None
-    return {
-        "python": sys.version.split()[0],
-        "versions": versions,
-        "git_commit": commit or own,
-        "rrbench_commit": own,
-        "config_file": config_file,
-        "plugin_files": files,
-        "platform": platform.platform(),
-        "machine": platform.machine(),
-        "processor": platform.processor() or None,
-        "cpu_count": os.cpu_count(),
-        "blas": blas_kernels(),
-        "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
-    }
-
-
 def runs_alone(scenario: Scenario) -> bool:
     """Whether ``scenario``'s method answers within a wall-clock budget
     (:meth:`rrbench.method.Method.wall_clock_budgeted`): the runner runs such scenarios one at a
@@ -245,34 +108,8 @@ def runs_alone(scenario: Scenario) -> bool:
         return False
 
 
-def _load_average() -> list[float] | None:
-    """The 1, 5 and 15-minute load averages (``os.getloadavg``); None where there are none."""
-    try:
-        return list(os.getloadavg())
-    except (AttributeError, OSError):
-        return None
-
-
-def load_warning(env: dict[str, Any]) -> str:
-    """A warning when the 1-minute load average of the run's ``environment.json`` exceeded the
-    cores while its timed scenarios ran (its start and end samples; those of the scenarios run
-    alone where there were any), else "": the timings then include waiting for a core."""
-    load = env.get("load_average") or {}
-    cores = env.get("cpu_count") or 0
-    keys = ("alone_start", "alone_end") if "alone_start" in load else ("start", "end")
-    samples = [float(load[k][0]) for k in keys if load.get(k)]
-    if not cores or not samples or max(samples) <= cores:
-        return ""
-    shown = ", ".join(f"{v:.2f}" for v in samples)
-    return (
-        f"the load average ({shown}) exceeded the {cores} cores while timed scenarios ran: "
-        "step times include waiting for a core (compare CPU times, or rerun on a quieter machine)"
-    )
-
-
 def _parquet_bytes(frame: Any) -> bytes:
     """``frame`` as the bytes of a Parquet file (no index)."""
-    import io
 
     buffer = io.BytesIO()
     frame.to_parquet(buffer, index=False)
@@ -282,16 +119,6 @@ def _parquet_bytes(frame: Any) -> bytes:
 def _csv_bytes(frame: Any) -> bytes:
     """``frame`` as CSV text (no index), UTF-8."""
     return frame.to_csv(index=False).encode("utf-8")
-
-
-def _json_default(value: object) -> object:
-    if isinstance(value, (np.integer,)):
-        return int(value)
-    if isinstance(value, (np.floating,)):
-        return float(value)
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    raise TypeError(f"not JSON serialisable: {type(value).__name__}")
 
 
 class Progress:
@@ -375,82 +202,6 @@ TEXT_LIMIT = 2000
 MARKER = ".rrbench-run"
 #: The file a run holds locked while it writes into its run directory.
 LOCK = ".rrbench-lock"
-
-
-class DamagedRecord(Exception):
-    """A scenario record on disk that cannot be used (it is run again)."""
-
-
-#: The field of a scenario record that holds its keyed digest (:func:`record_digest`).
-RECORD_DIGEST = "record_digest"
-
-
-def record_digest(record: dict[str, Any], table: bytes) -> str | None:
-    """The keyed digest (:func:`rrbench.files.keyed_digest`) of a scenario record: its
-    summary (every field but this digest, as canonical JSON) and the bytes of its step
-    table. The runner writes it into the record; a record or table changed since (by a
-    plugin's worker, by hand) no longer matches it, and is run again."""
-    return keyed_digest("scenario-record", *_digest_parts(record, table))
-
-
-def _digest_parts(record: dict[str, Any], table: bytes) -> tuple[str, bytes]:
-    fields = {k: v for k, v in record.items() if k != RECORD_DIGEST}
-    return json.dumps(fields, sort_keys=True, default=_json_default), hashlib.sha256(table).digest()
-
-
-def _finished_record(scen_dir: Path, key: str) -> tuple[dict[str, Any], Any] | None:
-    """The summary and step table of a scenario finished in an earlier run, or None.
-
-    None when there is no record, or it is of a status that is not cached
-    (:data:`rrbench.core.FAILED`); :class:`DamagedRecord`, saying what is wrong, for a record
-    that does not read back whole: its summary is not a JSON object with a status,
-    the key stored in it is not its file name (a record copied over another), its
-    keyed digest (:func:`record_digest`) does not match its summary and step table, its
-    step table is missing or unreadable, or holds another number of steps. The summary
-    returned has no digest field.
-    """
-    import pandas as pd
-
-    path = scen_dir / f"{key}.json"
-    try:
-        text = read_no_link(path).decode("utf-8")
-    except FileNotFoundError:
-        return None  # never finished (a run killed between its two files, or never run)
-    except (OSError, UnicodeDecodeError) as exc:
-        raise DamagedRecord(f"{path.name}: unreadable ({exc})") from None
-    try:
-        record = json.loads(text)
-    except json.JSONDecodeError:
-        raise DamagedRecord(f"{path.name}: not valid JSON (truncated?)") from None
-    if not isinstance(record, dict) or not isinstance(record.get("status"), str):
-        raise DamagedRecord(f"{path.name}: not a scenario record")
-    if record.get("key") != key:
-        raise DamagedRecord(f"{path.name}: holds the record of key {record.get('key')!r}")
-    if record["status"] in FAILED:
-        return None
-    table = scen_dir / f"{key}.parquet"
-    try:
-        data = read_no_link(table)
-    except FileNotFoundError:
-        raise DamagedRecord(f"{table.name}: missing") from None
-    except OSError as exc:
-        raise DamagedRecord(f"{table.name}: unreadable ({exc.strerror or exc})") from None
-    try:
-        frame = pd.read_parquet(io.BytesIO(data))
-    except Exception as exc:  # pyarrow raises many kinds for a damaged file
-        raise DamagedRecord(f"{table.name}: unreadable ({type(exc).__name__})") from None
-    if secret() is not None and not verify_digest(
-        record.get(RECORD_DIGEST), "scenario-record", *_digest_parts(record, data)
-    ):
-        raise DamagedRecord(
-            f"{path.name}: does not match the digest this run directory's runner wrote "
-            "(changed since, or not written by rrbench under this user's key)"
-        )
-    record.pop(RECORD_DIGEST, None)  # the file's seal, not a column of the summary
-    done = record.get("steps_done")
-    if isinstance(done, int) and len(frame) != done:
-        raise DamagedRecord(f"{table.name}: {len(frame)} steps, its summary says {done}")
-    return record, frame
 
 
 def _cap_text(value: object) -> object:
@@ -608,16 +359,16 @@ class _Recorder:
         motion = self.scen_dir.parent / "motions" / f"{key}.json"
         if outcome.motion:
             real_directory(motion.parent)
-            atomic_write(motion, json.dumps(outcome.motion, default=_json_default))
+            atomic_write(motion, json.dumps(outcome.motion, default=json_default))
         else:
             motion.unlink(missing_ok=True)  # an earlier run's drawing of another result
         record = dict(ident, key=key, **{k: _cap_text(v) for k, v in outcome.summary.items()})
         record["ran_alone"] = key in self.alone
         signed = dict(record, **{RECORD_DIGEST: record_digest(record, table)})
-        atomic_write(self.scen_dir / f"{key}.json", json.dumps(signed, default=_json_default))
+        atomic_write(self.scen_dir / f"{key}.json", json.dumps(signed, default=json_default))
         self.bar.finish(scenario.label, str(outcome.summary.get("status")), outcome.seconds)
         self.frames[key] = frame
-        self.records[key] = json.loads(json.dumps(record, default=_json_default))
+        self.records[key] = json.loads(json.dumps(record, default=json_default))
 
 
 def run(
@@ -747,7 +498,7 @@ def _run_locked(
     damaged = []
     for index, (scenario, key) in enumerate(zip(scenarios, keys, strict=True)):
         try:
-            cached = None if force else _finished_record(scen_dir, key)
+            cached = None if force else finished_record(scen_dir, key)
         except DamagedRecord as exc:
             cached = None
             damaged.append(str(exc))
@@ -771,14 +522,14 @@ def _run_locked(
         )
     alone = [t for t in tasks if runs_alone(t.scenario)]
     recorder = _Recorder(scen_dir, bar, frozenset(t.key for t in alone))
-    load = {"start": _load_average()}
+    load = {"start": load_average()}
     runner_executor.execute([t for t in tasks if t.key not in recorder.alone], recorder)
     if alone:
-        load["alone_start"] = _load_average()
+        load["alone_start"] = load_average()
         for task in alone:  # one at a time: nothing of this run beside a wall-clock budget
             runner_executor.execute([task], recorder)
-        load["alone_end"] = _load_average()
-    load["end"] = _load_average()
+        load["alone_end"] = load_average()
+    load["end"] = load_average()
     bar.close()
 
     summaries, frames = [], []
@@ -835,117 +586,3 @@ def _same_step_tables(out: Path, keys: list[str]) -> bool:
     except Exception:  # missing, unreadable or foreign: write it again
         return False
     return isinstance(attrs, dict) and attrs.get(STEP_KEYS) == keys
-
-
-@dataclass
-class RunTables:
-    """The tables of a run directory as :func:`read_run` finds them."""
-
-    summary: Any
-    steps: Any
-    resolved: dict[str, Any]
-    #: Labels of the scenarios of resolved.json without a usable record (an interrupted run).
-    missing: list[str] = field(default_factory=list)
-    #: True for a run that did not end: assembled from scenarios/, without summary.parquet.
-    partial: bool = False
-
-
-#: Columns every summary table has (a Parquet file without them is not a run's summary).
-SUMMARY_COLUMNS = ("method", "level", "objective", "status")
-
-
-def _read_table(
-    path: Path, columns: tuple[str, ...], what: str, only: Sequence[str] | None = None
-) -> Any:
-    """The Parquet table at ``path`` (with ``only``, just those of its columns that it
-    has), or a :class:`RunDirectoryError` naming the file."""
-    import pandas as pd
-
-    try:
-        if only is not None:
-            import pyarrow.parquet as pq
-
-            present = set(pq.read_schema(path).names)
-            frame = pd.read_parquet(path, columns=[c for c in only if c in present])
-        else:
-            frame = pd.read_parquet(path)
-    except FileNotFoundError:
-        raise RunDirectoryError(
-            path, f"missing (the run's {what}); run it again to rebuild it"
-        ) from None
-    except Exception as exc:  # pyarrow's many errors for a damaged or foreign file
-        raise RunDirectoryError(
-            path,
-            f"not a readable Parquet file ({type(exc).__name__}); damaged or "
-            "truncated? Run the config again into the same directory to rebuild it",
-        ) from None
-    absent = [c for c in columns if c not in frame.columns]
-    if absent and len(frame.columns) and len(frame):  # an empty table: no step was done
-        raise RunDirectoryError(path, f"not an rrbench {what} (no column {absent[0]!r})")
-    return frame
-
-
-def read_run(run_dir: Path, step_columns: Sequence[str] | None = None) -> RunTables:
-    """Read the summary and step tables of a run directory, finished or interrupted.
-
-    ``step_columns``: read only these columns of the step table (those it has), for a
-    reader that needs a few of a large run's columns (``rrbench compare``: the clocks).
-
-    A finished run has summary.parquet and steps.parquet; an interrupted one (no
-    summary.parquet) is assembled from the records of scenarios/ that read back
-    whole, and the others are listed in ``missing``. A file that is damaged,
-    missing or not rrbench's raises :class:`RunDirectoryError` naming it, for a
-    one-line error (exit status 2), never a traceback.
-    """
-    import pandas as pd
-
-    run_dir = text_path(run_dir, "run directory")
-    resolved_path = run_dir / "resolved.json"
-    resolved: Any = {}
-    if resolved_path.exists():
-        try:
-            resolved = json.loads(resolved_path.read_text(encoding="utf-8"))
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-            raise RunDirectoryError(resolved_path, f"not readable JSON ({exc})") from None
-        if not isinstance(resolved, dict) or not isinstance(resolved.get("scenarios", []), list):
-            raise RunDirectoryError(
-                resolved_path,
-                "not a run's resolved.json (expected a JSON object with a list 'scenarios')",
-            )
-    expected = [e for e in resolved.get("scenarios", []) if isinstance(e, dict)]
-    if (run_dir / "summary.parquet").exists():
-        summary = _read_table(run_dir / "summary.parquet", SUMMARY_COLUMNS, "summary table")
-        if not len(summary.columns):
-            raise RunDirectoryError(
-                run_dir / "summary.parquet",
-                "not an rrbench summary table (no column)",
-            )
-        needed = ("scenario",) if step_columns is not None else ("scenario", "step")
-        steps = _read_table(run_dir / "steps.parquet", needed, "step table", step_columns)
-        return RunTables(summary, steps, resolved)
-    if not ((run_dir / "scenarios").is_dir() and expected):
-        raise RunDirectoryError(run_dir, "not a run directory (no summary.parquet, no scenarios/)")
-    rows, frames, missing = [], [], []
-    for entry in expected:
-        key = str(entry.get("key", ""))
-        try:
-            found = _finished_record(run_dir / "scenarios", key)
-            if found is None:  # not finished, or failed: its summary alone, if any
-                record = json.loads((run_dir / "scenarios" / f"{key}.json").read_text())
-                if isinstance(record, dict):
-                    record.pop(RECORD_DIGEST, None)
-                found = (record, pd.DataFrame()) if isinstance(record, dict) else None
-        except (DamagedRecord, OSError, ValueError):
-            found = None
-        if found is None:
-            missing.append(str(entry.get("label", key)))
-            continue
-        rows.append(found[0])
-        frames.append(found[1])
-    if not rows:
-        raise RunDirectoryError(run_dir, "an interrupted run with no finished scenario yet")
-    nonempty = [f for f in frames if len(f)]
-    steps = pd.concat(nonempty, ignore_index=True) if nonempty else pd.DataFrame()
-    if step_columns is not None:
-        steps = steps[[c for c in step_columns if c in steps.columns]]
-    return RunTables(pd.DataFrame(rows), steps, resolved, missing, partial=True)

@@ -110,7 +110,7 @@ def test_rrbench_run_stays_callable_once_its_package_is_imported():
     import rrbench
     import rrbench.run.runner  # noqa: F401 - binds the package to rrbench.run
 
-    assert callable(rrbench.run) and rrbench.run.runner.read_run is not None
+    assert callable(rrbench.run) and rrbench.run.directory.read_run is not None
 
 
 def test_load_reads_the_step_table_only_when_its_steps_are_asked_for(tmp_path):

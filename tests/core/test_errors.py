@@ -47,7 +47,8 @@ def test_show_on_a_damaged_directory_names_the_file(tmp_path, capsys):
 def test_every_run_directory_fault_is_one_type(tmp_path):
     from rrbench.report.compare import compared_run as compare_tables
     from rrbench.report.load import load_run
-    from rrbench.run.runner import prepare_run_dir, read_run
+    from rrbench.run.directory import read_run
+    from rrbench.run.runner import prepare_run_dir
 
     (tmp_path / "mine.txt").write_text("a user's file")
     faults = [

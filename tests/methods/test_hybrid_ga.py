@@ -201,6 +201,7 @@ def test_rrbench_solve_runs_it(capsys):
         ]
     )
     record = json.loads(capsys.readouterr().out)
-    assert code == 0 and record["status"] == "converged"
+    # the framework's verdict on the step, and the method's own word beside it
+    assert code == 0 and record["status"] == "ok" and record["converged"]
     assert record["objective_value"] == pytest.approx(1025.3373, abs=1e-3)
     assert record["loop_closure_residual"] < 1e-9 and record["bound_violation"] < 1e-9

@@ -10,7 +10,8 @@ import pandas as pd
 import pytest
 
 from rrbench.run.config import parse_config
-from rrbench.run.runner import load_warning, run, runs_alone
+from rrbench.run.environment import load_warning
+from rrbench.run.runner import run, runs_alone
 
 PLUGINS = Path(__file__).parents[1] / "plugins"
 

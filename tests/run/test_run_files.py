@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 
 from rrbench import cli, codegen
-from rrbench.run import reference, runner
+from rrbench.run import directory, reference, runner
 from rrbench.run.config import parse_config
 from rrbench.run.local import InlineExecutor, ProcessExecutor
 
@@ -47,7 +47,7 @@ def _row(summary, method):
     """The summary row of ``method`` without the timings and the digest (which covers them),
     NaN written as a string so that rows compare equal."""
     row = summary[summary["method"] == method].iloc[0].to_dict()
-    assert runner.RECORD_DIGEST not in row  # the seal of a file, not a column
+    assert directory.RECORD_DIGEST not in row  # the seal of a file, not a column
     skip = set(runner.TIMING_COLUMNS)
     return {k: "nan" if v != v else v for k, v in row.items() if k not in skip}
 

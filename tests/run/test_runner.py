@@ -168,7 +168,7 @@ def test_the_environment_records_the_blas_kernel_threadpoolctl_sees():
     """environment.json's ``blas``: the kernel each loaded OpenBLAS picked, as threadpoolctl
     (an independent reader) reports it, under the default and under a forced kernel."""
     threadpoolctl = pytest.importorskip("threadpoolctl")
-    from rrbench.run.runner import blas_kernels
+    from rrbench.run.environment import blas_kernels
 
     found = blas_kernels()
     assert found and all(entry["kernel"] for entry in found)
@@ -179,14 +179,15 @@ def test_the_environment_records_the_blas_kernel_threadpoolctl_sees():
     }
     assert {entry["kernel"] for entry in found} <= seen
     probe = (
-        "import json, threadpoolctl; from rrbench.run.runner import blas_kernels; "
+        "import json, threadpoolctl; from rrbench.run.environment import blas_kernels; "
         "print(json.dumps([[e['kernel'] for e in blas_kernels()], sorted({i['architecture'] "
         "for i in threadpoolctl.threadpool_info() if i.get('internal_api') == 'openblas'})]))"
     )
     env = {**os.environ, "OPENBLAS_CORETYPE": "Prescott"}
     out = subprocess.run([sys.executable, "-c", probe], env=env, capture_output=True, text=True)
-    if out.returncode != 0:
-        pytest.skip(f"the Prescott kernel does not run here: {out.stderr[-200:]}")
+    if out.returncode < 0:  # killed by a signal: an illegal instruction on this CPU
+        pytest.skip(f"the Prescott kernel does not run here (signal {-out.returncode})")
+    assert out.returncode == 0, out.stderr[-500:]
     ours, theirs = json.loads(out.stdout)
     assert ours and set(ours) <= set(theirs)
 

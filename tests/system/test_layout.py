@@ -307,6 +307,8 @@ TESTED_ELSEWHERE = {
     ),
     "rrbench.run.integrity": ("tests/run/test_isolation.py", "timing_findings"),
     "rrbench.run.sources": ("tests/run/test_scenario.py", "grading_version"),
+    "rrbench.run.directory": ("tests/core/test_errors.py", "read_run"),
+    "rrbench.run.environment": ("tests/run/test_runner.py", "blas_kernels"),
     "rrbench.run.local": ("tests/run/test_executors.py", "ProcessExecutor"),
     "rrbench.run.metrics": ("tests/system/test_verdicts.py", "metrics"),
     "rrbench.run.worker": ("tests/run/test_executors.py", "import_plugin_modules"),
@@ -419,9 +421,7 @@ MAX_MODULE_LINES = 700
 
 #: Modules over the limit, each being split this session; the list only shrinks (the test
 #: fails when one is back under the limit, so that its entry is deleted).
-OVERSIZED = {
-    "rrbench.run.runner",
-}
+OVERSIZED: set[str] = set()
 
 
 def test_no_module_is_over_the_size_limit():

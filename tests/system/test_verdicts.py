@@ -14,7 +14,7 @@ import pytest
 
 from rrbench.manipulator import MANIPULATORS
 from rrbench.objectives import OBJECTIVES
-from rrbench.problem import State, build_step, step_bounds
+from rrbench.problem import State, build_step, equation_residual, step_bounds
 from rrbench.run import metrics, reference, runner, sources
 from rrbench.run.config import parse_config
 from rrbench.run.dask_backend import DaskExecutor
@@ -115,7 +115,7 @@ def test_equation_residual_is_the_step_problems(level, rng):
     qd = rng.standard_normal((k, model.n_joints))
     u = rng.standard_normal((k, model.n_joints))
     objective = OBJECTIVES.create("kinetic" if level == "velocity" else "power")
-    got = metrics.equation_residual(model, trajectory, level, q, qd, u, feedback_gain=7.0)
+    got = equation_residual(model, trajectory, level, q, qd, u, feedback_gain=7.0)
     exact = np.zeros_like(u)
     for i in range(k):
         state = State(q[i], qd[i])
@@ -126,7 +126,7 @@ def test_equation_residual_is_the_step_problems(level, rng):
         assert got[i] == pytest.approx(want, rel=1e-12)
         exact[i] = np.linalg.lstsq(problem.A, problem.b, rcond=None)[0]
     # an exact answer of each step has no residual
-    assert np.all(metrics.equation_residual(model, trajectory, level, q, qd, exact, 7.0) < 1e-12)
+    assert np.all(equation_residual(model, trajectory, level, q, qd, exact, 7.0) < 1e-12)
 
 
 def test_gap_verdict_excludes_infeasible_and_below_reference_steps():
