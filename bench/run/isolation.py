@@ -288,7 +288,7 @@ def _children() -> dict[int, list[tuple[int, str]]]:
     return children
 
 
-def _tagged(token: str) -> list[tuple[int, str]]:
+def tagged(token: str) -> list[tuple[int, str]]:
     """Processes whose environment holds ``INLINE_RUN_ENV=token``, as (pid, start time)."""
     mark = f"{INLINE_RUN_ENV}={token}".encode() + b"\0"
     found = []
@@ -303,6 +303,27 @@ def _tagged(token: str) -> list[tuple[int, str]]:
             except OSError:
                 continue
     return found
+
+
+def kill_new_tagged(token: str, spare: set[int], rounds: int = 20) -> int:
+    """SIGKILL every process whose environment holds ``INLINE_RUN_ENV=token`` but those
+    in ``spare`` (what carried it before), again until none is left (at most ``rounds``
+    looks 0.05 s apart: a double-forked daemon's grandchild can appear after its parent
+    was killed, orphaned to init, out of reach of the subreaper); how many it killed."""
+    killed = 0
+    for _ in range(rounds):
+        found = [(pid, start) for pid, start in tagged(token) if pid not in spare]
+        if not found:
+            break
+        for pid, start in found:
+            if start_time(pid) == start:
+                try:
+                    os.kill(pid, signal.SIGKILL)
+                    killed += 1
+                except OSError:
+                    pass
+        time.sleep(0.05)
+    return killed
 
 
 def inline_reaper_main(owner: int, token: str = "", interval: float = 0.5) -> None:
@@ -337,7 +358,7 @@ def inline_reaper_main(owner: int, token: str = "", interval: float = 0.5) -> No
                     todo.append(pid)
         known = found
     if token:
-        known += _tagged(token)
+        known += tagged(token)
     for pid, start in known:
         if start_time(pid) == start:
             try:

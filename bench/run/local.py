@@ -507,22 +507,28 @@ class InlineExecutor(Executor):
             descendants,
             is_subreaper,
             kill_descendants,
+            kill_new_tagged,
+            tagged,
         )
         from rrbench.run.worker import ProcessState
 
         reaper = start_inline_reaper() if tasks else None
+        token = os.environ.get(INLINE_RUN_ENV, "")
         was_subreaper = is_subreaper()
         state = ProcessState()  # this run's: the caller's environment and sys.path as now
         try:
             for task in tasks:
                 listener.started(task)
                 before = tuple(pid for pid, _ in descendants(os.getpid()))
+                tagged_before = {pid for pid, _ in tagged(token)} if token else set()
                 become_subreaper()  # while the plugin runs: its orphans stay our descendants
                 try:
                     outcome = execute_task(
                         task, lambda k, n, task=task: listener.stepped(task, k, n), state=state
                     )
                     kill_descendants(os.getpid(), spare=before)  # what the plugin started
+                    if token:  # and what escaped the tree (a daemon's late grandchild)
+                        kill_new_tagged(token, tagged_before)
                 finally:
                     if not was_subreaper:  # the grading's helpers are not ours to reap
                         become_subreaper(False)
