@@ -15,6 +15,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Iterable
 from typing import Any
 
 #: Seconds between two looks of a worker's reaper at the run and at its worker.
@@ -245,12 +246,7 @@ def isolate(owner: int) -> int:
             except OSError:
                 pass
             kill_descendants(worker, spare=(os.getpid(),))
-            for pid, start in known:
-                if start_time(pid) == start:
-                    try:
-                        os.kill(pid, signal.SIGKILL)
-                    except OSError:
-                        pass
+            kill_known(known)
             os.killpg(worker, signal.SIGKILL)
         finally:
             os._exit(0)
@@ -305,6 +301,20 @@ def tagged(token: str) -> list[tuple[int, str]]:
     return found
 
 
+def kill_known(known: Iterable[tuple[int, str]]) -> int:
+    """SIGKILL each process (pid, start time) of ``known`` that is still that process (a
+    pid reused since has another start time); how many it killed."""
+    killed = 0
+    for pid, start in known:
+        if start_time(pid) == start:
+            try:
+                os.kill(pid, signal.SIGKILL)
+                killed += 1
+            except OSError:
+                pass
+    return killed
+
+
 def kill_new_tagged(token: str, spare: set[int], rounds: int = 20) -> int:
     """SIGKILL every process whose environment holds ``INLINE_RUN_ENV=token`` but those
     in ``spare`` (what carried it before), again until none is left (at most ``rounds``
@@ -315,13 +325,7 @@ def kill_new_tagged(token: str, spare: set[int], rounds: int = 20) -> int:
         found = [(pid, start) for pid, start in tagged(token) if pid not in spare]
         if not found:
             break
-        for pid, start in found:
-            if start_time(pid) == start:
-                try:
-                    os.kill(pid, signal.SIGKILL)
-                    killed += 1
-                except OSError:
-                    pass
+        killed += kill_known(found)
         time.sleep(0.05)
     return killed
 
@@ -359,12 +363,7 @@ def inline_reaper_main(owner: int, token: str = "", interval: float = 0.5) -> No
         known = found
     if token:
         known += tagged(token)
-    for pid, start in known:
-        if start_time(pid) == start:
-            try:
-                os.kill(pid, signal.SIGKILL)
-            except OSError:
-                pass
+    kill_known(known)
 
 
 def start_inline_reaper() -> subprocess.Popen | None:
